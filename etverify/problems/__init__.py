@@ -1,0 +1,63 @@
+"""Built-in problems and the loader for user problem files (``--problem path/to/file.py:NAME``)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from typing import Callable
+
+from etverify.errors import InputError
+from etverify.problem import Problem
+
+
+def _spring() -> Problem:
+    from etverify.problems.spring import SPRING
+
+    return SPRING
+
+
+def _pendulum() -> Problem:
+    from etverify.problems.pendulum import PENDULUM
+
+    return PENDULUM
+
+
+BUILTIN: dict[str, Callable[[], Problem]] = {"spring": _spring}
+try:  # the second built-in problem lives in its own module
+    import etverify.problems.pendulum  # noqa: F401
+
+    BUILTIN["pendulum"] = _pendulum
+except ImportError:  # pragma: no cover - module not present
+    pass
+
+
+def load_problem(spec: str) -> Problem:
+    """A built-in problem by name, or ``path/to/file.py:NAME`` (NAME a Problem or a factory)."""
+    if spec in BUILTIN:
+        return BUILTIN[spec]()
+    if ":" in spec and spec.rsplit(":", 1)[0].endswith(".py"):
+        path_text, attr = spec.rsplit(":", 1)
+        path = Path(path_text)
+        if not path.is_file():
+            raise InputError("problem", "a built-in name or an existing file.py:NAME", spec)
+        module_name = f"etverify_user_problem_{abs(hash(path.resolve()))}"
+        module_spec = importlib.util.spec_from_file_location(module_name, path)
+        module = importlib.util.module_from_spec(module_spec)
+        sys.modules[module_name] = module
+        try:
+            module_spec.loader.exec_module(module)
+        except InputError:
+            raise
+        except Exception as exc:  # a user's file failed to import: say where, briefly
+            raise InputError("problem", f"a Python file that imports cleanly ({path}: "
+                             f"{type(exc).__name__}: {exc})") from None
+        if not hasattr(module, attr):
+            raise InputError("problem", f"a name defined in {path}", attr)
+        obj = getattr(module, attr)
+        if callable(obj) and not isinstance(obj, Problem):
+            obj = obj()
+        if not isinstance(obj, Problem):
+            raise InputError("problem", f"{path}:{attr} to be an etverify.Problem", type(obj).__name__)
+        return obj
+    raise InputError("problem", f"one of {sorted(BUILTIN)} or path/to/file.py:NAME", spec)
