@@ -27,6 +27,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -190,7 +191,8 @@ class Problem:
     @property
     def r1(self) -> float:
         """The ultimate bound ``r1 = alpha1^{-1}(alpha2(r))`` (Lemma lem:bounded)."""
-        return float(self.lyapunov.ultimate_bound(self.r))
+        with jax.ensure_compile_time_eval():  # a constant, also when asked inside a trace
+            return float(self.lyapunov.ultimate_bound(self.r))
 
     @property
     def xi_dim(self) -> int:
