@@ -42,7 +42,7 @@ from etverify.errors import InputError
 from etverify.integrators import rk4_step
 from etverify.problem import Problem, Reference
 
-STEP, REFINE, PROBE, DONE = 0, 1, 2, 3
+STEP, REFINE, PROBE, DONE, RESTART = 0, 1, 2, 3, 4
 _FAR = 1e30  # stands for +infinity in h1 before t_0 (finite, so the interpolant stays finite)
 L_POLICIES = ("adaptive", "constant")
 
@@ -172,6 +172,12 @@ class _Lane(NamedTuple):
     side: jnp.ndarray  # Illinois: which end was kept last (-1 lo, +1 hi, 0 none)
     width_ref: jnp.ndarray  # bracket width at the last halving (bisection safeguard)
     stall: jnp.ndarray  # iterations since the bracket last halved
+    k1: jnp.ndarray  # y' at the step's start (with the control in force there)
+    comp0: jnp.ndarray  # (h1, h2, s) and their time derivatives at the step's start
+    dcomp0: jnp.ndarray
+    tau_last: jnp.ndarray  # REFINE: the last trial point, its event value and time derivative
+    c_last: jnp.ndarray
+    d_last: jnp.ndarray
     y_hi: jnp.ndarray
     y_full: jnp.ndarray  # PROBE: the full step to accept on a false alarm
     tau_full: jnp.ndarray
@@ -220,9 +226,10 @@ class _Model(NamedTuple):
     parts: Callable  # y -> (x, xd, w)
     xi: Callable  # (y, mode) -> xi
     components: Callable  # (y, mode, lane) -> (h1, h2, s)
-    decrease: Callable  # (y, u, mode) -> Vdot + (1 - sigma) alpha3
+    decrease: Callable  # (y, y') -> Vdot + (1 - sigma) alpha3
     next_mode: Callable  # (y, mode) -> mode after a switch
     lipschitz: Callable
+    has_jumps: bool
 
 
 def _make_model(problem: Problem, reference: Reference) -> _Model:
@@ -260,11 +267,10 @@ def _make_model(problem: Problem, reference: Reference) -> _Model:
             sw = reference.switch(w, mode)
         return jnp.stack([h1, h2, sw])
 
-    def decrease(y, u, mode):
-        x, xd, w = parts(y)
+    def decrease(y, y_dot):
+        x, xd, _ = parts(y)
         xt = x - xd
-        v = reference.exo_output(w, mode)
-        xt_dot = problem.plant(x, u) - reference.dynamics(xd, v)
+        xt_dot = y_dot[:n] - y_dot[n:2 * n]
         s = jnp.sqrt(jnp.sum(xt * xt))
         return jax.grad(lyap.V)(xt) @ xt_dot + (1.0 - sigma) * lyap.alpha3(s)
 
@@ -274,7 +280,8 @@ def _make_model(problem: Problem, reference: Reference) -> _Model:
         return reference.next_mode(parts(y)[2], mode)
 
     del q
-    return _Model(rhs, parts, xi_of, components, decrease, next_mode, problem.lipschitz)
+    return _Model(rhs, parts, xi_of, components, decrease, next_mode, problem.lipschitz,
+                  reference.has_jumps)
 
 
 def _event_value(comp):
@@ -282,12 +289,20 @@ def _event_value(comp):
     return jnp.maximum(jnp.minimum(comp[0], comp[1]), comp[2])
 
 
+def _event_rate(comp, dcomp):
+    """Time derivative of ``c = max(min(h1, h2), s)`` along its active branch."""
+    m = jnp.minimum(comp[0], comp[1])
+    dm = jnp.where(comp[0] <= comp[1], dcomp[0], dcomp[1])
+    return jnp.where(comp[2] >= m, dcomp[2], dm)
+
+
 def _hermite_suspect(c0, d0, c1, d1, tau):
     """Where the cubic Hermite interpolants of (h1, h2, s) over a step suggest ``c >= 0``.
 
     ``c0, c1``: component values at the step's ends; ``d0, d1``: their time derivatives.
     Returns ``(suspect, theta)`` with ``theta`` in (0, 1) the candidate point of largest
-    interpolated ``c``. Candidates: the interior critical points of each cubic and a fixed grid.
+    interpolated ``c``. Candidates: the interior critical points of each cubic (where a graze
+    peaks) and the midpoint.
     """
     m0, m1 = tau * d0, tau * d1
     a = 2.0 * (c0 - c1) + m0 + m1
@@ -306,7 +321,7 @@ def _hermite_suspect(c0, d0, c1, d1, tau):
         r2 = jnp.where(ok & (r2 > 0) & (r2 < 1), r2, 0.5)
         return jnp.stack([r1, r2])
 
-    thetas = jnp.concatenate([crit(a, b, m0).reshape(-1), jnp.array([0.25, 0.5, 0.75])])
+    thetas = jnp.concatenate([crit(a, b, m0).reshape(-1), jnp.array([0.5])])
 
     def interp(th):
         return ((a * th + b) * th + m0) * th + c0
@@ -327,7 +342,8 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         t=zero, y=y0, mode=jnp.asarray(mode0, jnp.float64), status=jnp.int32(STEP),
         started=jnp.bool_(False), xi_hold=jnp.zeros((dim_xi,)), u_hold=jnp.zeros((problem.m,)),
         L=jnp.zeros((dim_xi,)), lo=zero, hi=zero, c_lo=zero, c_hi=zero, side=jnp.int32(0),
-        width_ref=zero, stall=jnp.int32(0),
+        width_ref=zero, stall=jnp.int32(0), k1=jnp.zeros_like(y0), comp0=jnp.zeros((3,)),
+        dcomp0=jnp.zeros((3,)), tau_last=zero, c_last=zero, d_last=zero,
         y_hi=y0, y_full=y0, tau_full=zero, tau_probe=zero,
         n_events=jnp.int32(0), last_event=jnp.asarray(-jnp.inf), min_gap=jnp.asarray(jnp.inf),
         min_gap_index=jnp.int32(-1), entered=jnp.bool_(False), t_entry=jnp.asarray(jnp.nan),
@@ -340,7 +356,8 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
     lane = _record_entry(lane, problem, zero, s0, zero, s0)
-    return _land(model, problem, config, lane, zero, y0, check_switch=False)
+    lane, write = _land(model, problem, config, lane, zero, y0, check_switch=False)
+    return lane._replace(status=jnp.int32(RESTART)), write
 
 
 def _norm_xt(model, y):
@@ -377,7 +394,7 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
     Returns the lane at ``(t_new, y_new)`` and its :class:`_Write`.
     """
     mode = lane.mode
-    if check_switch:
+    if check_switch and model.has_jumps:
         switch = model.components(y_new, mode, lane.started, lane.xi_hold, lane.L)[2] >= 0.0
         mode = jnp.where(switch, model.next_mode(y_new, mode), mode)
         lane = lane._replace(mode=mode, jumps=lane.jumps + switch.astype(jnp.int32))
@@ -395,7 +412,7 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
     record = fire & ~full
     gap = t_new - lane.last_event
     better = record & (lane.n_events >= 1) & (gap < lane.min_gap)
-    write = _point_write(model, problem, lane, t_new, y_new, mode, fire)._replace(
+    write = _point_write(model, problem, config, lane, t_new, y_new, mode, fire)._replace(
         event=record, event_index=lane.n_events, event_t=t_new)
     lane = lane._replace(
         t=t_new,
@@ -414,13 +431,19 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
     return lane, write
 
 
-def _point_write(model: _Model, problem: Problem, lane: _Lane, t, y, mode, is_event) -> _Write:
+def _point_write(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t, y, mode,
+                 is_event) -> _Write:
     """The trace row of an accepted point (``L_i^T|e|`` with the control before any event)."""
+    false = jnp.bool_(False)
+    if config.trace_length <= 0:  # nothing to trace: skip the work
+        zero = jnp.zeros((), jnp.float64)
+        return _Write(event=false, event_index=jnp.int32(0), event_t=t, point=jnp.bool_(True),
+                      point_index=lane.n_steps, t=t, xt=zero, lhs=zero, rhs=zero,
+                      is_event=jnp.asarray(is_event))
     xi = model.xi(y, mode)
     s = jnp.sqrt(jnp.sum(xi[:problem.n] ** 2))
     lhs = jnp.where(lane.started, jnp.sum(lane.L * jnp.abs(lane.xi_hold - xi)), jnp.nan)
     rhs = problem.trigger_threshold(jnp.maximum(s, 1e-300))
-    false = jnp.bool_(False)
     return _Write(event=false, event_index=jnp.int32(0), event_t=t, point=jnp.bool_(True),
                   point_index=lane.n_steps, t=t, xt=s, lhs=lhs, rhs=rhs,
                   is_event=jnp.asarray(is_event))
@@ -440,23 +463,33 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, lane: _Lan
         return model.components(y, mode, lane.started, lane.xi_hold, lane.L)
 
     status = lane.status
-    # Illinois regula falsi; a bisection step whenever two iterations failed to halve the
-    # bracket, so that at most ~3 log2(h / tol) iterations are ever needed.
+    # Newton on the partial step size, with the event function's time derivative at the last
+    # trial point, aimed tol/4 past the root so that the next point lands on the other side
+    # and closes the bracket. Falls back to Illinois regula falsi, and to bisection whenever
+    # two iterations failed to halve the bracket: at most ~3 log2(h / tol) iterations.
     mid = 0.5 * (lane.lo + lane.hi)
     falsi = lane.hi - lane.c_hi * (lane.hi - lane.lo) / (lane.c_hi - lane.c_lo)
-    guess = jnp.where((lane.stall >= 2) | ~jnp.isfinite(falsi), mid, falsi)
+    bisect = lane.stall >= 2
+    newton = (lane.tau_last - lane.c_last / lane.d_last
+              + jnp.where(lane.c_last >= 0.0, -0.25 * tol, 0.25 * tol))
+    newton_ok = jnp.isfinite(newton) & (newton > lane.lo) & (newton < lane.hi) & ~bisect
+    guess = jnp.where(newton_ok, newton, jnp.where(bisect | ~jnp.isfinite(falsi), mid, falsi))
     guess = jnp.clip(guess, lane.lo + 0.5 * tol, lane.hi - 0.5 * tol)
     tau_step = jnp.minimum(h, horizon - lane.t)
-    tau = jnp.where(status == STEP, tau_step, jnp.where(status == REFINE, guess, lane.tau_probe))
+    # RESTART integrates a zero step: it evaluates the start values at a new point.
+    tau = jnp.where(status == STEP, tau_step, jnp.where(
+        status == REFINE, guess, jnp.where(status == PROBE, lane.tau_probe, 0.0)))
 
-    k1 = rhs(lane.y)
-    y_try = rk4_step(rhs, lane.y, tau, k1)
-    comp0, dcomp0 = jax.jvp(comps, (lane.y,), (k1,))
-    comp1, dcomp1 = jax.jvp(comps, (y_try,), (rhs(y_try),))
-    y_try, comp0, dcomp0, comp1, dcomp1 = jax.lax.optimization_barrier(
-        (y_try, comp0, dcomp0, comp1, dcomp1))
+    y_try = rk4_step(rhs, lane.y, tau, lane.k1)
+    f_try = rhs(y_try)
+    comp1, dcomp1 = jax.jvp(comps, (y_try,), (f_try,))
+    # The step's arrays are materialised once: without this barrier XLA on CPU may fuse (and
+    # so recompute) the whole RK4 step into every output of the loop state.
+    y_try, f_try, comp1, dcomp1 = jax.lax.optimization_barrier((y_try, f_try, comp1, dcomp1))
+    comp0, dcomp0 = lane.comp0, lane.dcomp0
     c0 = _event_value(comp0)
     c_try = _event_value(comp1)
+    d_try = _event_rate(comp1, dcomp1)
     hit = c_try >= 0.0
 
     if config.interpolant_check:
@@ -467,6 +500,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, lane: _Lan
     in_step = status == STEP
     in_refine = status == REFINE
     in_probe = status == PROBE
+    in_restart = status == RESTART
 
     # REFINE bracket update (also initialises the bracket when a STEP or PROBE hits).
     start_refine = (in_step | in_probe) & hit
@@ -489,13 +523,15 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, lane: _Lan
 
     # Accepting a plain step: a STEP with no hit and no suspicion, or a PROBE false alarm.
     probe_now = in_step & ~hit & suspect
-    accept_plain = (in_step & ~hit & ~suspect) | (in_probe & ~hit)
+    step_plain = in_step & ~hit & ~suspect
+    accept_plain = step_plain | (in_probe & ~hit)
     y_plain = jnp.where(in_probe, lane.y_full, y_try)
     tau_plain = jnp.where(in_probe, lane.tau_full, tau)
 
     lane = lane._replace(
         lo=new_lo, hi=new_hi, c_lo=new_c_lo, c_hi=new_c_hi, side=new_side, y_hi=new_y_hi,
         width_ref=new_width_ref, stall=new_stall,
+        tau_last=tau, c_last=c_try, d_last=d_try,
         y_full=jnp.where(probe_now, y_try, lane.y_full),
         tau_full=jnp.where(probe_now, tau, lane.tau_full),
         tau_probe=jnp.where(probe_now, theta * tau, lane.tau_probe),
@@ -513,21 +549,29 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, lane: _Lan
     moved = moved._replace(n_steps=moved.n_steps + 1)
     landed, write_land = _land(model, problem, config, moved, t_new, y_new)
     plain = moved._replace(t=t_new, y=y_new)
-    write_plain = _point_write(model, problem, moved, t_new, y_new, moved.mode, False)
+    write_plain = _point_write(model, problem, config, moved, t_new, y_new, moved.mode, False)
     after_move = _select(converged, landed, plain)
     write = _select(converged, write_land, write_plain)
     write = write._replace(event=write.event & moves, point=write.point & moves)
-    # The decrease (eqn:Vdot_neg) on [t_i, t_{i+1}) is checked at the new point with the control
-    # in force from it on (after an event there, the new control).
-    margin = model.decrease(after_move.y, after_move.u_hold, after_move.mode)
-    counts = after_move.started & (s_new >= problem.r)
-    after_move = after_move._replace(decrease_max=jnp.where(
-        counts, jnp.maximum(after_move.decrease_max, margin), after_move.decrease_max))
     lane = _select(moves, after_move, lane)
 
+    # New start values: after a plain step they are the step's end values; after a located
+    # point or a probe's false alarm the next iteration is a RESTART that computes them.
+    refresh = step_plain | in_restart
+    lane = lane._replace(k1=_select(refresh, f_try, lane.k1),
+                         comp0=_select(refresh, comp1, lane.comp0),
+                         dcomp0=_select(refresh, dcomp1, lane.dcomp0))
+    # The decrease (eqn:Vdot_neg) on [t_i, t_{i+1}) is checked at each new point with the
+    # control in force from it on (after an event there, the new control).
+    margin = model.decrease(y_try, f_try)
+    counts = refresh & lane.started & (_norm_xt(model, y_try) >= problem.r)
+    lane = lane._replace(decrease_max=jnp.where(
+        counts, jnp.maximum(lane.decrease_max, margin), lane.decrease_max))
+
     next_status = jnp.where(
-        moves, STEP,
-        jnp.where(start_refine | in_refine, REFINE, jnp.where(probe_now, PROBE, status)))
+        step_plain | in_restart, STEP,
+        jnp.where(moves, RESTART, jnp.where(
+            start_refine | in_refine, REFINE, jnp.where(probe_now, PROBE, status))))
     y_norm = jnp.sqrt(jnp.sum(lane.y ** 2))
     diverged = lane.diverged | ~jnp.isfinite(y_norm) | (y_norm > config.divergence_bound)
     finished = (lane.t >= horizon) | diverged | lane.overflow

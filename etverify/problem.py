@@ -70,6 +70,16 @@ class Lyapunov:
         return self.alpha2_inv(self.alpha1(r1))
 
 
+def small_matvec(M, x):
+    """``M @ x`` for a small constant matrix, as a fusable elementwise product and sum.
+
+    On CPU, XLA emits a separate kernel (and transposes) for every ``dot``; inside the engine's
+    loop a few 2x2 products cost more than the rest of the RK4 step. Problems should write their
+    small matrix-vector products with this.
+    """
+    return jnp.sum(jnp.asarray(M) * x[None, :], axis=1)
+
+
 def solve_lyapunov(A: np.ndarray, H: np.ndarray) -> np.ndarray:
     """Solve ``P A + A^T P = -H`` for symmetric ``P`` (Kronecker form; small ``n`` only)."""
     A = np.asarray(A, dtype=np.float64)
@@ -114,7 +124,7 @@ def quadratic_lyapunov(A_tilde, H, B, field_name: str = "gain K") -> Lyapunov:
     P_j = jnp.asarray(P)
 
     return Lyapunov(
-        V=lambda xt: xt @ P_j @ xt,
+        V=lambda xt: jnp.sum(xt[:, None] * P_j * xt[None, :]),
         alpha1=lambda s: lam_min * s**2,
         alpha2=lambda s: lam_max * s**2,
         alpha3=lambda s: a * s**2,

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.errors import InputError
-from etverify.problem import Problem, Reference, quadratic_lyapunov
+from etverify.problem import Problem, Reference, quadratic_lyapunov, small_matvec
 
 A = np.array([[0.0, 1.0], [0.0, -1.0]])
 B = np.array([0.0, 1.0])
@@ -220,11 +220,11 @@ def make_spring(
     B_j = jnp.asarray(B)
 
     def plant(x, u):
-        return A_j @ x + jnp.stack([0.0 * x[0], -x[0] ** 3]) + B_j * u[0]
+        return small_matvec(A_j, x) + jnp.stack([0.0 * x[0], -x[0] ** 3]) + B_j * u[0]
 
     def controller(xi):
         xt, xd, v = xi[0:2], xi[2:4], xi[4:5]
-        return jnp.reshape(K_j @ xt + v[0] + (xt[0] + xd[0]) ** 3 + xd[1], (1,))
+        return jnp.reshape(jnp.sum(K_j * xt) + v[0] + (xt[0] + xd[0]) ** 3 + xd[1], (1,))
 
     def lipschitz(R):
         mu = lyap.mu(R)
