@@ -1,0 +1,562 @@
+"""The constants of the paper's proofs and its lower bounds on inter-execution times.
+
+Everything here is computed from the problem by interval enclosures and branch and bound
+(:mod:`etverify.lipschitz`), never typed in per example:
+
+- ``d >= ||[xd; v]||`` (A3) and ``d_v >= ||v||`` over the reference box; ``c >= ||v'||``
+  (A4; between jumps for (A5)) over the exosystem box; ``J_v``, ``T_v`` of (A5) from the
+  reference;
+- ``P1 >= sup ||dG/dxt||`` over ``S0`` and ``P2 >= sup ||dG/d[xd; v]||`` over
+  ``{xt = 0} x hull(W, 0)``, for the continuous closed-loop error dynamics
+  ``G(xi) = f(xt + xd, gamma(xi)) - f_r(xd, v)`` (eqn:xt_uc), so that
+  ``||G(xi)|| <= P1 ||xt|| + P2 ||[xd; v]|| + ||G(0)||`` by the mean value theorem (segments
+  from ``(0, w)`` to ``(xt, w)`` and from ``0`` to ``(0, w)``); ``P3 d >= sup ||f_r||``;
+- ``mu0 = mu(R0)``, ``R0 = max(||xt(0)||, r)`` (``||xt(t_0)|| <= R0``), eqn:S0_bound;
+- ``Delta_r^{mu0}`` of eqn:Delta as a certified minimum (a lower bound) over ``[r, mu0]``;
+- ``T`` of eqn:T_case1 (Theorem thm:vdot_bound), eqn:T_case2 (thm:v_bound) and eqn:T_case3
+  (thm:v_jump_dwell), each with its feasibility condition, and the smallest admissible ``r``;
+- the decrease condition of (A1) over ``S(R)``, sampled and certified;
+- a certified ``L(R)`` table, monotone and read at the next grid point above (Remark rem:Li).
+
+Directions of rounding: ``T`` is a lower bound, so it is computed from a lower bound of
+``Delta`` and upper bounds of ``P0``, ``c``, ``||L0||``, with outward-rounded intervals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from etverify import interval as iv
+from etverify.errors import InputError
+from etverify.inclusion import natural_inclusion
+from etverify.interval import Interval
+from etverify.lipschitz import (
+    CoveredSet, branch_and_bound, certified_d, covered_set, inside_fn, lipschitz_bracket,
+    sample_set, set_params, _membership,
+)
+from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
+
+# ====================================================================== small enclosures
+
+
+def _I(fn, x) -> Interval:
+    """Natural inclusion of a scalar function of a scalar, at an interval or a float."""
+    x = x if isinstance(x, Interval) else Interval(float(x))
+    return natural_inclusion(lambda s: jnp.asarray(fn(s), jnp.float64))(x)
+
+
+def matrix_norm2_upper(J: Interval) -> Array:
+    """An upper bound of ``max ||A||_2`` over the interval matrix ``J`` (last two axes).
+
+    ``||A||_2 <= || |A| ||_2 <= ||M||_2`` with ``M`` the entry-wise magnitude of ``J``; for the
+    non-negative ``B = M^T M``, ``lambda_max(B) <= max_i (B x)_i / x_i`` for any positive ``x``
+    (Collatz-Wielandt), ``x`` from a few power iterations. The smaller of that and the
+    Frobenius norm is returned, rounded up.
+    """
+    M = J.magnitude()
+    fro = iv.sqrt(iv.reduce_sum(iv.integer_pow(Interval(M), 2), (M.ndim - 2, M.ndim - 1)))
+    MI = Interval(M)
+    # B = M^T M (upper ends)
+    B = iv.reduce_sum(iv.mul(MI[..., :, :, None], MI[..., :, None, :]), (M.ndim - 2,)).upper
+    x = jnp.ones(B.shape[:-1])
+    for _ in range(12):
+        x = jnp.einsum("...ij,...j->...i", B, x)
+        x = x / jnp.maximum(jnp.max(x, axis=-1, keepdims=True), 1e-300)
+    x = jnp.maximum(x, 1e-30)
+    Bx = iv.reduce_sum(iv.mul(Interval(B), Interval(x)[..., None, :]), (B.ndim - 1,)).upper
+    cw = iv.sqrt(Interval(jnp.max(iv.div(Interval(Bx), Interval(x)).upper, axis=-1))).upper
+    return jnp.minimum(fro.upper, cw)
+
+
+Array = jnp.ndarray
+
+
+def closed_loop_error(problem, reference):
+    """``G(xi) = f(xt + xd, gamma(xi)) - f_r(xd, v)``: the error dynamics of eqn:xt_uc."""
+    n = problem.n
+
+    def G(xi):
+        xt, xd, v = xi[:n], xi[n:2 * n], xi[2 * n:]
+        return problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
+
+    return G
+
+
+_SUP_CACHE: dict = {}
+
+
+def _sup_bnb(fn_point, fn_box, lo, hi, *, params=None, rtol=1e-2, atol=1e-12,
+             max_boxes=400_000, extra_points=None, excluded=None, inside=None, key=None):
+    """Certified sup of a scalar function over a box (optionally minus an excluded region).
+
+    ``key``: a hashable naming the functions (with the objects they close over kept alive in
+    the cache), so that repeated calls reuse the compiled kernels; ``params`` are traced.
+    """
+    if key is not None and key[0] in _SUP_CACHE:
+        bk, pk = _SUP_CACHE[key[0]][1]
+        p = jnp.zeros(1) if params is None else params
+        res = branch_and_bound(lambda a, b: bk(a, b, p), lambda x: pk(x, p), lo, hi,
+                               rtol=rtol, atol=atol, max_boxes=max_boxes,
+                               extra_points=extra_points)
+        return res
+
+    def box_k(lo_, hi_, p):
+        box = Interval(lo_, hi_)
+        ub = fn_box(box)
+        ex = excluded(box, p) if excluded is not None else jnp.zeros((), bool)
+        return jnp.reshape(ub, (1,)), ex
+
+    def point_k(x, p):
+        ok = inside(x, p) if inside is not None else jnp.ones((), bool)
+        return jnp.reshape(fn_point(x), (1,)), ok
+
+    bk = jax.jit(jax.vmap(box_k, in_axes=(0, 0, None)))
+    pk = jax.jit(jax.vmap(point_k, in_axes=(0, None)))
+    if key is not None:
+        _SUP_CACHE[key[0]] = (key[1:], (bk, pk))
+    p = jnp.zeros(1) if params is None else params
+    res = branch_and_bound(lambda a, b: bk(a, b, p), lambda x: pk(x, p), lo, hi, rtol=rtol,
+                           atol=atol, max_boxes=max_boxes, extra_points=extra_points)
+    return res
+
+
+@dataclass(frozen=True)
+class Bound:
+    """A certified quantity: ``value`` is the sound end, ``sampled`` the attained one."""
+
+    value: float
+    sampled: float
+    boxes: int = 0
+    converged: bool = True
+
+    def to_dict(self):
+        return {"value": self.value, "sampled": self.sampled, "boxes": self.boxes,
+                "converged": self.converged}
+
+
+# =============================================================================== constants
+
+
+def initial_radius(problem, reference, x0=None, phase: float = 0.0) -> float:
+    """``R0 >= ||xt(t_0)||``: ``max(||x(0) - xd(0)||, r)`` (upper end of its enclosure)."""
+    x0 = np.asarray(problem.x0 if x0 is None else x0, np.float64)
+    xd0, _, _ = reference.initial(jnp.asarray(phase, jnp.float64))
+    xt0 = iv.sub(Interval(x0), Interval(np.asarray(xd0, np.float64)))
+    return max(float(iv.norm2(xt0).upper), float(problem.r))
+
+
+def delta_min(problem, s1: float, s2: float, rtol: float = 1e-6) -> Bound:
+    """``Delta_{s1}^{s2}`` of eqn:Delta: a certified lower bound (``value``) of
+    ``min sigma alpha3(s) / beta(s)`` over ``[s1, s2]``, and the sampled minimum."""
+    s1, s2 = float(s1), float(s2)
+    if not (0 < s1 <= s2 and np.isfinite(s2)):
+        raise InputError("Delta range", "0 < s1 <= s2 < inf", (s1, s2))
+    lyap = problem.lyapunov
+    sigma = float(problem.sigma)
+
+    def g(s):
+        return sigma * lyap.alpha3(s) / lyap.beta(s)
+
+    g_I = natural_inclusion(lambda s: jnp.asarray(g(s), jnp.float64))
+    pts = np.linspace(s1, s2, 257).reshape(-1, 1)
+    res = _sup_bnb(lambda x: -g(x[0]), lambda b: -g_I(b[0]).lower, [s1], [s2], rtol=rtol,
+                   atol=1e-300, extra_points=pts, max_boxes=200_000,
+                   key=(("delta", id(problem)), problem))
+    return Bound(-float(res.certified[0]), -float(res.sampled[0]), res.boxes, res.converged)
+
+
+def _mode_hull(reference, n_phase: int = 721) -> Interval:
+    phases = jnp.linspace(0.0, 2 * math.pi, n_phase)
+    modes = np.asarray(jax.vmap(lambda ph: reference.initial(ph)[2])(phases), np.float64)
+    return Interval(float(np.min(modes)), float(np.max(modes)))
+
+
+def input_rate_bound(reference, rtol: float = 1e-3) -> Bound:
+    """``c >= sup ||v'||`` (A4), ``v' = d exo_output / dw . exo_dynamics(w)`` over the
+    exosystem box, the mode ranging over those the reference takes (between jumps for (A5))."""
+    w_lo, w_hi = (np.asarray(b, np.float64) for b in reference.exo_bounds)
+    mode_I = _mode_hull(reference)
+
+    def vdot(w, mode):
+        _, t = jax.jvp(lambda ww: reference.exo_output(ww, mode), (w,),
+                       (reference.exo_dynamics(w),))
+        return t
+
+    vdot_I = natural_inclusion(vdot)
+    mode_mid = float(mode_I.midpoint())
+
+    def fb(box):
+        return iv.norm2(vdot_I(box, mode_I), axis=0).upper
+
+    def fp(w):
+        return jnp.linalg.norm(vdot(w, mode_mid))
+
+    res = _sup_bnb(fp, fb, w_lo, w_hi, rtol=rtol, atol=1e-12,
+                   extra_points=np.random.default_rng(0).uniform(w_lo, w_hi, (512, len(w_lo))))
+    return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
+
+
+def reference_rate_bound(reference, n: int, rtol: float = 1e-3) -> Bound:
+    """``P3 d >= sup ||f_r(xd, v)||`` over the reference box."""
+    lo_, hi_ = (np.asarray(b, np.float64) for b in reference.bounds)
+    fr_I = natural_inclusion(lambda w: reference.dynamics(w[:n], w[n:]))
+
+    def fb(box):
+        return iv.norm2(fr_I(box), axis=0).upper
+
+    def fp(w):
+        return jnp.linalg.norm(reference.dynamics(w[:n], w[n:]))
+
+    corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo_, hi_)], indexing="ij")
+                       ).reshape(len(lo_), -1).T
+    res = _sup_bnb(fp, fb, lo_, hi_, rtol=rtol, atol=1e-12, extra_points=corners)
+    return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
+
+
+def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float = 1e-2,
+                        atol: float = 1e-9, max_boxes: int = 2_000_000) -> Bound:
+    """``P1`` (``block="xt"``: ``sup ||dG/dxt||_2`` over ``S(R) = {V <= alpha2(R)} x box``) or
+    ``P2`` (``block="w"``: ``sup ||dG/d[xd; v]||_2`` over ``{xt = 0} x hull(box, 0)``)."""
+    n = problem.n
+    G = closed_loop_error(problem, reference)
+    jac = jax.jacfwd(G)
+    jac_I = natural_inclusion(jac)
+    sl = slice(0, n) if block == "xt" else slice(n, None)
+    cover = covered_set(problem, reference, R, "box")
+    lo_, hi_ = cover.lo.copy(), cover.hi.copy()
+    if block == "w":
+        lo_[:n] = 0.0
+        hi_[:n] = 0.0
+        lo_[n:] = np.minimum(lo_[n:], 0.0)
+        hi_[n:] = np.maximum(hi_[n:], 0.0)
+        excluded = inside = None
+        params = None
+        pts = np.random.default_rng(1).uniform(lo_, hi_, (2000, len(lo_)))
+    else:
+        excluded, inside = _membership(problem, "box")
+        params = set_params(cover)
+        pts = sample_set(problem, cover, 2000, seed=1)
+
+    def fb(box):
+        J = jac_I(box)
+        return matrix_norm2_upper(J[:, sl])
+
+    def fp(x):
+        return jnp.linalg.norm(jac(x)[:, sl], ord=2)
+
+    res = _sup_bnb(fp, fb, lo_, hi_, params=params, rtol=rtol, atol=atol, max_boxes=max_boxes,
+                   extra_points=pts, excluded=excluded, inside=inside,
+                   key=(("jac", id(problem), id(reference), block), problem, reference))
+    return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
+
+
+@dataclass(frozen=True)
+class Constants:
+    """The constants of the proofs of Theorems 1-3 for one problem, reference and ``R0``."""
+
+    R0: float
+    mu0: float
+    r: float
+    d: float
+    d_v: float
+    c: Bound
+    P1: Bound
+    P2: Bound
+    P3d: Bound  # sup ||f_r|| = P3 d
+    g0: float  # ||G(0)||, 0 under (A1)
+    Delta: Bound  # Delta_r^{mu0}
+    L0: np.ndarray  # the L(R0) in use (claimed, or a certified table's)
+    J_v: float
+    T_v: float
+
+    @property
+    def P3(self) -> float:
+        return self.P3d.value / self.d if self.d > 0 else 0.0
+
+    def P0(self) -> float:
+        """``P0 = P1 mu0 + (P2 + P3) d`` (+ ``||G(0)||``, 0 under (A1)), rounded up."""
+        p = iv.add(iv.mul(Interval(self.P1.value), Interval(self.mu0)),
+                   iv.mul(Interval(self.P2.value), Interval(self.d)))
+        p = iv.add(iv.add(p, Interval(self.P3d.value)), Interval(self.g0))
+        return float(p.upper)
+
+    def norm_L0(self) -> float:
+        return float(iv.norm2(Interval(self.L0)).upper)
+
+    def to_dict(self) -> dict:
+        return {
+            "R0": self.R0, "mu0": self.mu0, "r": self.r, "d": self.d, "d_v": self.d_v,
+            "c": self.c.value, "P1": self.P1.value, "P2": self.P2.value, "P3": self.P3,
+            "P3d": self.P3d.value, "G0": self.g0, "P0": self.P0(),
+            "Delta_r_mu0": self.Delta.value, "L0": self.L0.tolist(), "norm_L0": self.norm_L0(),
+            "J_v": self.J_v, "T_v": self.T_v,
+            "sampled": {"c": self.c.sampled, "P1": self.P1.sampled, "P2": self.P2.sampled,
+                        "P3d": self.P3d.sampled, "Delta_r_mu0": self.Delta.sampled},
+        }
+
+
+def compute_constants(problem, reference, R0: float | None = None, *, L=None,
+                      rtol: float = 1e-2) -> Constants:
+    """All constants of Theorems 1-3 at ``R0`` (default: the problem's initial state).
+
+    ``L``: the ``L(R)`` the trigger uses (default: the problem's claimed ``lipschitz``).
+    """
+    R0 = initial_radius(problem, reference) if R0 is None else max(float(R0), problem.r)
+    lyap = problem.lyapunov
+    mu0 = float(_I(lyap.mu, R0).upper)
+    d = certified_d(reference)
+    n = problem.n
+    r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
+    d_v = float(iv.norm2(Interval(r_lo[n:], r_hi[n:])).upper)
+    c = input_rate_bound(reference)
+    P1 = jacobian_norm_bound(problem, reference, R0, "xt", rtol=rtol)
+    # P2 enters P0 as P2 d: resolve it to 1% of P1 mu0
+    atol2 = max(1e-2 * P1.sampled * mu0 / max(d, 1e-12), 1e-9)
+    P2 = jacobian_norm_bound(problem, reference, R0, "w", rtol=rtol, atol=atol2)
+    P3d = reference_rate_bound(reference, n)
+    G = closed_loop_error(problem, reference)
+    g0 = float(iv.norm2(natural_inclusion(G)(Interval(np.zeros(problem.xi_dim)))).upper)
+    Delta = delta_min(problem, problem.r, max(mu0, problem.r))
+    Lfun = problem.lipschitz if L is None else L
+    L0 = np.asarray(Lfun(jnp.asarray(R0, jnp.float64)), np.float64)
+    return Constants(R0, mu0, float(problem.r), d, d_v, c, P1, P2, P3d, g0, Delta, L0,
+                     float(reference.jump_size), float(reference.dwell_time))
+
+
+# ==================================================================================== T
+
+
+def _log1p_ratio_over(num: float, den: float, rate: float) -> float:
+    """``log(1 + num/den) / rate`` rounded down (``num``: lower bound; ``den``, ``rate``: upper)."""
+    if not num > 0:
+        return 0.0
+    q = iv.div(Interval(num), Interval(den))
+    t = iv.div(iv.log1p(Interval(q.lower)), Interval(rate))
+    return float(t.lower)
+
+
+def theorem1_T(k: Constants) -> dict:
+    """eqn:T_case1: ``T >= log(1 + Delta_r^{mu0} / (P0 + c)) / ||L0||`` (Theorem thm:vdot_bound)."""
+    den = float(iv.add(Interval(k.P0()), Interval(k.c.value)).upper)
+    T = _log1p_ratio_over(k.Delta.value, den, k.norm_L0())
+    return {"T": T, "feasible": bool(k.Delta.value > 0), "P0_plus_c": den,
+            "condition": "Delta_r^mu0 > 0"}
+
+
+def _M_norm(k: Constants, n: int) -> tuple[float, float]:
+    Q = k.L0[:2 * n]
+    M = k.L0[2 * n:]
+    return float(iv.norm2(Interval(Q)).upper), float(iv.norm2(Interval(M)).upper)
+
+
+def theorem2_T(k: Constants, n: int) -> dict:
+    """eqn:T_case2 (Theorem thm:v_bound): feasible iff ``Delta - 2 d_v ||M(R0)|| > 0``;
+    ``T >= log(1 + (Delta - 2 d_v ||M||) / (P0 + 2 d_v ||M||)) / ||Q0||``."""
+    Qn, Mn = _M_norm(k, n)
+    two_dvM = iv.mul(Interval(2.0 * k.d_v), Interval(Mn))
+    margin = float(iv.sub(Interval(k.Delta.value), two_dvM).lower)
+    feasible = margin > 0
+    den = float(iv.add(Interval(k.P0() - float(k.P3d.value) * 0.0), two_dvM).upper)
+    T = _log1p_ratio_over(margin, den, Qn) if feasible else None
+    return {"T": T, "feasible": bool(feasible), "margin": margin,
+            "condition": "Delta_r^mu0 - 2 d_v ||M(R0)|| > 0"}
+
+
+def theorem3_T(k: Constants, n: int, max_k: int = 100_000) -> dict:
+    """eqn:T_case3 (Theorem thm:v_jump_dwell): feasible iff ``Delta - J_v ||M(R0)|| > 0``;
+    ``T >= max_{k=1..N} min(k T_v, T_k)``, ``T_k = log(1 + (Delta - k J_v ||M||)/(P0 + c))/||L0||``,
+    ``N = floor(Delta / (J_v ||M||))``."""
+    _, Mn = _M_norm(k, n)
+    JM = float(iv.mul(Interval(k.J_v), Interval(Mn)).upper)
+    margin = float(iv.sub(Interval(k.Delta.value), Interval(JM)).lower)
+    feasible = margin > 0
+    if not feasible:
+        return {"T": None, "feasible": False, "margin": margin, "N": 0,
+                "condition": "Delta_r^mu0 - J_v ||M(R0)|| > 0"}
+    N = int(min(math.floor(float(iv.div(Interval(k.Delta.value), Interval(JM)).lower))
+                if JM > 0 else max_k, max_k))
+    den = float(iv.add(Interval(k.P0()), Interval(k.c.value)).upper)
+    rate = k.norm_L0()
+    best, best_k = 0.0, 0
+    for kk in range(1, max(N, 1) + 1):
+        num = float(iv.sub(Interval(k.Delta.value), iv.mul(Interval(float(kk)),
+                                                             Interval(JM))).lower)
+        Tk = _log1p_ratio_over(num, den, rate)
+        kTv = float(iv.mul(Interval(float(kk)), Interval(k.T_v)).lower)
+        val = min(kTv, Tk)
+        if val > best:
+            best, best_k = val, kk
+        if kTv >= Tk:  # k T_v increases and T_k decreases: no later k does better
+            break
+    return {"T": best, "feasible": True, "margin": margin, "N": N, "k_best": best_k,
+            "condition": "Delta_r^mu0 - J_v ||M(R0)|| > 0"}
+
+
+def smallest_admissible_r(problem, reference, R0: float | None = None, *, theorem: int = 3,
+                          L=None, rel_tol: float = 1e-6) -> dict:
+    """The smallest trigger radius ``r`` meeting the feasibility condition of Theorem 3
+    (``Delta_r^{mu0} > J_v ||M(R0)||``) or Theorem 2 (``> 2 d_v ||M(R0)||``).
+
+    ``Delta_r^{mu0}`` is non-decreasing in ``r`` (a minimum over a shrinking interval), so a
+    bisection on ``r`` with the certified lower bound of Delta returns an ``r`` above which
+    the condition is certified (``r_min``), next to the sampled threshold.
+    """
+    R0 = initial_radius(problem, reference) if R0 is None else float(R0)
+    mu0 = float(_I(problem.lyapunov.mu, R0).upper)
+    Lfun = problem.lipschitz if L is None else L
+    L0 = np.asarray(Lfun(jnp.asarray(R0, jnp.float64)), np.float64)
+    n = problem.n
+    Mn = float(iv.norm2(Interval(L0[2 * n:])).upper)
+    if theorem == 3:
+        need = float(iv.mul(Interval(float(reference.jump_size)), Interval(Mn)).upper)
+    else:
+        r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
+        d_v = float(iv.norm2(Interval(r_lo[n:], r_hi[n:])).upper)
+        need = float(iv.mul(Interval(2.0 * d_v), Interval(Mn)).upper)
+    if need <= 0:
+        return {"r_min": 0.0, "r_min_sampled": 0.0, "threshold": need, "theorem": theorem}
+
+    def ok(r, which):
+        b = delta_min(problem, r, max(mu0, r), rtol=1e-9)
+        return (b.value if which == "cert" else b.sampled) > need
+
+    out = {}
+    for which in ("cert", "samp"):
+        lo_r, hi_r = 0.0, mu0
+        if not ok(hi_r, which):
+            out[which] = None
+            continue
+        lo_r = hi_r * 1e-12
+        while hi_r - lo_r > rel_tol * hi_r:
+            mid = 0.5 * (lo_r + hi_r)
+            if ok(mid, which):
+                hi_r = mid
+            else:
+                lo_r = mid
+        out[which] = hi_r
+    return {"r_min": out["cert"], "r_min_sampled": out["samp"], "threshold": need,
+            "theorem": theorem, "mu0": mu0}
+
+
+# =========================================================================== (A1) decrease
+
+
+def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
+                   max_boxes: int = 200_000) -> Verdict:
+    """(A1): ``dV/dxt . G(xi) <= -alpha3(||xt||)`` over ``S(R)``, as the sup of
+    ``D(xi) = dV/dxt . G(xi) + alpha3(||xt||)`` (must be ``<= 0``).
+
+    VERIFIED if the certified sup is ``<= 0``; FALSIFIED with a point where ``D`` exceeds
+    its float rounding by a clear margin; else UNKNOWN with the bracket. Where (A1) holds with
+    equality (the spring with ``H = I``: ``D = 0`` identically) no enclosure can prove
+    ``<= 0`` and the verdict is UNKNOWN with an upper end that shrinks with the boxes.
+    """
+    n = problem.n
+    G = closed_loop_error(problem, reference)
+    lyap = problem.lyapunov
+
+    def D(xi):
+        xt = xi[:n]
+        dV = jax.grad(lyap.V)(xt)
+        return jnp.dot(dV, G(xi)) + lyap.alpha3(jnp.sqrt(jnp.sum(xt**2)))
+
+    D_I = natural_inclusion(D)
+    cover = covered_set(problem, reference, R, reference_set)
+    excluded, inside = _membership(problem, reference_set)
+    pts = sample_set(problem, cover, 2000, seed=2)
+    scale = float(_I(lyap.alpha3, max(R, 1e-300)).upper)
+    res = _sup_bnb(D, lambda b: D_I(b).upper, cover.lo, cover.hi, params=set_params(cover),
+                   rtol=1e-3, atol=1e-6 * scale, max_boxes=max_boxes, extra_points=pts,
+                   excluded=excluded, inside=inside,
+                   key=(("A1", id(problem), id(reference), reference_set), problem, reference))
+    cert, samp = float(res.certified[0]), float(res.sampled[0])
+    evidence = {"R": float(R), "set": cover.to_dict(), "sup_sampled": samp,
+                "sup_certified": cert, "boxes": res.boxes, "scale_alpha3_R": scale}
+    if cert <= 0:
+        return Verdict(VERIFIED, "(A1) decrease", evidence, (samp, cert))
+    tol = 1e-9 * scale
+    if samp > tol:
+        j = 0
+        evidence["counterexample"] = {"xi": res.argmax[j].tolist(), "D": samp}
+        return Verdict(FALSIFIED, "(A1) decrease", evidence, (samp, cert))
+    return Verdict(UNKNOWN, "(A1) decrease", evidence, (samp, cert))
+
+
+# ====================================================================== certified L table
+
+
+@jax.tree_util.register_pytree_node_class
+class CertifiedLTable:
+    """A certified ``L(R)``: values at grid radii, non-decreasing, read at the next grid point
+    at or above ``R`` (Remark rem:Li, SPEC.md section 1).
+
+    Soundness: ``S(R) subset S(R_k)`` for ``R <= R_k`` (``alpha2`` increasing), so the certified
+    bound on ``S(R_k)`` satisfies eqn:lip_gamma on ``S(R)``; a cumulative maximum over the grid
+    keeps it non-decreasing. Above the last grid radius the table falls back to
+    ``max(L_claimed(R), last row)``: it is certified only up to ``grid[-1]``.
+
+    ``table(R)`` is a pure JAX function of a scalar ``R`` (traceable, vmappable).
+    """
+
+    def __init__(self, grid, values, fallback=None):
+        self.grid = jnp.asarray(grid, jnp.float64)
+        self.values = jnp.asarray(values, jnp.float64)
+        self.fallback = fallback
+
+    def tree_flatten(self):
+        return (self.grid, self.values), self.fallback
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        obj = object.__new__(cls)
+        obj.grid, obj.values = children
+        obj.fallback = aux
+        return obj
+
+    def __call__(self, R):
+        R = jnp.asarray(R, jnp.float64)
+        idx = jnp.clip(jnp.searchsorted(self.grid, R, side="left"), 0, self.grid.shape[0] - 1)
+        val = self.values[idx]
+        if self.fallback is not None:
+            beyond = R > self.grid[-1]
+            fb = jnp.maximum(jnp.asarray(self.fallback(R), jnp.float64), self.values[-1])
+            val = jnp.where(beyond, fb, val)
+        return val
+
+    def to_dict(self) -> dict:
+        return {"grid": np.asarray(self.grid).tolist(), "values": np.asarray(self.values).tolist()}
+
+
+def certified_lipschitz_table(problem, reference, R_max: float | None = None, *,
+                              n_grid: int = 24, R_min: float | None = None,
+                              reference_set: str = "box", rtol: float = 1e-2
+                              ) -> CertifiedLTable:
+    """Build a :class:`CertifiedLTable` on a geometric grid ``[R_min, R_max]``.
+
+    **Arguments:** ``R_max`` (default: twice ``||xt(0)||`` of the problem's initial state);
+    ``R_min`` (default ``r / 2``); ``reference_set``: ``"box"`` (what trajectories visit) or
+    ``"ball"`` (the paper's eqn:Sdef).
+
+    **Returns:** the table; use it as the engine's ``--L certified`` policy.
+    """
+    if R_max is None:
+        R_max = 2.0 * initial_radius(problem, reference)
+    if R_min is None:
+        R_min = 0.5 * float(problem.r)
+    R_max = float(R_max)
+    R_min = float(min(R_min, R_max))
+    if not (R_min > 0 and np.isfinite(R_max)):
+        raise InputError("R_max", "a finite number > 0", R_max)
+    grid = np.geomspace(R_min, R_max, n_grid) if n_grid > 1 else np.array([R_max])
+    rows = []
+    for R in grid:
+        br = lipschitz_bracket(problem, reference, float(R), reference_set=reference_set,
+                               rtol=rtol, n_samples=500)
+        rows.append(br.certified)
+    values = np.maximum.accumulate(np.asarray(rows), axis=0)
+    return CertifiedLTable(grid, values, fallback=problem.lipschitz)
