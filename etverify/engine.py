@@ -64,6 +64,8 @@ class EngineConfig(NamedTuple):
       each trajectory into buffers of this length (for figures; use for a few trajectories).
     - ``max_iterations``: loop cap per lane (default from horizon, step and max_events); a lane
       that hits it is flagged ``truncated``.
+    - ``sampling_period``: if set, the baseline of periodic sampling instead of the trigger:
+      the control is updated at ``t = k * sampling_period`` (k = 0, 1, ...) whatever the state.
     """
 
     horizon: float = 10.0
@@ -75,6 +77,7 @@ class EngineConfig(NamedTuple):
     divergence_bound: float = 1e8
     trace_length: int = 0
     max_iterations: int | None = None
+    sampling_period: float | None = None
 
     def validated(self) -> "EngineConfig":
         def positive(name, value):
@@ -91,6 +94,8 @@ class EngineConfig(NamedTuple):
             raise InputError("L_policy", f"one of {L_POLICIES}", self.L_policy)
         if not (isinstance(self.max_events, int) and self.max_events >= 1):
             raise InputError("max_events", "an integer >= 1", self.max_events)
+        if self.sampling_period is not None:
+            positive("sampling_period", self.sampling_period)
         return self
 
     @property
@@ -98,6 +103,8 @@ class EngineConfig(NamedTuple):
         if self.max_iterations is not None:
             return int(self.max_iterations)
         steps = math.ceil(self.horizon / self.step)
+        if self.sampling_period is not None:
+            steps += math.ceil(self.horizon / self.sampling_period)
         # Each event costs at most ~60 refinement iterations (bisection from h to event_tol
         # needs log2(h / tol) ~ 24; Illinois is faster) plus a probe.
         return 2 * steps + 64 * self.max_events + 100
@@ -232,7 +239,7 @@ class _Model(NamedTuple):
     has_jumps: bool
 
 
-def _make_model(problem: Problem, reference: Reference) -> _Model:
+def _make_model(problem: Problem, reference: Reference, periodic: bool = False) -> _Model:
     n, q = problem.n, problem.q
     lyap = problem.lyapunov
     r = float(problem.r)
@@ -260,6 +267,8 @@ def _make_model(problem: Problem, reference: Reference) -> _Model:
         threshold = problem.trigger_threshold(jnp.maximum(s, r))
         h1 = jnp.where(started, jnp.sum(L * jnp.abs(xi_hold - xi)) - threshold, _FAR)
         h2 = s - r
+        if periodic:  # sampling instants are placed by the step rule, not by the trigger
+            h1 = -jnp.ones_like(s)
         if reference.switch is None:
             sw = -jnp.ones_like(s)
         else:
@@ -356,7 +365,8 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
     lane = _record_entry(lane, problem, zero, s0, zero, s0)
-    lane, write = _land(model, problem, config, lane, zero, y0, check_switch=False)
+    lane, write = _land(model, problem, config, lane, zero, y0, check_switch=False,
+                        force=config.sampling_period is not None)
     return lane._replace(status=jnp.int32(RESTART)), write
 
 
@@ -388,7 +398,7 @@ def _record_entry(lane: _Lane, problem: Problem, t_old, s_old, t_new, s_new):
 
 
 def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_new, y_new,
-          check_switch=True):
+          check_switch=True, force=False):
     """At a located point: switch the input if due, then fire an event if the trigger holds.
 
     Returns the lane at ``(t_new, y_new)`` and its :class:`_Write`.
@@ -399,7 +409,7 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
         mode = jnp.where(switch, model.next_mode(y_new, mode), mode)
         lane = lane._replace(mode=mode, jumps=lane.jumps + switch.astype(jnp.int32))
     comp = model.components(y_new, mode, lane.started, lane.xi_hold, lane.L)
-    fire = jnp.minimum(comp[0], comp[1]) >= 0.0
+    fire = (jnp.minimum(comp[0], comp[1]) >= 0.0) | force
 
     xi = model.xi(y_new, mode)
     s = jnp.sqrt(jnp.sum(xi[:problem.n] ** 2))
@@ -476,6 +486,10 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, lane: _Lan
     guess = jnp.where(newton_ok, newton, jnp.where(bisect | ~jnp.isfinite(falsi), mid, falsi))
     guess = jnp.clip(guess, lane.lo + 0.5 * tol, lane.hi - 0.5 * tol)
     tau_step = jnp.minimum(h, horizon - lane.t)
+    if config.sampling_period is not None:  # land exactly on the next sampling instant
+        next_sample = lane.n_events.astype(jnp.float64) * config.sampling_period
+        reaches_sample = next_sample - lane.t <= tau_step
+        tau_step = jnp.where(reaches_sample, next_sample - lane.t, tau_step)
     # RESTART integrates a zero step: it evaluates the start values at a new point.
     tau = jnp.where(status == STEP, tau_step, jnp.where(
         status == REFINE, guess, jnp.where(status == PROBE, lane.tau_probe, 0.0)))
@@ -540,14 +554,21 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, lane: _Lan
     )
 
     # Where the lane moves to, if anywhere: a plain accepted step or a located point.
-    moves = accept_plain | converged
     t_new = lane.t + jnp.where(converged, new_hi, tau_plain)
-    y_new = jnp.where(converged, new_y_hi, y_plain)
+    if config.sampling_period is not None:
+        sample_due = step_plain & reaches_sample
+        t_new = jnp.where(sample_due, next_sample, t_new)
+        converged = converged | sample_due
+        step_plain = step_plain & ~sample_due
+    else:
+        sample_due = False
+    moves = accept_plain | converged
+    y_new = jnp.where(converged & ~sample_due, new_y_hi, y_plain)
     s_old = _norm_xt(model, lane.y)
     s_new = _norm_xt(model, y_new)
     moved = _record_entry(lane, problem, lane.t, s_old, t_new, s_new)
     moved = moved._replace(n_steps=moved.n_steps + 1)
-    landed, write_land = _land(model, problem, config, moved, t_new, y_new)
+    landed, write_land = _land(model, problem, config, moved, t_new, y_new, force=sample_due)
     plain = moved._replace(t=t_new, y=y_new)
     write_plain = _point_write(model, problem, config, moved, t_new, y_new, moved.mode, False)
     after_move = _select(converged, landed, plain)
@@ -686,7 +707,7 @@ def _outputs(model, lane: _Lane, events, traces) -> dict:
 def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_devices: int):
     """A jitted ``(x0s, phases) -> dict of arrays`` sharded over ``n_devices``, and the
     sharding its inputs must have."""
-    model = _make_model(problem, reference)
+    model = _make_model(problem, reference, periodic=config.sampling_period is not None)
     batched = functools.partial(_rollout_batch, model, problem, reference, config)
     if n_devices > 1:
         mesh = jax.make_mesh((n_devices,), ("batch",), devices=jax.devices()[:n_devices])

@@ -11,19 +11,28 @@ from etverify.errors import InputError
 from etverify.problem import Problem
 
 
-def _spring() -> Problem:
-    from etverify.problems.spring import SPRING
+def _spring(gain=None) -> Problem:
+    from etverify.problems.spring import SPRING, make_spring
 
-    return SPRING
+    if gain is None:
+        return SPRING
+    try:
+        return make_spring(K=gain)
+    except InputError as exc:  # name the option the user typed
+        raise InputError("gain", exc.accepted, exc.got) from None
 
 
-def _pendulum() -> Problem:
-    from etverify.problems.pendulum import PENDULUM
+def _pendulum(gain=None) -> Problem:
+    from etverify.problems import pendulum
 
-    return PENDULUM
+    if gain is None:
+        return pendulum.PENDULUM
+    if not hasattr(pendulum, "make_pendulum"):
+        raise InputError("gain", "no gain option for problem 'pendulum'")
+    return pendulum.make_pendulum(K=gain)
 
 
-BUILTIN: dict[str, Callable[[], Problem]] = {"spring": _spring}
+BUILTIN: dict[str, Callable[..., Problem]] = {"spring": _spring}
 try:  # the second built-in problem lives in its own module
     import etverify.problems.pendulum  # noqa: F401
 
@@ -32,10 +41,20 @@ except ImportError:  # pragma: no cover - module not present
     pass
 
 
-def load_problem(spec: str) -> Problem:
-    """A built-in problem by name, or ``path/to/file.py:NAME`` (NAME a Problem or a factory)."""
+def load_problem(spec: str, gain=None, sigma=None, r=None) -> Problem:
+    """A built-in problem by name, or ``path/to/file.py:NAME`` (NAME a Problem or a factory).
+
+    ``gain`` (the controller gain K of a built-in problem), ``sigma`` and ``r`` override the
+    problem's own values; the result is validated (an :class:`InputError` names a bad field).
+    """
+    problem = _load(spec, gain)
+    changes = {k: v for k, v in (("sigma", sigma), ("r", r)) if v is not None}
+    return problem.replace(**changes) if changes else problem
+
+
+def _load(spec: str, gain) -> Problem:
     if spec in BUILTIN:
-        return BUILTIN[spec]()
+        return BUILTIN[spec](gain=gain)
     if ":" in spec and spec.rsplit(":", 1)[0].endswith(".py"):
         path_text, attr = spec.rsplit(":", 1)
         path = Path(path_text)
@@ -56,7 +75,9 @@ def load_problem(spec: str) -> Problem:
             raise InputError("problem", f"a name defined in {path}", attr)
         obj = getattr(module, attr)
         if callable(obj) and not isinstance(obj, Problem):
-            obj = obj()
+            obj = obj() if gain is None else obj(K=gain)
+        elif gain is not None:
+            raise InputError("gain", f"a problem factory; {path}:{attr} is a fixed Problem")
         if not isinstance(obj, Problem):
             raise InputError("problem", f"{path}:{attr} to be an etverify.Problem", type(obj).__name__)
         return obj

@@ -1,0 +1,75 @@
+"""Per-trajectory and batch statistics derived from a :class:`~etverify.engine.Rollout`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from etverify.engine import Rollout
+
+
+def rates(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
+    """Average update rates in Hz: over the run, and until the first entry into the r-ball.
+
+    The whole-run rate is ``n_events / t_end``; the rate before entry is
+    ``events_before_entry / t_first_entry`` (NaN where the ball is never entered or is entered
+    at t = 0).
+    """
+    n = rollout.n_events.astype(np.float64)
+    t_end = np.asarray(rollout.t_end, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.where(t_end > 0, n / t_end, np.nan)
+        t_entry = np.asarray(rollout.t_first_entry, dtype=np.float64)
+        before = np.where(np.isfinite(t_entry) & (t_entry > 0),
+                          rollout.events_before_entry / t_entry, np.nan)
+    return rate, before
+
+
+def trajectory_summary(rollout: Rollout, index: int = 0, events: bool = False) -> dict:
+    """One trajectory's figures as plain Python values (the ``simulate --json`` object)."""
+    rate, before = rates(rollout)
+    i = index
+
+    def num(x):
+        x = float(x)
+        return x if np.isfinite(x) else None
+
+    out = {
+        "n_events": int(rollout.n_events[i]),
+        "min_inter_event": num(rollout.min_inter_event[i]),
+        "min_inter_event_index": int(rollout.min_inter_event_index[i]),
+        "events_before_entry": int(rollout.events_before_entry[i]),
+        "t_first_entry": num(rollout.t_first_entry[i]),
+        "t_first_entry_r1": num(rollout.t_first_entry_r1[i]),
+        "rate_hz": num(rate[i]),
+        "rate_before_entry_hz": num(before[i]),
+        "xt_final": num(rollout.xt_final[i]),
+        "xt_max_after_entry": num(rollout.xt_max_after_entry[i]),
+        "xt_at_t0": num(rollout.xt_at_t0[i]),
+        "decrease_margin_max": num(rollout.decrease_margin_max[i]),
+        "jumps": int(rollout.jumps[i]),
+        "t_end": num(rollout.t_end[i]),
+        "overflow": bool(rollout.overflow[i]),
+        "diverged": bool(rollout.diverged[i]),
+        "truncated": bool(rollout.truncated[i]),
+        "steps": int(rollout.n_steps[i]),
+        "iterations": int(rollout.n_iterations[i]),
+    }
+    if events:
+        times = rollout.event_times[i]
+        out["event_times"] = [float(t) for t in times[np.isfinite(times)]]
+    return out
+
+
+def batch_flags(rollout: Rollout) -> dict:
+    """How many trajectories stopped early, by reason (never silent)."""
+    return {
+        "trajectories": int(len(rollout.n_events)),
+        "overflow": int(np.sum(rollout.overflow)),
+        "diverged": int(np.sum(rollout.diverged)),
+        "truncated": int(np.sum(rollout.truncated)),
+    }
+
+
+def valid_mask(rollout: Rollout) -> np.ndarray:
+    """Trajectories whose statistics count: not diverged (diverged ones are reported apart)."""
+    return ~np.asarray(rollout.diverged, dtype=bool)
