@@ -206,14 +206,28 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
 # ==================================================================================== the set
 
 
-def _interval_scalar_fn(fn, x: float) -> Interval:
-    return natural_inclusion(lambda s: jnp.asarray(fn(s), jnp.float64))(Interval(float(x)))
+_SCALAR_CACHE: dict = {}
+
+
+def _interval_scalar_fn(fn, x) -> Interval:
+    """Natural inclusion of a scalar function at a float or an interval (jitted, cached)."""
+    key = id(fn)
+    if key not in _SCALAR_CACHE:
+        inc = natural_inclusion(lambda s: jnp.asarray(fn(s), jnp.float64))
+        _SCALAR_CACHE[key] = (fn, jax.jit(inc))
+    x = x if isinstance(x, Interval) else Interval(jnp.float64(x))
+    return _SCALAR_CACHE[key][1](x)
+
+
+_D_CACHE: dict = {}
 
 
 def certified_d(reference) -> float:
     """``d >= max ||[xd; v]||`` over the reference box (A3), by interval evaluation."""
-    lo_, hi_ = (np.asarray(b, np.float64) for b in reference.bounds)
-    return float(iv.norm2(Interval(lo_, hi_)).upper)
+    if id(reference) not in _D_CACHE:
+        lo_, hi_ = (np.asarray(b, np.float64) for b in reference.bounds)
+        _D_CACHE[id(reference)] = (reference, float(iv.norm2(Interval(lo_, hi_)).upper))
+    return _D_CACHE[id(reference)][1]
 
 
 def xt_half_widths(lyapunov, R: float) -> np.ndarray:

@@ -37,7 +37,7 @@ from etverify.inclusion import natural_inclusion
 from etverify.interval import Interval
 from etverify.lipschitz import (
     CoveredSet, branch_and_bound, certified_d, covered_set, inside_fn, lipschitz_bracket,
-    sample_set, set_params, _membership,
+    sample_set, set_params, _interval_scalar_fn, _membership,
 )
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
@@ -46,8 +46,7 @@ from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 def _I(fn, x) -> Interval:
     """Natural inclusion of a scalar function of a scalar, at an interval or a float."""
-    x = x if isinstance(x, Interval) else Interval(float(x))
-    return natural_inclusion(lambda s: jnp.asarray(fn(s), jnp.float64))(x)
+    return _interval_scalar_fn(fn, x)
 
 
 def matrix_norm2_upper(J: Interval) -> Array:
@@ -146,8 +145,13 @@ def initial_radius(problem, reference, x0=None, phase: float = 0.0) -> float:
     """``R0 >= ||xt(t_0)||``: ``max(||x(0) - xd(0)||, r)`` (upper end of its enclosure)."""
     x0 = np.asarray(problem.x0 if x0 is None else x0, np.float64)
     xd0, _, _ = reference.initial(jnp.asarray(phase, jnp.float64))
-    xt0 = iv.sub(Interval(x0), Interval(np.asarray(xd0, np.float64)))
-    return max(float(iv.norm2(xt0).upper), float(problem.r))
+    return max(float(_diff_norm_upper(jnp.asarray(x0), jnp.asarray(xd0, jnp.float64))),
+               float(problem.r))
+
+
+@jax.jit
+def _diff_norm_upper(a, b):
+    return iv.norm2(iv.sub(Interval(a), Interval(b))).upper
 
 
 def delta_min(problem, s1: float, s2: float, rtol: float = 1e-6) -> Bound:
@@ -398,7 +402,7 @@ def theorem3_T(k: Constants, n: int, max_k: int = 100_000) -> dict:
 
 
 def smallest_admissible_r(problem, reference, R0: float | None = None, *, theorem: int = 3,
-                          L=None, rel_tol: float = 1e-6) -> dict:
+                          L=None, rel_tol: float = 1e-5) -> dict:
     """The smallest trigger radius ``r`` meeting the feasibility condition of Theorem 3
     (``Delta_r^{mu0} > J_v ||M(R0)||``) or Theorem 2 (``> 2 d_v ||M(R0)||``).
 
@@ -422,18 +426,21 @@ def smallest_admissible_r(problem, reference, R0: float | None = None, *, theore
         return {"r_min": 0.0, "r_min_sampled": 0.0, "threshold": need, "theorem": theorem}
 
     def ok(r, which):
-        b = delta_min(problem, r, max(mu0, r), rtol=1e-9)
+        b = delta_min(problem, r, max(mu0, r), rtol=1e-7)
         return (b.value if which == "cert" else b.sampled) > need
 
     out = {}
     for which in ("cert", "samp"):
-        lo_r, hi_r = 0.0, mu0
+        hi_r = mu0
         if not ok(hi_r, which):
             out[which] = None
             continue
         lo_r = hi_r * 1e-12
-        while hi_r - lo_r > rel_tol * hi_r:
-            mid = 0.5 * (lo_r + hi_r)
+        if ok(lo_r, which):
+            out[which] = lo_r
+            continue
+        while hi_r - lo_r > rel_tol * hi_r:  # bisection in log r
+            mid = math.sqrt(lo_r * hi_r)
             if ok(mid, which):
                 hi_r = mid
             else:
