@@ -132,9 +132,14 @@ def two_prod(a, b):
     return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
 
 
-def _ok_mag(x):
+def _in_range(x):
     ax = jnp.abs(x)
-    return (x == 0) | ((ax >= SAFE_MIN) & (ax <= SAFE_MAX))
+    return (ax >= SAFE_MIN) & (ax <= SAFE_MAX)
+
+
+def _ok_mag(x):
+    """An operand the error-free transformations handle: 0 or a safe magnitude."""
+    return (x == 0) | _in_range(x)
 
 
 def _eft_self_test() -> bool:
@@ -173,34 +178,39 @@ def _directed(r, err, valid):
 
 def add_down(a, b):
     s, e = two_sum(a, b)
-    return _directed(s, e, _ok_mag(a) & _ok_mag(b) & (_ok_mag(s) | (a == -b)))[0]
+    return _directed(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))[0]
 
 
 def add_up(a, b):
     s, e = two_sum(a, b)
-    return _directed(s, e, _ok_mag(a) & _ok_mag(b) & (_ok_mag(s) | (a == -b)))[1]
+    return _directed(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))[1]
+
+
+def _mul_valid(a, b, p):
+    # a zero product is exact only when a factor is zero (else it underflowed)
+    return _ok_mag(a) & _ok_mag(b) & (_in_range(p) | (a == 0) | (b == 0))
 
 
 def mul_down(a, b):
     p, e = two_prod(a, b)
-    return _directed(p, e, _ok_mag(a) & _ok_mag(b) & _ok_mag(p))[0]
+    return _directed(p, e, _mul_valid(a, b, p))[0]
 
 
 def mul_up(a, b):
     p, e = two_prod(a, b)
-    return _directed(p, e, _ok_mag(a) & _ok_mag(b) & _ok_mag(p))[1]
+    return _directed(p, e, _mul_valid(a, b, p))[1]
 
 
 def _mul_ends(a, b):
     p, e = two_prod(a, b)
-    return _directed(p, e, _ok_mag(a) & _ok_mag(b) & _ok_mag(p))
+    return _directed(p, e, _mul_valid(a, b, p))
 
 
 def _div_ends(a, b):
     """Ends for ``a / b``: exact when ``q * b == a`` exactly, else one step each way."""
     q = a / b
     p, e = two_prod(q, b)
-    exact = (p == a) & (e == 0) & _ok_mag(a) & _ok_mag(b) & _ok_mag(q)
+    exact = (p == a) & (e == 0) & _ok_mag(a) & _in_range(b) & (_in_range(q) | (a == 0))
     step_lo, step_hi = round_down(q), round_up(q)
     if not EXACT_ROUNDING:
         return step_lo, step_hi
@@ -210,7 +220,7 @@ def _div_ends(a, b):
 def _sqrt_ends(x):
     s = jnp.sqrt(x)
     p, e = two_prod(s, s)
-    exact = (p == x) & (e == 0) & _ok_mag(x) & _ok_mag(s)
+    exact = (p == x) & (e == 0) & (_in_range(x) & _in_range(s) | (x == 0))
     step_lo, step_hi = round_down(round_down(s)), round_up(round_up(s))
     if not EXACT_ROUNDING:
         return step_lo, step_hi

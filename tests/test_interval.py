@@ -1,0 +1,257 @@
+"""Containment of the interval enclosures against mpmath at 200 bits (an independent reference).
+
+For random boxes (straddling 0, tiny and huge magnitudes, subnormal ends), random points inside
+and the corners, every supported primitive and some composite expressions (through the jaxpr
+interpreter, also of ``jax.jacfwd``) must enclose the exact value of the function at the point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import etverify  # noqa: F401  (float64)
+import jax
+import jax.numpy as jnp
+import mpmath
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from etverify import interval as iv
+from etverify.inclusion import UnsupportedPrimitiveError, natural_inclusion
+from etverify.interval import Interval
+
+mpmath.mp.prec = 200
+
+N_POINTS = 6
+
+
+def _magnitude_floats():
+    """Floats over many orders of magnitude, zero, and subnormals."""
+    mantissa = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)
+    exponent = st.integers(min_value=-320, max_value=300)
+    scaled = st.builds(lambda m, e: float(m * 10.0**e) if abs(e) < 300 else float(m) * 10.0**e,
+                       mantissa, exponent).filter(math.isfinite)
+    plain = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False)
+    special = st.sampled_from([0.0, -0.0, 1e-310, -1e-310, 5e-324, 2.2250738585072014e-308,
+                               1.0, -1.0, math.pi / 2, -math.pi, 1e300, -1e300])
+    return st.one_of(plain, plain, scaled, special)
+
+
+@st.composite
+def boxes(draw, positive=False, nonneg=False):
+    a = draw(_magnitude_floats())
+    b = draw(_magnitude_floats())
+    if positive:
+        a, b = abs(a) or 1e-3, abs(b) or 2e-3
+    elif nonneg:
+        a, b = abs(a), abs(b)
+    lo_, hi_ = min(a, b), max(a, b)
+    if draw(st.booleans()):  # straddle zero
+        lo_, hi_ = -abs(lo_) - 0.0, abs(hi_)
+        if positive:
+            lo_ = abs(lo_) * 0.5 or 1e-300
+        if nonneg:
+            lo_ = 0.0
+    ts = draw(st.lists(st.floats(min_value=0.0, max_value=1.0), min_size=N_POINTS,
+                       max_size=N_POINTS))
+    pts = [lo_, hi_] + [lo_ + t * (hi_ - lo_) for t in ts]
+    pts = [min(max(p, lo_), hi_) for p in pts if math.isfinite(p)]
+    return lo_, hi_, pts
+
+
+def _contains(enc_lo, enc_hi, exact) -> bool:
+    lo_ = mpmath.mpf(float(enc_lo))
+    hi_ = mpmath.mpf(float(enc_hi))
+    return bool(lo_ <= exact <= hi_)
+
+
+def _mp(x):
+    return mpmath.mpf(float(x))
+
+
+UNARY = {
+    "neg": (iv.neg, lambda x: -x, None),
+    "abs": (iv.abs_, lambda x: abs(x), None),
+    "sqrt": (iv.sqrt, mpmath.sqrt, "nonneg"),
+    "exp": (iv.exp, mpmath.exp, None),
+    "log": (iv.log, mpmath.log, "positive"),
+    "sin": (iv.sin, mpmath.sin, None),
+    "cos": (iv.cos, mpmath.cos, None),
+    "tanh": (iv.tanh, mpmath.tanh, None),
+    "sq": (lambda a: iv.integer_pow(a, 2), lambda x: x**2, None),
+    "cube": (lambda a: iv.integer_pow(a, 3), lambda x: x**3, None),
+    "pow5": (lambda a: iv.integer_pow(a, 5), lambda x: x**5, None),
+    "pow4": (lambda a: iv.integer_pow(a, 4), lambda x: x**4, None),
+    "recip": (lambda a: iv.integer_pow(a, -1), lambda x: 1 / x if x != 0 else None, None),
+    "inv_sq": (lambda a: iv.integer_pow(a, -2), lambda x: x**-2 if x != 0 else None, None),
+}
+
+_UNARY_JIT = {name: jax.jit(lambda l_, h_, f=f: (lambda r: (r.lower, r.upper))(f(Interval(l_, h_))))
+              for name, (f, _, _) in UNARY.items()}
+
+
+@pytest.mark.parametrize("name", sorted(UNARY))
+def test_unary_containment(name):
+    fn, exact, domain = UNARY[name]
+
+    @settings(max_examples=40, deadline=None)
+    @given(boxes(positive=domain == "positive", nonneg=domain == "nonneg"))
+    def check(box):
+        lo_, hi_, pts = box
+        el, eh = _UNARY_JIT[name](jnp.float64(lo_), jnp.float64(hi_))
+        assert float(el) <= float(eh) or math.isnan(float(el)) is False
+        for p in pts:
+            if domain == "positive" and p <= 0:
+                continue
+            if domain == "nonneg" and p < 0:
+                continue
+            v = exact(_mp(p))
+            if v is None:
+                continue
+            assert _contains(el, eh, v), (name, lo_, hi_, p, float(el), float(eh), v)
+
+    check()
+
+
+BINARY = {
+    "add": (iv.add, lambda x, y: x + y),
+    "sub": (iv.sub, lambda x, y: x - y),
+    "mul": (iv.mul, lambda x, y: x * y),
+    "div": (iv.div, lambda x, y: x / y if y != 0 else None),
+    "max": (iv.maximum, max),
+    "min": (iv.minimum, min),
+}
+
+_BIN_JIT = {name: jax.jit(lambda a, b, c, d, f=f: (lambda r: (r.lower, r.upper))(
+    f(Interval(a, b), Interval(c, d)))) for name, (f, _) in BINARY.items()}
+
+
+@pytest.mark.parametrize("name", sorted(BINARY))
+def test_binary_containment(name):
+    fn, exact = BINARY[name]
+
+    @settings(max_examples=40, deadline=None)
+    @given(boxes(), boxes())
+    def check(bx, by):
+        xl, xh, xs = bx
+        yl, yh, ys = by
+        el, eh = _BIN_JIT[name](jnp.float64(xl), jnp.float64(xh), jnp.float64(yl),
+                                jnp.float64(yh))
+        for p in xs[:4]:
+            for q in ys[:4]:
+                v = exact(_mp(p), _mp(q))
+                if v is None:
+                    continue
+                assert _contains(el, eh, v), (name, (xl, xh), (yl, yh), p, q, float(el),
+                                              float(eh))
+
+    check()
+
+
+def test_exact_operations_stay_tight_and_inexact_ones_step_out():
+    """Exact results (1 * -20, sqrt(400), 0.25 + 0.5) need no step; 0.1 * 3 does."""
+    assert float(iv.mul(Interval(1.0), Interval(-20.0)).upper) == -20.0
+    s = iv.sqrt(Interval(400.0))
+    assert float(s.lower) == 20.0 == float(s.upper)
+    t = iv.add(Interval(0.25), Interval(0.5))
+    assert float(t.lower) == 0.75 == float(t.upper)
+    p = iv.mul(Interval(0.1), Interval(3.0))
+    exact = mpmath.mpf(0.1) * 3
+    assert float(p.lower) < float(p.upper)
+    assert _contains(p.lower, p.upper, exact)
+
+
+def test_zero_steps_past_flushed_subnormals():
+    """Outward steps from 0 reach a normal number: the CPU would flush a subnormal back."""
+    down = jax.jit(iv.round_down)(jnp.float64(0.0))
+    up = jax.jit(iv.round_up)(jnp.float64(0.0))
+    assert float(down) <= -2.2250738585072014e-308 and float(up) >= 2.2250738585072014e-308
+    tiny = Interval(jnp.float64(1e-310))  # subnormal end moved outward to normal numbers
+    assert float(tiny.lower) == 0.0 and float(tiny.upper) >= 1e-310
+    prod = jax.jit(lambda a, b: iv.mul(Interval(a), Interval(b)).upper)(
+        jnp.float64(1e-200), jnp.float64(1e-120))
+    assert mpmath.mpf(float(prod)) >= mpmath.mpf(1e-200) * mpmath.mpf(1e-120)
+
+
+def _composite(x, y):
+    return x * y + jnp.sin(x) ** 2 - jnp.exp(y / (1.0 + x**2)) + jnp.tanh(x - y) * jnp.cos(y)
+
+
+def _composite_mp(x, y):
+    return (x * y + mpmath.sin(x) ** 2 - mpmath.exp(y / (1 + x**2))
+            + mpmath.tanh(x - y) * mpmath.cos(y))
+
+
+def _composite_jac_mp(x, y):
+    # d/dx and d/dy of _composite, by hand
+    e = mpmath.exp(y / (1 + x**2))
+    th = mpmath.tanh(x - y)
+    sech2 = 1 - th**2
+    dx = y + 2 * mpmath.sin(x) * mpmath.cos(x) + e * y * 2 * x / (1 + x**2) ** 2 \
+        + sech2 * mpmath.cos(y)
+    dy = x - e / (1 + x**2) - sech2 * mpmath.cos(y) - th * mpmath.sin(y)
+    return dx, dy
+
+
+_COMP_I = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+    natural_inclusion(lambda v: _composite(v[0], v[1]))(Interval(lo_, hi_))))
+_JAC_I = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+    natural_inclusion(jax.jacfwd(lambda v: _composite(v[0], v[1])))(Interval(lo_, hi_))))
+_JACREV_I = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+    natural_inclusion(jax.jacrev(lambda v: _composite(v[0], v[1])))(Interval(lo_, hi_))))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.floats(-3, 3), st.floats(0, 2), st.floats(-3, 3), st.floats(0, 2),
+       st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=4, max_size=4))
+def test_composite_and_jacobian_containment(x0, wx, y0, wy, ts):
+    lo_ = jnp.array([x0, y0])
+    hi_ = jnp.array([x0 + wx, y0 + wy])
+    el, eh = _COMP_I(lo_, hi_)
+    jl, jh = _JAC_I(lo_, hi_)
+    rl, rh = _JACREV_I(lo_, hi_)
+    corners = [(x0, y0), (x0 + wx, y0), (x0, y0 + wy), (x0 + wx, y0 + wy)]
+    pts = corners + [(x0 + s * wx, y0 + t * wy) for s, t in ts]
+    for px, py in pts:
+        px, py = min(px, x0 + wx), min(py, y0 + wy)
+        assert _contains(el, eh, _composite_mp(_mp(px), _mp(py)))
+        dx, dy = _composite_jac_mp(_mp(px), _mp(py))
+        assert _contains(jl[0], jh[0], dx) and _contains(jl[1], jh[1], dy)
+        assert _contains(rl[0], rh[0], dx) and _contains(rl[1], rh[1], dy)
+
+
+def test_interpreter_covers_nested_jit_custom_jvp_where_and_dot():
+    def f(v):
+        inner = jax.jit(lambda u: jnp.sqrt(u**2 + 1.0))(v)
+        relu = jax.nn.relu(v - 0.5)
+        sel = jnp.where(v > 0, v, -2 * v)
+        M = jnp.array([[1.0, 2.0], [3.0, -4.0]])
+        return jnp.sum(M @ inner) + jnp.sum(relu) + jnp.max(sel) + jnp.linalg.norm(v) \
+            + jnp.sum(jnp.abs(jnp.concatenate([v, v[::-1]])))
+
+    lo_, hi_ = jnp.array([-0.3, 0.2]), jnp.array([0.4, 0.9])
+    enc = natural_inclusion(f)(Interval(lo_, hi_))
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        p = rng.uniform(np.asarray(lo_), np.asarray(hi_))
+        a, b = (mpmath.mpf(float(t)) for t in p)
+        inner = [mpmath.sqrt(a**2 + 1), mpmath.sqrt(b**2 + 1)]
+        exact = (inner[0] + 2 * inner[1]) + (3 * inner[0] - 4 * inner[1]) \
+            + max(a - 0.5, 0) + max(b - 0.5, 0) + max(a if a > 0 else -2 * a,
+                                                      b if b > 0 else -2 * b) \
+            + mpmath.sqrt(a**2 + b**2) + 2 * (abs(a) + abs(b))
+        assert _contains(enc.lower, enc.upper, exact)
+
+
+def test_unsupported_primitive_is_named():
+    with pytest.raises(UnsupportedPrimitiveError, match="erf"):
+        natural_inclusion(lambda x: jax.lax.erf(x))(Interval(0.0, 1.0))
+
+
+def test_sum_of_many_terms_encloses_exact_sum():
+    rng = np.random.default_rng(3)
+    vals = rng.standard_normal(1000) * 10.0 ** rng.uniform(-8, 8, 1000)
+    enc = iv.reduce_sum(Interval(jnp.asarray(vals)), (0,))
+    exact = mpmath.fsum([mpmath.mpf(float(v)) for v in vals])
+    assert _contains(enc.lower, enc.upper, exact)
