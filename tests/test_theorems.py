@@ -1,0 +1,166 @@
+"""Constants and T bounds of Theorems 1-3 against the spring's closed forms and the paper.
+
+Closed forms (derived here): with ``gamma`` cancelling the cubic, the continuous closed loop is
+``xt' = A~ xt`` exactly, so ``P1 = ||A~||_2``, ``P2 = 0``; ``f_r = [xd2; v]`` so
+``sup ||f_r|| = sqrt(xd2_max^2 + v_max^2)``; ``sigma alpha3(s)/beta(s) = sigma a s / (2 ||PB||)``
+is increasing, so ``Delta_r^{mu0} = sigma a r / (2 ||PB||)`` and Theorem 3's condition
+``Delta_r > J_v ||M||`` gives ``r_min = 2 ||PB|| J_v ||M|| / (sigma a)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import etverify  # noqa: F401
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.linalg import solve_continuous_lyapunov
+
+from etverify.lipschitz import lipschitz_bracket
+from etverify.problems import load_problem
+from etverify.problems.spring import make_spring
+from etverify.theorems import (
+    certified_lipschitz_table, compute_constants, decrease_check, delta_min, initial_radius,
+    smallest_admissible_r, theorem1_T, theorem2_T, theorem3_T,
+)
+
+A_T = np.array([[0.0, 1.0], [-20.0, -21.0]])
+P = solve_continuous_lyapunov(A_T.T, -np.eye(2))
+PB = float(np.linalg.norm(P @ np.array([0.0, 1.0])))
+LAM = np.linalg.eigvalsh(P)
+SIGMA, A_MIN = 0.95, 1.0
+
+
+@pytest.fixture(scope="module")
+def spring():
+    return load_problem("spring")
+
+
+@pytest.fixture(scope="module")
+def consts(spring):
+    return {case: compute_constants(spring, spring.references[case])
+            for case in ("case1", "case2")}
+
+
+def test_delta_is_certified_minimum(spring):
+    mu0 = 28.7
+    got = delta_min(spring, spring.r, mu0)
+    exact = SIGMA * A_MIN * spring.r / (2 * PB)
+    assert got.value <= exact <= got.sampled * (1 + 1e-12)
+    assert got.value >= exact * (1 - 1e-5)
+
+
+def test_constants_match_closed_forms(spring, consts):
+    for case, k in consts.items():
+        ref = spring.references[case]
+        norm_At = np.linalg.norm(A_T, 2)
+        assert norm_At <= k.P1.value <= norm_At * 1.02
+        assert k.P2.sampled <= 1e-9 and k.P2.value >= 0
+        # P2 is resolved to 1% of P1 mu0 / d: its share of P0 is small
+        assert k.P2.value * k.d <= 0.011 * k.P1.sampled * k.mu0
+        lo, hi = (np.asarray(b) for b in ref.bounds)
+        fr = math.sqrt(max(lo[1] ** 2, hi[1] ** 2) + max(lo[2] ** 2, hi[2] ** 2))
+        assert fr <= k.P3d.value <= fr * (1 + 1e-3)
+        x0 = spring.x0
+        xd0 = np.asarray(ref.initial(0.0)[0])
+        R0 = np.linalg.norm(x0 - xd0)
+        assert k.R0 >= R0 and k.R0 <= R0 * (1 + 1e-12)
+        assert k.mu0 >= math.sqrt(LAM[1] / LAM[0]) * R0 * (1 - 1e-12)
+        assert k.g0 == 0.0
+    assert consts["case1"].c.value >= 1.0 and consts["case1"].c.value <= 1.0 + 1e-3
+    assert consts["case2"].c.value == 0.0
+
+
+def test_theorem1_case1_reproduces_paper_and_closed_form(consts):
+    k = consts["case1"]
+    T = theorem1_T(k)["T"]
+    assert abs(T - 6e-8) <= 0.05 * 6e-8, T
+    # closed form with the exact constants: the tool's T is a lower bound of it, and close
+    Delta = SIGMA * A_MIN * k.r / (2 * PB)
+    P0 = np.linalg.norm(A_T, 2) * k.mu0 + math.sqrt(2.0)
+    T_exact = math.log1p(Delta / (P0 + 1.0)) / np.linalg.norm(k.L0)
+    assert T <= T_exact and T >= 0.97 * T_exact
+
+
+def test_theorem3_case2_reproduces_paper(consts):
+    k = consts["case2"]
+    res = theorem3_T(k, 2)
+    assert res["feasible"]
+    assert abs(res["T"] - 3e-8) <= 0.05 * 3e-8, res
+    Delta = SIGMA * A_MIN * k.r / (2 * PB)
+    assert res["N"] == math.floor(Delta / 0.1) or res["N"] == math.floor(Delta / 0.1) - 1
+    # Theorem 2 needs Delta > 2 d_v ||M|| = 2: infeasible at r = 0.0154
+    assert not theorem2_T(k, 2)["feasible"]
+
+
+def test_smallest_admissible_r_case2(spring):
+    ref = spring.references["case2"]
+    res = smallest_admissible_r(spring, ref, theorem=3)
+    exact = 2 * PB * 0.1 * 1.0 / (SIGMA * A_MIN)
+    assert res["r_min"] >= exact * (1 - 1e-9)
+    assert res["r_min"] <= exact * (1 + 1e-4)
+    assert abs(res["r_min"] - 0.0075) <= 0.02 * 0.0075
+
+
+def test_theorem3_infeasible_below_r_min():
+    bad = make_spring(r=0.005)
+    k = compute_constants(bad, bad.references["case2"])
+    assert not theorem3_T(k, 2)["feasible"]
+
+
+def test_certified_table_is_monotone_sound_and_traceable(spring):
+    ref = spring.references["case1"]
+    table = certified_lipschitz_table(spring, ref, R_max=4.5, n_grid=6, R_min=0.01)
+    grid = np.asarray(table.grid)
+    vals = np.asarray(table.values)
+    assert np.all(np.diff(vals, axis=0) >= 0)
+    # read at the next grid point above: at R between grid points the row of the upper one
+    R = 0.5 * (grid[2] + grid[3])
+    np.testing.assert_array_equal(np.asarray(table(R)), vals[3])
+    np.testing.assert_array_equal(np.asarray(table(grid[2])), vals[2])
+    # pure JAX: jit and vmap
+    batched = jax.jit(jax.vmap(table))(jnp.asarray([0.001, R, 4.4]))
+    np.testing.assert_array_equal(np.asarray(batched[1]), vals[3])
+    # sound: >= the closed-form sup on the box set at R, <= the claim
+    e1 = math.sqrt(LAM[-1] * R**2 * np.linalg.inv(P)[0, 0])
+    x_hi = ref.bounds[1][0] + e1
+    assert vals[3][2] >= 3 * x_hi**2
+    assert np.all(vals[3] <= np.asarray(spring.lipschitz(R)) + 1e-9)
+    # beyond the grid it falls back to the (larger) claim
+    assert np.all(np.asarray(table(10.0)) >= np.asarray(spring.lipschitz(10.0)))
+
+
+def test_decrease_check_falsifies_a_controller_without_cancellation(spring):
+    """gamma without the cubic term breaks (A1); the point found is replayed by hand."""
+    K = jnp.asarray([-20.0, -20.0])
+
+    def bad_gamma(xi):
+        return jnp.reshape(K @ xi[:2] + xi[4] + xi[3], (1,))
+
+    bad = spring.replace(controller=bad_gamma)
+    ref = spring.references["case1"]
+    v = decrease_check(bad, ref, 1.0, max_boxes=20_000)
+    assert v.status == "FALSIFIED"
+    xi = np.asarray(v.evidence["counterexample"]["xi"])
+    xt, xd, vv = xi[:2], xi[2:4], xi[4]
+    x = xt + xd
+    xdot = np.array([x[1], -x[1] - x[0] ** 3 + (-20 * xt[0] - 20 * xt[1] + vv + xd[1])])
+    G = xdot - np.array([xd[1], vv])
+    D = 2 * xt @ P @ G + A_MIN * (xt @ xt)
+    assert D > 0
+    assert xt @ P @ xt <= LAM[-1] * 1.0**2
+
+
+def test_decrease_check_spring_is_bracketed(spring):
+    """(A1) holds with equality for H = I: the sampled sup is 0 up to rounding."""
+    v = decrease_check(spring, spring.references["case1"], 0.5, max_boxes=20_000)
+    assert v.status in ("UNKNOWN", "VERIFIED")
+    assert abs(v.evidence["sup_sampled"]) <= 1e-9
+    assert v.evidence["sup_certified"] >= v.evidence["sup_sampled"]
+
+
+def test_initial_radius_is_at_least_r(spring):
+    ref = spring.references["case1"]
+    assert initial_radius(spring, ref, x0=np.array([np.pi / 3, 1.0])) == spring.r
