@@ -98,16 +98,16 @@ class EngineConfig(NamedTuple):
             positive("sampling_period", self.sampling_period)
         return self
 
-    @property
-    def iteration_cap(self) -> int:
+    def iteration_cap(self, horizon):
+        """Loop cap per lane for ``horizon`` (a traced scalar inside the engine)."""
         if self.max_iterations is not None:
-            return int(self.max_iterations)
-        steps = math.ceil(self.horizon / self.step)
+            return jnp.int32(self.max_iterations)
+        steps = jnp.ceil(horizon / self.step)
         if self.sampling_period is not None:
-            steps += math.ceil(self.horizon / self.sampling_period)
-        # Each event costs at most ~60 refinement iterations (bisection from h to event_tol
-        # needs log2(h / tol) ~ 24; Illinois is faster) plus a probe.
-        return 2 * steps + 64 * self.max_events + 100
+            steps = steps + jnp.ceil(horizon / self.sampling_period)
+        # A located point costs at most ~3 log2(h / tol) ~ 75 iterations (bisection safeguard;
+        # Newton usually needs 3-4) plus a restart; steps are doubled for probes.
+        return (2 * steps + 80 * self.max_events + 100).astype(jnp.int32)
 
 
 class Rollout(NamedTuple):
@@ -459,10 +459,9 @@ def _point_write(model: _Model, problem: Problem, config: EngineConfig, lane: _L
                   is_event=jnp.asarray(is_event))
 
 
-def _lane_body(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane) -> _Lane:
+def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, lane: _Lane):
     h = float(config.step)
     tol = float(config.event_tol)
-    horizon = float(config.horizon)
     u = lane.u_hold
     mode = lane.mode
 
@@ -609,14 +608,15 @@ def _select(mask, on_true, on_false):
     return jax.tree.map(pick, on_true, on_false)
 
 
-def _rollout_batch(model, problem, reference, config, x0s, phases):
-    """Run a batch to the horizon: one ``while_loop`` over the whole batch (see module doc)."""
+def _rollout_batch(model, problem, reference, config, x0s, phases, horizon):
+    """Run a batch to ``horizon`` (a traced scalar, so one compilation serves every horizon):
+    one ``while_loop`` over the whole batch (see module doc)."""
     init = jax.vmap(functools.partial(_lane_init, model, problem, reference, config))
-    body_lane = jax.vmap(functools.partial(_lane_body, model, problem, config))
+    body_lane = jax.vmap(functools.partial(_lane_body, model, problem, config, horizon))
     lanes, write0 = init(x0s, phases)
     batch = x0s.shape[0]
     rows = jnp.arange(batch)
-    cap = config.iteration_cap
+    cap = config.iteration_cap(horizon)
     events = _apply_event_writes(jnp.full((batch, config.max_events), jnp.nan), rows, write0,
                                  write0.event)
     traces = _empty_traces(batch, config.trace_length)
@@ -705,19 +705,21 @@ def _outputs(model, lane: _Lane, events, traces) -> dict:
 
 @functools.lru_cache(maxsize=64)
 def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_devices: int):
-    """A jitted ``(x0s, phases) -> dict of arrays`` sharded over ``n_devices``, and the
-    sharding its inputs must have."""
+    """A jitted ``(x0s, phases, horizon) -> dict of arrays`` sharded over ``n_devices``, and
+    the shardings of the batched inputs and of the (replicated) horizon. ``config.horizon`` is
+    not used: pass a config with a canonical horizon as the cache key."""
     model = _make_model(problem, reference, periodic=config.sampling_period is not None)
     batched = functools.partial(_rollout_batch, model, problem, reference, config)
     if n_devices > 1:
         mesh = jax.make_mesh((n_devices,), ("batch",), devices=jax.devices()[:n_devices])
         spec = PartitionSpec("batch")
-        batched = jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec), out_specs=spec,
-                                check_vma=False)
+        batched = jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, PartitionSpec()),
+                                out_specs=spec, check_vma=False)
         sharding = jax.sharding.NamedSharding(mesh, spec)
+        replicated = jax.sharding.NamedSharding(mesh, PartitionSpec())
     else:
-        sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    return jax.jit(batched), sharding
+        sharding = replicated = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.jit(batched), sharding, replicated
 
 
 def default_chunk(n_devices: int) -> int:
@@ -766,7 +768,8 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     if chunk is None:
         chunk = default_chunk(n_use)
     chunk = max(n_use, (min(chunk, _round_up(batch, n_use)) // n_use) * n_use)
-    fn, sharding = _compiled(problem, reference, config, n_use)
+    fn, sharding, replicated = _compiled(problem, reference, config._replace(horizon=0.0), n_use)
+    horizon = jax.device_put(np.float64(config.horizon), replicated)
     padded = _round_up(batch, chunk)
     pad = padded - batch
     x0p = np.concatenate([x0s, np.repeat(x0s[-1:], pad, axis=0)])
@@ -774,7 +777,7 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     pieces = []
     for start in range(0, padded, chunk):
         args = (x0p[start:start + chunk], php[start:start + chunk])
-        out = fn(*(jax.device_put(a, sharding) for a in args))
+        out = fn(*(jax.device_put(a, sharding) for a in args), horizon)
         pieces.append(out)
         if progress is not None:
             jax.block_until_ready(out)
