@@ -723,8 +723,9 @@ def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_de
 
 
 def default_chunk(n_devices: int) -> int:
-    """Trajectories per compiled call: ~512 per device balanced loop lengths best on CPU."""
-    return 512 * n_devices
+    """Trajectories per compiled call. On CPU each loop iteration launches ~100 small kernels,
+    so wider batches amortise the launches; 2048 lanes per device measured best here."""
+    return 2048 * n_devices
 
 
 def simulate(problem: Problem, reference: Reference | str, x0s, phases,
