@@ -1,0 +1,1323 @@
+"""Batch verification sweeps: many initial states x reference phases, checks (a)-(e), baselines.
+
+A sweep is described by a :class:`SweepConfig` (read from TOML by :func:`load_config`, flags
+override the file) and run by :func:`run_sweep`, which writes the output folder described in
+``docs/sweep_format.md``:
+
+1. sample ``N`` initial states ``x(0)`` (a box sampled uniformly or on a grid, or a list) and
+   ``N`` reference phases (a grid or uniform on ``[lo, hi)``), from the seed;
+2. simulate them with :func:`etverify.engine.simulate` chunk by chunk (each chunk's reduced
+   results saved under ``OUT/chunks/``, so an interrupted sweep resumes from the chunks done and
+   ends bit-identical to an uninterrupted one; memory is bounded by the chunk size);
+3. the theorem's ``T`` for each trajectory from the bound module (:mod:`etverify.theorems`),
+   at its own ``mu0 = mu(||xt(t_0)||)``;
+4. the checks, each a :class:`~etverify.verdicts.Verdict`:
+   (a) every observed inter-event time ``>= T``; (b) the ultimate bound of Lemma lem:bounded,
+   ``||xt|| <= r1`` after the first entry into the r-ball; (c) the decrease
+   ``Vdot <= -(1 - sigma) alpha3(||xt||)`` wherever ``||xt|| >= r``, at every step point;
+   (d) no accumulation (the event cap is never reached); (e) no divergence. A FALSIFIED
+   verdict names the trajectory, the event index and time, and the ``etverify simulate``
+   command that replays it. VERIFIED here means: on every sampled trajectory at every step
+   point of the simulation (the scope is stated in each verdict's evidence);
+5. conservatism (observed minimum inter-event time over ``T``, ``max ||xt||`` after entry over
+   ``r1``, the inter-event time histogram), update rates with adaptive and constant ``L``
+   (and a certified ``L`` table, when asked), and the periodic-sampling baseline: the longest
+   fixed sampling period, found by bisection on a sample of the batch, that still keeps
+   ``||xt|| <= r1`` after entry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import resource
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from etverify.errors import InputError
+from etverify.fileio import atomic_write_bytes, atomic_write_json, atomic_write_text
+from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, jsonable
+
+FORMAT = "etverify-sweep/1"
+X0_SAMPLINGS = ("uniform", "grid", "list")
+PHASE_SAMPLINGS = ("grid", "random")
+L_POLICIES = ("adaptive", "constant")
+CHECK_NAMES = ("a_inter_event_T", "b_ultimate_bound", "c_decrease", "d_no_accumulation",
+               "e_no_divergence")
+# Histogram of inter-event times: log-spaced edges from 1e-10 s to 100 s (gaps outside land in
+# the first / last bin).
+HIST_EDGES = np.geomspace(1e-10, 1e2, 121)
+# Fields of the per-chunk stage files that are per-trajectory 1-D arrays.
+_SCALAR_FIELDS = ("n_events", "min_inter_event", "min_inter_event_index", "t_first_entry",
+                  "t_first_entry_r1", "events_before_entry", "xt_final", "xt_max_after_entry",
+                  "xt_at_t0", "decrease_margin_max", "overflow", "diverged", "truncated",
+                  "t_end", "n_steps", "n_iterations", "n_probes", "jumps")
+
+
+# =================================================================================== config
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A resolved sweep (see ``experiments/case1.toml`` for the TOML layout).
+
+    **Arguments:**
+    - ``problem``, ``reference``; ``sigma``, ``r``, ``gain``: design overrides (None: the
+      problem's own values).
+    - ``n``: trajectories; ``seed``: the sampling seed.
+    - ``x0_sampling``: ``"uniform"`` (iid in the box ``x0_lo..x0_hi``), ``"grid"`` (the tensor
+      grid with ``k`` points per axis, ``k**n == N``, endpoints included) or ``"list"`` (rows
+      cycle through ``x0_points``).
+    - ``phase_sampling``: ``"grid"`` (``lo + (hi - lo) i / N``) or ``"random"`` (uniform);
+      phases in radians (= seconds of reference time), on ``[phase_lo, phase_hi)``.
+    - ``horizon``, ``step`` (s), ``L_policy``, ``max_events``: the engine settings.
+    - ``chunk``: trajectories per saved chunk (memory is bounded by it).
+    - ``out``: the output folder.
+    - ``constant_L_sample``, ``certified_L_sample``, ``periodic_sample``: trajectories (evenly
+      spaced in the batch) used for the constant-L rates, the certified-L rates and the
+      periodic baseline; 0 disables. ``periodic_rel_tol``: relative width of the final bisection
+      bracket of the sampling period.
+    - ``theorem_T``: compute the theorem's T (the bound module; some seconds); ``bounds_rtol``:
+      its branch-and-bound tolerance; ``T_grid``: radii at which T is computed (each
+      trajectory uses the grid point at or above its own ``||xt(t_0)||``).
+    - ``reference_set``: ``verify``'s set for the L(R) check (``"ball"`` or ``"box"``).
+    """
+
+    problem: str = "spring"
+    reference: str = "case1"
+    sigma: float | None = None
+    r: float | None = None
+    gain: tuple | None = None
+    n: int = 1024
+    seed: int = 0
+    x0_sampling: str = "uniform"
+    x0_lo: tuple = (-5.0, -5.0)
+    x0_hi: tuple = (5.0, 5.0)
+    x0_points: tuple | None = None
+    phase_sampling: str = "grid"
+    phase_lo: float = 0.0
+    phase_hi: float = 2 * math.pi
+    horizon: float = 10.0
+    step: float = 1e-3
+    L_policy: str = "adaptive"
+    max_events: int = 4096
+    chunk: int = 1024
+    out: str = "sweep-out"
+    constant_L_sample: int = 256
+    certified_L_sample: int = 0
+    periodic_sample: int = 256
+    periodic_rel_tol: float = 0.02
+    theorem_T: bool = True
+    bounds_rtol: float = 0.1
+    T_grid: int = 32
+    reference_set: str = "ball"
+
+    def to_dict(self) -> dict:
+        return jsonable(dataclasses.asdict(self))
+
+    def fingerprint(self) -> str:
+        """A hash of everything that determines the results (not ``out`` or ``chunk``... the
+        chunk size is included: chunk files are only reused with the same chunking)."""
+        d = self.to_dict()
+        d.pop("out")
+        text = json.dumps(d, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# TOML layout: table -> {key: (SweepConfig field, kind)}
+_TOML = {
+    "problem": {"name": ("problem", "str"), "reference": ("reference", "str"),
+                "sigma": ("sigma", "float"), "r": ("r", "float"), "gain": ("gain", "floats")},
+    "initial_states": {"sampling": ("x0_sampling", "str"), "lo": ("x0_lo", "floats"),
+                       "hi": ("x0_hi", "floats"), "points": ("x0_points", "points")},
+    "phases": {"sampling": ("phase_sampling", "str"), "lo": ("phase_lo", "float"),
+               "hi": ("phase_hi", "float")},
+    "sweep": {"n": ("n", "int"), "seed": ("seed", "int"), "horizon": ("horizon", "float"),
+              "step": ("step", "float"), "L_policy": ("L_policy", "str"),
+              "max_events": ("max_events", "int"), "chunk": ("chunk", "int"),
+              "out": ("out", "str")},
+    "baselines": {"constant_L_sample": ("constant_L_sample", "int"),
+                  "certified_L_sample": ("certified_L_sample", "int"),
+                  "periodic_sample": ("periodic_sample", "int"),
+                  "periodic_rel_tol": ("periodic_rel_tol", "float")},
+    "bounds": {"theorem_T": ("theorem_T", "bool"), "rtol": ("bounds_rtol", "float"),
+               "T_grid": ("T_grid", "int"), "reference_set": ("reference_set", "str")},
+}
+# Keys a config file must give (the rest default).
+REQUIRED = (("problem", "name"), ("problem", "reference"), ("initial_states", "sampling"),
+            ("phases", "sampling"), ("sweep", "n"), ("sweep", "seed"))
+
+
+def _convert(key: str, kind: str, value: Any):
+    def bad(accepted):
+        raise InputError(key, accepted, value)
+
+    if kind == "str":
+        if not isinstance(value, str):
+            bad("a string")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            bad("true or false")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            bad("an integer")
+        return int(value)
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            bad("a number")
+        if not math.isfinite(float(value)):
+            bad("a finite number")
+        return float(value)
+    if kind == "floats":
+        if not isinstance(value, (list, tuple)) or not value:
+            bad("a list of numbers")
+        return tuple(_convert(key, "float", v) for v in value)
+    if kind == "points":
+        if not isinstance(value, (list, tuple)) or not value:
+            bad("a list of points (lists of numbers)")
+        return tuple(_convert(key, "floats", v) for v in value)
+    raise AssertionError(kind)
+
+
+def config_from_dict(data: dict, overrides: dict | None = None) -> SweepConfig:
+    """A validated :class:`SweepConfig` from a parsed TOML document and flag overrides
+    (``{field: value}``, None values ignored). Raises :class:`InputError` naming the key."""
+    if not isinstance(data, dict):
+        raise InputError("config", "a TOML table", type(data).__name__)
+    values: dict = {}
+    for table, value in data.items():
+        if table not in _TOML:
+            raise InputError(table, f"one of the tables {sorted(_TOML)}", "unknown table")
+        if not isinstance(value, dict):
+            raise InputError(table, "a table ([" + table + "])", value)
+        for key, v in value.items():
+            if key not in _TOML[table]:
+                raise InputError(f"{table}.{key}", f"one of the keys {sorted(_TOML[table])}",
+                                 "unknown key")
+            fname, kind = _TOML[table][key]
+            values[fname] = _convert(f"{table}.{key}", kind, v)
+    for table, key in REQUIRED:
+        if key not in data.get(table, {}):
+            raise InputError(f"{table}.{key}", "a value (the key is missing)")
+    for fname, v in (overrides or {}).items():
+        if v is not None:
+            values[fname] = v
+    return validate(SweepConfig(**values))
+
+
+def _toml_key(fname: str) -> str:
+    for table, keys in _TOML.items():
+        for key, (f, _) in keys.items():
+            if f == fname:
+                return f"{table}.{key}"
+    return fname
+
+
+def validate(cfg: SweepConfig) -> SweepConfig:
+    """Check ranges that do not need the problem; :func:`resolve_problem` checks the rest."""
+    def need(ok, fname, accepted, got):
+        if not ok:
+            raise InputError(_toml_key(fname), accepted, got)
+
+    need(cfg.n >= 1, "n", "an integer >= 1", cfg.n)
+    need(cfg.chunk >= 1, "chunk", "an integer >= 1", cfg.chunk)
+    need(cfg.max_events >= 1, "max_events", "an integer >= 1", cfg.max_events)
+    need(cfg.horizon > 0, "horizon", "a number > 0", cfg.horizon)
+    need(cfg.step > 0, "step", "a number > 0", cfg.step)
+    need(cfg.L_policy in L_POLICIES, "L_policy", f"one of {L_POLICIES}", cfg.L_policy)
+    need(cfg.x0_sampling in X0_SAMPLINGS, "x0_sampling", f"one of {X0_SAMPLINGS}",
+         cfg.x0_sampling)
+    need(cfg.phase_sampling in PHASE_SAMPLINGS, "phase_sampling", f"one of {PHASE_SAMPLINGS}",
+         cfg.phase_sampling)
+    need(cfg.phase_lo <= cfg.phase_hi, "phase_lo", f"a number <= phases.hi = {cfg.phase_hi}",
+         cfg.phase_lo)
+    if cfg.x0_sampling in ("uniform", "grid"):
+        need(len(cfg.x0_lo) == len(cfg.x0_hi), "x0_hi", f"{len(cfg.x0_lo)} numbers (as lo)",
+             list(cfg.x0_hi))
+        bad = [i for i, (a, b) in enumerate(zip(cfg.x0_lo, cfg.x0_hi)) if a > b]
+        need(not bad, "x0_lo", "lo <= hi in every coordinate of the box",
+             f"lo = {list(cfg.x0_lo)} > hi = {list(cfg.x0_hi)}")
+    else:
+        need(cfg.x0_points is not None, "x0_points", "a list of points for sampling = 'list'",
+             None)
+    for fname in ("constant_L_sample", "certified_L_sample", "periodic_sample"):
+        need(getattr(cfg, fname) >= 0, fname, "an integer >= 0", getattr(cfg, fname))
+    need(0 < cfg.periodic_rel_tol < 1, "periodic_rel_tol", "a number in (0, 1)",
+         cfg.periodic_rel_tol)
+    need(cfg.bounds_rtol > 0, "bounds_rtol", "a number > 0", cfg.bounds_rtol)
+    need(cfg.T_grid >= 2, "T_grid", "an integer >= 2", cfg.T_grid)
+    need(cfg.reference_set in ("ball", "box"), "reference_set", "'ball' or 'box'",
+         cfg.reference_set)
+    return cfg
+
+
+def load_config(path: str | os.PathLike, overrides: dict | None = None) -> SweepConfig:
+    """Read and validate a sweep config file (TOML); :class:`InputError` on any problem."""
+    try:
+        with open(path, "rb") as handle:
+            data = tomllib.load(handle)
+    except FileNotFoundError:
+        raise InputError("CONFIG", "a readable TOML file", f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError("CONFIG", "a readable TOML file", f"{path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError("CONFIG", "a well-formed TOML file", f"{path}: {exc}") from None
+    return config_from_dict(data, overrides)
+
+
+def resolve_problem(cfg: SweepConfig):
+    """The problem and reference a config names (validated against the problem)."""
+    from etverify.problems import load_problem
+
+    try:
+        problem = load_problem(cfg.problem, gain=None if cfg.gain is None else list(cfg.gain),
+                               sigma=cfg.sigma, r=cfg.r)
+    except InputError as exc:
+        field_ = {"gain": "problem.gain", "sigma": "problem.sigma", "r": "problem.r"}.get(
+            exc.field, "problem.name" if exc.field in ("problem", "spec") else exc.field)
+        raise InputError(field_, exc.accepted, exc.got) from None
+    try:
+        reference = problem.reference(cfg.reference)
+    except InputError as exc:
+        raise InputError("problem.reference", exc.accepted, exc.got) from None
+    _check_dims(cfg, problem)
+    return problem, reference
+
+
+def _check_dims(cfg: SweepConfig, problem) -> None:
+    n = problem.n
+    if cfg.x0_sampling in ("uniform", "grid"):
+        if len(cfg.x0_lo) != n:
+            raise InputError("initial_states.lo", f"{n} numbers (the plant state)",
+                             list(cfg.x0_lo))
+        if len(cfg.x0_hi) != n:
+            raise InputError("initial_states.hi", f"{n} numbers (the plant state)",
+                             list(cfg.x0_hi))
+    if cfg.x0_sampling == "grid":
+        k = round(cfg.n ** (1.0 / n))
+        if k ** n != cfg.n:
+            raise InputError("sweep.n", f"a perfect {n}-th power for a grid of initial states",
+                             cfg.n)
+    if cfg.x0_sampling == "list":
+        bad = [p for p in cfg.x0_points if len(p) != n]
+        if bad:
+            raise InputError("initial_states.points", f"points of {n} numbers", list(bad[0]))
+
+
+# ================================================================================= sampling
+
+
+def sample_initial_states(cfg: SweepConfig, n_state: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(x0s (N, n), phases (N,))`` from the config's sampling rules and seed."""
+    N = cfg.n
+    if cfg.x0_sampling == "uniform":
+        rng = np.random.default_rng([cfg.seed, 0])
+        lo, hi = np.asarray(cfg.x0_lo, np.float64), np.asarray(cfg.x0_hi, np.float64)
+        x0s = lo + (hi - lo) * rng.random((N, n_state))
+    elif cfg.x0_sampling == "grid":
+        k = round(N ** (1.0 / n_state))
+        axes = [np.linspace(a, b, k) for a, b in zip(cfg.x0_lo, cfg.x0_hi)]
+        x0s = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n_state)
+    else:
+        pts = np.asarray(cfg.x0_points, np.float64)
+        x0s = pts[np.arange(N) % len(pts)]
+    if cfg.phase_sampling == "grid":
+        phases = cfg.phase_lo + (cfg.phase_hi - cfg.phase_lo) * (np.arange(N) / N)
+    else:
+        rng = np.random.default_rng([cfg.seed, 1])
+        phases = cfg.phase_lo + (cfg.phase_hi - cfg.phase_lo) * rng.random(N)
+    return np.ascontiguousarray(x0s, np.float64), np.ascontiguousarray(phases, np.float64)
+
+
+def sample_indices(N: int, m: int) -> np.ndarray:
+    """``min(m, N)`` trajectory indices evenly spread over ``0..N-1``."""
+    if m <= 0:
+        return np.zeros(0, np.int64)
+    if m >= N:
+        return np.arange(N)
+    return np.unique(np.round(np.linspace(0, N - 1, m)).astype(np.int64))
+
+
+# ================================================================================ progress
+
+
+class Progress:
+    """A one-line progress bar on stderr: chunks done, trajectories/s, ETA. Silent unless
+    enabled (the caller disables it when stderr is not a TTY or with ``--quiet``)."""
+
+    def __init__(self, enabled: bool, stream=None):
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+        self._shown = False
+
+    def update(self, stage: str, chunks_done: int, chunks_total: int, traj_done: int,
+               traj_total: int, rate: float | None):
+        if not self.enabled:
+            return
+        width = 24
+        filled = int(width * chunks_done / max(chunks_total, 1))
+        bar = "#" * filled + "." * (width - filled)
+        eta = ("?" if not rate else f"{(traj_total - traj_done) / rate:.0f} s")
+        rate_s = "?" if not rate else f"{rate:.0f}"
+        self.stream.write(f"\r{stage:<10} [{bar}] {chunks_done}/{chunks_total} chunks  "
+                          f"{rate_s} traj/s  ETA {eta}   ")
+        self.stream.flush()
+        self._shown = True
+
+    def note(self, text: str):
+        if self.enabled:
+            self.done()
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+    def done(self):
+        if self.enabled and self._shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._shown = False
+
+
+# ============================================================================ chunked runs
+
+
+class ChunkLimitReached(Exception):
+    """Raised when ``max_chunks`` new chunks have been computed (a sweep stopped on purpose)."""
+
+
+@dataclass
+class _Runner:
+    """Runs stages chunk by chunk, saving each chunk under ``chunk_dir`` (resume state)."""
+
+    chunk_dir: Path
+    chunk: int
+    progress: Progress
+    max_chunks: int | None = None
+    new_chunks: int = 0
+
+    def run(self, stage: str, problem, reference, config, x0s, phases) -> dict:
+        """Simulate ``(x0s, phases)`` in chunks; returns the concatenated reduced results."""
+        from etverify.engine import simulate
+
+        N = len(x0s)
+        n_chunks = max(1, -(-N // self.chunk))
+        pieces = []
+        t_start = time.perf_counter()
+        computed = 0
+        for c in range(n_chunks):
+            path = self.chunk_dir / f"{stage}_{c:05d}.npz"
+            lo, hi = c * self.chunk, min(N, (c + 1) * self.chunk)
+            piece = _load_npz(path) if path.exists() else None
+            if piece is None or len(piece["n_events"]) != hi - lo:
+                if self.max_chunks is not None and self.new_chunks >= self.max_chunks:
+                    self.progress.done()
+                    raise ChunkLimitReached(stage)
+                rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
+                                   chunk=self.chunk)
+                piece = reduce_rollout(rollout)
+                atomic_write_bytes(path, _npz_bytes(piece))
+                self.new_chunks += 1
+                computed += hi - lo
+            pieces.append(piece)
+            elapsed = time.perf_counter() - t_start
+            self.progress.update(stage, c + 1, n_chunks, hi, N,
+                                 computed / elapsed if computed and elapsed > 0 else None)
+        self.progress.done()
+        out = {}
+        for key in pieces[0]:
+            if key == "hist":
+                out[key] = np.sum([p[key] for p in pieces], axis=0)
+            else:
+                out[key] = np.concatenate([p[key] for p in pieces])
+        return out
+
+
+def reduce_rollout(rollout) -> dict:
+    """The per-trajectory scalars of a :class:`~etverify.engine.Rollout` (the event-time buffer
+    reduced to the time of the smallest gap and a histogram of all gaps)."""
+    out = {k: np.asarray(getattr(rollout, k)) for k in _SCALAR_FIELDS}
+    times = np.asarray(rollout.event_times)
+    idx = np.asarray(rollout.min_inter_event_index)
+    rows = np.arange(len(idx))
+    ok = (idx >= 0) & (idx < times.shape[1])
+    out["min_inter_event_time"] = np.where(ok, times[rows, np.clip(idx, 0, times.shape[1] - 1)],
+                                           np.nan)
+    gaps = np.diff(times, axis=1)
+    gaps = gaps[np.isfinite(gaps)]
+    gaps = np.clip(gaps, HIST_EDGES[0], HIST_EDGES[-1])
+    out["hist"] = np.histogram(gaps, bins=HIST_EDGES)[0].astype(np.int64)
+    out["x_final"] = np.asarray(rollout.x_final)
+    return out
+
+
+def _npz_bytes(arrays: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _load_npz(path: Path) -> dict | None:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except Exception:  # a damaged chunk file is recomputed
+        return None
+
+
+# ================================================================================ theorem T
+
+
+@dataclass
+class TheoremT:
+    """T for each trajectory (NaN where unavailable) and what it rests on."""
+
+    T: np.ndarray
+    status: str  # "ok", "infeasible", "unavailable", "disabled"
+    reason: str = ""
+    theorem: str = ""
+    evidence: dict = field(default_factory=dict)
+
+
+def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int = 32,
+              cache: Path | None = None) -> TheoremT:
+    """The theorem's lower bound ``T`` on inter-event times for each trajectory's own
+    ``R0 = ||xt(t_0)||`` (``mu0 = mu(R0)``): eqn:T_case1 for a smooth input, eqn:T_case3 for a
+    jumping one, with the certified constants of :mod:`etverify.theorems`.
+
+    The constants that do not depend on ``R0`` (``c``, ``d``, ``P2``, ``P3``) and ``P1``,
+    ``Delta_r^{mu0}`` are computed once at ``R_top = max R0`` (``S(R) subset S(R_top)``, so the
+    sup of ``P1`` and the minimum ``Delta`` there bound those at any ``R <= R_top``); ``mu0`` and
+    ``L0 = L(R)`` are taken at each point of a geometric grid ``r..R_top``, and each trajectory
+    uses the grid point at or above its ``R0`` (``T`` is non-increasing in ``R``, so this is a
+    lower bound of its own ``T``).
+    """
+    R0 = np.maximum(np.asarray(R0, np.float64), float(problem.r))
+    finite = np.isfinite(R0)
+    T = np.full(R0.shape, np.nan)
+    if not np.any(finite):
+        return TheoremT(T, "unavailable", "no trajectory reached t_0")
+    R_top = float(np.max(R0[finite])) * (1 + 1e-9)
+    key = {"problem": problem.name, "reference": reference.name, "r": float(problem.r),
+           "sigma": float(problem.sigma), "R_top": R_top, "rtol": rtol, "n_grid": n_grid}
+    cached = _read_json(cache) if cache is not None else None
+    if cached is not None and cached.get("key") == jsonable(key):
+        grid_T = cached["grid_T"]
+        res = cached["result"]
+    else:
+        try:
+            grid_T, res = _theorem_T_grid(problem, reference, R_top, rtol, n_grid)
+        except ImportError as exc:  # the bound module is not there (yet)
+            return TheoremT(T, "unavailable", f"bound module unavailable: {exc}")
+        except Exception as exc:  # noqa: BLE001 - a failing bound module must not fake T
+            return TheoremT(T, "unavailable", f"bound module unavailable: "
+                            f"{type(exc).__name__}: {exc}")
+        if cache is not None:
+            atomic_write_json(cache, jsonable({"key": key, "grid_T": grid_T, "result": res}))
+    if res["status"] != "ok":
+        return TheoremT(T, res["status"], res.get("reason", ""), res.get("theorem", ""), res)
+
+    grid = np.asarray(grid_T["grid"], np.float64)
+    values = np.asarray(grid_T["T"], np.float64)
+    idx = np.clip(np.searchsorted(grid, R0[finite], side="left"), 0, len(grid) - 1)
+    T[finite] = np.where(R0[finite] <= grid[idx], values[idx], np.nan)
+    return TheoremT(T, "ok", res.get("reason", ""), res.get("theorem", ""), res)
+
+
+def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
+    import jax
+    import jax.numpy as jnp
+
+    from etverify import theorems as th
+    from etverify.inclusion import natural_inclusion
+    from etverify.interval import Interval
+
+    r = float(problem.r)
+    n = problem.n
+    jumps = reference.has_jumps
+    name = "Theorem 3 (eqn:T_case3)" if jumps else "Theorem 1 (eqn:T_case1)"
+
+    def T_of(k):
+        return th.theorem3_T(k, n) if jumps else th.theorem1_T(k)
+
+    grid = np.unique(np.concatenate([np.geomspace(r, R_top, n_grid), [R_top]]))
+    # mu at every grid radius in one interval evaluation (upper ends)
+    mu_inc = jax.jit(natural_inclusion(lambda s: jnp.asarray(problem.lyapunov.mu(s),
+                                                             jnp.float64)))
+    mu_up = np.asarray(mu_inc(Interval(jnp.asarray(grid))).upper, np.float64)
+    L0s = [np.asarray(problem.lipschitz(jnp.asarray(R, jnp.float64)), np.float64) for R in grid]
+    # Feasibility first (it needs only Delta, L0 and the input's jump data): the costly
+    # constants (P1, P2 by branch and bound) are computed only where a T exists.
+    Delta = th.delta_min(problem, r, max(float(mu_up[-1]), r))
+    nan = th.Bound(float("nan"), float("nan"))
+    probe = th.Constants(R0=float(R_top), mu0=float(mu_up[-1]), r=r, d=float("nan"),
+                         d_v=float("nan"), c=nan, P1=nan, P2=nan, P3d=nan, g0=float("nan"),
+                         Delta=Delta, L0=L0s[-1], J_v=float(reference.jump_size),
+                         T_v=float(reference.dwell_time))
+    feasible = []
+    for R, mu, L0 in zip(grid, mu_up, L0s):
+        out = T_of(dataclasses.replace(probe, R0=float(R), mu0=float(mu), L0=L0))
+        feasible.append(bool(out.get("feasible")))
+        condition = out.get("condition")
+    feasible = np.asarray(feasible)
+    if not np.any(feasible):
+        out = T_of(dataclasses.replace(probe, R0=float(grid[0]), mu0=float(mu_up[0]),
+                                       L0=L0s[0]))
+        return None, {"status": "infeasible", "theorem": name,
+                      "reason": f"{name}: the feasibility condition {condition} fails at every "
+                      f"R0 in [{grid[0]:.6g}, {grid[-1]:.6g}] (margin at R0 = r: "
+                      f"{out.get('margin')})",
+                      "Delta_r_mu0": Delta.value, "J_v": float(reference.jump_size)}
+    last = int(np.nonzero(feasible)[0][-1])
+    k_top = th.compute_constants(problem, reference, float(grid[last]), rtol=rtol)
+    Ts = np.full(len(grid), np.nan)
+    for j in range(last + 1):
+        if not feasible[j]:
+            continue
+        k = dataclasses.replace(k_top, R0=float(grid[j]), mu0=float(min(mu_up[j], k_top.mu0)),
+                                L0=L0s[j])
+        out = T_of(k)
+        if out.get("feasible") and out.get("T") is not None:
+            Ts[j] = float(out["T"])
+    res = {"status": "ok", "theorem": name, "constants_at_R_top": k_top.to_dict(),
+           "R_top": float(grid[last]), "T_at_R_top": float(Ts[last]), "T_at_r": float(Ts[0]),
+           "grid_points": len(grid),
+           "method": "P1, P2, P3, c, d, Delta_r^mu(R_top) at R_top; mu0 and L0 = L(R) at the "
+                     "grid point at or above each trajectory's ||xt(t_0)||"}
+    if last < len(grid) - 1 or not np.all(feasible[:last + 1]):
+        res["infeasible_above_R0"] = float(grid[last])
+        res["reason"] = (f"{name}: the feasibility condition {condition} fails for R0 > "
+                         f"{grid[last]:.6g}: no T for those trajectories")
+    return {"grid": grid.tolist(), "T": Ts.tolist()}, res
+
+
+def _read_json(path: Path | None):
+    if path is None or not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+# ================================================================================== checks
+
+
+def replay_command(cfg: SweepConfig, x0, phase, constant_L: bool = False,
+                   max_events: int | None = None) -> str:
+    """The ``etverify simulate`` command that replays one trajectory of the sweep."""
+    parts = ["etverify simulate", f"--problem {cfg.problem}", f"--reference {cfg.reference}"]
+    if cfg.sigma is not None:
+        parts.append(f"--sigma {cfg.sigma!r}")
+    if cfg.r is not None:
+        parts.append(f"--r {cfg.r!r}")
+    if cfg.gain is not None:
+        parts.append("--gain=" + ",".join(repr(float(g)) for g in cfg.gain))
+    parts.append("--x0=" + ",".join(repr(float(v)) for v in x0))
+    parts.append(f"--phase {float(phase)!r}")
+    if constant_L or cfg.L_policy == "constant":
+        parts.append("--constant-L")
+    if cfg.horizon != 10.0:
+        parts.append(f"--horizon {cfg.horizon!r}")
+    if cfg.step != 1e-3:
+        parts.append(f"--step {cfg.step!r}")
+    me = cfg.max_events if max_events is None else max_events
+    parts.append(f"--max-events {me}")
+    parts += ["--json", "--events"]
+    return " ".join(parts)
+
+
+def _trajectory_evidence(cfg, x0s, phases, i, **extra) -> dict:
+    ev = {"trajectory": int(i), "x0": [float(v) for v in x0s[i]], "phase": float(phases[i])}
+    ev.update(extra)
+    ev["replay"] = replay_command(cfg, x0s[i], phases[i])
+    return ev
+
+
+def _scope(cfg, N) -> str:
+    return (f"the {N} sampled trajectories (x0 {cfg.x0_sampling}, phases "
+            f"{cfg.phase_sampling}, seed {cfg.seed}) at every RK4 step point (h = {cfg.step:g} s) "
+            f"and located event over [0, {cfg.horizon:g}] s; a numerical simulation, not an "
+            "enclosure")
+
+
+def check_inter_event(cfg, res: dict, Tt: TheoremT, x0s, phases, event_tol: float) -> Verdict:
+    """(a) every observed inter-event time >= the theorem's T for that trajectory."""
+    name = "(a) inter-event times >= T (eqn:T_case1 / eqn:T_case3)"
+    if Tt.status != "ok":
+        return Verdict(UNKNOWN, name, {"reason": Tt.reason or Tt.status, "theorem": Tt.theorem,
+                                       "detail": Tt.evidence})
+    gap = res["min_inter_event"]
+    T = Tt.T
+    has_gap = np.isfinite(gap)
+    tol = 4 * event_tol
+    ratio = np.where(has_gap & (T > 0), gap / T, np.inf)
+    fail = has_gap & (gap < T - tol)
+    close = has_gap & ~fail & (gap < T)
+    ev = {"scope": _scope(cfg, len(gap)), "theorem": Tt.theorem,
+          "trajectories_with_gaps": int(np.sum(has_gap)),
+          "T_min": float(np.nanmin(T)) if np.any(np.isfinite(T)) else None,
+          "T_max": float(np.nanmax(T)) if np.any(np.isfinite(T)) else None,
+          "observed_min_gap": float(np.min(gap[has_gap])) if np.any(has_gap) else None,
+          "T_method": Tt.evidence.get("method")}
+    finite_ratio = ratio[np.isfinite(ratio)]
+    bracket = (float(np.min(finite_ratio)) if finite_ratio.size else None, None)
+    if np.any(fail):
+        i = int(np.argmin(np.where(fail, ratio, np.inf)))
+        ev.update(violations=int(np.sum(fail)), counterexample=_trajectory_evidence(
+            cfg, x0s, phases, i, event_index=int(res["min_inter_event_index"][i]),
+            event_time=float(res["min_inter_event_time"][i]), gap=float(gap[i]),
+            T=float(T[i])))
+        return Verdict(FALSIFIED, name, ev, bracket)
+    no_T = has_gap & ~np.isfinite(T)
+    if np.any(no_T):
+        i = int(np.argmax(no_T))
+        ev["reason"] = (f"{int(np.sum(no_T))} trajectories have no T: {Tt.reason}")
+        ev["example_without_T"] = _trajectory_evidence(cfg, x0s, phases, i,
+                                                       xt_at_t0=float(res["xt_at_t0"][i]))
+        return Verdict(UNKNOWN, name, ev, bracket)
+    if np.any(close):
+        ev["within_event_tolerance"] = int(np.sum(close))
+        return Verdict(UNKNOWN, name, ev, bracket)
+    return Verdict(VERIFIED, name, ev, bracket)
+
+
+def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdict:
+    """(b) ||xt(t)|| <= r1 for all t after the first entry into the r-ball (Lemma lem:bounded)."""
+    name = "(b) ultimate bound ||xt|| <= r1 after entry (Lemma lem:bounded)"
+    entered = np.isfinite(res["t_first_entry"])
+    xt_max = res["xt_max_after_entry"]
+    tol = 1e-9 * r1
+    fail = entered & (xt_max > r1 + tol)
+    close = entered & ~fail & (xt_max > r1)
+    N = len(entered)
+    mx = float(np.nanmax(xt_max)) if np.any(entered) else None
+    ev = {"scope": _scope(cfg, N), "r1": r1, "entered": int(np.sum(entered)),
+          "never_entered": int(N - np.sum(entered)), "xt_max_after_entry": mx}
+    bracket = (mx, r1)
+    if np.any(fail):
+        i = int(np.argmax(np.where(fail, xt_max, -np.inf)))
+        extra = {"xt_max_after_entry": float(xt_max[i]),
+                 "t_first_entry": float(res["t_first_entry"][i])}
+        if locate is not None:
+            extra.update(locate(i, r1))
+        ev.update(violations=int(np.sum(fail)),
+                  counterexample=_trajectory_evidence(cfg, x0s, phases, i, **extra))
+        return Verdict(FALSIFIED, name, ev, bracket)
+    if not np.all(entered):
+        i = int(np.argmax(~entered))
+        ev["reason"] = (f"{N - int(np.sum(entered))} of {N} trajectories never entered the "
+                        f"r-ball within the horizon {cfg.horizon:g} s: the bound is unobserved "
+                        "there")
+        ev["example_not_entered"] = _trajectory_evidence(cfg, x0s, phases, i)
+        return Verdict(UNKNOWN, name, ev, bracket)
+    if np.any(close):
+        ev["within_tolerance"] = int(np.sum(close))
+        return Verdict(UNKNOWN, name, ev, bracket)
+    return Verdict(VERIFIED, name, ev, bracket)
+
+
+def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
+    """(c) Vdot <= -(1 - sigma) alpha3(||xt||) wherever ||xt|| >= r, at every step point."""
+    name = "(c) decrease Vdot <= -(1-sigma) alpha3(||xt||) where ||xt|| >= r (eqn:Vdot_neg)"
+    margin = res["decrease_margin_max"]
+    import jax.numpy as jnp
+
+    scale = float(problem.lyapunov.alpha3(jnp.asarray(float(problem.r))))
+    tol = 1e-9 * scale
+    seen = np.isfinite(margin)
+    fail = seen & (margin > tol)
+    close = seen & ~fail & (margin > 0)
+    ev = {"scope": _scope(cfg, len(margin)), "max_margin": float(np.max(margin[seen]))
+          if np.any(seen) else None, "tolerance": tol,
+          "trajectories_checked": int(np.sum(seen))}
+    bracket = (ev["max_margin"], 0.0)
+    if np.any(fail):
+        i = int(np.argmax(np.where(fail, margin, -np.inf)))
+        extra = {"margin": float(margin[i])}
+        if locate is not None:
+            extra.update(locate(i))
+        ev.update(violations=int(np.sum(fail)),
+                  counterexample=_trajectory_evidence(cfg, x0s, phases, i, **extra))
+        return Verdict(FALSIFIED, name, ev, bracket)
+    if np.any(close) or not np.any(seen):
+        ev["reason"] = ("no step point with ||xt|| >= r after t_0" if not np.any(seen)
+                        else f"{int(np.sum(close))} margins in (0, {tol:.3g}] (rounding)")
+        return Verdict(UNKNOWN, name, ev, bracket)
+    return Verdict(VERIFIED, name, ev, bracket)
+
+
+def check_accumulation(cfg, res, x0s, phases) -> Verdict:
+    """(d) no accumulation of events: the event cap is never reached."""
+    name = "(d) no accumulation (event cap max_events never reached)"
+    over = res["overflow"].astype(bool)
+    trunc = res["truncated"].astype(bool)
+    ev = {"scope": _scope(cfg, len(over)), "max_events": cfg.max_events,
+          "overflow": int(np.sum(over)), "truncated": int(np.sum(trunc)),
+          "max_n_events": int(np.max(res["n_events"]))}
+    if np.any(over):
+        i = int(np.argmax(over))
+        ev["counterexample"] = _trajectory_evidence(
+            cfg, x0s, phases, i, event_index=int(res["n_events"][i]),
+            event_time=float(res["t_end"][i]),
+            min_gap=float(res["min_inter_event"][i]))
+        return Verdict(FALSIFIED, name, ev, (int(np.max(res["n_events"])), cfg.max_events))
+    if np.any(trunc):
+        i = int(np.argmax(trunc))
+        ev["reason"] = "the engine's iteration cap stopped some trajectories before the horizon"
+        ev["example"] = _trajectory_evidence(cfg, x0s, phases, i, t_end=float(res["t_end"][i]))
+        return Verdict(UNKNOWN, name, ev)
+    return Verdict(VERIFIED, name, ev, (int(np.max(res["n_events"])), cfg.max_events))
+
+
+def check_divergence(cfg, res, x0s, phases) -> Verdict:
+    """(e) no divergence: every state stays finite and below the engine's divergence bound."""
+    name = "(e) no divergence"
+    div = res["diverged"].astype(bool) | ~np.all(np.isfinite(res["x_final"]), axis=1)
+    trunc = res["truncated"].astype(bool) & ~div
+    ev = {"scope": _scope(cfg, len(div)), "diverged": int(np.sum(div)),
+          "truncated": int(np.sum(trunc)), "max_xt_final": float(np.nanmax(res["xt_final"]))}
+    if np.any(div):
+        i = int(np.argmax(div))
+        ev["counterexample"] = _trajectory_evidence(
+            cfg, x0s, phases, i, event_index=int(res["n_events"][i]),
+            event_time=float(res["t_end"][i]))
+        return Verdict(FALSIFIED, name, ev)
+    if np.any(trunc):
+        i = int(np.argmax(trunc))
+        ev["reason"] = "some trajectories stopped (iteration cap) before the horizon"
+        ev["example"] = _trajectory_evidence(cfg, x0s, phases, i, t_end=float(res["t_end"][i]))
+        return Verdict(UNKNOWN, name, ev)
+    return Verdict(VERIFIED, name, ev)
+
+
+def _worst(statuses) -> str:
+    statuses = list(statuses)
+    if FALSIFIED in statuses:
+        return FALSIFIED
+    if UNKNOWN in statuses or not statuses:
+        return UNKNOWN
+    return VERIFIED
+
+
+# ============================================================================ localization
+
+
+def _locators(cfg, problem, reference, engine_cfg, x0s, phases):
+    """Functions that replay one trajectory to find where (b) or (c) fails: time and event."""
+    from etverify.engine import simulate
+
+    def replay(i, horizon=None, trace=0):
+        c = engine_cfg._replace(trace_length=trace)
+        if horizon is not None:
+            c = c._replace(horizon=float(horizon))
+        return simulate(problem, reference, x0s[i:i + 1], phases[i:i + 1], c)
+
+    def locate_bound(i, r1):
+        first = replay(i)
+        length = int(first.n_steps[0]) + int(first.n_events[0]) + 8
+        ro = replay(i, trace=length)
+        m = int(ro.trace_count[0])
+        t, xt, is_ev = ro.trace_t[0, :m], ro.trace_xt[0, :m], ro.trace_event[0, :m]
+        t_entry = float(ro.t_first_entry[0])
+        bad = np.nonzero((t > t_entry) & (xt > r1 * (1 + 1e-9)))[0]
+        if not bad.size:
+            return {"note": "the replay did not show the excursion at its trace points"}
+        j = int(bad[0])
+        return {"violation_time": float(t[j]), "xt_at_violation": float(xt[j]),
+                "event_index": int(np.sum(is_ev[:j + 1])) - 1,
+                "event_time": float(t[np.nonzero(is_ev[:j + 1])[0][-1]])
+                if np.any(is_ev[:j + 1]) else None}
+
+    def locate_decrease(i, iterations=6):
+        # decrease_margin_max over [0, H] is non-decreasing in H: bisection on the horizon.
+        lo, hi = 0.0, cfg.horizon
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if float(replay(i, horizon=mid).decrease_margin_max[0]) > 0:
+                hi = mid
+            else:
+                lo = mid
+        ro = replay(i, horizon=hi)
+        times = ro.event_times[0][np.isfinite(ro.event_times[0])]
+        before = times[times <= hi]
+        return {"violation_time_bracket": [lo, hi],
+                "event_index": int(len(before)) - 1,
+                "event_time": float(before[-1]) if before.size else None}
+
+    return locate_bound, locate_decrease
+
+
+# ================================================================================ baselines
+
+
+def periodic_baseline(runner: _Runner, cfg, problem, reference, engine_cfg, x0s, phases,
+                      idx, et_events: np.ndarray, progress: Progress) -> dict:
+    """Longest fixed sampling period (bisection, geometric) keeping ``||xt|| <= r1`` after
+    entry on every sampled trajectory; each probe's results are chunk files (resumable).
+
+    A period passes when every sampled trajectory stays finite, enters the r-ball before the
+    horizon and never leaves the r1-ball after that (the same claim (b) makes for the
+    event-triggered loop)."""
+    r1 = float(problem.r1)
+    xs, ps = x0s[idx], phases[idx]
+    tried = []
+
+    def ok(Ts):
+        c = engine_cfg._replace(sampling_period=float(Ts),
+                                max_events=int(math.ceil(cfg.horizon / Ts)) + 2)
+        res = runner.run(f"periodic{len(tried):02d}", problem, reference, c, xs, ps)
+        entered = np.isfinite(res["t_first_entry"])
+        good = bool(np.all(entered) and np.all(~res["diverged"].astype(bool))
+                    and np.all(res["xt_max_after_entry"][entered] <= r1))
+        tried.append([float(Ts), good, float(np.mean(res["n_events"]))])
+        return good
+
+    lo, hi = cfg.step, None
+    if not ok(lo):
+        return {"T_s_max": None, "T_s_fail": lo, "sample": int(len(idx)), "tried": tried,
+                "note": "even sampling at the RK4 step does not keep the bound"}
+    T = 0.1
+    while hi is None:
+        if T >= cfg.horizon:
+            return {"T_s_max": cfg.horizon, "T_s_fail": None, "sample": int(len(idx)),
+                    "tried": tried, "note": "every period up to the horizon keeps the bound"}
+        if ok(T):
+            lo, T = T, T * 4
+        else:
+            hi = T
+    while hi / lo > 1 + cfg.periodic_rel_tol:
+        mid = math.sqrt(lo * hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    updates = next(u for Ts, g, u in tried if Ts == lo)
+    return {"T_s_max": lo, "T_s_fail": hi, "iterations": len(tried), "sample": int(len(idx)),
+            "updates_per_trajectory": updates,
+            "event_triggered_updates_per_trajectory": float(np.mean(et_events)),
+            "criterion": "every sampled trajectory enters the r-ball and keeps ||xt|| <= r1 "
+                         "afterwards (step points and sampling instants)",
+            "tried": tried}
+
+
+def _stats(x) -> dict:
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return {"mean": None, "median": None, "min": None, "max": None}
+    return {"mean": float(np.mean(x)), "median": float(np.median(x)), "min": float(np.min(x)),
+            "max": float(np.max(x))}
+
+
+def _rates(res) -> tuple[np.ndarray, np.ndarray]:
+    n = res["n_events"].astype(np.float64)
+    t_end = res["t_end"]
+    t_entry = res["t_first_entry"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        whole = np.where(t_end > 0, n / t_end, np.nan)
+        before = np.where(np.isfinite(t_entry) & (t_entry > 0),
+                          res["events_before_entry"] / t_entry, np.nan)
+    return whole, before
+
+
+def _rate_summary(res, idx=None) -> dict:
+    whole, before = _rates(res)
+    return {"whole_run": _stats(whole), "before_entry": _stats(before),
+            "events_total": int(np.sum(res["n_events"])), "trajectories": int(len(whole)),
+            "sample_indices": None if idx is None else "evenly spaced, see trajectories.npz"}
+
+
+# ===================================================================================== run
+
+
+@dataclass
+class SweepResult:
+    summary: dict
+    table: dict
+    complete: bool
+    out: Path
+
+
+def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = True,
+              max_chunks: int | None = None, bounds: Callable | None = None,
+              stream=None, problem_tag: str = "", localize_iterations: int = 5) -> SweepResult:
+    """Run (or resume) a sweep and write its output folder.
+
+    **Arguments:** ``cfg``; ``problem`` / ``reference``: objects to use instead of the names in
+    ``cfg`` (tests plant faults this way; the replay commands then name the config's problem),
+    with ``problem_tag`` naming the change so that chunk files of another problem are not reused;
+    ``quiet``: no progress bar (it is also off when stderr is not a TTY); ``max_chunks``: stop
+    (raising :class:`ChunkLimitReached`) after computing that many new chunks; ``bounds``: a
+    callable ``(problem, reference, R_top) -> dict`` run as ``verify``'s bound stage;
+    ``localize_iterations``: replays (bisection on the horizon) that bracket the time of a
+    decrease failure (the engine reports only the largest margin, not where it occurs).
+
+    **Returns:** a :class:`SweepResult` (the summary also lies in ``OUT/summary.json``).
+    """
+    from etverify.engine import EngineConfig
+
+    t_wall = time.perf_counter()
+    if problem is None:
+        problem, ref_named = resolve_problem(cfg)
+        reference = reference or ref_named
+    elif reference is None:
+        reference = problem.reference(cfg.reference)
+    _check_dims(cfg, problem)
+    stream = stream or sys.stderr
+    progress = Progress(enabled=(not quiet) and hasattr(stream, "isatty") and stream.isatty(),
+                        stream=stream)
+    engine_cfg = EngineConfig(horizon=cfg.horizon, step=cfg.step, L_policy=cfg.L_policy,
+                              max_events=cfg.max_events).validated()
+    x0s, phases = sample_initial_states(cfg, problem.n)
+    N = len(x0s)
+
+    out = Path(cfg.out)
+    chunk_dir = out / "chunks"
+    fingerprint = "-".join([cfg.fingerprint(), hashlib.sha256(
+        x0s.tobytes() + phases.tobytes()).hexdigest()[:12], problem_tag])
+    manifest_path = chunk_dir / "manifest.json"
+    manifest = _read_json(manifest_path)
+    if manifest is not None and manifest.get("fingerprint") != fingerprint:
+        progress.note(f"sweep: {out} holds chunks of another configuration; starting over")
+        for p in chunk_dir.glob("*.npz"):
+            p.unlink()
+        for p in chunk_dir.glob("*.json"):
+            p.unlink()
+    atomic_write_json(manifest_path, {"format": FORMAT, "fingerprint": fingerprint,
+                                      "config": cfg.to_dict()})
+    runner = _Runner(chunk_dir, cfg.chunk, progress, max_chunks)
+
+    # --- bounds (verify)
+    bounds_out = None
+    R_start = np.maximum(_initial_xt_norm(reference, x0s, phases), float(problem.r))
+    if bounds is not None:
+        path = chunk_dir / "bounds.json"
+        bounds_out = _read_json(path)
+        if bounds_out is None:
+            progress.note("verify: computing the bounds (L(R) claim, constants, T)")
+            bounds_out = jsonable(bounds(problem, reference, float(np.max(R_start))))
+            atomic_write_json(path, bounds_out)
+
+    timings = {}
+    mark = time.perf_counter()
+
+    def lap(name):
+        nonlocal mark
+        now = time.perf_counter()
+        timings[name] = now - mark
+        mark = now
+
+    lap("setup_and_bounds")
+    # --- the batch
+    main = runner.run("main", problem, reference, engine_cfg, x0s, phases)
+    lap("main")
+
+    # --- baselines on samples
+    const = None
+    idx_c = sample_indices(N, cfg.constant_L_sample)
+    if idx_c.size:
+        me = max(cfg.max_events, int(2000 * cfg.horizon) + 1)
+        c_cfg = engine_cfg._replace(L_policy="constant", max_events=me)
+        const = runner.run("constant", problem, reference, c_cfg, x0s[idx_c], phases[idx_c])
+    lap("constant_L")
+    cert = None
+    cert_note = None
+    idx_z = sample_indices(N, cfg.certified_L_sample)
+    if idx_z.size:
+        cert, cert_note = _certified_run(runner, problem, reference, engine_cfg, x0s, phases,
+                                         idx_z, R_start, chunk_dir)
+    lap("certified_L")
+    periodic = None
+    idx_p = sample_indices(N, cfg.periodic_sample)
+    if idx_p.size:
+        periodic = periodic_baseline(runner, cfg, problem, reference, engine_cfg, x0s, phases,
+                                     idx_p, main["n_events"][idx_p], progress)
+    lap("periodic")
+
+    # --- theorem T per trajectory
+    R0 = np.maximum(main["xt_at_t0"], float(problem.r))
+    R0 = np.where(np.isfinite(main["xt_at_t0"]), np.maximum(R0, R_start), np.nan)
+    if cfg.theorem_T:
+        progress.note("sweep: theorem T from the bound module")
+        Tt = theorem_T(problem, reference, R0, rtol=cfg.bounds_rtol, n_grid=cfg.T_grid,
+                       cache=chunk_dir / "theorem_T.json")
+    else:
+        Tt = TheoremT(np.full(N, np.nan), "disabled", "T not computed (bounds.theorem_T = false)")
+    lap("theorem_T")
+
+    # --- checks
+    r1 = float(problem.r1)
+    locate_bound, locate_decrease = _locators(cfg, problem, reference, engine_cfg, x0s, phases)
+    checks = {
+        "a_inter_event_T": check_inter_event(cfg, main, Tt, x0s, phases, engine_cfg.event_tol),
+        "b_ultimate_bound": check_ultimate_bound(cfg, main, r1, x0s, phases, locate_bound),
+        "c_decrease": check_decrease(
+            cfg, main, problem, x0s, phases,
+            lambda i: locate_decrease(i, iterations=localize_iterations)),
+        "d_no_accumulation": check_accumulation(cfg, main, x0s, phases),
+        "e_no_divergence": check_divergence(cfg, main, x0s, phases),
+    }
+    extra_verdicts = {}
+    if bounds_out is not None:
+        extra_verdicts["L_claim"] = Verdict(
+            bounds_out.get("verdict", UNKNOWN), "L(R) claim eqn:lip_gamma (etverify bounds)",
+            {"R": bounds_out.get("R"), "L_certified": bounds_out.get("L_certified"),
+             "L_claimed": bounds_out.get("L_claimed"),
+             "counterexample": bounds_out.get("counterexample")})
+
+    table = _table(problem, main, x0s, phases, Tt, r1, const, idx_c, checks)
+    summary = _summary(cfg, problem, reference, main, table, Tt, checks, extra_verdicts, const,
+                       cert, cert_note, periodic, bounds_out, r1)
+    lap("checks")
+    summary["wall_time_s"] = time.perf_counter() - t_wall
+    summary["stage_seconds"] = timings
+    summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    summary["created"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    _write_outputs(out, table, summary, main, const, Tt)
+    return SweepResult(summary, table, True, out)
+
+
+def _initial_xt_norm(reference, x0s, phases) -> np.ndarray:
+    import jax
+    import jax.numpy as jnp
+
+    xd0 = np.asarray(jax.vmap(lambda ph: reference.initial(ph)[0])(jnp.asarray(phases)))
+    return np.linalg.norm(x0s - xd0, axis=1)
+
+
+def _certified_run(runner, problem, reference, engine_cfg, x0s, phases, idx, R_start,
+                   chunk_dir):
+    try:
+        from etverify.theorems import certified_lipschitz_table
+    except ImportError as exc:
+        return None, f"bound module unavailable: {exc}"
+    try:
+        table = certified_lipschitz_table(problem, reference,
+                                          R_max=float(np.max(R_start)) * 1.01)
+    except Exception as exc:  # noqa: BLE001
+        return None, f"certified L table failed: {type(exc).__name__}: {exc}"
+    certified = problem.replace(lipschitz=table)
+    res = runner.run("certified", certified, reference, engine_cfg, x0s[idx], phases[idx])
+    return res, None
+
+
+def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, checks) -> dict:
+    N = len(x0s)
+    whole, before = _rates(main)
+    t = {"index": np.arange(N, dtype=np.int64)}
+    for k in range(problem.n):
+        t[f"x0_{k + 1}"] = x0s[:, k]
+    t["phase"] = phases
+    import jax.numpy as jnp
+
+    xt0 = main["xt_at_t0"]
+    t["mu0"] = np.asarray(problem.lyapunov.mu(jnp.asarray(np.maximum(xt0, problem.r))),
+                          np.float64)
+    t["xt_at_t0"] = xt0
+    t["T_theorem"] = Tt.T
+    t["n_events"] = main["n_events"].astype(np.int64)
+    t["min_inter_event"] = main["min_inter_event"]
+    t["min_inter_event_index"] = main["min_inter_event_index"].astype(np.int64)
+    t["min_inter_event_time"] = main["min_inter_event_time"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t["ratio_min_gap_over_T"] = main["min_inter_event"] / Tt.T
+    for k in ("t_first_entry", "t_first_entry_r1", "events_before_entry", "xt_max_after_entry",
+              "xt_final", "decrease_margin_max"):
+        t[k] = main[k]
+    t["events_before_entry"] = t["events_before_entry"].astype(np.int64)
+    t["rate_hz"] = whole
+    t["rate_before_entry_hz"] = before
+    n_c = np.full(N, -1, np.int64)
+    r_c = np.full(N, np.nan)
+    rb_c = np.full(N, np.nan)
+    if const is not None:
+        cw, cb = _rates(const)
+        n_c[idx_c] = const["n_events"]
+        r_c[idx_c] = cw
+        rb_c[idx_c] = cb
+    t["n_events_constant"] = n_c
+    t["rate_constant_hz"] = r_c
+    t["rate_before_entry_constant_hz"] = rb_c
+    for k in ("overflow", "diverged", "truncated"):
+        t[k] = main[k].astype(bool)
+    t["t_end"] = main["t_end"]
+    t["jumps"] = main["jumps"].astype(np.int64)
+    # per-trajectory check codes: 1 pass, 0 fail, -1 undecided
+    gap, T = main["min_inter_event"], Tt.T
+    a = np.where(~np.isfinite(T) | ~np.isfinite(gap), -1, np.where(gap >= T, 1, 0))
+    entered = np.isfinite(main["t_first_entry"])
+    b = np.where(~entered, -1, np.where(main["xt_max_after_entry"] <= r1, 1, 0))
+    m = main["decrease_margin_max"]
+    c = np.where(~np.isfinite(m), -1, np.where(m <= 0, 1, 0))
+    d = np.where(main["overflow"].astype(bool), 0, np.where(main["truncated"].astype(bool), -1, 1))
+    e = np.where(main["diverged"].astype(bool), 0, 1)
+    for name, code in zip("abcde", (a, b, c, d, e)):
+        t[f"check_{name}"] = code.astype(np.int8)
+    return t
+
+
+def _summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cert, cert_note,
+             periodic, bounds_out, r1) -> dict:
+    from etverify.statistics import batch_flags  # noqa: F401  (same keys, from the arrays)
+
+    N = len(main["n_events"])
+
+    def flags(res):
+        return {"trajectories": int(len(res["n_events"])),
+                "overflow": int(np.sum(res["overflow"])),
+                "diverged": int(np.sum(res["diverged"])),
+                "truncated": int(np.sum(res["truncated"]))}
+
+    ratio = table["ratio_min_gap_over_T"]
+    xt_max = main["xt_max_after_entry"]
+    all_verdicts = dict(checks)
+    all_verdicts.update(extra)
+    s = {
+        "format": FORMAT,
+        "config": cfg.to_dict(),
+        "problem": {"name": problem.name, "reference": reference.name, "r": float(problem.r),
+                    "r1": r1, "sigma": float(problem.sigma), "n": problem.n},
+        "n_trajectories": N,
+        "flags": flags(main),
+        "checks": {k: v.to_dict() for k, v in checks.items()},
+        "overall": _worst(v.status for v in all_verdicts.values()),
+        "conservatism": {
+            "min_inter_event_s": _stats(main["min_inter_event"]),
+            "T_theorem_s": _stats(Tt.T),
+            "T_status": Tt.status, "T_reason": Tt.reason,
+            "ratio_min_gap_over_T": _stats(ratio),
+            "xt_max_after_entry": _stats(xt_max), "r1": r1,
+            "ratio_xt_max_over_r1": _stats(xt_max / r1),
+        },
+        "rates_hz": {"adaptive" if cfg.L_policy == "adaptive" else "constant_main":
+                     _rate_summary(main),
+                     "constant": None if const is None else _rate_summary(const, True),
+                     "certified": None if cert is None else _rate_summary(cert, True)},
+        "periodic_baseline": periodic,
+        "replay": {k: v.evidence["counterexample"]["replay"] for k, v in checks.items()
+                   if v.status == FALSIFIED and "counterexample" in v.evidence},
+    }
+    if cert_note:
+        s["rates_hz"]["certified_note"] = cert_note
+    if const is not None:
+        s["flags_constant"] = flags(const)
+    if extra:
+        s["verdicts_bounds"] = {k: v.to_dict() for k, v in extra.items()}
+    if bounds_out is not None:
+        s["bounds"] = {k: bounds_out.get(k) for k in ("R", "verdict", "T_theorem1",
+                                                       "T_theorem3", "r_min", "L_certified",
+                                                       "L_claimed")}
+    return jsonable(s)
+
+
+def _csv_text(table: dict) -> str:
+    cols = list(table)
+    lines = [",".join(cols)]
+    arrays = [np.asarray(table[c]) for c in cols]
+    for i in range(len(arrays[0])):
+        row = []
+        for a in arrays:
+            v = a[i]
+            if a.dtype == bool:
+                row.append("1" if v else "0")
+            elif np.issubdtype(a.dtype, np.integer):
+                row.append(str(int(v)))
+            else:
+                row.append(repr(float(v)) if np.isfinite(v) else ("nan" if np.isnan(v) else
+                                                                  ("inf" if v > 0 else "-inf")))
+        lines.append(",".join(row))
+    return "\n".join(lines) + "\n"
+
+
+def _write_outputs(out: Path, table, summary, main, const, Tt):
+    atomic_write_bytes(out / "trajectories.npz", _npz_bytes(table))
+    atomic_write_text(out / "trajectories.csv", _csv_text(table))
+    hist = {"edges": HIST_EDGES, "counts": main["hist"],
+            "counts_constant": const["hist"] if const is not None
+            else np.zeros(len(HIST_EDGES) - 1, np.int64),
+            "T_min": np.float64(np.nanmin(Tt.T)) if np.any(np.isfinite(Tt.T)) else np.nan}
+    atomic_write_bytes(out / "inter_event.npz", _npz_bytes(hist))
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_text(out / "report.md", report_markdown(summary))
+
+
+# ================================================================================== report
+
+
+def _fmt(x, spec=".4g"):
+    if x is None:
+        return "n/a"
+    if isinstance(x, str):
+        return x
+    return format(x, spec)
+
+
+def report_markdown(s: dict) -> str:
+    """The human-readable ``report.md`` of a summary."""
+    p = s["problem"]
+    c = s["config"]
+    lines = [f"# etverify sweep: {p['name']} / {p['reference']}", "",
+             f"{s['n_trajectories']} trajectories, x(0) {c['x0_sampling']} "
+             f"in {c['x0_lo']}..{c['x0_hi']}, phases {c['phase_sampling']} on "
+             f"[{c['phase_lo']:.4g}, {c['phase_hi']:.4g}), seed {c['seed']}, horizon "
+             f"{c['horizon']:g} s, step {c['step']:g} s, L {c['L_policy']}.",
+             f"r = {p['r']:g}, r1 = {p['r1']:.6g}, sigma = {p['sigma']:g}.", "",
+             f"**Overall: {s['overall']}**", "", "| check | verdict | evidence |",
+             "| --- | --- | --- |"]
+    for key, v in s["checks"].items():
+        ev = v["evidence"]
+        brief = ev.get("reason") or ""
+        if "counterexample" in ev:
+            ce = ev["counterexample"]
+            brief = (f"trajectory {ce['trajectory']} x0={ce['x0']} phase={ce['phase']:.6g}"
+                     + (f", event {ce['event_index']} at t={_fmt(ce.get('event_time'))} s"
+                        if "event_index" in ce else ""))
+        lines.append(f"| {v['check']} | {v['status']} | {brief} |")
+    for key, v in (s.get("verdicts_bounds") or {}).items():
+        lines.append(f"| {v['check']} | {v['status']} | |")
+    if s.get("replay"):
+        lines += ["", "Replay the counterexamples:", ""]
+        for key, cmd in s["replay"].items():
+            lines += [f"- {key}: `{cmd}`"]
+    k = s["conservatism"]
+    lines += ["", "## Conservatism", "",
+              f"- theorem T ({k['T_status']}): min {_fmt(k['T_theorem_s']['min'])} s, "
+              f"max {_fmt(k['T_theorem_s']['max'])} s {k['T_reason']}",
+              f"- observed minimum inter-event time: min {_fmt(k['min_inter_event_s']['min'])} s,"
+              f" median {_fmt(k['min_inter_event_s']['median'])} s",
+              f"- ratio observed / T: min {_fmt(k['ratio_min_gap_over_T']['min'])}, median "
+              f"{_fmt(k['ratio_min_gap_over_T']['median'])}",
+              f"- max ||xt|| after entry: {_fmt(k['xt_max_after_entry']['max'])} "
+              f"(r1 = {k['r1']:.6g}; ratio {_fmt(k['ratio_xt_max_over_r1']['max'])})",
+              "", "## Update rates (Hz, mean over trajectories)", "",
+              "| L policy | trajectories | whole run | until first entry |", "| --- | --- | --- | --- |"]
+    for name, r in s["rates_hz"].items():
+        if not isinstance(r, dict):
+            continue
+        lines.append(f"| {name} | {r['trajectories']} | {_fmt(r['whole_run']['mean'])} | "
+                     f"{_fmt(r['before_entry']['mean'])} |")
+    pb = s.get("periodic_baseline")
+    if pb:
+        lines += ["", "## Periodic-sampling baseline", "",
+                  f"Longest sampling period keeping the ultimate bound r1 on {pb['sample']} "
+                  f"trajectories: {_fmt(pb.get('T_s_max'))} s (fails at "
+                  f"{_fmt(pb.get('T_s_fail'))} s); {_fmt(pb.get('updates_per_trajectory'))} "
+                  f"updates per trajectory against "
+                  f"{_fmt(pb.get('event_triggered_updates_per_trajectory'))} event-triggered."]
+    f = s["flags"]
+    lines += ["", f"Flags: overflow {f['overflow']}, diverged {f['diverged']}, truncated "
+              f"{f['truncated']}.", "",
+              f"Wall time {s.get('wall_time_s', 0):.1f} s, peak RSS "
+              f"{s.get('peak_rss_mb', 0):.0f} MB."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,258 @@
+"""Sweeps: config validation, planted faults, resume and seed determinism, sharding, replay.
+
+The planted faults are designs where the paper's guarantees must not come out VERIFIED:
+a trigger radius below Case II's smallest admissible r (no T exists), L(R) scaled by 0.2 (the
+trigger then lets the Lyapunov decrease fail), and a horizon too short to reach the r-ball
+(the ultimate bound is unobserved, so UNKNOWN).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import textwrap
+
+from etverify import _jax_setup  # noqa: F401, I001  (before jax: two host devices on 2 cores)
+import jax
+import numpy as np
+import pytest
+
+from etverify.cli import main
+from etverify.problems import load_problem
+from etverify.sweep import (
+    ChunkLimitReached, SweepConfig, config_from_dict, load_config, run_sweep,
+    sample_initial_states,
+)
+from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED
+
+VOLATILE = ("wall_time_s", "peak_rss_mb", "created", "stage_seconds")
+
+BASE_TOML = """
+[problem]
+name = "spring"
+reference = "case1"
+
+[initial_states]
+sampling = "uniform"
+lo = [-5.0, -5.0]
+hi = [5.0, 5.0]
+
+[phases]
+sampling = "grid"
+
+[sweep]
+n = 8
+seed = 3
+horizon = 2.0
+chunk = 4
+"""
+
+
+def small(tmp_path, name="out", **changes) -> SweepConfig:
+    base = dict(problem="spring", reference="case1", n=8, seed=3, horizon=2.0, chunk=4,
+                x0_lo=(-3.0, -3.0), x0_hi=(3.0, 3.0), constant_L_sample=0, periodic_sample=0,
+                theorem_T=False, out=str(tmp_path / name))
+    base.update(changes)
+    return SweepConfig(**base)
+
+
+def run_cli(capsys, *argv):
+    code = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def tables_equal(a: dict, b: dict) -> bool:
+    assert list(a) == list(b)
+    return all(np.array_equal(np.asarray(a[k]), np.asarray(b[k]), equal_nan=True) for k in a)
+
+
+def stable(summary: dict) -> dict:
+    s = dict(summary)
+    for k in VOLATILE:
+        s.pop(k, None)
+    s["config"] = {k: v for k, v in s["config"].items() if k != "out"}
+    return s
+
+
+# ----------------------------------------------------------------------------- bad configs
+
+
+def write(tmp_path, text, name="c.toml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda t: t.replace("n = 8\n", ""), "sweep.n"),  # missing key
+    (lambda t: t.replace("n = 8", 'n = "eight"'), "sweep.n"),  # wrong type
+    (lambda t: t.replace("n = 8", "n = 0"), "sweep.n"),  # N <= 0
+    (lambda t: t.replace("n = 8", "n = -4"), "sweep.n"),
+    (lambda t: t.replace('name = "spring"', 'name = "nosuch"'), "problem.name"),
+    (lambda t: t.replace('reference = "case1"', 'reference = "case9"'), "problem.reference"),
+    (lambda t: t.replace("lo = [-5.0, -5.0]", "lo = [6.0, -5.0]"), "initial_states.lo"),
+    (lambda t: t.replace("horizon = 2.0", "horizon = -1.0"), "sweep.horizon"),
+    (lambda t: t.replace('sampling = "grid"', 'sampling = "spiral"'), "phases.sampling"),
+    (lambda t: t.replace("seed = 3", "seed = 3\nbogus = 1"), "sweep.bogus"),
+    (lambda t: t + "\n[initial_states\n", "CONFIG"),  # malformed TOML
+])
+def test_bad_config_one_line_exit_2_nothing_written(tmp_path, capsys, edit, key):
+    out = tmp_path / "never"
+    path = write(tmp_path, edit(BASE_TOML) + f'\n# out\n')
+    code, stdout, err = run_cli(capsys, "sweep", path, "--out", out, "--quiet")
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0], err
+    assert not out.exists()
+
+
+def test_unreadable_config(tmp_path, capsys):
+    code, _, err = run_cli(capsys, "verify", tmp_path / "missing.toml", "--quiet")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "CONFIG" in err
+    directory = tmp_path / "adir.toml"
+    directory.mkdir()
+    code, _, err = run_cli(capsys, "sweep", directory, "--quiet")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+
+
+def test_flag_overrides_and_bad_flag(tmp_path, capsys):
+    path = write(tmp_path, BASE_TOML)
+    cfg = load_config(path, {"n": 5, "seed": 9, "reference": "case2"})
+    assert (cfg.n, cfg.seed, cfg.reference) == (5, 9, "case2")
+    code, _, err = run_cli(capsys, "sweep", path, "--n", "0", "--out", tmp_path / "x")
+    assert code == 2 and "sweep.n" in err and not (tmp_path / "x").exists()
+
+
+def test_builtin_configs_parse():
+    for name in ("case1", "case2"):
+        cfg = load_config(f"experiments/{name}.toml")
+        assert cfg.n == 16384 and cfg.reference == name
+        assert cfg.x0_lo == (-5.0, -5.0) and cfg.x0_hi == (5.0, 5.0)
+        x0s, phases = sample_initial_states(cfg, 2)
+        assert x0s.shape == (16384, 2) and np.all(np.abs(x0s) <= 5.0)
+        assert np.all((phases >= 0) & (phases < 2 * np.pi))
+
+
+def test_sampling_rules():
+    grid = config_from_dict({"problem": {"name": "spring", "reference": "case1"},
+                             "initial_states": {"sampling": "grid", "lo": [0.0, 1.0],
+                                                "hi": [1.0, 2.0]},
+                             "phases": {"sampling": "random"}, "sweep": {"n": 9, "seed": 1}})
+    x0s, ph = sample_initial_states(grid, 2)
+    assert sorted(set(x0s[:, 0])) == [0.0, 0.5, 1.0] and len({tuple(p) for p in x0s}) == 9
+    x0b, phb = sample_initial_states(grid, 2)
+    assert np.array_equal(ph, phb) and np.all((ph >= 0) & (ph < 2 * np.pi))
+    other, _ = sample_initial_states(SweepConfig(n=4, seed=1), 2)
+    again, _ = sample_initial_states(SweepConfig(n=4, seed=1), 2)
+    assert np.array_equal(other, again)
+    assert not np.array_equal(other, sample_initial_states(SweepConfig(n=4, seed=2), 2)[0])
+
+
+# ------------------------------------------------------------- determinism, resume, outputs
+
+
+def test_resume_identical_to_uninterrupted_and_same_seed_bit_identical(tmp_path):
+    cfg_a = small(tmp_path, "a")
+    full = run_sweep(cfg_a)
+    # interrupted after one chunk, then after another, then finished
+    cfg_b = small(tmp_path, "b")
+    with pytest.raises(ChunkLimitReached):
+        run_sweep(cfg_b, max_chunks=1)
+    assert len(list((tmp_path / "b" / "chunks").glob("main_*.npz"))) == 1
+    assert not (tmp_path / "b" / "summary.json").exists()
+    resumed = run_sweep(cfg_b)
+    assert tables_equal(full.table, resumed.table)
+    assert stable(full.summary) == stable(resumed.summary)
+    # the files on disk too
+    a = np.load(tmp_path / "a" / "trajectories.npz")
+    b = np.load(tmp_path / "b" / "trajectories.npz")
+    assert tables_equal({k: a[k] for k in a.files}, {k: b[k] for k in b.files})
+    # the same seed again from scratch: bit-identical
+    again = run_sweep(small(tmp_path, "c"))
+    assert tables_equal(full.table, again.table)
+    # outputs present and consistent with the format doc
+    out = tmp_path / "a"
+    for name in ("summary.json", "trajectories.npz", "trajectories.csv", "inter_event.npz",
+                 "report.md"):
+        assert (out / name).exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["checks"]) == {"a_inter_event_T", "b_ultimate_bound", "c_decrease",
+                                      "d_no_accumulation", "e_no_divergence"}
+    assert summary["checks"]["a_inter_event_T"]["status"] == UNKNOWN  # T not computed here
+    header = (out / "trajectories.csv").read_text().splitlines()[0].split(",")
+    assert header == list(full.table)
+    hist = np.load(out / "inter_event.npz")
+    assert hist["counts"].sum() == np.sum(np.maximum(full.table["n_events"] - 1, 0))
+
+
+def test_cli_chunk_limit_then_resume(tmp_path, capsys):
+    path = write(tmp_path, BASE_TOML)
+    out = tmp_path / "cli"
+    args = ("sweep", path, "--out", out, "--quiet", "--no-T", "--constant-sample", "0",
+            "--periodic-sample", "0")
+    code, _, err = run_cli(capsys, *args, "--max-chunks", "1")
+    assert code == 3 and "resume" in err
+    code, stdout, _ = run_cli(capsys, *args, "--json")
+    assert code == 0
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["n_trajectories"] == 8
+
+
+# ------------------------------------------------------------------------- planted faults
+
+
+def test_short_horizon_ultimate_bound_unknown_never_verified(tmp_path):
+    res = run_sweep(small(tmp_path, horizon=0.05, n=4))
+    b = res.summary["checks"]["b_ultimate_bound"]
+    assert b["status"] == UNKNOWN
+    assert b["evidence"]["never_entered"] == 4
+    assert res.summary["overall"] != VERIFIED
+
+
+def test_r_below_case2_admissible_r_T_check_not_verified(tmp_path):
+    # Case II needs r > 0.0075 (SPEC.md section 3); at r = 0.005 Theorem 3 gives no T.
+    res = run_sweep(small(tmp_path, reference="case2", r=0.005, n=4, theorem_T=True))
+    a = res.summary["checks"]["a_inter_event_T"]
+    d = res.summary["checks"]["d_no_accumulation"]
+    assert not (a["status"] == VERIFIED and d["status"] == VERIFIED)
+    assert a["status"] != VERIFIED
+    assert "feasibility" in json.dumps(a["evidence"])
+
+
+def test_L_scaled_by_0p2_falsifies_decrease(tmp_path):
+    spring = load_problem("spring")
+    orig = spring.lipschitz
+    weak = spring.replace(lipschitz=lambda R: 0.2 * orig(R))
+    cfg = small(tmp_path, n=8)
+    res = run_sweep(cfg, problem=weak, problem_tag="L*0.2", localize_iterations=2)
+    c = res.summary["checks"]["c_decrease"]
+    assert c["status"] == FALSIFIED
+    ce = c["evidence"]["counterexample"]
+    assert {"trajectory", "x0", "phase", "event_index", "event_time", "replay"} <= set(ce)
+    assert "etverify simulate" in ce["replay"] and "--x0=" in ce["replay"]
+    assert res.summary["overall"] == FALSIFIED
+    # the honest design on the same states passes (c)
+    ok = run_sweep(small(tmp_path, "honest", n=8))
+    assert ok.summary["checks"]["c_decrease"]["status"] == VERIFIED
+
+
+# ---------------------------------------------------------------------- sharding + replay
+
+
+def test_sharded_over_two_host_devices_and_replay_matches(tmp_path, capsys):
+    assert jax.device_count() == 2  # etverify/_jax_setup.py: one host device per core
+    res = run_sweep(small(tmp_path, n=8))  # chunks of 4: each sharded over both devices
+    t = res.table
+    # replay trajectory 5 alone (one device) with the command a FALSIFIED verdict would print
+    from etverify.sweep import replay_command
+
+    cmd = replay_command(res_cfg := small(tmp_path, n=8), [t["x0_1"][5], t["x0_2"][5]],
+                         t["phase"][5])
+    argv = shlex.split(cmd)[1:]
+    code, out, _ = run_cli(capsys, *argv)
+    assert code == 0 and res_cfg.horizon == 2.0
+    rec = json.loads(out.strip().splitlines()[-1])
+    assert rec["n_events"] == t["n_events"][5]
+    assert rec["min_inter_event"] == pytest.approx(t["min_inter_event"][5], rel=1e-9)
+    assert rec["xt_final"] == pytest.approx(t["xt_final"][5], rel=1e-9)
