@@ -15,6 +15,9 @@ of a lane integrates exactly one RK4 step from the lane's current point and then
   until ``hi - lo <= event_tol``; the event is placed at ``hi``, where ``c >= 0`` holds.
 - PROBE: integrate to the suspected point; if ``c >= 0`` there, REFINE on ``[0, probe]``,
   else accept the stored full step.
+- RESTART: a zero step after a located point (or a probe's false alarm), which evaluates the
+  step-start values (``y'``, the event function's components and their time derivatives) with
+  the control now in force; after a plain step they are the step's end values, reused.
 
 Here ``h1 = L_i^T |e| - sigma alpha3(||xt||) / beta(||xt||)`` (eqn:trig_con),
 ``h2 = ||xt|| - r`` and ``s`` is the exogenous input's switching function (negative between
