@@ -319,10 +319,18 @@ def plot_inter_event_distribution(edges: np.ndarray, counts: np.ndarray,
     if counts_constant is not None and np.any(np.asarray(counts_constant) > 0):
         ax.stairs(np.asarray(counts_constant), edges, lw=1.5, color=_COLORS["constant"],
                   label="constant $L_i = L_0$", gid="constant")
-    lo, hi = float(edges[0]), float(edges[-1])
+    # x range: the non-empty bins (of either histogram), T and the minimum, padded
+    filled = np.asarray(counts) > 0
+    if counts_constant is not None:
+        filled = filled | (np.asarray(counts_constant) > 0)
+    if filled.any():
+        k = np.flatnonzero(filled)
+        lo, hi = float(edges[k[0]]) / 2, float(edges[k[-1] + 1]) * 2
+    else:
+        lo, hi = float(edges[0]), float(edges[-1])
     if _finite(observed_min):
         ax.axvline(observed_min, color="black", lw=1.3, ls="--", gid="observed_min",
-                   label=f"observed minimum {observed_min:.3g} s")
+                   label=f"observed minimum, adaptive $L_i$: {observed_min:.3g} s")
         lo, hi = min(lo, observed_min / 2), max(hi, observed_min * 2)
     if _finite(T_theorem):
         ax.axvline(T_theorem, color=_COLORS["certified"], lw=1.6, gid="T_theorem",
@@ -330,11 +338,14 @@ def plot_inter_event_distribution(edges: np.ndarray, counts: np.ndarray,
         lo, hi = min(lo, T_theorem / 2), max(hi, T_theorem * 2)
     ax.set_xscale("log")
     ax.set_xlim(lo, hi)
+    # log counts: the constant-L histogram has ~30x the intervals of the adaptive one
+    ax.set_yscale("log")
+    ax.set_ylim(0.7, None)
     ax.set_xlabel("inter-event time $t_{i+1} - t_i$ [s], log scale")
-    ax.set_ylabel("number of inter-event intervals")
+    ax.set_ylabel("number of inter-event intervals, log scale")
     ax.set_title(title)
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    fig.legend(loc="outside lower center", ncols=2, fontsize=8, frameon=False)
     return fig
 
 
@@ -360,7 +371,7 @@ def plot_T_vs_min_gap(T_theorem: np.ndarray, min_inter_event: np.ndarray,
         ax.set_xlim(lo, hi)
         ax.set_ylim(lo, hi)
         ratio = g[ok] / T[ok]
-        ax.text(0.98, 0.03, f"observed / T: median {np.median(ratio):.3g}, "
+        ax.text(0.98, 0.20, f"observed / T: median {np.median(ratio):.3g}, "
                 f"min {ratio.min():.3g}", transform=ax.transAxes, ha="right", va="bottom",
                 fontsize=8)
     ax.set_xscale("log")
@@ -369,7 +380,7 @@ def plot_T_vs_min_gap(T_theorem: np.ndarray, min_inter_event: np.ndarray,
     ax.set_ylabel("observed minimum inter-event time [s], log scale")
     ax.set_title(title)
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
     return fig
 
 
@@ -378,8 +389,9 @@ def plot_update_rates(rates_by_policy: Mapping[str, np.ndarray],
     """Box plots (log y) of the per-trajectory update rates, one box per L policy.
 
     ``rates_by_policy``: e.g. ``{"adaptive": rate_hz, "constant": rate_constant_hz,
-    "certified": ...}`` (Hz); a policy with no finite value is left out. A scalar value is
-    drawn as a single marker (e.g. a summary mean when only that is available).
+    "certified": ...}`` (Hz); a policy with no finite value is left out. A policy given by
+    a single value (e.g. a summary mean when only that is available) is drawn as a marker.
+    Each policy's points are also on the axes as a line with gid ``"rates_<policy>"``.
     """
     fig = new_figure()
     ax = fig.add_subplot()
@@ -390,19 +402,23 @@ def plot_update_rates(rates_by_policy: Mapping[str, np.ndarray],
         if v.size:
             names.append(name)
             data.append(v)
+    for k, (name, v) in enumerate(zip(names, data)):
+        pos = k + 1
+        color = _COLORS.get(name, "#888888")
+        if v.size > 1:
+            parts = ax.boxplot([v], positions=[pos], widths=0.45, patch_artist=True,
+                               showfliers=False, medianprops={"color": "black", "lw": 1.5})
+            parts["boxes"][0].set_facecolor(color)
+            parts["boxes"][0].set_alpha(0.35)
+        jitter = np.linspace(-0.12, 0.12, v.size) if v.size > 1 else np.zeros(1)
+        ax.plot(pos + jitter, v, ls="none", marker="o" if v.size > 1 else "D",
+                ms=3 if v.size > 1 else 7, alpha=0.7, color=color, gid=f"rates_{name}")
+        what = f"median {np.median(v):.3g} Hz\n(n = {v.size})" if v.size > 1 \
+            else f"{v[0]:.3g} Hz\n(summary mean)"
+        ax.text(pos + 0.3, float(np.median(v)), what, fontsize=8, va="center", ha="left")
     if data:
-        parts = ax.boxplot(data, positions=np.arange(1, len(data) + 1), widths=0.5,
-                           patch_artist=True, showfliers=True)
-        for patch, name in zip(parts["boxes"], names):
-            patch.set_facecolor(_COLORS.get(name, "#888888"))
-            patch.set_alpha(0.45)
-        for k, (name, v) in enumerate(zip(names, data)):
-            ax.plot([k + 1], [np.median(v)], ls="none", marker="D", ms=5, color="black",
-                    gid=f"median_{name}")
-            ax.annotate(f"median {np.median(v):.3g} Hz\n(n = {v.size})", (k + 1, np.median(v)),
-                        xytext=(28, 0), textcoords="offset points", fontsize=8, va="center")
         ax.set_xticks(np.arange(1, len(data) + 1), [f"{n} $L_i$" for n in names])
-        ax.set_xlim(0.4, len(data) + 0.9)
+        ax.set_xlim(0.5, len(data) + 0.9)
     ax.set_yscale("log")
     ax.set_ylabel("update rate $n_{events} / t_{end}$ [Hz], log scale")
     ax.set_title(title)
@@ -435,7 +451,7 @@ def plot_entry_time(initial_error: np.ndarray, t_first_entry: np.ndarray, horizo
     ax.set_ylabel(f"first time $\\|\\tilde{{x}}\\| < r$ = {r:.3g} [s]")
     ax.set_title(title)
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    fig.legend(loc="outside lower center", ncols=2, fontsize=8, frameon=False)
     return fig
 
 
@@ -456,6 +472,7 @@ def plot_gap_vs_xt(series: Mapping[str, tuple[np.ndarray, np.ndarray]], r: float
         ok = np.isfinite(xt) & np.isfinite(gap) & (xt > 0) & (gap > 0)
         ax.plot(xt[ok], gap[ok], ls="none", marker="o", ms=2, alpha=0.35,
                 color=_COLORS.get(name, None), gid=name,
+                zorder=3 if name == "adaptive" else 2,  # the sparser cloud on top
                 label=f"{name} $L_i$ ({int(ok.sum())} intervals)")
     ax.axvline(r, color=_COLORS["r"], lw=1.2, ls="--", gid="r", label=f"$r$ = {r:.3g}")
     ax.set_xscale("log")
@@ -464,7 +481,7 @@ def plot_gap_vs_xt(series: Mapping[str, tuple[np.ndarray, np.ndarray]], r: float
     ax.set_ylabel("next inter-event time $t_{i+1} - t_i$ [s], log scale")
     ax.set_title(title)
     ax.grid(True, which="major", alpha=0.3)
-    leg = ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    leg = fig.legend(loc="outside lower center", ncols=3, fontsize=8, frameon=False)
     for handle in leg.legend_handles:
         handle.set_alpha(1.0)
     return fig
@@ -472,17 +489,26 @@ def plot_gap_vs_xt(series: Mapping[str, tuple[np.ndarray, np.ndarray]], r: float
 
 def plot_periodic_vs_event(event_counts: np.ndarray, periodic_updates: float | None,
                            T_s: float | None, horizon: float | None,
+                           sample_mean: float | None = None,
                            title: str = "Event-triggered vs periodic updates") -> Figure:
     """Histogram of per-trajectory event-triggered update counts with the periodic baseline.
 
-    ``periodic_updates``: updates of the longest fixed period ``T_s`` (s) that still keeps the
-    ultimate bound on the sweep (drawn as a vertical line).
+    **Arguments:**
+    - ``event_counts``: control updates per trajectory (adaptive L), drawn as a histogram
+      with log-spaced bins (gid ``"events"``).
+    - ``periodic_updates``: updates per trajectory of the longest fixed period ``T_s`` (s)
+      that still keeps the ultimate bound on the sweep's sample (vertical line, gid
+      ``"periodic"``); None when the sweep ran no periodic baseline (said on the plot).
+    - ``sample_mean``: mean event-triggered count on the trajectories the baseline used
+      (dashed line, gid ``"sample_mean"``), if given.
     """
+    from matplotlib.ticker import MaxNLocator
+
     n = np.asarray(event_counts, dtype=np.float64)
     n = n[np.isfinite(n) & (n >= 0)]
     fig = new_figure()
     ax = fig.add_subplot()
-    values = n.tolist() + ([periodic_updates] if _finite(periodic_updates) else [])
+    values = n.tolist() + [v for v in (periodic_updates, sample_mean) if _finite(v)]
     positive = [v for v in values if v > 0]
     if positive:
         lo, hi = min(positive) / 1.5, max(positive) * 1.5
@@ -491,18 +517,25 @@ def plot_periodic_vs_event(event_counts: np.ndarray, periodic_updates: float | N
         ax.stairs(counts, edges, fill=True, alpha=0.55, color=_COLORS["adaptive"], gid="events",
                   label=f"event-triggered, adaptive $L_i$ (median {np.median(n):.0f})")
         ax.set_xlim(lo, hi)
+    if _finite(sample_mean):
+        ax.axvline(sample_mean, color=_COLORS["adaptive"], lw=1.5, ls="--", gid="sample_mean",
+                   label=f"event-triggered mean on the baseline's sample ({sample_mean:.0f})")
     if _finite(periodic_updates):
         label = f"periodic, $T_s$ = {T_s:.3g} s ({periodic_updates:.0f} updates)" \
             if _finite(T_s) else f"periodic ({periodic_updates:.0f} updates)"
         ax.axvline(periodic_updates, color=_COLORS["periodic"], lw=1.8, gid="periodic",
                    label=label)
+    else:
+        ax.text(0.98, 0.97, "no periodic-sampling baseline in this sweep",
+                transform=ax.transAxes, ha="right", va="top", fontsize=8, color="grey")
     ax.set_xscale("log")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     span = f" in {horizon:g} s" if _finite(horizon) else ""
     ax.set_xlabel(f"control updates per trajectory{span}, log scale")
     ax.set_ylabel("number of trajectories")
     ax.set_title(title)
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    fig.legend(loc="outside lower center", ncols=2, fontsize=8, frameon=False)
     return fig
 
 
@@ -555,7 +588,7 @@ def _column(table: dict, name: str) -> np.ndarray | None:
     return np.asarray(table[name]) if name in table else None
 
 
-def traced_config(horizon: float, policy: str):
+def traced_config(horizon: float, policy: str, step: float | None = None):
     """The engine settings of a re-simulated trajectory with a trace (both L policies).
 
     Room for 200 events/s (adaptive) or 2500 events/s (constant L, the paper's ~1600 Hz
@@ -565,45 +598,67 @@ def traced_config(horizon: float, policy: str):
 
     per_second = 200 if policy == "adaptive" else 2500
     max_events = int(per_second * horizon) + 64
-    step = EngineConfig().step
-    return EngineConfig(horizon=float(horizon), L_policy=policy, max_events=max_events,
+    step = EngineConfig().step if step is None else float(step)
+    return EngineConfig(horizon=float(horizon), step=step, L_policy=policy,
+                        max_events=max_events,
                         trace_length=math.ceil(horizon / step) + max_events + 64)
+
+
+def _sweep_problem(summary: dict):
+    """The problem, reference name, horizon and step of a sweep, from ``summary.json``.
+
+    ``config`` holds the resolved sweep settings (``problem`` spec, ``gain``, ``sigma``,
+    ``r``, ``reference``, ``horizon``, ``step``); ``problem`` the resolved design. None if the
+    problem cannot be rebuilt or comes out different from what the sweep used (its ``r``).
+    """
+    from etverify.problems import load_problem
+
+    prob = summary.get("problem") or {}
+    config = summary.get("config") or {}
+    try:
+        spec = config.get("problem", prob["name"])
+        gain = config.get("gain")
+        problem = load_problem(spec, gain=None if gain is None else list(gain),
+                               sigma=config.get("sigma"), r=config.get("r"))
+        reference = config.get("reference", prob["reference"])
+        problem.reference(reference)
+        horizon = float(config.get("horizon", 10.0))
+        step = config.get("step")
+    except (KeyError, TypeError, ValueError, InputError):
+        return None
+    if "r" in prob and abs(float(prob["r"]) - problem.r) > 1e-12 * max(1.0, problem.r):
+        return None
+    return problem, reference, horizon, step
 
 
 def _resimulate_gaps(summary: dict, table: dict, k: int = 6) -> tuple[dict, int] | None:
     """``{policy: (xt_at_event, gap)}`` from re-running ``k`` of the sweep's trajectories.
 
     The sweep table has no per-event ``||xt||``, so the trajectories with the smallest,
-    median and largest initial error (up to ``k``) are simulated again with a trace, both L
-    policies, with the sweep's problem, reference and horizon. None if the problem cannot be
-    rebuilt from ``summary.json``. Returns ``(series, number of trajectories re-run)``.
+    median and largest initial error (up to ``k``, evenly spaced in that order) are simulated
+    again with a trace, both L policies, with the sweep's problem, reference, horizon and step.
+    None if the problem cannot be rebuilt from ``summary.json``. Returns
+    ``(series, number of trajectories re-run)``.
     """
     from etverify.engine import simulate
-    from etverify.problems import load_problem
 
-    prob = summary.get("problem", {})
-    config = summary.get("config", {})
-    try:
-        problem = load_problem(prob["name"])
-        changes = {k: prob[k] for k in ("sigma", "r")  # the sweep's overrides, if any
-                   if prob.get(k) is not None and float(prob[k]) != float(getattr(problem, k))}
-        if changes:
-            problem = problem.replace(**changes)
-        reference = prob["reference"]
-        horizon = float(config.get("horizon", 10.0))
-    except (KeyError, TypeError, InputError):
+    resolved = _sweep_problem(summary)
+    if resolved is None:
         return None
-    n = problem.n
-    cols = [f"x0_{i + 1}" for i in range(n)]
+    problem, reference, horizon, step = resolved
+    cols = [f"x0_{i + 1}" for i in range(problem.n)]
     if any(c not in table for c in cols) or "phase" not in table:
         return None
     x0 = np.stack([np.asarray(table[c], dtype=np.float64) for c in cols], axis=1)
     phase = np.asarray(table["phase"], dtype=np.float64)
-    order = np.argsort(np.asarray(table.get("xt_at_t0", np.zeros(len(phase))), dtype=float))
+    key = np.asarray(table["xt_at_t0"], dtype=np.float64) if "xt_at_t0" in table \
+        else np.arange(len(phase), dtype=np.float64)
+    order = np.argsort(np.where(np.isfinite(key), key, np.inf), kind="stable")
     pick = np.unique(order[np.linspace(0, len(order) - 1, min(k, len(order))).astype(int)])
     out = {}
     for policy in ("adaptive", "constant"):
-        ro = simulate(problem, reference, x0[pick], phase[pick], traced_config(horizon, policy))
+        ro = simulate(problem, reference, x0[pick], phase[pick],
+                      traced_config(horizon, policy, step))
         xs, gs = [], []
         for b in range(len(pick)):
             xt, gap = gaps_from_trace(trace_from_rollout(ro, b))
@@ -644,9 +699,10 @@ def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,
         figs["T_vs_min"] = plot_T_vs_min_gap(T, min_gap, title=f"Theorem's $T$ vs observed "
                                              f"minimum ({label})")
     rates = {}
+    main_policy = (s.get("config") or {}).get("L_policy", "adaptive")
     if "rate_hz" in tab:
-        rates["adaptive"] = tab["rate_hz"]
-    if "rate_constant_hz" in tab:
+        rates[main_policy] = tab["rate_hz"]
+    if "rate_constant_hz" in tab and main_policy != "constant":
         rates["constant"] = tab["rate_constant_hz"]
     certified = (s.get("rates_hz") or {}).get("certified")
     if certified and _finite((certified.get("whole_run") or {}).get("mean")):
@@ -662,12 +718,13 @@ def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,
             series, k = rerun
             figs["gap_vs_xt"] = plot_gap_vs_xt(
                 series, r, title="Inter-event time vs $\\|\\tilde{x}\\|$ at the event "
-                f"({k} of the sweep's trajectories re-simulated)")
+                f"({k} trajectories of the sweep, re-run)")
     pb = s.get("periodic_baseline")
     if "n_events" in tab:
         pb = pb or {}
         figs["periodic"] = plot_periodic_vs_event(
             tab["n_events"], pb.get("updates_per_trajectory"), pb.get("T_s_max"), horizon,
+            sample_mean=pb.get("event_triggered_updates_per_trajectory"),
             title=f"Event-triggered vs periodic updates ({label})")
     paths: list[Path] = []
     for key, stem in SWEEP_STEMS.items():
