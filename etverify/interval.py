@@ -738,3 +738,62 @@ def equal(a, b) -> Interval:
     definitely = (lo(a) == hi(a)) & (lo(b) == hi(b)) & (lo(a) == lo(b))
     possibly = (lo(a) <= hi(b)) & (lo(b) <= hi(a))
     return Interval._raw(definitely, possibly)
+
+
+# ------------------------------------------------------------ host scalars (Python floats)
+#
+# Scalar bookkeeping (P0, T, margins) in Python floats: IEEE double, correctly rounded, no
+# flush-to-zero, so one ``math.nextafter`` step after each operation bounds it.
+
+
+def up(x: float) -> float:
+    return math.nextafter(float(x), math.inf)
+
+
+def dn(x: float) -> float:
+    return math.nextafter(float(x), -math.inf)
+
+
+def add_up_f(*xs: float) -> float:
+    s = 0.0
+    for x in xs:
+        s = up(s + float(x))
+    return s
+
+
+def sub_dn_f(a: float, b: float) -> float:
+    return dn(float(a) - float(b))
+
+
+def mul_up_f(a: float, b: float) -> float:
+    """Upper bound of ``a * b`` for ``a, b >= 0``."""
+    return up(float(a) * float(b))
+
+
+def mul_dn_f(a: float, b: float) -> float:
+    """Lower bound of ``a * b`` for ``a, b >= 0``."""
+    return dn(float(a) * float(b))
+
+
+def div_up_f(a: float, b: float) -> float:
+    return up(float(a) / float(b))
+
+
+def div_dn_f(a: float, b: float) -> float:
+    return dn(float(a) / float(b))
+
+
+def norm_up_f(v) -> float:
+    """Upper bound of the Euclidean norm of a float vector."""
+    s = 0.0
+    for x in np.asarray(v, np.float64).reshape(-1):
+        s = up(s + up(float(x) * float(x)))
+    return up(up(math.sqrt(s)))
+
+
+def log1p_dn_f(x: float) -> float:
+    """Lower bound of ``log(1 + x)`` for ``x >= 0`` (libm padded by PAD_ULPS ulp)."""
+    y = math.log1p(float(x))
+    for _ in range(int(PAD_ULPS)):
+        y = dn(y)
+    return max(y, 0.0)

@@ -83,7 +83,7 @@ def _run_chunked(fn, arrays, chunk):
 
 def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: float = 1e-12,
                      max_boxes: int = 400_000, chunk: int = CHUNK, extra_points=None,
-                     max_active: int = 20_000) -> BnBResult:
+                     max_active: int = 20_000, weights=None) -> BnBResult:
     """Certified supremum of a vector function over a set covered by boxes.
 
     **Arguments:**
@@ -95,6 +95,8 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
       each point is in the set.
     - ``lo, hi``: a box containing the set (``D`` numbers each).
     - ``extra_points``: points to evaluate first (samples in the set).
+    - ``weights``: 0/1 per component; components with weight 0 are bounded (over the final
+      cover) but do not drive the refinement.
 
     Boxes are split in two along the coordinate that lowers the larger half's bound most
     (all coordinates are tried); a box is retired once all its bounds are within the
@@ -132,6 +134,7 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
     lo, hi, ub = lo[keep], hi[keep], ub[keep]
     m = ub.shape[1] if len(ub) else (len(sampled) if sampled is not None else 1)
     retired = np.full(m, -np.inf)
+    wmask = np.ones(m, bool) if weights is None else np.asarray(weights) > 0
     converged = True
     # coordinates worth trying: all at first and every 4th round; in between only those
     # that were chosen for at least 1% of the splits of the last full round
@@ -142,7 +145,7 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         low = np.where(np.isfinite(sampled), sampled, -np.inf) if sampled is not None \
             else np.full(m, -np.inf)
         target = np.where(np.isfinite(low), low + rtol * np.abs(low) + atol, -np.inf)
-        done = np.all(ub <= target, axis=1)
+        done = np.all((ub <= target) | ~wmask, axis=1)
         if np.any(done):
             retired = np.maximum(retired, ub[done].max(axis=0))
         lo, hi, ub = lo[~done], hi[~done], ub[~done]
@@ -153,7 +156,8 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
             break
         scale = np.maximum(np.abs(low), atol)
         scale = np.where(np.isfinite(scale), scale, 1.0)
-        excess = np.max((ub - np.where(np.isfinite(low), low, 0.0)) / scale, axis=1)
+        excess = np.max(np.where(wmask, (ub - np.where(np.isfinite(low), low, 0.0)) / scale,
+                                 -np.inf), axis=1)
         order = np.argsort(-excess)
         take = order[:max_active]
         rest = order[max_active:]
@@ -174,8 +178,8 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         evaluated += len(flat_lo)
         c_ub = np.where(c_ex[:, None], -np.inf, c_ub).reshape(n_a, n_d, 2, m)
         lowv = np.where(np.isfinite(low), low, 0.0)
-        score = np.max((c_ub - lowv) / scale, axis=(2, 3))  # (n_a, n_d)
-        parent = np.max((a_ub - lowv) / scale, axis=1)
+        score = np.max(np.where(wmask, (c_ub - lowv) / scale, -np.inf), axis=(2, 3))
+        parent = np.max(np.where(wmask, (a_ub - lowv) / scale, -np.inf), axis=1)
         best = np.argmin(score, axis=1)
         gain = parent - score[np.arange(n_a), best]
         rel_w = (a_hi - a_lo)[:, trial] / scale0[trial]
@@ -226,7 +230,8 @@ def certified_d(reference) -> float:
     """``d >= max ||[xd; v]||`` over the reference box (A3), by interval evaluation."""
     if id(reference) not in _D_CACHE:
         lo_, hi_ = (np.asarray(b, np.float64) for b in reference.bounds)
-        _D_CACHE[id(reference)] = (reference, float(iv.norm2(Interval(lo_, hi_)).upper))
+        _D_CACHE[id(reference)] = (reference, iv.norm_up_f(np.maximum(np.abs(lo_),
+                                                                      np.abs(hi_))))
     return _D_CACHE[id(reference)][1]
 
 
@@ -296,7 +301,7 @@ def covered_set(problem, reference, R: float, reference_set: str = "ball") -> Co
 
 def set_params(cover: CoveredSet) -> jnp.ndarray:
     """The numbers that pin ``S(R)`` down for the jitted kernels: ``[alpha2(R), d^2, W box]``."""
-    d2 = float(iv.integer_pow(Interval(cover.d), 2).upper)
+    d2 = iv.mul_up_f(cover.d, cover.d)
     n = cover.n
     return jnp.asarray(np.concatenate([[cover.alpha2_R, d2], cover.lo[n:], cover.hi[n:]]))
 
@@ -480,9 +485,9 @@ def _lip_kernels(problem, kind: str):
 def x_box(problem, cover: CoveredSet):
     """A box containing ``X(R) = {xt + xd : xi in S(R)}``."""
     n = problem.n
-    xb = iv.add(Interval(cover.lo[:n], cover.hi[:n]), Interval(cover.lo[n:2 * n],
-                                                                 cover.hi[n:2 * n]))
-    return np.asarray(xb.lower), np.asarray(xb.upper)
+    lo_ = np.nextafter(cover.lo[:n] + cover.lo[n:2 * n], -np.inf)
+    hi_ = np.nextafter(cover.hi[:n] + cover.hi[n:2 * n], np.inf)
+    return lo_, hi_
 
 
 @dataclass(frozen=True)

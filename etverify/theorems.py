@@ -55,21 +55,25 @@ def matrix_norm2_upper(J: Interval) -> Array:
     ``||A||_2 <= || |A| ||_2 <= ||M||_2`` with ``M`` the entry-wise magnitude of ``J``; for the
     non-negative ``B = M^T M``, ``lambda_max(B) <= max_i (B x)_i / x_i`` for any positive ``x``
     (Collatz-Wielandt), ``x`` from a few power iterations. The smaller of that and the
-    Frobenius norm is returned, rounded up.
+    Frobenius norm is returned. All terms are non-negative, so float sums and products are
+    within a relative ``gamma_n`` of the exact ones: each result is inflated by
+    ``1 + 2 (n + 2) eps`` per stage and rounded up.
     """
     M = J.magnitude()
-    fro = iv.sqrt(iv.reduce_sum(iv.integer_pow(Interval(M), 2), (M.ndim - 2, M.ndim - 1)))
-    MI = Interval(M)
-    # B = M^T M (upper ends)
-    B = iv.reduce_sum(iv.mul(MI[..., :, :, None], MI[..., :, None, :]), (M.ndim - 2,)).upper
+    r, k = M.shape[-2], M.shape[-1]
+    grow = lambda v, n: iv.round_up(v * (1.0 + 2.0 * (n + 2) * iv.EPS) + 4.0 * iv.TINY)
+    fro = grow(jnp.sqrt(grow(jnp.sum(M * M, axis=(-2, -1)), r * k)), 1)
+    # element-wise products and sums (no dot: cheaper to compile for tiny matrices)
+    B = grow(jnp.sum(M[..., :, :, None] * M[..., :, None, :], axis=-3), r)
     x = jnp.ones(B.shape[:-1])
-    for _ in range(12):
-        x = jnp.einsum("...ij,...j->...i", B, x)
+    for _ in range(6):
+        x = jnp.sum(B * x[..., None, :], axis=-1)
         x = x / jnp.maximum(jnp.max(x, axis=-1, keepdims=True), 1e-300)
     x = jnp.maximum(x, 1e-30)
-    Bx = iv.reduce_sum(iv.mul(Interval(B), Interval(x)[..., None, :]), (B.ndim - 1,)).upper
-    cw = iv.sqrt(Interval(jnp.max(iv.div(Interval(Bx), Interval(x)).upper, axis=-1))).upper
-    return jnp.minimum(fro.upper, cw)
+    Bx = grow(jnp.sum(B * x[..., None, :], axis=-1), k)
+    lam = grow(jnp.max(Bx / x, axis=-1), 1)
+    cw = grow(jnp.sqrt(lam), 1)
+    return jnp.minimum(fro, cw)
 
 
 Array = jnp.ndarray
@@ -201,7 +205,9 @@ def input_rate_bound(reference, rtol: float = 1e-3) -> Bound:
         return jnp.linalg.norm(vdot(w, mode_mid))
 
     res = _sup_bnb(fp, fb, w_lo, w_hi, rtol=rtol, atol=1e-12,
-                   extra_points=np.random.default_rng(0).uniform(w_lo, w_hi, (512, len(w_lo))))
+                   extra_points=np.random.default_rng(0).uniform(w_lo, w_hi, (512, len(w_lo))),
+                   key=(("vdot", id(reference), float(mode_I.lower), float(mode_I.upper)),
+                        reference))
     return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
 
 
@@ -218,19 +224,53 @@ def reference_rate_bound(reference, n: int, rtol: float = 1e-3) -> Bound:
 
     corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo_, hi_)], indexing="ij")
                        ).reshape(len(lo_), -1).T
-    res = _sup_bnb(fp, fb, lo_, hi_, rtol=rtol, atol=1e-12, extra_points=corners)
+    res = _sup_bnb(fp, fb, lo_, hi_, rtol=rtol, atol=1e-12, extra_points=corners,
+                   key=(("fr", id(reference.dynamics), n), reference))
     return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
 
 
-def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float = 1e-2,
-                        atol: float = 1e-9, max_boxes: int = 2_000_000) -> Bound:
-    """``P1`` (``block="xt"``: ``sup ||dG/dxt||_2`` over ``S(R) = {V <= alpha2(R)} x box``) or
-    ``P2`` (``block="w"``: ``sup ||dG/d[xd; v]||_2`` over ``{xt = 0} x hull(box, 0)``)."""
+_CL_CACHE: dict = {}
+
+
+def _closed_loop_kernels(problem, reference):
+    """Jitted kernels: box -> upper bounds of ``(||dG/dxt||_2, ||dG/d[xd; v]||_2)`` by affine
+    arithmetic (the cancellations of a feedback-linearizing ``gamma`` stay exact to first
+    order), and the same norms at points; membership of ``{V <= alpha2} x box``."""
+    key = (id(problem), id(reference.dynamics))  # G depends on the reference only via f_r
+    if key in _CL_CACHE:
+        return _CL_CACHE[key][2]
+    from etverify.affine import affine_inclusion
+
     n = problem.n
     G = closed_loop_error(problem, reference)
     jac = jax.jacfwd(G)
-    jac_I = natural_inclusion(jac)
-    sl = slice(0, n) if block == "xt" else slice(n, None)
+    jac_A = affine_inclusion(jac, intersect=False)
+    excluded, inside = _membership(problem, "box")
+
+    def box_k(lo_, hi_, params):
+        box = Interval(lo_, hi_)
+        J = jac_A(box)
+        ub = jnp.stack([matrix_norm2_upper(J[:, :n]), matrix_norm2_upper(J[:, n:])])
+        return ub, excluded(box, params)
+
+    def point_k(x, params):
+        Jx = jac(x)
+        val = jnp.stack([jnp.linalg.norm(Jx[:, :n], ord=2), jnp.linalg.norm(Jx[:, n:], ord=2)])
+        return val, inside(x, params)
+
+    kern = (jax.jit(jax.vmap(box_k, in_axes=(0, 0, None))),
+            jax.jit(jax.vmap(point_k, in_axes=(0, None))))
+    _CL_CACHE[key] = (problem, reference, kern)
+    return kern
+
+
+def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float = 1e-2,
+                        atol: float = 1e-9, max_boxes: int = 400_000) -> Bound:
+    """``P1`` (``block="xt"``: ``sup ||dG/dxt||_2`` over ``S(R) = {V <= alpha2(R)} x box``) or
+    ``P2`` (``block="w"``: ``sup ||dG/d[xd; v]||_2`` over ``{xt = 0} x hull(box, 0)``), by
+    branch and bound with affine-arithmetic Jacobian enclosures."""
+    n = problem.n
+    box_k, point_k = _closed_loop_kernels(problem, reference)
     cover = covered_set(problem, reference, R, "box")
     lo_, hi_ = cover.lo.copy(), cover.hi.copy()
     if block == "w":
@@ -238,25 +278,24 @@ def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float
         hi_[:n] = 0.0
         lo_[n:] = np.minimum(lo_[n:], 0.0)
         hi_[n:] = np.maximum(hi_[n:], 0.0)
-        excluded = inside = None
-        params = None
+        cover_w = CoveredSet(cover.R, "box", cover.n, cover.q, cover.alpha2_R, cover.d,
+                             lo_, hi_)
+        params = set_params(cover_w)
         pts = np.random.default_rng(1).uniform(lo_, hi_, (2000, len(lo_)))
-    else:
-        excluded, inside = _membership(problem, "box")
+        weights = np.array([0.0, 1.0])
+        comp = 1
+    elif block == "xt":
         params = set_params(cover)
         pts = sample_set(problem, cover, 2000, seed=1)
-
-    def fb(box):
-        J = jac_I(box)
-        return matrix_norm2_upper(J[:, sl])
-
-    def fp(x):
-        return jnp.linalg.norm(jac(x)[:, sl], ord=2)
-
-    res = _sup_bnb(fp, fb, lo_, hi_, params=params, rtol=rtol, atol=atol, max_boxes=max_boxes,
-                   extra_points=pts, excluded=excluded, inside=inside,
-                   key=(("jac", id(problem), id(reference), block), problem, reference))
-    return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
+        weights = np.array([1.0, 0.0])
+        comp = 0
+    else:
+        raise InputError("block", "'xt' or 'w'", block)
+    res = branch_and_bound(lambda a, b: box_k(a, b, params), lambda x: point_k(x, params),
+                           lo_, hi_, rtol=rtol, atol=atol, max_boxes=max_boxes,
+                           extra_points=pts, weights=weights)
+    return Bound(float(res.certified[comp]), float(res.sampled[comp]), res.boxes,
+                 res.converged)
 
 
 @dataclass(frozen=True)
@@ -284,13 +323,11 @@ class Constants:
 
     def P0(self) -> float:
         """``P0 = P1 mu0 + (P2 + P3) d`` (+ ``||G(0)||``, 0 under (A1)), rounded up."""
-        p = iv.add(iv.mul(Interval(self.P1.value), Interval(self.mu0)),
-                   iv.mul(Interval(self.P2.value), Interval(self.d)))
-        p = iv.add(iv.add(p, Interval(self.P3d.value)), Interval(self.g0))
-        return float(p.upper)
+        return iv.add_up_f(iv.mul_up_f(self.P1.value, self.mu0),
+                           iv.mul_up_f(self.P2.value, self.d), self.P3d.value, self.g0)
 
     def norm_L0(self) -> float:
-        return float(iv.norm2(Interval(self.L0)).upper)
+        return iv.norm_up_f(self.L0)
 
     def to_dict(self) -> dict:
         return {
@@ -316,7 +353,7 @@ def compute_constants(problem, reference, R0: float | None = None, *, L=None,
     d = certified_d(reference)
     n = problem.n
     r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
-    d_v = float(iv.norm2(Interval(r_lo[n:], r_hi[n:])).upper)
+    d_v = iv.norm_up_f(np.maximum(np.abs(r_lo[n:]), np.abs(r_hi[n:])))
     c = input_rate_bound(reference)
     P1 = jacobian_norm_bound(problem, reference, R0, "xt", rtol=rtol)
     # P2 enters P0 as P2 d: resolve it to 1% of P1 mu0
@@ -339,14 +376,12 @@ def _log1p_ratio_over(num: float, den: float, rate: float) -> float:
     """``log(1 + num/den) / rate`` rounded down (``num``: lower bound; ``den``, ``rate``: upper)."""
     if not num > 0:
         return 0.0
-    q = iv.div(Interval(num), Interval(den))
-    t = iv.div(iv.log1p(Interval(q.lower)), Interval(rate))
-    return float(t.lower)
+    return iv.div_dn_f(iv.log1p_dn_f(iv.div_dn_f(num, den)), rate)
 
 
 def theorem1_T(k: Constants) -> dict:
     """eqn:T_case1: ``T >= log(1 + Delta_r^{mu0} / (P0 + c)) / ||L0||`` (Theorem thm:vdot_bound)."""
-    den = float(iv.add(Interval(k.P0()), Interval(k.c.value)).upper)
+    den = iv.add_up_f(k.P0(), k.c.value)
     T = _log1p_ratio_over(k.Delta.value, den, k.norm_L0())
     return {"T": T, "feasible": bool(k.Delta.value > 0), "P0_plus_c": den,
             "condition": "Delta_r^mu0 > 0"}
@@ -355,17 +390,17 @@ def theorem1_T(k: Constants) -> dict:
 def _M_norm(k: Constants, n: int) -> tuple[float, float]:
     Q = k.L0[:2 * n]
     M = k.L0[2 * n:]
-    return float(iv.norm2(Interval(Q)).upper), float(iv.norm2(Interval(M)).upper)
+    return iv.norm_up_f(Q), iv.norm_up_f(M)
 
 
 def theorem2_T(k: Constants, n: int) -> dict:
     """eqn:T_case2 (Theorem thm:v_bound): feasible iff ``Delta - 2 d_v ||M(R0)|| > 0``;
     ``T >= log(1 + (Delta - 2 d_v ||M||) / (P0 + 2 d_v ||M||)) / ||Q0||``."""
     Qn, Mn = _M_norm(k, n)
-    two_dvM = iv.mul(Interval(2.0 * k.d_v), Interval(Mn))
-    margin = float(iv.sub(Interval(k.Delta.value), two_dvM).lower)
+    two_dvM = iv.mul_up_f(2.0 * k.d_v, Mn)
+    margin = iv.sub_dn_f(k.Delta.value, two_dvM)
     feasible = margin > 0
-    den = float(iv.add(Interval(k.P0() - float(k.P3d.value) * 0.0), two_dvM).upper)
+    den = iv.add_up_f(k.P0(), two_dvM)
     T = _log1p_ratio_over(margin, den, Qn) if feasible else None
     return {"T": T, "feasible": bool(feasible), "margin": margin,
             "condition": "Delta_r^mu0 - 2 d_v ||M(R0)|| > 0"}
@@ -376,22 +411,20 @@ def theorem3_T(k: Constants, n: int, max_k: int = 100_000) -> dict:
     ``T >= max_{k=1..N} min(k T_v, T_k)``, ``T_k = log(1 + (Delta - k J_v ||M||)/(P0 + c))/||L0||``,
     ``N = floor(Delta / (J_v ||M||))``."""
     _, Mn = _M_norm(k, n)
-    JM = float(iv.mul(Interval(k.J_v), Interval(Mn)).upper)
-    margin = float(iv.sub(Interval(k.Delta.value), Interval(JM)).lower)
+    JM = iv.mul_up_f(k.J_v, Mn)
+    margin = iv.sub_dn_f(k.Delta.value, JM)
     feasible = margin > 0
     if not feasible:
         return {"T": None, "feasible": False, "margin": margin, "N": 0,
                 "condition": "Delta_r^mu0 - J_v ||M(R0)|| > 0"}
-    N = int(min(math.floor(float(iv.div(Interval(k.Delta.value), Interval(JM)).lower))
-                if JM > 0 else max_k, max_k))
-    den = float(iv.add(Interval(k.P0()), Interval(k.c.value)).upper)
+    N = int(min(math.floor(iv.div_dn_f(k.Delta.value, JM)) if JM > 0 else max_k, max_k))
+    den = iv.add_up_f(k.P0(), k.c.value)
     rate = k.norm_L0()
     best, best_k = 0.0, 0
     for kk in range(1, max(N, 1) + 1):
-        num = float(iv.sub(Interval(k.Delta.value), iv.mul(Interval(float(kk)),
-                                                             Interval(JM))).lower)
+        num = iv.sub_dn_f(k.Delta.value, iv.mul_up_f(float(kk), JM))
         Tk = _log1p_ratio_over(num, den, rate)
-        kTv = float(iv.mul(Interval(float(kk)), Interval(k.T_v)).lower)
+        kTv = iv.mul_dn_f(float(kk), k.T_v)
         val = min(kTv, Tk)
         if val > best:
             best, best_k = val, kk
@@ -415,13 +448,13 @@ def smallest_admissible_r(problem, reference, R0: float | None = None, *, theore
     Lfun = problem.lipschitz if L is None else L
     L0 = np.asarray(Lfun(jnp.asarray(R0, jnp.float64)), np.float64)
     n = problem.n
-    Mn = float(iv.norm2(Interval(L0[2 * n:])).upper)
+    Mn = iv.norm_up_f(L0[2 * n:])
     if theorem == 3:
-        need = float(iv.mul(Interval(float(reference.jump_size)), Interval(Mn)).upper)
+        need = iv.mul_up_f(float(reference.jump_size), Mn)
     else:
         r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
-        d_v = float(iv.norm2(Interval(r_lo[n:], r_hi[n:])).upper)
-        need = float(iv.mul(Interval(2.0 * d_v), Interval(Mn)).upper)
+        d_v = iv.norm_up_f(np.maximum(np.abs(r_lo[n:]), np.abs(r_hi[n:])))
+        need = iv.mul_up_f(2.0 * d_v, Mn)
     if need <= 0:
         return {"r_min": 0.0, "r_min_sampled": 0.0, "threshold": need, "theorem": theorem}
 

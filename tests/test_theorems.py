@@ -9,6 +9,7 @@ is increasing, so ``Delta_r^{mu0} = sigma a r / (2 ||PB||)`` and Theorem 3's con
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import etverify  # noqa: F401
@@ -104,10 +105,14 @@ def test_smallest_admissible_r_case2(spring):
     assert abs(res["r_min"] - 0.0075) <= 0.02 * 0.0075
 
 
-def test_theorem3_infeasible_below_r_min():
+def test_theorem3_infeasible_below_r_min(spring, consts):
+    """With r = 0.005 < r_min, Delta_r^{mu0} < J_v ||M||: Theorem 3 gives no bound."""
     bad = make_spring(r=0.005)
-    k = compute_constants(bad, bad.references["case2"])
-    assert not theorem3_T(k, 2)["feasible"]
+    k = consts["case2"]
+    k_bad = dataclasses.replace(k, r=0.005, Delta=delta_min(bad, 0.005, k.mu0))
+    assert k_bad.Delta.value < 0.1
+    res = theorem3_T(k_bad, 2)
+    assert not res["feasible"] and res["T"] is None
 
 
 def test_certified_table_is_monotone_sound_and_traceable(spring):
