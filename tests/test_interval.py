@@ -255,3 +255,45 @@ def test_sum_of_many_terms_encloses_exact_sum():
     enc = iv.reduce_sum(Interval(jnp.asarray(vals)), (0,))
     exact = mpmath.fsum([mpmath.mpf(float(v)) for v in vals])
     assert _contains(enc.lower, enc.upper, exact)
+
+
+# ------------------------------------------------------------------ affine arithmetic
+
+from etverify.affine import affine_inclusion  # noqa: E402
+
+_AFF_I = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+    affine_inclusion(lambda v: _composite(v[0], v[1]), intersect=False)(Interval(lo_, hi_))))
+_AFF_JAC = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+    affine_inclusion(jax.jacfwd(lambda v: _composite(v[0], v[1])), intersect=False)(
+        Interval(lo_, hi_))))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-3, 3), st.floats(0, 1), st.floats(-3, 3), st.floats(0, 1),
+       st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=4, max_size=4))
+def test_affine_enclosure_contains_exact_values(x0, wx, y0, wy, ts):
+    lo_ = jnp.array([x0, y0])
+    hi_ = jnp.array([x0 + wx, y0 + wy])
+    el, eh = _AFF_I(lo_, hi_)
+    jl, jh = _AFF_JAC(lo_, hi_)
+    corners = [(x0, y0), (x0 + wx, y0), (x0, y0 + wy), (x0 + wx, y0 + wy)]
+    for px, py in corners + [(x0 + s * wx, y0 + t * wy) for s, t in ts]:
+        px, py = min(px, x0 + wx), min(py, y0 + wy)
+        assert _contains(el, eh, _composite_mp(_mp(px), _mp(py)))
+        dx, dy = _composite_jac_mp(_mp(px), _mp(py))
+        assert _contains(jl[0], jh[0], dx) and _contains(jl[1], jh[1], dy)
+
+
+def test_affine_cancels_feedback_linearization_to_second_order():
+    """-3 (a + b)^2 + 3 (a + b)^2 + k: natural intervals give k +- 6|X| w, affine k +- 3 rad^2."""
+    def entry(v):
+        x = v[0] + v[1]
+        return -3.0 * x**2 + 3.0 * (v[0] + v[1]) ** 2 - 20.0
+
+    box = Interval(jnp.array([1.0, 2.0]), jnp.array([1.2, 2.2]))
+    nat = natural_inclusion(entry)(box)
+    aff = affine_inclusion(entry, intersect=False)(box)
+    rad = 0.2  # 0.1 + 0.1
+    assert float(aff.lower) <= -20.0 <= float(aff.upper)
+    assert float(aff.upper) - float(aff.lower) <= 2 * 3 * rad**2 * (1 + 1e-9) + 1e-12
+    assert float(nat.upper) - float(nat.lower) >= 10 * (float(aff.upper) - float(aff.lower))
