@@ -839,7 +839,7 @@ def _locators(cfg, problem, reference, engine_cfg, x0s, phases):
                 "event_time": float(t[np.nonzero(is_ev[:j + 1])[0][-1]])
                 if np.any(is_ev[:j + 1]) else None}
 
-    def locate_decrease(i, iterations=6):
+    def locate_decrease(i, iterations=12):
         # decrease_margin_max over [0, H] is non-decreasing in H: bisection on the horizon.
         lo, hi = 0.0, cfg.horizon
         for _ in range(iterations):
@@ -951,7 +951,7 @@ class SweepResult:
 
 def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = True,
               max_chunks: int | None = None, bounds: Callable | None = None,
-              stream=None, problem_tag: str = "", localize_iterations: int = 5) -> SweepResult:
+              stream=None, problem_tag: str = "", localize_iterations: int = 12) -> SweepResult:
     """Run (or resume) a sweep and write its output folder.
 
     **Arguments:** ``cfg``; ``problem`` / ``reference``: objects to use instead of the names in
@@ -1010,7 +1010,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
             atomic_write_json(path, bounds_out)
 
     timings = {}
-    mark = time.perf_counter()
+    mark = t_wall
 
     def lap(name):
         nonlocal mark
@@ -1018,7 +1018,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         timings[name] = now - mark
         mark = now
 
-    lap("setup_and_bounds")
+    lap("setup_and_bounds" if bounds is not None else "setup")
     # --- the batch
     main = runner.run("main", problem, reference, engine_cfg, x0s, phases)
     lap("main")
@@ -1027,7 +1027,8 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     const = None
     idx_c = sample_indices(N, cfg.constant_L_sample)
     if idx_c.size:
-        me = max(cfg.max_events, int(2000 * cfg.horizon) + 1)
+        # constant L fires at up to ~3.5 kHz from [-5, 5]^2 (Case I): room for 6 kHz
+        me = max(cfg.max_events, int(6000 * cfg.horizon) + 1)
         c_cfg = engine_cfg._replace(L_policy="constant", max_events=me)
         const = runner.run("constant", problem, reference, c_cfg, x0s[idx_c], phases[idx_c])
     lap("constant_L")

@@ -256,3 +256,32 @@ def test_sharded_over_two_host_devices_and_replay_matches(tmp_path, capsys):
     assert rec["n_events"] == t["n_events"][5]
     assert rec["min_inter_event"] == pytest.approx(t["min_inter_event"][5], rel=1e-9)
     assert rec["xt_final"] == pytest.approx(t["xt_final"][5], rel=1e-9)
+
+
+# ------------------------------------------------------------------------------ progress bar
+
+
+class _Stream:
+    def __init__(self, tty):
+        self.tty, self.text = tty, ""
+
+    def isatty(self):
+        return self.tty
+
+    def write(self, s):
+        self.text += s
+
+    def flush(self):
+        pass
+
+
+def test_progress_bar_only_on_a_tty_and_not_quiet(tmp_path):
+    tty = _Stream(True)
+    run_sweep(small(tmp_path, "p1", n=4, horizon=0.05, chunk=2), quiet=False, stream=tty)
+    assert "2/2 chunks" in tty.text and "traj/s" in tty.text and "ETA" in tty.text
+    pipe = _Stream(False)
+    run_sweep(small(tmp_path, "p2", n=4, horizon=0.05, chunk=2), quiet=False, stream=pipe)
+    assert pipe.text == ""
+    quiet = _Stream(True)
+    run_sweep(small(tmp_path, "p3", n=4, horizon=0.05, chunk=2), quiet=True, stream=quiet)
+    assert quiet.text == ""
