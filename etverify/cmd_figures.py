@@ -13,8 +13,9 @@ def register(subparsers):
     p = subparsers.add_parser(
         "figures", help="regenerate the paper's Figure 1, or plot a sweep's output",
         description="Without --sweep: simulate the paper's Case I and Case II (spring example, "
-        "adaptive L) and write Figure 1 (a) Case I, (b) Case II, (c) Case I zoomed as PNG and "
-        "PDF. With --sweep OUT: plot the sweep folder OUT (docs/sweep_format.md).")
+        "adaptive L) and write Figure 1 (a) Case I, (b) Case II, (c) Case I zoomed, and Case I's "
+        "inter-event times against ||xt|| for adaptive vs constant L, as PNG and PDF. With "
+        "--sweep OUT: plot the sweep folder OUT (docs/sweep_format.md).")
     p.add_argument("--out", default=None,
                    help="output folder (default: figures; with --sweep: OUT/figures)")
     p.add_argument("--sweep", default=None, metavar="OUT",
@@ -37,7 +38,7 @@ def run(args) -> int:
         paths = figures.sweep_figures(args.sweep, out, resimulate=not args.no_resimulate)
     else:
         out = Path(args.out) if args.out is not None else Path("figures")
-        paths = figures.paper_figure_1(out, horizon=args.horizon)
+        paths = figures.builtin_figures(out, horizon=args.horizon)
     for path in paths:
         print(path)
     if not args.quiet:

@@ -10,6 +10,8 @@ Public entry points:
 
 - :func:`paper_figure_1` ``(out_dir, horizon=10.0, problem=None) -> list[Path]``: simulate the
   paper's Case I and Case II and write Figure 1 (a), (b), (c) as PNG + PDF.
+- :func:`builtin_figures` ``(out_dir, horizon=10.0, problem=None) -> list[Path]``: Figure 1
+  plus the Case I adaptive-vs-constant inter-event plot (``etverify figures``).
 - :func:`sweep_figures` ``(sweep_dir, out_dir) -> list[Path]``: the plots of a sweep folder
   (format: ``docs/sweep_format.md``).
 """
@@ -41,6 +43,8 @@ FIGURE1_STEMS = {
     "case2": "figure1_case2",
     "case1_zoom": "figure1_case1_zoom",
 }
+#: Fixed file stems of the other built-in figures (``etverify figures``).
+EXTRA_STEMS = {"case1_gap_vs_xt": "case1_gap_vs_xt"}
 #: Fixed file stems of the sweep plots.
 SWEEP_STEMS = {
     "inter_event": "sweep_inter_event_hist",
@@ -284,11 +288,55 @@ def paper_figure_1(out_dir: str | Path, horizon: float = 10.0, problem=None) -> 
 
     **Returns:** the written paths, PNG before PDF, in panel order (a), (b), (c).
     """
+    problem = _default_problem(problem)
+    return _write_figure1(problem, simulate_figure1(problem, horizon), out_dir)
+
+
+def builtin_figures(out_dir: str | Path, horizon: float = 10.0, problem=None) -> list[Path]:
+    """``etverify figures`` without ``--sweep``: Figure 1 and the Case I L-policy comparison.
+
+    Writes what :func:`paper_figure_1` writes, then ``case1_gap_vs_xt`` (:func:`plot_gap_vs_xt`
+    for the paper's Case I trajectory, adaptive against constant L; one more simulation).
+    **Returns:** the written paths (PNG before PDF per figure).
+    """
+    problem = _default_problem(problem)
+    rollouts = simulate_figure1(problem, horizon)
+    paths = _write_figure1(problem, rollouts, out_dir)
+    fig = case1_policy_figure(problem, rollouts["case1"], simulate_case1_constant(problem, horizon))
+    return paths + save_figure(fig, out_dir, EXTRA_STEMS["case1_gap_vs_xt"])
+
+
+def simulate_case1_constant(problem, horizon: float = 10.0):
+    """The paper's Case I trajectory with constant ``L_i = L_0``, traced."""
+    from etverify.engine import simulate
+
+    return simulate(problem, "case1", np.asarray(problem.x0)[None, :], np.zeros(1),
+                     traced_config(horizon, "constant"))
+
+
+def case1_policy_figure(problem, adaptive_rollout, constant_rollout) -> Figure:
+    """Inter-event time against ``||xt(t_i)||`` for one trajectory, adaptive vs constant L.
+
+    Both rollouts must be traced (``trace_length > 0``), of the same trajectory.
+    """
+    for name, ro in (("adaptive", adaptive_rollout), ("constant", constant_rollout)):
+        _check_trace_complete(ro, f"case1 {name}")
+    series = {"adaptive": gaps_from_trace(trace_from_rollout(adaptive_rollout, 0)),
+              "constant": gaps_from_trace(trace_from_rollout(constant_rollout, 0))}
+    return plot_gap_vs_xt(series, float(problem.r), title="Case I: inter-event time vs "
+                          "$\\|\\tilde{x}\\|$ at the event, adaptive vs constant $L_i$")
+
+
+def _default_problem(problem):
     if problem is None:
         from etverify.problems import load_problem
 
         problem = load_problem("spring")
-    figs = figure1_panels(problem, simulate_figure1(problem, horizon))
+    return problem
+
+
+def _write_figure1(problem, rollouts, out_dir) -> list[Path]:
+    figs = figure1_panels(problem, rollouts)
     paths: list[Path] = []
     for key, stem in FIGURE1_STEMS.items():
         paths += save_figure(figs[key], out_dir, stem)
@@ -473,6 +521,7 @@ def plot_gap_vs_xt(series: Mapping[str, tuple[np.ndarray, np.ndarray]], r: float
         ax.plot(xt[ok], gap[ok], ls="none", marker="o", ms=2, alpha=0.35,
                 color=_COLORS.get(name, None), gid=name,
                 zorder=3 if name == "adaptive" else 2,  # the sparser cloud on top
+                rasterized=True,  # tens of thousands of markers: a bitmap inside the PDF
                 label=f"{name} $L_i$ ({int(ok.sum())} intervals)")
     ax.axvline(r, color=_COLORS["r"], lw=1.2, ls="--", gid="r", label=f"$r$ = {r:.3g}")
     ax.set_xscale("log")

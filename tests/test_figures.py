@@ -34,6 +34,12 @@ def rollouts(problem):
     return figures.simulate_figure1(problem, 10.0)
 
 
+@pytest.fixture(scope="module")
+def constant_rollout(problem):
+    # The config builtin_figures uses, so the CLI test reuses the compiled loop.
+    return figures.simulate_case1_constant(problem, 10.0)
+
+
 def _line(ax, gid):
     found = [line for line in ax.get_lines() if line.get_gid() == gid]
     assert len(found) == 1, gid
@@ -103,7 +109,23 @@ def test_figure1_shows_what_the_paper_describes(problem, rollouts):
     assert np.max(we[inside] / xt[inside]) > 2.0  # inside the ball it exceeds ||xt||
 
 
-def test_figures_command_writes_images(tmp_path, capsys):
+def test_case1_policy_figure_draws_both_rollouts(problem, rollouts, constant_rollout):
+    fig = figures.case1_policy_figure(problem, rollouts["case1"], constant_rollout)
+    ax = fig.axes[0]
+    for name, ro in (("adaptive", rollouts["case1"]), ("constant", constant_rollout)):
+        k = int(ro.n_events[0])
+        line = _line(ax, name)
+        # gaps = differences of the engine's event buffer; x = ||xt|| on the event rows
+        np.testing.assert_allclose(line.get_ydata(), np.diff(ro.event_times[0, :k]),
+                                   atol=1e-12, rtol=0)
+        n = int(ro.trace_count[0])
+        rows = ro.trace_event[0, :n] > 0
+        np.testing.assert_array_equal(line.get_xdata(), ro.trace_xt[0, :n][rows][:-1])
+    # the paper's point: constant L updates far more often than adaptive L
+    assert constant_rollout.n_events[0] > 10 * rollouts["case1"].n_events[0]
+
+
+def test_figures_command_writes_images(tmp_path, capsys, constant_rollout):
     assert main(["figures", "--out", str(tmp_path), "--quiet"]) == 0
     printed = capsys.readouterr().out.split()
     for stem in figures.FIGURE1_STEMS.values():
@@ -111,6 +133,10 @@ def test_figures_command_writes_images(tmp_path, capsys):
         assert str(png) in printed and str(pdf) in printed
         _assert_image(png)
         assert pdf.read_bytes()[:5] == b"%PDF-" and pdf.stat().st_size > 5_000
+    extra = tmp_path / f"{figures.EXTRA_STEMS['case1_gap_vs_xt']}.png"
+    img = matplotlib.image.imread(extra)
+    assert img.shape[:2] == EXPECTED_SHAPE and len(np.unique(img[..., :3].reshape(-1, 3),
+                                                             axis=0)) > 20
     assert not list(tmp_path.glob(".*.tmp"))  # nothing half-written left behind
 
 
