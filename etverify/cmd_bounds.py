@@ -35,7 +35,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "bounds",
         help="certified L(R), the theorems' constants and inter-event time bounds",
-        description=__doc__.split("\n\n")[0],
+        description="Certified L(R) of eqn:lip_gamma with its verdict, the constants of the "
+        "proofs of Theorems 1-3 and their inter-execution time bounds.",
     )
     p.add_argument("--problem", default="spring", help="built-in name or path/to/file.py:NAME")
     p.add_argument("--reference", default=None, help="reference name (default: the first)")

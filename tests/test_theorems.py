@@ -169,3 +169,39 @@ def test_decrease_check_spring_is_bracketed(spring):
 def test_initial_radius_is_at_least_r(spring):
     ref = spring.references["case1"]
     assert initial_radius(spring, ref, x0=np.array([np.pi / 3, 1.0])) == spring.r
+
+
+@pytest.mark.slow
+def test_bounds_cli_json_case2_and_planted_fault(tmp_path, capsys):
+    """`bounds` end to end: JSON last line with the required keys; a fault file is FALSIFIED."""
+    import json
+
+    from etverify.cmd_bounds import main
+
+    assert main(["bounds", "--problem", "spring", "--reference", "case2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("L_sampled", "L_certified", "L_claimed", "verdict", "T_theorem1", "T_theorem3",
+                "r_min"):
+        assert key in out
+    assert out["T_theorem1"] is None  # v jumps: Theorem 1 does not apply
+    assert abs(out["T_theorem3"] - 3e-8) <= 0.05 * 3e-8
+    assert abs(out["r_min"] - 0.0075) <= 0.02 * 0.0075
+    fault = tmp_path / "fault.py"
+    fault.write_text(
+        "import jax.numpy as jnp\n"
+        "from etverify.problems.spring import make_spring\n"
+        "S = make_spring()\n"
+        "def L(R):\n"
+        "    c = 2.0 * (S.lyapunov.mu(R) + 2.5) ** 2\n"
+        "    one = jnp.ones_like(c)\n"
+        "    return jnp.stack([c + 20.0, 20.0 * one, c, one, one])\n"
+        "BAD = S.replace(lipschitz=L)\n")
+    assert main(["bounds", "--problem", f"{fault}:BAD", "--reference", "case1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["verdict"] == "FALSIFIED"
+    ce = out["counterexample"]
+    xi, xi2 = np.asarray(ce["xi"]), np.asarray(ce["xi_e"])
+    g = lambda z: -20 * z[0] - 20 * z[1] + z[4] + (z[0] + z[2]) ** 3 + z[3]
+    mu = math.sqrt(LAM[1] / LAM[0]) * ce["R"]
+    Lb = np.array([2 * (mu + 2.5) ** 2 + 20, 20, 2 * (mu + 2.5) ** 2, 1, 1])
+    assert abs(g(xi2) - g(xi)) > Lb @ np.abs(xi2 - xi)
