@@ -134,7 +134,8 @@ def _report(out: dict) -> str:
     lines.append(f"  verdict on the claimed L(R): {out['verdict']} (at R: {out['verdict_at_R']})")
     if out.get("counterexample"):
         ce = out["counterexample"]
-        lines.append(f"  counterexample (R = {ce['R']:.6g}, component {ce['component'] + 1}): "
+        comp = "pair" if ce.get("component") is None else f"component {ce['component'] + 1}"
+        lines.append(f"  counterexample (R = {ce['R']:.6g}, {comp}): "
                      f"xi = {ce['xi']}, xi + e = {ce['xi_e']}, lhs {ce['lhs']:.6g} > "
                      f"rhs {ce['rhs']:.6g}")
     c = out["constants"]

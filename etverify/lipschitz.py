@@ -501,6 +501,7 @@ class LipschitzBracket:
     argmax: np.ndarray  # (2n+q, 2n+q): the point where each sampled component was attained
     boxes: int
     converged: bool
+    samples: np.ndarray | None = None  # the points of S(R) drawn (for the pair search)
 
 
 def lipschitz_bracket(problem, reference, R: float, *, reference_set: str = "ball",
@@ -526,15 +527,61 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set: str = "bal
     def point_val(p):
         return point_k(p, params)
 
-    samples = sample_set(problem, cover, n_samples, seed)
+    drawn = sample_set(problem, cover, n_samples, seed)
     # the point kernel reads x from zeta; pad samples with an (unused) x part
-    pad = np.zeros((len(samples), problem.n))
-    samples = np.concatenate([samples, pad], axis=1)
+    pad = np.zeros((len(drawn), problem.n))
+    samples = np.concatenate([drawn, pad], axis=1)
     res = branch_and_bound(box_ub, point_val, np.concatenate([cover.lo, xlo]),
                            np.concatenate([cover.hi, xhi]), rtol=rtol, atol=1e-12,
                            max_boxes=max_boxes, extra_points=samples)
     return LipschitzBracket(float(R), cover, res.sampled, res.certified,
-                            res.argmax[:, :dxi], res.boxes, res.converged)
+                            res.argmax[:, :dxi], res.boxes, res.converged, drawn)
+
+
+_PAIR_CACHE: dict = {}
+
+
+def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_000,
+                seed: int = 0) -> dict | None:
+    """Random pairs ``(xi, xi')`` of sampled points of ``S(R)``: the pair with the largest
+    ``||f(x, gamma(xi')) - f(x, gamma(xi))|| / L^T |xi' - xi|`` if it exceeds 1, else None."""
+    pts = bracket.samples
+    if pts is None or len(pts) < 2:
+        return None
+    key = id(problem)
+    if key not in _PAIR_CACHE:
+        n = problem.n
+
+        def ratio(a, b, L):
+            x = a[:n] + a[n:2 * n]
+            lhs = jnp.linalg.norm(problem.plant(x, problem.controller(b))
+                                  - problem.plant(x, problem.controller(a)))
+            return lhs / jnp.maximum(jnp.sum(L * jnp.abs(b - a)), 1e-300)
+
+        _PAIR_CACHE[key] = (problem, jax.jit(jax.vmap(ratio, in_axes=(0, 0, None))))
+    fn = _PAIR_CACHE[key][1]
+    rng = np.random.default_rng(seed)
+    i = rng.integers(0, len(pts), n_pairs)
+    j = rng.integers(0, len(pts), n_pairs)
+    # half of the pairs differ in one coordinate only (the component-wise structure of L)
+    b = pts[j].copy()
+    single = rng.random(n_pairs) < 0.5
+    coord = rng.integers(0, pts.shape[1], n_pairs)
+    b[single] = pts[i][single]
+    b[single, coord[single]] = pts[j][single, coord[single]]
+    r = np.asarray(fn(jnp.asarray(pts[i]), jnp.asarray(b), jnp.asarray(claimed)))
+    ok = np.asarray(inside_fn(problem, bracket.cover)(b))  # mixed coordinates may leave S(R)
+    r = np.where(np.isfinite(r) & np.any(pts[i] != b, axis=1) & ok, r, 0.0)
+    k = int(np.argmax(r))
+    if not r[k] > 1.0 + 1e-9:
+        return None
+    pair = {"R": bracket.cover.R, "reference_set": bracket.cover.kind, "component": None,
+            "xi": pts[i][k].tolist(), "xi_e": b[k].tolist()}
+    lhs, rhs = lipschitz_gap(problem, pair)
+    if not lhs > rhs * (1 + 1e-9):
+        return None
+    pair.update({"lhs": lhs, "rhs": rhs})
+    return pair
 
 
 # ==================================================================== counterexamples, verdict
@@ -615,6 +662,8 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket) -> Verdict:
         return Verdict(VERIFIED, "lipschitz L(R) eqn:lip_gamma", evidence,
                        (bracket.sampled, bracket.certified))
     pair = find_counterexample(problem, reference, bracket, claimed)
+    if pair is None:
+        pair = pair_search(problem, bracket, claimed)
     if pair is not None:
         evidence["counterexample"] = pair
         return Verdict(FALSIFIED, "lipschitz L(R) eqn:lip_gamma", evidence,

@@ -171,3 +171,18 @@ def test_pendulum_claim_verified_and_closed_form():
     assert np.all(br.certified >= exact)
     assert np.all(br.certified <= exact * (1 + 1e-2) + 1e-9)
     assert lipschitz_verdict(p, ref, br).status == "VERIFIED"
+
+
+def test_random_pair_search_finds_a_violation_independently(spring):
+    """The pair search (no gradients) also breaks the cubic-2 claim at R = r."""
+    from etverify.lipschitz import pair_search
+
+    bad, L_ref = _fault_cubic2(spring)
+    ref = spring.references["case1"]
+    br = lipschitz_bracket(bad, ref, 0.0154, n_samples=1000)
+    pair = pair_search(bad, br, L_ref(0.0154))
+    assert pair is not None
+    lhs, rhs = _replay_independently(pair, ref, L_ref)
+    assert lhs > rhs
+    # and none against the valid claim
+    assert pair_search(spring, br, np.asarray(spring.lipschitz(0.0154))) is None
