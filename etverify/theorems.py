@@ -487,7 +487,7 @@ def smallest_admissible_r(problem, reference, R0: float | None = None, *, theore
 
 
 def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
-                   max_boxes: int = 200_000) -> Verdict:
+                   max_boxes: int = 200_000, affine: bool = True) -> Verdict:
     """(A1): ``dV/dxt . G(xi) <= -alpha3(||xt||)`` over ``S(R)``, as the sup of
     ``D(xi) = dV/dxt . G(xi) + alpha3(||xt||)`` (must be ``<= 0``).
 
@@ -495,6 +495,8 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
     its float rounding by a clear margin; else UNKNOWN with the bracket. Where (A1) holds with
     equality (the spring with ``H = I``: ``D = 0`` identically) no enclosure can prove
     ``<= 0`` and the verdict is UNKNOWN with an upper end that shrinks with the boxes.
+    ``affine``: enclose ``D`` in affine arithmetic (intersected with intervals; tighter where
+    ``gamma`` cancels plant terms, slower to compile) rather than natural intervals.
     """
     n = problem.n
     G = closed_loop_error(problem, reference)
@@ -505,7 +507,10 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
         dV = jax.grad(lyap.V)(xt)
         return jnp.dot(dV, G(xi)) + lyap.alpha3(jnp.sqrt(jnp.sum(xt**2)))
 
-    D_I = natural_inclusion(D)
+    from etverify.affine import affine_inclusion
+
+    # affine: the cancellations in G survive to second order
+    D_I = affine_inclusion(D, intersect=True) if affine else natural_inclusion(D)
     cover = covered_set(problem, reference, R, reference_set)
     excluded, inside = _membership(problem, reference_set)
     pts = sample_set(problem, cover, 2000, seed=2)
@@ -513,7 +518,8 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
     res = _sup_bnb(D, lambda b: D_I(b).upper, cover.lo, cover.hi, params=set_params(cover),
                    rtol=1e-3, atol=1e-6 * scale, max_boxes=max_boxes, extra_points=pts,
                    excluded=excluded, inside=inside,
-                   key=(("A1", id(problem), id(reference), reference_set), problem, reference))
+                   key=(("A1", id(problem), id(reference), reference_set, affine), problem,
+                        reference))
     cert, samp = float(res.certified[0]), float(res.sampled[0])
     evidence = {"R": float(R), "set": cover.to_dict(), "sup_sampled": samp,
                 "sup_certified": cert, "boxes": res.boxes, "scale_alpha3_R": scale}

@@ -146,7 +146,7 @@ def test_decrease_check_falsifies_a_controller_without_cancellation(spring):
 
     bad = spring.replace(controller=bad_gamma)
     ref = spring.references["case1"]
-    v = decrease_check(bad, ref, 1.0, max_boxes=20_000)
+    v = decrease_check(bad, ref, 1.0, max_boxes=20_000, affine=False)
     assert v.status == "FALSIFIED"
     xi = np.asarray(v.evidence["counterexample"]["xi"])
     xt, xd, vv = xi[:2], xi[2:4], xi[4]
@@ -160,10 +160,19 @@ def test_decrease_check_falsifies_a_controller_without_cancellation(spring):
 
 def test_decrease_check_spring_is_bracketed(spring):
     """(A1) holds with equality for H = I: the sampled sup is 0 up to rounding."""
-    v = decrease_check(spring, spring.references["case1"], 0.5, max_boxes=20_000)
+    v = decrease_check(spring, spring.references["case1"], 0.5, max_boxes=20_000, affine=False)
     assert v.status in ("UNKNOWN", "VERIFIED")
     assert abs(v.evidence["sup_sampled"]) <= 1e-9
     assert v.evidence["sup_certified"] >= v.evidence["sup_sampled"]
+
+
+@pytest.mark.slow
+def test_decrease_check_affine_is_tighter(spring):
+    ref = spring.references["case1"]
+    nat = decrease_check(spring, ref, 4.43, max_boxes=20_000, affine=False)
+    aff = decrease_check(spring, ref, 4.43, max_boxes=20_000, affine=True)
+    assert aff.evidence["sup_certified"] >= 0.0
+    assert aff.evidence["sup_certified"] < 0.5 * nat.evidence["sup_certified"]
 
 
 def test_initial_radius_is_at_least_r(spring):
