@@ -314,7 +314,8 @@ def _hermite_suspect(c0, d0, c1, d1, tau):
     ``c0, c1``: component values at the step's ends; ``d0, d1``: their time derivatives.
     Returns ``(suspect, theta)`` with ``theta`` in (0, 1) the candidate point of largest
     interpolated ``c``. Candidates: the interior critical points of each cubic (where a graze
-    peaks) and the midpoint.
+    peaks), the middle of the window between the roots of the ``h1`` and ``h2`` cubics (where
+    one rises through 0 as the other falls) and the midpoint.
     """
     m0, m1 = tau * d0, tau * d1
     a = 2.0 * (c0 - c1) + m0 + m1
@@ -333,7 +334,26 @@ def _hermite_suspect(c0, d0, c1, d1, tau):
         r2 = jnp.where(ok & (r2 > 0) & (r2 < 1), r2, 0.5)
         return jnp.stack([r1, r2])
 
-    thetas = jnp.concatenate([crit(a, b, m0).reshape(-1), jnp.array([0.5])])
+    # The window where both h1 >= 0 and h2 >= 0 when one rises through 0 as the other falls
+    # (the trigger reaching ||xt|| just as ||xt|| falls to r): neither cubic need have a
+    # critical point there, and the two may differ in scale by orders of magnitude, so the
+    # candidate is the middle of the window between their roots (linear guess + 2 Newton steps).
+    def nonneg_interval(j):
+        p_end = a[j] + b[j] + m0[j] + c0[j]
+        change = (c0[j] < 0) != (p_end < 0)
+        root = jnp.where(change, c0[j] / jnp.where(change, c0[j] - p_end, 1.0), 0.5)
+        for _ in range(2):
+            p = ((a[j] * root + b[j]) * root + m0[j]) * root + c0[j]
+            dp = (3.0 * a[j] * root + 2.0 * b[j]) * root + m0[j]
+            root = jnp.clip(root - p / jnp.where(dp == 0, 1.0, dp), 0.0, 1.0)
+        lo = jnp.where(c0[j] >= 0, 0.0, jnp.where(p_end >= 0, root, 1.0))
+        hi = jnp.where(c0[j] >= 0, jnp.where(p_end >= 0, 1.0, root), 1.0)
+        return lo, hi
+
+    (lo1, hi1), (lo2, hi2) = nonneg_interval(0), nonneg_interval(1)
+    cross = 0.5 * (jnp.maximum(lo1, lo2) + jnp.minimum(hi1, hi2))
+    cross = jnp.clip(cross, 1e-6, 1.0 - 1e-6)
+    thetas = jnp.concatenate([crit(a, b, m0).reshape(-1), jnp.stack([cross, 0.5])])
 
     def interp(th):
         return ((a * th + b) * th + m0) * th + c0
