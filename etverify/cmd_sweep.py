@@ -8,7 +8,6 @@ L(R) claim, the proofs' constants) and exits 0 when nothing is FALSIFIED, 1 when
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from etverify.errors import InputError

@@ -38,9 +38,10 @@ import resource
 import sys
 import time
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -728,7 +729,9 @@ def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdi
 
 
 def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
-    """(c) Vdot <= -(1 - sigma) alpha3(||xt||) wherever ||xt|| >= r, at every step point."""
+    """(c) Vdot <= -(1 - sigma) alpha3(||xt||) wherever ||xt|| >= r, at every step point.
+
+    ``locate(i, tol)`` (optional) replays trajectory ``i`` to bracket the first violation."""
     name = "(c) decrease Vdot <= -(1-sigma) alpha3(||xt||) where ||xt|| >= r (eqn:Vdot_neg)"
     margin = res["decrease_margin_max"]
     import jax.numpy as jnp
@@ -746,7 +749,7 @@ def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
         i = int(np.argmax(np.where(fail, margin, -np.inf)))
         extra = {"margin": float(margin[i])}
         if locate is not None:
-            extra.update(locate(i))
+            extra.update(locate(i, tol))
         ev.update(violations=int(np.sum(fail)),
                   counterexample=_trajectory_evidence(cfg, x0s, phases, i, **extra))
         return Verdict(FALSIFIED, name, ev, bracket)
@@ -839,12 +842,12 @@ def _locators(cfg, problem, reference, engine_cfg, x0s, phases):
                 "event_time": float(t[np.nonzero(is_ev[:j + 1])[0][-1]])
                 if np.any(is_ev[:j + 1]) else None}
 
-    def locate_decrease(i, iterations=12):
+    def locate_decrease(i, iterations=12, tol=0.0):
         # decrease_margin_max over [0, H] is non-decreasing in H: bisection on the horizon.
         lo, hi = 0.0, cfg.horizon
         for _ in range(iterations):
             mid = 0.5 * (lo + hi)
-            if float(replay(i, horizon=mid).decrease_margin_max[0]) > 0:
+            if float(replay(i, horizon=mid).decrease_margin_max[0]) > tol:
                 hi = mid
             else:
                 lo = mid
@@ -1065,7 +1068,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         "b_ultimate_bound": check_ultimate_bound(cfg, main, r1, x0s, phases, locate_bound),
         "c_decrease": check_decrease(
             cfg, main, problem, x0s, phases,
-            lambda i: locate_decrease(i, iterations=localize_iterations)),
+            lambda i, tol: locate_decrease(i, iterations=localize_iterations, tol=tol)),
         "d_no_accumulation": check_accumulation(cfg, main, x0s, phases),
         "e_no_divergence": check_divergence(cfg, main, x0s, phases),
     }
@@ -1081,6 +1084,10 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     summary = _summary(cfg, problem, reference, main, table, Tt, checks, extra_verdicts, const,
                        cert, cert_note, periodic, bounds_out, r1)
     lap("checks")
+    if problem_tag:
+        summary["problem"]["tag"] = problem_tag
+        summary["problem"]["note"] = ("a problem object was passed in (" + problem_tag + "): the "
+                                      "replay commands name the config's problem, not it")
     summary["wall_time_s"] = time.perf_counter() - t_wall
     summary["stage_seconds"] = timings
     summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -1170,8 +1177,6 @@ def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, checks) -> dict:
 
 def _summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cert, cert_note,
              periodic, bounds_out, r1) -> dict:
-    from etverify.statistics import batch_flags  # noqa: F401  (same keys, from the arrays)
-
     N = len(main["n_events"])
 
     def flags(res):
@@ -1264,6 +1269,27 @@ def _fmt(x, spec=".4g"):
     return format(x, spec)
 
 
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _brief_evidence(key: str, ev: dict, bracket) -> str:
+    if key == "a_inter_event_T":
+        lo = bracket[0] if bracket else None
+        return (f"observed min gap {_fmt(ev.get('observed_min_gap'))} s; T in "
+                f"[{_fmt(ev.get('T_min'))}, {_fmt(ev.get('T_max'))}] s; min ratio {_fmt(lo)}")
+    if key == "b_ultimate_bound":
+        return (f"max ||xt|| after entry {_fmt(ev.get('xt_max_after_entry'))} <= r1 = "
+                f"{_fmt(ev.get('r1'))} ({ev.get('entered')} entered)")
+    if key == "c_decrease":
+        return f"max margin {_fmt(ev.get('max_margin'))} over {ev.get('trajectories_checked')}"
+    if key == "d_no_accumulation":
+        return f"max {ev.get('max_n_events')} events of {ev.get('max_events')}"
+    if key == "e_no_divergence":
+        return f"{ev.get('diverged')} diverged, max final ||xt|| {_fmt(ev.get('max_xt_final'))}"
+    return ""
+
+
 def report_markdown(s: dict) -> str:
     """The human-readable ``report.md`` of a summary."""
     p = s["problem"]
@@ -1278,15 +1304,15 @@ def report_markdown(s: dict) -> str:
              "| --- | --- | --- |"]
     for key, v in s["checks"].items():
         ev = v["evidence"]
-        brief = ev.get("reason") or ""
+        brief = ev.get("reason") or _brief_evidence(key, ev, v.get("bracket"))
         if "counterexample" in ev:
             ce = ev["counterexample"]
             brief = (f"trajectory {ce['trajectory']} x0={ce['x0']} phase={ce['phase']:.6g}"
                      + (f", event {ce['event_index']} at t={_fmt(ce.get('event_time'))} s"
                         if "event_index" in ce else ""))
-        lines.append(f"| {v['check']} | {v['status']} | {brief} |")
+        lines.append(f"| {_cell(v['check'])} | {v['status']} | {_cell(brief)} |")
     for key, v in (s.get("verdicts_bounds") or {}).items():
-        lines.append(f"| {v['check']} | {v['status']} | |")
+        lines.append(f"| {_cell(v['check'])} | {v['status']} | |")
     if s.get("replay"):
         lines += ["", "Replay the counterexamples:", ""]
         for key, cmd in s["replay"].items():
@@ -1302,7 +1328,8 @@ def report_markdown(s: dict) -> str:
               f"- max ||xt|| after entry: {_fmt(k['xt_max_after_entry']['max'])} "
               f"(r1 = {k['r1']:.6g}; ratio {_fmt(k['ratio_xt_max_over_r1']['max'])})",
               "", "## Update rates (Hz, mean over trajectories)", "",
-              "| L policy | trajectories | whole run | until first entry |", "| --- | --- | --- | --- |"]
+              "| L policy | trajectories | whole run | until first entry |",
+              "| --- | --- | --- | --- |"]
     for name, r in s["rates_hz"].items():
         if not isinstance(r, dict):
             continue

@@ -12,7 +12,7 @@ import json
 import shlex
 import textwrap
 
-from etverify import _jax_setup  # noqa: F401, I001  (before jax: two host devices on 2 cores)
+from etverify import _jax_setup  # noqa: F401, I001 (before jax: two host devices on 2 cores)
 import jax
 import numpy as np
 import pytest
@@ -99,8 +99,8 @@ def write(tmp_path, text, name="c.toml"):
 ])
 def test_bad_config_one_line_exit_2_nothing_written(tmp_path, capsys, edit, key):
     out = tmp_path / "never"
-    path = write(tmp_path, edit(BASE_TOML) + f'\n# out\n')
-    code, stdout, err = run_cli(capsys, "sweep", path, "--out", out, "--quiet")
+    path = write(tmp_path, edit(BASE_TOML))
+    code, _, err = run_cli(capsys, "sweep", path, "--out", out, "--quiet")
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and key in lines[0], err
@@ -141,7 +141,7 @@ def test_sampling_rules():
                              "phases": {"sampling": "random"}, "sweep": {"n": 9, "seed": 1}})
     x0s, ph = sample_initial_states(grid, 2)
     assert sorted(set(x0s[:, 0])) == [0.0, 0.5, 1.0] and len({tuple(p) for p in x0s}) == 9
-    x0b, phb = sample_initial_states(grid, 2)
+    _, phb = sample_initial_states(grid, 2)
     assert np.array_equal(ph, phb) and np.all((ph >= 0) & (ph < 2 * np.pi))
     other, _ = sample_initial_states(SweepConfig(n=4, seed=1), 2)
     again, _ = sample_initial_states(SweepConfig(n=4, seed=1), 2)
