@@ -476,6 +476,26 @@ def _load_npz(path: Path) -> dict | None:
         return None
 
 
+# ============================================================================== code hashes
+
+# Sources whose change invalidates saved chunks (the engine and problem definitions) and the
+# saved T grid (the bound modules): resuming never mixes results of two versions.
+_ENGINE_SOURCES = ("engine.py", "integrators.py", "problem.py", "problems/__init__.py",
+                   "problems/spring.py", "sweep.py")
+_BOUND_SOURCES = ("theorems.py", "lipschitz.py", "interval.py", "inclusion.py", "affine.py",
+                  "problem.py", "problems/spring.py")
+
+
+def code_hash(names) -> str:
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in names:
+        path = root / name
+        h.update(name.encode())
+        h.update(path.read_bytes() if path.exists() else b"-")
+    return h.hexdigest()[:12]
+
+
 # ================================================================================ theorem T
 
 
@@ -510,7 +530,8 @@ def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int
         return TheoremT(T, "unavailable", "no trajectory reached t_0")
     R_top = float(np.max(R0[finite])) * (1 + 1e-9)
     key = {"problem": problem.name, "reference": reference.name, "r": float(problem.r),
-           "sigma": float(problem.sigma), "R_top": R_top, "rtol": rtol, "n_grid": n_grid}
+           "sigma": float(problem.sigma), "R_top": R_top, "rtol": rtol, "n_grid": n_grid,
+           "code": code_hash(_BOUND_SOURCES)}
     cached = _read_json(cache) if cache is not None else None
     if cached is not None and cached.get("key") == jsonable(key):
         grid_T = cached["grid_T"]
@@ -988,7 +1009,8 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     out = Path(cfg.out)
     chunk_dir = out / "chunks"
     fingerprint = "-".join([cfg.fingerprint(), hashlib.sha256(
-        x0s.tobytes() + phases.tobytes()).hexdigest()[:12], problem_tag])
+        x0s.tobytes() + phases.tobytes()).hexdigest()[:12], code_hash(_ENGINE_SOURCES),
+        problem_tag])
     manifest_path = chunk_dir / "manifest.json"
     manifest = _read_json(manifest_path)
     if manifest is not None and manifest.get("fingerprint") != fingerprint:
