@@ -578,7 +578,7 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
     pair = {"R": bracket.cover.R, "reference_set": bracket.cover.kind, "component": None,
             "xi": pts[i][k].tolist(), "xi_e": b[k].tolist()}
     lhs, rhs = lipschitz_gap(problem, pair)
-    if not lhs > rhs * (1 + 1e-9):
+    if not (lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair)):
         return None
     pair.update({"lhs": lhs, "rhs": rhs})
     return pair
@@ -587,22 +587,54 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
 # ==================================================================== counterexamples, verdict
 
 
+_GAP_CACHE: dict = {}
+
+
+def _gap_fn(problem):
+    """Jitted ``(xi, xi2, L) -> (lhs, rhs, lhs_lower, rhs_upper)`` of eqn:lip_gamma, the last
+    two from outward-rounded intervals (the points and ``L`` as point intervals)."""
+    if id(problem) not in _GAP_CACHE:
+        n = problem.n
+
+        def sides(xi, xi2, L):
+            x = xi[:n] + xi[n:2 * n]
+            lhs = jnp.linalg.norm(problem.plant(x, problem.controller(xi2))
+                                  - problem.plant(x, problem.controller(xi)))
+            return lhs, jnp.sum(L * jnp.abs(xi2 - xi))
+
+        sides_I = natural_inclusion(sides)
+
+        def both(xi, xi2, L):
+            lhs, rhs = sides(xi, xi2, L)
+            lhs_I, rhs_I = sides_I(Interval(xi), Interval(xi2), Interval(L))
+            return lhs, rhs, lhs_I.lower, rhs_I.upper
+
+        _GAP_CACHE[id(problem)] = (problem, jax.jit(both))
+    return _GAP_CACHE[id(problem)][1]
+
+
 def lipschitz_gap(problem, pair) -> tuple[float, float]:
     """For a pair ``(xi, xi + e)``: ``(lhs, rhs)`` of eqn:lip_gamma at ``R`` (``pair`` dict).
 
     ``lhs = ||f(x, gamma(xi + e)) - f(x, gamma(xi))||`` with ``x = xt + xd`` of ``xi``, and
-    ``rhs = L(R)^T |e|`` with the problem's claimed ``L``. Plain float64 evaluation: a
-    counterexample is kept only when ``lhs`` exceeds ``rhs`` by far more than rounding.
+    ``rhs = L(R)^T |e|`` with the problem's claimed ``L``, in float64.
     """
-    n = problem.n
-    xi = jnp.asarray(pair["xi"], jnp.float64)
-    xi2 = jnp.asarray(pair["xi_e"], jnp.float64)
-    x = xi[:n] + xi[n:2 * n]
-    lhs = jnp.linalg.norm(problem.plant(x, problem.controller(xi2))
-                          - problem.plant(x, problem.controller(xi)))
-    L = jnp.asarray(problem.lipschitz(jnp.asarray(pair["R"], jnp.float64)))
-    rhs = jnp.sum(L * jnp.abs(xi2 - xi))
-    return float(lhs), float(rhs)
+    out = _gap_eval(problem, pair)
+    return out[0], out[1]
+
+
+def _gap_eval(problem, pair):
+    L = np.asarray(problem.lipschitz(jnp.asarray(pair["R"], jnp.float64)), np.float64)
+    res = _gap_fn(problem)(jnp.asarray(pair["xi"], jnp.float64),
+                           jnp.asarray(pair["xi_e"], jnp.float64), jnp.asarray(L))
+    return tuple(float(v) for v in res)
+
+
+def certified_violation(problem, pair) -> bool:
+    """Whether the interval lower bound of ``lhs`` exceeds the upper bound of ``rhs``: the
+    pair breaks eqn:lip_gamma beyond any rounding of its evaluation."""
+    _, _, lhs_lo, rhs_hi = _gap_eval(problem, pair)
+    return bool(lhs_lo > rhs_hi)
 
 
 def replay_counterexample(problem, reference, pair, reference_set: str | None = None) -> dict:
@@ -612,9 +644,9 @@ def replay_counterexample(problem, reference, pair, reference_set: str | None = 
     inside = inside_fn(problem, cover)
     in1 = bool(inside(pair["xi"])[0])
     in2 = bool(inside(pair["xi_e"])[0])
-    lhs, rhs = lipschitz_gap(problem, pair)
-    return {"inside": in1 and in2, "lhs": lhs, "rhs": rhs,
-            "violated": bool(in1 and in2 and lhs > rhs * (1 + 1e-9) + 1e-300)}
+    lhs, rhs, lhs_lo, rhs_hi = _gap_eval(problem, pair)
+    return {"inside": in1 and in2, "lhs": lhs, "rhs": rhs, "lhs_lower": lhs_lo,
+            "rhs_upper": rhs_hi, "violated": bool(in1 and in2 and lhs_lo > rhs_hi)}
 
 
 def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) -> dict | None:
@@ -636,7 +668,7 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
             continue
         extent = cover.hi[j] - cover.lo[j]
         for sign in (1.0, -1.0):
-            h = 1e-4 * max(extent, 1e-12)
+            h = 1e-2 * max(extent, 1e-12)
             for _ in range(40):
                 xi2 = xi.copy()
                 xi2[j] += sign * h
@@ -644,7 +676,7 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
                     pair = {"R": cover.R, "reference_set": cover.kind, "component": int(j),
                             "xi": xi.tolist(), "xi_e": xi2.tolist()}
                     lhs, rhs = lipschitz_gap(problem, pair)
-                    if lhs > rhs * (1 + 1e-9):
+                    if lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair):
                         pair.update({"lhs": lhs, "rhs": rhs})
                         return pair
                 h *= 0.5
