@@ -85,6 +85,9 @@ UNARY = {
     "pow4": (lambda a: iv.integer_pow(a, 4), lambda x: x**4, None),
     "recip": (lambda a: iv.integer_pow(a, -1), lambda x: 1 / x if x != 0 else None, None),
     "inv_sq": (lambda a: iv.integer_pow(a, -2), lambda x: x**-2 if x != 0 else None, None),
+    "log1p": (iv.log1p, lambda x: mpmath.log1p(x) if x > -1 else None, None),
+    "expm1": (iv.expm1, mpmath.expm1, None),
+    "atan": (iv.arctan, mpmath.atan, None),
 }
 
 _UNARY_JIT = {name: jax.jit(lambda l_, h_, f=f: (lambda r: (r.lower, r.upper))(f(Interval(l_, h_))))
@@ -242,6 +245,17 @@ def test_interpreter_covers_nested_jit_custom_jvp_where_and_dot():
                                                       b if b > 0 else -2 * b) \
             + mpmath.sqrt(a**2 + b**2) + 2 * (abs(a) + abs(b))
         assert _contains(enc.lower, enc.upper, exact)
+
+
+def test_pow_with_integer_exponents_through_the_interpreter():
+    """``jnp.power(x, 3.0)`` and ``x ** [2., 3.]`` (the ``pow`` primitive, integer-valued)."""
+    f = lambda v: jnp.power(v, 3.0) + v ** jnp.array([2.0, 3.0])
+    box = Interval(jnp.array([-1.5, -0.5]), jnp.array([0.7, 2.0]))
+    enc = natural_inclusion(f)(box)
+    for p in np.linspace(np.asarray(box.lower), np.asarray(box.upper), 9):
+        a, b = (mpmath.mpf(float(t)) for t in p)
+        assert _contains(enc.lower[0], enc.upper[0], a**3 + a**2)
+        assert _contains(enc.lower[1], enc.upper[1], b**3 + b**3)
 
 
 def test_unsupported_primitive_is_named():
