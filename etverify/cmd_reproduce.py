@@ -21,16 +21,28 @@ def register(subparsers):
     p.add_argument("--json", action="store_true",
                    help="print the result as one JSON object (last line of stdout)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--no-bounds", action="store_true",
+                   help="skip the theorems' bounds (T of eqn:T_case1 / eqn:T_case3, r_min)")
+    p.add_argument("--no-figures", action="store_true",
+                   help="skip the paper's Figure 1 (written to the output folder by default)")
     p.set_defaults(func=run)
 
 
-def _bounds_for_table():
-    """The bound module's T and r_min, when that module is installed."""
-    try:
-        from etverify.theorems import reproduction_bounds
-    except ImportError:
-        return None
-    return reproduction_bounds
+def theorem_bounds(problem, case: str) -> dict:
+    """The theorems' lower bounds at the paper's initial state, computed by the bound module.
+
+    Case I (smooth input): T of eqn:T_case1. Case II (jumping input): T of eqn:T_case3 and the
+    smallest r for which Theorem thm:v_jump_dwell's condition holds.
+    """
+    from etverify.theorems import (compute_constants, smallest_admissible_r, theorem1_T,
+                                   theorem3_T)
+
+    reference = problem.reference(case)
+    constants = compute_constants(problem, reference)
+    if not reference.has_jumps:
+        return {"T_theory": theorem1_T(constants)["T"]}
+    return {"T_theory": theorem3_T(constants, problem.n)["T"],
+            "r_min": smallest_admissible_r(problem, reference, theorem=3)["r_min"]}
 
 
 def run(args) -> int:
@@ -47,9 +59,20 @@ def run(args) -> int:
             print(f"[reproduce] {message}", file=sys.stderr, flush=True)
 
     problem = load_problem("spring")
-    result = run_reproduction(problem, horizon=args.horizon, bounds=_bounds_for_table(), log=log)
-    result["wall_s"] = time.perf_counter() - start
+    result, rollouts = run_reproduction(problem, horizon=args.horizon,
+                                        bounds=None if args.no_bounds else theorem_bounds,
+                                        log=log,
+                                        trace=not args.no_figures)
     out = Path(args.out)
+    figure_paths = []
+    if not args.no_figures:
+        from etverify.figures import write_figure1
+
+        figure_paths = write_figure1(problem, {case: rollouts[(case, "adaptive")]
+                                               for case in ("case1", "case2")}, out)
+        log("Figure 1 written: " + ", ".join(p.name for p in figure_paths if p.suffix == ".png"))
+    result["figures"] = [str(p) for p in figure_paths]
+    result["wall_s"] = time.perf_counter() - start
     path = atomic_write_json(out / "reproduce.json", _plain(result))
     if args.json:
         print(json.dumps(_plain(result)))

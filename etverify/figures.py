@@ -289,7 +289,7 @@ def paper_figure_1(out_dir: str | Path, horizon: float = 10.0, problem=None) -> 
     **Returns:** the written paths, PNG before PDF, in panel order (a), (b), (c).
     """
     problem = _default_problem(problem)
-    return _write_figure1(problem, simulate_figure1(problem, horizon), out_dir)
+    return write_figure1(problem, simulate_figure1(problem, horizon), out_dir)
 
 
 def builtin_figures(out_dir: str | Path, horizon: float = 10.0, problem=None) -> list[Path]:
@@ -301,7 +301,7 @@ def builtin_figures(out_dir: str | Path, horizon: float = 10.0, problem=None) ->
     """
     problem = _default_problem(problem)
     rollouts = simulate_figure1(problem, horizon)
-    paths = _write_figure1(problem, rollouts, out_dir)
+    paths = write_figure1(problem, rollouts, out_dir)
     fig = case1_policy_figure(problem, rollouts["case1"], simulate_case1_constant(problem, horizon))
     return paths + save_figure(fig, out_dir, EXTRA_STEMS["case1_gap_vs_xt"])
 
@@ -335,7 +335,8 @@ def _default_problem(problem):
     return problem
 
 
-def _write_figure1(problem, rollouts, out_dir) -> list[Path]:
+def write_figure1(problem, rollouts, out_dir) -> list[Path]:
+    """Figure 1 (a), (b), (c) from traced rollouts ``{"case1": ..., "case2": ...}``."""
     figs = figure1_panels(problem, rollouts)
     paths: list[Path] = []
     for key, stem in FIGURE1_STEMS.items():

@@ -67,11 +67,16 @@ def within(quantity: str, case: str, value, paper) -> bool | None:
 
 def run_reproduction(problem: Problem, horizon: float = 10.0, step: float | None = None,
                      bounds: Callable[[Problem, str], dict] | None = None,
-                     log: Callable[[str], None] = lambda message: None) -> dict:
+                     log: Callable[[str], None] = lambda message: None,
+                     trace: bool = False) -> tuple[dict, dict]:
     """Simulate the paper's four runs and compare with its figures.
 
     ``bounds(problem, case)`` may supply ``T_theory`` (and ``r_min`` for case2) from the bound
-    module; rows without a computed value are reported as not computed.
+    module; rows without a computed value are reported as not computed. With ``trace`` the
+    adaptive runs keep a dense trace (for Figure 1).
+
+    **Returns:** ``(result, rollouts)``: the JSON-ready table and runs, and the
+    :class:`~etverify.engine.Rollout` of each ``(case, policy)``.
     """
     runs: dict = {}
     trace_rollouts: dict = {}
@@ -82,6 +87,9 @@ def run_reproduction(problem: Problem, horizon: float = 10.0, step: float | None
             config = EngineConfig(horizon=horizon, L_policy=policy, max_events=max_events)
             if step is not None:
                 config = config._replace(step=step)
+            if trace and policy == "adaptive":  # step points, located events, slack
+                config = config._replace(
+                    trace_length=math.ceil(horizon / config.step * 1.2) + 200)
             start = time.perf_counter()
             rollout = simulate(problem, case, problem.x0[None, :], np.zeros(1), config)
             summary = trajectory_summary(rollout, 0, events=False)
@@ -101,8 +109,10 @@ def run_reproduction(problem: Problem, horizon: float = 10.0, step: float | None
         values[("constant_rate_hz", case)] = c["rate_hz"]
         values[("constant_rate_before_entry_hz", case)] = c["rate_before_entry_hz"]
         if bounds is not None:
+            start = time.perf_counter()
             for key, value in bounds(problem, case).items():
                 values[(key, case)] = value
+            log(f"{case} bounds: {time.perf_counter() - start:.1f} s")
 
     rows = []
     for quantity in LABELS:
@@ -113,9 +123,10 @@ def run_reproduction(problem: Problem, horizon: float = 10.0, step: float | None
             row[case] = {"etverify": ours, "paper": paper,
                          "within_tolerance": within(quantity, case, ours, paper)}
         rows.append(row)
-    return {"problem": problem.name, "horizon": horizon, "x0": problem.x0.tolist(),
-            "r": problem.r, "r1": problem.r1, "sigma": problem.sigma, "rows": rows,
-            "runs": runs}
+    result = {"problem": problem.name, "horizon": horizon, "x0": problem.x0.tolist(),
+              "r": problem.r, "r1": problem.r1, "sigma": problem.sigma, "rows": rows,
+              "runs": runs}
+    return result, trace_rollouts
 
 
 def format_table(result: dict) -> str:

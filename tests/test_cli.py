@@ -94,7 +94,7 @@ def test_user_problem_file(tmp_path, capsys):
 
 def test_reproduce_writes_json(tmp_path, capsys):
     code, out, _ = run_cli(capsys, "reproduce", "--horizon", "1", "--out", str(tmp_path),
-                           "--quiet")
+                           "--quiet", "--no-bounds")
     assert code == 0
     data = json.loads((tmp_path / "reproduce.json").read_text())
     quantities = [row["quantity"] for row in data["rows"]]
@@ -102,3 +102,6 @@ def test_reproduce_writes_json(tmp_path, capsys):
     assert data["runs"]["case1"]["adaptive"]["n_events"] > 0
     assert "paper" in out
     assert not list(tmp_path.glob(".*.tmp"))  # nothing half-written left behind
+    for stem in ("figure1_case1", "figure1_case2", "figure1_case1_zoom"):
+        assert (tmp_path / f"{stem}.png").stat().st_size > 10_000
+    assert (tmp_path / "reproduce.json").stat().st_mode & 0o044  # readable by others
