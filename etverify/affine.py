@@ -20,7 +20,7 @@ enclosures, both sound.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -28,7 +28,11 @@ import numpy as np
 
 from etverify import interval as iv
 from etverify.inclusion import (
-    INCLUSION_RULES, UnsupportedPrimitiveError, _PRIMS, _bind, eval_closed_jaxpr_interval,
+    _PRIMS,
+    INCLUSION_RULES,
+    UnsupportedPrimitiveError,
+    _bind,
+    eval_closed_jaxpr_interval,
     is_interval,
 )
 from etverify.interval import EPS, TINY, Interval
@@ -40,7 +44,7 @@ ROUND = 4.0 * EPS
 class Affine:
     """``c + h . eps + [-err, err]``: ``c`` of shape ``s``, ``h`` of shape ``s + (K,)``."""
 
-    __slots__ = ("c", "h", "err")
+    __slots__ = ("c", "err", "h")
 
     def __init__(self, c, h, err):
         self.c, self.h, self.err = c, h, err

@@ -20,12 +20,20 @@ import numpy as np
 
 from etverify.errors import InputError
 from etverify.lipschitz import (
-    REFERENCE_SETS, check_lipschitz_claim, lipschitz_bracket, lipschitz_verdict,
+    REFERENCE_SETS,
+    check_lipschitz_claim,
+    lipschitz_bracket,
+    lipschitz_verdict,
 )
 from etverify.problems import load_problem
 from etverify.theorems import (
-    compute_constants, decrease_check, initial_radius, smallest_admissible_r, theorem1_T,
-    theorem2_T, theorem3_T,
+    compute_constants,
+    decrease_check,
+    initial_radius,
+    smallest_admissible_r,
+    theorem1_T,
+    theorem2_T,
+    theorem3_T,
 )
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, jsonable
 

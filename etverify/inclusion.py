@@ -21,7 +21,7 @@ The interpreter is itself jax-traceable: wrap the returned function in ``jax.jit
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -186,8 +186,6 @@ def _find_primitives() -> dict:
     def collect(jaxpr):
         for eqn in jaxpr.eqns:
             found.setdefault(eqn.primitive.name, eqn.primitive)
-            for sub in jcore.subjaxprs(jaxpr) if False else []:
-                collect(sub)
 
     x = jnp.zeros((2, 3))
     probes = [
@@ -219,8 +217,8 @@ def _find_primitives() -> dict:
     for probe in probes:
         try:
             collect(jax.make_jaxpr(probe)(x).jaxpr)
-        except Exception:  # pragma: no cover - a probe that this jax version lacks
-            pass
+        except (TypeError, ValueError, AttributeError, NotImplementedError):  # pragma: no cover
+            continue  # a probe that this jax version does not support
     for name in dir(lax):
         obj = getattr(lax, name)
         if isinstance(obj, jcore.Primitive):

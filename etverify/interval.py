@@ -157,7 +157,7 @@ def _eft_self_test() -> bool:
                 return False
             if Fraction(a[i]) * Fraction(b[i]) != Fraction(p[i]) + Fraction(f[i]):
                 return False
-    except Exception:  # pragma: no cover
+    except Exception:  # noqa: BLE001  # pragma: no cover - any failure: no exactness
         return False
     return True
 
@@ -289,7 +289,7 @@ class Interval:
         return obj
 
     @classmethod
-    def _raw(cls, lower, upper) -> "Interval":
+    def _raw(cls, lower, upper) -> Interval:
         """Build from already-rounded endpoints (no checks, NaNs replaced by infinities)."""
         obj = object.__new__(cls)
         obj.lower = _clean_lower(lower)
@@ -297,11 +297,11 @@ class Interval:
         return obj
 
     @classmethod
-    def point(cls, x) -> "Interval":
+    def point(cls, x) -> Interval:
         return cls(x, x)
 
     @classmethod
-    def hull_of(cls, *arrays) -> "Interval":
+    def hull_of(cls, *arrays) -> Interval:
         """Smallest interval holding all the given arrays (component-wise)."""
         stacked = jnp.stack([jnp.asarray(a, jnp.float64) for a in arrays])
         return cls(stacked.min(axis=0), stacked.max(axis=0))
@@ -341,10 +341,10 @@ class Interval:
         x = jnp.asarray(x)
         return (self.lower <= x) & (x <= self.upper)
 
-    def __getitem__(self, idx) -> "Interval":
+    def __getitem__(self, idx) -> Interval:
         return Interval._raw(self.lower[idx], self.upper[idx])
 
-    def reshape(self, *shape) -> "Interval":
+    def reshape(self, *shape) -> Interval:
         return Interval._raw(jnp.reshape(self.lower, *shape), jnp.reshape(self.upper, *shape))
 
     def __repr__(self):

@@ -28,8 +28,8 @@ paper's ``L(R)`` was derived on the larger ball ``B_i`` of Remark rem:Li.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp

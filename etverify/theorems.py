@@ -25,7 +25,7 @@ Directions of rounding: ``T`` is a lower bound, so it is computed from a lower b
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -36,8 +36,15 @@ from etverify.errors import InputError
 from etverify.inclusion import natural_inclusion
 from etverify.interval import Interval
 from etverify.lipschitz import (
-    CoveredSet, branch_and_bound, certified_d, covered_set, inside_fn, lipschitz_bracket,
-    sample_set, set_params, _interval_scalar_fn, _membership,
+    CoveredSet,
+    _interval_scalar_fn,
+    _membership,
+    branch_and_bound,
+    certified_d,
+    covered_set,
+    lipschitz_bracket,
+    sample_set,
+    set_params,
 )
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 

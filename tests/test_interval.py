@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import math
 
-import etverify  # noqa: F401  (float64)
 import jax
 import jax.numpy as jnp
 import mpmath
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+import etverify  # noqa: F401  (float64)
 from etverify import interval as iv
 from etverify.inclusion import UnsupportedPrimitiveError, natural_inclusion
 from etverify.interval import Interval
@@ -60,6 +61,10 @@ def boxes(draw, positive=False, nonneg=False):
     return lo_, hi_, pts
 
 
+def _ends(r):
+    return r.lower, r.upper
+
+
 def _contains(enc_lo, enc_hi, exact) -> bool:
     lo_ = mpmath.mpf(float(enc_lo))
     hi_ = mpmath.mpf(float(enc_hi))
@@ -90,13 +95,13 @@ UNARY = {
     "atan": (iv.arctan, mpmath.atan, None),
 }
 
-_UNARY_JIT = {name: jax.jit(lambda l_, h_, f=f: (lambda r: (r.lower, r.upper))(f(Interval(l_, h_))))
+_UNARY_JIT = {name: jax.jit(lambda l_, h_, f=f: _ends(f(Interval(l_, h_))))
               for name, (f, _, _) in UNARY.items()}
 
 
 @pytest.mark.parametrize("name", sorted(UNARY))
 def test_unary_containment(name):
-    fn, exact, domain = UNARY[name]
+    _, exact, domain = UNARY[name]
 
     @settings(max_examples=40, deadline=None)
     @given(boxes(positive=domain == "positive", nonneg=domain == "nonneg"))
@@ -126,13 +131,13 @@ BINARY = {
     "min": (iv.minimum, min),
 }
 
-_BIN_JIT = {name: jax.jit(lambda a, b, c, d, f=f: (lambda r: (r.lower, r.upper))(
-    f(Interval(a, b), Interval(c, d)))) for name, (f, _) in BINARY.items()}
+_BIN_JIT = {name: jax.jit(lambda a, b, c, d, f=f: _ends(f(Interval(a, b), Interval(c, d))))
+            for name, (f, _) in BINARY.items()}
 
 
 @pytest.mark.parametrize("name", sorted(BINARY))
 def test_binary_containment(name):
-    fn, exact = BINARY[name]
+    _, exact = BINARY[name]
 
     @settings(max_examples=40, deadline=None)
     @given(boxes(), boxes())
@@ -197,11 +202,11 @@ def _composite_jac_mp(x, y):
     return dx, dy
 
 
-_COMP_I = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+_COMP_I = jax.jit(lambda lo_, hi_: _ends(
     natural_inclusion(lambda v: _composite(v[0], v[1]))(Interval(lo_, hi_))))
-_JAC_I = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+_JAC_I = jax.jit(lambda lo_, hi_: _ends(
     natural_inclusion(jax.jacfwd(lambda v: _composite(v[0], v[1])))(Interval(lo_, hi_))))
-_JACREV_I = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+_JACREV_I = jax.jit(lambda lo_, hi_: _ends(
     natural_inclusion(jax.jacrev(lambda v: _composite(v[0], v[1])))(Interval(lo_, hi_))))
 
 
@@ -273,11 +278,11 @@ def test_sum_of_many_terms_encloses_exact_sum():
 
 # ------------------------------------------------------------------ affine arithmetic
 
-from etverify.affine import affine_inclusion  # noqa: E402
+from etverify.affine import affine_inclusion
 
-_AFF_I = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+_AFF_I = jax.jit(lambda lo_, hi_: _ends(
     affine_inclusion(lambda v: _composite(v[0], v[1]), intersect=False)(Interval(lo_, hi_))))
-_AFF_JAC = jax.jit(lambda lo_, hi_: (lambda r: (r.lower, r.upper))(
+_AFF_JAC = jax.jit(lambda lo_, hi_: _ends(
     affine_inclusion(jax.jacfwd(lambda v: _composite(v[0], v[1])), intersect=False)(
         Interval(lo_, hi_))))
 

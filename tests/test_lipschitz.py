@@ -13,14 +13,17 @@ from __future__ import annotations
 
 import math
 
-import etverify  # noqa: F401
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_lyapunov
 
+import etverify  # noqa: F401
 from etverify.lipschitz import (
-    check_lipschitz_claim, lipschitz_bracket, lipschitz_verdict, replay_counterexample,
+    check_lipschitz_claim,
+    lipschitz_bracket,
+    lipschitz_verdict,
+    replay_counterexample,
 )
 from etverify.problems import load_problem
 
@@ -146,7 +149,7 @@ def test_claim_checked_over_radii_catches_small_radius_fault(spring):
     R0 = 4.43
     at_R0 = lipschitz_verdict(bad, ref, lipschitz_bracket(bad, ref, R0, n_samples=300))
     assert at_R0.status == "VERIFIED"
-    v, parts = check_lipschitz_claim(bad, ref, list(np.geomspace(1e-3 * R0, R0, 5)),
+    v, _parts = check_lipschitz_claim(bad, ref, list(np.geomspace(1e-3 * R0, R0, 5)),
                                      n_samples=300)
     assert v.status == "FALSIFIED"
     lhs, rhs = _replay_independently(v.evidence["counterexample"], ref, L_ref)

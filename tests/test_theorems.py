@@ -12,19 +12,25 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import etverify  # noqa: F401
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_lyapunov
 
-from etverify.lipschitz import lipschitz_bracket
+import etverify  # noqa: F401
 from etverify.problems import load_problem
 from etverify.problems.spring import make_spring
 from etverify.theorems import (
-    certified_lipschitz_table, compute_constants, decrease_check, delta_min, initial_radius,
-    smallest_admissible_r, theorem1_T, theorem2_T, theorem3_T,
+    certified_lipschitz_table,
+    compute_constants,
+    decrease_check,
+    delta_min,
+    initial_radius,
+    smallest_admissible_r,
+    theorem1_T,
+    theorem2_T,
+    theorem3_T,
 )
 
 A_T = np.array([[0.0, 1.0], [-20.0, -21.0]])
