@@ -955,11 +955,17 @@ def _rates(res) -> tuple[np.ndarray, np.ndarray]:
     return whole, before
 
 
-def _rate_summary(res, idx=None) -> dict:
+def _rate_summary(res, idx=None, main=None) -> dict:
     whole, before = _rates(res)
-    return {"whole_run": _stats(whole), "before_entry": _stats(before),
-            "events_total": int(np.sum(res["n_events"])), "trajectories": int(len(whole)),
-            "sample_indices": None if idx is None else "evenly spaced, see trajectories.npz"}
+    out = {"whole_run": _stats(whole), "before_entry": _stats(before),
+           "events_total": int(np.sum(res["n_events"])), "trajectories": int(len(whole)),
+           "sample_indices": None if idx is None else "evenly spaced, see trajectories.npz"}
+    if idx is not None and main is not None:  # the checked batch on the same trajectories
+        mw, mb = _rates({k: main[k][idx] for k in ("n_events", "t_end", "t_first_entry",
+                                                   "events_before_entry")})
+        out["main_policy_same_trajectories"] = {"whole_run": _stats(mw),
+                                                "before_entry": _stats(mb)}
+    return out
 
 
 # ===================================================================================== run
@@ -1102,9 +1108,9 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
              "L_claimed": bounds_out.get("L_claimed"),
              "counterexample": bounds_out.get("counterexample")})
 
-    table = _table(problem, main, x0s, phases, Tt, r1, const, idx_c, checks)
+    table = _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z)
     summary = _summary(cfg, problem, reference, main, table, Tt, checks, extra_verdicts, const,
-                       cert, cert_note, periodic, bounds_out, r1)
+                       cert, cert_note, periodic, bounds_out, r1, idx_c, idx_z)
     lap("checks")
     if problem_tag:
         summary["problem"]["tag"] = problem_tag
@@ -1142,7 +1148,7 @@ def _certified_run(runner, problem, reference, engine_cfg, x0s, phases, idx, R_s
     return res, None
 
 
-def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, checks) -> dict:
+def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dict:
     N = len(x0s)
     whole, before = _rates(main)
     t = {"index": np.arange(N, dtype=np.int64)}
@@ -1179,6 +1185,13 @@ def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, checks) -> dict:
     t["n_events_constant"] = n_c
     t["rate_constant_hz"] = r_c
     t["rate_before_entry_constant_hz"] = rb_c
+    n_z = np.full(N, -1, np.int64)
+    r_z = np.full(N, np.nan)
+    if cert is not None:
+        n_z[idx_z] = cert["n_events"]
+        r_z[idx_z] = _rates(cert)[0]
+    t["n_events_certified"] = n_z
+    t["rate_certified_hz"] = r_z
     for k in ("overflow", "diverged", "truncated"):
         t[k] = main[k].astype(bool)
     t["t_end"] = main["t_end"]
@@ -1198,7 +1211,7 @@ def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, checks) -> dict:
 
 
 def _summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cert, cert_note,
-             periodic, bounds_out, r1) -> dict:
+             periodic, bounds_out, r1, idx_c, idx_z) -> dict:
     N = len(main["n_events"])
 
     def flags(res):
@@ -1230,8 +1243,8 @@ def _summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cer
         },
         "rates_hz": {"adaptive" if cfg.L_policy == "adaptive" else "constant_main":
                      _rate_summary(main),
-                     "constant": None if const is None else _rate_summary(const, True),
-                     "certified": None if cert is None else _rate_summary(cert, True)},
+                     "constant": None if const is None else _rate_summary(const, idx_c, main),
+                     "certified": None if cert is None else _rate_summary(cert, idx_z, main)},
         "periodic_baseline": periodic,
         "replay": {k: v.evidence["counterexample"]["replay"] for k, v in checks.items()
                    if v.status == FALSIFIED and "counterexample" in v.evidence},
@@ -1357,6 +1370,11 @@ def report_markdown(s: dict) -> str:
             continue
         lines.append(f"| {name} | {r['trajectories']} | {_fmt(r['whole_run']['mean'])} | "
                      f"{_fmt(r['before_entry']['mean'])} |")
+        same = r.get("main_policy_same_trajectories")
+        if same:
+            lines.append(f"| {c['L_policy']}, same {r['trajectories']} trajectories | "
+                         f"{r['trajectories']} | {_fmt(same['whole_run']['mean'])} | "
+                         f"{_fmt(same['before_entry']['mean'])} |")
     pb = s.get("periodic_baseline")
     if pb:
         lines += ["", "## Periodic-sampling baseline", "",

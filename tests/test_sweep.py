@@ -285,3 +285,29 @@ def test_progress_bar_only_on_a_tty_and_not_quiet(tmp_path):
     quiet = _Stream(True)
     run_sweep(small(tmp_path, "p3", n=4, horizon=0.05, chunk=2), quiet=True, stream=quiet)
     assert quiet.text == ""
+
+
+def test_constant_and_certified_rates_and_periodic_baseline(tmp_path):
+    cfg = small(tmp_path, n=4, horizon=1.0, constant_L_sample=2, certified_L_sample=2,
+                periodic_sample=2, periodic_rel_tol=0.5)
+    s = run_sweep(cfg).summary
+    rates = s["rates_hz"]
+    assert rates["constant"]["trajectories"] == 2 and rates["certified"]["trajectories"] == 2
+    same = rates["constant"]["main_policy_same_trajectories"]["whole_run"]["mean"]
+    assert rates["constant"]["whole_run"]["mean"] > same  # constant L fires more often
+    pb = s["periodic_baseline"]
+    assert pb["sample"] == 2
+    # in 1 s these states do not reach the r-ball even when sampled at every step: no period
+    # keeps the bound, and the baseline says so rather than inventing one
+    assert pb["tried"][0][:2] == [cfg.step, False] and pb["T_s_max"] is None and pb["note"]
+
+
+@pytest.mark.slow
+def test_periodic_bisection_brackets_the_longest_period(tmp_path):
+    cfg = small(tmp_path, n=4, horizon=10.0, periodic_sample=2, periodic_rel_tol=0.5)
+    pb = run_sweep(cfg).summary["periodic_baseline"]
+    lo, hi = pb["T_s_max"], pb["T_s_fail"]
+    assert cfg.step <= lo < hi <= 1.5 * lo * (1 + 1e-12)
+    ok = {Ts: good for Ts, good, _ in pb["tried"]}
+    assert ok[lo] and not ok[hi]
+    assert pb["updates_per_trajectory"] == pytest.approx(10.0 / lo, abs=2)
