@@ -897,9 +897,12 @@ def periodic_baseline(runner: _Runner, cfg, problem, reference, engine_cfg, x0s,
     xs, ps = x0s[idx], phases[idx]
     tried = []
 
+    # one event buffer size for every probe (room for sampling at every step), so that only
+    # the period differs between the probes' engine configs
+    max_events = int(math.ceil(cfg.horizon / cfg.step)) + 2
+
     def ok(Ts):
-        c = engine_cfg._replace(sampling_period=float(Ts),
-                                max_events=int(math.ceil(cfg.horizon / Ts)) + 2)
+        c = engine_cfg._replace(sampling_period=float(Ts), max_events=max_events)
         res = runner.run(f"periodic{len(tried):02d}", problem, reference, c, xs, ps)
         entered = np.isfinite(res["t_first_entry"])
         good = bool(np.all(entered) and np.all(~res["diverged"].astype(bool))
