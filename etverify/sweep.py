@@ -1265,28 +1265,44 @@ def _summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cer
     return jsonable(s)
 
 
-def _csv_text(table: dict) -> str:
+def _csv_cell(a: np.ndarray, v) -> str:
+    if a.dtype == bool:
+        return "1" if v else "0"
+    if np.issubdtype(a.dtype, np.integer):
+        return str(int(v))
+    v = float(v)
+    if np.isfinite(v):
+        return repr(v)
+    return "nan" if np.isnan(v) else ("inf" if v > 0 else "-inf")
+
+
+def _csv_lines(table: dict):
     cols = list(table)
-    lines = [",".join(cols)]
     arrays = [np.asarray(table[c]) for c in cols]
+    yield ",".join(cols) + "\n"
     for i in range(len(arrays[0])):
-        row = []
-        for a in arrays:
-            v = a[i]
-            if a.dtype == bool:
-                row.append("1" if v else "0")
-            elif np.issubdtype(a.dtype, np.integer):
-                row.append(str(int(v)))
-            else:
-                row.append(repr(float(v)) if np.isfinite(v) else ("nan" if np.isnan(v) else
-                                                                  ("inf" if v > 0 else "-inf")))
-        lines.append(",".join(row))
-    return "\n".join(lines) + "\n"
+        yield ",".join(_csv_cell(a, a[i]) for a in arrays) + "\n"
+
+
+def _atomic_write_lines(path: Path, lines) -> None:
+    """Like :func:`etverify.fileio.atomic_write_text`, streamed (no whole-file string)."""
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.writelines(lines)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def _write_outputs(out: Path, table, summary, main, const, Tt):
     atomic_write_bytes(out / "trajectories.npz", _npz_bytes(table))
-    atomic_write_text(out / "trajectories.csv", _csv_text(table))
+    _atomic_write_lines(out / "trajectories.csv", _csv_lines(table))
     hist = {"edges": HIST_EDGES, "counts": main["hist"],
             "counts_constant": const["hist"] if const is not None
             else np.zeros(len(HIST_EDGES) - 1, np.int64),

@@ -182,6 +182,9 @@ def test_resume_identical_to_uninterrupted_and_same_seed_bit_identical(tmp_path)
     assert summary["checks"]["a_inter_event_T"]["status"] == UNKNOWN  # T not computed here
     header = (out / "trajectories.csv").read_text().splitlines()[0].split(",")
     assert header == list(full.table)
+    rows = np.genfromtxt(out / "trajectories.csv", delimiter=",", names=True)
+    for col in ("x0_1", "phase", "min_inter_event", "xt_final", "n_events"):
+        assert np.array_equal(rows[col], full.table[col].astype(np.float64), equal_nan=True)
     hist = np.load(out / "inter_event.npz")
     assert hist["counts"].sum() == np.sum(np.maximum(full.table["n_events"] - 1, 0))
 
