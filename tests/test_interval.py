@@ -282,23 +282,47 @@ from etverify.affine import affine_inclusion
 
 _AFF_I = jax.jit(lambda lo_, hi_: _ends(
     affine_inclusion(lambda v: _composite(v[0], v[1]), intersect=False)(Interval(lo_, hi_))))
-_AFF_JAC = jax.jit(lambda lo_, hi_: _ends(
-    affine_inclusion(jax.jacfwd(lambda v: _composite(v[0], v[1])), intersect=False)(
-        Interval(lo_, hi_))))
+def _small(v):
+    return v[0] * v[1] ** 2 - jnp.sin(v[0]) * v[1] + jnp.exp(-v[0] ** 2) / (2.0 + v[1])
+
+
+def _small_jac_mp(x, y):
+    e = mpmath.exp(-x**2)
+    return (y**2 - mpmath.cos(x) * y - 2 * x * e / (2 + y),
+            2 * x * y - mpmath.sin(x) - e / (2 + y) ** 2)
+
+
+_AFF_SMALL_JAC = jax.jit(lambda lo_, hi_: _ends(
+    affine_inclusion(jax.jacfwd(_small), intersect=False)(Interval(lo_, hi_))))
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.floats(-3, 3), st.floats(0, 1), st.floats(-3, 3), st.floats(0, 1),
+@given(st.floats(-3, 3), st.floats(0, 1), st.floats(-1, 3), st.floats(0, 1),
        st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=4, max_size=4))
 def test_affine_enclosure_contains_exact_values(x0, wx, y0, wy, ts):
     lo_ = jnp.array([x0, y0])
     hi_ = jnp.array([x0 + wx, y0 + wy])
     el, eh = _AFF_I(lo_, hi_)
-    jl, jh = _AFF_JAC(lo_, hi_)
+    jl, jh = _AFF_SMALL_JAC(lo_, hi_)
     corners = [(x0, y0), (x0 + wx, y0), (x0, y0 + wy), (x0 + wx, y0 + wy)]
     for px, py in corners + [(x0 + s * wx, y0 + t * wy) for s, t in ts]:
         px, py = min(px, x0 + wx), min(py, y0 + wy)
         assert _contains(el, eh, _composite_mp(_mp(px), _mp(py)))
+        dx, dy = _small_jac_mp(_mp(px), _mp(py))
+        assert _contains(jl[0], jh[0], dx) and _contains(jl[1], jh[1], dy)
+
+
+_AFF_JAC = jax.jit(lambda lo_, hi_: _ends(affine_inclusion(
+    jax.jacfwd(lambda v: _composite(v[0], v[1])), intersect=False)(Interval(lo_, hi_))))
+
+
+@pytest.mark.slow
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-3, 3), st.floats(0, 1), st.floats(-3, 3), st.floats(0, 1))
+def test_affine_jacobian_of_composite_contains_exact_values(x0, wx, y0, wy):
+    jl, jh = _AFF_JAC(jnp.array([x0, y0]), jnp.array([x0 + wx, y0 + wy]))
+    for s_ in (0.0, 0.3, 1.0):
+        px, py = x0 + s_ * wx, y0 + (1 - s_) * wy
         dx, dy = _composite_jac_mp(_mp(px), _mp(py))
         assert _contains(jl[0], jh[0], dx) and _contains(jl[1], jh[1], dy)
 

@@ -84,6 +84,21 @@ def test_spring_certified_brackets_exact_supremum(spring, case, kind, R):
     assert v.status == "VERIFIED"
 
 
+_FAULTS: dict = {}
+
+
+def _memo(fn):
+    """One faulted problem per kind (its compiled kernels are cached by identity)."""
+
+    def wrapped(spring):
+        if fn.__name__ not in _FAULTS:
+            _FAULTS[fn.__name__] = fn(spring)
+        return _FAULTS[fn.__name__]
+
+    return wrapped
+
+
+@_memo
 def _fault_cubic2(spring):
     lyap = spring.lyapunov
 
@@ -96,6 +111,7 @@ def _fault_cubic2(spring):
         [2 * (MU_RATIO * R + 2.5) ** 2 + 20, 20, 2 * (MU_RATIO * R + 2.5) ** 2, 1, 1])
 
 
+@_memo
 def _fault_no_k1(spring):
     lyap = spring.lyapunov
 
