@@ -13,6 +13,7 @@ radius the trigger may meet. Bad input raises :class:`etverify.errors.InputError
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -98,6 +99,9 @@ def compute_bounds(problem, reference, R=None, *, reference_set="ball", radii=12
     rmin2 = smallest_admissible_r(problem, reference, R, theorem=2)
     claimed = np.asarray(at_R.evidence["L_claimed"])
     ratio = claimed / np.maximum(bracket.certified, 1e-300)
+    # the same theorems if the trigger used the certified L (L0 = L_certified(R0))
+    k_cert = dataclasses.replace(k, L0=np.asarray(bracket.certified, np.float64))
+    T_cert = (theorem3_T(k_cert, n) if jumps else theorem1_T(k_cert))["T"]
     out = {
         "problem": problem.name,
         "reference": reference.name,
@@ -118,6 +122,7 @@ def compute_bounds(problem, reference, R=None, *, reference_set="ball", radii=12
         "T_theorem2": _finite_or_none(T2["T"]),
         "theorem2": T2,
         "r_min_theorem2": rmin2["r_min"],
+        "T_with_L_certified": _finite_or_none(T_cert),
     }
     if jumps:
         out["T_theorem3"] = _finite_or_none(T3["T"])
@@ -161,6 +166,9 @@ def _report(out: dict) -> str:
     if "T_theorem3" in out:
         lines.append(f"  Theorem 3 (eqn:T_case3): feasible {out['theorem3']['feasible']}; "
                      f"T >= {out['T_theorem3']} s; smallest admissible r = {out['r_min']}")
+    if out.get("T_with_L_certified") is not None:
+        lines.append(f"  with L0 = L_certified(R0) in the trigger: T >= "
+                     f"{out['T_with_L_certified']:.6g} s")
     if "decrease_A1" in out:
         d = out["decrease_A1"]
         lines.append(f"  (A1) decrease: {d['status']}, sup(dV/dxt G + alpha3) in "
