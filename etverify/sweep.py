@@ -1040,8 +1040,14 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         bounds_out = _read_json(path)
         if bounds_out is None:
             progress.note("verify: computing the bounds (L(R) claim, constants, T)")
-            bounds_out = jsonable(bounds(problem, reference, float(np.max(R_start))))
-            atomic_write_json(path, bounds_out)
+            try:
+                bounds_out = jsonable(bounds(problem, reference, float(np.max(R_start))))
+                atomic_write_json(path, bounds_out)
+            except InputError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - reported as UNKNOWN, never faked
+                bounds_out = {"verdict": UNKNOWN, "error": f"bound module unavailable: "
+                              f"{type(exc).__name__}: {exc}"}
 
     timings = {}
     mark = t_wall
@@ -1107,7 +1113,8 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     if bounds_out is not None:
         extra_verdicts["L_claim"] = Verdict(
             bounds_out.get("verdict", UNKNOWN), "L(R) claim eqn:lip_gamma (etverify bounds)",
-            {"R": bounds_out.get("R"), "L_certified": bounds_out.get("L_certified"),
+            {"R": bounds_out.get("R"), "error": bounds_out.get("error"),
+             "L_certified": bounds_out.get("L_certified"),
              "L_claimed": bounds_out.get("L_claimed"),
              "counterexample": bounds_out.get("counterexample")})
 

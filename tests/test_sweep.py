@@ -314,3 +314,27 @@ def test_periodic_bisection_brackets_the_longest_period(tmp_path):
     ok = {Ts: good for Ts, good, _ in pb["tried"]}
     assert ok[lo] and not ok[hi]
     assert pb["updates_per_trajectory"] == pytest.approx(10.0 / lo, abs=2)
+
+
+def test_verify_bound_stage_failure_is_unknown_not_a_traceback(tmp_path):
+    def broken(problem, reference, R):
+        raise RuntimeError("not ready")
+
+    s = run_sweep(small(tmp_path, n=4, horizon=0.05), bounds=broken).summary
+    v = s["verdicts_bounds"]["L_claim"]
+    assert v["status"] == UNKNOWN and "bound module unavailable" in v["evidence"]["error"]
+
+
+def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
+    import sys
+
+    from etverify.sweep import TheoremT, check_inter_event, theorem_T
+
+    monkeypatch.setitem(sys.modules, "etverify.theorems", None)  # import fails
+    spring = load_problem("spring")
+    Tt = theorem_T(spring, spring.reference("case1"), np.array([1.0, 2.0]))
+    assert isinstance(Tt, TheoremT) and Tt.status == "unavailable"
+    assert "bound module unavailable" in Tt.reason and np.all(np.isnan(Tt.T))
+    res = {"min_inter_event": np.array([0.01, 0.02])}
+    v = check_inter_event(SweepConfig(n=2), res, Tt, np.zeros((2, 2)), np.zeros(2), 1e-10)
+    assert v.status == UNKNOWN and "bound module unavailable" in v.evidence["reason"]
