@@ -330,7 +330,10 @@ def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
 
     from etverify.sweep import TheoremT, check_inter_event, theorem_T
 
+    import etverify
+
     monkeypatch.setitem(sys.modules, "etverify.theorems", None)  # import fails
+    monkeypatch.delattr(etverify, "theorems", raising=False)
     spring = load_problem("spring")
     Tt = theorem_T(spring, spring.reference("case1"), np.array([1.0, 2.0]))
     assert isinstance(Tt, TheoremT) and Tt.status == "unavailable"
