@@ -872,7 +872,7 @@ def _locators(cfg, problem, reference, engine_cfg, x0s, phases):
                 hi = mid
             else:
                 lo = mid
-        ro = replay(i, horizon=hi)
+        ro = replay(i)  # event times as the full replay command shows them
         times = ro.event_times[0][np.isfinite(ro.event_times[0])]
         before = times[times <= hi]
         return {"violation_time_bracket": [lo, hi],

@@ -341,3 +341,29 @@ def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
     res = {"min_inter_event": np.array([0.01, 0.02])}
     v = check_inter_event(SweepConfig(n=2), res, Tt, np.zeros((2, 2)), np.zeros(2), 1e-10)
     assert v.status == UNKNOWN and "bound module unavailable" in v.evidence["reason"]
+
+
+@pytest.mark.slow
+def test_verify_exit_1_on_a_falsified_user_problem_and_replay_reproduces(tmp_path, capsys):
+    problem_file = tmp_path / "weak.py"
+    problem_file.write_text(textwrap.dedent("""
+        from etverify.problems import load_problem
+
+        _spring = load_problem("spring")
+        _claimed = _spring.lipschitz
+        WEAK = _spring.replace(lipschitz=lambda R: 0.2 * _claimed(R))
+    """))
+    path = write(tmp_path, BASE_TOML)
+    out = tmp_path / "v"
+    code, stdout, _ = run_cli(capsys, "verify", path, "--problem", f"{problem_file}:WEAK",
+                              "--out", out, "--quiet", "--no-T", "--constant-sample", "0",
+                              "--periodic-sample", "0", "--horizon", "10", "--json")
+    assert code == 1
+    s = json.loads(stdout.strip().splitlines()[-1])
+    c = s["checks"]["c_decrease"]
+    assert c["status"] == FALSIFIED
+    ce = c["evidence"]["counterexample"]
+    code, rec_out, _ = run_cli(capsys, *shlex.split(ce["replay"])[1:])
+    rec = json.loads(rec_out.strip().splitlines()[-1])
+    assert code == 0 and rec["decrease_margin_max"] == pytest.approx(ce["margin"], rel=1e-9)
+    assert rec["event_times"][ce["event_index"]] == pytest.approx(ce["event_time"], abs=1e-12)
