@@ -29,7 +29,7 @@ def register(subparsers):
                    help="RK4 step in seconds (default 1e-3)")
     p.add_argument("--max-events", type=int, default=None,
                    help="event buffer size; the run stops (flagged overflow) beyond it "
-                   "(default: 4096, or 40 per simulated second at 1 kHz for constant L)")
+                   "(default: 4096, or 6000 per simulated second for constant L)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (the last line of stdout)")
     p.add_argument("--events", action="store_true", help="include the event times")
@@ -45,7 +45,8 @@ def engine_config(args, horizon: float):
         raise InputError("L", "one policy: --constant-L contradicts --L " + args.L_policy)
     max_events = args.max_events
     if max_events is None:
-        max_events = 4096 if policy == "adaptive" else max(4096, int(2000 * horizon) + 1)
+        # Constant L reaches ~3.7 kHz on some Case I trajectories of the built-in sweep region.
+        max_events = 4096 if policy == "adaptive" else max(4096, int(6000 * horizon) + 1)
     if max_events < 1:
         raise InputError("max-events", "an integer >= 1", max_events)
     config = EngineConfig(horizon=float(horizon), L_policy=policy, max_events=int(max_events))

@@ -101,13 +101,15 @@ class EngineConfig(NamedTuple):
             positive("sampling_period", self.sampling_period)
         return self
 
-    def iteration_cap(self, horizon):
-        """Loop cap per lane for ``horizon`` (a traced scalar inside the engine)."""
+    def iteration_cap(self, horizon, period=None):
+        """Loop cap per lane for ``horizon`` and the sampling ``period`` (traced scalars inside
+        the engine; ``period`` only with ``sampling_period`` set)."""
         if self.max_iterations is not None:
             return jnp.int32(self.max_iterations)
         steps = jnp.ceil(horizon / self.step)
         if self.sampling_period is not None:
-            steps = steps + jnp.ceil(horizon / self.sampling_period)
+            steps = steps + jnp.ceil(horizon / (self.sampling_period if period is None
+                                                else period))
         # A located point costs at most ~3 log2(h / tol) ~ 75 iterations (bisection safeguard;
         # Newton usually needs 3-4) plus a restart; steps are doubled for probes.
         return (2 * steps + 80 * self.max_events + 100).astype(jnp.int32)
@@ -126,7 +128,8 @@ class Rollout(NamedTuple):
     - ``xt_final``: ``||xt(t_end)||``; ``xt_max_after_entry``: max of ``||xt||`` over step and
       event points after the first entry (NaN if never entered); ``xt_at_t0``: ``||xt(t_0)||``.
     - ``decrease_margin_max``: max over step points with ``||xt|| >= r`` after ``t_0`` of
-      ``Vdot + (1 - sigma) alpha3(||xt||)`` (eqn:Vdot_neg holds where it is <= 0).
+      ``Vdot + (1 - sigma) alpha3(||xt||)`` (eqn:Vdot_neg holds where it is <= 0);
+      ``t_decrease_margin_max`` and ``t_xt_max_after_entry``: where the maxima occur.
     - ``overflow``, ``diverged``, ``truncated``: the lane stopped early for that reason.
     - ``t_end``: where the lane stopped (the horizon unless flagged); ``n_steps``: accepted
       points; ``n_iterations``: loop iterations (steps + refinements + probes); ``n_probes``.
@@ -145,8 +148,10 @@ class Rollout(NamedTuple):
     events_before_entry: np.ndarray
     xt_final: np.ndarray
     xt_max_after_entry: np.ndarray
+    t_xt_max_after_entry: np.ndarray
     xt_at_t0: np.ndarray
     decrease_margin_max: np.ndarray
+    t_decrease_margin_max: np.ndarray
     overflow: np.ndarray
     diverged: np.ndarray
     truncated: np.ndarray
@@ -203,8 +208,10 @@ class _Lane(NamedTuple):
     t_entry_r1: jnp.ndarray
     events_before_entry: jnp.ndarray
     xt_max_after: jnp.ndarray
+    t_xt_max_after: jnp.ndarray
     xt_at_t0: jnp.ndarray
     decrease_max: jnp.ndarray
+    t_decrease_max: jnp.ndarray
     overflow: jnp.ndarray
     diverged: jnp.ndarray
     n_steps: jnp.ndarray
@@ -381,7 +388,8 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         min_gap_index=jnp.int32(-1), entered=jnp.bool_(False), t_entry=jnp.asarray(jnp.nan),
         entered_r1=jnp.bool_(False), t_entry_r1=jnp.asarray(jnp.nan),
         events_before_entry=jnp.int32(0), xt_max_after=jnp.asarray(-jnp.inf),
-        xt_at_t0=jnp.asarray(jnp.nan), decrease_max=jnp.asarray(-jnp.inf),
+        t_xt_max_after=jnp.asarray(jnp.nan), xt_at_t0=jnp.asarray(jnp.nan),
+        decrease_max=jnp.asarray(-jnp.inf), t_decrease_max=jnp.asarray(jnp.nan),
         overflow=jnp.bool_(False), diverged=jnp.bool_(False), n_steps=jnp.int32(0),
         n_iter=jnp.int32(0), n_probes=jnp.int32(0), jumps=jnp.int32(0),
     )
@@ -410,7 +418,9 @@ def _record_entry(lane: _Lane, problem: Problem, t_old, s_old, t_new, s_new):
     enter = (~lane.entered) & (s_new < r)
     enter_r1 = (~lane.entered_r1) & (s_new < r1)
     entered = lane.entered | enter
+    new_max = entered & (s_new > lane.xt_max_after)
     return lane._replace(
+        t_xt_max_after=jnp.where(new_max, t_new, lane.t_xt_max_after),
         entered=entered,
         t_entry=jnp.where(enter, crossing(r), lane.t_entry),
         events_before_entry=jnp.where(enter, lane.n_events, lane.events_before_entry),
@@ -482,7 +492,8 @@ def _point_write(model: _Model, problem: Problem, config: EngineConfig, lane: _L
                   is_event=jnp.asarray(is_event))
 
 
-def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, lane: _Lane):
+def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, period,
+               lane: _Lane):
     h = float(config.step)
     tol = float(config.event_tol)
     u = lane.u_hold
@@ -509,7 +520,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, l
     guess = jnp.clip(guess, lane.lo + 0.5 * tol, lane.hi - 0.5 * tol)
     tau_step = jnp.minimum(h, horizon - lane.t)
     if config.sampling_period is not None:  # land exactly on the next sampling instant
-        next_sample = lane.n_events.astype(jnp.float64) * config.sampling_period
+        next_sample = lane.n_events.astype(jnp.float64) * period
         reaches_sample = next_sample - lane.t <= tau_step
         tau_step = jnp.where(reaches_sample, next_sample - lane.t, tau_step)
     # RESTART integrates a zero step: it evaluates the start values at a new point.
@@ -608,8 +619,9 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, l
     # control in force from it on (after an event there, the new control).
     margin = model.decrease(y_try, f_try)
     counts = refresh & lane.started & (_norm_xt(model, y_try) >= problem.r)
-    lane = lane._replace(decrease_max=jnp.where(
-        counts, jnp.maximum(lane.decrease_max, margin), lane.decrease_max))
+    new_max = counts & (margin > lane.decrease_max)
+    lane = lane._replace(decrease_max=jnp.where(new_max, margin, lane.decrease_max),
+                         t_decrease_max=jnp.where(new_max, lane.t, lane.t_decrease_max))
 
     next_status = jnp.where(
         step_plain | in_restart, STEP,
@@ -631,15 +643,18 @@ def _select(mask, on_true, on_false):
     return jax.tree.map(pick, on_true, on_false)
 
 
-def _rollout_batch(model, problem, reference, config, x0s, phases, horizon):
-    """Run a batch to ``horizon`` (a traced scalar, so one compilation serves every horizon):
-    one ``while_loop`` over the whole batch (see module doc)."""
+def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, period):
+    """Run a batch to ``horizon``: one ``while_loop`` over the whole batch (see module doc).
+
+    ``horizon`` and the sampling ``period`` are traced scalars, so one compilation serves every
+    horizon and every period.
+    """
     init = jax.vmap(functools.partial(_lane_init, model, problem, reference, config))
-    body_lane = jax.vmap(functools.partial(_lane_body, model, problem, config, horizon))
+    body_lane = jax.vmap(functools.partial(_lane_body, model, problem, config, horizon, period))
     lanes, write0 = init(x0s, phases)
     batch = x0s.shape[0]
     rows = jnp.arange(batch)
-    cap = config.iteration_cap(horizon)
+    cap = config.iteration_cap(horizon, period)
     events = _apply_event_writes(jnp.full((batch, config.max_events), jnp.nan), rows, write0,
                                  write0.event)
     traces = _empty_traces(batch, config.trace_length)
@@ -707,8 +722,10 @@ def _outputs(model, lane: _Lane, events, traces) -> dict:
         events_before_entry=jnp.where(lane.entered, lane.events_before_entry, lane.n_events),
         xt_final=xt_norm,
         xt_max_after_entry=jnp.where(lane.entered, lane.xt_max_after, jnp.nan),
+        t_xt_max_after_entry=lane.t_xt_max_after,
         xt_at_t0=lane.xt_at_t0,
         decrease_margin_max=lane.decrease_max,
+        t_decrease_margin_max=lane.t_decrease_max,
         overflow=lane.overflow,
         diverged=lane.diverged,
         truncated=(lane.status != DONE),
@@ -729,14 +746,16 @@ def _outputs(model, lane: _Lane, events, traces) -> dict:
 @functools.lru_cache(maxsize=64)
 def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_devices: int):
     """A jitted ``(x0s, phases, horizon) -> dict of arrays`` sharded over ``n_devices``, and
-    the shardings of the batched inputs and of the (replicated) horizon. ``config.horizon`` is
-    not used: pass a config with a canonical horizon as the cache key."""
+    the shardings of the batched inputs and of the (replicated) horizon and sampling period.
+    ``config.horizon`` and the value of ``config.sampling_period`` are not used: pass a config
+    with canonical values as the cache key (see :func:`_cache_key`)."""
     model = _make_model(problem, reference, periodic=config.sampling_period is not None)
     batched = functools.partial(_rollout_batch, model, problem, reference, config)
     if n_devices > 1:
         mesh = jax.make_mesh((n_devices,), ("batch",), devices=jax.devices()[:n_devices])
         spec = PartitionSpec("batch")
-        batched = jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, PartitionSpec()),
+        batched = jax.shard_map(batched, mesh=mesh,
+                                in_specs=(spec, spec, PartitionSpec(), PartitionSpec()),
                                 out_specs=spec, check_vma=False)
         sharding = jax.sharding.NamedSharding(mesh, spec)
         replicated = jax.sharding.NamedSharding(mesh, PartitionSpec())
@@ -747,8 +766,9 @@ def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_de
 
 def default_chunk(n_devices: int) -> int:
     """Trajectories per compiled call. On CPU each loop iteration launches ~100 small kernels,
-    so wider batches amortise the launches; 2048 lanes per device measured best here."""
-    return 2048 * n_devices
+    so wider batches amortise the launches, but past ~512 lanes per device the loop state no
+    longer stays in cache: 512 per device measured best here (2 cores)."""
+    return 512 * n_devices
 
 
 def simulate(problem: Problem, reference: Reference | str, x0s, phases,
@@ -792,8 +812,9 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     if chunk is None:
         chunk = default_chunk(n_use)
     chunk = max(n_use, (min(chunk, _round_up(batch, n_use)) // n_use) * n_use)
-    fn, sharding, replicated = _compiled(problem, reference, config._replace(horizon=0.0), n_use)
+    fn, sharding, replicated = _compiled(problem, reference, _cache_key(config), n_use)
     horizon = jax.device_put(np.float64(config.horizon), replicated)
+    period = jax.device_put(np.float64(config.sampling_period or 0.0), replicated)
     padded = _round_up(batch, chunk)
     pad = padded - batch
     x0p = np.concatenate([x0s, np.repeat(x0s[-1:], pad, axis=0)])
@@ -801,7 +822,7 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     pieces = []
     for start in range(0, padded, chunk):
         args = (x0p[start:start + chunk], php[start:start + chunk])
-        out = fn(*(jax.device_put(a, sharding) for a in args), horizon)
+        out = fn(*(jax.device_put(a, sharding) for a in args), horizon, period)
         pieces.append(out)
         if progress is not None:
             jax.block_until_ready(out)
@@ -809,6 +830,12 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     host = [jax.device_get(p) for p in pieces]
     merged = {k: np.concatenate([np.asarray(p[k]) for p in host])[:batch] for k in host[0]}
     return Rollout(**merged)
+
+
+def _cache_key(config: EngineConfig) -> EngineConfig:
+    """The config with its runtime values (horizon, sampling period) made canonical."""
+    period = None if config.sampling_period is None else 1.0
+    return config._replace(horizon=0.0, sampling_period=period)
 
 
 def _round_up(value: int, multiple: int) -> int:

@@ -46,6 +46,8 @@ def trajectory_summary(rollout: Rollout, index: int = 0, events: bool = False) -
         "xt_max_after_entry": num(rollout.xt_max_after_entry[i]),
         "xt_at_t0": num(rollout.xt_at_t0[i]),
         "decrease_margin_max": num(rollout.decrease_margin_max[i]),
+        "t_decrease_margin_max": num(rollout.t_decrease_margin_max[i]),
+        "t_xt_max_after_entry": num(rollout.t_xt_max_after_entry[i]),
         "jumps": int(rollout.jumps[i]),
         "t_end": num(rollout.t_end[i]),
         "overflow": bool(rollout.overflow[i]),
