@@ -83,7 +83,7 @@ def _run_chunked(fn, arrays, chunk):
 
 def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: float = 1e-12,
                      max_boxes: int = 400_000, chunk: int = CHUNK, extra_points=None,
-                     max_active: int = 20_000, weights=None) -> BnBResult:
+                     max_active: int = 20_000, weights=None, project=None) -> BnBResult:
     """Certified supremum of a vector function over a set covered by boxes.
 
     **Arguments:**
@@ -97,6 +97,8 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
     - ``extra_points``: points to evaluate first (samples in the set).
     - ``weights``: 0/1 per component; components with weight 0 are bounded (over the final
       cover) but do not drive the refinement.
+    - ``project``: optional map of box centres to nearby points meant to lie in the set
+      (e.g. radially onto its boundary); the centres and their projections are both tried.
 
     Boxes are split in two along the coordinate that lowers the larger half's bound most
     (all coordinates are tried); a box is retired once all its bounds are within the
@@ -127,6 +129,11 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         sampled = np.where(better, best_vals, sampled)
         argmax[better] = np.asarray(points)[best[better]]
 
+    def absorb_centres(points):
+        absorb(points)
+        if project is not None:
+            absorb(np.asarray(project(points), np.float64))
+
     absorb(extra_points)
     ub, excl = _run_chunked(upper_fn, [lo, hi], chunk)
     evaluated = 1
@@ -141,7 +148,7 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
     useful = np.ones(len(split_dims), bool)
     it = 0
     while len(lo):
-        absorb(0.5 * lo + 0.5 * hi)
+        absorb_centres(0.5 * lo + 0.5 * hi)
         low = np.where(np.isfinite(sampled), sampled, -np.inf) if sampled is not None \
             else np.full(m, -np.inf)
         target = np.where(np.isfinite(low), low + rtol * np.abs(low) + atol, -np.inf)
@@ -208,6 +215,14 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
 
 
 # ==================================================================================== the set
+
+
+def fkey(problem) -> tuple:
+    """Cache key of the compiled kernels: the functions they trace, not the problem object,
+    so that a problem copied with another claimed ``L`` (``problem.replace(lipschitz=...)``)
+    reuses them. The caches keep the problem alive, so the ids stay unique."""
+    return (id(problem.plant), id(problem.controller), id(problem.lyapunov), problem.n,
+            problem.q)
 
 
 _SCALAR_CACHE: dict = {}
@@ -318,9 +333,18 @@ def _membership(problem, kind: str):
     V_I = natural_inclusion(problem.lyapunov.V)
     ball = kind == "ball"
 
+    dV_I = natural_inclusion(jax.grad(problem.lyapunov.V))
+
+    def V_lower(xt: Interval):
+        """max(natural, centred form V(c) + grad V(box) . (box - c)) lower ends."""
+        c = xt.midpoint()
+        centred = iv.add(V_I(Interval(c)), iv.reduce_sum(iv.mul(dV_I(xt), iv.sub(xt, Interval(c))),
+                                                         (0,)))
+        return jnp.maximum(V_I(xt).lower, centred.lower)
+
     def excluded(box: Interval, params):
         a2, d2 = params[0], params[1]
-        out = V_I(box[:n]).lower > a2
+        out = V_lower(box[:n]) > a2
         if ball:
             out = out | (iv.norm2_squared(box[n:], axis=0).lower > d2)
         return out
@@ -343,7 +367,7 @@ _INSIDE_CACHE: dict = {}
 
 def inside_fn(problem, cover: CoveredSet) -> Callable:
     """A jitted batched membership test of ``S(R)``: ``points (B, 2n+q) -> bool (B,)``."""
-    key = (id(problem), cover.kind)
+    key = (fkey(problem), cover.kind)
     if key not in _INSIDE_CACHE:
         _, inside = _membership(problem, cover.kind)
         _INSIDE_CACHE[key] = (problem, jax.jit(jax.vmap(inside, in_axes=(0, None))))
@@ -454,7 +478,7 @@ _KERNEL_CACHE: dict = {}
 
 def _lip_kernels(problem, kind: str):
     """Jitted box and point kernels of the L(R) branch and bound, one compile per problem."""
-    key = (id(problem), kind)
+    key = (fkey(problem), kind)
     if key in _KERNEL_CACHE:
         return _KERNEL_CACHE[key][1]
     n = problem.n
@@ -528,14 +552,120 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set: str = "bal
         return point_k(p, params)
 
     drawn = sample_set(problem, cover, n_samples, seed)
-    # the point kernel reads x from zeta; pad samples with an (unused) x part
-    pad = np.zeros((len(drawn), problem.n))
-    samples = np.concatenate([drawn, pad], axis=1)
-    res = branch_and_bound(box_ub, point_val, np.concatenate([cover.lo, xlo]),
-                           np.concatenate([cover.hi, xhi]), rtol=rtol, atol=1e-12,
-                           max_boxes=max_boxes, extra_points=samples)
+    project = _projector(problem, cover)
+    lo_all = np.concatenate([cover.lo, xlo])
+    hi_all = np.concatenate([cover.hi, xhi])
+
+    def run(points, budget):
+        # the point kernel reads x from zeta; pad samples with an (unused) x part
+        pts = np.concatenate([points, np.zeros((len(points), problem.n))], axis=1)
+        return branch_and_bound(box_ub, point_val, lo_all, hi_all, rtol=rtol, atol=1e-12,
+                                max_boxes=budget, extra_points=pts, project=project)
+
+    res = run(drawn, 1)  # the whole bounding box against the samples
+    if not res.converged:
+        drawn = np.concatenate([drawn, _ascend(problem, cover, drawn, project)])
+        res = run(drawn, max_boxes)
     return LipschitzBracket(float(R), cover, res.sampled, res.certified,
                             res.argmax[:, :dxi], res.boxes, res.converged, drawn)
+
+
+_ASCENT_CACHE: dict = {}
+
+
+def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: int = 6,
+            iterations: int = 60) -> np.ndarray:
+    """Projected gradient ascent of each column norm ``||d_j F_x(xi)||`` (``x`` coupled to
+    ``xi``) from the best sampled points: better sampled lower bounds where the maximizer is
+    a corner of ``S(R)`` that random points miss. Returns the final points (all in ``S(R)``
+    by the membership test; points that leave it are not moved)."""
+    n = problem.n
+    dxi = problem.xi_dim
+    if len(points) == 0:
+        return np.zeros((0, dxi))
+    key = fkey(problem)
+    if key not in _ASCENT_CACHE:
+        jac = _controller_jac_fn(problem)
+
+        def colnorms(z):
+            x = z[:n] + z[n:2 * n]
+            return jnp.sqrt(jnp.sum(jac(x, z) ** 2, axis=0) + 1e-300)
+
+        def weighted(z, w):
+            return jnp.sum(w * colnorms(z))
+
+        _ASCENT_CACHE[key] = (problem, jax.jit(jax.vmap(colnorms)),
+                              jax.jit(jax.vmap(jax.grad(weighted))))
+    _, val_fn, grad_fn = _ASCENT_CACHE[key]
+    inside = inside_fn(problem, cover)
+    vals = np.asarray(val_fn(jnp.asarray(points)))
+    m = vals.shape[1]
+    starts, weights = [], []
+    for j in range(m):
+        best = np.argsort(-vals[:, j])[:n_start]
+        starts.append(points[best])
+        w = np.zeros((len(best), m))
+        w[:, j] = 1.0
+        weights.append(w)
+    P = np.concatenate(starts)
+    W = np.concatenate(weights)
+    cur = np.sum(np.asarray(val_fn(jnp.asarray(P))) * W, axis=1)
+    scale = np.maximum(cover.hi - cover.lo, 1e-12)
+    step = 0.05
+    pad = np.zeros((len(P), n))
+    for _ in range(iterations):
+        g = np.asarray(grad_fn(jnp.asarray(P), jnp.asarray(W)))
+        g = g * scale
+        norm = np.linalg.norm(g, axis=1, keepdims=True)
+        d = np.where(norm > 0, g / np.maximum(norm, 1e-300), 0.0) * scale
+        cand = P + step * d
+        cand = np.asarray(project(np.concatenate([cand, pad], axis=1)))[:, :dxi]
+        ok = np.asarray(inside(cand)) & np.all(np.isfinite(cand), axis=1)
+        new = np.sum(np.asarray(val_fn(jnp.asarray(cand))) * W, axis=1)
+        better = ok & (new > cur)
+        P = np.where(better[:, None], cand, P)
+        cur = np.where(better, new, cur)
+        if not np.any(better):
+            step *= 0.5
+            if step < 1e-6:
+                break
+    return P
+
+
+_PROJ_CACHE: dict = {}
+
+
+def _projector(problem, cover: CoveredSet):
+    """Points ``(B, D)`` -> the same with ``xi`` pulled into ``S(R)``: ``xt`` scaled by
+    ``sqrt(alpha2(R) / V(xt))`` where ``V > alpha2(R)`` (onto the boundary for a quadratic
+    ``V``), ``[xd; v]`` scaled into the ball or clipped into the box, both just inside. The
+    membership test still decides whether a projected point counts."""
+    n = problem.n
+    dxi = problem.xi_dim
+    key = (fkey(problem), cover.kind)
+    if key not in _PROJ_CACHE:
+        ball = cover.kind == "ball"
+        nw = problem.n + problem.q
+
+        def proj(p, params):
+            a2, d2 = params[0], params[1]
+            w_lo, w_hi = params[2:2 + nw], params[2 + nw:2 + 2 * nw]
+            xt, w = p[:n], p[n:dxi]
+            V = problem.lyapunov.V(xt)
+            s = jnp.where(V > a2, jnp.sqrt(a2 / jnp.maximum(V, 1e-300)) * (1 - 1e-9), 1.0)
+            if ball:
+                nw2 = jnp.sum(w**2)
+                t = jnp.where(nw2 > d2, jnp.sqrt(d2 / jnp.maximum(nw2, 1e-300)) * (1 - 1e-9),
+                              1.0)
+                w = w * t
+            else:
+                w = jnp.clip(w, w_lo, w_hi)
+            return jnp.concatenate([xt * s, w, p[dxi:]])
+
+        _PROJ_CACHE[key] = (problem, jax.jit(jax.vmap(proj, in_axes=(0, None))))
+    fn = _PROJ_CACHE[key][1]
+    params = set_params(cover)
+    return lambda pts: fn(jnp.asarray(pts, jnp.float64), params)
 
 
 _PAIR_CACHE: dict = {}
@@ -548,7 +678,7 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
     pts = bracket.samples
     if pts is None or len(pts) < 2:
         return None
-    key = id(problem)
+    key = fkey(problem)
     if key not in _PAIR_CACHE:
         n = problem.n
 
@@ -593,7 +723,8 @@ _GAP_CACHE: dict = {}
 def _gap_fn(problem):
     """Jitted ``(xi, xi2, L) -> (lhs, rhs, lhs_lower, rhs_upper)`` of eqn:lip_gamma, the last
     two from outward-rounded intervals (the points and ``L`` as point intervals)."""
-    if id(problem) not in _GAP_CACHE:
+    key = fkey(problem)
+    if key not in _GAP_CACHE:
         n = problem.n
 
         def sides(xi, xi2, L):
@@ -609,8 +740,8 @@ def _gap_fn(problem):
             lhs_I, rhs_I = sides_I(Interval(xi), Interval(xi2), Interval(L))
             return lhs, rhs, lhs_I.lower, rhs_I.upper
 
-        _GAP_CACHE[id(problem)] = (problem, jax.jit(both))
-    return _GAP_CACHE[id(problem)][1]
+        _GAP_CACHE[key] = (problem, jax.jit(both))
+    return _GAP_CACHE[key][1]
 
 
 def lipschitz_gap(problem, pair) -> tuple[float, float]:

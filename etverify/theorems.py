@@ -42,6 +42,7 @@ from etverify.lipschitz import (
     branch_and_bound,
     certified_d,
     covered_set,
+    fkey,
     lipschitz_bracket,
     sample_set,
     set_params,
@@ -181,7 +182,7 @@ def delta_min(problem, s1: float, s2: float, rtol: float = 1e-6) -> Bound:
     pts = np.linspace(s1, s2, 257).reshape(-1, 1)
     res = _sup_bnb(lambda x: -g(x[0]), lambda b: -g_I(b[0]).lower, [s1], [s2], rtol=rtol,
                    atol=1e-300, extra_points=pts, max_boxes=200_000,
-                   key=(("delta", id(problem)), problem))
+                   key=(("delta", id(problem.lyapunov), sigma), problem))
     return Bound(-float(res.certified[0]), -float(res.sampled[0]), res.boxes, res.converged)
 
 
@@ -243,7 +244,7 @@ def _closed_loop_kernels(problem, reference):
     """Jitted kernels: box -> upper bounds of ``(||dG/dxt||_2, ||dG/d[xd; v]||_2)`` by affine
     arithmetic (the cancellations of a feedback-linearizing ``gamma`` stay exact to first
     order), and the same norms at points; membership of ``{V <= alpha2} x box``."""
-    key = (id(problem), id(reference.dynamics))  # G depends on the reference only via f_r
+    key = (fkey(problem), id(reference.dynamics))  # G uses the reference only via f_r
     if key in _CL_CACHE:
         return _CL_CACHE[key][2]
     from etverify.affine import affine_inclusion
@@ -525,7 +526,8 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
     res = _sup_bnb(D, lambda b: D_I(b).upper, cover.lo, cover.hi, params=set_params(cover),
                    rtol=1e-3, atol=1e-6 * scale, max_boxes=max_boxes, extra_points=pts,
                    excluded=excluded, inside=inside,
-                   key=(("A1", id(problem), id(reference), reference_set, affine), problem,
+                   key=(("A1", fkey(problem), id(reference.dynamics), reference_set, affine),
+                        problem,
                         reference))
     cert, samp = float(res.certified[0]), float(res.sampled[0])
     evidence = {"R": float(R), "set": cover.to_dict(), "sup_sampled": samp,
