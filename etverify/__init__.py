@@ -5,16 +5,31 @@ engine (``engine``) -> statistics -> bounds -> verdicts -> CLI / figures.
 """
 
 from etverify import _jax_setup  # noqa: F401  (float64 and host devices before anything else)
+from etverify.engine import EngineConfig, Rollout, simulate
 from etverify.errors import InputError
-from etverify.problem import Lyapunov, Problem, Reference, quadratic_lyapunov, solve_lyapunov
+from etverify.inclusion import natural_inclusion
+from etverify.interval import Interval
+from etverify.problem import (Lyapunov, Problem, Reference, quadratic_lyapunov, small_matvec,
+                              solve_lyapunov)
 from etverify.problems import load_problem
+from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 __all__ = [
+    "EngineConfig",
+    "FALSIFIED",
     "InputError",
+    "Interval",
     "Lyapunov",
     "Problem",
     "Reference",
+    "Rollout",
+    "UNKNOWN",
+    "VERIFIED",
+    "Verdict",
     "load_problem",
+    "natural_inclusion",
     "quadratic_lyapunov",
+    "simulate",
+    "small_matvec",
     "solve_lyapunov",
 ]

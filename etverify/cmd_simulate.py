@@ -20,8 +20,11 @@ def register(subparsers):
                    "spring: 5,-1); write --x0=-3,2 for a leading minus")
     p.add_argument("--phase", type=float, default=0.0,
                    help="reference phase phi: the reference starts at its time phi (default 0)")
-    p.add_argument("--L", dest="L_policy", default=None, choices=("adaptive", "constant"),
-                   help="L_i policy: adaptive (Remark rem:Li, default) or constant (L_i = L_0)")
+    p.add_argument("--L", dest="L_policy", default=None,
+                   choices=("adaptive", "constant", "certified"),
+                   help="L_i policy: adaptive (Remark rem:Li, default), constant (L_i = L_0), "
+                   "or certified (adaptive, with L(R) from a table certified on S(R) by "
+                   "interval arithmetic instead of the problem's claim)")
     p.add_argument("--constant-L", action="store_true", help="same as --L constant")
     p.add_argument("--horizon", type=positive_float("horizon"), default=10.0,
                    help="simulated time in seconds (default 10)")
@@ -41,6 +44,8 @@ def engine_config(args, horizon: float):
     from etverify.errors import InputError
 
     policy = args.L_policy or ("constant" if getattr(args, "constant_L", False) else "adaptive")
+    if policy == "certified":  # the table replaces L(R); the engine adapts L_i as usual
+        policy = "adaptive"
     if getattr(args, "constant_L", False) and args.L_policy not in (None, "constant"):
         raise InputError("L", "one policy: --constant-L contradicts --L " + args.L_policy)
     max_events = args.max_events
@@ -63,10 +68,17 @@ def run(args) -> int:
     problem, reference = problem_from_args(args)
     x0 = problem.x0 if args.x0 is None else parse_vector(args.x0, problem.n, "x0")
     config = engine_config(args, args.horizon)
+    if args.L_policy == "certified":
+        from etverify.theorems import certified_lipschitz_table, initial_radius
+
+        R0 = initial_radius(problem, reference, x0, args.phase)
+        problem = problem.replace(
+            lipschitz=certified_lipschitz_table(problem, reference, R_max=2.0 * R0))
     rollout = simulate(problem, reference, np.asarray(x0)[None, :], np.array([args.phase]), config)
     summary = trajectory_summary(rollout, 0, events=args.events)
     summary.update(problem=problem.name, reference=reference.name, x0=[float(v) for v in x0],
-                   phase=float(args.phase), L_policy=config.L_policy, horizon=config.horizon,
+                   phase=float(args.phase), L_policy=args.L_policy or config.L_policy,
+                   horizon=config.horizon,
                    step=config.step, r=problem.r, r1=problem.r1, sigma=problem.sigma)
     if args.json:
         print(json.dumps(summary))

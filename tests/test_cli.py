@@ -105,3 +105,16 @@ def test_reproduce_writes_json(tmp_path, capsys):
     for stem in ("figure1_case1", "figure1_case2", "figure1_case1_zoom"):
         assert (tmp_path / f"{stem}.png").stat().st_size > 10_000
     assert (tmp_path / "reproduce.json").stat().st_mode & 0o044  # readable by others
+
+
+def test_simulate_certified_L_policy(capsys):
+    """--L certified: L(R) from the certified table, far below the paper's claim, so fewer
+    updates, and the decrease of eqn:Vdot_neg still holds at every step point."""
+    code, out, _ = run_cli(capsys, "simulate", "--L", "certified", "--horizon", "3", "--json")
+    assert code == 0
+    certified = json.loads(out.strip().splitlines()[-1])
+    code, out, _ = run_cli(capsys, "simulate", "--horizon", "3", "--json")
+    claimed = json.loads(out.strip().splitlines()[-1])
+    assert certified["L_policy"] == "certified"
+    assert certified["n_events"] < claimed["n_events"]
+    assert certified["decrease_margin_max"] < 0
