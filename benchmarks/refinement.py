@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import _common  # noqa: F401
+import _common
 import numpy as np
 
 import etverify  # noqa: F401

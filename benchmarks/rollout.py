@@ -12,11 +12,11 @@ from __future__ import annotations
 import argparse
 import time
 
-import _common  # noqa: F401  (sys.path)
+import _common
+import jax
 import numpy as np
 
 import etverify  # noqa: F401
-import jax
 from etverify.engine import EngineConfig, simulate
 from etverify.problems import load_problem
 

@@ -9,27 +9,33 @@ from etverify.engine import EngineConfig, Rollout, simulate
 from etverify.errors import InputError
 from etverify.inclusion import natural_inclusion
 from etverify.interval import Interval
-from etverify.problem import (Lyapunov, Problem, Reference, quadratic_lyapunov, small_matvec,
-                              solve_lyapunov)
+from etverify.problem import (
+                              Lyapunov,
+                              Problem,
+                              Reference,
+                              quadratic_lyapunov,
+                              small_matvec,
+                              solve_lyapunov,
+)
 from etverify.problems import load_problem
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 __all__ = [
-    "EngineConfig",
-    "FALSIFIED",
-    "InputError",
-    "Interval",
-    "Lyapunov",
-    "Problem",
-    "Reference",
-    "Rollout",
-    "UNKNOWN",
-    "VERIFIED",
-    "Verdict",
-    "load_problem",
-    "natural_inclusion",
-    "quadratic_lyapunov",
-    "simulate",
-    "small_matvec",
-    "solve_lyapunov",
+                              "FALSIFIED",
+                              "UNKNOWN",
+                              "VERIFIED",
+                              "EngineConfig",
+                              "InputError",
+                              "Interval",
+                              "Lyapunov",
+                              "Problem",
+                              "Reference",
+                              "Rollout",
+                              "Verdict",
+                              "load_problem",
+                              "natural_inclusion",
+                              "quadratic_lyapunov",
+                              "simulate",
+                              "small_matvec",
+                              "solve_lyapunov",
 ]

@@ -19,6 +19,6 @@ if "jax" not in sys.modules:
             f"{flags} --xla_force_host_platform_device_count={max(1, int(cores or 1))}".strip()
         )
 
-import jax  # noqa: E402
+import jax
 
 jax.config.update("jax_enable_x64", True)

@@ -101,7 +101,8 @@ def positive_float(name: str):
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number > 0 (got {text!r})")
+            raise argparse.ArgumentTypeError(
+                f"{name}: expected a number > 0 (got {text!r})") from None
         if not (value > 0 and value < float("inf")):
             raise argparse.ArgumentTypeError(f"{name}: expected a finite number > 0 (got {text!r})")
         return value

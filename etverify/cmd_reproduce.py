@@ -34,8 +34,7 @@ def theorem_bounds(problem, case: str) -> dict:
     Case I (smooth input): T of eqn:T_case1. Case II (jumping input): T of eqn:T_case3 and the
     smallest r for which Theorem thm:v_jump_dwell's condition holds.
     """
-    from etverify.theorems import (compute_constants, smallest_admissible_r, theorem1_T,
-                                   theorem3_T)
+    from etverify.theorems import compute_constants, smallest_admissible_r, theorem1_T, theorem3_T
 
     reference = problem.reference(case)
     constants = compute_constants(problem, reference)

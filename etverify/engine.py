@@ -34,7 +34,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -82,7 +83,7 @@ class EngineConfig(NamedTuple):
     max_iterations: int | None = None
     sampling_period: float | None = None
 
-    def validated(self) -> "EngineConfig":
+    def validated(self) -> EngineConfig:
         def positive(name, value):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(name, "a finite number > 0", value)
@@ -772,7 +773,7 @@ def default_chunk(n_devices: int) -> int:
 
 
 def simulate(problem: Problem, reference: Reference | str, x0s, phases,
-             config: EngineConfig = EngineConfig(), chunk: int | None = None,
+             config: EngineConfig | None = None, chunk: int | None = None,
              progress: Callable[[int, int], None] | None = None) -> Rollout:
     """Simulate the event-triggered closed loop for a batch of initial states and phases.
 
@@ -781,13 +782,14 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
       ``problem.references``.
     - ``x0s``: ``(batch, n)`` plant initial states; ``phases``: ``(batch,)`` reference phases
       (a scalar or a single state is broadcast).
-    - ``config``: :class:`EngineConfig`; ``chunk``: trajectories per compiled call (a multiple
+    - ``config``: :class:`EngineConfig` (default settings if None); ``chunk``: trajectories
+      per compiled call (a multiple
       of the device count; default :func:`default_chunk`); ``progress(done, total)`` is called
       after each chunk.
 
     **Returns:** a :class:`Rollout` of numpy arrays with a leading batch axis.
     """
-    config = config.validated()
+    config = (EngineConfig() if config is None else config).validated()
     if isinstance(reference, str):
         reference = problem.reference(reference)
     x0s = np.asarray(x0s, dtype=np.float64)

@@ -2,9 +2,9 @@
 
 Every plotting function takes arrays (engine output or a sweep's files), builds a fresh
 :class:`matplotlib.figure.Figure` on its own Agg canvas (no pyplot, so no display and no
-global backend switch) and returns it; :func:`save_figure` writes it as PNG and PDF under fixed file names, each file
-atomically. The plotted series are the arrays passed in, unchanged (tests compare the line data
-of the axes with the rollout's trace arrays).
+global backend switch) and returns it; :func:`save_figure` writes it as PNG and PDF under
+fixed file names, each file atomically. The plotted series are the arrays passed in,
+unchanged (tests compare the line data of the axes with the rollout's trace arrays).
 
 Public entry points:
 

@@ -410,16 +410,16 @@ def _round(x, **params):
 
 @register("convert_element_type")
 def _convert(x, *, new_dtype, **params):
-    l, h = lo(x), hi(x)
-    out_l = lax.convert_element_type(l, new_dtype)
-    out_h = lax.convert_element_type(h, new_dtype)
+    x_lo, x_hi = lo(x), hi(x)
+    out_l = lax.convert_element_type(x_lo, new_dtype)
+    out_h = lax.convert_element_type(x_hi, new_dtype)
     if jnp.issubdtype(new_dtype, jnp.floating) and jnp.finfo(new_dtype).bits < 64:
         # narrowing rounds to nearest: step outward in the narrow type
-        out_l = jnp.where(out_l.astype(jnp.float64) > l,
+        out_l = jnp.where(out_l.astype(jnp.float64) > x_lo,
                           jnp.nextafter(out_l, jnp.asarray(-jnp.inf, new_dtype)), out_l)
-        out_h = jnp.where(out_h.astype(jnp.float64) < h,
+        out_h = jnp.where(out_h.astype(jnp.float64) < x_hi,
                           jnp.nextafter(out_h, jnp.asarray(jnp.inf, new_dtype)), out_h)
-    if jnp.issubdtype(new_dtype, jnp.integer) and jnp.issubdtype(jnp.asarray(l).dtype,
+    if jnp.issubdtype(new_dtype, jnp.integer) and jnp.issubdtype(jnp.asarray(x_lo).dtype,
                                                                  jnp.floating):
         # float -> int truncates toward zero: monotone non-decreasing, exact
         pass

@@ -24,8 +24,8 @@ new value (the input is right-continuous).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -43,7 +43,8 @@ class Lyapunov:
     ``V(xt)`` is the Lyapunov function; ``alpha1(s) <= V <= alpha2(s)``, ``Vdot <= -alpha3(s)``
     in closed loop; ``beta(s) >= max_{||w||<=s} ||dV/dw||``. ``alpha1_inv`` and ``alpha2_inv``
     are the inverses used for ``mu(R) = alpha1^{-1}(alpha2(R))`` and for ``r`` from ``r1``.
-    ``P``, ``H`` and ``a`` are set for quadratic functions (``V = xt^T P xt``, ``a = lambda_min(H)``).
+    ``P``, ``H`` and ``a`` are set for quadratic functions (``V = xt^T P xt``,
+    ``a = lambda_min(H)``).
     """
 
     V: Callable[[Array], Array]
@@ -66,7 +67,8 @@ class Lyapunov:
         return self.mu(r)
 
     def radius_for_ultimate_bound(self, r1):
-        """The trigger radius ``r`` that gives the ultimate bound ``r1``: ``alpha2^{-1}(alpha1(r1))``."""
+        """The trigger radius ``r`` giving the ultimate bound ``r1``:
+        ``alpha2^{-1}(alpha1(r1))``."""
         return self.alpha2_inv(self.alpha1(r1))
 
 
@@ -220,7 +222,7 @@ class Problem:
             )
         return self.references[name]
 
-    def replace(self, **changes) -> "Problem":
+    def replace(self, **changes) -> Problem:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 

@@ -65,7 +65,7 @@ def trajectory_summary(rollout: Rollout, index: int = 0, events: bool = False) -
 def batch_flags(rollout: Rollout) -> dict:
     """How many trajectories stopped early, by reason (never silent)."""
     return {
-        "trajectories": int(len(rollout.n_events)),
+        "trajectories": len(rollout.n_events),
         "overflow": int(np.sum(rollout.overflow)),
         "diverged": int(np.sum(rollout.diverged)),
         "truncated": int(np.sum(rollout.truncated)),

@@ -876,7 +876,7 @@ def _locators(cfg, problem, reference, engine_cfg, x0s, phases):
         times = ro.event_times[0][np.isfinite(ro.event_times[0])]
         before = times[times <= hi]
         return {"violation_time_bracket": [lo, hi],
-                "event_index": int(len(before)) - 1,
+                "event_index": len(before) - 1,
                 "event_time": float(before[-1]) if before.size else None}
 
     return locate_bound, locate_decrease
@@ -912,12 +912,12 @@ def periodic_baseline(runner: _Runner, cfg, problem, reference, engine_cfg, x0s,
 
     lo, hi = cfg.step, None
     if not ok(lo):
-        return {"T_s_max": None, "T_s_fail": lo, "sample": int(len(idx)), "tried": tried,
+        return {"T_s_max": None, "T_s_fail": lo, "sample": len(idx), "tried": tried,
                 "note": "even sampling at the RK4 step does not keep the bound"}
     T = 0.1
     while hi is None:
         if T >= cfg.horizon:
-            return {"T_s_max": cfg.horizon, "T_s_fail": None, "sample": int(len(idx)),
+            return {"T_s_max": cfg.horizon, "T_s_fail": None, "sample": len(idx),
                     "tried": tried, "note": "every period up to the horizon keeps the bound"}
         if ok(T):
             lo, T = T, T * 4
@@ -930,7 +930,7 @@ def periodic_baseline(runner: _Runner, cfg, problem, reference, engine_cfg, x0s,
         else:
             hi = mid
     updates = next(u for Ts, g, u in tried if Ts == lo)
-    return {"T_s_max": lo, "T_s_fail": hi, "iterations": len(tried), "sample": int(len(idx)),
+    return {"T_s_max": lo, "T_s_fail": hi, "iterations": len(tried), "sample": len(idx),
             "updates_per_trajectory": updates,
             "event_triggered_updates_per_trajectory": float(np.mean(et_events)),
             "criterion": "every sampled trajectory enters the r-ball and keeps ||xt|| <= r1 "
@@ -961,7 +961,7 @@ def _rates(res) -> tuple[np.ndarray, np.ndarray]:
 def _rate_summary(res, idx=None, main=None) -> dict:
     whole, before = _rates(res)
     out = {"whole_run": _stats(whole), "before_entry": _stats(before),
-           "events_total": int(np.sum(res["n_events"])), "trajectories": int(len(whole)),
+           "events_total": int(np.sum(res["n_events"])), "trajectories": len(whole),
            "sample_indices": None if idx is None else "evenly spaced, see trajectories.npz"}
     if idx is not None and main is not None:  # the checked batch on the same trajectories
         mw, mb = _rates({k: main[k][idx] for k in ("n_events", "t_end", "t_first_entry",
@@ -1225,7 +1225,7 @@ def _summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cer
     N = len(main["n_events"])
 
     def flags(res):
-        return {"trajectories": int(len(res["n_events"])),
+        return {"trajectories": len(res["n_events"]),
                 "overflow": int(np.sum(res["overflow"])),
                 "diverged": int(np.sum(res["diverged"])),
                 "truncated": int(np.sum(res["truncated"]))}
@@ -1372,7 +1372,7 @@ def report_markdown(s: dict) -> str:
                      + (f", event {ce['event_index']} at t={_fmt(ce.get('event_time'))} s"
                         if "event_index" in ce else ""))
         lines.append(f"| {_cell(v['check'])} | {v['status']} | {_cell(brief)} |")
-    for key, v in (s.get("verdicts_bounds") or {}).items():
+    for v in (s.get("verdicts_bounds") or {}).values():
         lines.append(f"| {_cell(v['check'])} | {v['status']} | |")
     if s.get("replay"):
         lines += ["", "Replay the counterexamples:", ""]

@@ -278,7 +278,7 @@ def test_sum_of_many_terms_encloses_exact_sum():
 
 # ------------------------------------------------------------------ affine arithmetic
 
-from etverify.affine import affine_inclusion
+from etverify.affine import affine_inclusion  # noqa: E402  (grouped with its tests)
 
 _AFF_I = jax.jit(lambda lo_, hi_: _ends(
     affine_inclusion(lambda v: _composite(v[0], v[1]), intersect=False)(Interval(lo_, hi_))))

@@ -12,15 +12,19 @@ import json
 import shlex
 import textwrap
 
-from etverify import _jax_setup  # noqa: F401, I001 (before jax: two host devices on 2 cores)
 import jax
 import numpy as np
 import pytest
 
+from etverify import _jax_setup  # noqa: F401 (before jax: two host devices on 2 cores)
 from etverify.cli import main
 from etverify.problems import load_problem
 from etverify.sweep import (
-    ChunkLimitReached, SweepConfig, config_from_dict, load_config, run_sweep,
+    ChunkLimitReached,
+    SweepConfig,
+    config_from_dict,
+    load_config,
+    run_sweep,
     sample_initial_states,
 )
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED
@@ -328,9 +332,8 @@ def test_verify_bound_stage_failure_is_unknown_not_a_traceback(tmp_path):
 def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
     import sys
 
-    from etverify.sweep import TheoremT, check_inter_event, theorem_T
-
     import etverify
+    from etverify.sweep import TheoremT, check_inter_event, theorem_T
 
     monkeypatch.setitem(sys.modules, "etverify.theorems", None)  # import fails
     monkeypatch.delattr(etverify, "theorems", raising=False)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from etverify.errors import InputError
 from etverify.problem import Problem
@@ -79,6 +79,7 @@ def _load(spec: str, gain) -> Problem:
         elif gain is not None:
             raise InputError("gain", f"a problem factory; {path}:{attr} is a fixed Problem")
         if not isinstance(obj, Problem):
-            raise InputError("problem", f"{path}:{attr} to be an etverify.Problem", type(obj).__name__)
+            raise InputError("problem", f"{path}:{attr} to be an etverify.Problem",
+                             type(obj).__name__)
         return obj
     raise InputError("problem", f"one of {sorted(BUILTIN)} or path/to/file.py:NAME", spec)

@@ -25,7 +25,10 @@ B = np.array([0.0, 1.0])
 
 
 def make_sine_reference(amplitude: float = 0.5) -> Reference:
-    """``v(t) = -A sin(t + phi)``, ``xd(t) = [A sin(t + phi), A cos(t + phi)]`` (smooth, Theorem 1)."""
+    """``v(t) = -A sin(t + phi)``, ``xd(t) = [A sin(t + phi), A cos(t + phi)]``.
+
+    A smooth input (Theorem 1).
+    """
     amp = float(amplitude)
     if not (np.isfinite(amp) and amp > 0):
         raise InputError("amplitude", "a finite number > 0", amplitude)

@@ -1,4 +1,4 @@
-"""The paper's example (section sec:sim, eqn:nonlin_spring): a nonlinear spring tracking a reference.
+"""The paper's example (section sec:sim, eqn:nonlin_spring): a nonlinear spring tracking xd.
 
 ``f(x, u) = A x + [0; -x1^3] + B u``, reference ``xd1' = xd2, xd2' = v``, controller
 ``gamma(xi) = K xt + v + (xt1 + xd1)^3 + xd2``. Two references (SPEC.md section 2):
