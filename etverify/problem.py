@@ -72,6 +72,14 @@ class Lyapunov:
         return self.alpha2_inv(self.alpha1(r1))
 
 
+def trigger_weight_scale(lyapunov: Lyapunov, sigma: float) -> float:
+    """The scale ``w`` with ``W_i = w L_i`` for quadratic data, where ``beta(s) s / alpha3(s)``
+    is constant: eqn:trig_con then reads ``W_i^T |e| >= ||xt||`` (the paper's
+    ``W_i = 2 ||P B|| L_i / (sigma a)``)."""
+    with jax.ensure_compile_time_eval():
+        return float(lyapunov.beta(1.0) / (sigma * lyapunov.alpha3(1.0)))
+
+
 def small_matvec(M, x):
     """``M @ x`` for a small constant matrix, as a fusable elementwise product and sum.
 

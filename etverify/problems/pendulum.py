@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.errors import InputError
-from etverify.problem import Problem, Reference, quadratic_lyapunov
+from etverify.problem import Problem, Reference, quadratic_lyapunov, trigger_weight_scale
 
 A0 = np.array([[0.0, 1.0], [0.0, 0.0]])
 B = np.array([0.0, 1.0])
@@ -87,7 +87,6 @@ def make_pendulum(a: float = 1.0, b: float = 0.5, K=(-10.0, -6.0), H=((1.0, 0.0)
         one = jnp.ones_like(jnp.asarray(R, jnp.float64))
         return jnp.stack([float(c) * one for c in claim])
 
-    pb_norm = float(np.linalg.norm(lyap.P @ B))
     return Problem(
         name=name,
         n=2,
@@ -102,7 +101,7 @@ def make_pendulum(a: float = 1.0, b: float = 0.5, K=(-10.0, -6.0), H=((1.0, 0.0)
         x0=np.asarray(x0, dtype=np.float64),
         references={"sine": make_sine_reference(amplitude)},
         description="damped pendulum theta'' = -a sin(theta) - b theta' + u tracking a sinusoid",
-        trigger_weight_scale=2.0 * pb_norm / (float(sigma) * lyap.a),
+        trigger_weight_scale=trigger_weight_scale(lyap, float(sigma)),
     )
 
 

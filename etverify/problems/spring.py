@@ -21,7 +21,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.errors import InputError
-from etverify.problem import Problem, Reference, quadratic_lyapunov, small_matvec
+from etverify.problem import (
+    Problem,
+    Reference,
+    quadratic_lyapunov,
+    small_matvec,
+    trigger_weight_scale,
+)
 
 A = np.array([[0.0, 1.0], [0.0, -1.0]])
 B = np.array([0.0, 1.0])
@@ -232,7 +238,6 @@ def make_spring(
         one = jnp.ones_like(cubic)
         return jnp.stack([cubic + abs(k1), abs(k2) * one, cubic, one, one])
 
-    pb_norm = float(np.linalg.norm(lyap.P @ B))
     return Problem(
         name=name,
         n=2,
@@ -247,7 +252,7 @@ def make_spring(
         x0=np.asarray(x0, dtype=np.float64),
         references={"case1": CASE1, "case2": CASE2},
         description="nonlinear spring x'' = -x' - x^3 + u tracking xd'' = v (section sec:sim)",
-        trigger_weight_scale=2.0 * pb_norm / (float(sigma) * lyap.a),
+        trigger_weight_scale=trigger_weight_scale(lyap, float(sigma)),
     )
 
 
