@@ -671,6 +671,20 @@ def _projector(problem, cover: CoveredSet):
 _PAIR_CACHE: dict = {}
 
 
+def _lip_sides(problem):
+    """``(xi, xi2, L) -> (lhs, rhs)`` of eqn:lip_gamma: ``||f(x, gamma(xi2)) - f(x, gamma(xi))||``
+    with ``x = xt + xd`` of ``xi``, and ``L^T |xi2 - xi|``."""
+    n = problem.n
+
+    def sides(xi, xi2, L):
+        x = xi[:n] + xi[n:2 * n]
+        lhs = jnp.linalg.norm(problem.plant(x, problem.controller(xi2))
+                              - problem.plant(x, problem.controller(xi)))
+        return lhs, jnp.sum(L * jnp.abs(xi2 - xi))
+
+    return sides
+
+
 def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_000,
                 seed: int = 0) -> dict | None:
     """Random pairs ``(xi, xi')`` of sampled points of ``S(R)``: the pair with the largest
@@ -680,13 +694,11 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
         return None
     key = fkey(problem)
     if key not in _PAIR_CACHE:
-        n = problem.n
+        sides = _lip_sides(problem)
 
         def ratio(a, b, L):
-            x = a[:n] + a[n:2 * n]
-            lhs = jnp.linalg.norm(problem.plant(x, problem.controller(b))
-                                  - problem.plant(x, problem.controller(a)))
-            return lhs / jnp.maximum(jnp.sum(L * jnp.abs(b - a)), 1e-300)
+            lhs, rhs = sides(a, b, L)
+            return lhs / jnp.maximum(rhs, 1e-300)
 
         _PAIR_CACHE[key] = (problem, jax.jit(jax.vmap(ratio, in_axes=(0, 0, None))))
     fn = _PAIR_CACHE[key][1]
@@ -725,14 +737,7 @@ def _gap_fn(problem):
     two from outward-rounded intervals (the points and ``L`` as point intervals)."""
     key = fkey(problem)
     if key not in _GAP_CACHE:
-        n = problem.n
-
-        def sides(xi, xi2, L):
-            x = xi[:n] + xi[n:2 * n]
-            lhs = jnp.linalg.norm(problem.plant(x, problem.controller(xi2))
-                                  - problem.plant(x, problem.controller(xi)))
-            return lhs, jnp.sum(L * jnp.abs(xi2 - xi))
-
+        sides = _lip_sides(problem)
         sides_I = natural_inclusion(sides)
 
         def both(xi, xi2, L):
