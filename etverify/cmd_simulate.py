@@ -40,7 +40,7 @@ def register(subparsers):
 
 
 def engine_config(args, horizon: float):
-    from etverify.engine import EngineConfig
+    from etverify.engine import EngineConfig, constant_L_event_buffer
     from etverify.errors import InputError
 
     policy = args.L_policy or ("constant" if getattr(args, "constant_L", False) else "adaptive")
@@ -50,8 +50,7 @@ def engine_config(args, horizon: float):
         raise InputError("L", "one policy: --constant-L contradicts --L " + args.L_policy)
     max_events = args.max_events
     if max_events is None:
-        # Constant L reaches ~3.7 kHz on some Case I trajectories of the built-in sweep region.
-        max_events = 4096 if policy == "adaptive" else max(4096, int(6000 * horizon) + 1)
+        max_events = 4096 if policy == "adaptive" else max(4096, constant_L_event_buffer(horizon))
     if max_events < 1:
         raise InputError("max-events", "an integer >= 1", max_events)
     config = EngineConfig(horizon=float(horizon), L_policy=policy, max_events=int(max_events))

@@ -765,6 +765,18 @@ def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_de
     return jax.jit(batched), sharding, replicated
 
 
+def constant_L_event_buffer(horizon: float) -> int:
+    """Events a constant-L run may need over ``horizon`` s: it fires at up to ~3.7 kHz on the
+    built-in sweep region (Case I), so this leaves room for 6 kHz."""
+    return int(6000 * horizon) + 1
+
+
+def trace_length_for(horizon: float, step: float) -> int:
+    """Trace rows for one run: every step point plus located events (~0.2 per step for the
+    built-in problems) and some slack."""
+    return math.ceil(horizon / step * 1.2) + 200
+
+
 def default_chunk(n_devices: int) -> int:
     """Trajectories per compiled call. On CPU each loop iteration launches ~100 small kernels,
     so wider batches amortise the launches, but past ~512 lanes per device the loop state no

@@ -229,10 +229,10 @@ def simulate_figure1(problem, horizon: float = 10.0, trace_length: int | None = 
 
     Adaptive L (Remark rem:Li), the problem's own ``x0``, phase 0, ``horizon`` seconds.
     """
-    from etverify.engine import EngineConfig, simulate
+    from etverify.engine import EngineConfig, simulate, trace_length_for
 
-    if trace_length is None:  # step points plus located events (~0.2 per step here) and slack
-        trace_length = math.ceil(horizon / EngineConfig().step * 1.2) + 200
+    if trace_length is None:
+        trace_length = trace_length_for(horizon, EngineConfig().step)
     config = EngineConfig(horizon=float(horizon), L_policy="adaptive", max_events=4096,
                           trace_length=trace_length)
     return {case: simulate(problem, case, np.asarray(problem.x0)[None, :], np.zeros(1), config)

@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from etverify.engine import EngineConfig, simulate
+from etverify.engine import EngineConfig, constant_L_event_buffer, simulate, trace_length_for
 from etverify.problem import Problem
 from etverify.statistics import trajectory_summary
 
@@ -83,13 +83,13 @@ def run_reproduction(problem: Problem, horizon: float = 10.0, step: float | None
     for case in ("case1", "case2"):
         runs[case] = {}
         for policy in ("adaptive", "constant"):
-            max_events = 4096 if policy == "adaptive" else max(4096, int(2000 * horizon) + 1)
+            max_events = (4096 if policy == "adaptive"
+                          else max(4096, constant_L_event_buffer(horizon)))
             config = EngineConfig(horizon=horizon, L_policy=policy, max_events=max_events)
             if step is not None:
                 config = config._replace(step=step)
-            if trace and policy == "adaptive":  # step points, located events, slack
-                config = config._replace(
-                    trace_length=math.ceil(horizon / config.step * 1.2) + 200)
+            if trace and policy == "adaptive":
+                config = config._replace(trace_length=trace_length_for(horizon, config.step))
             start = time.perf_counter()
             rollout = simulate(problem, case, problem.x0[None, :], np.zeros(1), config)
             summary = trajectory_summary(rollout, 0, events=False)

@@ -998,7 +998,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
 
     **Returns:** a :class:`SweepResult` (the summary also lies in ``OUT/summary.json``).
     """
-    from etverify.engine import EngineConfig
+    from etverify.engine import EngineConfig, constant_L_event_buffer
 
     t_wall = time.perf_counter()
     if problem is None:
@@ -1067,8 +1067,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     const = None
     idx_c = sample_indices(N, cfg.constant_L_sample)
     if idx_c.size:
-        # constant L fires at up to ~3.5 kHz from [-5, 5]^2 (Case I): room for 6 kHz
-        me = max(cfg.max_events, int(6000 * cfg.horizon) + 1)
+        me = max(cfg.max_events, constant_L_event_buffer(cfg.horizon))
         c_cfg = engine_cfg._replace(L_policy="constant", max_events=me)
         const = runner.run("constant", problem, reference, c_cfg, x0s[idx_c], phases[idx_c])
     lap("constant_L")
