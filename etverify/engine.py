@@ -619,7 +619,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     # The decrease (eqn:Vdot_neg) on [t_i, t_{i+1}) is checked at each new point with the
     # control in force from it on (after an event there, the new control).
     margin = model.decrease(y_try, f_try)
-    counts = refresh & lane.started & (_norm_xt(model, y_try) >= problem.r)
+    counts = refresh & lane.started & (comp1[1] >= 0.0)  # h2 = ||xt|| - r at y_try
     new_max = counts & (margin > lane.decrease_max)
     lane = lane._replace(decrease_max=jnp.where(new_max, margin, lane.decrease_max),
                          t_decrease_max=jnp.where(new_max, lane.t, lane.t_decrease_max))
