@@ -50,8 +50,8 @@ def boxes(draw, positive=False, nonneg=False):
     lo_, hi_ = min(a, b), max(a, b)
     if draw(st.booleans()):  # straddle zero
         lo_, hi_ = -abs(lo_) - 0.0, abs(hi_)
-        if positive:
-            lo_ = abs(lo_) * 0.5 or 1e-300
+        if positive:  # a positive lower end, never above the upper one (a valid box)
+            lo_ = min(abs(lo_) * 0.5 or 1e-300, hi_)
         if nonneg:
             lo_ = 0.0
     ts = draw(st.lists(st.floats(min_value=0.0, max_value=1.0), min_size=N_POINTS,
