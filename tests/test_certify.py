@@ -1,0 +1,173 @@
+"""The certified inter-event bound (etverify.certify): each part against an independent
+computation (closed forms, scipy, dense sampling, simulated trajectories)."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from contextlib import redirect_stdout
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from etverify import certify as C
+from etverify.cli import main
+from etverify.engine import EngineConfig, simulate
+from etverify.interval import Interval
+from etverify.problems.spring import SPRING
+from tests.toy_problems import integrator_problem
+
+
+@pytest.mark.parametrize("name", ["case1", "case2"])
+def test_reference_cells_contain_the_reference(name):
+    ref = SPRING.reference(name)
+    rate = C._reference_rate_bound(SPRING, ref)
+    edges = np.linspace(0.0, 16.0, 65)
+    lo, hi = (np.asarray(a) for a in C._reference_cells(
+        ref, 2, rate, jnp.asarray(edges[:-1]), jnp.asarray(edges[1:])))
+    for k in range(64):
+        t = np.linspace(edges[k], edges[k + 1], 41)
+        states = np.stack([np.concatenate([np.asarray(a) for a in ref.initial(tt)[:2]])
+                           for tt in t])
+        assert np.all(states >= lo[k] - 1e-15) and np.all(states <= hi[k] + 1e-15)
+    # Tight: a cell of width h is at most h * rate wide.
+    assert np.all(hi - lo <= 0.25 * rate[None, :] + 1e-6)
+
+
+def test_threshold_table_is_a_tight_lower_bound():
+    table = C.threshold_table(SPRING, 100.0)
+    g_I = C._Model(SPRING, SPRING.reference("case1")).threshold
+
+    def lookup(a, b):
+        return C.threshold_lower(g_I, table, a, b)
+
+    # Spring: sigma alpha3(s) / beta(s) = sigma a s / (2 ||P B||) (closed form).
+    pb = float(np.linalg.norm(SPRING.lyapunov.P @ np.array([0.0, 1.0])))
+    slope = SPRING.sigma * SPRING.lyapunov.a / (2 * pb)
+    s_lo = np.geomspace(SPRING.r, 55.0, 200)
+    s_hi = s_lo * 1.7  # inside the table (<= 100)
+    got = np.asarray(lookup(jnp.asarray(s_lo), jnp.asarray(s_hi)))
+    assert np.all(got <= slope * s_lo)
+    assert np.all(got >= 0.99 * slope * s_lo)
+    # Beyond the table the natural inclusion still gives a lower bound.
+    assert float(lookup(jnp.float64(50.0), jnp.float64(200.0))) <= slope * 50.0
+
+
+def test_initial_set_bounds_cover_dense_samples():
+    ref = SPRING.reference("case1")
+    region = C.Region(np.array([-5.0, -5.0]), np.array([5.0, 5.0]), 0.0, 2 * math.pi, 10.0)
+    V_bar, R0 = C.initial_set_bounds(SPRING, ref, region, C._reference_rate_bound(SPRING, ref))
+    rng = np.random.default_rng(3)
+    x0 = np.concatenate([rng.uniform(-5, 5, (20000, 2)),
+                         np.array([[a, b] for a in (-5, 5) for b in (-5, 5)] * 500)])
+    ph = rng.uniform(0, 2 * math.pi, len(x0))
+    xd = np.stack([math.pi / 3 + np.sin(ph), np.cos(ph)], 1)  # closed form of Case I
+    xt = x0 - xd
+    P = SPRING.lyapunov.P
+    V = np.einsum("ni,ij,nj->n", xt, P, xt)
+    assert V_bar >= V.max() and R0 >= np.linalg.norm(xt, axis=1).max()
+    assert V_bar <= 1.05 * V.max() and R0 <= 1.02 * np.linalg.norm(xt, axis=1).max()
+
+
+def test_picard_enclosure_contains_the_held_flow():
+    """Solutions from points of a box, with the control held at the box's states, stay in Z."""
+    ref = SPRING.reference("case1")
+    model = C._Model(SPRING, ref)
+    mode = C.mode_hull(ref, 0.0, 1.0)
+    rng = np.random.default_rng(0)
+    K = np.array([-20.0, -20.0])
+    for _ in range(4):
+        c = np.concatenate([rng.uniform(-6, 6, 2), [math.pi / 3, 0.5, -0.4, -0.8]])
+        w = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01])
+        B = Interval(jnp.asarray(c - w), jnp.asarray(c + w))
+        U = model.control(B, mode)
+        T = 2e-3
+        Z, ok = C._picard(model, B, U, mode, jnp.float64(T))
+        assert bool(ok)
+        zl, zu = np.asarray(Z.lower), np.asarray(Z.upper)
+        for _ in range(5):
+            z0 = rng.uniform(c - w, c + w)
+            xt, xd, wv = z0[:2], z0[2:4], z0[4:]
+            v = wv[0]
+            u = K @ xt + v + (xt[0] + xd[0]) ** 3 + xd[1]  # gamma at the event state
+
+            def rhs(t, z, u=u):
+                xt, xd, w = z[:2], z[2:4], z[4:]
+                x = xt + xd
+                xdd = np.array([xd[1], w[0]])
+                xdot = np.array([x[1], -x[1] - x[0] ** 3 + u])
+                return np.concatenate([xdot - xdd, xdd, [w[1], -w[0]]])
+
+            sol = solve_ivp(rhs, (0, T), z0, rtol=1e-12, atol=1e-12, dense_output=True)
+            pts = sol.sol(np.linspace(0, T, 50)).T
+            assert np.all(pts >= zl - 1e-12) and np.all(pts <= zu + 1e-12)
+
+
+def test_integrator_closed_form():
+    """x' = u, u = -k xt held: every trigger gap is tau* = c / (k (L1 + c)), c = sigma / 2."""
+    k, L1, sigma = 2.0, 3.0, 0.5
+    problem = integrator_problem(k=k, L1=L1, sigma=sigma)
+    tau_star = (sigma / 2) / (k * (L1 + sigma / 2))
+    region = C.Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 5.0)
+    res = C.certify(problem, "still", region, budget_s=1e4, max_rounds=60, rtol=0.02, per_axis=16)
+    assert res.T_certified <= tau_star
+    assert res.T_certified >= 0.9 * tau_star
+
+
+@pytest.mark.parametrize("name", ["case1", "case2"])
+def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
+    """A corner of the built-in region (where the shortest gaps are): T_certified below every
+    simulated inter-event time (for Case II jump instants included), and within 3x of the
+    observed minimum."""
+    region = C.Region(np.array([-5.0, 3.0]), np.array([-3.0, 5.0]), 2.0, 3.0, 1.0)
+    res = C.certify(SPRING, name, region, budget_s=1e4, max_rounds=40, rtol=0.05)
+    rng = np.random.default_rng(11)
+    N = 256
+    x0 = rng.uniform(region.x0_lo, region.x0_hi, (N, 2))
+    ph = rng.uniform(region.phase_lo, region.phase_hi, N)
+    ro = simulate(SPRING, name, x0, ph, EngineConfig(horizon=region.horizon))
+    gaps = np.diff(ro.event_times, axis=1)
+    observed = float(np.nanmin(gaps))
+    assert res.T_certified > 0
+    assert res.T_certified <= observed
+    assert observed / res.T_certified <= 3.0
+
+
+def test_cli_certify_with_sweep(tmp_path):
+    from etverify.sweep import config_from_dict, run_sweep
+
+    out = tmp_path / "sw"
+    cfg = config_from_dict({
+        "problem": {"name": "spring", "reference": "case1"},
+        "initial_states": {"sampling": "uniform", "lo": [0.5, 0.5], "hi": [1.0, 1.0]},
+        "phases": {"sampling": "grid", "lo": 0.0, "hi": 0.5},
+        "sweep": {"n": 32, "seed": 0, "horizon": 1.0, "chunk": 32, "out": str(out)},
+        "baselines": {"constant_L_sample": 0, "certified_L_sample": 0, "periodic_sample": 0},
+        "bounds": {"theorem_T": False}})
+    run_sweep(cfg, quiet=True)
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        rc = main(["certify", "--sweep", str(out), "--budget", "20", "--json"])
+    assert rc == 0
+    o = json.loads(buf.getvalue().strip().splitlines()[-1])
+    assert o["region"]["x0_lo"] == [0.5, 0.5] and o["region"]["horizon"] == 1.0
+    assert o["sweep_trajectories"] == 32
+    assert 0 < o["T_certified"] <= o["observed_min"]
+    assert o["ratio"] == pytest.approx(o["observed_min"] / o["T_certified"])
+    assert o["sound_on_sweep"] is True
+
+
+@pytest.mark.parametrize("argv,field", [
+    (["--x0-box=1,1:0,0"], "x0-box"),
+    (["--x0-box=1,2,3:4,5,6"], "x0-box"),
+    (["--phases", "2:1"], "phases"),
+    (["--sweep", "/nonexistent/folder"], "sweep"),
+    (["--reference", "nope"], "reference"),
+])
+def test_cli_certify_bad_input(argv, field, capsys):
+    assert main(["certify", *argv]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
