@@ -378,6 +378,17 @@ def inside_fn(problem, cover: CoveredSet) -> Callable:
 
 # ============================================================================== sampling S(R)
 
+_V_CACHE: dict = {}
+
+
+def _batched_V(V) -> Callable:
+    """``jit(vmap(V))``, one per function (a fresh ``jit`` per call would retrace and
+    recompile it every time); the cache keeps ``V`` alive so its id stays unique."""
+    if id(V) not in _V_CACHE:
+        _V_CACHE[id(V)] = (V, jax.jit(jax.vmap(V)))
+    return _V_CACHE[id(V)][1]
+
+
 
 def sample_set(problem, cover: CoveredSet, n_points: int, seed: int = 0) -> np.ndarray:
     """Points of ``S(R)``: uniform (rejection from the bounding box), on the boundary
@@ -386,7 +397,7 @@ def sample_set(problem, cover: CoveredSet, n_points: int, seed: int = 0) -> np.n
     rng = np.random.default_rng(seed)
     n = problem.n
     inside_b = inside_fn(problem, cover)
-    V_b = jax.jit(jax.vmap(problem.lyapunov.V))
+    V_b = _batched_V(problem.lyapunov.V)
     dim = len(cover.lo)
     pts = []
     got = 0
@@ -477,33 +488,43 @@ _KERNEL_CACHE: dict = {}
 
 
 def _lip_kernels(problem, kind: str):
-    """Jitted box and point kernels of the L(R) branch and bound, one compile per problem."""
-    key = (fkey(problem), kind)
-    if key in _KERNEL_CACHE:
-        return _KERNEL_CACHE[key][1]
-    n = problem.n
-    dxi = 2 * n + problem.q
-    jac = _controller_jac_fn(problem)
-    jac_I = natural_inclusion(jac)
-    excluded, inside = _membership(problem, kind)
+    """Jitted box and point kernels of the L(R) branch and bound, ``(lo, hi, params)`` and
+    ``(points, params)``. One compile per problem serves both set kinds: the kind is a traced
+    flag that selects between the two membership tests (the Jacobian enclosure, most of the
+    kernel's tracing and compile time, is the same for both)."""
+    if kind not in REFERENCE_SETS:
+        raise InputError("reference_set", f"one of {REFERENCE_SETS}", kind)
+    key = fkey(problem)
+    if key not in _KERNEL_CACHE:
+        n = problem.n
+        dxi = 2 * n + problem.q
+        jac = _controller_jac_fn(problem)
+        jac_I = natural_inclusion(jac)
+        ex_ball, in_ball = _membership(problem, "ball")
+        ex_box, in_box = _membership(problem, "box")
 
-    def box_ub(lo_, hi_, params):
-        box = Interval(lo_, hi_)
-        zeta, x = box[:dxi], box[dxi:]
-        J = jac_I(x, zeta)
-        col = iv.norm2(J, axis=0)
-        return col.upper, excluded(box[:dxi], params)
+        def box_ub(lo_, hi_, params, ball):
+            box = Interval(lo_, hi_)
+            zeta, x = box[:dxi], box[dxi:]
+            J = jac_I(x, zeta)
+            col = iv.norm2(J, axis=0)
+            sub = box[:dxi]
+            return col.upper, jnp.where(ball, ex_ball(sub, params), ex_box(sub, params))
 
-    def point_val(p, params):
-        zeta = p[:dxi]
-        x = zeta[:n] + zeta[n:2 * n]
-        J = jac(x, zeta)
-        return jnp.sqrt(jnp.sum(J**2, axis=0)), inside(zeta, params)
+        def point_val(p, params, ball):
+            zeta = p[:dxi]
+            x = zeta[:n] + zeta[n:2 * n]
+            J = jac(x, zeta)
+            ok = jnp.where(ball, in_ball(zeta, params), in_box(zeta, params))
+            return jnp.sqrt(jnp.sum(J**2, axis=0)), ok
 
-    kern = (jax.jit(jax.vmap(box_ub, in_axes=(0, 0, None))),
-            jax.jit(jax.vmap(point_val, in_axes=(0, None))))
-    _KERNEL_CACHE[key] = (problem, kern)  # the problem is kept alive so its id stays unique
-    return kern
+        kern = (jax.jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
+                jax.jit(jax.vmap(point_val, in_axes=(0, None, None))))
+        _KERNEL_CACHE[key] = (problem, kern)  # the problem is kept alive so its id stays unique
+    box_k, point_k = _KERNEL_CACHE[key][1]
+    ball = jnp.asarray(kind == "ball")
+    return (lambda lo_, hi_, params: box_k(lo_, hi_, params, ball),
+            lambda p, params: point_k(p, params, ball))
 
 
 def x_box(problem, cover: CoveredSet):

@@ -272,6 +272,21 @@ def _closed_loop_kernels(problem, reference):
     return kern
 
 
+_G0_CACHE: dict = {}
+
+
+def _G0_upper(problem, reference) -> float:
+    """Upper end of ``||G(0)||`` (interval evaluation, jitted once per problem and ``f_r``:
+    evaluated eagerly the interval interpreter compiles each of its many small ops)."""
+    key = (fkey(problem), id(reference.dynamics))
+    if key not in _G0_CACHE:
+        G = closed_loop_error(problem, reference)
+        fn = jax.jit(lambda box: iv.norm2(natural_inclusion(G)(box)).upper)
+        _G0_CACHE[key] = (problem, reference, fn)
+    fn = _G0_CACHE[key][2]
+    return float(fn(Interval(jnp.zeros(problem.xi_dim, jnp.float64))))
+
+
 def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float = 1e-2,
                         atol: float = 1e-9, max_boxes: int = 400_000) -> Bound:
     """``P1`` (``block="xt"``: ``sup ||dG/dxt||_2`` over ``S(R) = {V <= alpha2(R)} x box``) or
@@ -368,8 +383,7 @@ def compute_constants(problem, reference, R0: float | None = None, *, L=None,
     atol2 = max(1e-2 * P1.sampled * mu0 / max(d, 1e-12), 1e-9)
     P2 = jacobian_norm_bound(problem, reference, R0, "w", rtol=rtol, atol=atol2)
     P3d = reference_rate_bound(reference, n)
-    G = closed_loop_error(problem, reference)
-    g0 = float(iv.norm2(natural_inclusion(G)(Interval(np.zeros(problem.xi_dim)))).upper)
+    g0 = _G0_upper(problem, reference)
     Delta = delta_min(problem, problem.r, max(mu0, problem.r))
     Lfun = problem.lipschitz if L is None else L
     L0 = np.asarray(Lfun(jnp.asarray(R0, jnp.float64)), np.float64)
