@@ -87,12 +87,12 @@ class Region:
 
 @dataclass(frozen=True)
 class CertifyResult:
-    """``T_certified``: the certified bound (s); ``T_upper``: the smallest bound found at a
+    """``T_certified``: the certified bound (s); ``T_centres``: the smallest bound found at a
     point of the event-state set (no refinement of this method can certify more); ``box``: the
     box that attains ``T_certified``; the rest describe the enclosure and the work done."""
 
     T_certified: float
-    T_upper: float
+    T_centres: float
     box: dict
     boxes: int
     rounds: int
@@ -541,6 +541,9 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         t = 0.5 * (c + d)
         return evaluate(m, m, t, t)
 
+    if len(X_lo) == 0:  # cannot happen for V_bar >= alpha2(r); kept for odd user data
+        raise InputError("region", "a region whose event-state set is not empty",
+                         "no box of {V(xt) <= V_bar, ||xt|| >= r}")
     Ts = evaluate(X_lo, X_hi, T_lo, T_hi)
     scale = np.concatenate([np.full(n, 2 * rho / per_axis), [theta_cell]])
     upper = float(np.min(centre_T(X_lo, X_hi, T_lo, T_hi)[np.argsort(Ts)[:split_batch]]))
@@ -608,7 +611,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     box = {"xt_lo": X_lo[i].tolist(), "xt_hi": X_hi[i].tolist(),
            "reference_time_lo": float(T_lo[i]), "reference_time_hi": float(T_hi[i])}
     return CertifyResult(
-        T_certified=float(Ts[i]), T_upper=float(upper), box=box, boxes=int(len(Ts)),
+        T_certified=float(Ts[i]), T_centres=float(upper), box=box, boxes=int(len(Ts)),
         rounds=rounds, converged=converged, seconds=time.perf_counter() - t_start,
         V_bar=V_bar, R0_max=R0_max, L0_cap=L0_cap, policy=policy, covers=covers,
         premises=premises, notes=tuple(notes))

@@ -162,7 +162,7 @@ def run(args) -> int:
         "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
                    "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
                    "horizon": region.horizon},
-        "T_certified": res.T_certified, "T_centres": res.T_upper, "box": res.box,
+        "T_certified": res.T_certified, "T_centres": res.T_centres, "box": res.box,
         "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
         "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
         "L0_cap": res.L0_cap.tolist(), "covers": res.covers,

@@ -106,13 +106,16 @@ def test_picard_enclosure_contains_the_held_flow():
             assert np.all(pts >= zl - 1e-12) and np.all(pts <= zu + 1e-12)
 
 
-def test_integrator_closed_form():
-    """x' = u, u = -k xt held: every trigger gap is tau* = c / (k (L1 + c)), c = sigma / 2."""
+@pytest.mark.parametrize("policy", ["adaptive", "constant"])
+def test_integrator_closed_form(policy):
+    """x' = u, u = -k xt held: every trigger gap is tau* = c / (k (L1 + c)), c = sigma / 2
+    (L is constant here, so both policies give the same events)."""
     k, L1, sigma = 2.0, 3.0, 0.5
     problem = integrator_problem(k=k, L1=L1, sigma=sigma)
     tau_star = (sigma / 2) / (k * (L1 + sigma / 2))
     region = C.Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 5.0)
-    res = C.certify(problem, "still", region, budget_s=1e4, max_rounds=60, rtol=0.02, per_axis=16)
+    res = C.certify(problem, "still", region, policy=policy, budget_s=1e4, max_rounds=60,
+                    rtol=0.02, per_axis=16)
     assert res.T_certified <= tau_star
     assert res.T_certified >= 0.9 * tau_star
 
