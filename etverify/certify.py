@@ -115,8 +115,6 @@ class _Model:
 
     def __init__(self, problem, reference):
         n = problem.n
-        self.n, self.q = n, problem.q
-        self.nw = len(np.asarray(reference.exo_bounds[0]))
 
         def v_of(w, mode):
             return reference.exo_output(w, mode)
@@ -143,7 +141,6 @@ class _Model:
         self.control = natural_inclusion(control)
         self.xi_dot = natural_inclusion(xi_dot)
         self.lipschitz = natural_inclusion(lambda R: problem.lipschitz(R))
-        self.V = natural_inclusion(problem.lyapunov.V)
 
 
 # ================================================================ step 1: the event-state set
@@ -192,9 +189,7 @@ def _reference_cells(reference, n: int, rate: np.ndarray, th_lo, th_hi):
     mid = 0.5 * (ra + rb)
     half = 0.5 * h * jnp.asarray(rate)[None, :]
     pad = 1e-9 * (1.0 + jnp.abs(mid))
-    lo_ = jnp.maximum(mid - half - pad, jnp.minimum(ra, rb) - h * rate - pad)
-    hi_ = jnp.minimum(mid + half + pad, jnp.maximum(ra, rb) + h * rate + pad)
-    return lo_, hi_
+    return mid - half - pad, mid + half + pad
 
 
 def _grid_boxes(lo: np.ndarray, hi: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray]:
