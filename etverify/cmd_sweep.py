@@ -13,6 +13,48 @@ import sys
 from etverify.errors import InputError
 
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
+CACHE_MAX_BYTES = 1 << 30  # persistent compilation cache size (with filelock: LRU eviction)
+
+
+def compile_cache_dir() -> str | None:
+    """Turn on JAX's persistent compilation cache for ``sweep`` / ``verify`` and return its
+    folder (None: off).
+
+    A verify run compiles the engine loops and the bound module's kernels for many seconds;
+    the cache keeps those executables between runs (Case I and Case II share most of them).
+    JAX keys each entry by a hash of the compiled program, the compile options, the backend and
+    the jax / jaxlib versions, so an entry is used only for the same computation, and a read
+    that fails just recompiles: the folder is safe to delete at any time. Folder:
+    ``ETVERIFY_COMPILE_CACHE_DIR``, else ``$XDG_CACHE_HOME/etverify/jax-compilation`` (default
+    ``~/.cache``); ``ETVERIFY_COMPILE_CACHE=0`` turns it off; a cache folder chosen for JAX
+    itself (``JAX_COMPILATION_CACHE_DIR``) is left as it is."""
+    import os
+
+    import jax
+
+    if os.environ.get("ETVERIFY_COMPILE_CACHE", "1") == "0":
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    path = os.environ.get("ETVERIFY_COMPILE_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "etverify", "jax-compilation")
+    try:
+        from jax.experimental.compilation_cache import compilation_cache
+    except ImportError:  # pragma: no cover - no persistent cache in this JAX
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    # the engine loops and the interval kernels (0.2 s and more), not the many tiny ops
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    if jax.config.jax_compilation_cache_max_size in (-1, None):
+        try:  # JAX bounds the folder (least recently used out) only with filelock
+            import filelock  # noqa: F401
+
+            jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
+        except ImportError:
+            pass
+    compilation_cache.reset_cache()  # etverify compiled at import: look at the setting again
+    return path
 
 
 def register(subparsers):
@@ -50,6 +92,19 @@ def register(subparsers):
                        help="stop after computing this many new chunks (exit 3; re-run to "
                        "resume)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        g = p.add_argument_group(
+            "multi-process (jax.distributed)",
+            "Run the same command, with the same config and --out on a shared file system, "
+            "once per process: each simulates the chunks it claims, process 0 writes the "
+            "outputs (identical to a one-process run). Values not given come from "
+            "JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID or what "
+            "jax.distributed detects (Slurm, Open MPI, ...).")
+        g.add_argument("--distributed", action="store_true",
+                       help="join a jax.distributed cluster (implied by the flags below)")
+        g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                       help="address of process 0's coordination service")
+        g.add_argument("--num-processes", type=int, default=None, help="processes in all")
+        g.add_argument("--process-id", type=int, default=None, help="this process, 0..N-1")
         p.add_argument("--json", action="store_true",
                        help="print the summary as one JSON line (last line of stdout)")
         p.set_defaults(func=run_verify if name == "verify" else run_sweep_cmd)
@@ -75,6 +130,7 @@ def _run(args, with_bounds: bool) -> int:
         raise InputError("max-chunks", "an integer >= 0", args.max_chunks)
     cfg = load_config(args.config, _overrides(args))
     resolve_problem(cfg)  # every input error before anything is written
+    compile_cache_dir()
     bounds = None
     if with_bounds:
         def bounds(problem, reference, R):
@@ -82,13 +138,26 @@ def _run(args, with_bounds: bool) -> int:
 
             return compute_bounds(problem, reference, R, reference_set=cfg.reference_set,
                                   rtol=cfg.bounds_rtol)
+    cluster = None
+    if (args.distributed or args.coordinator is not None or args.num_processes is not None
+            or args.process_id is not None):
+        from etverify.sweep import connect_cluster
+
+        cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id)
     try:
-        result = run_sweep(cfg, quiet=args.quiet, max_chunks=args.max_chunks, bounds=bounds)
+        result = run_sweep(cfg, quiet=args.quiet, max_chunks=args.max_chunks, bounds=bounds,
+                           cluster=cluster)
     except ChunkLimitReached:
         print(f"etverify {args.command}: stopped after {args.max_chunks} new chunks; re-run "
               f"the same command to resume", file=sys.stderr)
         return EXIT_INCOMPLETE
     s = result.summary
+    if not result.complete:  # a worker of a multi-process sweep: process 0 has the verdicts
+        print(json.dumps(s) if args.json else
+              f"sweep: process {s['process_id']} of {s['num_processes']} computed "
+              f"{s['chunks_computed']} chunks in {s['wall_time_s']:.1f} s; process 0 wrote "
+              f"{result.out}")
+        return 0
     if args.json:
         print(json.dumps(s))
     else:

@@ -399,42 +399,65 @@ class ChunkLimitReached(Exception):
 
 @dataclass
 class _Runner:
-    """Runs stages chunk by chunk, saving each chunk under ``chunk_dir`` (resume state)."""
+    """Runs stages chunk by chunk, saving each chunk under ``chunk_dir`` (resume state).
+
+    ``show``: the stages that draw the progress bar (None: all); ``poll``: called after each
+    chunk (raises to stop the batch); ``cluster``: in a multi-process sweep, :meth:`share`
+    computes the chunks this process claims."""
 
     chunk_dir: Path
     chunk: int
     progress: Progress
     max_chunks: int | None = None
     new_chunks: int = 0
+    show: set | None = None
+    poll: Callable | None = None
+    cluster: Cluster | None = None
+
+    def _bounds(self, N, c):
+        return c * self.chunk, min(N, (c + 1) * self.chunk)
+
+    def _compute(self, path, problem, reference, config, x0s, phases, lo, hi) -> dict:
+        from etverify.engine import simulate
+
+        rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
+                           chunk=self.chunk)
+        piece = reduce_rollout(rollout)
+        atomic_write_bytes(path, _npz_bytes(piece))
+        self.new_chunks += 1
+        return piece
+
+    def _saved(self, path, size) -> dict | None:
+        piece = _load_npz(path) if path.exists() else None
+        return piece if piece is not None and len(piece["n_events"]) == size else None
 
     def run(self, stage: str, problem, reference, config, x0s, phases) -> dict:
         """Simulate ``(x0s, phases)`` in chunks; returns the concatenated reduced results."""
-        from etverify.engine import simulate
-
         N = len(x0s)
         n_chunks = max(1, -(-N // self.chunk))
         pieces = []
         t_start = time.perf_counter()
         computed = 0
+        shown = self.show is None or stage in self.show
         for c in range(n_chunks):
             path = self.chunk_dir / f"{stage}_{c:05d}.npz"
-            lo, hi = c * self.chunk, min(N, (c + 1) * self.chunk)
-            piece = _load_npz(path) if path.exists() else None
-            if piece is None or len(piece["n_events"]) != hi - lo:
+            lo, hi = self._bounds(N, c)
+            piece = self._saved(path, hi - lo)
+            if piece is None:
                 if self.max_chunks is not None and self.new_chunks >= self.max_chunks:
                     self.progress.done()
                     raise ChunkLimitReached(stage)
-                rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
-                                   chunk=self.chunk)
-                piece = reduce_rollout(rollout)
-                atomic_write_bytes(path, _npz_bytes(piece))
-                self.new_chunks += 1
+                piece = self._compute(path, problem, reference, config, x0s, phases, lo, hi)
                 computed += hi - lo
             pieces.append(piece)
+            if self.poll is not None:
+                self.poll()
             elapsed = time.perf_counter() - t_start
-            self.progress.update(stage, c + 1, n_chunks, hi, N,
-                                 computed / elapsed if computed and elapsed > 0 else None)
-        self.progress.done()
+            if shown:
+                self.progress.update(stage, c + 1, n_chunks, hi, N,
+                                     computed / elapsed if computed and elapsed > 0 else None)
+        if shown:
+            self.progress.done()
         out = {}
         for key in pieces[0]:
             if key == "hist":
@@ -442,6 +465,141 @@ class _Runner:
             else:
                 out[key] = np.concatenate([p[key] for p in pieces])
         return out
+
+    def share(self, stage: str, problem, reference, config, x0s, phases) -> int:
+        """Multi-process sweeps: claim chunks of ``stage`` one at a time from the cluster's
+        shared counter (a process that is busy elsewhere claims fewer) and compute those not
+        saved yet. Returns the number of chunks this process computed."""
+        N = len(x0s)
+        n_chunks = max(1, -(-N // self.chunk))
+        done = 0
+        while True:
+            c = self.cluster.claim(stage)
+            if c >= n_chunks:
+                return done
+            path = self.chunk_dir / f"{stage}_{c:05d}.npz"
+            lo, hi = self._bounds(N, c)
+            if self._saved(path, hi - lo) is None:
+                self._compute(path, problem, reference, config, x0s, phases, lo, hi)
+                done += 1
+            if self.poll is not None:
+                self.poll()
+
+
+# ============================================================================= clusters
+
+
+@dataclass
+class Cluster:
+    """This process's place in a multi-process (``jax.distributed``) sweep.
+
+    Every process runs the same sweep with the same output folder (a shared file system):
+    each simulates the chunks it claims from a counter of the coordination service, writing
+    them to ``OUT/chunks/``; after a barrier, process 0 reads every chunk back (computing any
+    that is missing) and writes the outputs. The chunks are the same as in a one-process run,
+    so the outputs are identical."""
+
+    process_id: int
+    num_processes: int
+    client: Any = None
+    timeout_s: float = 7 * 24 * 3600.0
+    prefix: str = "etverify-sweep"
+
+    def barrier(self, name: str) -> None:
+        self.client.wait_at_barrier(f"{self.prefix}/{name}", int(self.timeout_s * 1000))
+
+    def claim(self, stage: str) -> int:
+        """The next chunk index of ``stage`` (0, 1, ... over all processes together)."""
+        return int(self.client.key_value_increment(f"{self.prefix}/{stage}", 1)) - 1
+
+
+def connect_cluster(coordinator: str | None = None, num_processes: int | None = None,
+                    process_id: int | None = None) -> Cluster:
+    """Join the ``jax.distributed`` cluster of a multi-process sweep.
+
+    Arguments left None come from the environment: ``JAX_COORDINATOR_ADDRESS`` (host:port of
+    process 0's coordination service), ``JAX_NUM_PROCESSES``, ``JAX_PROCESS_ID``, else from
+    what ``jax.distributed.initialize`` detects by itself (Slurm, Open MPI, Cloud TPU...).
+    When ``jax.distributed.initialize`` was already called, its cluster is used.
+
+    Each process simulates on its own devices (``jax.local_devices()``): the chunks are
+    independent, no computation spans two processes. ``etverify`` runs JAX at import, so the
+    backend of a command-line process is already local: then only the coordination service of
+    ``jax.distributed`` is started (the same ``jax.distributed`` state and arguments).
+    """
+    import atexit
+
+    import jax
+
+    try:
+        from jax._src import distributed as jdist
+        from jax._src import xla_bridge
+    except ImportError as exc:  # pragma: no cover - JAX moved its internals
+        raise RuntimeError(f"this JAX has no jax.distributed state: {exc}") from None
+
+    def env_int(name, value):
+        if value is not None:
+            return int(value)
+        text = os.environ.get(name)
+        if text is None or text == "":
+            return None
+        try:
+            return int(text)
+        except ValueError:
+            raise InputError(name, "an integer", text) from None
+
+    coordinator = coordinator or os.environ.get("JAX_COORDINATOR_ADDRESS") or None
+    num_processes = env_int("JAX_NUM_PROCESSES", num_processes)
+    process_id = env_int("JAX_PROCESS_ID", process_id)
+    if num_processes is not None and num_processes < 1:
+        raise InputError("num-processes", "an integer >= 1", num_processes)
+    if process_id is not None and num_processes is not None and not (
+            0 <= process_id < num_processes):
+        raise InputError("process-id", f"an integer in [0, {num_processes})", process_id)
+    state = jdist.global_state
+    if state.client is None:
+        if num_processes == 1:
+            return Cluster(0, 1)
+        kwargs = dict(coordinator_address=coordinator, num_processes=num_processes,
+                      process_id=process_id)
+        try:
+            if not xla_bridge.backends_are_initialized():
+                jax.distributed.initialize(**kwargs)
+            else:
+                state.initialize(**kwargs)  # the coordination service only
+                atexit.register(jax.distributed.shutdown)
+        except (ValueError, TypeError) as exc:
+            raise InputError("distributed", "a coordinator address, the number of processes "
+                             "and this process's id (flags, JAX_COORDINATOR_ADDRESS / "
+                             "JAX_NUM_PROCESSES / JAX_PROCESS_ID, or a cluster jax detects)",
+                             str(exc)) from None
+    if len(jax.devices()) != len(jax.local_devices()):
+        _engine_on_local_devices()
+    return Cluster(int(state.process_id), int(state.num_processes), state.client)
+
+
+class _LocalDevicesJax:
+    """``jax`` as the engine sees it in a multi-process run whose backend spans the cluster:
+    ``devices()`` is this process's devices (the engine shards each chunk over
+    ``jax.devices()``; a chunk must stay on this process's devices)."""
+
+    def __init__(self, module):
+        self._module = module
+
+    def devices(self, *args, **kwargs):
+        return self._module.local_devices(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
+
+
+def _engine_on_local_devices() -> None:
+    # Needed only when jax.distributed.initialize ran before the backend existed; with
+    # jax.local_devices() in engine.simulate / engine._compiled this would go.
+    from etverify import engine
+
+    if not isinstance(engine.jax, _LocalDevicesJax):
+        engine.jax = _LocalDevicesJax(engine.jax)
 
 
 def reduce_rollout(rollout) -> dict:
@@ -528,7 +686,7 @@ def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int
     T = np.full(R0.shape, np.nan)
     if not np.any(finite):
         return TheoremT(T, "unavailable", "no trajectory reached t_0")
-    R_top = float(np.max(R0[finite])) * (1 + 1e-9)
+    R_top = _grid_top(float(np.max(R0[finite])))
     key = {"problem": problem.name, "reference": reference.name, "r": float(problem.r),
            "sigma": float(problem.sigma), "R_top": R_top, "rtol": rtol, "n_grid": n_grid,
            "code": code_hash(_BOUND_SOURCES)}
@@ -556,6 +714,23 @@ def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int
     return TheoremT(T, "ok", res.get("reason", ""), res.get("theorem", ""), res)
 
 
+_MU_CACHE: dict = {}  # id(mu) -> (mu, jitted interval mu): the function is kept alive
+
+
+def _grid_top(R_max: float) -> float:
+    """The top of the T grid: ``R_max (1 + 1e-9)`` rounded up to 7 significant digits, so
+    that radii a few ulps apart (the sampled ``||xt(0)||`` and the engine's ``||xt(t_0)||``)
+    give the same grid (the grid can then be computed before the batch has run)."""
+    target = R_max * (1 + 1e-9)
+    if not (np.isfinite(target) and target > 0):
+        return target
+    q = 10.0 ** (math.floor(math.log10(target)) - 6)
+    top = math.ceil(target / q) * q
+    while top < target:
+        top += q
+    return float(top)
+
+
 def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
     import jax
     import jax.numpy as jnp
@@ -574,8 +749,11 @@ def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
 
     grid = np.unique(np.concatenate([np.geomspace(r, R_top, n_grid), [R_top]]))
     # mu at every grid radius in one interval evaluation (upper ends)
-    mu_inc = jax.jit(natural_inclusion(lambda s: jnp.asarray(problem.lyapunov.mu(s),
-                                                             jnp.float64)))
+    mu = problem.lyapunov.mu
+    if id(mu) not in _MU_CACHE:  # one compile per function (and grid length)
+        _MU_CACHE[id(mu)] = (mu, jax.jit(natural_inclusion(
+            lambda s: jnp.asarray(mu(s), jnp.float64))))
+    mu_inc = _MU_CACHE[id(mu)][1]
     mu_up = np.asarray(mu_inc(Interval(jnp.asarray(grid))).upper, np.float64)
     L0s = [np.asarray(problem.lipschitz(jnp.asarray(R, jnp.float64)), np.float64) for R in grid]
     # Feasibility first (it needs only Delta, L0 and the input's jump data): the costly
@@ -910,29 +1088,42 @@ def periodic_baseline(runner: _Runner, cfg, problem, reference, engine_cfg, x0s,
         tried.append([float(Ts), good, float(np.mean(res["n_events"]))])
         return good
 
+    # The bracket [lo, hi] starts at [step, inf): grow from 0.1 s by 4x while the period
+    # passes, then bisect geometrically. The step period itself, the costliest probe (an update
+    # at every step), is probed only if every other probe failed (then lo is still the step):
+    # the probes and the bracket are those of a search that probes the step first, without
+    # that probe when it is not needed.
     lo, hi = cfg.step, None
-    if not ok(lo):
-        return {"T_s_max": None, "T_s_fail": lo, "sample": len(idx), "tried": tried,
+    lo_tested = False
+
+    def step_fails():
+        return {"T_s_max": None, "T_s_fail": cfg.step, "sample": len(idx), "tried": tried,
                 "note": "even sampling at the RK4 step does not keep the bound"}
+
     T = 0.1
     while hi is None:
         if T >= cfg.horizon:
+            if not lo_tested and not ok(lo):
+                return step_fails()
             return {"T_s_max": cfg.horizon, "T_s_fail": None, "sample": len(idx),
                     "tried": tried, "note": "every period up to the horizon keeps the bound"}
         if ok(T):
-            lo, T = T, T * 4
+            lo, T, lo_tested = T, T * 4, True
         else:
             hi = T
     while hi / lo > 1 + cfg.periodic_rel_tol:
         mid = math.sqrt(lo * hi)
         if ok(mid):
-            lo = mid
+            lo, lo_tested = mid, True
         else:
             hi = mid
+    if not lo_tested and not ok(lo):
+        return step_fails()
     updates = next(u for Ts, g, u in tried if Ts == lo)
     return {"T_s_max": lo, "T_s_fail": hi, "iterations": len(tried), "sample": len(idx),
             "updates_per_trajectory": updates,
-            "event_triggered_updates_per_trajectory": float(np.mean(et_events)),
+            "event_triggered_updates_per_trajectory": None if et_events is None
+            else float(np.mean(et_events)),
             "criterion": "every sampled trajectory enters the r-ball and keeps ||xt|| <= r1 "
                          "afterwards (step points and sampling instants)",
             "tried": tried}
@@ -984,7 +1175,8 @@ class SweepResult:
 
 def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = True,
               max_chunks: int | None = None, bounds: Callable | None = None,
-              stream=None, problem_tag: str = "", localize_iterations: int = 12) -> SweepResult:
+              stream=None, problem_tag: str = "", localize_iterations: int = 12,
+              overlap: bool | None = None, cluster: Cluster | None = None) -> SweepResult:
     """Run (or resume) a sweep and write its output folder.
 
     **Arguments:** ``cfg``; ``problem`` / ``reference``: objects to use instead of the names in
@@ -994,9 +1186,15 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     (raising :class:`ChunkLimitReached`) after computing that many new chunks; ``bounds``: a
     callable ``(problem, reference, R_top) -> dict`` run as ``verify``'s bound stage;
     ``localize_iterations``: replays (bisection on the horizon) that bracket the time of a
-    decrease failure (the engine reports only the largest margin, not where it occurs).
+    decrease failure (the engine reports only the largest margin, not where it occurs);
+    ``overlap``: run the bound module and the sample baselines beside the batch (default: yes
+    unless ``max_chunks`` is set or ``ETVERIFY_SWEEP_OVERLAP=0``; the results are the same);
+    ``cluster``: this process's :class:`Cluster` (:func:`connect_cluster`) in a multi-process
+    sweep.
 
-    **Returns:** a :class:`SweepResult` (the summary also lies in ``OUT/summary.json``).
+    **Returns:** a :class:`SweepResult` (the summary also lies in ``OUT/summary.json``). In a
+    multi-process sweep, processes other than 0 return ``complete=False`` and a summary of
+    their share (``process_id``, ``num_processes``, ``chunks_computed``, ``wall_time_s``).
     """
     from etverify.engine import EngineConfig, constant_L_event_buffer
 
@@ -1021,80 +1219,184 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         x0s.tobytes() + phases.tobytes()).hexdigest()[:12], code_hash(_ENGINE_SOURCES),
         problem_tag])
     manifest_path = chunk_dir / "manifest.json"
-    manifest = _read_json(manifest_path)
-    if manifest is not None and manifest.get("fingerprint") != fingerprint:
-        progress.note(f"sweep: {out} holds chunks of another configuration; starting over")
-        for p in chunk_dir.glob("*.npz"):
-            p.unlink()
-        for p in chunk_dir.glob("*.json"):
-            p.unlink()
-    atomic_write_json(manifest_path, {"format": FORMAT, "fingerprint": fingerprint,
-                                      "config": cfg.to_dict()})
-    runner = _Runner(chunk_dir, cfg.chunk, progress, max_chunks)
-
-    # --- bounds (verify)
-    bounds_out = None
+    distributed = cluster is not None and cluster.num_processes > 1
+    worker = distributed and cluster.process_id != 0
+    if distributed and max_chunks is not None:
+        raise InputError("max-chunks", "no chunk limit in a multi-process sweep", max_chunks)
+    if not worker:
+        manifest = _read_json(manifest_path)
+        if manifest is not None and manifest.get("fingerprint") != fingerprint:
+            progress.note(f"sweep: {out} holds chunks of another configuration; starting over")
+            for p in chunk_dir.glob("*.npz"):
+                p.unlink()
+            for p in chunk_dir.glob("*.json"):
+                p.unlink()
+        atomic_write_json(manifest_path, {"format": FORMAT, "fingerprint": fingerprint,
+                                          "config": cfg.to_dict()})
+    if distributed:
+        cluster.barrier("setup")  # process 0 has cleared stale chunks and written the manifest
+        if worker and (_read_json(manifest_path) or {}).get("fingerprint") != fingerprint:
+            raise InputError("out", "the same sweep (config, problem and code) in every process "
+                             "and an output folder they share",
+                             f"process {cluster.process_id} does not find process 0's manifest "
+                             f"{fingerprint} in {manifest_path}")
+    runner = _Runner(chunk_dir, cfg.chunk, progress, max_chunks, cluster=cluster)
     R_start = np.maximum(_initial_xt_norm(reference, x0s, phases), float(problem.r))
-    if bounds is not None:
-        path = chunk_dir / "bounds.json"
-        bounds_out = _read_json(path)
-        if bounds_out is None:
-            progress.note("verify: computing the bounds (L(R) claim, constants, T)")
-            try:
-                bounds_out = jsonable(bounds(problem, reference, float(np.max(R_start))))
-                atomic_write_json(path, bounds_out)
-            except InputError:
-                raise
-            except Exception as exc:  # noqa: BLE001 - reported as UNKNOWN, never faked
-                bounds_out = {"verdict": UNKNOWN, "error": f"bound module unavailable: "
-                              f"{type(exc).__name__}: {exc}"}
-
-    timings = {}
-    mark = t_wall
-
-    def lap(name):
-        nonlocal mark
-        now = time.perf_counter()
-        timings[name] = now - mark
-        mark = now
-
-    lap("setup_and_bounds" if bounds is not None else "setup")
-    # --- the batch
-    main = runner.run("main", problem, reference, engine_cfg, x0s, phases)
-    lap("main")
-
-    # --- baselines on samples
-    const = None
     idx_c = sample_indices(N, cfg.constant_L_sample)
-    if idx_c.size:
-        me = max(cfg.max_events, constant_L_event_buffer(cfg.horizon))
-        c_cfg = engine_cfg._replace(L_policy="constant", max_events=me)
-        const = runner.run("constant", problem, reference, c_cfg, x0s[idx_c], phases[idx_c])
-    lap("constant_L")
-    cert = None
-    cert_note = None
     idx_z = sample_indices(N, cfg.certified_L_sample)
-    if idx_z.size:
-        cert, cert_note = _certified_run(runner, problem, reference, engine_cfg, x0s, phases,
-                                         idx_z, R_start, chunk_dir)
-    lap("certified_L")
-    periodic = None
     idx_p = sample_indices(N, cfg.periodic_sample)
-    if idx_p.size:
-        periodic = periodic_baseline(runner, cfg, problem, reference, engine_cfg, x0s, phases,
-                                     idx_p, main["n_events"][idx_p], progress)
-    lap("periodic")
+    me = max(cfg.max_events, constant_L_event_buffer(cfg.horizon))
+    c_cfg = engine_cfg._replace(L_policy="constant", max_events=me)
+    T_cache = chunk_dir / "theorem_T.json"
+    if overlap is None:
+        overlap = max_chunks is None and os.environ.get("ETVERIFY_SWEEP_OVERLAP", "1") != "0"
+    if max_chunks is not None:
+        overlap = False  # the chunk limit counts chunks in the sequential order
+    timings: dict = {}
+    import threading
+
+    timings_lock = threading.Lock()
+
+    def timed(name, fn, *args):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            with timings_lock:
+                timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+
+    # --- the bound module's stage: verify's bounds, the certified L table and (overlapped
+    # runs) the theorem's T grid at the radius predicted from the sampled initial states
+    def bound_stage():
+        bounds_out = None
+        if bounds is not None:
+            path = chunk_dir / "bounds.json"
+            bounds_out = _read_json(path)
+            if bounds_out is None:
+                progress.note("verify: computing the bounds (L(R) claim, constants, T)")
+                try:
+                    bounds_out = jsonable(bounds(problem, reference, float(np.max(R_start))))
+                    atomic_write_json(path, bounds_out)
+                except InputError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - reported as UNKNOWN, never faked
+                    bounds_out = {"verdict": UNKNOWN, "error": f"bound module unavailable: "
+                                  f"{type(exc).__name__}: {exc}"}
+        return bounds_out
+
+    def table_stage():
+        return _certified_table(problem, reference, R_start) if idx_z.size else (None, None)
+
+    def T_stage(R0):
+        if not cfg.theorem_T:
+            return TheoremT(np.full(N, np.nan), "disabled",
+                            "T not computed (bounds.theorem_T = false)")
+        return theorem_T(problem, reference, R0, rtol=cfg.bounds_rtol, n_grid=cfg.T_grid,
+                         cache=T_cache)
+
+    # --- the baselines on samples (engine runs)
+    def constant_stage():
+        if not idx_c.size:
+            return None
+        return runner.run("constant", problem, reference, c_cfg, x0s[idx_c], phases[idx_c])
+
+    def certified_stage(table_future):
+        if not idx_z.size:
+            return None, None
+        table, note = table_future.result()
+        if table is None:
+            return None, note
+        certified = problem.replace(lipschitz=table)
+        return runner.run("certified", certified, reference, engine_cfg, x0s[idx_z],
+                          phases[idx_z]), None
+
+    def periodic_stage():
+        if not idx_p.size:
+            return None
+        return periodic_baseline(runner, cfg, problem, reference, engine_cfg, x0s, phases,
+                                 idx_p, None, progress)
+
+    def batch_stage():
+        """The batch (and, in a cluster, the constant-L chunks, shared the same way)."""
+        if distributed:
+            runner.share("main", problem, reference, engine_cfg, x0s, phases)
+            if idx_c.size:
+                runner.share("constant", problem, reference, c_cfg, x0s[idx_c], phases[idx_c])
+            try:
+                cluster.barrier("chunks")
+            except Exception as exc:  # noqa: BLE001 - process 0 computes what is missing
+                progress.note(f"sweep: the cluster's barrier failed ({exc}); computing the "
+                              "missing chunks here")
+        return runner.run("main", problem, reference, engine_cfg, x0s, phases)
+
+    if worker:
+        t0 = time.perf_counter()
+        runner.share("main", problem, reference, engine_cfg, x0s, phases)
+        if idx_c.size:
+            runner.share("constant", problem, reference, c_cfg, x0s[idx_c], phases[idx_c])
+        cluster.barrier("chunks")
+        summary = {"process_id": cluster.process_id, "num_processes": cluster.num_processes,
+                   "chunks_computed": runner.new_chunks,
+                   "wall_time_s": time.perf_counter() - t0}
+        cluster.barrier("done")  # process 0 has written the outputs
+        return SweepResult(summary, {}, False, out)
+
+    mark = time.perf_counter()
+    timings["setup"] = mark - t_wall
+    if not overlap:
+        # one stage after the other (also the order in which --max-chunks counts chunks)
+        bounds_out = timed("bounds", bound_stage) if bounds is not None else None
+        main = timed("main", batch_stage)
+        const = timed("constant_L", constant_stage)
+        cert, cert_note = timed("certified_L", lambda: certified_stage(
+            _Ready(table_stage())))
+        periodic = timed("periodic", periodic_stage)
+    else:
+        # Overlapped: the engine's batch keeps both cores busy, but the bound module (tracing,
+        # compiling, branch and bound in Python: one thread) and the sample baselines (a few
+        # lanes whose slowest one sets the pace) do not; running them beside the batch fills
+        # the cores. Each stage computes the same thing as in the sequential order.
+        from concurrent.futures import ThreadPoolExecutor
+
+        runner.show = {"main"}  # one progress bar: the batch's
+        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="etverify-sweep") as pool:
+            def bound_thread():
+                # the table first: the certified run waits for it, the bounds only the end
+                tab = timed("certified_L", table_stage)
+                b = timed("bounds", bound_stage)
+                if cfg.theorem_T:  # T at the radius predicted before the batch ran (cached)
+                    timed("theorem_T", T_stage, R_start)
+                return b, tab
+
+            bound_f = pool.submit(bound_thread)
+            table_f = _Derived(bound_f, lambda r: r[1])
+
+            def baseline_thread():
+                # (in a cluster the constant-L chunks are shared with the batch's)
+                c = None if distributed else timed("constant_L", constant_stage)
+                p = timed("periodic", periodic_stage)
+                z = timed("certified_L", certified_stage, table_f)  # waits for the table
+                return c, z, p
+
+            base_f = pool.submit(baseline_thread)
+            runner.poll = lambda: _raise_failed(bound_f, base_f)
+            main = timed("main", batch_stage)
+            runner.poll = None
+            bounds_out, _ = bound_f.result()
+            const, (cert, cert_note), periodic = base_f.result()
+            if distributed:  # read back the constant-L chunks of every process
+                const = timed("constant_L", constant_stage)
+    if periodic is not None and periodic.get("T_s_max") is not None:
+        periodic["event_triggered_updates_per_trajectory"] = float(
+            np.mean(main["n_events"][idx_p]))
 
     # --- theorem T per trajectory
     R0 = np.maximum(main["xt_at_t0"], float(problem.r))
     R0 = np.where(np.isfinite(main["xt_at_t0"]), np.maximum(R0, R_start), np.nan)
     if cfg.theorem_T:
         progress.note("sweep: theorem T from the bound module")
-        Tt = theorem_T(problem, reference, R0, rtol=cfg.bounds_rtol, n_grid=cfg.T_grid,
-                       cache=chunk_dir / "theorem_T.json")
-    else:
-        Tt = TheoremT(np.full(N, np.nan), "disabled", "T not computed (bounds.theorem_T = false)")
-    lap("theorem_T")
+    Tt = timed("theorem_T", T_stage, R0)
+    mark = time.perf_counter()
 
     # --- checks
     r1 = float(problem.r1)
@@ -1120,7 +1422,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     table = _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z)
     summary = _summary(cfg, problem, reference, main, table, Tt, checks, extra_verdicts, const,
                        cert, cert_note, periodic, bounds_out, r1, idx_c, idx_z)
-    lap("checks")
+    timings["checks"] = time.perf_counter() - mark
     if problem_tag:
         summary["problem"]["tag"] = problem_tag
         summary["problem"]["note"] = ("a problem object was passed in (" + problem_tag + "): the "
@@ -1130,6 +1432,8 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     summary["created"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     _write_outputs(out, table, summary, main, const, Tt)
+    if distributed:
+        cluster.barrier("done")
     return SweepResult(summary, table, True, out)
 
 
@@ -1141,8 +1445,9 @@ def _initial_xt_norm(reference, x0s, phases) -> np.ndarray:
     return np.linalg.norm(x0s - xd0, axis=1)
 
 
-def _certified_run(runner, problem, reference, engine_cfg, x0s, phases, idx, R_start,
-                   chunk_dir):
+def _certified_table(problem, reference, R_start):
+    """``(table, None)``: the bound module's certified L(R) table up to the batch's largest
+    initial ``||xt||``, or ``(None, why)``."""
     try:
         from etverify.theorems import certified_lipschitz_table
     except ImportError as exc:
@@ -1152,9 +1457,35 @@ def _certified_run(runner, problem, reference, engine_cfg, x0s, phases, idx, R_s
                                           R_max=float(np.max(R_start)) * 1.01)
     except Exception as exc:  # noqa: BLE001
         return None, f"certified L table failed: {type(exc).__name__}: {exc}"
-    certified = problem.replace(lipschitz=table)
-    res = runner.run("certified", certified, reference, engine_cfg, x0s[idx], phases[idx])
-    return res, None
+    return table, None
+
+
+class _Ready:
+    """A finished future (the sequential order runs each stage when it is asked for)."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+
+class _Derived:
+    """A future's result mapped by ``fn``."""
+
+    def __init__(self, future, fn):
+        self.future, self.fn = future, fn
+
+    def result(self):
+        return self.fn(self.future.result())
+
+
+def _raise_failed(*futures):
+    """Re-raise, in the caller's thread, the error of any background stage that failed (so
+    that e.g. a bad input to verify's bound stage stops the batch at its next chunk)."""
+    for f in futures:
+        if f.done() and f.exception() is not None:
+            raise f.exception()
 
 
 def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dict:

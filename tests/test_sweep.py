@@ -305,8 +305,10 @@ def test_constant_and_certified_rates_and_periodic_baseline(tmp_path):
     pb = s["periodic_baseline"]
     assert pb["sample"] == 2
     # in 1 s these states do not reach the r-ball even when sampled at every step: no period
-    # keeps the bound, and the baseline says so rather than inventing one
-    assert pb["tried"][0][:2] == [cfg.step, False] and pb["T_s_max"] is None and pb["note"]
+    # keeps the bound, and the baseline says so rather than inventing one (the step period,
+    # the costliest probe, is tried last, once every longer period has failed)
+    assert pb["tried"][-1][:2] == [cfg.step, False] and pb["T_s_max"] is None and pb["note"]
+    assert not any(ok for _, ok, _ in pb["tried"])
 
 
 @pytest.mark.slow
@@ -370,3 +372,62 @@ def test_verify_exit_1_on_a_falsified_user_problem_and_replay_reproduces(tmp_pat
     rec = json.loads(rec_out.strip().splitlines()[-1])
     assert code == 0 and rec["decrease_margin_max"] == pytest.approx(ce["margin"], rel=1e-9)
     assert rec["event_times"][ce["event_index"]] == pytest.approx(ce["event_time"], abs=1e-12)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        return sock.getsockname()[1]
+
+
+def test_two_process_distributed_sweep_equals_one_process(tmp_path):
+    """Two processes on localhost (jax.distributed's coordination service) share the chunks
+    of one sweep; process 0's outputs equal those of a one-process run."""
+    import os
+    import subprocess
+    import sys
+
+    cfg_path = tmp_path / "dist.toml"
+    cfg_path.write_text(BASE_TOML.replace("horizon = 2.0\nchunk = 4", "horizon = 0.5\nchunk = 2")
+                        + "\n[baselines]\nconstant_L_sample = 4\nperiodic_sample = 0\n"
+                        "certified_L_sample = 0\n\n[bounds]\ntheorem_T = false\n")
+    out = tmp_path / "dist-out"
+    port = _free_port()
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    logs = [(tmp_path / f"p{i}.out", tmp_path / f"p{i}.err") for i in range(2)]
+    procs = []
+    for i, (so, se) in enumerate(logs):
+        with open(so, "w") as fo, open(se, "w") as fe:
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "etverify.cli", "sweep", str(cfg_path), "--out", str(out),
+                 "--quiet", "--json", "--coordinator", f"localhost:{port}", "--num-processes",
+                 "2", "--process-id", str(i)], stdout=fo, stderr=fe, env=env))
+    results = []
+    for p, (so, se) in zip(procs, logs):
+        try:
+            p.wait(timeout=180)
+        except subprocess.TimeoutExpired:
+            for q in procs:
+                q.kill()
+            raise AssertionError("distributed sweep hung: " + " | ".join(
+                e.read_text()[-1000:] for _, e in logs)) from None
+        assert p.returncode == 0, se.read_text()[-2000:]
+        results.append(json.loads(so.read_text().strip().splitlines()[-1]))
+    lead, worker = results
+    assert worker["process_id"] == 1 and worker["num_processes"] == 2
+    assert worker["chunks_computed"] >= 1  # the worker simulated part of the batch
+    chunks = sorted(p.name for p in (out / "chunks").glob("*.npz"))
+    assert chunks == sorted([f"main_{c:05d}.npz" for c in range(4)]
+                            + [f"constant_{c:05d}.npz" for c in range(2)])
+
+    one = run_sweep(load_config(cfg_path, {"out": str(tmp_path / "one-out")}))
+    assert stable(lead) == stable(one.summary)
+    with np.load(out / "trajectories.npz") as a, np.load(tmp_path / "one-out" /
+                                                          "trajectories.npz") as b:
+        assert tables_equal(dict(a), dict(b))
+    with np.load(out / "inter_event.npz") as a, np.load(tmp_path / "one-out" /
+                                                         "inter_event.npz") as b:
+        assert tables_equal(dict(a), dict(b))
+    assert (out / "report.md").exists() and (out / "trajectories.csv").exists()
