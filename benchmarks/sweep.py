@@ -12,12 +12,16 @@ internals: Tsit5 with a PID controller (rtol 1e-8, atol 1e-10, dtmax = the engin
 spacing), a ``diffrax.Event`` on ``min(L_i^T |xi_i - xi| - threshold(max(s, r)), s - r)``
 crossing upward, located by bisection on the step's dense interpolant, and a Python loop
 over events that restarts one jitted single-segment solve with the new held control. The
-comparison is a ratio of per-trajectory times measured in one run (the machine is shared).
+same loop is also run jitted and vmapped over the sample (a ``lax.while_loop`` over events
+around the segment solve, one compiled call for the whole sample, compile excluded): the
+like-for-like comparison with the engine's batch. The comparison is a ratio of per-trajectory
+times measured in one run (the machine is shared).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import _common
@@ -64,15 +68,23 @@ def make_diffrax_loop(problem, reference_name: str, step: float):
     event = diffrax.Event(cond_fn, root_finder=optx.Bisection(rtol=1e-14, atol=1e-10),
                           direction=True)
 
-    @jax.jit
-    def segment(t0, t1, y0, u, xi_hold, L, started):
+    # under vmap every lane runs the root find, also a lane whose step holds no root: there
+    # the bracket check would raise, so the batched solve lets Bisection widen its bracket
+    # (a lane with a root brackets it anyway, so its result is the same)
+    event_vmap = diffrax.Event(cond_fn, root_finder=optx.Bisection(
+        rtol=1e-14, atol=1e-10, expand_if_necessary=True), direction=True)
+
+    def solve(t0, t1, y0, u, xi_hold, L, started, ev):
         sol = diffrax.diffeqsolve(term, solver, t0, t1, step, y0, args=(u, xi_hold, L, started),
-                                  stepsize_controller=controller, event=event,
+                                  stepsize_controller=controller, event=ev,
                                   saveat=diffrax.SaveAt(t1=True), max_steps=1 << 16,
                                   throw=False)
         hit = sol.result == diffrax.RESULTS.event_occurred
         ok = hit | (sol.result == diffrax.RESULTS.successful)
         return sol.ts[-1], sol.ys[-1], hit, ok, sol.stats["num_steps"]
+
+    segment = jax.jit(functools.partial(solve, ev=event))
+    segment_vmap = functools.partial(solve, ev=event_vmap)
 
     @jax.jit
     def hold(y, L_prev, started):
@@ -109,6 +121,57 @@ def make_diffrax_loop(problem, reference_name: str, step: float):
             events.append(float(t))
         return np.asarray(events), steps
 
+    def batched(max_events: int):
+        """The same loop for a batch, jitted and vmapped: a ``lax.while_loop`` over events
+        around the single-segment solve, so that a batch of trajectories runs as one compiled
+        call (the like-for-like comparison with the engine's batch)."""
+
+        def one(x0, phase, horizon):
+            xd0, w0, _ = ref.initial(phase)
+            y = jnp.concatenate([jnp.asarray(x0, dtype=jnp.float64), xd0, w0])
+            t1 = jnp.asarray(horizon, dtype=jnp.float64)
+            zeros = jnp.zeros(problem.xi_dim)
+            s0 = jnp.linalg.norm(xi_of(y)[:n])
+            u0, xi0, L0 = hold(y, zeros, jnp.asarray(False))
+            start = s0 >= r
+            times = jnp.full(max_events, jnp.inf).at[0].set(jnp.where(start, 0.0, jnp.inf))
+            carry = (jnp.asarray(0.0, jnp.float64), y,
+                     jnp.where(start, u0, jnp.zeros(problem.m)), jnp.where(start, xi0, zeros),
+                     jnp.where(start, L0, zeros), start, start.astype(jnp.int32), times,
+                     jnp.asarray(True), jnp.asarray(0, jnp.int32))
+
+            def cond(c):
+                t, _, _, _, _, _, k, _, go, _ = c
+                return go & (k < max_events) & (t < t1)
+
+            init = (y, carry[2], carry[3], carry[4], start)
+
+            def body(c):
+                t, y, u, xi_hold, L, started, k, times, go, steps = c
+                # under vmap every lane runs the body; a finished lane solves a valid dummy
+                # segment (its first millisecond again) whose result is discarded
+                act = go & (k < max_events) & (t < t1)
+                pick = lambda a, b: jnp.where(act, a, b)  # noqa: E731
+                t_n, y_n, hit, ok, m = segment_vmap(
+                    pick(t, 0.0), pick(t1, step), pick(y, init[0]), pick(u, init[1]),
+                    pick(xi_hold, init[2]), pick(L, init[3]), pick(started, init[4]))
+                t, y = pick(t_n, t), pick(y_n, y)
+                m = jnp.where(act, m, 0)
+                hit = act & hit & ok & (t < t1)
+                u2, xi2, L2 = hold(y, L, started)
+                u = jnp.where(hit, u2, u)
+                xi_hold = jnp.where(hit, xi2, xi_hold)
+                L = jnp.where(hit, L2, L)
+                times = jnp.where(hit, times.at[k].set(t), times)
+                return (t, y, u, xi_hold, L, started | hit, k + hit.astype(jnp.int32), times,
+                        hit & go, steps + m)
+
+            out = jax.lax.while_loop(cond, body, carry)
+            return out[6], out[7], out[9]
+
+        return jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
+
+    run.batched = batched
     return run
 
 
@@ -170,6 +233,19 @@ def main():
         print(f"{i:4d} [{x0s[i, 0]:7.3f},{x0s[i, 1]:7.3f}] {phases[i]:6.3f} {dt_s:9.3f} "
               f"{steps:6d} {ratios[-1]:6.0f}x {ne:6d} {len(ev):6d} "
               f"{'agree' if same else 'differ':>6s} {dmax:18.3e}", flush=True)
+    # --- diffrax jitted and vmapped over the same sample (compile excluded)
+    vm = run.batched(4096)
+    xs = jnp.asarray(x0s[:args.sample])
+    ps = jnp.asarray(phases[:args.sample])
+    jax.block_until_ready(vm(xs, ps, 0.05))
+    start = time.perf_counter()
+    nv, tv, _ = jax.block_until_ready(vm(xs, ps, args.horizon))
+    vmap_per = (time.perf_counter() - start) / len(xs)
+    nv = np.asarray(nv)
+    vagree = int(np.sum(nv == res.n_events[:len(xs)]))
+    print(f"diffrax jit+vmap over the {len(xs)} trajectories: {1e3 * vmap_per:.2f} ms/trajectory, "
+          f"ratio to the engine {vmap_per / engine_per:.0f}x; event counts {vagree}/{len(xs)} "
+          f"agree with the engine", flush=True)
     m = len(ratios)
     print(f"ratio diffrax per-trajectory / engine per-trajectory (N={args.n}): "
           f"min {min(ratios):.0f}x, median {np.median(ratios):.0f}x, max {max(ratios):.0f}x "
