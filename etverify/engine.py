@@ -219,6 +219,7 @@ class _Lane(NamedTuple):
     n_iter: jnp.ndarray
     n_probes: jnp.ndarray
     jumps: jnp.ndarray
+    blocked: jnp.ndarray  # the fast path declined this lane's next step (see _fast_phase)
 
 
 class _Write(NamedTuple):
@@ -393,6 +394,7 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         decrease_max=jnp.asarray(-jnp.inf), t_decrease_max=jnp.asarray(jnp.nan),
         overflow=jnp.bool_(False), diverged=jnp.bool_(False), n_steps=jnp.int32(0),
         n_iter=jnp.int32(0), n_probes=jnp.int32(0), jumps=jnp.int32(0),
+        blocked=jnp.bool_(False),
     )
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
@@ -644,11 +646,147 @@ def _select(mask, on_true, on_false):
     return jax.tree.map(pick, on_true, on_false)
 
 
+# Sizes of the fast/slow split (per device; see _rollout_batch).
+_SLOW_SLOTS = 64  # lanes the slow path handles at once
+_SLOW_ITERATIONS = 6  # full loop iterations per slow round: a hit, ~4 refinements, a restart
+_FAST_STEPS = 32  # most fast steps per round
+
+# The lane fields that a plain step changes (the fast path's loop state).
+_FAST_FIELDS = ("t", "y", "k1", "comp0", "dcomp0", "status", "n_steps", "n_iter", "entered",
+                "t_entry", "events_before_entry", "entered_r1", "t_entry_r1", "xt_max_after",
+                "t_xt_max_after", "decrease_max", "t_decrease_max")
+
+
+def _surely_quiet(comp0, dcomp0, comp1, dcomp1, tau):
+    """True where no candidate point of :func:`_hermite_suspect` can have ``c >= 0``.
+
+    On ``[0, 1]`` a cubic lies below its Bernstein control points ``c0, c0 + m0/3, c1 - m1/3,
+    c1`` (``m = tau * d``), so ``max(min(B_h1, B_h2), B_s) < 0`` for the largest control
+    points ``B`` of each component's interpolant means the probe test would find nothing, and
+    since ``c1`` is a control point, that the step has no hit either. The slack (1e-12 of the
+    coefficients' size, ~100 times their rounding error) keeps this conservative in floating
+    point: a doubtful step is left to the full loop body, which decides as before.
+    """
+    m0, m1 = tau * dcomp0, tau * dcomp1
+    top = jnp.maximum(jnp.maximum(comp0, comp1), jnp.maximum(comp0 + m0 / 3.0, comp1 - m1 / 3.0))
+    top = top + 1e-12 * (jnp.abs(comp0) + jnp.abs(comp1) + jnp.abs(m0) + jnp.abs(m1))
+    return jnp.maximum(jnp.minimum(top[0], top[1]), top[2]) < 0.0
+
+
+def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, period, cap,
+               lane: _Lane):
+    """One plain step of a lane, exactly as :func:`_lane_body` takes it, if it is plain.
+
+    Returns ``(moved, ok, flag)``: the lane after the step, whether the step is plain (the
+    lane is at a STEP, the step hits nothing, is surely quiet (:func:`_surely_quiet`), stays
+    finite, within the divergence bound, the iteration cap and before the next sampling
+    instant), and ``flag``: the lane was eligible but the step is not plain, so the full body
+    must take it. A plain step's other effects in :func:`_lane_body` (the REFINE bracket's
+    ``width_ref``/``stall`` and the last trial point) are overwritten before they are read.
+    """
+    h = float(config.step)
+
+    def rhs(y):
+        return model.rhs(y, lane.u_hold, lane.mode)
+
+    def comps(y):
+        return model.components(y, lane.mode, lane.started, lane.xi_hold, lane.L)
+
+    tau = jnp.minimum(h, horizon - lane.t)
+    eligible = (lane.status == STEP) & ~lane.blocked & (lane.n_iter < cap)
+    if config.sampling_period is not None:  # a sampling instant in this step: the full body
+        eligible = eligible & (lane.n_events.astype(jnp.float64) * period - lane.t > tau)
+    y_try = rk4_step(rhs, lane.y, tau, lane.k1)
+    f_try = rhs(y_try)
+    comp1, dcomp1 = jax.jvp(comps, (y_try,), (f_try,))
+    if config.interpolant_check:
+        quiet = _surely_quiet(lane.comp0, lane.dcomp0, comp1, dcomp1, tau)
+    else:
+        quiet = _event_value(comp1) < 0.0
+    sane = jnp.sqrt(jnp.sum(y_try ** 2)) <= config.divergence_bound  # False for NaN
+    ok = eligible & quiet & sane
+
+    # The statistics of an accepted plain step, as in _lane_body.
+    t_new = lane.t + tau
+    moved = _record_entry(lane, problem, lane.t, _norm_xt(model, lane.y), t_new,
+                          _norm_xt(model, y_try))
+    margin = model.decrease(y_try, f_try)
+    new_max = lane.started & (comp1[1] >= 0.0) & (margin > lane.decrease_max)
+    moved = moved._replace(
+        t=t_new, y=y_try, k1=f_try, comp0=comp1, dcomp0=dcomp1,
+        status=jnp.where(t_new >= horizon, jnp.int32(DONE), jnp.int32(STEP)),
+        n_steps=lane.n_steps + 1, n_iter=lane.n_iter + 1,
+        decrease_max=jnp.where(new_max, margin, lane.decrease_max),
+        t_decrease_max=jnp.where(new_max, t_new, lane.t_decrease_max))
+    return moved, ok, eligible & ~ok
+
+
+def _fast_phase(step, lanes: _Lane, active_of, max_steps: int, enough: int):
+    """Plain steps for every lane that can take them, until ``enough`` lanes wait for the
+    slow path, no lane can step, or ``max_steps`` steps.
+
+    A lane stops (``blocked``) at the first step that is not plain. Each iteration commits the
+    previous iteration's candidate steps and computes the next: committing with a mask from
+    the loop state, rather than one computed in the same iteration, keeps XLA from
+    recomputing the whole test for every element of every field it selects.
+    """
+    fields = lambda lane: tuple(getattr(lane, f) for f in _FAST_FIELDS)  # noqa: E731
+
+    def commit(state):
+        acc, cand, ok, flag, blocked = state
+        acc = tuple(_select(ok, c, a) for c, a in zip(cand, acc))
+        return acc, blocked | flag
+
+    def body(carry):
+        i, _, state = carry
+        acc, blocked = commit(state)
+        lane = lanes._replace(**dict(zip(_FAST_FIELDS, acc)), blocked=blocked)
+        moved, ok, flag = step(lane)
+        waiting = active_of(lane) & ((lane.status != STEP) | blocked | flag)
+        go = (jnp.sum(waiting.astype(jnp.int32)) < enough) & jnp.any(ok)
+        return i + 1, go, (acc, fields(moved), ok, flag, blocked)
+
+    acc = fields(lanes)
+    no = jnp.zeros_like(lanes.blocked)
+    init = (jnp.int32(0), jnp.bool_(True), (acc, acc, no, no, lanes.blocked))
+    _, _, state = jax.lax.while_loop(lambda c: c[1] & (c[0] < max_steps), body, init)
+    acc, blocked = commit(state)
+    return lanes._replace(**dict(zip(_FAST_FIELDS, acc)), blocked=blocked)
+
+
+def _slow_phase(body_lane, lanes: _Lane, events, active_of, slots: int, iterations: int):
+    """The full loop body (:func:`_lane_body`) for up to ``slots`` lanes that need it (not at
+    a STEP, or blocked by the fast path), ``iterations`` times, gathered into a small batch so
+    that its cost is not paid by every lane."""
+    batch = lanes.t.shape[0]
+    needs = lambda lane: active_of(lane) & ((lane.status != STEP) | lane.blocked)  # noqa: E731
+    (rows,) = jnp.nonzero(needs(lanes), size=slots, fill_value=batch)
+    used = rows < batch
+    take = jnp.minimum(rows, batch - 1)
+    sub = jax.tree.map(lambda a: a[take], lanes)
+
+    def body(_, carry):
+        sub, events = carry
+        active = used & needs(sub)
+        new, write = body_lane(sub)
+        new, write = jax.lax.optimization_barrier((new, write))
+        sub = _select(active, new._replace(blocked=jnp.zeros_like(sub.blocked)), sub)
+        events = _apply_event_writes(events, take, write, write.event & active)
+        return sub, events
+
+    sub, events = jax.lax.fori_loop(0, iterations, body, (sub, events))
+    lanes = jax.tree.map(lambda a, b: a.at[rows].set(b, mode="drop"), lanes, sub)
+    return lanes, events
+
+
 def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, period):
-    """Run a batch to ``horizon``: one ``while_loop`` over the whole batch (see module doc).
+    """Run a batch to ``horizon`` (see module doc).
 
     ``horizon`` and the sampling ``period`` are traced scalars, so one compilation serves every
-    horizon and every period.
+    horizon and every period. Without a trace, each round of the loop takes plain steps for
+    all lanes on a fast path (:func:`_fast_phase`) and then runs the full loop body only for
+    the few lanes at an event, a refinement, a probe or a restart (:func:`_slow_phase`): the
+    lanes advance exactly as if every lane ran the full body at every iteration.
     """
     init = jax.vmap(functools.partial(_lane_init, model, problem, reference, config))
     body_lane = jax.vmap(functools.partial(_lane_body, model, problem, config, horizon, period))
@@ -667,7 +805,20 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
     def cond(carry):
         return jnp.any(active_of(carry[0]))
 
-    def body(carry):
+    if config.trace_length <= 0:
+        step = jax.vmap(functools.partial(_fast_step, model, problem, config, horizon, period,
+                                          cap))
+        slots = min(_SLOW_SLOTS, batch)
+
+        def fast_slow(carry):
+            lanes, events = carry
+            lanes = _fast_phase(step, lanes, active_of, _FAST_STEPS, slots)
+            return _slow_phase(body_lane, lanes, events, active_of, slots, _SLOW_ITERATIONS)
+
+        lanes, events = jax.lax.while_loop(cond, fast_slow, (lanes, events))
+        return _outputs(model, lanes, events, traces)
+
+    def body(carry):  # with a trace: every lane runs the full body at every iteration
         lanes, events, traces = carry
         active = active_of(lanes)
         new, write = body_lane(lanes)
