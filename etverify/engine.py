@@ -540,10 +540,11 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     c0 = _event_value(comp0)
     c_try = _event_value(comp1)
     d_try = _event_rate(comp1, dcomp1)
-    hit = c_try >= 0.0
+    hit = _computed_once(c_try >= 0.0)
 
     if config.interpolant_check:
         suspect, theta = _hermite_suspect(comp0, dcomp0, comp1, dcomp1, tau)
+        suspect = _computed_once(suspect)
     else:
         suspect, theta = jnp.bool_(False), jnp.asarray(0.5)
 
@@ -569,7 +570,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     halved = start_refine | (width <= 0.5 * lane.width_ref)
     new_width_ref = jnp.where(halved, width, lane.width_ref)
     new_stall = jnp.where(halved, 0, lane.stall + 1)
-    converged = (start_refine | in_refine) & (new_hi - new_lo <= tol)
+    converged = _computed_once((start_refine | in_refine) & (new_hi - new_lo <= tol))
 
     # Accepting a plain step: a STEP with no hit and no suspicion, or a PROBE false alarm.
     probe_now = in_step & ~hit & suspect
@@ -598,7 +599,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
         step_plain = step_plain & ~sample_due
     else:
         sample_due = False
-    moves = accept_plain | converged
+    moves = _computed_once(accept_plain | converged)
     y_new = jnp.where(converged & ~sample_due, new_y_hi, y_plain)
     s_old = _norm_xt(model, lane.y)
     s_new = _norm_xt(model, y_new)
@@ -614,7 +615,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
 
     # New start values: after a plain step they are the step's end values; after a located
     # point or a probe's false alarm the next iteration is a RESTART that computes them.
-    refresh = step_plain | in_restart
+    refresh = _computed_once(step_plain | in_restart)
     lane = lane._replace(k1=_select(refresh, f_try, lane.k1),
                          comp0=_select(refresh, comp1, lane.comp0),
                          dcomp0=_select(refresh, dcomp1, lane.dcomp0))
@@ -622,7 +623,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     # control in force from it on (after an event there, the new control).
     margin = model.decrease(y_try, f_try)
     counts = refresh & lane.started & (comp1[1] >= 0.0)  # h2 = ||xt|| - r at y_try
-    new_max = counts & (margin > lane.decrease_max)
+    new_max = _computed_once(counts & (margin > lane.decrease_max))
     lane = lane._replace(decrease_max=jnp.where(new_max, margin, lane.decrease_max),
                          t_decrease_max=jnp.where(new_max, lane.t, lane.t_decrease_max))
 
@@ -636,8 +637,21 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     return lane._replace(status=jnp.where(finished, DONE, next_status), diverged=diverged), write
 
 
+def _computed_once(mask):
+    """``mask``, computed once rather than in every consumer.
+
+    XLA:CPU fuses a cheap elementwise producer into each of its consumers, so a mask that
+    selects many arrays (or every element of a state vector) would be recomputed, with all
+    the arithmetic that decides it, in each of them. A square root counts as expensive and
+    is never duplicated: ending the mask's computation with one materialises it once
+    (``sqrt`` of 0 or 1 is exact).
+    """
+    return jnp.sqrt(jnp.where(mask, 1.0, 0.0)) > 0.5
+
+
 def _select(mask, on_true, on_false):
     """Pytree-wise ``where`` with a mask broadcast over each leaf's trailing axes."""
+    mask = _computed_once(mask)
 
     def pick(a, b):
         m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(a) - jnp.ndim(mask)))
@@ -646,15 +660,17 @@ def _select(mask, on_true, on_false):
     return jax.tree.map(pick, on_true, on_false)
 
 
+_COMPILER_OPTIONS = {}
+_FAST_PATH = True
+
 # Sizes of the fast/slow split (per device; see _rollout_batch).
 _SLOW_SLOTS = 64  # lanes the slow path handles at once
 _SLOW_ITERATIONS = 6  # full loop iterations per slow round: a hit, ~4 refinements, a restart
 _FAST_STEPS = 32  # most fast steps per round
 
 # The lane fields that a plain step changes (the fast path's loop state).
-_FAST_FIELDS = ("t", "y", "k1", "comp0", "dcomp0", "status", "n_steps", "n_iter", "entered",
-                "t_entry", "events_before_entry", "entered_r1", "t_entry_r1", "xt_max_after",
-                "t_xt_max_after", "decrease_max", "t_decrease_max")
+_FAST_FIELDS = ("t", "y", "k1", "comp0", "dcomp0", "status", "n_steps", "n_iter", "xt_max_after",
+                "t_xt_max_after", "decrease_max", "t_decrease_max", "blocked")
 
 
 def _surely_quiet(comp0, dcomp0, comp1, dcomp1, tau):
@@ -677,12 +693,14 @@ def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, p
                lane: _Lane):
     """One plain step of a lane, exactly as :func:`_lane_body` takes it, if it is plain.
 
-    Returns ``(moved, ok, flag)``: the lane after the step, whether the step is plain (the
-    lane is at a STEP, the step hits nothing, is surely quiet (:func:`_surely_quiet`), stays
-    finite, within the divergence bound, the iteration cap and before the next sampling
-    instant), and ``flag``: the lane was eligible but the step is not plain, so the full body
-    must take it. A plain step's other effects in :func:`_lane_body` (the REFINE bracket's
-    ``width_ref``/``stall`` and the last trial point) are overwritten before they are read.
+    A step is plain if the lane is at a STEP (and not blocked), the step hits nothing and is
+    surely quiet (:func:`_surely_quiet`), stays finite and within the divergence bound, stays
+    below the iteration cap and before the next sampling instant, and does not enter the r-
+    or r1-ball for the first time (which happens once per trajectory: left to the full body
+    so that the entry statistics need no work here). A plain step's other effects in
+    :func:`_lane_body` (the REFINE bracket's ``width_ref``/``stall`` and the last trial point)
+    are overwritten before they are read. A lane whose step is not plain stays where it is,
+    ``blocked``, for the full body to take that step.
     """
     h = float(config.step)
 
@@ -704,54 +722,44 @@ def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     else:
         quiet = _event_value(comp1) < 0.0
     sane = jnp.sqrt(jnp.sum(y_try ** 2)) <= config.divergence_bound  # False for NaN
-    ok = eligible & quiet & sane
+    s_new = _norm_xt(model, y_try)
+    entry = (~lane.entered & (s_new < problem.r)) | (~lane.entered_r1 & (s_new < problem.r1))
+    ok = _computed_once(eligible & quiet & sane & ~entry)
 
-    # The statistics of an accepted plain step, as in _lane_body.
+    # The statistics of an accepted plain step, as in _lane_body (_record_entry without an
+    # entry, and the decrease margin).
     t_new = lane.t + tau
-    moved = _record_entry(lane, problem, lane.t, _norm_xt(model, lane.y), t_new,
-                          _norm_xt(model, y_try))
+    new_xt_max = lane.entered & (s_new > lane.xt_max_after)
     margin = model.decrease(y_try, f_try)
     new_max = lane.started & (comp1[1] >= 0.0) & (margin > lane.decrease_max)
-    moved = moved._replace(
+    moved = lane._replace(
         t=t_new, y=y_try, k1=f_try, comp0=comp1, dcomp0=dcomp1,
         status=jnp.where(t_new >= horizon, jnp.int32(DONE), jnp.int32(STEP)),
         n_steps=lane.n_steps + 1, n_iter=lane.n_iter + 1,
+        xt_max_after=jnp.where(lane.entered, jnp.maximum(lane.xt_max_after, s_new),
+                               lane.xt_max_after),
+        t_xt_max_after=jnp.where(new_xt_max, t_new, lane.t_xt_max_after),
         decrease_max=jnp.where(new_max, margin, lane.decrease_max),
         t_decrease_max=jnp.where(new_max, t_new, lane.t_decrease_max))
-    return moved, ok, eligible & ~ok
+    lane = _select(ok, moved, lane)
+    return lane._replace(blocked=lane.blocked | (eligible & ~ok)), ok
 
 
 def _fast_phase(step, lanes: _Lane, active_of, max_steps: int, enough: int):
-    """Plain steps for every lane that can take them, until ``enough`` lanes wait for the
-    slow path, no lane can step, or ``max_steps`` steps.
-
-    A lane stops (``blocked``) at the first step that is not plain. Each iteration commits the
-    previous iteration's candidate steps and computes the next: committing with a mask from
-    the loop state, rather than one computed in the same iteration, keeps XLA from
-    recomputing the whole test for every element of every field it selects.
-    """
-    fields = lambda lane: tuple(getattr(lane, f) for f in _FAST_FIELDS)  # noqa: E731
-
-    def commit(state):
-        acc, cand, ok, flag, blocked = state
-        acc = tuple(_select(ok, c, a) for c, a in zip(cand, acc))
-        return acc, blocked | flag
+    """Plain steps (:func:`_fast_step`) for every lane that can take them, until ``enough``
+    lanes wait for the slow path, no lane can step, or ``max_steps`` steps."""
 
     def body(carry):
         i, _, state = carry
-        acc, blocked = commit(state)
-        lane = lanes._replace(**dict(zip(_FAST_FIELDS, acc)), blocked=blocked)
-        moved, ok, flag = step(lane)
-        waiting = active_of(lane) & ((lane.status != STEP) | blocked | flag)
+        lane = lanes._replace(**dict(zip(_FAST_FIELDS, state)))
+        lane, ok = step(lane)
+        waiting = active_of(lane) & ((lane.status != STEP) | lane.blocked)
         go = (jnp.sum(waiting.astype(jnp.int32)) < enough) & jnp.any(ok)
-        return i + 1, go, (acc, fields(moved), ok, flag, blocked)
+        return i + 1, go, tuple(getattr(lane, f) for f in _FAST_FIELDS)
 
-    acc = fields(lanes)
-    no = jnp.zeros_like(lanes.blocked)
-    init = (jnp.int32(0), jnp.bool_(True), (acc, acc, no, no, lanes.blocked))
+    init = (jnp.int32(0), jnp.bool_(True), tuple(getattr(lanes, f) for f in _FAST_FIELDS))
     _, _, state = jax.lax.while_loop(lambda c: c[1] & (c[0] < max_steps), body, init)
-    acc, blocked = commit(state)
-    return lanes._replace(**dict(zip(_FAST_FIELDS, acc)), blocked=blocked)
+    return lanes._replace(**dict(zip(_FAST_FIELDS, state)))
 
 
 def _slow_phase(body_lane, lanes: _Lane, events, active_of, slots: int, iterations: int):
@@ -771,7 +779,7 @@ def _slow_phase(body_lane, lanes: _Lane, events, active_of, slots: int, iteratio
         new, write = body_lane(sub)
         new, write = jax.lax.optimization_barrier((new, write))
         sub = _select(active, new._replace(blocked=jnp.zeros_like(sub.blocked)), sub)
-        events = _apply_event_writes(events, take, write, write.event & active)
+        events = _apply_event_writes(events, rows, write, write.event & active)
         return sub, events
 
     sub, events = jax.lax.fori_loop(0, iterations, body, (sub, events))
@@ -805,7 +813,7 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
     def cond(carry):
         return jnp.any(active_of(carry[0]))
 
-    if config.trace_length <= 0:
+    if config.trace_length <= 0 and _FAST_PATH:
         step = jax.vmap(functools.partial(_fast_step, model, problem, config, horizon, period,
                                           cap))
         slots = min(_SLOW_SLOTS, batch)
@@ -835,10 +843,13 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
 
 
 def _apply_event_writes(events, rows, write: _Write, mask):
+    """Write the recorded events; ``rows`` past the batch (unused slow-path slots) are
+    dropped, so that they cannot overwrite a real row's write."""
     max_events = events.shape[1]
     idx = jnp.clip(write.event_index, 0, max_events - 1)
     ok = mask & (write.event_index < max_events)
-    return events.at[rows, idx].set(jnp.where(ok, write.event_t, events[rows, idx]))
+    old = events[jnp.minimum(rows, events.shape[0] - 1), idx]
+    return events.at[rows, idx].set(jnp.where(ok, write.event_t, old), mode="drop")
 
 
 def _empty_traces(batch: int, length: int):
@@ -913,7 +924,7 @@ def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_de
         replicated = jax.sharding.NamedSharding(mesh, PartitionSpec())
     else:
         sharding = replicated = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    return jax.jit(batched), sharding, replicated
+    return jax.jit(batched, compiler_options=_COMPILER_OPTIONS or None), sharding, replicated
 
 
 def constant_L_event_buffer(horizon: float) -> int:
