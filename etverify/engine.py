@@ -664,9 +664,9 @@ _COMPILER_OPTIONS = {}
 _FAST_PATH = True
 
 # Sizes of the fast/slow split (per device; see _rollout_batch).
-_SLOW_SLOTS = 64  # lanes the slow path handles at once
+_SLOW_SLOTS = 128  # lanes the slow path handles at once
 _SLOW_ITERATIONS = 6  # full loop iterations per slow round: a hit, ~4 refinements, a restart
-_FAST_STEPS = 32  # most fast steps per round
+_FAST_STEPS = 8  # most fast steps per round
 
 # The lane fields that a plain step changes (the fast path's loop state).
 _FAST_FIELDS = ("t", "y", "k1", "comp0", "dcomp0", "status", "n_steps", "n_iter", "xt_max_after",
@@ -762,27 +762,36 @@ def _fast_phase(step, lanes: _Lane, active_of, max_steps: int, enough: int):
     return lanes._replace(**dict(zip(_FAST_FIELDS, state)))
 
 
-def _slow_phase(body_lane, lanes: _Lane, events, active_of, slots: int, iterations: int):
+def _slow_phase(body_lane, body_lane_unprobed, lanes: _Lane, events, active_of, slots: int,
+                iterations: int):
     """The full loop body (:func:`_lane_body`) for up to ``slots`` lanes that need it (not at
     a STEP, or blocked by the fast path), ``iterations`` times, gathered into a small batch so
-    that its cost is not paid by every lane."""
+    that its cost is not paid by every lane.
+
+    Only the first iteration can meet a STEP: a blocked lane's step is taken there, and a lane
+    that comes back to a STEP later (after a restart) is no longer blocked, so it waits for
+    the fast path. The later iterations therefore use ``body_lane_unprobed``, the body without
+    the Hermite probe test, which only a STEP reads.
+    """
     batch = lanes.t.shape[0]
     needs = lambda lane: active_of(lane) & ((lane.status != STEP) | lane.blocked)  # noqa: E731
     (rows,) = jnp.nonzero(needs(lanes), size=slots, fill_value=batch)
     used = rows < batch
-    take = jnp.minimum(rows, batch - 1)
-    sub = jax.tree.map(lambda a: a[take], lanes)
+    sub = jax.tree.map(lambda a: a[jnp.minimum(rows, batch - 1)], lanes)
 
-    def body(_, carry):
-        sub, events = carry
-        active = used & needs(sub)
-        new, write = body_lane(sub)
-        new, write = jax.lax.optimization_barrier((new, write))
-        sub = _select(active, new._replace(blocked=jnp.zeros_like(sub.blocked)), sub)
-        events = _apply_event_writes(events, rows, write, write.event & active)
-        return sub, events
+    def iterate(body):
+        def run(sub, events):
+            active = used & needs(sub)
+            new, write = body(sub)
+            new = new._replace(blocked=jnp.zeros_like(sub.blocked))
+            sub = _select(active, new, sub)
+            events = _apply_event_writes(events, rows, write, write.event & active)
+            return sub, events
+        return run
 
-    sub, events = jax.lax.fori_loop(0, iterations, body, (sub, events))
+    sub, events = iterate(body_lane)(sub, events)
+    later = iterate(body_lane_unprobed)
+    sub, events = jax.lax.fori_loop(0, iterations - 1, lambda _, c: later(*c), (sub, events))
     lanes = jax.tree.map(lambda a, b: a.at[rows].set(b, mode="drop"), lanes, sub)
     return lanes, events
 
@@ -816,12 +825,16 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
     if config.trace_length <= 0 and _FAST_PATH:
         step = jax.vmap(functools.partial(_fast_step, model, problem, config, horizon, period,
                                           cap))
+        unprobed = config._replace(interpolant_check=False)
+        body_unprobed = jax.vmap(functools.partial(_lane_body, model, problem, unprobed, horizon,
+                                                   period))
         slots = min(_SLOW_SLOTS, batch)
 
         def fast_slow(carry):
             lanes, events = carry
             lanes = _fast_phase(step, lanes, active_of, _FAST_STEPS, slots)
-            return _slow_phase(body_lane, lanes, events, active_of, slots, _SLOW_ITERATIONS)
+            return _slow_phase(body_lane, body_unprobed, lanes, events, active_of, slots,
+                               _SLOW_ITERATIONS)
 
         lanes, events = jax.lax.while_loop(cond, fast_slow, (lanes, events))
         return _outputs(model, lanes, events, traces)
