@@ -26,6 +26,13 @@ At a located point the input switches (if ``s >= 0``) and then the trigger is ev
 the new ``v``: an event happens if ``min(h1, h2) >= 0``. ``L_i`` follows Remark rem:Li
 (``L_i = min(L_{i-1}, L(||xt(t_i)||))``) or stays ``L_0`` (constant policy).
 
+How the iterations are scheduled does not change what they compute. Without a trace and with
+the adaptive policy, each round of the batch's loop first takes plain STEPs for every lane that
+can (a cheap test shows the step has no hit and nothing for the probe to find), stopping a lane
+at its first step that needs more; then the full loop body runs, for a few iterations, only on
+the few lanes gathered there (at a hit, a refinement, a probe or a restart). Events are tens of
+Hz at a 1 kHz step, so most iterations are plain steps and most of the body's cost is saved.
+
 Per-trajectory statistics are accumulated in the loop (nothing but the optional event buffer
 and trace grows with time): see :class:`Rollout`.
 """
@@ -660,7 +667,6 @@ def _select(mask, on_true, on_false):
     return jax.tree.map(pick, on_true, on_false)
 
 
-_COMPILER_OPTIONS = {}
 _FAST_PATH = True
 
 # Sizes of the fast/slow split (per device; see _rollout_batch).
@@ -695,7 +701,7 @@ def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, p
 
     A step is plain if the lane is at a STEP (and not blocked), the step hits nothing and is
     surely quiet (:func:`_surely_quiet`), stays finite and within the divergence bound, stays
-    below the iteration cap and before the next sampling instant, and does not enter the r-
+    below the iteration cap, and does not enter the r-
     or r1-ball for the first time (which happens once per trajectory: left to the full body
     so that the entry statistics need no work here). A plain step's other effects in
     :func:`_lane_body` (the REFINE bracket's ``width_ref``/``stall`` and the last trial point)
@@ -712,8 +718,6 @@ def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, p
 
     tau = jnp.minimum(h, horizon - lane.t)
     eligible = (lane.status == STEP) & ~lane.blocked & (lane.n_iter < cap)
-    if config.sampling_period is not None:  # a sampling instant in this step: the full body
-        eligible = eligible & (lane.n_events.astype(jnp.float64) * period - lane.t > tau)
     y_try = rk4_step(rhs, lane.y, tau, lane.k1)
     f_try = rhs(y_try)
     comp1, dcomp1 = jax.jvp(comps, (y_try,), (f_try,))
@@ -822,7 +826,13 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
     def cond(carry):
         return jnp.any(active_of(carry[0]))
 
-    if config.trace_length <= 0 and _FAST_PATH:
+    # The fast path pays where events are sparse (tens of Hz at a 1 kHz step, the adaptive
+    # policy). A constant L fires at kHz rates near r: nearly every lane needs the full body
+    # nearly every step, so the plain loop below is faster there. The periodic-sampling
+    # baseline and traced runs (a few trajectories, for figures) also take the plain loop.
+    fast = (config.trace_length <= 0 and config.L_policy == "adaptive"
+            and config.sampling_period is None)
+    if fast and _FAST_PATH:
         step = jax.vmap(functools.partial(_fast_step, model, problem, config, horizon, period,
                                           cap))
         unprobed = config._replace(interpolant_check=False)
@@ -937,7 +947,7 @@ def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_de
         replicated = jax.sharding.NamedSharding(mesh, PartitionSpec())
     else:
         sharding = replicated = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    return jax.jit(batched, compiler_options=_COMPILER_OPTIONS or None), sharding, replicated
+    return jax.jit(batched), sharding, replicated
 
 
 def constant_L_event_buffer(horizon: float) -> int:

@@ -168,6 +168,39 @@ def test_batch_matches_single_runs_and_sharding():
         np.testing.assert_array_equal(one.event_times[0], batch.event_times[i])
 
 
+@pytest.mark.parametrize("reference, extra", [
+    ("case1", {}),
+    ("case2", {}),
+    ("case1", {"interpolant_check": False}),
+])
+def test_fast_path_gives_the_plain_loop_results_bit_for_bit(monkeypatch, reference, extra):
+    """The fast path (plain steps for all lanes, the full body for a few) is an optimisation
+    only: every count and flag equals that of the loop where every lane runs the full body,
+    and every time and norm too, up to the rounding of differently fused arithmetic."""
+    import etverify.engine as engine
+
+    problem = load_problem("spring")
+    rng = np.random.default_rng(11)
+    x0s = rng.uniform(-5, 5, (40, 2))
+    phases = rng.uniform(0, 2 * np.pi, 40)
+    config = EngineConfig(horizon=3.0, **extra)
+    fast = simulate(problem, reference, x0s, phases, config)
+    monkeypatch.setattr(engine, "_FAST_PATH", False)
+    engine._compiled.cache_clear()
+    try:
+        plain = simulate(problem, reference, x0s, phases, config)
+    finally:
+        engine._compiled.cache_clear()
+    for name, a in fast._asdict().items():
+        if a is None:
+            continue
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(a, getattr(plain, name), rtol=1e-12, atol=1e-13,
+                                       err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, getattr(plain, name), err_msg=name)
+
+
 def test_periodic_sampling_baseline_updates_on_the_grid():
     problem = load_problem("spring")
     res = simulate(problem, "case1", problem.x0, 0.0,
