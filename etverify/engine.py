@@ -26,6 +26,13 @@ At a located point the input switches (if ``s >= 0``) and then the trigger is ev
 the new ``v``: an event happens if ``min(h1, h2) >= 0``. ``L_i`` follows Remark rem:Li
 (``L_i = min(L_{i-1}, L(||xt(t_i)||))``) or stays ``L_0`` (constant policy).
 
+How the iterations are scheduled does not change what they compute. Without a trace and with
+the adaptive policy, each round of the batch's loop first takes plain STEPs for every lane that
+can (a cheap test shows the step has no hit and nothing for the probe to find), stopping a lane
+at its first step that needs more; then the full loop body runs, for a few iterations, only on
+the few lanes gathered there (at a hit, a refinement, a probe or a restart). Events are tens of
+Hz at a 1 kHz step, so most iterations are plain steps and most of the body's cost is saved.
+
 Per-trajectory statistics are accumulated in the loop (nothing but the optional event buffer
 and trace grows with time): see :class:`Rollout`.
 """
@@ -219,6 +226,7 @@ class _Lane(NamedTuple):
     n_iter: jnp.ndarray
     n_probes: jnp.ndarray
     jumps: jnp.ndarray
+    blocked: jnp.ndarray  # the fast path declined this lane's next step (see _fast_phase)
 
 
 class _Write(NamedTuple):
@@ -393,6 +401,7 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         decrease_max=jnp.asarray(-jnp.inf), t_decrease_max=jnp.asarray(jnp.nan),
         overflow=jnp.bool_(False), diverged=jnp.bool_(False), n_steps=jnp.int32(0),
         n_iter=jnp.int32(0), n_probes=jnp.int32(0), jumps=jnp.int32(0),
+        blocked=jnp.bool_(False),
     )
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
@@ -538,10 +547,11 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     c0 = _event_value(comp0)
     c_try = _event_value(comp1)
     d_try = _event_rate(comp1, dcomp1)
-    hit = c_try >= 0.0
+    hit = _computed_once(c_try >= 0.0)
 
     if config.interpolant_check:
         suspect, theta = _hermite_suspect(comp0, dcomp0, comp1, dcomp1, tau)
+        suspect = _computed_once(suspect)
     else:
         suspect, theta = jnp.bool_(False), jnp.asarray(0.5)
 
@@ -567,7 +577,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     halved = start_refine | (width <= 0.5 * lane.width_ref)
     new_width_ref = jnp.where(halved, width, lane.width_ref)
     new_stall = jnp.where(halved, 0, lane.stall + 1)
-    converged = (start_refine | in_refine) & (new_hi - new_lo <= tol)
+    converged = _computed_once((start_refine | in_refine) & (new_hi - new_lo <= tol))
 
     # Accepting a plain step: a STEP with no hit and no suspicion, or a PROBE false alarm.
     probe_now = in_step & ~hit & suspect
@@ -596,7 +606,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
         step_plain = step_plain & ~sample_due
     else:
         sample_due = False
-    moves = accept_plain | converged
+    moves = _computed_once(accept_plain | converged)
     y_new = jnp.where(converged & ~sample_due, new_y_hi, y_plain)
     s_old = _norm_xt(model, lane.y)
     s_new = _norm_xt(model, y_new)
@@ -612,7 +622,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
 
     # New start values: after a plain step they are the step's end values; after a located
     # point or a probe's false alarm the next iteration is a RESTART that computes them.
-    refresh = step_plain | in_restart
+    refresh = _computed_once(step_plain | in_restart)
     lane = lane._replace(k1=_select(refresh, f_try, lane.k1),
                          comp0=_select(refresh, comp1, lane.comp0),
                          dcomp0=_select(refresh, dcomp1, lane.dcomp0))
@@ -620,7 +630,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     # control in force from it on (after an event there, the new control).
     margin = model.decrease(y_try, f_try)
     counts = refresh & lane.started & (comp1[1] >= 0.0)  # h2 = ||xt|| - r at y_try
-    new_max = counts & (margin > lane.decrease_max)
+    new_max = _computed_once(counts & (margin > lane.decrease_max))
     lane = lane._replace(decrease_max=jnp.where(new_max, margin, lane.decrease_max),
                          t_decrease_max=jnp.where(new_max, lane.t, lane.t_decrease_max))
 
@@ -634,8 +644,21 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     return lane._replace(status=jnp.where(finished, DONE, next_status), diverged=diverged), write
 
 
+def _computed_once(mask):
+    """``mask``, computed once rather than in every consumer.
+
+    XLA:CPU fuses a cheap elementwise producer into each of its consumers, so a mask that
+    selects many arrays (or every element of a state vector) would be recomputed, with all
+    the arithmetic that decides it, in each of them. A square root counts as expensive and
+    is never duplicated: ending the mask's computation with one materialises it once
+    (``sqrt`` of 0 or 1 is exact).
+    """
+    return jnp.sqrt(jnp.where(mask, 1.0, 0.0)) > 0.5
+
+
 def _select(mask, on_true, on_false):
     """Pytree-wise ``where`` with a mask broadcast over each leaf's trailing axes."""
+    mask = _computed_once(mask)
 
     def pick(a, b):
         m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(a) - jnp.ndim(mask)))
@@ -644,11 +667,147 @@ def _select(mask, on_true, on_false):
     return jax.tree.map(pick, on_true, on_false)
 
 
+_FAST_PATH = True
+
+# Sizes of the fast/slow split (per device; see _rollout_batch).
+_SLOW_SLOTS = 128  # lanes the slow path handles at once
+_SLOW_ITERATIONS = 6  # full loop iterations per slow round: a hit, ~4 refinements, a restart
+_FAST_STEPS = 8  # most fast steps per round
+
+# The lane fields that a plain step changes (the fast path's loop state).
+_FAST_FIELDS = ("t", "y", "k1", "comp0", "dcomp0", "status", "n_steps", "n_iter", "xt_max_after",
+                "t_xt_max_after", "decrease_max", "t_decrease_max", "blocked")
+
+
+def _surely_quiet(comp0, dcomp0, comp1, dcomp1, tau):
+    """True where no candidate point of :func:`_hermite_suspect` can have ``c >= 0``.
+
+    On ``[0, 1]`` a cubic lies below its Bernstein control points ``c0, c0 + m0/3, c1 - m1/3,
+    c1`` (``m = tau * d``), so ``max(min(B_h1, B_h2), B_s) < 0`` for the largest control
+    points ``B`` of each component's interpolant means the probe test would find nothing, and
+    since ``c1`` is a control point, that the step has no hit either. The slack (1e-12 of the
+    coefficients' size, ~100 times their rounding error) keeps this conservative in floating
+    point: a doubtful step is left to the full loop body, which decides as before.
+    """
+    m0, m1 = tau * dcomp0, tau * dcomp1
+    top = jnp.maximum(jnp.maximum(comp0, comp1), jnp.maximum(comp0 + m0 / 3.0, comp1 - m1 / 3.0))
+    top = top + 1e-12 * (jnp.abs(comp0) + jnp.abs(comp1) + jnp.abs(m0) + jnp.abs(m1))
+    return jnp.maximum(jnp.minimum(top[0], top[1]), top[2]) < 0.0
+
+
+def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, period, cap,
+               lane: _Lane):
+    """One plain step of a lane, exactly as :func:`_lane_body` takes it, if it is plain.
+
+    A step is plain if the lane is at a STEP (and not blocked), the step hits nothing and is
+    surely quiet (:func:`_surely_quiet`), stays finite and within the divergence bound, stays
+    below the iteration cap, and does not enter the r-
+    or r1-ball for the first time (which happens once per trajectory: left to the full body
+    so that the entry statistics need no work here). A plain step's other effects in
+    :func:`_lane_body` (the REFINE bracket's ``width_ref``/``stall`` and the last trial point)
+    are overwritten before they are read. A lane whose step is not plain stays where it is,
+    ``blocked``, for the full body to take that step.
+    """
+    h = float(config.step)
+
+    def rhs(y):
+        return model.rhs(y, lane.u_hold, lane.mode)
+
+    def comps(y):
+        return model.components(y, lane.mode, lane.started, lane.xi_hold, lane.L)
+
+    tau = jnp.minimum(h, horizon - lane.t)
+    eligible = (lane.status == STEP) & ~lane.blocked & (lane.n_iter < cap)
+    y_try = rk4_step(rhs, lane.y, tau, lane.k1)
+    f_try = rhs(y_try)
+    comp1, dcomp1 = jax.jvp(comps, (y_try,), (f_try,))
+    if config.interpolant_check:
+        quiet = _surely_quiet(lane.comp0, lane.dcomp0, comp1, dcomp1, tau)
+    else:
+        quiet = _event_value(comp1) < 0.0
+    sane = jnp.sqrt(jnp.sum(y_try ** 2)) <= config.divergence_bound  # False for NaN
+    s_new = _norm_xt(model, y_try)
+    entry = (~lane.entered & (s_new < problem.r)) | (~lane.entered_r1 & (s_new < problem.r1))
+    ok = _computed_once(eligible & quiet & sane & ~entry)
+
+    # The statistics of an accepted plain step, as in _lane_body (_record_entry without an
+    # entry, and the decrease margin).
+    t_new = lane.t + tau
+    new_xt_max = lane.entered & (s_new > lane.xt_max_after)
+    margin = model.decrease(y_try, f_try)
+    new_max = lane.started & (comp1[1] >= 0.0) & (margin > lane.decrease_max)
+    moved = lane._replace(
+        t=t_new, y=y_try, k1=f_try, comp0=comp1, dcomp0=dcomp1,
+        status=jnp.where(t_new >= horizon, jnp.int32(DONE), jnp.int32(STEP)),
+        n_steps=lane.n_steps + 1, n_iter=lane.n_iter + 1,
+        xt_max_after=jnp.where(lane.entered, jnp.maximum(lane.xt_max_after, s_new),
+                               lane.xt_max_after),
+        t_xt_max_after=jnp.where(new_xt_max, t_new, lane.t_xt_max_after),
+        decrease_max=jnp.where(new_max, margin, lane.decrease_max),
+        t_decrease_max=jnp.where(new_max, t_new, lane.t_decrease_max))
+    lane = _select(ok, moved, lane)
+    return lane._replace(blocked=lane.blocked | (eligible & ~ok)), ok
+
+
+def _fast_phase(step, lanes: _Lane, active_of, max_steps: int, enough: int):
+    """Plain steps (:func:`_fast_step`) for every lane that can take them, until ``enough``
+    lanes wait for the slow path, no lane can step, or ``max_steps`` steps."""
+
+    def body(carry):
+        i, _, state = carry
+        lane = lanes._replace(**dict(zip(_FAST_FIELDS, state)))
+        lane, ok = step(lane)
+        waiting = active_of(lane) & ((lane.status != STEP) | lane.blocked)
+        go = (jnp.sum(waiting.astype(jnp.int32)) < enough) & jnp.any(ok)
+        return i + 1, go, tuple(getattr(lane, f) for f in _FAST_FIELDS)
+
+    init = (jnp.int32(0), jnp.bool_(True), tuple(getattr(lanes, f) for f in _FAST_FIELDS))
+    _, _, state = jax.lax.while_loop(lambda c: c[1] & (c[0] < max_steps), body, init)
+    return lanes._replace(**dict(zip(_FAST_FIELDS, state)))
+
+
+def _slow_phase(body_lane, body_lane_unprobed, lanes: _Lane, events, active_of, slots: int,
+                iterations: int):
+    """The full loop body (:func:`_lane_body`) for up to ``slots`` lanes that need it (not at
+    a STEP, or blocked by the fast path), ``iterations`` times, gathered into a small batch so
+    that its cost is not paid by every lane.
+
+    Only the first iteration can meet a STEP: a blocked lane's step is taken there, and a lane
+    that comes back to a STEP later (after a restart) is no longer blocked, so it waits for
+    the fast path. The later iterations therefore use ``body_lane_unprobed``, the body without
+    the Hermite probe test, which only a STEP reads.
+    """
+    batch = lanes.t.shape[0]
+    needs = lambda lane: active_of(lane) & ((lane.status != STEP) | lane.blocked)  # noqa: E731
+    (rows,) = jnp.nonzero(needs(lanes), size=slots, fill_value=batch)
+    used = rows < batch
+    sub = jax.tree.map(lambda a: a[jnp.minimum(rows, batch - 1)], lanes)
+
+    def iterate(body):
+        def run(sub, events):
+            active = used & needs(sub)
+            new, write = body(sub)
+            new = new._replace(blocked=jnp.zeros_like(sub.blocked))
+            sub = _select(active, new, sub)
+            events = _apply_event_writes(events, rows, write, write.event & active)
+            return sub, events
+        return run
+
+    sub, events = iterate(body_lane)(sub, events)
+    later = iterate(body_lane_unprobed)
+    sub, events = jax.lax.fori_loop(0, iterations - 1, lambda _, c: later(*c), (sub, events))
+    lanes = jax.tree.map(lambda a, b: a.at[rows].set(b, mode="drop"), lanes, sub)
+    return lanes, events
+
+
 def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, period):
-    """Run a batch to ``horizon``: one ``while_loop`` over the whole batch (see module doc).
+    """Run a batch to ``horizon`` (see module doc).
 
     ``horizon`` and the sampling ``period`` are traced scalars, so one compilation serves every
-    horizon and every period.
+    horizon and every period. Without a trace, each round of the loop takes plain steps for
+    all lanes on a fast path (:func:`_fast_phase`) and then runs the full loop body only for
+    the few lanes at an event, a refinement, a probe or a restart (:func:`_slow_phase`): the
+    lanes advance exactly as if every lane ran the full body at every iteration.
     """
     init = jax.vmap(functools.partial(_lane_init, model, problem, reference, config))
     body_lane = jax.vmap(functools.partial(_lane_body, model, problem, config, horizon, period))
@@ -667,7 +826,30 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
     def cond(carry):
         return jnp.any(active_of(carry[0]))
 
-    def body(carry):
+    # The fast path pays where events are sparse (tens of Hz at a 1 kHz step, the adaptive
+    # policy). A constant L fires at kHz rates near r: nearly every lane needs the full body
+    # nearly every step, so the plain loop below is faster there. The periodic-sampling
+    # baseline and traced runs (a few trajectories, for figures) also take the plain loop.
+    fast = (config.trace_length <= 0 and config.L_policy == "adaptive"
+            and config.sampling_period is None)
+    if fast and _FAST_PATH:
+        step = jax.vmap(functools.partial(_fast_step, model, problem, config, horizon, period,
+                                          cap))
+        unprobed = config._replace(interpolant_check=False)
+        body_unprobed = jax.vmap(functools.partial(_lane_body, model, problem, unprobed, horizon,
+                                                   period))
+        slots = min(_SLOW_SLOTS, batch)
+
+        def fast_slow(carry):
+            lanes, events = carry
+            lanes = _fast_phase(step, lanes, active_of, _FAST_STEPS, slots)
+            return _slow_phase(body_lane, body_unprobed, lanes, events, active_of, slots,
+                               _SLOW_ITERATIONS)
+
+        lanes, events = jax.lax.while_loop(cond, fast_slow, (lanes, events))
+        return _outputs(model, lanes, events, traces)
+
+    def body(carry):  # with a trace: every lane runs the full body at every iteration
         lanes, events, traces = carry
         active = active_of(lanes)
         new, write = body_lane(lanes)
@@ -684,10 +866,13 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
 
 
 def _apply_event_writes(events, rows, write: _Write, mask):
+    """Write the recorded events; ``rows`` past the batch (unused slow-path slots) are
+    dropped, so that they cannot overwrite a real row's write."""
     max_events = events.shape[1]
     idx = jnp.clip(write.event_index, 0, max_events - 1)
     ok = mask & (write.event_index < max_events)
-    return events.at[rows, idx].set(jnp.where(ok, write.event_t, events[rows, idx]))
+    old = events[jnp.minimum(rows, events.shape[0] - 1), idx]
+    return events.at[rows, idx].set(jnp.where(ok, write.event_t, old), mode="drop")
 
 
 def _empty_traces(batch: int, length: int):
