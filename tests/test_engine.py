@@ -221,3 +221,23 @@ def test_bad_config_names_the_field(field, config):
     with pytest.raises(InputError) as info:
         simulate(problem, "case1", problem.x0, 0.0, config)
     assert info.value.field == field
+
+
+@pytest.mark.parametrize("policy, n, horizon", [("adaptive", 1024, 3.0), ("constant", 64, 1.0)])
+def test_event_buffer_has_no_holes_on_any_lane(policy, n, horizon):
+    """Every row's first n_events event times are finite and increasing, the last lane of each
+    device shard included (rows 511 and 1023 of a 1024 batch: lanes whose event writes are
+    scattered last, where a lost write would leave NaN holes)."""
+    problem = load_problem("spring")
+    rng = np.random.default_rng(5)
+    x0s = rng.uniform(-5, 5, (n, 2))
+    phases = rng.uniform(0, 2 * np.pi, n)
+    config = EngineConfig(horizon=horizon, L_policy=policy,
+                          max_events=4096 if policy == "adaptive" else 8192)
+    res = simulate(problem, "case1", x0s, phases, config)
+    for i in range(n):
+        k = int(res.n_events[i])
+        times = res.event_times[i, :k]
+        assert np.all(np.isfinite(times)), f"row {i}: {int(np.sum(~np.isfinite(times)))} holes"
+        assert np.all(np.diff(times) > 0), f"row {i}"
+        assert np.all(np.isnan(res.event_times[i, k:]))
