@@ -117,12 +117,21 @@ def run(args) -> int:
                 raise InputError(key, f"the sweep's {key} {sweep_cfg.get(key)!r}", given)
             setattr(args, key, sweep_cfg.get(key))
         for key in ("sigma", "r"):
-            if getattr(args, key) is None:
-                setattr(args, key, sweep_cfg.get(key))
-        if args.gain is None and sweep_cfg.get("gain") is not None:
-            args.gain = ",".join(str(g) for g in sweep_cfg["gain"])
-        if args.L_policy is None:
-            args.L_policy = sweep_cfg.get("L_policy", "adaptive")
+            given, used = getattr(args, key), sweep_cfg.get(key)
+            if given is not None and (used is None or float(given) != float(used)):
+                raise InputError(key, f"the sweep's {key} ({used!r}; None = the problem's)",
+                                 given)
+            setattr(args, key, used)
+        used_gain = sweep_cfg.get("gain")
+        if args.gain is not None and (used_gain is None or [
+                float(g) for g in str(args.gain).split(",")] != [float(g) for g in used_gain]):
+            raise InputError("gain", f"the sweep's gain ({used_gain!r})", args.gain)
+        if used_gain is not None:
+            args.gain = ",".join(repr(float(g)) for g in used_gain)
+        used_policy = sweep_cfg.get("L_policy", "adaptive")
+        if args.L_policy is not None and args.L_policy != used_policy:
+            raise InputError("L", f"the sweep's L policy {used_policy!r}", args.L_policy)
+        args.L_policy = used_policy
     args.problem = args.problem or "spring"
     args.reference = args.reference or "case1"
     problem, reference = problem_from_args(args)

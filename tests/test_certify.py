@@ -139,7 +139,7 @@ def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
     assert observed / res.T_certified <= 3.0
 
 
-def test_cli_certify_with_sweep(tmp_path):
+def test_cli_certify_with_sweep(tmp_path, capsys):
     from etverify.sweep import config_from_dict, run_sweep
 
     out = tmp_path / "sw"
@@ -161,6 +161,12 @@ def test_cli_certify_with_sweep(tmp_path):
     assert 0 < o["T_certified"] <= o["observed_min"]
     assert o["ratio"] == pytest.approx(o["observed_min"] / o["T_certified"])
     assert o["sound_on_sweep"] is True
+    # A design or policy other than the sweep's is refused (the ratio would compare apples
+    # with pears).
+    capsys.readouterr()
+    for extra, field in ((["--sigma", "0.5"], "sigma"), (["--L", "constant"], "L")):
+        assert main(["certify", "--sweep", str(out), *extra]) == 2
+        assert capsys.readouterr().err.startswith(f"etverify certify: error: {field}:")
 
 
 @pytest.mark.parametrize("argv,field", [
