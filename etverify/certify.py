@@ -52,6 +52,7 @@ from etverify import interval as iv
 from etverify.errors import InputError
 from etverify.inclusion import natural_inclusion
 from etverify.interval import Interval
+from etverify.lipschitz import _run_chunked
 
 L_POLICIES = ("adaptive", "constant")
 _CHUNK = 4096  # boxes per compiled evaluation
@@ -192,6 +193,11 @@ def _reference_cells(reference, n: int, rate: np.ndarray, th_lo, th_hi):
     return mid - half - pad, mid + half + pad
 
 
+def _cell_edges(lo: float, hi: float, cells: int) -> np.ndarray:
+    """Edges of ``cells`` equal cells of ``[lo, hi]``; one degenerate cell if ``lo == hi``."""
+    return np.array([lo, lo]) if hi == lo else np.linspace(lo, hi, cells + 1)
+
+
 def _grid_boxes(lo: np.ndarray, hi: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray]:
     """The boxes of a regular grid over ``[lo, hi]`` with ``counts[j]`` cells along axis ``j``."""
     edges = [np.linspace(a, b, k + 1) for a, b, k in zip(lo, hi, counts)]
@@ -210,12 +216,10 @@ def initial_set_bounds(problem, reference, region: Region, rate: np.ndarray,
     per_axis = per_axis or max(2, int(round(4096 ** (1.0 / n))))
     counts = [per_axis if region.x0_hi[j] > region.x0_lo[j] else 1 for j in range(n)]
     xlo, xhi = _grid_boxes(region.x0_lo, region.x0_hi, counts)
-    edges = np.linspace(region.phase_lo, region.phase_hi, phase_cells + 1)
-    if region.phase_hi == region.phase_lo:
-        edges = np.array([region.phase_lo, region.phase_lo])
+    edges = _cell_edges(region.phase_lo, region.phase_hi, phase_cells)
     rlo, rhi = _reference_cells(reference, n, rate, jnp.asarray(edges[:-1]),
                                 jnp.asarray(edges[1:]))
-    sup_over = _kernels(problem, reference, "adaptive").initial_sup
+    sup_over = _kernels(problem, reference).initial_sup
     V0, R0 = (float(a) for a in sup_over(jnp.asarray(xlo), jnp.asarray(xhi), rlo, rhi))
     r = float(problem.r)
     a2r = float(natural_inclusion(problem.lyapunov.alpha2)(Interval(r, r)).upper)
@@ -368,7 +372,7 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
 
 class _Kernels(NamedTuple):
     model: _Model
-    box_T: Callable
+    box_T: dict  # policy -> jitted per-box bound, built on first use
     keep: Callable
     initial_sup: Callable
 
@@ -376,10 +380,10 @@ class _Kernels(NamedTuple):
 _KERNELS: dict = {}
 
 
-def _kernels(problem, reference, policy: str) -> _Kernels:
-    """The jitted pieces for a problem, reference and policy, built once per process (problems
-    and references compare by identity), so repeated certificates compile once."""
-    key = (problem, reference, policy)
+def _kernels(problem, reference) -> _Kernels:
+    """The jitted pieces for a problem and reference, built once per process (problems and
+    references compare by identity), so repeated certificates compile once."""
+    key = (problem, reference)
     if key in _KERNELS:
         return _KERNELS[key]
     n, r = problem.n, float(problem.r)
@@ -406,45 +410,45 @@ def _kernels(problem, reference, policy: str) -> _Kernels:
         Vm, Rm = jax.lax.map(lambda ab: one_cell(*ab), (rlo, rhi))
         return jnp.max(Vm), jnp.max(Rm)
 
-    box_T = _box_T_kernel(model, problem, reference, policy)
-    _KERNELS[key] = _Kernels(model, box_T, keep, initial_sup)
+    _KERNELS[key] = _Kernels(model, {}, keep, initial_sup)
     return _KERNELS[key]
+
+
+def _box_T(problem, reference, policy: str) -> Callable:
+    kernels = _kernels(problem, reference)
+    if policy not in kernels.box_T:
+        kernels.box_T[policy] = _box_T_kernel(kernels.model, problem, reference, policy)
+    return kernels.box_T[policy]
 
 
 # ================================================================ step 3: branch and bound
 
 
-def _event_domain(problem, reference, policy: str, V_bar: float, per_axis: int):
+def _event_domain(problem, reference, V_bar: float, per_axis: int):
     """Boxes covering ``{V(xt) <= V_bar, ||xt|| >= r}`` (inside the ball
     ``||xt|| <= alpha1^{-1}(V_bar)``); boxes that provably miss it are dropped."""
     n = problem.n
     rho = float(natural_inclusion(problem.lyapunov.alpha1_inv)(Interval(V_bar, V_bar)).upper)
     rho = iv.up(rho * (1 + 1e-12))
     lo, hi = _grid_boxes(-rho * np.ones(n), rho * np.ones(n), [per_axis] * n)
-    keep = _keep_fn(problem, reference, policy, V_bar)(lo, hi)
+    keep = _keep_fn(problem, reference, V_bar)(lo, hi)
     return lo[keep], hi[keep], rho
 
 
 def _chunked(fn: Callable, chunk: int = 4096) -> Callable:
-    """``fn`` over batches of any length in fixed-size chunks (the last padded by repeating a
-    row), so that a jitted ``fn`` compiles once."""
+    """``fn`` (one output) over batches of any length in fixed-size padded chunks
+    (:func:`etverify.lipschitz._run_chunked`), so that a jitted ``fn`` compiles once."""
 
     def call(*arrays):
-        m_all = len(arrays[0])
-        outs = []
-        for s in range(0, m_all, chunk):
-            part = [np.asarray(x[s:s + chunk]) for x in arrays]
-            m = len(part[0])
-            part = [np.concatenate([x, np.repeat(x[-1:], chunk - m, axis=0)]) for x in part]
-            outs.append(np.asarray(fn(*(jnp.asarray(x) for x in part)))[:m])
-        return np.concatenate(outs) if outs else np.zeros(0)
+        out = _run_chunked(lambda *a: (fn(*a),), [np.asarray(x) for x in arrays], chunk)
+        return np.zeros(0) if out is None else out[0]
 
     return call
 
 
-def _keep_fn(problem, reference, policy: str, V_bar: float) -> Callable:
+def _keep_fn(problem, reference, V_bar: float) -> Callable:
     """``(lo, hi) -> mask`` of the boxes that may meet ``{V <= V_bar, ||xt|| >= r}``."""
-    keep = _kernels(problem, reference, policy).keep
+    keep = _kernels(problem, reference).keep
     vb = jnp.float64(V_bar)
     return lambda lo, hi: _chunked(lambda a, b: keep(a, b, vb))(lo, hi).astype(bool)
 
@@ -458,13 +462,13 @@ def _halves(lo: np.ndarray, hi: np.ndarray, axis: int):
     return (lo, hi_a), (lo_b, hi)
 
 
-def _refine_near_ball(problem, reference, policy: str, lo: np.ndarray, hi: np.ndarray,
-                      V_bar: float, max_levels: int = 40):
+def _refine_near_ball(problem, reference, lo: np.ndarray, hi: np.ndarray, V_bar: float,
+                      max_levels: int = 40):
     """Split boxes whose norm range is wide relative to their distance from the origin
     (``s_hi > 2 max(s_lo, r)``) into ``2^n`` until none is: near the r-ball the threshold is
     small, and a box reaching from ``r`` to far out would certify almost nothing."""
     n, r = problem.n, float(problem.r)
-    keep = _keep_fn(problem, reference, policy, V_bar)
+    keep = _keep_fn(problem, reference, V_bar)
     done_lo, done_hi = [], []
     for _ in range(max_levels):
         s_lo = np.sqrt(np.sum(np.where((lo <= 0) & (hi >= 0), 0.0,
@@ -507,7 +511,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n = problem.n
-    kernels = _kernels(problem, reference, policy)
+    kernels = _kernels(problem, reference)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
     mode_I = mode_hull(reference, th_lo, th_hi)
     rate = _reference_rate_bound(problem, reference)
@@ -516,20 +520,18 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     L0_cap = np.asarray(kernels.model.lipschitz(Interval(r, R0_max)).upper, np.float64)
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
 
-    xlo, xhi, rho = _event_domain(problem, reference, policy, V_bar, per_axis)
-    xlo, xhi = _refine_near_ball(problem, reference, policy, xlo, xhi, V_bar)
-    k_theta = max(1, int(math.ceil((th_hi - th_lo) / theta_cell)))
-    edges = np.linspace(th_lo, th_hi, k_theta + 1)
-    if th_hi == th_lo:
-        edges = np.array([th_lo, th_lo])
+    xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
+    xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
+    edges = _cell_edges(th_lo, th_hi, max(1, int(math.ceil((th_hi - th_lo) / theta_cell))))
     X_lo = np.repeat(xlo, len(edges) - 1, axis=0)
     X_hi = np.repeat(xhi, len(edges) - 1, axis=0)
     T_lo = np.tile(edges[:-1], len(xlo))
     T_hi = np.tile(edges[1:], len(xlo))
     params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
                        threshold_table(problem, 4.0 * rho))
-    keep = _keep_fn(problem, reference, policy, V_bar)
-    evaluate = _chunked(lambda *a: kernels.box_T(*a, params), _CHUNK)
+    keep = _keep_fn(problem, reference, V_bar)
+    box_T = _box_T(problem, reference, policy)
+    evaluate = _chunked(lambda *a: box_T(*a, params), _CHUNK)
 
     def centre_T(a, b, c, d):
         m = 0.5 * (a + b)
@@ -554,7 +556,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         rounds += 1
         k = min(max(1, split_batch // dims), len(Ts))
         pick = np.argpartition(Ts, k - 1)[:k]
-        rest = np.setdiff1d(np.arange(len(Ts)), pick, assume_unique=True)
+        rest = np.ones(len(Ts), bool)
+        rest[pick] = False
         # Try a split along every axis (tracking error and reference time) and keep the one
         # whose worse half certifies most: cheaper overall than always halving the widest.
         lo = np.concatenate([X_lo[pick], T_lo[pick, None]], 1)
