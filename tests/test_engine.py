@@ -201,6 +201,49 @@ def test_fast_path_gives_the_plain_loop_results_bit_for_bit(monkeypatch, referen
             np.testing.assert_array_equal(a, getattr(plain, name), err_msg=name)
 
 
+_PLACE_SCRIPT = """
+import json
+import numpy as np
+import etverify
+from etverify.engine import EngineConfig, simulate
+from etverify.problems import load_problem
+problem = load_problem("spring")
+rng = np.random.default_rng(3)
+x0s, phases = rng.uniform(-5, 5, (6, 2)), rng.uniform(0, 2 * np.pi, 6)
+bad = []
+for reference, k in (("case1", 1), ("case1", 6), ("case2", 6)):
+    # 64 lanes, 32 per device: each of k trajectories at 64 / k places of the batch
+    res = simulate(problem, reference, np.resize(x0s[:k], (64, 2)), np.resize(phases[:k], 64),
+                   EngineConfig(horizon=1.0))
+    for j in range(k, 64):
+        for name in ("event_times", "x_final", "decrease_margin_max", "t_first_entry"):
+            a, b = getattr(res, name)[j], getattr(res, name)[j % k]
+            if not np.array_equal(a, b, equal_nan=True):
+                bad.append([reference, k, j, name])
+print(json.dumps(bad))
+"""
+
+
+@pytest.mark.parametrize("xla_flags", ["", "--xla_cpu_use_fusion_emitters=false"])
+def test_a_trajectory_does_not_depend_on_its_place_in_the_batch(xla_flags):
+    """Bit for bit, wherever a trajectory sits in a batch (a vectorised loop body or its
+    remainder, either device), under both of XLA:CPU's code generators. A sum that XLA
+    reduces in a place-dependent order (the quadratic V's, before ordered_sum) breaks this
+    under the older one. (Batches of other shapes are other programs: they agree to rounding,
+    see test_batch_matches_single_runs_and_sharding.)"""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=xla_flags)
+    env.pop("JAX_NUM_CPU_DEVICES", None)
+    out = subprocess.run([sys.executable, "-c", _PLACE_SCRIPT], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
 def test_periodic_sampling_baseline_updates_on_the_grid():
     problem = load_problem("spring")
     res = simulate(problem, "case1", problem.x0, 0.0,

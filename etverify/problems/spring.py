@@ -24,6 +24,7 @@ from etverify.errors import InputError
 from etverify.problem import (
     Problem,
     Reference,
+    ordered_sum,
     quadratic_lyapunov,
     small_matvec,
     trigger_weight_scale,
@@ -230,7 +231,7 @@ def make_spring(
 
     def controller(xi):
         xt, xd, v = xi[0:2], xi[2:4], xi[4:5]
-        return jnp.reshape(jnp.sum(K_j * xt) + v[0] + (xt[0] + xd[0]) ** 3 + xd[1], (1,))
+        return jnp.reshape(ordered_sum(K_j * xt) + v[0] + (xt[0] + xd[0]) ** 3 + xd[1], (1,))
 
     def lipschitz(R):
         mu = lyap.mu(R)
