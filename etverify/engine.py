@@ -10,9 +10,11 @@ of a lane integrates exactly one RK4 step from the lane's current point and then
   (values and time derivatives at both ends) reaches ``c >= 0`` inside the step, the lane PROBEs
   the suspected point first (this catches short windows, e.g. a graze of the r-sphere). Else
   the step is accepted.
-- REFINE: one Illinois (regula falsi) iteration on the bracket ``[lo, hi]`` of the partial step
-  size, re-integrating the partial step from the step's start each time (no interpolation),
-  until ``hi - lo <= event_tol``; the event is placed at ``hi``, where ``c >= 0`` holds.
+- REFINE: one trial on the bracket ``[lo, hi]`` of the partial step size (Newton, falling
+  back to Illinois regula falsi and bisection; the first aimed just short of the root of the
+  step's Hermite cubic of ``c``), re-integrating the partial step from the step's start each
+  time (no interpolation), until ``hi - lo <= event_tol``; the event is placed at ``hi``,
+  where ``c >= 0`` holds. Two trials usually close the bracket.
 - PROBE: integrate to the suspected point; if ``c >= 0`` there, REFINE on ``[0, probe]``,
   else accept the stored full step.
 - RESTART: a zero step after a located point (or a probe's false alarm), which evaluates the
@@ -119,7 +121,7 @@ class EngineConfig(NamedTuple):
             steps = steps + jnp.ceil(horizon / (self.sampling_period if period is None
                                                 else period))
         # A located point costs at most ~3 log2(h / tol) ~ 75 iterations (bisection safeguard;
-        # Newton usually needs 3-4) plus a restart; steps are doubled for probes.
+        # usually 2 trials) plus a restart; steps are doubled for probes.
         return (2 * steps + 80 * self.max_events + 100).astype(jnp.int32)
 
 
@@ -322,6 +324,28 @@ def _event_rate(comp, dcomp):
     m = jnp.minimum(comp[0], comp[1])
     dm = jnp.where(comp[0] <= comp[1], dcomp[0], dcomp[1])
     return jnp.where(comp[2] >= m, dcomp[2], dm)
+
+
+def _hermite_root(c0, d0, c1, d1, tau):
+    """Where, as a fraction of the step, the cubic Hermite interpolant of
+    ``c = max(min(h1, h2), s)`` first reaches 0 over a step whose end has ``c >= 0``.
+
+    ``c0, c1``: the components ``(h1, h2, s)`` at the step's ends; ``d0, d1``: their time
+    derivatives. Each component's crossing is its cubic's root from the linear guess and three
+    Newton steps (0 if it is already >= 0 at the start, 1 if it never crosses); ``min(h1, h2)``
+    reaches 0 at the later crossing of the two, ``c`` at the earlier of that and ``s``'s.
+    """
+    m0, m1 = tau * d0, tau * d1
+    a = 2.0 * (c0 - c1) + m0 + m1
+    b = 3.0 * (c1 - c0) - 2.0 * m0 - m1
+    rises = (c0 < 0.0) & (c1 >= 0.0)
+    theta = jnp.where(rises, c0 / jnp.where(rises, c0 - c1, 1.0), 0.5)
+    for _ in range(3):
+        p = ((a * theta + b) * theta + m0) * theta + c0
+        dp = (3.0 * a * theta + 2.0 * b) * theta + m0
+        theta = jnp.clip(theta - p / jnp.where(dp == 0.0, 1.0, dp), 0.0, 1.0)
+    crossing = jnp.where(c0 >= 0.0, 0.0, jnp.where(rises, theta, 1.0))
+    return jnp.clip(jnp.minimum(jnp.maximum(crossing[0], crossing[1]), crossing[2]), 0.0, 1.0)
 
 
 def _hermite_suspect(c0, d0, c1, d1, tau):
@@ -589,7 +613,13 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     lane = lane._replace(
         lo=new_lo, hi=new_hi, c_lo=new_c_lo, c_hi=new_c_hi, side=new_side, y_hi=new_y_hi,
         width_ref=new_width_ref, stall=new_stall,
-        tau_last=tau, c_last=c_try, d_last=d_try,
+        # A STEP that hits starts the locator from the root of the event function's Hermite
+        # cubic over the step (a virtual trial point with c = 0 there, so that the first real
+        # trial lands just short of it and the second just past: two trials where Newton from
+        # the step's end takes three or four). Any guess inside the bracket is safe.
+        tau_last=jnp.where(in_step & hit, _hermite_root(comp0, dcomp0, comp1, dcomp1, tau) * tau,
+                           tau),
+        c_last=jnp.where(in_step & hit, 0.0, c_try), d_last=jnp.where(in_step & hit, 1.0, d_try),
         y_full=jnp.where(probe_now, y_try, lane.y_full),
         tau_full=jnp.where(probe_now, tau, lane.tau_full),
         tau_probe=jnp.where(probe_now, theta * tau, lane.tau_probe),
@@ -671,7 +701,7 @@ _FAST_PATH = True
 
 # Sizes of the fast/slow split (per device; see _rollout_batch).
 _SLOW_SLOTS = 128  # lanes the slow path handles at once
-_SLOW_ITERATIONS = 6  # full loop iterations per slow round: a hit, ~4 refinements, a restart
+_SLOW_ITERATIONS = 5  # full loop iterations per slow round: a hit, ~2 trials, a restart
 _FAST_STEPS = 8  # most fast steps per round
 
 # The lane fields that a plain step changes (the fast path's loop state).

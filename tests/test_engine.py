@@ -284,3 +284,44 @@ def test_event_buffer_has_no_holes_on_any_lane(policy, n, horizon):
         assert np.all(np.isfinite(times)), f"row {i}: {int(np.sum(~np.isfinite(times)))} holes"
         assert np.all(np.diff(times) > 0), f"row {i}"
         assert np.all(np.isnan(res.event_times[i, k:]))
+
+
+def test_hermite_root_of_the_event_function():
+    """Closed forms: cubics with known roots, and the min/max structure of
+    ``c = max(min(h1, h2), s)`` (min reaches 0 at the later crossing, c at the earlier of that
+    and s's)."""
+    from etverify.engine import _hermite_root
+
+    def comps(*fs):  # values and derivatives at t = 0 and t = tau of polynomials in t
+        tau = 0.5
+        c0 = np.array([f(0.0)[0] for f in fs])
+        d0 = np.array([f(0.0)[1] for f in fs])
+        c1 = np.array([f(tau)[0] for f in fs])
+        d1 = np.array([f(tau)[1] for f in fs])
+        return float(_hermite_root(c0, d0, c1, d1, tau)) * tau
+
+    def lin(root, slope=1.0):
+        return lambda t: (slope * (t - root), slope)
+
+    def cubic(root):  # (t - root) (t^2 + 1), increasing, one real root
+        return lambda t: ((t - root) * (t * t + 1.0), 3.0 * t * t - 2.0 * root * t + 1.0)
+
+    never = lin(5.0)  # negative over the step
+    always = lin(-5.0)  # positive over the step
+    assert comps(cubic(0.3), always, never) == pytest.approx(0.3, abs=1e-14)
+    assert comps(lin(0.1), lin(0.4), never) == pytest.approx(0.4, abs=1e-14)
+    assert comps(lin(0.1), lin(0.4), cubic(0.2)) == pytest.approx(0.2, abs=1e-14)
+    assert comps(always, cubic(0.45), never) == pytest.approx(0.45, abs=1e-14)
+
+
+def test_the_event_locator_needs_about_two_trials_per_event():
+    """Each event costs the hit, the locator's trials and a restart: started at the root of
+    the step's Hermite cubic, two trials close the 1e-10 s bracket for nearly every event."""
+    problem = load_problem("spring")
+    rng = np.random.default_rng(2)
+    for reference in ("case1", "case2"):
+        res = simulate(problem, reference, rng.uniform(-5, 5, (32, 2)),
+                       rng.uniform(0, 2 * np.pi, 32), EngineConfig(horizon=3.0))
+        extra = np.sum(res.n_iterations - res.n_steps)  # hits + trials but the last + restarts
+        points = np.sum(res.n_events + res.jumps)
+        assert extra <= 3.2 * points, (reference, extra / points)
