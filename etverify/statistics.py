@@ -14,14 +14,37 @@ def rates(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
     ``events_before_entry / t_first_entry`` (NaN where the ball is never entered or is entered
     at t = 0).
     """
-    n = rollout.n_events.astype(np.float64)
-    t_end = np.asarray(rollout.t_end, dtype=np.float64)
+    return _rates(rollout.n_events, rollout.t_end, rollout.t_first_entry,
+                  rollout.events_before_entry)
+
+
+def reduced_rates(res: dict) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rates` from a sweep's reduced results (``{field: array}``, the fields of a
+    :class:`~etverify.engine.Rollout` of that name)."""
+    return _rates(res["n_events"], res["t_end"], res["t_first_entry"],
+                  res["events_before_entry"])
+
+
+def _rates(n_events, t_end, t_first_entry, events_before_entry):
+    n = np.asarray(n_events).astype(np.float64)
+    t_end = np.asarray(t_end, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         rate = np.where(t_end > 0, n / t_end, np.nan)
-        t_entry = np.asarray(rollout.t_first_entry, dtype=np.float64)
+        t_entry = np.asarray(t_first_entry, dtype=np.float64)
         before = np.where(np.isfinite(t_entry) & (t_entry > 0),
-                          rollout.events_before_entry / t_entry, np.nan)
+                          events_before_entry / t_entry, np.nan)
     return rate, before
+
+
+def finite_stats(x) -> dict:
+    """Mean, median, min and max of the finite values of ``x`` (each None when there are
+    none)."""
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return {"mean": None, "median": None, "min": None, "max": None}
+    return {"mean": float(np.mean(x)), "median": float(np.median(x)), "min": float(np.min(x)),
+            "max": float(np.max(x))}
 
 
 def trajectory_summary(rollout: Rollout, index: int = 0, events: bool = False) -> dict:

@@ -47,7 +47,8 @@ import numpy as np
 
 from etverify.errors import InputError
 from etverify.fileio import atomic_write_bytes, atomic_write_json, atomic_write_text
-from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, jsonable
+from etverify.statistics import finite_stats, reduced_rates
+from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, jsonable, worst
 
 FORMAT = "etverify-sweep/1"
 X0_SAMPLINGS = ("uniform", "grid", "list")
@@ -639,9 +640,9 @@ def _load_npz(path: Path) -> dict | None:
 # Sources whose change invalidates saved chunks (the engine and problem definitions) and the
 # saved T grid (the bound modules): resuming never mixes results of two versions.
 _ENGINE_SOURCES = ("engine.py", "integrators.py", "problem.py", "problems/__init__.py",
-                   "problems/spring.py", "sweep.py")
+                  "problems/spring.py", "sweep.py")
 _BOUND_SOURCES = ("theorems.py", "lipschitz.py", "interval.py", "inclusion.py", "affine.py",
-                  "problem.py", "problems/spring.py")
+                 "problem.py", "problems/spring.py")
 
 
 def code_hash(names) -> str:
@@ -1003,15 +1004,6 @@ def check_divergence(cfg, res, x0s, phases) -> Verdict:
     return Verdict(VERIFIED, name, ev)
 
 
-def _worst(statuses) -> str:
-    statuses = list(statuses)
-    if FALSIFIED in statuses:
-        return FALSIFIED
-    if UNKNOWN in statuses or not statuses:
-        return UNKNOWN
-    return VERIFIED
-
-
 # ============================================================================ localization
 
 
@@ -1129,36 +1121,16 @@ def periodic_baseline(runner: _Runner, cfg, problem, reference, engine_cfg, x0s,
             "tried": tried}
 
 
-def _stats(x) -> dict:
-    x = np.asarray(x, np.float64)
-    x = x[np.isfinite(x)]
-    if not x.size:
-        return {"mean": None, "median": None, "min": None, "max": None}
-    return {"mean": float(np.mean(x)), "median": float(np.median(x)), "min": float(np.min(x)),
-            "max": float(np.max(x))}
-
-
-def _rates(res) -> tuple[np.ndarray, np.ndarray]:
-    n = res["n_events"].astype(np.float64)
-    t_end = res["t_end"]
-    t_entry = res["t_first_entry"]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        whole = np.where(t_end > 0, n / t_end, np.nan)
-        before = np.where(np.isfinite(t_entry) & (t_entry > 0),
-                          res["events_before_entry"] / t_entry, np.nan)
-    return whole, before
-
-
 def _rate_summary(res, idx=None, main=None) -> dict:
-    whole, before = _rates(res)
-    out = {"whole_run": _stats(whole), "before_entry": _stats(before),
+    whole, before = reduced_rates(res)
+    out = {"whole_run": finite_stats(whole), "before_entry": finite_stats(before),
            "events_total": int(np.sum(res["n_events"])), "trajectories": len(whole),
            "sample_indices": None if idx is None else "evenly spaced, see trajectories.npz"}
     if idx is not None and main is not None:  # the checked batch on the same trajectories
-        mw, mb = _rates({k: main[k][idx] for k in ("n_events", "t_end", "t_first_entry",
-                                                   "events_before_entry")})
-        out["main_policy_same_trajectories"] = {"whole_run": _stats(mw),
-                                                "before_entry": _stats(mb)}
+        mw, mb = reduced_rates({k: main[k][idx] for k in ("n_events", "t_end", "t_first_entry",
+                                                          "events_before_entry")})
+        out["main_policy_same_trajectories"] = {"whole_run": finite_stats(mw),
+                                                "before_entry": finite_stats(mb)}
     return out
 
 
@@ -1490,7 +1462,7 @@ def _raise_failed(*futures):
 
 def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dict:
     N = len(x0s)
-    whole, before = _rates(main)
+    whole, before = reduced_rates(main)
     t = {"index": np.arange(N, dtype=np.int64)}
     for k in range(problem.n):
         t[f"x0_{k + 1}"] = x0s[:, k]
@@ -1518,7 +1490,7 @@ def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dic
     r_c = np.full(N, np.nan)
     rb_c = np.full(N, np.nan)
     if const is not None:
-        cw, cb = _rates(const)
+        cw, cb = reduced_rates(const)
         n_c[idx_c] = const["n_events"]
         r_c[idx_c] = cw
         rb_c[idx_c] = cb
@@ -1529,7 +1501,7 @@ def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dic
     r_z = np.full(N, np.nan)
     if cert is not None:
         n_z[idx_z] = cert["n_events"]
-        r_z[idx_z] = _rates(cert)[0]
+        r_z[idx_z] = reduced_rates(cert)[0]
     t["n_events_certified"] = n_z
     t["rate_certified_hz"] = r_z
     for k in ("overflow", "diverged", "truncated"):
@@ -1572,14 +1544,14 @@ def _summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cer
         "n_trajectories": N,
         "flags": flags(main),
         "checks": {k: v.to_dict() for k, v in checks.items()},
-        "overall": _worst(v.status for v in all_verdicts.values()),
+        "overall": worst(v.status for v in all_verdicts.values()),
         "conservatism": {
-            "min_inter_event_s": _stats(main["min_inter_event"]),
-            "T_theorem_s": _stats(Tt.T),
+            "min_inter_event_s": finite_stats(main["min_inter_event"]),
+            "T_theorem_s": finite_stats(Tt.T),
             "T_status": Tt.status, "T_reason": Tt.reason,
-            "ratio_min_gap_over_T": _stats(ratio),
-            "xt_max_after_entry": _stats(xt_max), "r1": r1,
-            "ratio_xt_max_over_r1": _stats(xt_max / r1),
+            "ratio_min_gap_over_T": finite_stats(ratio),
+            "xt_max_after_entry": finite_stats(xt_max), "r1": r1,
+            "ratio_xt_max_over_r1": finite_stats(xt_max / r1),
         },
         "rates_hz": {"adaptive" if cfg.L_policy == "adaptive" else "constant_main":
                      _rate_summary(main),

@@ -70,17 +70,22 @@ class Verdict:
         return out
 
 
+def worst(statuses: Iterable[str]) -> str:
+    """The worst of several statuses: any FALSIFIED, else any UNKNOWN (or none at all), else
+    VERIFIED."""
+    statuses = list(statuses)
+    if FALSIFIED in statuses:
+        return FALSIFIED
+    if UNKNOWN in statuses or not statuses:
+        return UNKNOWN
+    return VERIFIED
+
+
 def combine(verdicts: Iterable[Verdict], check: str = "") -> Verdict:
     """Worst of several verdicts on parts of one claim: any FALSIFIED, else any UNKNOWN."""
     verdicts = list(verdicts)
-    statuses = [v.status for v in verdicts]
-    if FALSIFIED in statuses:
-        status = FALSIFIED
-    elif UNKNOWN in statuses or not verdicts:
-        status = UNKNOWN
-    else:
-        status = VERIFIED
-    return Verdict(status, check, {"parts": [v.to_dict() for v in verdicts]})
+    return Verdict(worst(v.status for v in verdicts), check,
+                   {"parts": [v.to_dict() for v in verdicts]})
 
 
 def jsonable(x: Any) -> Any:
