@@ -294,11 +294,11 @@ def resolve_problem(cfg: SweepConfig):
         reference = problem.reference(cfg.reference)
     except InputError as exc:
         raise InputError("problem.reference", exc.accepted, exc.got) from None
-    _check_dims(cfg, problem)
+    check_dims(cfg, problem)
     return problem, reference
 
 
-def _check_dims(cfg: SweepConfig, problem) -> None:
+def check_dims(cfg: SweepConfig, problem) -> None:
     n = problem.n
     if cfg.x0_sampling in ("uniform", "grid"):
         if len(cfg.x0_lo) != n:
@@ -399,7 +399,7 @@ class ChunkLimitReached(Exception):
 
 
 @dataclass
-class _Runner:
+class Runner:
     """Runs stages chunk by chunk, saving each chunk under ``chunk_dir`` (resume state).
 
     ``show``: the stages that draw the progress bar (None: all); ``poll``: called after each
@@ -424,7 +424,7 @@ class _Runner:
         rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
                            chunk=self.chunk)
         piece = reduce_rollout(rollout)
-        atomic_write_bytes(path, _npz_bytes(piece))
+        atomic_write_bytes(path, npz_bytes(piece))
         self.new_chunks += 1
         return piece
 
@@ -621,7 +621,7 @@ def reduce_rollout(rollout) -> dict:
     return out
 
 
-def _npz_bytes(arrays: dict) -> bytes:
+def npz_bytes(arrays: dict) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()
@@ -639,9 +639,9 @@ def _load_npz(path: Path) -> dict | None:
 
 # Sources whose change invalidates saved chunks (the engine and problem definitions) and the
 # saved T grid (the bound modules): resuming never mixes results of two versions.
-_ENGINE_SOURCES = ("engine.py", "integrators.py", "problem.py", "problems/__init__.py",
+ENGINE_SOURCES = ("engine.py", "integrators.py", "problem.py", "problems/__init__.py",
                   "problems/spring.py", "sweep.py")
-_BOUND_SOURCES = ("theorems.py", "lipschitz.py", "interval.py", "inclusion.py", "affine.py",
+BOUND_SOURCES = ("theorems.py", "lipschitz.py", "interval.py", "inclusion.py", "affine.py",
                  "problem.py", "problems/spring.py")
 
 
@@ -690,8 +690,8 @@ def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int
     R_top = _grid_top(float(np.max(R0[finite])))
     key = {"problem": problem.name, "reference": reference.name, "r": float(problem.r),
            "sigma": float(problem.sigma), "R_top": R_top, "rtol": rtol, "n_grid": n_grid,
-           "code": code_hash(_BOUND_SOURCES)}
-    cached = _read_json(cache) if cache is not None else None
+           "code": code_hash(BOUND_SOURCES)}
+    cached = read_json(cache) if cache is not None else None
     if cached is not None and cached.get("key") == jsonable(key):
         grid_T = cached["grid_T"]
         res = cached["result"]
@@ -802,7 +802,7 @@ def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
     return {"grid": grid.tolist(), "T": Ts.tolist()}, res
 
 
-def _read_json(path: Path | None):
+def read_json(path: Path | None):
     if path is None or not path.exists():
         return None
     try:
@@ -1007,7 +1007,7 @@ def check_divergence(cfg, res, x0s, phases) -> Verdict:
 # ============================================================================ localization
 
 
-def _locators(cfg, problem, reference, engine_cfg, x0s, phases):
+def locators(cfg, problem, reference, engine_cfg, x0s, phases):
     """Functions that replay one trajectory to find where (b) or (c) fails: time and event."""
     from etverify.engine import simulate
 
@@ -1055,7 +1055,7 @@ def _locators(cfg, problem, reference, engine_cfg, x0s, phases):
 # ================================================================================ baselines
 
 
-def periodic_baseline(runner: _Runner, cfg, problem, reference, engine_cfg, x0s, phases,
+def periodic_baseline(runner: Runner, cfg, problem, reference, engine_cfg, x0s, phases,
                       idx, et_events: np.ndarray, progress: Progress) -> dict:
     """Longest fixed sampling period (bisection, geometric) keeping ``||xt|| <= r1`` after
     entry on every sampled trajectory; each probe's results are chunk files (resumable).
@@ -1176,7 +1176,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         reference = reference or ref_named
     elif reference is None:
         reference = problem.reference(cfg.reference)
-    _check_dims(cfg, problem)
+    check_dims(cfg, problem)
     stream = stream or sys.stderr
     progress = Progress(enabled=(not quiet) and hasattr(stream, "isatty") and stream.isatty(),
                         stream=stream)
@@ -1188,7 +1188,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     out = Path(cfg.out)
     chunk_dir = out / "chunks"
     fingerprint = "-".join([cfg.fingerprint(), hashlib.sha256(
-        x0s.tobytes() + phases.tobytes()).hexdigest()[:12], code_hash(_ENGINE_SOURCES),
+        x0s.tobytes() + phases.tobytes()).hexdigest()[:12], code_hash(ENGINE_SOURCES),
         problem_tag])
     manifest_path = chunk_dir / "manifest.json"
     distributed = cluster is not None and cluster.num_processes > 1
@@ -1196,7 +1196,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     if distributed and max_chunks is not None:
         raise InputError("max-chunks", "no chunk limit in a multi-process sweep", max_chunks)
     if not worker:
-        manifest = _read_json(manifest_path)
+        manifest = read_json(manifest_path)
         if manifest is not None and manifest.get("fingerprint") != fingerprint:
             progress.note(f"sweep: {out} holds chunks of another configuration; starting over")
             for p in chunk_dir.glob("*.npz"):
@@ -1207,12 +1207,12 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
                                           "config": cfg.to_dict()})
     if distributed:
         cluster.barrier("setup")  # process 0 has cleared stale chunks and written the manifest
-        if worker and (_read_json(manifest_path) or {}).get("fingerprint") != fingerprint:
+        if worker and (read_json(manifest_path) or {}).get("fingerprint") != fingerprint:
             raise InputError("out", "the same sweep (config, problem and code) in every process "
                              "and an output folder they share",
                              f"process {cluster.process_id} does not find process 0's manifest "
                              f"{fingerprint} in {manifest_path}")
-    runner = _Runner(chunk_dir, cfg.chunk, progress, max_chunks, cluster=cluster)
+    runner = Runner(chunk_dir, cfg.chunk, progress, max_chunks, cluster=cluster)
     R_start = np.maximum(_initial_xt_norm(reference, x0s, phases), float(problem.r))
     idx_c = sample_indices(N, cfg.constant_L_sample)
     idx_z = sample_indices(N, cfg.certified_L_sample)
@@ -1243,7 +1243,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         bounds_out = None
         if bounds is not None:
             path = chunk_dir / "bounds.json"
-            bounds_out = _read_json(path)
+            bounds_out = read_json(path)
             if bounds_out is None:
                 progress.note("verify: computing the bounds (L(R) claim, constants, T)")
                 try:
@@ -1257,7 +1257,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         return bounds_out
 
     def table_stage():
-        return _certified_table(problem, reference, R_start) if idx_z.size else (None, None)
+        return certified_table(problem, reference, R_start) if idx_z.size else (None, None)
 
     def T_stage(R0):
         if not cfg.theorem_T:
@@ -1372,7 +1372,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
 
     # --- checks
     r1 = float(problem.r1)
-    locate_bound, locate_decrease = _locators(cfg, problem, reference, engine_cfg, x0s, phases)
+    locate_bound, locate_decrease = locators(cfg, problem, reference, engine_cfg, x0s, phases)
     checks = {
         "a_inter_event_T": check_inter_event(cfg, main, Tt, x0s, phases, engine_cfg.event_tol),
         "b_ultimate_bound": check_ultimate_bound(cfg, main, r1, x0s, phases, locate_bound),
@@ -1391,9 +1391,9 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
              "L_claimed": bounds_out.get("L_claimed"),
              "counterexample": bounds_out.get("counterexample")})
 
-    table = _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z)
-    summary = _summary(cfg, problem, reference, main, table, Tt, checks, extra_verdicts, const,
-                       cert, cert_note, periodic, bounds_out, r1, idx_c, idx_z)
+    table = trajectory_table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z)
+    summary = build_summary(cfg, problem, reference, main, table, Tt, checks, extra_verdicts,
+                            const, cert, cert_note, periodic, bounds_out, r1, idx_c, idx_z)
     timings["checks"] = time.perf_counter() - mark
     if problem_tag:
         summary["problem"]["tag"] = problem_tag
@@ -1403,7 +1403,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     summary["stage_seconds"] = timings
     summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     summary["created"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    _write_outputs(out, table, summary, main, const, Tt)
+    write_outputs(out, table, summary, main, const, Tt)
     if distributed:
         cluster.barrier("done")
     return SweepResult(summary, table, True, out)
@@ -1417,7 +1417,7 @@ def _initial_xt_norm(reference, x0s, phases) -> np.ndarray:
     return np.linalg.norm(x0s - xd0, axis=1)
 
 
-def _certified_table(problem, reference, R_start):
+def certified_table(problem, reference, R_start):
     """``(table, None)``: the bound module's certified L(R) table up to the batch's largest
     initial ``||xt||``, or ``(None, why)``."""
     try:
@@ -1460,7 +1460,7 @@ def _raise_failed(*futures):
             raise f.exception()
 
 
-def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dict:
+def trajectory_table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dict:
     N = len(x0s)
     whole, before = reduced_rates(main)
     t = {"index": np.arange(N, dtype=np.int64)}
@@ -1522,8 +1522,8 @@ def _table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dic
     return t
 
 
-def _summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cert, cert_note,
-             periodic, bounds_out, r1, idx_c, idx_z) -> dict:
+def build_summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cert,
+                  cert_note, periodic, bounds_out, r1, idx_c, idx_z) -> dict:
     N = len(main["n_events"])
 
     def flags(res):
@@ -1609,14 +1609,14 @@ def _atomic_write_lines(path: Path, lines) -> None:
         raise
 
 
-def _write_outputs(out: Path, table, summary, main, const, Tt):
-    atomic_write_bytes(out / "trajectories.npz", _npz_bytes(table))
+def write_outputs(out: Path, table, summary, main, const, Tt):
+    atomic_write_bytes(out / "trajectories.npz", npz_bytes(table))
     _atomic_write_lines(out / "trajectories.csv", _csv_lines(table))
     hist = {"edges": HIST_EDGES, "counts": main["hist"],
             "counts_constant": const["hist"] if const is not None
             else np.zeros(len(HIST_EDGES) - 1, np.int64),
             "T_min": np.float64(np.nanmin(Tt.T)) if np.any(np.isfinite(Tt.T)) else np.nan}
-    atomic_write_bytes(out / "inter_event.npz", _npz_bytes(hist))
+    atomic_write_bytes(out / "inter_event.npz", npz_bytes(hist))
     atomic_write_json(out / "summary.json", summary)
     atomic_write_text(out / "report.md", report_markdown(summary))
 
