@@ -214,7 +214,8 @@ def read_json(path: Path | None):
 # modules): resuming never mixes results of two versions.
 ENGINE_SOURCES = ("engine.py", "integrators.py", "problem.py", "problems/__init__.py",
                   "problems/spring.py", "sweep.py", "sweep_config.py", "cluster.py",
-                  "sweep_runner.py", "sweep_bounds.py", "sweep_checks.py", "sweep_baselines.py")
+                  "sweep_runner.py", "sweep_bounds.py", "sweep_checks.py", "sweep_baselines.py",
+                  "sweep_report.py")
 BOUND_SOURCES = ("theorems.py", "lipschitz.py", "interval.py", "inclusion.py", "affine.py",
                  "problem.py", "problems/spring.py")
 
