@@ -24,6 +24,15 @@ override the file) and run by :func:`run_sweep`, which writes the output folder 
    (and a certified ``L`` table, when asked), and the periodic-sampling baseline: the longest
    fixed sampling period, found by bisection on a sample of the batch, that still keeps
    ``||xt|| <= r1`` after entry.
+
+This module runs the stages in order (:func:`run_sweep`); each stage lives in its own module:
+:mod:`etverify.sweep_config` (the config, its validation, the sampling),
+:mod:`etverify.sweep_runner` (chunked runs, resume, progress, the code hash),
+:mod:`etverify.cluster` (multi-process sweeps), :mod:`etverify.sweep_bounds` (the theorem's
+``T``, the certified L table), :mod:`etverify.sweep_checks` (the checks (a)-(e), replay
+commands), :mod:`etverify.sweep_baselines` (the periodic-sampling baseline) and
+:mod:`etverify.sweep_report` (the table, the summary, the output files). The names other
+modules use are re-exported here.
 """
 
 from __future__ import annotations
