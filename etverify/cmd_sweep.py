@@ -123,7 +123,9 @@ def _overrides(args) -> dict:
 def _run(args, with_bounds: bool) -> int:
     import json
 
-    from etverify.sweep import ChunkLimitReached, load_config, resolve_problem, run_sweep
+    from etverify.sweep import run_sweep
+    from etverify.sweep_config import load_config, resolve_problem
+    from etverify.sweep_runner import ChunkLimitReached
     from etverify.verdicts import FALSIFIED
 
     if args.max_chunks is not None and args.max_chunks < 0:
@@ -141,7 +143,7 @@ def _run(args, with_bounds: bool) -> int:
     cluster = None
     if (args.distributed or args.coordinator is not None or args.num_processes is not None
             or args.process_id is not None):
-        from etverify.sweep import connect_cluster
+        from etverify.cluster import connect_cluster
 
         cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id)
     try:

@@ -140,7 +140,8 @@ def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
 
 
 def test_cli_certify_with_sweep(tmp_path, capsys):
-    from etverify.sweep import config_from_dict, run_sweep
+    from etverify.sweep import run_sweep
+    from etverify.sweep_config import config_from_dict
 
     out = tmp_path / "sw"
     cfg = config_from_dict({

@@ -19,14 +19,14 @@ import pytest
 from etverify import _jax_setup  # noqa: F401 (before jax: two host devices on 2 cores)
 from etverify.cli import main
 from etverify.problems import load_problem
-from etverify.sweep import (
-    ChunkLimitReached,
+from etverify.sweep import run_sweep
+from etverify.sweep_config import (
     SweepConfig,
     config_from_dict,
     load_config,
-    run_sweep,
     sample_initial_states,
 )
+from etverify.sweep_runner import ChunkLimitReached
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED
 
 VOLATILE = ("wall_time_s", "peak_rss_mb", "created", "stage_seconds")
@@ -252,7 +252,7 @@ def test_sharded_over_two_host_devices_and_replay_matches(tmp_path, capsys):
     res = run_sweep(small(tmp_path, n=8))  # chunks of 4: each sharded over both devices
     t = res.table
     # replay trajectory 5 alone (one device) with the command a FALSIFIED verdict would print
-    from etverify.sweep import replay_command
+    from etverify.sweep_checks import replay_command
 
     cmd = replay_command(res_cfg := small(tmp_path, n=8), [t["x0_1"][5], t["x0_2"][5]],
                          t["phase"][5])
@@ -335,7 +335,8 @@ def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
     import sys
 
     import etverify
-    from etverify.sweep import TheoremT, check_inter_event, theorem_T
+    from etverify.sweep_bounds import TheoremT, theorem_T
+    from etverify.sweep_checks import check_inter_event
 
     monkeypatch.setitem(sys.modules, "etverify.theorems", None)  # import fails
     monkeypatch.delattr(etverify, "theorems", raising=False)
