@@ -153,6 +153,47 @@ def test_sampling_rules():
     assert not np.array_equal(other, sample_initial_states(SweepConfig(n=4, seed=2), 2)[0])
 
 
+def test_sweep_reexports_the_names_of_its_stage_modules():
+    """``etverify.sweep`` keeps every public name it had before it was split into modules."""
+    import etverify.sweep as sweep
+    from etverify import cluster, sweep_bounds, sweep_checks, sweep_config, sweep_runner
+
+    names = ("FORMAT X0_SAMPLINGS PHASE_SAMPLINGS L_POLICIES CHECK_NAMES HIST_EDGES REQUIRED "
+             "SweepConfig config_from_dict validate load_config resolve_problem "
+             "sample_initial_states sample_indices Progress ChunkLimitReached Cluster "
+             "connect_cluster reduce_rollout code_hash TheoremT theorem_T replay_command "
+             "check_inter_event check_ultimate_bound check_decrease check_accumulation "
+             "check_divergence periodic_baseline SweepResult run_sweep report_markdown").split()
+    assert set(names) <= set(sweep.__all__)
+    assert all(hasattr(sweep, name) for name in names)
+    assert sweep.SweepConfig is sweep_config.SweepConfig
+    assert sweep.ChunkLimitReached is sweep_runner.ChunkLimitReached
+    assert sweep.connect_cluster is cluster.connect_cluster
+    assert sweep.theorem_T is sweep_bounds.theorem_T
+    assert sweep.check_decrease is sweep_checks.check_decrease
+
+
+def test_reduced_rates_and_worst_status():
+    from types import SimpleNamespace
+
+    from etverify.statistics import finite_stats, rates, reduced_rates
+    from etverify.verdicts import worst
+
+    res = {"n_events": np.array([3, 0, 5]), "t_end": np.array([2.0, 0.0, 1.0]),
+           "t_first_entry": np.array([1.0, np.nan, 0.0]),
+           "events_before_entry": np.array([2, 0, 1])}
+    whole, before = reduced_rates(res)
+    np.testing.assert_array_equal(whole, [1.5, np.nan, 5.0])
+    np.testing.assert_array_equal(before, [2.0, np.nan, np.nan])
+    for a, b in zip(rates(SimpleNamespace(**res)), (whole, before)):
+        np.testing.assert_array_equal(a, b)
+    assert finite_stats(whole) == {"mean": 3.25, "median": 3.25, "min": 1.5, "max": 5.0}
+    assert finite_stats([np.nan])["mean"] is None
+    assert worst([VERIFIED, UNKNOWN, FALSIFIED]) == FALSIFIED
+    assert worst([VERIFIED, UNKNOWN]) == UNKNOWN and worst([]) == UNKNOWN
+    assert worst([VERIFIED, VERIFIED]) == VERIFIED
+
+
 # ------------------------------------------------------------- determinism, resume, outputs
 
 
