@@ -19,14 +19,14 @@ import pytest
 from etverify import _jax_setup  # noqa: F401 (before jax: two host devices on 2 cores)
 from etverify.cli import main
 from etverify.problems import load_problem
-from etverify.sweep import (
-    ChunkLimitReached,
+from etverify.sweep import run_sweep
+from etverify.sweep_config import (
     SweepConfig,
     config_from_dict,
     load_config,
-    run_sweep,
     sample_initial_states,
 )
+from etverify.sweep_runner import ChunkLimitReached
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED
 
 VOLATILE = ("wall_time_s", "peak_rss_mb", "created", "stage_seconds")
@@ -153,6 +153,47 @@ def test_sampling_rules():
     assert not np.array_equal(other, sample_initial_states(SweepConfig(n=4, seed=2), 2)[0])
 
 
+def test_sweep_reexports_the_names_of_its_stage_modules():
+    """``etverify.sweep`` keeps every public name it had before it was split into modules."""
+    import etverify.sweep as sweep
+    from etverify import cluster, sweep_bounds, sweep_checks, sweep_config, sweep_runner
+
+    names = ("FORMAT X0_SAMPLINGS PHASE_SAMPLINGS L_POLICIES CHECK_NAMES HIST_EDGES REQUIRED "
+             "SweepConfig config_from_dict validate load_config resolve_problem "
+             "sample_initial_states sample_indices Progress ChunkLimitReached Cluster "
+             "connect_cluster reduce_rollout code_hash TheoremT theorem_T replay_command "
+             "check_inter_event check_ultimate_bound check_decrease check_accumulation "
+             "check_divergence periodic_baseline SweepResult run_sweep report_markdown").split()
+    assert set(names) <= set(sweep.__all__)
+    assert all(hasattr(sweep, name) for name in names)
+    assert sweep.SweepConfig is sweep_config.SweepConfig
+    assert sweep.ChunkLimitReached is sweep_runner.ChunkLimitReached
+    assert sweep.connect_cluster is cluster.connect_cluster
+    assert sweep.theorem_T is sweep_bounds.theorem_T
+    assert sweep.check_decrease is sweep_checks.check_decrease
+
+
+def test_reduced_rates_and_worst_status():
+    from types import SimpleNamespace
+
+    from etverify.statistics import finite_stats, rates, reduced_rates
+    from etverify.verdicts import worst
+
+    res = {"n_events": np.array([3, 0, 5]), "t_end": np.array([2.0, 0.0, 1.0]),
+           "t_first_entry": np.array([1.0, np.nan, 0.0]),
+           "events_before_entry": np.array([2, 0, 1])}
+    whole, before = reduced_rates(res)
+    np.testing.assert_array_equal(whole, [1.5, np.nan, 5.0])
+    np.testing.assert_array_equal(before, [2.0, np.nan, np.nan])
+    for a, b in zip(rates(SimpleNamespace(**res)), (whole, before)):
+        np.testing.assert_array_equal(a, b)
+    assert finite_stats(whole) == {"mean": 3.25, "median": 3.25, "min": 1.5, "max": 5.0}
+    assert finite_stats([np.nan])["mean"] is None
+    assert worst([VERIFIED, UNKNOWN, FALSIFIED]) == FALSIFIED
+    assert worst([VERIFIED, UNKNOWN]) == UNKNOWN and worst([]) == UNKNOWN
+    assert worst([VERIFIED, VERIFIED]) == VERIFIED
+
+
 # ------------------------------------------------------------- determinism, resume, outputs
 
 
@@ -252,7 +293,7 @@ def test_sharded_over_two_host_devices_and_replay_matches(tmp_path, capsys):
     res = run_sweep(small(tmp_path, n=8))  # chunks of 4: each sharded over both devices
     t = res.table
     # replay trajectory 5 alone (one device) with the command a FALSIFIED verdict would print
-    from etverify.sweep import replay_command
+    from etverify.sweep_checks import replay_command
 
     cmd = replay_command(res_cfg := small(tmp_path, n=8), [t["x0_1"][5], t["x0_2"][5]],
                          t["phase"][5])
@@ -335,7 +376,8 @@ def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
     import sys
 
     import etverify
-    from etverify.sweep import TheoremT, check_inter_event, theorem_T
+    from etverify.sweep_bounds import TheoremT, theorem_T
+    from etverify.sweep_checks import check_inter_event
 
     monkeypatch.setitem(sys.modules, "etverify.theorems", None)  # import fails
     monkeypatch.delattr(etverify, "theorems", raising=False)
