@@ -15,13 +15,14 @@ def _default_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+def _atomic_write(path: str | os.PathLike, write) -> Path:
+    """``write(handle)`` into a temp file beside ``path`` (binary), then rename it there."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+            write(handle)
         os.chmod(tmp, _default_mode())  # mkstemp creates 0600
         os.replace(tmp, path)
     except BaseException:
@@ -29,6 +30,16 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    return _atomic_write(path, lambda handle: handle.write(data))
+
+
+def atomic_write_lines(path: str | os.PathLike, lines) -> Path:
+    """Text lines (an iterable of str, each with its newline), streamed: no whole-file string."""
+    return _atomic_write(path, lambda handle: handle.writelines(
+        line.encode("utf-8") for line in lines))
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

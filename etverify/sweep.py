@@ -85,6 +85,7 @@ from etverify.sweep_report import (
     write_outputs,
 )
 from etverify.sweep_runner import (
+    BOUND_SOURCES,
     ENGINE_SOURCES,
     HIST_EDGES,
     ChunkLimitReached,
@@ -238,12 +239,18 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         bounds_out = None
         if bounds is not None:
             path = chunk_dir / "bounds.json"
-            bounds_out = read_json(path)
+            # saved with the bound code's hash: a resumed verify never reuses bounds that an
+            # older bound module computed (the chunks' fingerprint hashes the engine only)
+            key = {"code": code_hash(BOUND_SOURCES + ("cmd_bounds.py",)),
+                   "R": float(np.max(R_start))}
+            saved = read_json(path)
+            bounds_out = saved.get("bounds") if isinstance(saved, dict) and saved.get(
+                "key") == key else None
             if bounds_out is None:
                 progress.note("verify: computing the bounds (L(R) claim, constants, T)")
                 try:
-                    bounds_out = jsonable(bounds(problem, reference, float(np.max(R_start))))
-                    atomic_write_json(path, bounds_out)
+                    bounds_out = jsonable(bounds(problem, reference, key["R"]))
+                    atomic_write_json(path, {"key": key, "bounds": bounds_out})
                 except InputError:
                     raise
                 except Exception as exc:  # noqa: BLE001 - reported as UNKNOWN, never faked

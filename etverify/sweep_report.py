@@ -7,12 +7,16 @@ described in ``docs/sweep_format.md``.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-from etverify.fileio import atomic_write_bytes, atomic_write_json, atomic_write_text
+from etverify.fileio import (
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_lines,
+    atomic_write_text,
+)
 from etverify.statistics import finite_stats, reduced_rates
 from etverify.sweep_runner import HIST_EDGES, npz_bytes
 from etverify.verdicts import FALSIFIED, jsonable, worst
@@ -166,25 +170,9 @@ def _csv_lines(table: dict):
         yield ",".join(_csv_cell(a, a[i]) for a in arrays) + "\n"
 
 
-def _atomic_write_lines(path: Path, lines) -> None:
-    """Like :func:`etverify.fileio.atomic_write_text`, streamed (no whole-file string)."""
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.writelines(lines)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_outputs(out: Path, table, summary, main, const, Tt):
     atomic_write_bytes(out / "trajectories.npz", npz_bytes(table))
-    _atomic_write_lines(out / "trajectories.csv", _csv_lines(table))
+    atomic_write_lines(out / "trajectories.csv", _csv_lines(table))
     hist = {"edges": HIST_EDGES, "counts": main["hist"],
             "counts_constant": const["hist"] if const is not None
             else np.zeros(len(HIST_EDGES) - 1, np.int64),

@@ -9,8 +9,10 @@ trigger then lets the Lyapunov decrease fail), and a horizon too short to reach 
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import textwrap
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -218,9 +220,12 @@ def test_resume_identical_to_uninterrupted_and_same_seed_bit_identical(tmp_path)
     assert tables_equal(full.table, again.table)
     # outputs present and consistent with the format doc
     out = tmp_path / "a"
+    mask = os.umask(0)
+    os.umask(mask)
     for name in ("summary.json", "trajectories.npz", "trajectories.csv", "inter_event.npz",
                  "report.md"):
-        assert (out / name).exists()
+        # as a plain open() would leave them (the temp files are 0600 until renamed)
+        assert (out / name).stat().st_mode & 0o777 == 0o666 & ~mask, name
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["checks"]) == {"a_inter_event_T", "b_ultimate_bound", "c_decrease",
                                       "d_no_accumulation", "e_no_divergence"}
@@ -370,6 +375,26 @@ def test_verify_bound_stage_failure_is_unknown_not_a_traceback(tmp_path):
     s = run_sweep(small(tmp_path, n=4, horizon=0.05), bounds=broken).summary
     v = s["verdicts_bounds"]["L_claim"]
     assert v["status"] == UNKNOWN and "bound module unavailable" in v["evidence"]["error"]
+
+
+def test_resumed_verify_reuses_its_bounds_only_from_the_same_bound_code(tmp_path):
+    calls = []
+
+    def bounds(problem, reference, R):
+        calls.append(R)
+        return {"verdict": VERIFIED, "R": R}
+
+    cfg = small(tmp_path, n=4, horizon=0.05)
+    assert run_sweep(cfg, bounds=bounds).summary["verdicts_bounds"]["L_claim"]["status"] == \
+        VERIFIED
+    run_sweep(cfg, bounds=bounds)  # resumed: the saved bounds are reused
+    assert len(calls) == 1
+    path = Path(cfg.out) / "chunks" / "bounds.json"
+    saved = json.loads(path.read_text())
+    saved["key"]["code"] = "an older bound module"
+    path.write_text(json.dumps(saved))
+    run_sweep(cfg, bounds=bounds)
+    assert len(calls) == 2
 
 
 def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
