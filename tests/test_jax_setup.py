@@ -23,7 +23,8 @@ def _settings(**env_changes):
 def test_defaults_are_float64_and_one_device_per_core():
     got = _settings()
     assert got["x64"] is True
-    assert got["devices"] == len(os.sched_getaffinity(0))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert got["devices"] == cores
 
 
 def test_the_users_device_count_is_kept():
