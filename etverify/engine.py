@@ -326,6 +326,22 @@ def _event_rate(comp, dcomp):
     return jnp.where(comp[2] >= m, dcomp[2], dm)
 
 
+def _hermite_cubic(c0, d0, c1, d1, tau):
+    """Coefficients ``(a, b, m0)`` of the cubic Hermite interpolant over a step as a function
+    of ``theta`` in [0, 1]: ``((a theta + b) theta + m0) theta + c0`` (``m0 = tau d0``)."""
+    m0, m1 = tau * d0, tau * d1
+    return 2.0 * (c0 - c1) + m0 + m1, 3.0 * (c1 - c0) - 2.0 * m0 - m1, m0
+
+
+def _cubic_newton(a, b, m0, c0, theta, steps: int):
+    """``steps`` Newton steps towards a root of the cubic from ``theta``, kept in [0, 1]."""
+    for _ in range(steps):
+        p = ((a * theta + b) * theta + m0) * theta + c0
+        dp = (3.0 * a * theta + 2.0 * b) * theta + m0
+        theta = jnp.clip(theta - p / jnp.where(dp == 0, 1.0, dp), 0.0, 1.0)
+    return theta
+
+
 def _hermite_root(c0, d0, c1, d1, tau):
     """Where, as a fraction of the step, the cubic Hermite interpolant of
     ``c = max(min(h1, h2), s)`` first reaches 0 over a step whose end has ``c >= 0``.
@@ -335,15 +351,10 @@ def _hermite_root(c0, d0, c1, d1, tau):
     Newton steps (0 if it is already >= 0 at the start, 1 if it never crosses); ``min(h1, h2)``
     reaches 0 at the later crossing of the two, ``c`` at the earlier of that and ``s``'s.
     """
-    m0, m1 = tau * d0, tau * d1
-    a = 2.0 * (c0 - c1) + m0 + m1
-    b = 3.0 * (c1 - c0) - 2.0 * m0 - m1
+    a, b, m0 = _hermite_cubic(c0, d0, c1, d1, tau)
     rises = (c0 < 0.0) & (c1 >= 0.0)
-    theta = jnp.where(rises, c0 / jnp.where(rises, c0 - c1, 1.0), 0.5)
-    for _ in range(3):
-        p = ((a * theta + b) * theta + m0) * theta + c0
-        dp = (3.0 * a * theta + 2.0 * b) * theta + m0
-        theta = jnp.clip(theta - p / jnp.where(dp == 0.0, 1.0, dp), 0.0, 1.0)
+    theta = _cubic_newton(a, b, m0, c0, jnp.where(rises, c0 / jnp.where(rises, c0 - c1, 1.0),
+                                                  0.5), 3)
     crossing = jnp.where(c0 >= 0.0, 0.0, jnp.where(rises, theta, 1.0))
     return jnp.clip(jnp.minimum(jnp.maximum(crossing[0], crossing[1]), crossing[2]), 0.0, 1.0)
 
@@ -357,9 +368,7 @@ def _hermite_suspect(c0, d0, c1, d1, tau):
     peaks), the middle of the window between the roots of the ``h1`` and ``h2`` cubics (where
     one rises through 0 as the other falls) and the midpoint.
     """
-    m0, m1 = tau * d0, tau * d1
-    a = 2.0 * (c0 - c1) + m0 + m1
-    b = 3.0 * (c1 - c0) - 2.0 * m0 - m1
+    a, b, m0 = _hermite_cubic(c0, d0, c1, d1, tau)
 
     def crit(a, b, c):
         # roots of 3 a t^2 + 2 b t + c
@@ -381,11 +390,8 @@ def _hermite_suspect(c0, d0, c1, d1, tau):
     def nonneg_interval(j):
         p_end = a[j] + b[j] + m0[j] + c0[j]
         change = (c0[j] < 0) != (p_end < 0)
-        root = jnp.where(change, c0[j] / jnp.where(change, c0[j] - p_end, 1.0), 0.5)
-        for _ in range(2):
-            p = ((a[j] * root + b[j]) * root + m0[j]) * root + c0[j]
-            dp = (3.0 * a[j] * root + 2.0 * b[j]) * root + m0[j]
-            root = jnp.clip(root - p / jnp.where(dp == 0, 1.0, dp), 0.0, 1.0)
+        root = _cubic_newton(a[j], b[j], m0[j], c0[j], jnp.where(
+            change, c0[j] / jnp.where(change, c0[j] - p_end, 1.0), 0.5), 2)
         lo = jnp.where(c0[j] >= 0, 0.0, jnp.where(p_end >= 0, root, 1.0))
         hi = jnp.where(c0[j] >= 0, jnp.where(p_end >= 0, 1.0, root), 1.0)
         return lo, hi
