@@ -225,17 +225,22 @@ def fkey(problem) -> tuple:
             problem.q)
 
 
+def memo(cache: dict, key, build: Callable, keep=None):
+    """``cache[key]``, made by ``build()`` the first time. ``keep``: the objects whose ids are
+    in ``key``, held by the cache so that the ids stay unique while the entry lives."""
+    if key not in cache:
+        cache[key] = (keep, build())
+    return cache[key][1]
+
+
 _SCALAR_CACHE: dict = {}
 
 
 def _interval_scalar_fn(fn, x) -> Interval:
     """Natural inclusion of a scalar function at a float or an interval (jitted, cached)."""
-    key = id(fn)
-    if key not in _SCALAR_CACHE:
-        inc = natural_inclusion(lambda s: jnp.asarray(fn(s), jnp.float64))
-        _SCALAR_CACHE[key] = (fn, jax.jit(inc))
-    x = x if isinstance(x, Interval) else Interval(jnp.float64(x))
-    return _SCALAR_CACHE[key][1](x)
+    inc = memo(_SCALAR_CACHE, id(fn), lambda: jax.jit(natural_inclusion(
+        lambda s: jnp.asarray(fn(s), jnp.float64))), keep=fn)
+    return inc(x if isinstance(x, Interval) else Interval(jnp.float64(x)))
 
 
 _D_CACHE: dict = {}
@@ -243,11 +248,11 @@ _D_CACHE: dict = {}
 
 def certified_d(reference) -> float:
     """``d >= max ||[xd; v]||`` over the reference box (A3), by interval evaluation."""
-    if id(reference) not in _D_CACHE:
+    def build():
         lo_, hi_ = (np.asarray(b, np.float64) for b in reference.bounds)
-        _D_CACHE[id(reference)] = (reference, iv.norm_up_f(np.maximum(np.abs(lo_),
-                                                                      np.abs(hi_))))
-    return _D_CACHE[id(reference)][1]
+        return iv.norm_up_f(np.maximum(np.abs(lo_), np.abs(hi_)))
+
+    return memo(_D_CACHE, id(reference), build, keep=reference)
 
 
 def xt_half_widths(lyapunov, R: float) -> np.ndarray:
@@ -367,11 +372,8 @@ _INSIDE_CACHE: dict = {}
 
 def inside_fn(problem, cover: CoveredSet) -> Callable:
     """A jitted batched membership test of ``S(R)``: ``points (B, 2n+q) -> bool (B,)``."""
-    key = (fkey(problem), cover.kind)
-    if key not in _INSIDE_CACHE:
-        _, inside = _membership(problem, cover.kind)
-        _INSIDE_CACHE[key] = (problem, jax.jit(jax.vmap(inside, in_axes=(0, None))))
-    fn = _INSIDE_CACHE[key][1]
+    fn = memo(_INSIDE_CACHE, (fkey(problem), cover.kind), lambda: jax.jit(jax.vmap(
+        _membership(problem, cover.kind)[1], in_axes=(0, None))), keep=problem)
     params = set_params(cover)
     return lambda pts: fn(jnp.asarray(pts, jnp.float64).reshape(-1, cover.lo.shape[0]), params)
 
@@ -383,10 +385,8 @@ _V_CACHE: dict = {}
 
 def _batched_V(V) -> Callable:
     """``jit(vmap(V))``, one per function (a fresh ``jit`` per call would retrace and
-    recompile it every time); the cache keeps ``V`` alive so its id stays unique."""
-    if id(V) not in _V_CACHE:
-        _V_CACHE[id(V)] = (V, jax.jit(jax.vmap(V)))
-    return _V_CACHE[id(V)][1]
+    recompile it every time)."""
+    return memo(_V_CACHE, id(V), lambda: jax.jit(jax.vmap(V)), keep=V)
 
 
 
@@ -494,8 +494,7 @@ def _lip_kernels(problem, kind: str):
     kernel's tracing and compile time, is the same for both)."""
     if kind not in REFERENCE_SETS:
         raise InputError("reference_set", f"one of {REFERENCE_SETS}", kind)
-    key = fkey(problem)
-    if key not in _KERNEL_CACHE:
+    def build():
         n = problem.n
         dxi = 2 * n + problem.q
         jac = _controller_jac_fn(problem)
@@ -518,10 +517,10 @@ def _lip_kernels(problem, kind: str):
             ok = jnp.where(ball, in_ball(zeta, params), in_box(zeta, params))
             return jnp.sqrt(jnp.sum(J**2, axis=0)), ok
 
-        kern = (jax.jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
+        return (jax.jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
                 jax.jit(jax.vmap(point_val, in_axes=(0, None, None))))
-        _KERNEL_CACHE[key] = (problem, kern)  # the problem is kept alive so its id stays unique
-    box_k, point_k = _KERNEL_CACHE[key][1]
+
+    box_k, point_k = memo(_KERNEL_CACHE, fkey(problem), build, keep=problem)
     ball = jnp.asarray(kind == "ball")
     return (lambda lo_, hi_, params: box_k(lo_, hi_, params, ball),
             lambda p, params: point_k(p, params, ball))
@@ -604,8 +603,7 @@ def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: in
     dxi = problem.xi_dim
     if len(points) == 0:
         return np.zeros((0, dxi))
-    key = fkey(problem)
-    if key not in _ASCENT_CACHE:
+    def build():
         jac = _controller_jac_fn(problem)
 
         def colnorms(z):
@@ -615,9 +613,9 @@ def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: in
         def weighted(z, w):
             return jnp.sum(w * colnorms(z))
 
-        _ASCENT_CACHE[key] = (problem, jax.jit(jax.vmap(colnorms)),
-                              jax.jit(jax.vmap(jax.grad(weighted))))
-    _, val_fn, grad_fn = _ASCENT_CACHE[key]
+        return jax.jit(jax.vmap(colnorms)), jax.jit(jax.vmap(jax.grad(weighted)))
+
+    val_fn, grad_fn = memo(_ASCENT_CACHE, fkey(problem), build, keep=problem)
     inside = inside_fn(problem, cover)
     vals = np.asarray(val_fn(jnp.asarray(points)))
     m = vals.shape[1]
@@ -663,8 +661,7 @@ def _projector(problem, cover: CoveredSet):
     membership test still decides whether a projected point counts."""
     n = problem.n
     dxi = problem.xi_dim
-    key = (fkey(problem), cover.kind)
-    if key not in _PROJ_CACHE:
+    def build():
         ball = cover.kind == "ball"
         nw = problem.n + problem.q
 
@@ -683,8 +680,9 @@ def _projector(problem, cover: CoveredSet):
                 w = jnp.clip(w, w_lo, w_hi)
             return jnp.concatenate([xt * s, w, p[dxi:]])
 
-        _PROJ_CACHE[key] = (problem, jax.jit(jax.vmap(proj, in_axes=(0, None))))
-    fn = _PROJ_CACHE[key][1]
+        return jax.jit(jax.vmap(proj, in_axes=(0, None)))
+
+    fn = memo(_PROJ_CACHE, (fkey(problem), cover.kind), build, keep=problem)
     params = set_params(cover)
     return lambda pts: fn(jnp.asarray(pts, jnp.float64), params)
 

@@ -78,9 +78,6 @@ def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int
     return TheoremT(T, "ok", res.get("reason", ""), res.get("theorem", ""), res)
 
 
-_MU_CACHE: dict = {}  # id(mu) -> (mu, jitted interval mu): the function is kept alive
-
-
 def _grid_top(R_max: float) -> float:
     """The top of the T grid: ``R_max (1 + 1e-9)`` rounded up to 7 significant digits, so
     that radii a few ulps apart (the sampled ``||xt(0)||`` and the engine's ``||xt(t_0)||``)
@@ -96,12 +93,11 @@ def _grid_top(R_max: float) -> float:
 
 
 def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
-    import jax
     import jax.numpy as jnp
 
     from etverify import theorems as th
-    from etverify.inclusion import natural_inclusion
     from etverify.interval import Interval
+    from etverify.lipschitz import _interval_scalar_fn
 
     r = float(problem.r)
     n = problem.n
@@ -114,11 +110,8 @@ def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
     grid = np.unique(np.concatenate([np.geomspace(r, R_top, n_grid), [R_top]]))
     # mu at every grid radius in one interval evaluation (upper ends)
     mu = problem.lyapunov.mu
-    if id(mu) not in _MU_CACHE:  # one compile per function (and grid length)
-        _MU_CACHE[id(mu)] = (mu, jax.jit(natural_inclusion(
-            lambda s: jnp.asarray(mu(s), jnp.float64))))
-    mu_inc = _MU_CACHE[id(mu)][1]
-    mu_up = np.asarray(mu_inc(Interval(jnp.asarray(grid))).upper, np.float64)
+    mu_up = np.asarray(_interval_scalar_fn(mu, Interval(jnp.asarray(grid))).upper,
+                       np.float64)
     L0s = [np.asarray(problem.lipschitz(jnp.asarray(R, jnp.float64)), np.float64) for R in grid]
     # Feasibility first (it needs only Delta, L0 and the input's jump data): the costly
     # constants (P1, P2 by branch and bound) are computed only where a T exists.

@@ -44,6 +44,7 @@ from etverify.lipschitz import (
     covered_set,
     fkey,
     lipschitz_bracket,
+    memo,
     sample_set,
     set_params,
 )
@@ -108,28 +109,21 @@ def _sup_bnb(fn_point, fn_box, lo, hi, *, params=None, rtol=1e-2, atol=1e-12,
     ``key``: a hashable naming the functions (with the objects they close over kept alive in
     the cache), so that repeated calls reuse the compiled kernels; ``params`` are traced.
     """
-    if key is not None and key[0] in _SUP_CACHE:
-        bk, pk = _SUP_CACHE[key[0]][1]
-        p = jnp.zeros(1) if params is None else params
-        res = branch_and_bound(lambda a, b: bk(a, b, p), lambda x: pk(x, p), lo, hi,
-                               rtol=rtol, atol=atol, max_boxes=max_boxes,
-                               extra_points=extra_points)
-        return res
+    def build():
+        def box_k(lo_, hi_, p):
+            box = Interval(lo_, hi_)
+            ub = fn_box(box)
+            ex = excluded(box, p) if excluded is not None else jnp.zeros((), bool)
+            return jnp.reshape(ub, (1,)), ex
 
-    def box_k(lo_, hi_, p):
-        box = Interval(lo_, hi_)
-        ub = fn_box(box)
-        ex = excluded(box, p) if excluded is not None else jnp.zeros((), bool)
-        return jnp.reshape(ub, (1,)), ex
+        def point_k(x, p):
+            ok = inside(x, p) if inside is not None else jnp.ones((), bool)
+            return jnp.reshape(fn_point(x), (1,)), ok
 
-    def point_k(x, p):
-        ok = inside(x, p) if inside is not None else jnp.ones((), bool)
-        return jnp.reshape(fn_point(x), (1,)), ok
+        return (jax.jit(jax.vmap(box_k, in_axes=(0, 0, None))),
+                jax.jit(jax.vmap(point_k, in_axes=(0, None))))
 
-    bk = jax.jit(jax.vmap(box_k, in_axes=(0, 0, None)))
-    pk = jax.jit(jax.vmap(point_k, in_axes=(0, None)))
-    if key is not None:
-        _SUP_CACHE[key[0]] = (key[1:], (bk, pk))
+    bk, pk = build() if key is None else memo(_SUP_CACHE, key[0], build, keep=key[1:])
     p = jnp.zeros(1) if params is None else params
     res = branch_and_bound(lambda a, b: bk(a, b, p), lambda x: pk(x, p), lo, hi, rtol=rtol,
                            atol=atol, max_boxes=max_boxes, extra_points=extra_points)
@@ -244,9 +238,11 @@ def _closed_loop_kernels(problem, reference):
     """Jitted kernels: box -> upper bounds of ``(||dG/dxt||_2, ||dG/d[xd; v]||_2)`` by affine
     arithmetic (the cancellations of a feedback-linearizing ``gamma`` stay exact to first
     order), and the same norms at points; membership of ``{V <= alpha2} x box``."""
-    key = (fkey(problem), id(reference.dynamics))  # G uses the reference only via f_r
-    if key in _CL_CACHE:
-        return _CL_CACHE[key][2]
+    return memo(_CL_CACHE, (fkey(problem), id(reference.dynamics)),  # G uses f_r only
+                lambda: _build_closed_loop_kernels(problem, reference), keep=(problem, reference))
+
+
+def _build_closed_loop_kernels(problem, reference):
     from etverify.affine import affine_inclusion
 
     n = problem.n
@@ -266,10 +262,8 @@ def _closed_loop_kernels(problem, reference):
         val = jnp.stack([jnp.linalg.norm(Jx[:, :n], ord=2), jnp.linalg.norm(Jx[:, n:], ord=2)])
         return val, inside(x, params)
 
-    kern = (jax.jit(jax.vmap(box_k, in_axes=(0, 0, None))),
+    return (jax.jit(jax.vmap(box_k, in_axes=(0, 0, None))),
             jax.jit(jax.vmap(point_k, in_axes=(0, None))))
-    _CL_CACHE[key] = (problem, reference, kern)
-    return kern
 
 
 _G0_CACHE: dict = {}
@@ -278,12 +272,12 @@ _G0_CACHE: dict = {}
 def _G0_upper(problem, reference) -> float:
     """Upper end of ``||G(0)||`` (interval evaluation, jitted once per problem and ``f_r``:
     evaluated eagerly the interval interpreter compiles each of its many small ops)."""
-    key = (fkey(problem), id(reference.dynamics))
-    if key not in _G0_CACHE:
-        G = closed_loop_error(problem, reference)
-        fn = jax.jit(lambda box: iv.norm2(natural_inclusion(G)(box)).upper)
-        _G0_CACHE[key] = (problem, reference, fn)
-    fn = _G0_CACHE[key][2]
+    def build():
+        G = natural_inclusion(closed_loop_error(problem, reference))
+        return jax.jit(lambda box: iv.norm2(G(box)).upper)
+
+    fn = memo(_G0_CACHE, (fkey(problem), id(reference.dynamics)), build,
+              keep=(problem, reference))
     return float(fn(Interval(jnp.zeros(problem.xi_dim, jnp.float64))))
 
 
