@@ -21,7 +21,7 @@ import numpy as np
 import etverify  # noqa: F401
 from etverify.certify import Region, certify
 from etverify.engine import EngineConfig, simulate
-from etverify.sweep_config import load_config, resolve_problem, sample_initial_states
+from etverify.sweep import load_config, resolve_problem, sample_initial_states
 
 
 def main():

@@ -18,7 +18,7 @@ import numpy as np
 
 import etverify  # noqa: F401
 from etverify.engine import EngineConfig, simulate
-from etverify.problems import load_problem
+from etverify.problem import load_problem
 
 
 def main():

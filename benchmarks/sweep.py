@@ -31,7 +31,7 @@ import numpy as np
 
 import etverify  # noqa: F401  (float64, one CPU device per core)
 from etverify.engine import EngineConfig, simulate
-from etverify.problems import load_problem
+from etverify.problem import load_problem
 
 N_COMPARE = 50  # event times compared over the first this many events
 

@@ -5,20 +5,15 @@ engine (``engine``) -> statistics -> bounds -> verdicts -> CLI / figures.
 """
 
 from etverify import _jax_setup  # noqa: F401  (float64 and host devices before anything else)
-from etverify.engine import EngineConfig, Rollout, simulate
+from etverify.bounds._interpreter import natural_inclusion
+from etverify.bounds._interval_ops import Interval
+from etverify.engine._config import EngineConfig, Rollout
+from etverify.engine._driver import simulate
 from etverify.errors import InputError
-from etverify.inclusion import natural_inclusion
-from etverify.interval import Interval
-from etverify.problem import (
-                              Lyapunov,
-                              Problem,
-                              Reference,
-                              ordered_sum,
-                              quadratic_lyapunov,
-                              small_matvec,
-                              solve_lyapunov,
-)
-from etverify.problems import load_problem
+from etverify.problem._loader import load_problem
+from etverify.problem._lyapunov import quadratic_lyapunov, solve_lyapunov
+from etverify.problem._sums import ordered_sum, small_matvec
+from etverify.problem._types import Lyapunov, Problem, Reference
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 __all__ = [

@@ -8,8 +8,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from etverify.engine import EngineConfig, constant_L_event_buffer, simulate, trace_length_for
-from etverify.problem import Problem
+from etverify.engine._config import EngineConfig
+from etverify.engine._driver import constant_L_event_buffer, simulate, trace_length_for
+from etverify.problem._types import Problem
 from etverify.statistics import trajectory_summary
 
 PAPER = {

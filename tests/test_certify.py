@@ -14,19 +14,22 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from etverify import certify as C
+from etverify.bounds import Interval
+from etverify.certify._box import _picard
+from etverify.certify._event_set import _reference_cells, _reference_rate_bound
+from etverify.certify._model import _Model
 from etverify.cli import main
 from etverify.engine import EngineConfig, simulate
-from etverify.interval import Interval
-from etverify.problems.spring import SPRING
+from etverify.problem.spring import SPRING
 from tests.toy_problems import integrator_problem
 
 
 @pytest.mark.parametrize("name", ["case1", "case2"])
 def test_reference_cells_contain_the_reference(name):
     ref = SPRING.reference(name)
-    rate = C._reference_rate_bound(SPRING, ref)
+    rate = _reference_rate_bound(SPRING, ref)
     edges = np.linspace(0.0, 16.0, 65)
-    lo, hi = (np.asarray(a) for a in C._reference_cells(
+    lo, hi = (np.asarray(a) for a in _reference_cells(
         ref, 2, rate, jnp.asarray(edges[:-1]), jnp.asarray(edges[1:])))
     for k in range(64):
         t = np.linspace(edges[k], edges[k + 1], 41)
@@ -39,7 +42,7 @@ def test_reference_cells_contain_the_reference(name):
 
 def test_threshold_table_is_a_tight_lower_bound():
     table = C.threshold_table(SPRING, 100.0)
-    g_I = C._Model(SPRING, SPRING.reference("case1")).threshold
+    g_I = _Model(SPRING, SPRING.reference("case1")).threshold
 
     def lookup(a, b):
         return C.threshold_lower(g_I, table, a, b)
@@ -59,7 +62,7 @@ def test_threshold_table_is_a_tight_lower_bound():
 def test_initial_set_bounds_cover_dense_samples():
     ref = SPRING.reference("case1")
     region = C.Region(np.array([-5.0, -5.0]), np.array([5.0, 5.0]), 0.0, 2 * math.pi, 10.0)
-    V_bar, R0 = C.initial_set_bounds(SPRING, ref, region, C._reference_rate_bound(SPRING, ref))
+    V_bar, R0 = C.initial_set_bounds(SPRING, ref, region, _reference_rate_bound(SPRING, ref))
     rng = np.random.default_rng(3)
     x0 = np.concatenate([rng.uniform(-5, 5, (20000, 2)),
                          np.array([[a, b] for a in (-5, 5) for b in (-5, 5)] * 500)])
@@ -75,7 +78,7 @@ def test_initial_set_bounds_cover_dense_samples():
 def test_picard_enclosure_contains_the_held_flow():
     """Solutions from points of a box, with the control held at the box's states, stay in Z."""
     ref = SPRING.reference("case1")
-    model = C._Model(SPRING, ref)
+    model = _Model(SPRING, ref)
     mode = C.mode_hull(ref, 0.0, 1.0)
     rng = np.random.default_rng(0)
     K = np.array([-20.0, -20.0])
@@ -85,7 +88,7 @@ def test_picard_enclosure_contains_the_held_flow():
         B = Interval(jnp.asarray(c - w), jnp.asarray(c + w))
         U = model.control(B, mode)
         T = 2e-3
-        Z, ok = C._picard(model, B, U, mode, jnp.float64(T))
+        Z, ok = _picard(model, B, U, mode, jnp.float64(T))
         assert bool(ok)
         zl, zu = np.asarray(Z.lower), np.asarray(Z.upper)
         for _ in range(5):
@@ -140,8 +143,7 @@ def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
 
 
 def test_cli_certify_with_sweep(tmp_path, capsys):
-    from etverify.sweep import run_sweep
-    from etverify.sweep_config import config_from_dict
+    from etverify.sweep import config_from_dict, run_sweep
 
     out = tmp_path / "sw"
     cfg = config_from_dict({

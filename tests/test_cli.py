@@ -74,7 +74,7 @@ def test_no_traceback_from_the_console_script():
 def test_user_problem_file(tmp_path, capsys):
     path = tmp_path / "myproblem.py"
     path.write_text(textwrap.dedent("""
-        from etverify.problems.spring import make_spring
+        from etverify.problem.spring import make_spring
 
         STIFF = make_spring(K=(-30.0, -25.0), name="stiff")
 

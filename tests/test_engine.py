@@ -10,8 +10,8 @@ import pytest
 import etverify  # noqa: F401  (float64)
 from etverify.engine import EngineConfig, simulate
 from etverify.errors import InputError
-from etverify.problems import load_problem
-from etverify.problems.spring import QUANTUM
+from etverify.problem import load_problem
+from etverify.problem.spring import QUANTUM
 from tests.toy_problems import blowup_problem, graze_problem, integrator_problem
 
 
@@ -185,12 +185,12 @@ def test_fast_path_gives_the_plain_loop_results_bit_for_bit(monkeypatch, referen
     phases = rng.uniform(0, 2 * np.pi, 40)
     config = EngineConfig(horizon=3.0, **extra)
     fast = simulate(problem, reference, x0s, phases, config)
-    monkeypatch.setattr(engine, "_FAST_PATH", False)
-    engine._compiled.cache_clear()
+    monkeypatch.setattr(engine._driver, "_FAST_PATH", False)
+    engine._driver._compiled.cache_clear()
     try:
         plain = simulate(problem, reference, x0s, phases, config)
     finally:
-        engine._compiled.cache_clear()
+        engine._driver._compiled.cache_clear()
     for name, a in fast._asdict().items():
         if a is None:
             continue
@@ -206,7 +206,7 @@ import json
 import numpy as np
 import etverify
 from etverify.engine import EngineConfig, simulate
-from etverify.problems import load_problem
+from etverify.problem import load_problem
 problem = load_problem("spring")
 rng = np.random.default_rng(3)
 x0s, phases = rng.uniform(-5, 5, (6, 2)), rng.uniform(0, 2 * np.pi, 6)
@@ -290,7 +290,7 @@ def test_hermite_root_of_the_event_function():
     """Closed forms: cubics with known roots, and the min/max structure of
     ``c = max(min(h1, h2), s)`` (min reaches 0 at the later crossing, c at the earlier of that
     and s's)."""
-    from etverify.engine import _hermite_root
+    from etverify.engine._events import _hermite_root
 
     def comps(*fs):  # values and derivatives at t = 0 and t = tau of polynomials in t
         tau = 0.5

@@ -18,7 +18,7 @@ import pytest
 from tests import scipy_reference as ref
 
 engine = pytest.importorskip("etverify.engine", reason="etverify.engine not available yet")
-problems = pytest.importorskip("etverify.problems")
+problems = pytest.importorskip("etverify.problem")
 
 TIME_TOL = 1e-7
 N_COMPARE = 50

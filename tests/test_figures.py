@@ -17,7 +17,7 @@ import pytest
 from etverify import figures
 from etverify.cli import main
 from etverify.engine import simulate
-from etverify.problems import load_problem
+from etverify.problem import load_problem
 
 EXPECTED_SHAPE = (round(figures.FIGSIZE[1] * figures.DPI), round(figures.FIGSIZE[0] * figures.DPI))
 

@@ -18,9 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import etverify  # noqa: F401  (float64)
-from etverify import interval as iv
-from etverify.inclusion import UnsupportedPrimitiveError, natural_inclusion
-from etverify.interval import Interval
+from etverify.bounds import Interval, UnsupportedPrimitiveError, natural_inclusion
+from etverify.bounds import interval as iv
 
 mpmath.mp.prec = 200
 
@@ -278,7 +277,7 @@ def test_sum_of_many_terms_encloses_exact_sum():
 
 # ------------------------------------------------------------------ affine arithmetic
 
-from etverify.affine import affine_inclusion  # noqa: E402  (grouped with its tests)
+from etverify.bounds import affine_inclusion  # noqa: E402  (grouped with its tests)
 
 _AFF_I = jax.jit(lambda lo_, hi_: _ends(
     affine_inclusion(lambda v: _composite(v[0], v[1]), intersect=False)(Interval(lo_, hi_))))

@@ -19,13 +19,13 @@ import pytest
 from scipy.linalg import solve_continuous_lyapunov
 
 import etverify  # noqa: F401
-from etverify.lipschitz import (
+from etverify.bounds import (
     check_lipschitz_claim,
     lipschitz_bracket,
     lipschitz_verdict,
     replay_counterexample,
 )
-from etverify.problems import load_problem
+from etverify.problem import load_problem
 
 K1, K2 = -20.0, -20.0
 A_T = np.array([[0.0, 1.0], [K1, K2 - 1.0]])
@@ -194,7 +194,7 @@ def test_pendulum_claim_verified_and_closed_form():
 
 def test_random_pair_search_finds_a_violation_independently(spring):
     """The pair search (no gradients) also breaks the cubic-2 claim at R = r."""
-    from etverify.lipschitz import pair_search
+    from etverify.bounds import pair_search
 
     bad, L_ref = _fault_cubic2(spring)
     ref = spring.references["case1"]

@@ -20,15 +20,15 @@ import pytest
 
 from etverify import _jax_setup  # noqa: F401 (before jax: two host devices on 2 cores)
 from etverify.cli import main
-from etverify.problems import load_problem
-from etverify.sweep import run_sweep
-from etverify.sweep_config import (
+from etverify.problem import load_problem
+from etverify.sweep import (
+    ChunkLimitReached,
     SweepConfig,
     config_from_dict,
     load_config,
+    run_sweep,
     sample_initial_states,
 )
-from etverify.sweep_runner import ChunkLimitReached
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED
 
 VOLATILE = ("wall_time_s", "peak_rss_mb", "created", "stage_seconds")
@@ -158,7 +158,11 @@ def test_sampling_rules():
 def test_sweep_reexports_the_names_of_its_stage_modules():
     """``etverify.sweep`` keeps every public name it had before it was split into modules."""
     import etverify.sweep as sweep
-    from etverify import cluster, sweep_bounds, sweep_checks, sweep_config, sweep_runner
+    from etverify.sweep import _bounds as sweep_bounds
+    from etverify.sweep import _checks as sweep_checks
+    from etverify.sweep import _cluster as cluster
+    from etverify.sweep import _config as sweep_config
+    from etverify.sweep import _runner as sweep_runner
 
     names = ("FORMAT X0_SAMPLINGS PHASE_SAMPLINGS L_POLICIES CHECK_NAMES HIST_EDGES REQUIRED "
              "SweepConfig config_from_dict validate load_config resolve_problem "
@@ -298,7 +302,7 @@ def test_sharded_over_two_host_devices_and_replay_matches(tmp_path, capsys):
     res = run_sweep(small(tmp_path, n=8))  # chunks of 4: each sharded over both devices
     t = res.table
     # replay trajectory 5 alone (one device) with the command a FALSIFIED verdict would print
-    from etverify.sweep_checks import replay_command
+    from etverify.sweep import replay_command
 
     cmd = replay_command(res_cfg := small(tmp_path, n=8), [t["x0_1"][5], t["x0_2"][5]],
                          t["phase"][5])
@@ -401,11 +405,10 @@ def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
     import sys
 
     import etverify
-    from etverify.sweep_bounds import TheoremT, theorem_T
-    from etverify.sweep_checks import check_inter_event
+    from etverify.sweep import TheoremT, check_inter_event, theorem_T
 
-    monkeypatch.setitem(sys.modules, "etverify.theorems", None)  # import fails
-    monkeypatch.delattr(etverify, "theorems", raising=False)
+    monkeypatch.setitem(sys.modules, "etverify.bounds", None)  # import fails
+    monkeypatch.delattr(etverify, "bounds", raising=False)
     spring = load_problem("spring")
     Tt = theorem_T(spring, spring.reference("case1"), np.array([1.0, 2.0]))
     assert isinstance(Tt, TheoremT) and Tt.status == "unavailable"
@@ -419,7 +422,7 @@ def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
 def test_verify_exit_1_on_a_falsified_user_problem_and_replay_reproduces(tmp_path, capsys):
     problem_file = tmp_path / "weak.py"
     problem_file.write_text(textwrap.dedent("""
-        from etverify.problems import load_problem
+        from etverify.problem import load_problem
 
         _spring = load_problem("spring")
         _claimed = _spring.lipschitz

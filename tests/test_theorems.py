@@ -19,9 +19,7 @@ import pytest
 from scipy.linalg import solve_continuous_lyapunov
 
 import etverify  # noqa: F401
-from etverify.problems import load_problem
-from etverify.problems.spring import make_spring
-from etverify.theorems import (
+from etverify.bounds import (
     certified_lipschitz_table,
     compute_constants,
     decrease_check,
@@ -32,6 +30,8 @@ from etverify.theorems import (
     theorem2_T,
     theorem3_T,
 )
+from etverify.problem import load_problem
+from etverify.problem.spring import make_spring
 
 A_T = np.array([[0.0, 1.0], [-20.0, -21.0]])
 P = solve_continuous_lyapunov(A_T.T, -np.eye(2))
@@ -191,7 +191,7 @@ def test_bounds_cli_json_case2_and_planted_fault(tmp_path, capsys):
     """`bounds` end to end: JSON last line with the required keys; a fault file is FALSIFIED."""
     import json
 
-    from etverify.cmd_bounds import main
+    from etverify.cli import main
 
     assert main(["bounds", "--problem", "spring", "--reference", "case2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -204,7 +204,7 @@ def test_bounds_cli_json_case2_and_planted_fault(tmp_path, capsys):
     fault = tmp_path / "fault.py"
     fault.write_text(
         "import jax.numpy as jnp\n"
-        "from etverify.problems.spring import make_spring\n"
+        "from etverify.problem.spring import make_spring\n"
         "S = make_spring()\n"
         "def L(R):\n"
         "    c = 2.0 * (S.lyapunov.mu(R) + 2.5) ** 2\n"

@@ -1,0 +1,359 @@
+"""Affine-arithmetic rules of the primitives and the jaxpr interpreter over them
+(:func:`affine_inclusion`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from etverify.bounds import interval as iv
+from etverify.bounds._affine import (
+    ROUND,
+    Affine,
+    _as_aff,
+    _const,
+    _is_data,
+    _rounding,
+    from_box,
+    from_interval,
+)
+from etverify.bounds._interpreter import (
+    INCLUSION_RULES,
+    UnsupportedPrimitiveError,
+    _bind,
+    eval_closed_jaxpr_interval,
+    is_interval,
+)
+from etverify.bounds._interval_ops import Interval
+from etverify.bounds._rounding import EPS, TINY
+from etverify.bounds._rules_arith import _PRIMS
+
+# ------------------------------------------------------------------------------ rules
+
+AFFINE_RULES: dict[str, Callable] = {}
+
+
+def _reg(*names):
+    def deco(f):
+        for n in names:
+            AFFINE_RULES[n] = f
+        return f
+
+    return deco
+
+
+def _K_of(args):
+    for a in args:
+        if isinstance(a, Affine):
+            return a.K
+    return 1
+
+
+def _bcast(a: Affine, shape):
+    c = jnp.broadcast_to(a.c, shape)
+    return Affine(c, jnp.broadcast_to(a.h, shape + (a.K,)), jnp.broadcast_to(a.err, shape))
+
+
+@_reg("add", "add_any")
+def _add(x, y, **_):
+    K = _K_of([x, y])
+    x, y = _as_aff(x, K), _as_aff(y, K)
+    c = x.c + y.c
+    h = x.h + y.h
+    err = iv.round_up(x.err + y.err + _rounding(c, h, K))
+    return Affine(c, h, err)
+
+
+@_reg("sub")
+def _sub(x, y, **_):
+    return _add(x, _neg(y))
+
+
+@_reg("neg")
+def _neg(x, **_):
+    if not isinstance(x, Affine):
+        return -jnp.asarray(x)
+    return Affine(-x.c, -x.h, x.err)
+
+
+def _mul_aff(x: Affine, y: Affine) -> Affine:
+    K = x.K
+    c = x.c * y.c
+    h = x.c[..., None] * y.h + y.c[..., None] * x.h
+    rx, ry = x.radius(), y.radius()
+    nonlin = iv.round_up(iv.round_up(rx * ry) + iv.round_up(jnp.abs(x.c) * y.err)
+                         + iv.round_up(jnp.abs(y.c) * x.err))
+    rnd = ROUND * (jnp.abs(c) + jnp.sum(jnp.abs(x.c[..., None] * y.h)
+                                        + jnp.abs(y.c[..., None] * x.h), axis=-1)) \
+        + (K + 1) * 4.0 * TINY
+    return Affine(c, h, iv.round_up(nonlin + rnd))
+
+
+def _square_aff(x: Affine) -> Affine:
+    """``x^2 = c^2 + 2 c h eps + (h eps + delta)^2 + 2 c delta``, the square in ``[0, rad^2]``."""
+    K = x.K
+    rad = x.radius()
+    rad2 = iv.round_up(rad * rad)
+    half = 0.5 * rad2
+    c = x.c * x.c + half
+    h = 2.0 * x.c[..., None] * x.h
+    err = iv.round_up(iv.round_up(2.0 * jnp.abs(x.c) * x.err) + half + _rounding(c, h, K)
+                      + ROUND * half)
+    return Affine(c, h, err)
+
+
+@_reg("mul")
+def _mul(x, y, **_):
+    K = _K_of([x, y])
+    if isinstance(x, Affine) and isinstance(y, Affine) and x is y:
+        return _square_aff(x)
+    return _mul_aff(_as_aff(x, K), _as_aff(y, K))
+
+
+def _pow_aff(x: Affine, k: int) -> Affine:
+    if k == 1:
+        return x
+    if k == 2:
+        return _square_aff(x)
+    half = _pow_aff(x, k // 2)
+    sq = _square_aff(half)
+    return _mul_aff(sq, x) if k % 2 else sq
+
+
+def _unary_mv(x: Affine, g_I, dg_I) -> Affine:
+    """Mean value form: ``g(x) = g(c) + m (x - c) + (g'(xi) - m)(x - c)``, ``m = mid g'(X)``."""
+    K = x.K
+    X = x.to_interval()
+    Gc = g_I(Interval._raw(x.c, x.c))
+    dG = dg_I(X)
+    m = dG.midpoint()
+    m = jnp.where(jnp.isfinite(m), m, 0.0)
+    w = iv.round_up(jnp.maximum(dG.upper - m, m - dG.lower))
+    gc = Gc.midpoint()
+    gc_rad = iv.round_up(jnp.maximum(Gc.upper - gc, gc - Gc.lower))
+    h = m[..., None] * x.h
+    rad = x.radius()
+    err = iv.round_up(iv.round_up(jnp.abs(m) * x.err) + iv.round_up(w * rad) + gc_rad
+                      + _rounding(gc, h, K))
+    bad = ~(jnp.isfinite(err) & jnp.isfinite(gc))
+    err = jnp.where(bad, jnp.inf, err)
+    gc = jnp.where(bad, 0.0, gc)
+    return Affine(gc, jnp.where(bad[..., None], 0.0, h), err)
+
+
+@_reg("integer_pow")
+def _integer_pow(x, *, y, **_):
+    if not isinstance(x, Affine):
+        return INCLUSION_RULES["integer_pow"](x, y=y)
+    k = int(y)
+    if k >= 1:
+        return _pow_aff(x, k)
+    if k == 0:
+        return _const(jnp.ones_like(x.c), x.K)
+    return _unary_mv(x, lambda a: iv.integer_pow(a, k),
+                     lambda a: iv.mul(Interval(float(k)), iv.integer_pow(a, k - 1)))
+
+
+@_reg("square")
+def _square(x, **_):
+    return _square_aff(x) if isinstance(x, Affine) else INCLUSION_RULES["square"](x)
+
+
+@_reg("div")
+def _div(x, y, **_):
+    K = _K_of([x, y])
+    if not isinstance(y, Affine):
+        y_c = jnp.asarray(y, jnp.float64)
+        recip = _unary_mv(_const(y_c, K), lambda a: iv.integer_pow(a, -1),
+                          lambda a: iv.neg(iv.integer_pow(a, -2)))
+    else:
+        recip = _unary_mv(y, lambda a: iv.integer_pow(a, -1),
+                          lambda a: iv.neg(iv.integer_pow(a, -2)))
+    return _mul_aff(_as_aff(x, K), recip)
+
+
+def _mv_rule(g, dg):
+    def rule(x, **_):
+        if not isinstance(x, Affine):
+            return g(x)
+        return _unary_mv(x, g, dg)
+
+    return rule
+
+
+AFFINE_RULES["exp"] = _mv_rule(iv.exp, iv.exp)
+AFFINE_RULES["sin"] = _mv_rule(iv.sin, iv.cos)
+AFFINE_RULES["cos"] = _mv_rule(iv.cos, lambda a: iv.neg(iv.sin(a)))
+AFFINE_RULES["tanh"] = _mv_rule(iv.tanh, lambda a: iv.sub(Interval(1.0),
+                                                          iv.integer_pow(iv.tanh(a), 2)))
+AFFINE_RULES["log"] = _mv_rule(iv.log, lambda a: iv.integer_pow(a, -1))
+AFFINE_RULES["sqrt"] = _mv_rule(iv.sqrt, lambda a: iv.div(Interval(0.5), iv.sqrt(a)))
+
+
+@_reg("reduce_sum")
+def _reduce_sum(x, *, axes, **_):
+    axes = tuple(int(a) for a in axes)
+    n = int(np.prod([x.shape[a] for a in axes])) if axes else 1
+    c = jnp.sum(x.c, axis=axes)
+    h = jnp.sum(x.h, axis=axes)
+    sum_abs = jnp.sum(jnp.abs(x.c), axis=axes) + jnp.sum(jnp.abs(x.h), axis=axes + ()).sum(-1)
+    err = iv.round_up(jnp.sum(x.err, axis=axes) * (1 + (n + 2) * EPS)
+                      + (n + 2) * EPS * sum_abs + _rounding(c, h, x.K) + n * 4 * TINY)
+    return Affine(c, h, err)
+
+
+@_reg("convert_element_type")
+def _convert(x, *, new_dtype, **params):
+    if isinstance(x, Affine) and new_dtype == jnp.float64:
+        return x
+    return _fallback("convert_element_type", x, new_dtype=new_dtype, **params)
+
+
+def _structural(name):
+    def rule(*args, **params):
+        prim = _PRIMS[name]
+        K = _K_of(args)
+        data = [_is_data(a) for a in args]
+        affs = [_as_aff(a, K) if d else a for a, d in zip(args, data)]
+        cs = [a.c if d else a for a, d in zip(affs, data)]
+        es = [a.err if d else a for a, d in zip(affs, data)]
+        c_out = _bind(prim, cs, params)
+        e_out = _bind(prim, es, params)
+        hs = [a.h if d else a for a, d in zip(affs, data)]
+        in_axes = [-1 if d else None for d in data]
+        h_out = jax.vmap(lambda *hh: _bind(prim, list(hh), params), in_axes=in_axes,
+                         out_axes=-1)(*hs)
+        if prim.multiple_results:
+            return [Affine(c, h, e) for c, h, e in zip(c_out, h_out, e_out)]
+        return Affine(c_out, h_out, e_out)
+
+    return rule
+
+
+for _name in ["broadcast_in_dim", "reshape", "slice", "squeeze", "expand_dims", "transpose",
+              "concatenate", "stack", "split", "rev", "copy", "copy_p", "pad", "dynamic_slice",
+              "gather"]:
+    if _name in _PRIMS:
+        AFFINE_RULES[_name] = _structural(_name)
+
+
+@_reg("select_n")
+def _select_n(pred, *cases, **params):
+    if not (isinstance(pred, Affine) or is_interval(pred)):
+        return _structural("select_n")(pred, *cases, **params)
+    return _fallback("select_n", pred, *cases, **params)
+
+
+@_reg("dot_general")
+def _dot_general(x, y, *, dimension_numbers, **params):
+    (lc, rc), (lb, rb) = dimension_numbers
+    K = _K_of([x, y])
+    x, y = _as_aff(x, K), _as_aff(y, K)
+    xs, ys = x.shape, y.shape
+    lfree = [d for d in range(len(xs)) if d not in lc and d not in lb]
+    rfree = [d for d in range(len(ys)) if d not in rc and d not in rb]
+    nb, nl, nr, nc = len(lb), len(lfree), len(rfree), len(lc)
+
+    def arrange(a: Affine, batch, free, contract, lhs):
+        perm = list(batch) + list(free) + list(contract)
+        c = jnp.transpose(a.c, perm)
+        e = jnp.transpose(a.err, perm)
+        h = jnp.transpose(a.h, perm + [len(perm)])
+        shape = list(c.shape)
+        if lhs:
+            new = shape[:nb + nl] + [1] * nr + shape[nb + nl:]
+        else:
+            new = shape[:nb] + [1] * nl + shape[nb:]
+        return Affine(c.reshape(new), h.reshape(new + [K]), e.reshape(new))
+
+    xa = arrange(x, lb, lfree, lc, True)
+    ya = arrange(y, rb, rfree, rc, False)
+    shape = jnp.broadcast_shapes(xa.shape, ya.shape)
+    prod = _mul_aff(_bcast(xa, shape), _bcast(ya, shape))
+    if nc == 0:
+        return prod
+    return _reduce_sum(prod, axes=tuple(range(nb + nl + nr, nb + nl + nr + nc)))
+
+
+def _fallback(name, *args, **params):
+    """No affine rule: evaluate the interval rule on the enclosures (sound, uncorrelated)."""
+    rule = INCLUSION_RULES.get(name)
+    if rule is None:
+        raise UnsupportedPrimitiveError(name)
+    K = _K_of(args)
+    ivals = [a.to_interval() if isinstance(a, Affine) else a for a in args]
+    out = rule(*ivals, **params)
+    conv = (lambda o: from_interval(o, K) if is_interval(o) and jnp.issubdtype(
+        o.dtype, jnp.floating) else o)
+    if isinstance(out, (list, tuple)):
+        return [conv(o) for o in out]
+    return conv(out)
+
+
+# ----------------------------------------------------------------------------- interpreter
+
+
+def eval_jaxpr_affine(jaxpr, consts, *args):
+    from jax.extend import core as jcore
+
+    env: dict = {}
+
+    def read(v):
+        return v.val if isinstance(v, jcore.Literal) else env[v]
+
+    for v, c in zip(jaxpr.constvars, consts):
+        env[v] = c
+    for v, a in zip(jaxpr.invars, args):
+        env[v] = a
+    for eqn in jaxpr.eqns:
+        invals = [read(v) for v in eqn.invars]
+        name = eqn.primitive.name
+        abstract = any(isinstance(x, Affine) or is_interval(x) for x in invals)
+        if not abstract:
+            outvals = _bind(eqn.primitive, invals, eqn.params)
+        elif name in ("jit", "pjit"):
+            cj = eqn.params["jaxpr"]
+            outvals = eval_jaxpr_affine(cj.jaxpr, cj.consts, *invals)
+        elif name in ("custom_jvp_call", "custom_vjp_call"):
+            cj = eqn.params.get("call_jaxpr", eqn.params.get("fun_jaxpr"))
+            outvals = eval_jaxpr_affine(cj.jaxpr, cj.consts, *invals)
+        elif name in AFFINE_RULES:
+            outvals = AFFINE_RULES[name](*invals, **eqn.params)
+        else:
+            outvals = _fallback(name, *invals, **eqn.params)
+        if eqn.primitive.multiple_results:
+            for v, val in zip(eqn.outvars, outvals):
+                env[v] = val
+        else:
+            env[eqn.outvars[0]] = outvals
+    return [read(v) for v in jaxpr.outvars]
+
+
+def affine_inclusion(fun: Callable, intersect: bool = True) -> Callable:
+    """Enclosure of ``fun(box)`` for one :class:`Interval` argument (any shape).
+
+    **Returns:** a function ``box -> pytree of Interval``: the affine enclosure (one noise
+    symbol per coordinate of ``box``), intersected with the natural one if ``intersect``.
+    """
+    cache: dict = {}
+
+    def wrapped(box: Interval):
+        key = (box.shape, str(box.dtype))
+        if key not in cache:
+            closed, out_shape = jax.make_jaxpr(fun, return_shape=True)(
+                jax.ShapeDtypeStruct(box.shape, jnp.float64))
+            cache[key] = (closed, jax.tree_util.tree_structure(out_shape))
+        closed, out_tree = cache[key]
+        aff_in = from_box(box)
+        outs_a = eval_jaxpr_affine(closed.jaxpr, closed.consts, aff_in)
+        res = [a.to_interval() if isinstance(a, Affine) else iv.as_interval(a) for a in outs_a]
+        if intersect:
+            outs_i = eval_closed_jaxpr_interval(closed, box)
+            res = [iv.intersect(a, iv.as_interval(b)) for a, b in zip(res, outs_i)]
+        return jax.tree_util.tree_unflatten(out_tree, res)
+
+    return wrapped

@@ -1,0 +1,181 @@
+"""Branch and bound for the supremum of a function over a box, from an interval upper bound and
+point values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CHUNK = 4096
+REFERENCE_SETS = ("ball", "box")
+
+
+# ============================================================================ branch and bound
+
+
+@dataclass(frozen=True)
+class BnBResult:
+    """Outcome of :func:`branch_and_bound` for a vector objective ``g`` (length ``m``).
+
+    ``certified[j] >= sup g_j`` over the set (sound); ``sampled[j] = g_j(argmax[j]) <= sup g_j``
+    (attained at a point of the set); ``boxes`` counts interval evaluations; ``converged``
+    says whether every component met ``certified <= sampled (1 + rtol) + atol``.
+    """
+
+    certified: np.ndarray
+    sampled: np.ndarray
+    argmax: np.ndarray
+    boxes: int
+    converged: bool
+
+
+def _run_chunked(fn, arrays, chunk):
+    """Apply a fixed-size jitted ``fn`` to arrays with a leading batch axis of any length."""
+    n = arrays[0].shape[0]
+    if n == 0:
+        return None
+    outs = []
+    for start in range(0, n, chunk):
+        part = [a[start:start + chunk] for a in arrays]
+        k = part[0].shape[0]
+        if k < chunk:
+            part = [np.concatenate([p, np.repeat(p[-1:], chunk - k, axis=0)]) for p in part]
+        res = fn(*part)
+        res = [np.asarray(r)[:k] for r in res]
+        outs.append(res)
+    return [np.concatenate([o[i] for o in outs]) for i in range(len(outs[0]))]
+
+
+def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: float = 1e-12,
+                     max_boxes: int = 400_000, chunk: int = CHUNK, extra_points=None,
+                     max_active: int = 20_000, weights=None, project=None) -> BnBResult:
+    """Certified supremum of a vector function over a set covered by boxes.
+
+    **Arguments:**
+
+    - ``upper_fn(lo, hi)``: jitted, on ``(chunk, D)`` arrays of box corners, returns
+      ``(ub, excluded)``: ``ub[b, j] >= sup g_j`` over box ``b`` intersected with the set, and
+      ``excluded[b]`` true only where the box provably misses the set.
+    - ``point_fn(points)``: jitted, returns ``(values, inside)``: ``g`` at points and whether
+      each point is in the set.
+    - ``lo, hi``: a box containing the set (``D`` numbers each).
+    - ``extra_points``: points to evaluate first (samples in the set).
+    - ``weights``: 0/1 per component; components with weight 0 are bounded (over the final
+      cover) but do not drive the refinement.
+    - ``project``: optional map of box centres to nearby points meant to lie in the set
+      (e.g. radially onto its boundary); the centres and their projections are both tried.
+
+    Boxes are split in two along the coordinate that lowers the larger half's bound most
+    (all coordinates are tried); a box is retired once all its bounds are within the
+    tolerance of the best sampled values. Returns a :class:`BnBResult`.
+    """
+    lo = np.asarray(lo, np.float64).reshape(1, -1)
+    hi = np.asarray(hi, np.float64).reshape(1, -1)
+    dim = lo.shape[1]
+    widths0 = np.maximum(hi - lo, 0.0)[0]
+    split_dims = np.nonzero(widths0 > 0)[0]
+    scale0 = np.where(widths0 > 0, widths0, 1.0)
+
+    sampled = None
+    argmax = None
+
+    def absorb(points):
+        nonlocal sampled, argmax
+        if points is None or len(points) == 0:
+            return
+        vals, inside = _run_chunked(point_fn, [np.asarray(points, np.float64)], chunk)
+        vals = np.where(inside[:, None] & np.isfinite(vals), vals, -np.inf)
+        best = np.argmax(vals, axis=0)
+        best_vals = vals[best, np.arange(vals.shape[1])]
+        if sampled is None:
+            sampled = np.full(vals.shape[1], -np.inf)
+            argmax = np.full((vals.shape[1], dim), np.nan)
+        better = best_vals > sampled
+        sampled = np.where(better, best_vals, sampled)
+        argmax[better] = np.asarray(points)[best[better]]
+
+    def absorb_centres(points):
+        absorb(points)
+        if project is not None:
+            absorb(np.asarray(project(points), np.float64))
+
+    absorb(extra_points)
+    ub, excl = _run_chunked(upper_fn, [lo, hi], chunk)
+    evaluated = 1
+    keep = ~excl
+    lo, hi, ub = lo[keep], hi[keep], ub[keep]
+    m = ub.shape[1] if len(ub) else (len(sampled) if sampled is not None else 1)
+    retired = np.full(m, -np.inf)
+    wmask = np.ones(m, bool) if weights is None else np.asarray(weights) > 0
+    converged = True
+    # coordinates worth trying: all at first and every 4th round; in between only those
+    # that were chosen for at least 1% of the splits of the last full round
+    useful = np.ones(len(split_dims), bool)
+    it = 0
+    while len(lo):
+        absorb_centres(0.5 * lo + 0.5 * hi)
+        low = np.where(np.isfinite(sampled), sampled, -np.inf) if sampled is not None \
+            else np.full(m, -np.inf)
+        target = np.where(np.isfinite(low), low + rtol * np.abs(low) + atol, -np.inf)
+        done = np.all((ub <= target) | ~wmask, axis=1)
+        if np.any(done):
+            retired = np.maximum(retired, ub[done].max(axis=0))
+        lo, hi, ub = lo[~done], hi[~done], ub[~done]
+        if not len(lo):
+            break
+        if evaluated >= max_boxes or len(split_dims) == 0:
+            converged = False
+            break
+        scale = np.maximum(np.abs(low), atol)
+        scale = np.where(np.isfinite(scale), scale, 1.0)
+        excess = np.max(np.where(wmask, (ub - np.where(np.isfinite(low), low, 0.0)) / scale,
+                                 -np.inf), axis=1)
+        order = np.argsort(-excess)
+        take = order[:max_active]
+        rest = order[max_active:]
+        a_lo, a_hi, a_ub = lo[take], hi[take], ub[take]
+        full_round = it % 4 == 0
+        trial = split_dims if full_round else split_dims[useful]
+        it += 1
+        n_a, n_d = len(a_lo), len(trial)
+        mid = 0.5 * a_lo + 0.5 * a_hi
+        c_lo = np.repeat(a_lo[:, None, None, :], 2, axis=2).repeat(n_d, axis=1)
+        c_hi = np.repeat(a_hi[:, None, None, :], 2, axis=2).repeat(n_d, axis=1)
+        for k, d in enumerate(trial):
+            c_hi[:, k, 0, d] = mid[:, d]
+            c_lo[:, k, 1, d] = mid[:, d]
+        flat_lo = c_lo.reshape(-1, dim)
+        flat_hi = c_hi.reshape(-1, dim)
+        c_ub, c_ex = _run_chunked(upper_fn, [flat_lo, flat_hi], chunk)
+        evaluated += len(flat_lo)
+        c_ub = np.where(c_ex[:, None], -np.inf, c_ub).reshape(n_a, n_d, 2, m)
+        lowv = np.where(np.isfinite(low), low, 0.0)
+        score = np.max(np.where(wmask, (c_ub - lowv) / scale, -np.inf), axis=(2, 3))
+        parent = np.max(np.where(wmask, (a_ub - lowv) / scale, -np.inf), axis=1)
+        best = np.argmin(score, axis=1)
+        gain = parent - score[np.arange(n_a), best]
+        rel_w = (a_hi - a_lo)[:, trial] / scale0[trial]
+        widest = np.argmax(rel_w, axis=1)
+        choice = np.where(gain > 1e-12 * np.maximum(np.abs(parent), 1.0), best, widest)
+        if full_round:
+            counts = np.bincount(choice, minlength=n_d)
+            useful = counts >= max(1, int(0.01 * n_a))
+            if not np.any(useful):
+                useful[np.argmax(counts)] = True
+        idx = np.arange(n_a)
+        new_lo = c_lo[idx, choice].reshape(-1, dim)
+        new_hi = c_hi[idx, choice].reshape(-1, dim)
+        new_ub = c_ub[idx, choice].reshape(-1, m)
+        new_ex = c_ex.reshape(n_a, n_d, 2)[idx, choice].reshape(-1)
+        lo = np.concatenate([lo[rest], new_lo[~new_ex]])
+        hi = np.concatenate([hi[rest], new_hi[~new_ex]])
+        ub = np.concatenate([ub[rest], new_ub[~new_ex]])
+    if len(lo):
+        retired = np.maximum(retired, ub.max(axis=0))
+    if sampled is None:
+        sampled = np.full(m, -np.inf)
+        argmax = np.full((m, dim), np.nan)
+    certified = np.maximum(retired, sampled)  # an empty cover: the set has no box left
+    return BnBResult(certified, sampled, argmax, evaluated, converged)

@@ -1,0 +1,149 @@
+"""Natural inclusion of jax.numpy functions: a jaxpr interpreter over :class:`Interval` values.
+
+``natural_inclusion(fun)`` traces ``fun`` to a jaxpr and evaluates it equation by equation
+with one rule per primitive from :data:`INCLUSION_RULES` (keyed by primitive name). Every
+rule returns an interval containing the primitive's exact result for all inputs in its
+argument intervals, so the composite contains ``fun``'s exact value over the input box (its
+*natural* interval extension). Because ``jax.jacfwd(fun)`` and ``jax.jacrev(fun)`` are plain
+jax functions, ``natural_inclusion(jax.jacfwd(fun))`` encloses the Jacobian over a box: the
+ingredient of the certified ``L(R)`` of eqn:lip_gamma and of ``P1``, ``P2`` in the proof of
+Theorem thm:vdot_bound.
+
+Equations whose inputs are all concrete (constants, iota, the basis of ``jacfwd``) are
+evaluated normally. Nested ``jit``, ``custom_jvp_call``/``custom_vjp_call`` (their primal
+function), ``closed_call``, ``remat`` and ``cond`` are interpreted recursively. A primitive
+with no rule raises :class:`UnsupportedPrimitiveError` naming it.
+
+The interpreter is itself jax-traceable: wrap the returned function in ``jax.jit`` /
+``jax.vmap`` to evaluate many boxes at once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from jax.extend import core as jcore
+
+from etverify.bounds._interval_ops import Interval, as_interval
+
+INCLUSION_RULES: dict[str, Callable] = {}
+
+
+class UnsupportedPrimitiveError(NotImplementedError):
+    """The function uses a primitive with no interval rule; ``primitive`` names it."""
+
+    def __init__(self, primitive: str):
+        self.primitive = primitive
+        super().__init__(
+            f"no interval inclusion rule for jax primitive {primitive!r}; supported: "
+            f"{', '.join(sorted(INCLUSION_RULES))}. Rewrite the function with supported "
+            f"operations or register a rule in etverify.bounds.INCLUSION_RULES."
+        )
+
+
+def register(*names: str):
+    """Decorator: ``@register('add')`` makes the function the inclusion rule of ``add``."""
+
+    def deco(rule):
+        for name in names:
+            INCLUSION_RULES[name] = rule
+        return rule
+
+    return deco
+
+
+def is_interval(x) -> bool:
+    return isinstance(x, Interval)
+
+
+# --------------------------------------------------------------------------- interpreter
+
+
+def _bind(prim, invals, params):
+    """``prim.bind`` with the parameters of a jaxpr equation (both jax calling conventions)."""
+    got = prim.get_bind_params(params)
+    if isinstance(got, tuple) and len(got) == 2 and isinstance(got[1], dict):
+        subfuns, bind_params = got
+        return prim.bind(*subfuns, *invals, **bind_params)
+    return prim.bind(*invals, **got)
+
+
+def eval_jaxpr_interval(jaxpr, consts, *args):
+    """Evaluate an (open) jaxpr with interval or concrete arguments; returns the outputs."""
+    env: dict = {}
+
+    def read(v):
+        if isinstance(v, jcore.Literal):
+            return v.val
+        return env[v]
+
+    def write(v, val):
+        env[v] = val
+
+    for v, c in zip(jaxpr.constvars, consts):
+        write(v, c)
+    for v, a in zip(jaxpr.invars, args):
+        write(v, a)
+    for eqn in jaxpr.eqns:
+        invals = [read(v) for v in eqn.invars]
+        name = eqn.primitive.name
+        if not any(is_interval(x) for x in invals) and name not in _ALWAYS_INTERPRET:
+            outvals = _bind(eqn.primitive, invals, eqn.params)
+        else:
+            rule = INCLUSION_RULES.get(name)
+            if rule is None:
+                raise UnsupportedPrimitiveError(name)
+            outvals = rule(*invals, **eqn.params)
+        if eqn.primitive.multiple_results:
+            for v, val in zip(eqn.outvars, outvals):
+                write(v, val)
+        else:
+            write(eqn.outvars[0], outvals)
+    return [read(v) for v in jaxpr.outvars]
+
+
+def eval_closed_jaxpr_interval(closed, *args):
+    return eval_jaxpr_interval(closed.jaxpr, closed.consts, *args)
+
+
+# Higher-order primitives are always interpreted (their bodies may hold random draws etc.
+# only in principle; interpreting keeps the path uniform and cheap to reason about).
+_ALWAYS_INTERPRET: frozenset = frozenset()
+
+
+def _shape_struct(x):
+    if is_interval(x):
+        return jax.ShapeDtypeStruct(jnp.shape(x.lower), jnp.asarray(x.lower).dtype)
+    arr = jnp.asarray(x)
+    return jax.ShapeDtypeStruct(arr.shape, arr.dtype)
+
+
+def natural_inclusion(fun: Callable) -> Callable:
+    """The natural interval extension of ``fun``.
+
+    **Arguments:** ``fun``: a function of arrays (pytrees allowed) written in ``jax.numpy``.
+
+    **Returns:** a function with the same arguments, where any array may be replaced by an
+    :class:`Interval`; it returns ``fun``'s output pytree with every array an
+    :class:`Interval` containing the exact values of ``fun`` for all arguments in the boxes.
+    """
+    cache: dict = {}
+
+    def wrapped(*args):
+        leaves, treedef = jax.tree_util.tree_flatten(args, is_leaf=is_interval)
+        structs = [_shape_struct(x) for x in leaves]
+        key = (treedef, tuple((s.shape, str(s.dtype)) for s in structs))
+        if key not in cache:
+            shaped = jax.tree_util.tree_unflatten(treedef, structs)
+            closed, out_shape = jax.make_jaxpr(fun, return_shape=True)(*shaped)
+            cache[key] = (closed, jax.tree_util.tree_structure(out_shape))
+        closed, out_tree = cache[key]
+        outs = eval_closed_jaxpr_interval(closed, *leaves)
+        outs = [as_interval(o) for o in outs]
+        return jax.tree_util.tree_unflatten(out_tree, outs)
+
+    wrapped.__name__ = f"natural_inclusion({getattr(fun, '__name__', 'fun')})"
+    wrapped.__doc__ = f"Natural interval extension of {getattr(fun, '__name__', 'fun')}."
+    return wrapped

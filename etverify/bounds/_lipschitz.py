@@ -1,0 +1,370 @@
+"""The Lipschitz vector ``L(R)`` of eqn:lip_gamma over ``S(R)`` (eqn:Sdef): bracket and verdict.
+
+For ``xi = [xt; xd; v]`` and ``x = xt + xd``, eqn:lip_gamma asks
+``||f(x, gamma(xi + e)) - f(x, gamma(xi))|| <= L(R)^T |e|`` for all ``xi, xi + e`` in ``S(R)``.
+With ``F_x(zeta) = f(x, gamma(zeta))`` and the mean value theorem on the convex set ``S(R)``,
+
+    ||F_x(xi + e) - F_x(xi)|| <= sum_j |e_j| sup_{zeta in S(R)} ||d F_x / d zeta_j (zeta)||,
+
+for every ``x`` in ``X(R) = {xt + xd : xi in S(R)}``. So
+
+- the **certified upper bound** is ``L_j^cert >= sup_{x in X(R), zeta in S(R)} ||d_j F_x(zeta)||``,
+  from the interval Jacobian (``natural_inclusion(jax.jacfwd(F))``) over boxes covering
+  ``S(R)`` times a box holding ``X(R)``, refined by branch and bound;
+- the **sampled lower bound** is ``L_j^samp = max ||d_j F_x(xi)||`` with ``x = xt + xd`` of the
+  same point, over points drawn in ``S(R)`` (uniformly, on its boundary, at extreme points,
+  and the centres of the branch-and-bound boxes). Every valid ``L`` has ``L_j >= L_j^samp``
+  (take ``e`` along coordinate ``j`` and let it shrink), so ``L_samp <= L_cert`` always.
+
+When ``f`` is affine in ``u`` with a constant input matrix (the spring, the pendulum), the
+``x``-dependence drops out and the two bounds meet as the boxes shrink.
+
+The set covered: ``S(R) = {V(xt) <= alpha2(R)} x W`` where ``W`` is ``{||[xd; v]|| <= d}`` (the
+paper's eqn:Sdef, ``reference_set="ball"``, ``d`` the certified bound of the reference box) or
+the reference's own box (``reference_set="box"``, tighter, what the trajectories visit). The
+paper's ``L(R)`` was derived on the larger ball ``B_i`` of Remark rem:Li.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from etverify.bounds import interval as iv
+from etverify.bounds._bnb import REFERENCE_SETS, branch_and_bound
+from etverify.bounds._interpreter import natural_inclusion
+from etverify.bounds._interval_ops import Interval
+from etverify.bounds._sets import (
+    CoveredSet,
+    _membership,
+    covered_set,
+    fkey,
+    inside_fn,
+    memo,
+    sample_set,
+    set_params,
+)
+from etverify.errors import InputError
+
+# ============================================================================ L(R) bracket
+
+
+def _controller_jac_fn(problem):
+    """``(x, zeta) -> d/dzeta f(x, gamma(zeta))``, shape ``(n, 2n+q)``."""
+
+    def F(x, zeta):
+        return problem.plant(x, problem.controller(zeta))
+
+    return jax.jacfwd(F, argnums=1)
+
+
+
+
+_KERNEL_CACHE: dict = {}
+
+
+def _lip_kernels(problem, kind: str):
+    """Jitted box and point kernels of the L(R) branch and bound, ``(lo, hi, params)`` and
+    ``(points, params)``. One compile per problem serves both set kinds: the kind is a traced
+    flag that selects between the two membership tests (the Jacobian enclosure, most of the
+    kernel's tracing and compile time, is the same for both)."""
+    if kind not in REFERENCE_SETS:
+        raise InputError("reference_set", f"one of {REFERENCE_SETS}", kind)
+    def build():
+        n = problem.n
+        dxi = 2 * n + problem.q
+        jac = _controller_jac_fn(problem)
+        jac_I = natural_inclusion(jac)
+        ex_ball, in_ball = _membership(problem, "ball")
+        ex_box, in_box = _membership(problem, "box")
+
+        def box_ub(lo_, hi_, params, ball):
+            box = Interval(lo_, hi_)
+            zeta, x = box[:dxi], box[dxi:]
+            J = jac_I(x, zeta)
+            col = iv.norm2(J, axis=0)
+            sub = box[:dxi]
+            return col.upper, jnp.where(ball, ex_ball(sub, params), ex_box(sub, params))
+
+        def point_val(p, params, ball):
+            zeta = p[:dxi]
+            x = zeta[:n] + zeta[n:2 * n]
+            J = jac(x, zeta)
+            ok = jnp.where(ball, in_ball(zeta, params), in_box(zeta, params))
+            return jnp.sqrt(jnp.sum(J**2, axis=0)), ok
+
+        return (jax.jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
+                jax.jit(jax.vmap(point_val, in_axes=(0, None, None))))
+
+    box_k, point_k = memo(_KERNEL_CACHE, fkey(problem), build, keep=problem)
+    ball = jnp.asarray(kind == "ball")
+    return (lambda lo_, hi_, params: box_k(lo_, hi_, params, ball),
+            lambda p, params: point_k(p, params, ball))
+
+
+def x_box(problem, cover: CoveredSet):
+    """A box containing ``X(R) = {xt + xd : xi in S(R)}``."""
+    n = problem.n
+    lo_ = np.nextafter(cover.lo[:n] + cover.lo[n:2 * n], -np.inf)
+    hi_ = np.nextafter(cover.hi[:n] + cover.hi[n:2 * n], np.inf)
+    return lo_, hi_
+
+
+@dataclass(frozen=True)
+class LipschitzBracket:
+    """``L_sampled <= (any valid L) `` and ``L_certified >= (a valid L)`` on ``cover``."""
+
+    R: float
+    cover: CoveredSet
+    sampled: np.ndarray
+    certified: np.ndarray
+    argmax: np.ndarray  # (2n+q, 2n+q): the point where each sampled component was attained
+    boxes: int
+    converged: bool
+    samples: np.ndarray | None = None  # the points of S(R) drawn (for the pair search)
+
+
+def lipschitz_bracket(problem, reference, R: float, *, reference_set: str = "ball",
+                      rtol: float = 1e-2, n_samples: int = 2000, seed: int = 0,
+                      max_boxes: int = 400_000) -> LipschitzBracket:
+    """Sampled lower and certified upper bounds of the minimal ``L(R)`` of eqn:lip_gamma.
+
+    **Arguments:** ``R``: the radius (``S(R)`` of eqn:Sdef); ``reference_set``: ``"ball"``
+    (the paper's ``||[xd; v]|| <= d``) or ``"box"`` (the reference's bounds box);
+    ``rtol``: relative tolerance of the branch and bound.
+
+    **Returns:** :class:`LipschitzBracket` with vectors of length ``2n + q``.
+    """
+    cover = covered_set(problem, reference, R, reference_set)
+    dxi = problem.xi_dim
+    xlo, xhi = x_box(problem, cover)
+    box_k, point_k = _lip_kernels(problem, cover.kind)
+    params = set_params(cover)
+
+    def box_ub(lo_, hi_):
+        return box_k(lo_, hi_, params)
+
+    def point_val(p):
+        return point_k(p, params)
+
+    drawn = sample_set(problem, cover, n_samples, seed)
+    project = _projector(problem, cover)
+    lo_all = np.concatenate([cover.lo, xlo])
+    hi_all = np.concatenate([cover.hi, xhi])
+
+    def run(points, budget):
+        # the point kernel reads x from zeta; pad samples with an (unused) x part
+        pts = np.concatenate([points, np.zeros((len(points), problem.n))], axis=1)
+        return branch_and_bound(box_ub, point_val, lo_all, hi_all, rtol=rtol, atol=1e-12,
+                                max_boxes=budget, extra_points=pts, project=project)
+
+    res = run(drawn, 1)  # the whole bounding box against the samples
+    if not res.converged:
+        drawn = np.concatenate([drawn, _ascend(problem, cover, drawn, project)])
+        res = run(drawn, max_boxes)
+    return LipschitzBracket(float(R), cover, res.sampled, res.certified,
+                            res.argmax[:, :dxi], res.boxes, res.converged, drawn)
+
+
+_ASCENT_CACHE: dict = {}
+
+
+def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: int = 6,
+            iterations: int = 60) -> np.ndarray:
+    """Projected gradient ascent of each column norm ``||d_j F_x(xi)||`` (``x`` coupled to
+    ``xi``) from the best sampled points: better sampled lower bounds where the maximizer is
+    a corner of ``S(R)`` that random points miss. Returns the final points (all in ``S(R)``
+    by the membership test; points that leave it are not moved)."""
+    n = problem.n
+    dxi = problem.xi_dim
+    if len(points) == 0:
+        return np.zeros((0, dxi))
+    def build():
+        jac = _controller_jac_fn(problem)
+
+        def colnorms(z):
+            x = z[:n] + z[n:2 * n]
+            return jnp.sqrt(jnp.sum(jac(x, z) ** 2, axis=0) + 1e-300)
+
+        def weighted(z, w):
+            return jnp.sum(w * colnorms(z))
+
+        return jax.jit(jax.vmap(colnorms)), jax.jit(jax.vmap(jax.grad(weighted)))
+
+    val_fn, grad_fn = memo(_ASCENT_CACHE, fkey(problem), build, keep=problem)
+    inside = inside_fn(problem, cover)
+    vals = np.asarray(val_fn(jnp.asarray(points)))
+    m = vals.shape[1]
+    starts, weights = [], []
+    for j in range(m):
+        best = np.argsort(-vals[:, j])[:n_start]
+        starts.append(points[best])
+        w = np.zeros((len(best), m))
+        w[:, j] = 1.0
+        weights.append(w)
+    P = np.concatenate(starts)
+    W = np.concatenate(weights)
+    cur = np.sum(np.asarray(val_fn(jnp.asarray(P))) * W, axis=1)
+    scale = np.maximum(cover.hi - cover.lo, 1e-12)
+    step = 0.05
+    pad = np.zeros((len(P), n))
+    for _ in range(iterations):
+        g = np.asarray(grad_fn(jnp.asarray(P), jnp.asarray(W)))
+        g = g * scale
+        norm = np.linalg.norm(g, axis=1, keepdims=True)
+        d = np.where(norm > 0, g / np.maximum(norm, 1e-300), 0.0) * scale
+        cand = P + step * d
+        cand = np.asarray(project(np.concatenate([cand, pad], axis=1)))[:, :dxi]
+        ok = np.asarray(inside(cand)) & np.all(np.isfinite(cand), axis=1)
+        new = np.sum(np.asarray(val_fn(jnp.asarray(cand))) * W, axis=1)
+        better = ok & (new > cur)
+        P = np.where(better[:, None], cand, P)
+        cur = np.where(better, new, cur)
+        if not np.any(better):
+            step *= 0.5
+            if step < 1e-6:
+                break
+    return P
+
+
+_PROJ_CACHE: dict = {}
+
+
+def _projector(problem, cover: CoveredSet):
+    """Points ``(B, D)`` -> the same with ``xi`` pulled into ``S(R)``: ``xt`` scaled by
+    ``sqrt(alpha2(R) / V(xt))`` where ``V > alpha2(R)`` (onto the boundary for a quadratic
+    ``V``), ``[xd; v]`` scaled into the ball or clipped into the box, both just inside. The
+    membership test still decides whether a projected point counts."""
+    n = problem.n
+    dxi = problem.xi_dim
+    def build():
+        ball = cover.kind == "ball"
+        nw = problem.n + problem.q
+
+        def proj(p, params):
+            a2, d2 = params[0], params[1]
+            w_lo, w_hi = params[2:2 + nw], params[2 + nw:2 + 2 * nw]
+            xt, w = p[:n], p[n:dxi]
+            V = problem.lyapunov.V(xt)
+            s = jnp.where(V > a2, jnp.sqrt(a2 / jnp.maximum(V, 1e-300)) * (1 - 1e-9), 1.0)
+            if ball:
+                nw2 = jnp.sum(w**2)
+                t = jnp.where(nw2 > d2, jnp.sqrt(d2 / jnp.maximum(nw2, 1e-300)) * (1 - 1e-9),
+                              1.0)
+                w = w * t
+            else:
+                w = jnp.clip(w, w_lo, w_hi)
+            return jnp.concatenate([xt * s, w, p[dxi:]])
+
+        return jax.jit(jax.vmap(proj, in_axes=(0, None)))
+
+    fn = memo(_PROJ_CACHE, (fkey(problem), cover.kind), build, keep=problem)
+    params = set_params(cover)
+    return lambda pts: fn(jnp.asarray(pts, jnp.float64), params)
+
+
+_PAIR_CACHE: dict = {}
+
+
+def _lip_sides(problem):
+    """``(xi, xi2, L) -> (lhs, rhs)`` of eqn:lip_gamma: ``||f(x, gamma(xi2)) - f(x, gamma(xi))||``
+    with ``x = xt + xd`` of ``xi``, and ``L^T |xi2 - xi|``."""
+    n = problem.n
+
+    def sides(xi, xi2, L):
+        x = xi[:n] + xi[n:2 * n]
+        lhs = jnp.linalg.norm(problem.plant(x, problem.controller(xi2))
+                              - problem.plant(x, problem.controller(xi)))
+        return lhs, jnp.sum(L * jnp.abs(xi2 - xi))
+
+    return sides
+
+
+def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_000,
+                seed: int = 0) -> dict | None:
+    """Random pairs ``(xi, xi')`` of sampled points of ``S(R)``: the pair with the largest
+    ``||f(x, gamma(xi')) - f(x, gamma(xi))|| / L^T |xi' - xi|`` if it exceeds 1, else None."""
+    pts = bracket.samples
+    if pts is None or len(pts) < 2:
+        return None
+    key = fkey(problem)
+    if key not in _PAIR_CACHE:
+        sides = _lip_sides(problem)
+
+        def ratio(a, b, L):
+            lhs, rhs = sides(a, b, L)
+            return lhs / jnp.maximum(rhs, 1e-300)
+
+        _PAIR_CACHE[key] = (problem, jax.jit(jax.vmap(ratio, in_axes=(0, 0, None))))
+    fn = _PAIR_CACHE[key][1]
+    rng = np.random.default_rng(seed)
+    i = rng.integers(0, len(pts), n_pairs)
+    j = rng.integers(0, len(pts), n_pairs)
+    # half of the pairs differ in one coordinate only (the component-wise structure of L)
+    b = pts[j].copy()
+    single = rng.random(n_pairs) < 0.5
+    coord = rng.integers(0, pts.shape[1], n_pairs)
+    b[single] = pts[i][single]
+    b[single, coord[single]] = pts[j][single, coord[single]]
+    r = np.asarray(fn(jnp.asarray(pts[i]), jnp.asarray(b), jnp.asarray(claimed)))
+    ok = np.asarray(inside_fn(problem, bracket.cover)(b))  # mixed coordinates may leave S(R)
+    r = np.where(np.isfinite(r) & np.any(pts[i] != b, axis=1) & ok, r, 0.0)
+    k = int(np.argmax(r))
+    if not r[k] > 1.0 + 1e-9:
+        return None
+    pair = {"R": bracket.cover.R, "reference_set": bracket.cover.kind, "component": None,
+            "xi": pts[i][k].tolist(), "xi_e": b[k].tolist()}
+    lhs, rhs = lipschitz_gap(problem, pair)
+    if not (lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair)):
+        return None
+    pair.update({"lhs": lhs, "rhs": rhs})
+    return pair
+
+
+_GAP_CACHE: dict = {}
+
+
+def _gap_fn(problem):
+    """Jitted ``(xi, xi2, L) -> (lhs, rhs, lhs_lower, rhs_upper)`` of eqn:lip_gamma, the last
+    two from outward-rounded intervals (the points and ``L`` as point intervals)."""
+    key = fkey(problem)
+    if key not in _GAP_CACHE:
+        sides = _lip_sides(problem)
+        sides_I = natural_inclusion(sides)
+
+        def both(xi, xi2, L):
+            lhs, rhs = sides(xi, xi2, L)
+            lhs_I, rhs_I = sides_I(Interval(xi), Interval(xi2), Interval(L))
+            return lhs, rhs, lhs_I.lower, rhs_I.upper
+
+        _GAP_CACHE[key] = (problem, jax.jit(both))
+    return _GAP_CACHE[key][1]
+
+
+def lipschitz_gap(problem, pair) -> tuple[float, float]:
+    """For a pair ``(xi, xi + e)``: ``(lhs, rhs)`` of eqn:lip_gamma at ``R`` (``pair`` dict).
+
+    ``lhs = ||f(x, gamma(xi + e)) - f(x, gamma(xi))||`` with ``x = xt + xd`` of ``xi``, and
+    ``rhs = L(R)^T |e|`` with the problem's claimed ``L``, in float64.
+    """
+    out = _gap_eval(problem, pair)
+    return out[0], out[1]
+
+
+def _gap_eval(problem, pair):
+    L = np.asarray(problem.lipschitz(jnp.asarray(pair["R"], jnp.float64)), np.float64)
+    res = _gap_fn(problem)(jnp.asarray(pair["xi"], jnp.float64),
+                           jnp.asarray(pair["xi_e"], jnp.float64), jnp.asarray(L))
+    return tuple(float(v) for v in res)
+
+
+def certified_violation(problem, pair) -> bool:
+    """Whether the interval lower bound of ``lhs`` exceeds the upper bound of ``rhs``: the
+    pair breaks eqn:lip_gamma beyond any rounding of its evaluation."""
+    _, _, lhs_lo, rhs_hi = _gap_eval(problem, pair)
+    return bool(lhs_lo > rhs_hi)
+
+

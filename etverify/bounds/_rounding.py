@@ -1,0 +1,227 @@
+"""Directed rounding of float64 results: error-free transformations (two_sum, two_prod) and padding
+by ulps.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Array = jnp.ndarray
+
+EPS = float(np.finfo(np.float64).eps)  # 2^-52, one ulp of 1.0
+TINY = float(np.finfo(np.float64).tiny)  # smallest normal number, 2^-1022
+PAD_ULPS = 4.0  # padding of transcendental endpoint values, in ulp (relative)
+TRIG_MAX_ARG = 1.0e8  # beyond this |x|, sin and cos are enclosed by [-1, 1]
+HUGE = float(np.finfo(np.float64).max)
+
+
+def _is_float(x) -> bool:
+    return jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
+
+
+# ------------------------------------------------------------------------- directed steps
+
+
+def round_down(x: Array) -> Array:
+    """A float ``<= x - (one ulp)``: the lower end after a correctly rounded operation.
+
+    Near zero the step goes to ``min(x, 0) - TINY`` rather than to a subnormal, because the CPU
+    flushes subnormals to zero and the step would vanish. Identity on integer/boolean arrays.
+    """
+    x = jnp.asarray(x)
+    if not _is_float(x):
+        return x
+    stepped = jnp.nextafter(x, jnp.asarray(-jnp.inf, x.dtype))
+    near_zero = jnp.abs(x) < 2.0 * TINY
+    return jnp.where(near_zero, jnp.minimum(x, 0.0) - TINY, stepped)
+
+
+def round_up(x: Array) -> Array:
+    """A float ``>= x + (one ulp)``; see :func:`round_down`."""
+    x = jnp.asarray(x)
+    if not _is_float(x):
+        return x
+    return -round_down(-x)
+
+
+def pad_down(y: Array, ulps: float = PAD_ULPS, absolute: Array | float = 0.0) -> Array:
+    """``y`` lowered by ``ulps`` relative ulp plus ``absolute``, then rounded down."""
+    return round_down(y - ulps * EPS * jnp.abs(y) - absolute)
+
+
+def pad_up(y: Array, ulps: float = PAD_ULPS, absolute: Array | float = 0.0) -> Array:
+    return round_up(y + ulps * EPS * jnp.abs(y) + absolute)
+
+
+def _clean_lower(x):
+    """NaN lower ends (e.g. ``inf - inf``) become ``-inf``: the enclosure stays valid."""
+    if not _is_float(x):
+        return x
+    return jnp.where(jnp.isnan(x), -jnp.inf, x)
+
+
+def _clean_upper(x):
+    if not _is_float(x):
+        return x
+    return jnp.where(jnp.isnan(x), jnp.inf, x)
+
+
+# ------------------------------------------------------- error-free transformations
+#
+# A correctly rounded result that happens to be exact (e.g. 1 * -20, 400 + 0, sqrt(400))
+# needs no outward step; stepping anyway would make an exactly tight claim (the spring's
+# |k2| = 20) impossible to certify. TwoSum (Knuth) and TwoProduct (Dekker, no FMA) give the
+# exact rounding error from + - * alone, so the step is taken only on the side where the
+# exact value lies, and not at all when the error is 0. They are exact in round-to-nearest
+# unless something underflows or overflows: the results are used only where all magnitudes
+# lie in [SAFE_MIN, SAFE_MAX] (or are 0), and a self-test at import turns them off if the
+# compiler reassociates or contracts the operations.
+
+SAFE_MIN = 2.0**-900
+SAFE_MAX = 2.0**995
+_SPLITTER = 134217729.0  # 2^27 + 1
+
+
+def two_sum(a, b):
+    """``(s, err)`` with ``s = fl(a + b)`` and ``a + b = s + err`` exactly."""
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
+def _split(a):
+    c = _SPLITTER * a
+    high = c - (c - a)
+    return high, a - high
+
+
+def two_prod(a, b):
+    """``(p, err)`` with ``p = fl(a * b)`` and ``a * b = p + err`` exactly (Dekker)."""
+    p = a * b
+    ah, al = _split(a)
+    bh, bl = _split(b)
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+def _in_range(x):
+    ax = jnp.abs(x)
+    return (ax >= SAFE_MIN) & (ax <= SAFE_MAX)
+
+
+def _ok_mag(x):
+    """An operand the error-free transformations handle: 0 or a safe magnitude."""
+    return (x == 0) | _in_range(x)
+
+
+def _eft_self_test() -> bool:
+    """Whether TwoSum/TwoProduct are exact under jit on this backend (checked once)."""
+    from fractions import Fraction
+
+    a = np.array([0.1, 1e10 + 0.3, -3.7e-5, 7.0, 1.0 / 3.0, 123456.789, -2.5e12])
+    b = np.array([0.2, -1e10, 1.1e-5, -0.5, 3.0, 1e-7, 3.3e-9])
+    try:
+        s, e = jax.jit(two_sum)(jnp.asarray(a), jnp.asarray(b))
+        p, f = jax.jit(two_prod)(jnp.asarray(a), jnp.asarray(b))
+        s, e, p, f = (np.asarray(v) for v in (s, e, p, f))
+        for i in range(len(a)):
+            if Fraction(a[i]) + Fraction(b[i]) != Fraction(s[i]) + Fraction(e[i]):
+                return False
+            if Fraction(a[i]) * Fraction(b[i]) != Fraction(p[i]) + Fraction(f[i]):
+                return False
+    except Exception:  # noqa: BLE001  # pragma: no cover - any failure: no exactness
+        return False
+    return True
+
+
+EXACT_ROUNDING = _eft_self_test()
+
+
+def _directed(r, err, valid):
+    """Tight ends from a rounded result ``r`` and the sign of its exact error ``err``."""
+    step_lo, step_hi = round_down(r), round_up(r)
+    if not EXACT_ROUNDING:
+        return step_lo, step_hi
+    good = valid & jnp.isfinite(r) & jnp.isfinite(err)
+    low = jnp.where(err < 0, step_lo, r)
+    high = jnp.where(err > 0, step_hi, r)
+    return jnp.where(good, low, step_lo), jnp.where(good, high, step_hi)
+
+
+def add_down(a, b):
+    s, e = two_sum(a, b)
+    return _directed(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))[0]
+
+
+def add_up(a, b):
+    s, e = two_sum(a, b)
+    return _directed(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))[1]
+
+
+def _mul_valid(a, b, p):
+    # a zero product is exact only when a factor is zero (else it underflowed)
+    return _ok_mag(a) & _ok_mag(b) & (_in_range(p) | (a == 0) | (b == 0))
+
+
+def mul_down(a, b):
+    p, e = two_prod(a, b)
+    return _directed(p, e, _mul_valid(a, b, p))[0]
+
+
+def mul_up(a, b):
+    p, e = two_prod(a, b)
+    return _directed(p, e, _mul_valid(a, b, p))[1]
+
+
+def _mul_ends(a, b):
+    p, e = two_prod(a, b)
+    return _directed(p, e, _mul_valid(a, b, p))
+
+
+def _div_ends(a, b):
+    """Ends for ``a / b``: exact when ``q * b == a`` exactly, else one step each way."""
+    q = a / b
+    p, e = two_prod(q, b)
+    exact = (p == a) & (e == 0) & _ok_mag(a) & _in_range(b) & (_in_range(q) | (a == 0))
+    step_lo, step_hi = round_down(q), round_up(q)
+    if not EXACT_ROUNDING:
+        return step_lo, step_hi
+    return jnp.where(exact, q, step_lo), jnp.where(exact, q, step_hi)
+
+
+def _sqrt_ends(x):
+    s = jnp.sqrt(x)
+    p, e = two_prod(s, s)
+    exact = (p == x) & (e == 0) & (_in_range(x) & _in_range(s) | (x == 0))
+    step_lo, step_hi = round_down(round_down(s)), round_up(round_up(s))
+    if not EXACT_ROUNDING:
+        return step_lo, step_hi
+    return jnp.where(exact, s, step_lo), jnp.where(exact, s, step_hi)
+
+
+def _subnormal_sign(x):
+    """+1 / -1 where ``x`` is a positive / negative subnormal, else 0, read from the bits.
+
+    Arithmetic cannot tell: with denormals-are-zero on, a subnormal compares equal to 0.
+    """
+    bits = jax.lax.bitcast_convert_type(jnp.asarray(x, jnp.float64), jnp.int64)
+    exponent = (bits >> 52) & 0x7FF
+    mantissa = bits & ((1 << 52) - 1)
+    sub = (exponent == 0) & (mantissa != 0)
+    return jnp.where(sub, jnp.where(bits < 0, -1, 1), 0)
+
+
+def _flush_subnormal_lower(x):
+    """A subnormal lower end is replaced by a normal one below it (0 or -TINY)."""
+    if not _is_float(x):
+        return x
+    s = _subnormal_sign(x)
+    return jnp.where(s > 0, 0.0, jnp.where(s < 0, -TINY, x))
+
+
+def _flush_subnormal_upper(x):
+    if not _is_float(x):
+        return x
+    s = _subnormal_sign(x)
+    return jnp.where(s < 0, 0.0, jnp.where(s > 0, TINY, x))

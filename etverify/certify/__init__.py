@@ -1,0 +1,21 @@
+"""A certified lower bound on every inter-event time over a region of initial states and
+reference phases (interval enclosures of the held-control flow, branch and bound).
+"""
+
+from etverify.certify._box import BoxParams, ThresholdTable, threshold_lower, threshold_table
+from etverify.certify._event_set import mode_hull
+from etverify.certify._region import L_POLICIES, CertifyResult, Region
+from etverify.certify._search import certify, initial_set_bounds
+
+__all__ = [
+    "BoxParams",
+    "CertifyResult",
+    "L_POLICIES",
+    "Region",
+    "ThresholdTable",
+    "certify",
+    "initial_set_bounds",
+    "mode_hull",
+    "threshold_lower",
+    "threshold_table",
+]

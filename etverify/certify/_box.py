@@ -1,0 +1,213 @@
+"""Step 2 of certify: the largest ``T`` for one box of event states (Picard enclosure of the held-
+control flow, the trigger's threshold).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from etverify.bounds import interval as iv
+from etverify.bounds._interpreter import natural_inclusion
+from etverify.bounds._interval_ops import Interval
+from etverify.certify._event_set import _reference_cells
+from etverify.certify._model import _Model
+
+# ================================================================ step 2: T for one box
+
+
+def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iterations: int = 8):
+    """A box ``Z`` containing the flow from ``B`` over ``[0, T]`` (control ``U`` held), and
+    whether the a priori test ``B + [0, T] F(Z) subset Z`` passed (else ``Z`` is not valid)."""
+    span = Interval(jnp.zeros_like(T), T)
+
+    def step(Z):
+        F = model.zdot(Z, U, mode)
+        return iv.add(B, iv.mul(span, F))
+
+    Z = step(B)
+    # Epsilon inflation (the usual 10 % of the width plus a tiny absolute term) so that the
+    # contraction test can succeed.
+    grow = 0.1 * Z.width() + 1e-12 * (1.0 + Z.magnitude())
+    Z = Interval(Z.lower - grow, Z.upper + grow)
+
+    def body(_, carry):
+        zl, zu, ok = carry
+        Zn = step(Interval(zl, zu))
+        ok_now = ok | jnp.all((Zn.lower >= zl) & (Zn.upper <= zu))
+        # Once valid, Zn (contained in the valid Z) is valid and tighter; before, widen.
+        g = 0.1 * Zn.width() + 1e-12 * (1.0 + Zn.magnitude())
+        wl = jnp.minimum(zl, Zn.lower - g)
+        wu = jnp.maximum(zu, Zn.upper + g)
+        return (jnp.where(ok_now, Zn.lower, wl), jnp.where(ok_now, Zn.upper, wu), ok_now)
+
+    zl, zu, ok = jax.lax.fori_loop(0, iterations, body, (Z.lower, Z.upper, jnp.array(False)))
+    return Interval(zl, zu), ok
+
+
+def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
+                jump_size: float, dwell_time: float, threshold_low: Callable):
+    """True where the trigger provably cannot hold at any ``tau`` in ``(0, T]`` after an event
+    with state in ``B`` (coordinates ``z``) and ``L_i <= Lcap``."""
+    n, r = problem.n, float(problem.r)
+    U = model.control(B, mode)
+    Z, ok = _picard(model, B, U, mode, T)
+    rate = model.xi_dot(Z, U, mode).magnitude()
+    e_mag = iv.round_up(T * rate * (1.0 + 4 * iv.EPS))
+    if jump_size > 0:
+        k = jnp.floor(T / dwell_time) + 1.0
+        e_mag = e_mag.at[2 * n:].add(iv.round_up(k * jump_size * (1.0 + 4 * iv.EPS)))
+    lhs = iv.round_up(jnp.sum(Lcap * e_mag) * (1.0 + (len(Lcap) + 4) * iv.EPS))
+    s = iv.norm2(Z[:n])
+    thr = threshold_low(jnp.maximum(s.lower, r), jnp.maximum(s.upper, r))
+    return ok & ((lhs < thr) | (s.upper < r))
+
+
+class ThresholdTable(NamedTuple):
+    """Suffix minima of lower bounds of the threshold over geometric cells of ``[r, s_max]``."""
+
+    edges: jnp.ndarray
+    suffix: jnp.ndarray
+    s_max: jnp.ndarray
+
+
+def threshold_table(problem, s_max: float, cells: int = 4096) -> ThresholdTable:
+    """The table read by :func:`threshold_lower`.
+
+    The natural inclusion of ``sigma alpha3(s) / beta(s)`` over a wide interval loses the
+    correlation of ``alpha3(s)`` and ``beta(s)`` (for the spring ``s^2 / s`` gives
+    ``s_lo^2 / s_hi``), so the bound is read from a table: natural inclusions over geometric
+    cells of ``[r, s_max]`` (a ratio of ``~1.002`` each) and their suffix minima.
+    """
+    r = float(problem.r)
+    s_max = max(float(s_max), 2.0 * r)
+    edges = np.geomspace(r, s_max, cells + 1)
+    edges[0], edges[-1] = r, s_max
+    g_I = natural_inclusion(lambda s: problem.trigger_threshold(s))
+    low = np.asarray(jax.jit(lambda a, b: g_I(Interval(a, b)).lower)(
+        jnp.asarray(edges[:-1]), jnp.asarray(edges[1:])))
+    low = np.where(np.isnan(low), -np.inf, low)
+    suffix = np.minimum.accumulate(low[::-1])[::-1]
+    return ThresholdTable(jnp.asarray(edges), jnp.asarray(suffix), jnp.float64(s_max))
+
+
+def threshold_lower(g_I: Callable, table: ThresholdTable, s_lo, s_hi):
+    """A lower bound of the threshold over ``[s_lo, s_hi]`` (``s_lo >= r``): the suffix minimum
+    at the cell containing ``s_lo``, a bound over ``[s_lo, s_max]`` (``g(s_lo)`` up to a cell
+    for an increasing threshold); above ``s_max`` the natural inclusion ``g_I`` covers the rest.
+    """
+    cells = table.suffix.shape[0]
+    k = jnp.clip(jnp.searchsorted(table.edges, s_lo, side="right") - 1, 0, cells - 1)
+    low = table.suffix[k]
+    tail = g_I(Interval(jnp.minimum(table.s_max, s_hi), jnp.maximum(table.s_max, s_hi))).lower
+    return jnp.where(s_hi > table.s_max, jnp.minimum(low, tail), low)
+
+
+class BoxParams(NamedTuple):
+    """Runtime data of the per-box bound (arguments, so that one compilation serves all)."""
+
+    L0_cap: jnp.ndarray
+    mode_lo: jnp.ndarray
+    mode_hi: jnp.ndarray
+    rate: jnp.ndarray
+    table: ThresholdTable
+
+
+def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: int = 22,
+                  T_min: float = 1e-9, T_max: float = 10.0):
+    """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, params) -> T`` for a batch of boxes: the largest
+    ``T`` (bisection in ``log T`` over ``[T_min, T_max]``) certified by :func:`_no_trigger`;
+    0 where even ``T_min`` is not."""
+    n = problem.n
+    jump = float(reference.jump_size) if reference.has_jumps else 0.0
+    dwell = float(reference.dwell_time) if reference.has_jumps else math.inf
+
+    def one(xlo, xhi, rlo, rhi, p: BoxParams):
+        B = Interval(jnp.concatenate([xlo, rlo]), jnp.concatenate([xhi, rhi]))
+        mode = Interval(p.mode_lo, p.mode_hi)
+        s = iv.norm2(Interval(xlo, xhi))
+        if policy == "adaptive":  # L_i <= min(L_0, L(||xt(t_i)||)), Remark rem:Li
+            Lcap = jnp.minimum(p.L0_cap, model.lipschitz(Interval(s.lower, s.upper)).upper)
+        else:  # L_i = L_0
+            Lcap = p.L0_cap
+
+        def threshold_low(a, b):
+            return threshold_lower(model.threshold, p.table, a, b)
+
+        def ok_at(T):
+            return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell, threshold_low)
+
+        lo_l, hi_l = jnp.log(T_min), jnp.log(T_max)
+
+        def body(_, bounds):
+            a, b = bounds
+            m = 0.5 * (a + b)
+            good = ok_at(jnp.exp(m))
+            return jnp.where(good, m, a), jnp.where(good, b, m)
+
+        # ``a`` only moves up where ``exp(a)`` passed, so ``a > log T_min`` certifies ``exp(a)``.
+        a, _ = jax.lax.fori_loop(0, iterations, body, (lo_l, hi_l))
+        return jnp.where(a > lo_l, jnp.exp(a), 0.0)
+
+    @jax.jit
+    def batch(xlo, xhi, th_lo, th_hi, params: BoxParams):
+        rlo, rhi = _reference_cells(reference, n, params.rate, th_lo, th_hi)
+        return jax.vmap(one, in_axes=(0, 0, 0, 0, None))(xlo, xhi, rlo, rhi, params)
+
+    return batch
+
+
+class _Kernels(NamedTuple):
+    model: _Model
+    box_T: dict  # policy -> jitted per-box bound, built on first use
+    keep: Callable
+    initial_sup: Callable
+
+
+_KERNELS: dict = {}
+
+
+def _kernels(problem, reference) -> _Kernels:
+    """The jitted pieces for a problem and reference, built once per process (problems and
+    references compare by identity), so repeated certificates compile once."""
+    key = (problem, reference)
+    if key in _KERNELS:
+        return _KERNELS[key]
+    n, r = problem.n, float(problem.r)
+    model = _Model(problem, reference)
+    V_I = natural_inclusion(problem.lyapunov.V)
+
+    @jax.jit
+    def keep(lo, hi, V_bar):
+        def one(a, b):
+            box = Interval(a, b)
+            return (V_I(box).lower <= V_bar) & (iv.norm2(box).upper >= r)
+
+        return jax.vmap(one)(lo, hi)
+
+    @jax.jit
+    def initial_sup(xlo, xhi, rlo, rhi):
+        """Upper bounds of ``max V(xt)`` and ``max ||xt||`` over ``x(0)`` boxes minus
+        reference cells."""
+        def one_cell(dlo, dhi):
+            xt = iv.sub(Interval(xlo, xhi), Interval(dlo[None, :n], dhi[None, :n]))
+            Vs = jax.vmap(lambda a, b: V_I(Interval(a, b)).upper)(xt.lower, xt.upper)
+            return jnp.max(Vs), jnp.max(iv.norm2(xt, axis=1).upper)
+
+        Vm, Rm = jax.lax.map(lambda ab: one_cell(*ab), (rlo, rhi))
+        return jnp.max(Vm), jnp.max(Rm)
+
+    _KERNELS[key] = _Kernels(model, {}, keep, initial_sup)
+    return _KERNELS[key]
+
+
+def _box_T(problem, reference, policy: str) -> Callable:
+    kernels = _kernels(problem, reference)
+    if policy not in kernels.box_T:
+        kernels.box_T[policy] = _box_T_kernel(kernels.model, problem, reference, policy)
+    return kernels.box_T[policy]

@@ -1,0 +1,77 @@
+"""Step 1 of certify: the set of possible event states (sublevel set of V, the reference at its own
+times).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from etverify.bounds._interpreter import natural_inclusion
+from etverify.bounds._interval_ops import Interval
+
+# ================================================================ step 1: the event-state set
+
+
+def _reference_rate_bound(problem, reference) -> np.ndarray:
+    """``M_j >= sup |d/dt [xd; w]_j|`` over the reference box ``[xd; v]`` and the exosystem box."""
+    n = problem.n
+    r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
+    w_lo, w_hi = (np.asarray(b, np.float64) for b in reference.exo_bounds)
+    xd_I = Interval(jnp.asarray(r_lo[:n]), jnp.asarray(r_hi[:n]))
+    v_I = Interval(jnp.asarray(r_lo[n:]), jnp.asarray(r_hi[n:]))
+    w_I = Interval(jnp.asarray(w_lo), jnp.asarray(w_hi))
+    fr = natural_inclusion(lambda xd, v: reference.dynamics(xd, v))(xd_I, v_I)
+    fw = natural_inclusion(lambda w: reference.exo_dynamics(w))(w_I)
+    return np.concatenate([np.asarray(fr.magnitude()), np.asarray(fw.magnitude())])
+
+
+def mode_hull(reference, lo: float, hi: float, spacing: float = 1e-3) -> Interval:
+    """The exosystem modes taken at times in ``[lo, hi]``, sampled at ``spacing`` (finer than
+    any dwell time of the built-in inputs, so every mode that lasts longer is seen)."""
+    if not reference.has_jumps:
+        m = float(np.asarray(reference.initial(jnp.float64(lo))[2]))
+        return Interval(jnp.float64(m), jnp.float64(m))
+    spacing = min(spacing, 0.25 * reference.dwell_time)
+    t = np.arange(lo, hi + spacing, spacing)
+    modes = np.asarray(jax.jit(jax.vmap(lambda p: reference.initial(p)[2]))(jnp.asarray(t)))
+    return Interval(jnp.float64(modes.min()), jnp.float64(modes.max()))
+
+
+def _reference_cells(reference, n: int, rate: np.ndarray, th_lo, th_hi):
+    """Enclosure of ``[xd; w]`` at reference times in ``[th_lo, th_hi]`` (per cell).
+
+    With ``r_a = r(th_lo)``, ``r_b = r(th_hi)`` and ``|r_j'| <= M_j``, every ``r_j(theta)`` in
+    the cell is within ``[(r_a + r_b - h M) / 2, (r_a + r_b + h M) / 2]``, ``h = th_hi - th_lo``
+    (the two cones from the ends meet there). The ends are float evaluations of
+    ``reference.initial``; a pad of ``1e-9 (1 + |r|)`` covers their rounding.
+    """
+    def state(theta):
+        xd, w, _ = reference.initial(theta)
+        return jnp.concatenate([xd, w])
+
+    ra = jax.vmap(state)(th_lo)
+    rb = jax.vmap(state)(th_hi)
+    h = (th_hi - th_lo)[:, None]
+    mid = 0.5 * (ra + rb)
+    half = 0.5 * h * jnp.asarray(rate)[None, :]
+    pad = 1e-9 * (1.0 + jnp.abs(mid))
+    return mid - half - pad, mid + half + pad
+
+
+def _cell_edges(lo: float, hi: float, cells: int) -> np.ndarray:
+    """Edges of ``cells`` equal cells of ``[lo, hi]``; one degenerate cell if ``lo == hi``."""
+    return np.array([lo, lo]) if hi == lo else np.linspace(lo, hi, cells + 1)
+
+
+def _grid_boxes(lo: np.ndarray, hi: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray]:
+    """The boxes of a regular grid over ``[lo, hi]`` with ``counts[j]`` cells along axis ``j``."""
+    edges = [np.linspace(a, b, k + 1) for a, b, k in zip(lo, hi, counts)]
+    idx = np.stack(np.meshgrid(*[np.arange(k) for k in counts], indexing="ij"), -1)
+    idx = idx.reshape(-1, len(counts))
+    blo = np.stack([edges[j][idx[:, j]] for j in range(len(counts))], -1)
+    bhi = np.stack([edges[j][idx[:, j] + 1] for j in range(len(counts))], -1)
+    return blo, bhi
+
+

@@ -1,0 +1,63 @@
+"""The region a certificate covers and the certificate's result."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from etverify.errors import InputError
+
+L_POLICIES = ("adaptive", "constant")
+_CHUNK = 4096  # boxes per compiled evaluation
+
+
+@dataclass(frozen=True)
+class Region:
+    """Initial states ``x(0)`` in the box ``[x0_lo, x0_hi]``, phases in ``[phase_lo, phase_hi]``,
+    events with ``t_i`` in ``[0, horizon]``."""
+
+    x0_lo: np.ndarray
+    x0_hi: np.ndarray
+    phase_lo: float
+    phase_hi: float
+    horizon: float
+
+    def validated(self, n: int) -> Region:
+        lo = np.asarray(self.x0_lo, np.float64).reshape(-1)
+        hi = np.asarray(self.x0_hi, np.float64).reshape(-1)
+        if lo.shape != (n,) or hi.shape != (n,) or not (np.all(np.isfinite(lo))
+                                                        and np.all(np.isfinite(hi))):
+            raise InputError("x0-box", f"{n} finite lower and {n} finite upper bounds",
+                             (lo.tolist(), hi.tolist()))
+        if np.any(lo > hi):
+            raise InputError("x0-box", "lo <= hi in every coordinate", (lo.tolist(), hi.tolist()))
+        if not (math.isfinite(self.phase_lo) and math.isfinite(self.phase_hi)
+                and self.phase_lo <= self.phase_hi):
+            raise InputError("phases", "finite lo <= hi", (self.phase_lo, self.phase_hi))
+        if not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise InputError("horizon", "a finite number > 0", self.horizon)
+        return Region(lo, hi, float(self.phase_lo), float(self.phase_hi), float(self.horizon))
+
+
+@dataclass(frozen=True)
+class CertifyResult:
+    """``T_certified``: the certified bound (s); ``T_centres``: the smallest bound found at a
+    point of the event-state set (no refinement of this method can certify more); ``box``: the
+    box that attains ``T_certified``; the rest describe the enclosure and the work done."""
+
+    T_certified: float
+    T_centres: float
+    box: dict
+    boxes: int
+    rounds: int
+    converged: bool
+    seconds: float
+    V_bar: float
+    R0_max: float
+    L0_cap: np.ndarray
+    policy: str
+    covers: str
+    premises: tuple[str, ...]
+    notes: tuple[str, ...] = ()

@@ -1,0 +1,272 @@
+"""A certified lower bound on every inter-event time of every trajectory from a region.
+
+Given a region of initial states (a box of ``x(0)`` and a range of reference phases) and a
+horizon, :func:`certify` returns ``T_certified`` with this guarantee: for every trajectory of
+the event-triggered loop (eqn:xt_trig, eqn:trig_con, Remark rem:Li) that starts in the region,
+every inter-event time ``t_{i+1} - t_i`` with ``t_i`` in ``[0, horizon]`` is at least
+``T_certified`` (for an input with jumps, (A5), jump instants included; see below). The method
+(docs/certify.md):
+
+1. **Where events can happen.** Along any trajectory ``V(xt(t)) <= max(V(xt(0)), alpha2(r))``
+   (Lemma lem:bounded: ``V`` decreases while ``||xt|| >= r`` by eqn:Vdot_neg, and stays below
+   ``alpha2(r)`` inside the ball), events need ``||xt|| >= r``, and the reference is at its own
+   state at time ``phi + t``. So every event state ``xi(t_i)`` lies in
+   ``E = {V(xt) <= V_bar, ||xt|| >= r} x {reference states at times in [phi_lo, phi_hi + horizon]}``
+   with ``V_bar`` a certified upper bound over the initial region. ``L_i <= L_0`` (both
+   policies) and ``L_0 = L(||xt(t_0)||)`` with ``||xt(t_0)||`` in ``[r, R0_max]``; with the
+   adaptive policy also ``L_i <= L(||xt(t_i)||)``. So ``L_i`` is bounded on each box of ``E``.
+2. **No event for a while after one.** For a box ``B`` of event states, the flow with the
+   control held at ``gamma(xi(t_i))`` (``xi(t_i)`` in ``B``) is enclosed over ``[0, T]`` by an
+   interval Picard iteration (a box ``Z`` with ``B + [0, T] F(Z) subset Z`` contains every
+   solution). Then ``|e_j(tau)| <= tau sup_Z |xi_j'|`` (mean value theorem; plus ``k J_v`` on
+   the input's components for the at most ``k = floor(T / T_v) + 1`` jumps in the window) and
+   ``||xt(tau)||`` lies in the norm range of ``Z``. If ``sup L^T |e| < inf sigma alpha3 / beta``
+   over that range (or ``||xt|| < r`` throughout), the trigger cannot hold in ``(0, T]``: the
+   next event is at least ``T`` later. The largest such ``T`` is found by bisection.
+3. **Branch and bound.** ``E`` is covered by boxes (tracking error x reference-phase cells);
+   the boxes with the smallest ``T`` are split until the budget is spent or the smallest ``T``
+   is within ``rtol`` of the bound at the centre points (what no finer split can beat).
+   ``T_certified`` is the minimum over the boxes.
+
+Premises (checked elsewhere): the claimed ``L(R)`` satisfies eqn:lip_gamma on ``S(R)``
+(``etverify bounds``) and ``V`` satisfies (A1); both are the paper's assumptions, on which the
+decrease of ``V`` (step 1) rests.
+
+For an input with jumps, a jump adds at most ``J_v`` to ``|e_v|``, which the check includes, so
+the bound also covers events fired at a jump instant, provided ``T_certified < T_v``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from etverify.bounds import interval as iv
+from etverify.bounds._bnb import _run_chunked
+from etverify.bounds._interpreter import natural_inclusion
+from etverify.bounds._interval_ops import Interval
+from etverify.certify._box import BoxParams, _box_T, _kernels, threshold_table
+from etverify.certify._event_set import (
+    _cell_edges,
+    _grid_boxes,
+    _reference_cells,
+    _reference_rate_bound,
+    mode_hull,
+)
+from etverify.certify._region import _CHUNK, L_POLICIES, CertifyResult, Region
+from etverify.errors import InputError
+
+# ================================================================ step 3: branch and bound
+
+
+def _event_domain(problem, reference, V_bar: float, per_axis: int):
+    """Boxes covering ``{V(xt) <= V_bar, ||xt|| >= r}`` (inside the ball
+    ``||xt|| <= alpha1^{-1}(V_bar)``); boxes that provably miss it are dropped."""
+    n = problem.n
+    rho = float(natural_inclusion(problem.lyapunov.alpha1_inv)(Interval(V_bar, V_bar)).upper)
+    rho = iv.up(rho * (1 + 1e-12))
+    lo, hi = _grid_boxes(-rho * np.ones(n), rho * np.ones(n), [per_axis] * n)
+    keep = _keep_fn(problem, reference, V_bar)(lo, hi)
+    return lo[keep], hi[keep], rho
+
+
+def _chunked(fn: Callable, chunk: int = 4096) -> Callable:
+    """``fn`` (one output) over batches of any length in fixed-size padded chunks
+    (:func:`etverify.bounds._bnb._run_chunked`), so that a jitted ``fn`` compiles once."""
+
+    def call(*arrays):
+        out = _run_chunked(lambda *a: (fn(*a),), [np.asarray(x) for x in arrays], chunk)
+        return np.zeros(0) if out is None else out[0]
+
+    return call
+
+
+def _keep_fn(problem, reference, V_bar: float) -> Callable:
+    """``(lo, hi) -> mask`` of the boxes that may meet ``{V <= V_bar, ||xt|| >= r}``."""
+    keep = _kernels(problem, reference).keep
+    vb = jnp.float64(V_bar)
+    return lambda lo, hi: _chunked(lambda a, b: keep(a, b, vb))(lo, hi).astype(bool)
+
+
+def _halves(lo: np.ndarray, hi: np.ndarray, axis: int):
+    """The two halves of each box (rows of ``lo``, ``hi``) along ``axis``."""
+    mid = 0.5 * (lo[:, axis] + hi[:, axis])
+    hi_a, lo_b = hi.copy(), lo.copy()
+    hi_a[:, axis] = mid
+    lo_b[:, axis] = mid
+    return (lo, hi_a), (lo_b, hi)
+
+
+def _refine_near_ball(problem, reference, lo: np.ndarray, hi: np.ndarray, V_bar: float,
+                      max_levels: int = 40):
+    """Split boxes whose norm range is wide relative to their distance from the origin
+    (``s_hi > 2 max(s_lo, r)``) into ``2^n`` until none is: near the r-ball the threshold is
+    small, and a box reaching from ``r`` to far out would certify almost nothing."""
+    n, r = problem.n, float(problem.r)
+    keep = _keep_fn(problem, reference, V_bar)
+    done_lo, done_hi = [], []
+    for _ in range(max_levels):
+        s_lo = np.sqrt(np.sum(np.where((lo <= 0) & (hi >= 0), 0.0,
+                                       np.minimum(lo * lo, hi * hi)), 1))
+        s_hi = np.sqrt(np.sum(np.maximum(lo * lo, hi * hi), 1))
+        wide = (s_hi > 2.0 * np.maximum(s_lo, r)) & (np.max(hi - lo, 1) > 0.25 * r)
+        done_lo.append(lo[~wide])
+        done_hi.append(hi[~wide])
+        lo, hi = lo[wide], hi[wide]
+        if len(lo) == 0:
+            break
+        for axis in range(n):
+            (a, b), (c, d) = _halves(lo, hi, axis)
+            lo, hi = np.concatenate([a, c]), np.concatenate([b, d])
+        alive = keep(lo, hi)
+        lo, hi = lo[alive], hi[alive]
+    done_lo.append(lo)
+    done_hi.append(hi)
+    return np.concatenate(done_lo), np.concatenate(done_hi)
+
+
+def certify(problem, reference, region: Region, *, policy: str = "adaptive",
+            budget_s: float = 300.0, max_rounds: int = 200, rtol: float = 0.02,
+            split_batch: int = 2048, per_axis: int = 32, theta_cell: float = 0.25,
+            progress: Callable[[str], None] | None = None) -> CertifyResult:
+    """Certified lower bound on the inter-event times of all trajectories from ``region``.
+
+    **Arguments:** ``policy``: the ``L`` update, ``"adaptive"`` (Remark rem:Li) or
+    ``"constant"`` (``L_i = L_0``); ``budget_s``: wall-time budget of the branch and bound;
+    ``rtol``: stop when the certified bound is within ``rtol`` of the bound at box centres;
+    ``split_batch``: boxes split per round; ``per_axis``, ``theta_cell``: the first grid.
+
+    **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
+    """
+    if policy not in L_POLICIES:
+        raise InputError("L", f"one of {list(L_POLICIES)}", policy)
+    if isinstance(reference, str):
+        reference = problem.reference(reference)
+    region = region.validated(problem.n)
+    t_start = time.perf_counter()
+    say = progress or (lambda _msg: None)
+    n = problem.n
+    kernels = _kernels(problem, reference)
+    th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
+    mode_I = mode_hull(reference, th_lo, th_hi)
+    rate = _reference_rate_bound(problem, reference)
+    V_bar, R0_max = initial_set_bounds(problem, reference, region, rate)
+    r = float(problem.r)
+    L0_cap = np.asarray(kernels.model.lipschitz(Interval(r, R0_max)).upper, np.float64)
+    say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
+
+    xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
+    xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
+    edges = _cell_edges(th_lo, th_hi, max(1, int(math.ceil((th_hi - th_lo) / theta_cell))))
+    X_lo = np.repeat(xlo, len(edges) - 1, axis=0)
+    X_hi = np.repeat(xhi, len(edges) - 1, axis=0)
+    T_lo = np.tile(edges[:-1], len(xlo))
+    T_hi = np.tile(edges[1:], len(xlo))
+    params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
+                       threshold_table(problem, 4.0 * rho))
+    keep = _keep_fn(problem, reference, V_bar)
+    box_T = _box_T(problem, reference, policy)
+    evaluate = _chunked(lambda *a: box_T(*a, params), _CHUNK)
+
+    def centre_T(a, b, c, d):
+        m = 0.5 * (a + b)
+        t = 0.5 * (c + d)
+        return evaluate(m, m, t, t)
+
+    if len(X_lo) == 0:  # cannot happen for V_bar >= alpha2(r); kept for odd user data
+        raise InputError("region", "a region whose event-state set is not empty",
+                         "no box of {V(xt) <= V_bar, ||xt|| >= r}")
+    Ts = evaluate(X_lo, X_hi, T_lo, T_hi)
+    scale = np.concatenate([np.full(n, 2 * rho / per_axis), [theta_cell]])
+    upper = float(np.min(centre_T(X_lo, X_hi, T_lo, T_hi)[np.argsort(Ts)[:split_batch]]))
+    rounds, converged = 0, False
+    dims = n + 1
+    while True:
+        best = float(Ts.min())
+        if best >= upper * (1.0 - rtol):
+            converged = True
+            break
+        if rounds >= max_rounds or time.perf_counter() - t_start > budget_s:
+            break
+        rounds += 1
+        k = min(max(1, split_batch // dims), len(Ts))
+        pick = np.argpartition(Ts, k - 1)[:k]
+        rest = np.ones(len(Ts), bool)
+        rest[pick] = False
+        # Try a split along every axis (tracking error and reference time) and keep the one
+        # whose worse half certifies most: cheaper overall than always halving the widest.
+        lo = np.concatenate([X_lo[pick], T_lo[pick, None]], 1)
+        hi = np.concatenate([X_hi[pick], T_hi[pick, None]], 1)
+        kids_lo, kids_hi = [], []
+        for axis in range(dims):
+            for half in _halves(lo, hi, axis):
+                kids_lo.append(half[0])
+                kids_hi.append(half[1])
+        kl = np.concatenate(kids_lo)  # (2 dims k, dims): axis-major, then half, then box
+        kh = np.concatenate(kids_hi)
+        alive = keep(kl[:, :n], kh[:, :n])
+        Tk = np.full(len(kl), np.inf)
+        Tk[alive] = evaluate(kl[alive, :n], kh[alive, :n], kl[alive, n], kh[alive, n])
+        Tk = Tk.reshape(dims, 2, k)
+        score = Tk.min(1)  # (dims, k): the worse half of each split
+        widths = ((hi - lo) / scale[None, :]).T  # tie-break: the widest axis
+        score_tb = np.where(score >= score.max(0, keepdims=True) * (1 - 1e-9), widths, -1.0)
+        axis = np.argmax(score_tb, 0)
+        sel = (axis[None, :] * 2 + np.arange(2)[:, None]) * k + np.arange(k)[None, :]
+        sel = sel.reshape(-1)
+        sel = sel[alive[sel]]
+        new_lo, new_hi, Tn = kl[sel], kh[sel], Tk.reshape(-1)[sel]
+        if len(sel):
+            cT = centre_T(new_lo[:, :n], new_hi[:, :n], new_lo[:, n], new_hi[:, n])
+            upper = min(upper, float(cT.min()))
+        X_lo = np.concatenate([X_lo[rest], new_lo[:, :n]])
+        X_hi = np.concatenate([X_hi[rest], new_hi[:, :n]])
+        T_lo = np.concatenate([T_lo[rest], new_lo[:, n]])
+        T_hi = np.concatenate([T_hi[rest], new_hi[:, n]])
+        Ts = np.concatenate([Ts[rest], Tn])
+        if len(Ts) == 0:
+            break
+        say(f"round {rounds}: {len(Ts)} boxes, certified {float(Ts.min()):.6g} s, "
+            f"centre bound {upper:.6g} s")
+    i = int(np.argmin(Ts))
+    notes = []
+    covers = (f"every inter-event time t_(i+1) - t_i with t_i in [0, {region.horizon:g}] s of "
+              f"every trajectory from the region, L_i {policy}")
+    if reference.has_jumps:
+        covers += (f"; events at jumps of v included (a jump adds at most J_v = "
+                   f"{reference.jump_size:g} to |e_v|; jumps >= T_v = {reference.dwell_time:.4g} "
+                   f"s apart)")
+    premises = ("the claimed L(R) satisfies eqn:lip_gamma on S(R) for R <= R0_max "
+                "(etverify bounds checks it)",
+                "V, alpha1..alpha3, beta satisfy (A1) and eqn:beta for the continuous loop",
+                "so V decreases wherever ||xt|| >= r (eqn:Vdot_neg): event states have "
+                "V(xt) <= V_bar")
+    box = {"xt_lo": X_lo[i].tolist(), "xt_hi": X_hi[i].tolist(),
+           "reference_time_lo": float(T_lo[i]), "reference_time_hi": float(T_hi[i])}
+    return CertifyResult(
+        T_certified=float(Ts[i]), T_centres=float(upper), box=box, boxes=int(len(Ts)),
+        rounds=rounds, converged=converged, seconds=time.perf_counter() - t_start,
+        V_bar=V_bar, R0_max=R0_max, L0_cap=L0_cap, policy=policy, covers=covers,
+        premises=premises, notes=tuple(notes))
+
+
+def initial_set_bounds(problem, reference, region: Region, rate: np.ndarray,
+                       per_axis: int | None = None, phase_cells: int = 256):
+    """Certified ``V_bar >= max(sup V(xt(0)), alpha2(r))`` and ``R0_max >= sup max(||xt(0)||, r)``
+    over the region (a grid of ``x(0)`` boxes x phase cells, natural inclusions)."""
+    n = problem.n
+    per_axis = per_axis or max(2, int(round(4096 ** (1.0 / n))))
+    counts = [per_axis if region.x0_hi[j] > region.x0_lo[j] else 1 for j in range(n)]
+    xlo, xhi = _grid_boxes(region.x0_lo, region.x0_hi, counts)
+    edges = _cell_edges(region.phase_lo, region.phase_hi, phase_cells)
+    rlo, rhi = _reference_cells(reference, n, rate, jnp.asarray(edges[:-1]),
+                                jnp.asarray(edges[1:]))
+    sup_over = _kernels(problem, reference).initial_sup
+    V0, R0 = (float(a) for a in sup_over(jnp.asarray(xlo), jnp.asarray(xhi), rlo, rhi))
+    r = float(problem.r)
+    a2r = float(natural_inclusion(problem.lyapunov.alpha2)(Interval(r, r)).upper)
+    return max(V0, a2r), max(R0, r)

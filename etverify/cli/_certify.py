@@ -1,0 +1,231 @@
+"""``etverify certify``: a certified lower bound on the inter-event times over a region.
+
+``etverify certify --problem spring --reference case1 [--x0-box=LO:HI] [--phases LO:HI]
+[--horizon S] [--L adaptive|constant] [--budget S] [--sweep OUT] [--json]`` prints the bound,
+the box that attains it, the boxes used and the time taken; with ``--sweep`` (a sweep output
+folder over the same region, ``etverify sweep``) also the observed minimum inter-event time and
+its ratio to the bound. The last line of stdout is one JSON object (``T_certified``, ``boxes``,
+``observed_min`` and ``ratio`` when a sweep is given, ...). Exit status: 0; 1 when a sweep
+shows an inter-event time below the certified bound (a broken premise or a bug: it is named);
+2 for bad input. Method and soundness: docs/certify.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.errors import InputError
+
+DEFAULT_BOX = (-5.0, 5.0)  # the built-in sweep region, experiments/case1.toml and case2.toml
+DEFAULT_PHASES = (0.0, 2 * math.pi)
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        "certify", help="certified lower bound on every inter-event time over a region",
+        description="A certified lower bound T on every inter-event time of every trajectory "
+        "starting in a box of initial states x(0) and a range of reference phases (events "
+        "in [0, horizon]): interval enclosures of the flow from boxes of possible event "
+        "states, refined by branch and bound (docs/certify.md). Default region: the built-in "
+        "sweeps' x(0) in [-5, 5]^n, phases in [0, 2 pi], horizon 10 s; with --sweep, the "
+        "sweep's own region.")
+    add_problem_arguments(p)
+    # None = not given: with --sweep the sweep's problem and reference are the defaults.
+    p.set_defaults(problem=None, reference=None)
+    p.add_argument("--x0-box", default=None, metavar="LO:HI",
+                   help="box of plant initial states, e.g. --x0-box=-5,-5:5,5 (write it with "
+                   "'=' for a leading minus; default: [-5, 5]^n or the sweep's box)")
+    p.add_argument("--phases", default=None, metavar="LO:HI",
+                   help="range of reference phases in radians, e.g. 0:6.2832 (default 0:2pi "
+                   "or the sweep's)")
+    p.add_argument("--horizon", type=positive_float("horizon"), default=None,
+                   help="events t_i in [0, horizon] are covered (default 10 s or the sweep's)")
+    p.add_argument("--L", dest="L_policy", default=None, choices=("adaptive", "constant"),
+                   help="L_i policy of the trigger (default adaptive, or the sweep's)")
+    p.add_argument("--budget", type=positive_float("budget"), default=300.0,
+                   help="wall-time budget of the branch and bound in seconds (default 300)")
+    p.add_argument("--rtol", type=positive_float("rtol"), default=0.05,
+                   help="stop when the bound is within this fraction of the bound at box "
+                   "centres (default 0.05)")
+    p.add_argument("--sweep", default=None, metavar="OUT",
+                   help="a sweep output folder over the same region: report the observed "
+                   "minimum inter-event time and the ratio to the bound")
+    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run)
+
+
+def _parse_range(text: str, field: str, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """``"a,b:c,d"`` -> ``([a, b], [c, d])``."""
+    from etverify.problem._types import parse_vector
+
+    parts = str(text).split(":")
+    if len(parts) != 2:
+        raise InputError(field, f"LO:HI with {length} comma-separated numbers on each side",
+                         text)
+    lo, hi = (parse_vector(s, length, field) for s in parts)
+    if np.any(lo > hi):
+        raise InputError(field, "lo <= hi in every coordinate", text)
+    return lo, hi
+
+
+def _read_sweep(folder: str) -> tuple[dict, dict]:
+    """The sweep's resolved config and its per-trajectory columns."""
+    path = Path(folder)
+    try:
+        summary = json.loads((path / "summary.json").read_text())
+        with np.load(path / "trajectories.npz") as z:
+            table = {k: np.asarray(z[k]) for k in ("min_inter_event", "phase",
+                                                   "min_inter_event_index") if k in z}
+            table["x0"] = np.stack([np.asarray(z[k]) for k in sorted(
+                (k for k in z.files if k.startswith("x0_")), key=lambda s: int(s[3:]))], 1)
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError("sweep", "a sweep output folder with summary.json and "
+                         "trajectories.npz (etverify sweep)", f"{folder}: {exc}") from None
+    cfg = summary.get("config")
+    if not isinstance(cfg, dict) or "min_inter_event" not in table:
+        raise InputError("sweep", "a sweep output folder written by etverify sweep", folder)
+    return cfg, table
+
+
+def _sweep_region(cfg: dict):
+    if cfg.get("x0_sampling") == "list" and cfg.get("x0_points"):
+        pts = np.asarray(cfg["x0_points"], np.float64)
+        lo, hi = pts.min(0), pts.max(0)
+    else:
+        lo, hi = (np.asarray(cfg[k], np.float64) for k in ("x0_lo", "x0_hi"))
+    return lo, hi, float(cfg["phase_lo"]), float(cfg["phase_hi"]), float(cfg["horizon"])
+
+
+def run(args) -> int:
+    from etverify.certify._region import Region
+    from etverify.certify._search import certify
+
+    sweep_cfg = table = None
+    if args.sweep is not None:
+        sweep_cfg, table = _read_sweep(args.sweep)
+        # The sweep's design is the default; explicit flags must agree with it.
+        for key in ("problem", "reference"):
+            given = getattr(args, key)
+            if given is not None and given != sweep_cfg.get(key):
+                raise InputError(key, f"the sweep's {key} {sweep_cfg.get(key)!r}", given)
+            setattr(args, key, sweep_cfg.get(key))
+        for key in ("sigma", "r"):
+            given, used = getattr(args, key), sweep_cfg.get(key)
+            if given is not None and (used is None or float(given) != float(used)):
+                raise InputError(key, f"the sweep's {key} ({used!r}; None = the problem's)",
+                                 given)
+            setattr(args, key, used)
+        used_gain = sweep_cfg.get("gain")
+        if args.gain is not None and (used_gain is None or [
+                float(g) for g in str(args.gain).split(",")] != [float(g) for g in used_gain]):
+            raise InputError("gain", f"the sweep's gain ({used_gain!r})", args.gain)
+        if used_gain is not None:
+            args.gain = ",".join(repr(float(g)) for g in used_gain)
+        used_policy = sweep_cfg.get("L_policy", "adaptive")
+        if args.L_policy is not None and args.L_policy != used_policy:
+            raise InputError("L", f"the sweep's L policy {used_policy!r}", args.L_policy)
+        args.L_policy = used_policy
+    args.problem = args.problem or "spring"
+    args.reference = args.reference or "case1"
+    problem, reference = problem_from_args(args)
+    n = problem.n
+    if sweep_cfg is not None:
+        s_lo, s_hi, p_lo, p_hi, hz = _sweep_region(sweep_cfg)
+    else:
+        s_lo, s_hi = np.full(n, DEFAULT_BOX[0]), np.full(n, DEFAULT_BOX[1])
+        (p_lo, p_hi), hz = DEFAULT_PHASES, 10.0
+    x_lo, x_hi = (s_lo, s_hi) if args.x0_box is None else _parse_range(args.x0_box, "x0-box", n)
+    if args.phases is not None:
+        (p_lo,), (p_hi,) = _parse_range(args.phases, "phases", 1)
+    horizon = hz if args.horizon is None else float(args.horizon)
+    region = Region(np.asarray(x_lo, np.float64), np.asarray(x_hi, np.float64), float(p_lo),
+                    float(p_hi), float(horizon)).validated(n)
+    if sweep_cfg is not None and not (np.all(region.x0_lo <= s_lo) and np.all(s_hi <= region.x0_hi)
+                                      and region.phase_lo <= p_lo and p_hi <= region.phase_hi
+                                      and hz <= region.horizon):
+        raise InputError("sweep", "a sweep whose x0 box, phases and horizon lie inside the "
+                         "certified region", f"sweep x0 in {s_lo.tolist()}..{s_hi.tolist()}, "
+                         f"phases [{p_lo}, {p_hi}], horizon {hz}")
+    policy = args.L_policy or "adaptive"
+    show = not (args.quiet or args.json) and sys.stderr.isatty()
+    t0 = time.perf_counter()
+
+    def progress(msg):
+        if show:
+            print(f"\r[{time.perf_counter() - t0:6.1f} s] {msg}\033[K", end="", file=sys.stderr,
+                  flush=True)
+
+    res = certify(problem, reference, region, policy=policy, budget_s=args.budget,
+                  rtol=args.rtol, progress=progress)
+    if show:
+        print(file=sys.stderr)
+    out = {
+        "problem": problem.name, "reference": reference.name, "L_policy": policy,
+        "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
+                   "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
+                   "horizon": region.horizon},
+        "T_certified": res.T_certified, "T_centres": res.T_centres, "box": res.box,
+        "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
+        "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
+        "L0_cap": res.L0_cap.tolist(), "covers": res.covers,
+        "premises": res.premises, "notes": list(res.notes),
+    }
+    status = 0
+    if table is not None:
+        gaps = table["min_inter_event"]
+        finite = np.isfinite(gaps)
+        observed = float(np.min(gaps[finite])) if np.any(finite) else math.inf
+        out.update(sweep=str(args.sweep), sweep_trajectories=int(len(gaps)),
+                   observed_min=observed if math.isfinite(observed) else None,
+                   ratio=(observed / res.T_certified
+                          if res.T_certified > 0 and math.isfinite(observed) else None),
+                   sound_on_sweep=bool(observed >= res.T_certified))
+        if observed < res.T_certified:
+            i = int(np.argmin(np.where(finite, gaps, np.inf)))
+            out["counterexample"] = {
+                "trajectory": i, "x0": table["x0"][i].tolist(), "phase": float(table["phase"][i]),
+                "event_index": int(table["min_inter_event_index"][i]), "gap": float(gaps[i])}
+            status = 1
+    if not args.json:
+        print(_report(out))
+    print(json.dumps(out))
+    return status
+
+
+def _report(o: dict) -> str:
+    reg = o["region"]
+    box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(reg["x0_lo"], reg["x0_hi"]))
+    b = o["box"]
+    xt = " x ".join(f"[{a:.4g}, {c:.4g}]" for a, c in zip(b["xt_lo"], b["xt_hi"]))
+    lines = [
+        f"certify {o['problem']}/{o['reference']} (L {o['L_policy']}): x(0) in {box}, "
+        f"phases [{reg['phase_lo']:g}, {reg['phase_hi']:g}], events in [0, {reg['horizon']:g}] s",
+        f"  event states: V(xt) <= {o['V_bar']:.6g}, ||xt(t_0)|| <= {o['R0_max']:.6g}",
+        f"  T_certified = {o['T_certified']:.6g} s   (attained on xt in {xt}, reference time "
+        f"[{b['reference_time_lo']:.4g}, {b['reference_time_hi']:.4g}])",
+        f"  bound at box centres {o['T_centres']:.6g} s; "
+        f"{'converged' if o['converged'] else 'stopped by the budget'} after {o['rounds']} "
+        f"rounds, {o['boxes']} boxes, {o['seconds']:.1f} s",
+        f"  covers: {o['covers']}",
+    ]
+    if "observed_min" in o:
+        ratio = "n/a" if o["ratio"] is None else f"{o['ratio']:.3g}"
+        obs = "n/a" if o["observed_min"] is None else f"{o['observed_min']:.6g} s"
+        lines.append(f"  sweep {o['sweep']}: observed minimum inter-event time {obs} over "
+                     f"{o['sweep_trajectories']} trajectories; observed / certified = {ratio}")
+        if not o["sound_on_sweep"]:
+            ce = o["counterexample"]
+            lines.append(f"  FALSIFIED: trajectory {ce['trajectory']} (x0 = {ce['x0']}, phase = "
+                         f"{ce['phase']!r}) has a gap of {ce['gap']:.6g} s at event "
+                         f"{ce['event_index']}, below the bound: a premise fails or a bug")
+    for note in o["notes"]:
+        lines.append(f"  note: {note}")
+    return "\n".join(lines)

@@ -1,0 +1,258 @@
+"""The checks (a)-(e) of a sweep, each a :class:`~etverify.verdicts.Verdict` with its evidence.
+
+A FALSIFIED verdict names the trajectory, the event index and time, and the ``etverify
+simulate`` command that replays it (:func:`replay_command`); :func:`locators` replay one
+trajectory to find where (b) or (c) fails.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from etverify.sweep._bounds import TheoremT
+from etverify.sweep._config import SweepConfig
+from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
+
+CHECK_NAMES = ("a_inter_event_T", "b_ultimate_bound", "c_decrease", "d_no_accumulation",
+               "e_no_divergence")
+
+
+# ================================================================================== checks
+
+
+def replay_command(cfg: SweepConfig, x0, phase, constant_L: bool = False,
+                   max_events: int | None = None) -> str:
+    """The ``etverify simulate`` command that replays one trajectory of the sweep."""
+    parts = ["etverify simulate", f"--problem {cfg.problem}", f"--reference {cfg.reference}"]
+    if cfg.sigma is not None:
+        parts.append(f"--sigma {cfg.sigma!r}")
+    if cfg.r is not None:
+        parts.append(f"--r {cfg.r!r}")
+    if cfg.gain is not None:
+        parts.append("--gain=" + ",".join(repr(float(g)) for g in cfg.gain))
+    parts.append("--x0=" + ",".join(repr(float(v)) for v in x0))
+    parts.append(f"--phase {float(phase)!r}")
+    if constant_L or cfg.L_policy == "constant":
+        parts.append("--constant-L")
+    if cfg.horizon != 10.0:
+        parts.append(f"--horizon {cfg.horizon!r}")
+    if cfg.step != 1e-3:
+        parts.append(f"--step {cfg.step!r}")
+    me = cfg.max_events if max_events is None else max_events
+    parts.append(f"--max-events {me}")
+    parts += ["--json", "--events"]
+    return " ".join(parts)
+
+
+def _trajectory_evidence(cfg, x0s, phases, i, **extra) -> dict:
+    ev = {"trajectory": int(i), "x0": [float(v) for v in x0s[i]], "phase": float(phases[i])}
+    ev.update(extra)
+    ev["replay"] = replay_command(cfg, x0s[i], phases[i])
+    return ev
+
+
+def _scope(cfg, N) -> str:
+    return (f"the {N} sampled trajectories (x0 {cfg.x0_sampling}, phases "
+            f"{cfg.phase_sampling}, seed {cfg.seed}) at every RK4 step point (h = {cfg.step:g} s) "
+            f"and located event over [0, {cfg.horizon:g}] s; a numerical simulation, not an "
+            "enclosure")
+
+
+def check_inter_event(cfg, res: dict, Tt: TheoremT, x0s, phases, event_tol: float) -> Verdict:
+    """(a) every observed inter-event time >= the theorem's T for that trajectory."""
+    name = "(a) inter-event times >= T (eqn:T_case1 / eqn:T_case3)"
+    if Tt.status != "ok":
+        return Verdict(UNKNOWN, name, {"reason": Tt.reason or Tt.status, "theorem": Tt.theorem,
+                                       "detail": Tt.evidence})
+    gap = res["min_inter_event"]
+    T = Tt.T
+    has_gap = np.isfinite(gap)
+    tol = 4 * event_tol
+    ratio = np.where(has_gap & (T > 0), gap / T, np.inf)
+    fail = has_gap & (gap < T - tol)
+    close = has_gap & ~fail & (gap < T)
+    ev = {"scope": _scope(cfg, len(gap)), "theorem": Tt.theorem,
+          "trajectories_with_gaps": int(np.sum(has_gap)),
+          "T_min": float(np.nanmin(T)) if np.any(np.isfinite(T)) else None,
+          "T_max": float(np.nanmax(T)) if np.any(np.isfinite(T)) else None,
+          "observed_min_gap": float(np.min(gap[has_gap])) if np.any(has_gap) else None,
+          "T_method": Tt.evidence.get("method")}
+    finite_ratio = ratio[np.isfinite(ratio)]
+    bracket = (float(np.min(finite_ratio)) if finite_ratio.size else None, None)
+    if np.any(fail):
+        i = int(np.argmin(np.where(fail, ratio, np.inf)))
+        ev.update(violations=int(np.sum(fail)), counterexample=_trajectory_evidence(
+            cfg, x0s, phases, i, event_index=int(res["min_inter_event_index"][i]),
+            event_time=float(res["min_inter_event_time"][i]), gap=float(gap[i]),
+            T=float(T[i])))
+        return Verdict(FALSIFIED, name, ev, bracket)
+    no_T = has_gap & ~np.isfinite(T)
+    if np.any(no_T):
+        i = int(np.argmax(no_T))
+        ev["reason"] = (f"{int(np.sum(no_T))} trajectories have no T: {Tt.reason}")
+        ev["example_without_T"] = _trajectory_evidence(cfg, x0s, phases, i,
+                                                       xt_at_t0=float(res["xt_at_t0"][i]))
+        return Verdict(UNKNOWN, name, ev, bracket)
+    if np.any(close):
+        ev["within_event_tolerance"] = int(np.sum(close))
+        return Verdict(UNKNOWN, name, ev, bracket)
+    return Verdict(VERIFIED, name, ev, bracket)
+
+
+def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdict:
+    """(b) ||xt(t)|| <= r1 for all t after the first entry into the r-ball (Lemma lem:bounded)."""
+    name = "(b) ultimate bound ||xt|| <= r1 after entry (Lemma lem:bounded)"
+    entered = np.isfinite(res["t_first_entry"])
+    xt_max = res["xt_max_after_entry"]
+    tol = 1e-9 * r1
+    fail = entered & (xt_max > r1 + tol)
+    close = entered & ~fail & (xt_max > r1)
+    N = len(entered)
+    mx = float(np.nanmax(xt_max)) if np.any(entered) else None
+    ev = {"scope": _scope(cfg, N), "r1": r1, "entered": int(np.sum(entered)),
+          "never_entered": int(N - np.sum(entered)), "xt_max_after_entry": mx}
+    bracket = (mx, r1)
+    if np.any(fail):
+        i = int(np.argmax(np.where(fail, xt_max, -np.inf)))
+        extra = {"xt_max_after_entry": float(xt_max[i]),
+                 "t_first_entry": float(res["t_first_entry"][i])}
+        if locate is not None:
+            extra.update(locate(i, r1))
+        ev.update(violations=int(np.sum(fail)),
+                  counterexample=_trajectory_evidence(cfg, x0s, phases, i, **extra))
+        return Verdict(FALSIFIED, name, ev, bracket)
+    if not np.all(entered):
+        i = int(np.argmax(~entered))
+        ev["reason"] = (f"{N - int(np.sum(entered))} of {N} trajectories never entered the "
+                        f"r-ball within the horizon {cfg.horizon:g} s: the bound is unobserved "
+                        "there")
+        ev["example_not_entered"] = _trajectory_evidence(cfg, x0s, phases, i)
+        return Verdict(UNKNOWN, name, ev, bracket)
+    if np.any(close):
+        ev["within_tolerance"] = int(np.sum(close))
+        return Verdict(UNKNOWN, name, ev, bracket)
+    return Verdict(VERIFIED, name, ev, bracket)
+
+
+def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
+    """(c) Vdot <= -(1 - sigma) alpha3(||xt||) wherever ||xt|| >= r, at every step point.
+
+    ``locate(i, tol)`` (optional) replays trajectory ``i`` to bracket the first violation."""
+    name = "(c) decrease Vdot <= -(1-sigma) alpha3(||xt||) where ||xt|| >= r (eqn:Vdot_neg)"
+    margin = res["decrease_margin_max"]
+    import jax.numpy as jnp
+
+    scale = float(problem.lyapunov.alpha3(jnp.asarray(float(problem.r))))
+    tol = 1e-9 * scale
+    seen = np.isfinite(margin)
+    fail = seen & (margin > tol)
+    close = seen & ~fail & (margin > 0)
+    ev = {"scope": _scope(cfg, len(margin)), "max_margin": float(np.max(margin[seen]))
+          if np.any(seen) else None, "tolerance": tol,
+          "trajectories_checked": int(np.sum(seen))}
+    bracket = (ev["max_margin"], 0.0)
+    if np.any(fail):
+        i = int(np.argmax(np.where(fail, margin, -np.inf)))
+        extra = {"margin": float(margin[i])}
+        if locate is not None:
+            extra.update(locate(i, tol))
+        ev.update(violations=int(np.sum(fail)),
+                  counterexample=_trajectory_evidence(cfg, x0s, phases, i, **extra))
+        return Verdict(FALSIFIED, name, ev, bracket)
+    if np.any(close) or not np.any(seen):
+        ev["reason"] = ("no step point with ||xt|| >= r after t_0" if not np.any(seen)
+                        else f"{int(np.sum(close))} margins in (0, {tol:.3g}] (rounding)")
+        return Verdict(UNKNOWN, name, ev, bracket)
+    return Verdict(VERIFIED, name, ev, bracket)
+
+
+def check_accumulation(cfg, res, x0s, phases) -> Verdict:
+    """(d) no accumulation of events: the event cap is never reached."""
+    name = "(d) no accumulation (event cap max_events never reached)"
+    over = res["overflow"].astype(bool)
+    trunc = res["truncated"].astype(bool)
+    ev = {"scope": _scope(cfg, len(over)), "max_events": cfg.max_events,
+          "overflow": int(np.sum(over)), "truncated": int(np.sum(trunc)),
+          "max_n_events": int(np.max(res["n_events"]))}
+    if np.any(over):
+        i = int(np.argmax(over))
+        ev["counterexample"] = _trajectory_evidence(
+            cfg, x0s, phases, i, event_index=int(res["n_events"][i]),
+            event_time=float(res["t_end"][i]),
+            min_gap=float(res["min_inter_event"][i]))
+        return Verdict(FALSIFIED, name, ev, (int(np.max(res["n_events"])), cfg.max_events))
+    if np.any(trunc):
+        i = int(np.argmax(trunc))
+        ev["reason"] = "the engine's iteration cap stopped some trajectories before the horizon"
+        ev["example"] = _trajectory_evidence(cfg, x0s, phases, i, t_end=float(res["t_end"][i]))
+        return Verdict(UNKNOWN, name, ev)
+    return Verdict(VERIFIED, name, ev, (int(np.max(res["n_events"])), cfg.max_events))
+
+
+def check_divergence(cfg, res, x0s, phases) -> Verdict:
+    """(e) no divergence: every state stays finite and below the engine's divergence bound."""
+    name = "(e) no divergence"
+    div = res["diverged"].astype(bool) | ~np.all(np.isfinite(res["x_final"]), axis=1)
+    trunc = res["truncated"].astype(bool) & ~div
+    ev = {"scope": _scope(cfg, len(div)), "diverged": int(np.sum(div)),
+          "truncated": int(np.sum(trunc)), "max_xt_final": float(np.nanmax(res["xt_final"]))}
+    if np.any(div):
+        i = int(np.argmax(div))
+        ev["counterexample"] = _trajectory_evidence(
+            cfg, x0s, phases, i, event_index=int(res["n_events"][i]),
+            event_time=float(res["t_end"][i]))
+        return Verdict(FALSIFIED, name, ev)
+    if np.any(trunc):
+        i = int(np.argmax(trunc))
+        ev["reason"] = "some trajectories stopped (iteration cap) before the horizon"
+        ev["example"] = _trajectory_evidence(cfg, x0s, phases, i, t_end=float(res["t_end"][i]))
+        return Verdict(UNKNOWN, name, ev)
+    return Verdict(VERIFIED, name, ev)
+
+
+# ============================================================================ localization
+
+
+def locators(cfg, problem, reference, engine_cfg, x0s, phases):
+    """Functions that replay one trajectory to find where (b) or (c) fails: time and event."""
+    from etverify.engine._driver import simulate
+
+    def replay(i, horizon=None, trace=0):
+        c = engine_cfg._replace(trace_length=trace)
+        if horizon is not None:
+            c = c._replace(horizon=float(horizon))
+        return simulate(problem, reference, x0s[i:i + 1], phases[i:i + 1], c)
+
+    def locate_bound(i, r1):
+        first = replay(i)
+        length = int(first.n_steps[0]) + int(first.n_events[0]) + 8
+        ro = replay(i, trace=length)
+        m = int(ro.trace_count[0])
+        t, xt, is_ev = ro.trace_t[0, :m], ro.trace_xt[0, :m], ro.trace_event[0, :m]
+        t_entry = float(ro.t_first_entry[0])
+        bad = np.nonzero((t > t_entry) & (xt > r1 * (1 + 1e-9)))[0]
+        if not bad.size:
+            return {"note": "the replay did not show the excursion at its trace points"}
+        j = int(bad[0])
+        return {"violation_time": float(t[j]), "xt_at_violation": float(xt[j]),
+                "event_index": int(np.sum(is_ev[:j + 1])) - 1,
+                "event_time": float(t[np.nonzero(is_ev[:j + 1])[0][-1]])
+                if np.any(is_ev[:j + 1]) else None}
+
+    def locate_decrease(i, iterations=12, tol=0.0):
+        # decrease_margin_max over [0, H] is non-decreasing in H: bisection on the horizon.
+        lo, hi = 0.0, cfg.horizon
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if float(replay(i, horizon=mid).decrease_margin_max[0]) > tol:
+                hi = mid
+            else:
+                lo = mid
+        ro = replay(i)  # event times as the full replay command shows them
+        times = ro.event_times[0][np.isfinite(ro.event_times[0])]
+        before = times[times <= hi]
+        return {"violation_time_bracket": [lo, hi],
+                "event_index": len(before) - 1,
+                "event_time": float(before[-1]) if before.size else None}
+
+    return locate_bound, locate_decrease
