@@ -1,7 +1,7 @@
 """Capture the outputs a refactor must leave bit-identical, or diff two captures.
 
-    python benchmarks/identical_outputs.py capture DIR     # run the commands, keep their outputs
-    python benchmarks/identical_outputs.py diff OLD NEW    # compare two captures; exit 1 on a difference
+    python benchmarks/identical_outputs.py capture DIR   # run the commands, keep the outputs
+    python benchmarks/identical_outputs.py diff OLD NEW  # compare; exit 1 on a difference
 
 The commands: ``etverify reproduce``'s JSON, a 1024-trajectory Case I sweep's ``summary.json`` and
 ``.npz`` files, ``bounds --json`` and ``certify --json`` (a small corner region). The
