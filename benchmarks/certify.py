@@ -18,10 +18,12 @@ import time
 import _common
 import numpy as np
 
-import etverify  # noqa: F401
+import etverify
 from etverify.certify import Region, certify
 from etverify.engine import EngineConfig, simulate
 from etverify.sweep import load_config, resolve_problem, sample_initial_states
+
+etverify.configure()  # float64 and one CPU device per core, before any JAX computation
 
 
 def main():

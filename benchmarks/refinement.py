@@ -16,9 +16,11 @@ import time
 import _common
 import numpy as np
 
-import etverify  # noqa: F401
+import etverify
 from etverify.engine import EngineConfig, simulate
 from etverify.problem import load_problem
+
+etverify.configure()  # float64 and one CPU device per core, before any JAX computation
 
 
 def main():

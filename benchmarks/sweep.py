@@ -7,7 +7,7 @@ Needs the benchmark-only extra: ``pip install -e .[bench]`` (diffrax).
 
 The engine runs the whole batch once (after a compile at a tiny horizon; the horizon is a
 runtime argument, so the compiled function is reused). diffrax integrates the same
-event-triggered closed loop, written here from SPEC section 1 and not from the engine's
+event-triggered closed loop, written here from docs/theory.md section 1 and not from the engine's
 internals: Tsit5 with a PID controller (rtol 1e-8, atol 1e-10, dtmax = the engine's check
 spacing), a ``diffrax.Event`` on ``min(L_i^T |xi_i - xi| - threshold(max(s, r)), s - r)``
 crossing upward, located by bisection on the step's dense interpolant, and a Python loop
@@ -29,9 +29,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import etverify  # noqa: F401  (float64, one CPU device per core)
+import etverify
 from etverify.engine import EngineConfig, simulate
 from etverify.problem import load_problem
+
+etverify.configure()  # float64 and one CPU device per core, before any JAX computation
 
 N_COMPARE = 50  # event times compared over the first this many events
 

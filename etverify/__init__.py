@@ -1,10 +1,15 @@
 """etverify: verify event-triggered tracking controllers (Tallapragada & Chopra).
 
-The pipeline, one module per stage: problem definition (``problem``, ``problems``) -> rollout
-engine (``engine``) -> statistics -> bounds -> verdicts -> CLI / figures.
+The pipeline, one subpackage per stage: problem definition (``problem``) -> the closed loop
+(``loop``) -> rollout engine (``engine``) -> statistics -> bounds (``bounds``, ``certify``) ->
+verdicts (``sweep``) -> CLI (``cli``) / figures (``figures``).
+
+Importing etverify runs nothing in JAX: call :func:`configure` first (float64, one CPU device
+per core, optionally the persistent compilation cache), as the command line does.
 """
 
-from etverify import _jax_setup  # noqa: F401  (float64 and host devices before anything else)
+from etverify._cache import clear_caches
+from etverify._config import configure, require_x64
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.engine._config import EngineConfig, Rollout
@@ -17,6 +22,9 @@ from etverify.problem._types import Lyapunov, Problem, Reference
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 __all__ = [
+    "clear_caches",
+    "configure",
+    "require_x64",
                               "FALSIFIED",
                               "UNKNOWN",
                               "VERIFIED",

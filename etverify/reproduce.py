@@ -1,4 +1,4 @@
-"""The paper's reproduction table (SPEC.md section 3): Case I and II, adaptive and constant L."""
+"""The paper's reproduction table (the README's): Case I and II, adaptive and constant L."""
 
 from __future__ import annotations
 

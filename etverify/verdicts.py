@@ -1,4 +1,4 @@
-"""The three verdicts of SPEC.md section 5, each with its evidence.
+"""The three verdicts of docs/theory.md section 8, each with its evidence.
 
 ``VERIFIED``: a sound argument (interval enclosure with outward rounding) covers the whole set.
 ``FALSIFIED``: a concrete, replayable counterexample (a point pair, a trajectory and event index).

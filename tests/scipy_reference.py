@@ -1,6 +1,6 @@
-"""Independent scipy reference simulation of the paper's spring example (SPEC.md sections 1-2).
+"""Independent scipy reference simulation of the paper's spring (docs/theory.md sections 1, 6).
 
-Written from the SPEC and the paper (section sec:sim) only, in plain numpy/scipy: nothing here
+Written from docs/theory.md and the paper (section sec:sim) only, in plain numpy/scipy: nothing here
 imports or mirrors ``etverify``'s engine, so the JAX rollout engine can be checked against it.
 
 Model (state integrated: ``y = [xt1, xt2, xd1, xd2]``)::
@@ -11,7 +11,7 @@ Model (state integrated: ``y = [xt1, xt2, xd1, xd2]``)::
 
 so ``xt1' = xt2`` and ``xt2' = -x2 - x1^3 + u - v`` with ``x = xt + xd``.
 
-Event semantics (SPEC section 1):
+Event semantics (docs/theory.md section 1):
 
 - ``u = 0`` before ``t_0`` = first ``t >= 0`` with ``||xt|| >= r``;
 - ``t_{i+1}`` = first ``t > t_i`` with ``W_i^T |e| >= ||xt||`` AND ``||xt|| >= r``,
@@ -98,7 +98,7 @@ def gamma(xi: np.ndarray) -> float:
 
 def quantize(w: float, dw: float) -> float:
     """Nearest multiple of 0.1 to ``w``; at an odd multiple of 0.05 the higher value if
-    ``dw > 0`` (``w`` rising) and the lower one otherwise (SPEC section 2)."""
+    ``dw > 0`` (``w`` rising) and the lower one otherwise (docs/theory.md section 6)."""
     x = w / QUANTUM
     k_lo = math.floor(x)
     frac = x - k_lo

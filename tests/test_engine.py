@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-import etverify  # noqa: F401  (float64)
+import etverify
 from etverify.engine import EngineConfig, simulate
 from etverify.errors import InputError
 from etverify.problem import load_problem
@@ -109,7 +109,7 @@ def test_case2_jumps_match_closed_form_crossings():
 
 
 def test_paper_case1_figures():
-    """SPEC.md section 3 (issue 2 acceptance): 301 events, ~0.005 s, ~30 Hz / ~46 Hz."""
+    """The README's reproduction table: 301 events, ~0.005 s, ~30 Hz / ~46 Hz."""
     problem = load_problem("spring")
     res = simulate(problem, "case1", problem.x0, 0.0, EngineConfig())
     n = int(res.n_events[0])
@@ -186,11 +186,11 @@ def test_fast_path_gives_the_plain_loop_results_bit_for_bit(monkeypatch, referen
     config = EngineConfig(horizon=3.0, **extra)
     fast = simulate(problem, reference, x0s, phases, config)
     monkeypatch.setattr(engine._driver, "_FAST_PATH", False)
-    engine._driver._compiled.cache_clear()
+    etverify.clear_caches()
     try:
         plain = simulate(problem, reference, x0s, phases, config)
     finally:
-        engine._driver._compiled.cache_clear()
+        etverify.clear_caches()
     for name, a in fast._asdict().items():
         if a is None:
             continue
@@ -207,6 +207,7 @@ import numpy as np
 import etverify
 from etverify.engine import EngineConfig, simulate
 from etverify.problem import load_problem
+etverify.configure()
 problem = load_problem("spring")
 rng = np.random.default_rng(3)
 x0s, phases = rng.uniform(-5, 5, (6, 2)), rng.uniform(0, 2 * np.pi, 6)

@@ -18,7 +18,6 @@ import jax
 import numpy as np
 import pytest
 
-from etverify import _jax_setup  # noqa: F401 (before jax: two host devices on 2 cores)
 from etverify.cli import main
 from etverify.problem import load_problem
 from etverify.sweep import (
@@ -268,7 +267,7 @@ def test_short_horizon_ultimate_bound_unknown_never_verified(tmp_path):
 
 
 def test_r_below_case2_admissible_r_T_check_not_verified(tmp_path):
-    # Case II needs r > 0.0075 (SPEC.md section 3); at r = 0.005 Theorem 3 gives no T.
+    # Case II needs r > 0.0075 (the README's reproduction table); at r = 0.005 Theorem 3 gives no T.
     res = run_sweep(small(tmp_path, reference="case2", r=0.005, n=4, theorem_T=True))
     a = res.summary["checks"]["a_inter_event_T"]
     d = res.summary["checks"]["d_no_accumulation"]
@@ -298,7 +297,7 @@ def test_L_scaled_by_0p2_falsifies_decrease(tmp_path):
 
 
 def test_sharded_over_two_host_devices_and_replay_matches(tmp_path, capsys):
-    assert jax.device_count() == 2  # etverify/_jax_setup.py: one host device per core
+    assert jax.device_count() == 2  # tests/conftest.py: etverify.configure(), a device per core
     res = run_sweep(small(tmp_path, n=8))  # chunks of 4: each sharded over both devices
     t = res.table
     # replay trajectory 5 alone (one device) with the command a FALSIFIED verdict would print

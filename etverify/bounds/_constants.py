@@ -31,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import kernel, problem_kernel
+from etverify._config import require_x64
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
@@ -41,8 +43,6 @@ from etverify.bounds._sets import (
     _membership,
     certified_d,
     covered_set,
-    fkey,
-    memo,
     sample_set,
     set_params,
 )
@@ -97,15 +97,13 @@ def closed_loop_error(problem, reference):
     return G
 
 
-_SUP_CACHE: dict = {}
-
-
 def _sup_bnb(fn_point, fn_box, lo, hi, *, params=None, rtol=1e-2, atol=1e-12,
-             max_boxes=400_000, extra_points=None, excluded=None, inside=None, key=None):
+             max_boxes=400_000, extra_points=None, excluded=None, inside=None, cache=None):
     """Certified sup of a scalar function over a box (optionally minus an excluded region).
 
-    ``key``: a hashable naming the functions (with the objects they close over kept alive in
-    the cache), so that repeated calls reuse the compiled kernels; ``params`` are traced.
+    ``cache``: ``(kind, owner, *depends)`` naming the compiled kernels in the kernel cache
+    (:func:`etverify._cache.kernel`: the functions they trace and the values they close over),
+    so that repeated calls reuse them; ``params`` are traced.
     """
     def build():
         def box_k(lo_, hi_, p):
@@ -121,7 +119,7 @@ def _sup_bnb(fn_point, fn_box, lo, hi, *, params=None, rtol=1e-2, atol=1e-12,
         return (jax.jit(jax.vmap(box_k, in_axes=(0, 0, None))),
                 jax.jit(jax.vmap(point_k, in_axes=(0, None))))
 
-    bk, pk = build() if key is None else memo(_SUP_CACHE, key[0], build, keep=key[1:])
+    bk, pk = build() if cache is None else kernel(*cache, build=build)
     p = jnp.zeros(1) if params is None else params
     res = branch_and_bound(lambda a, b: bk(a, b, p), lambda x: pk(x, p), lo, hi, rtol=rtol,
                            atol=atol, max_boxes=max_boxes, extra_points=extra_points)
@@ -174,7 +172,7 @@ def delta_min(problem, s1: float, s2: float, rtol: float = 1e-6) -> Bound:
     pts = np.linspace(s1, s2, 257).reshape(-1, 1)
     res = _sup_bnb(lambda x: -g(x[0]), lambda b: -g_I(b[0]).lower, [s1], [s2], rtol=rtol,
                    atol=1e-300, extra_points=pts, max_boxes=200_000,
-                   key=(("delta", id(problem.lyapunov), sigma), problem))
+                   cache=("delta", problem.lyapunov, sigma))
     return Bound(-float(res.certified[0]), -float(res.sampled[0]), res.boxes, res.converged)
 
 
@@ -206,8 +204,7 @@ def input_rate_bound(reference, rtol: float = 1e-3) -> Bound:
 
     res = _sup_bnb(fp, fb, w_lo, w_hi, rtol=rtol, atol=1e-12,
                    extra_points=np.random.default_rng(0).uniform(w_lo, w_hi, (512, len(w_lo))),
-                   key=(("vdot", id(reference), float(mode_I.lower), float(mode_I.upper)),
-                        reference))
+                   cache=("vdot", reference, float(mode_I.lower), float(mode_I.upper)))
     return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
 
 
@@ -225,19 +222,16 @@ def reference_rate_bound(reference, n: int, rtol: float = 1e-3) -> Bound:
     corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo_, hi_)], indexing="ij")
                        ).reshape(len(lo_), -1).T
     res = _sup_bnb(fp, fb, lo_, hi_, rtol=rtol, atol=1e-12, extra_points=corners,
-                   key=(("fr", id(reference.dynamics), n), reference))
+                   cache=("fr", reference.dynamics, n))
     return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
-
-
-_CL_CACHE: dict = {}
 
 
 def _closed_loop_kernels(problem, reference):
     """Jitted kernels: box -> upper bounds of ``(||dG/dxt||_2, ||dG/d[xd; v]||_2)`` by affine
     arithmetic (the cancellations of a feedback-linearizing ``gamma`` stay exact to first
     order), and the same norms at points; membership of ``{V <= alpha2} x box``."""
-    return memo(_CL_CACHE, (fkey(problem), id(reference.dynamics)),  # G uses f_r only
-                lambda: _build_closed_loop_kernels(problem, reference), keep=(problem, reference))
+    return problem_kernel("closed_loop", problem, reference.dynamics,  # G uses f_r only
+                          build=lambda: _build_closed_loop_kernels(problem, reference))
 
 
 def _build_closed_loop_kernels(problem, reference):
@@ -264,9 +258,6 @@ def _build_closed_loop_kernels(problem, reference):
             jax.jit(jax.vmap(point_k, in_axes=(0, None))))
 
 
-_G0_CACHE: dict = {}
-
-
 def _G0_upper(problem, reference) -> float:
     """Upper end of ``||G(0)||`` (interval evaluation, jitted once per problem and ``f_r``:
     evaluated eagerly the interval interpreter compiles each of its many small ops)."""
@@ -274,8 +265,7 @@ def _G0_upper(problem, reference) -> float:
         G = natural_inclusion(closed_loop_error(problem, reference))
         return jax.jit(lambda box: iv.norm2(G(box)).upper)
 
-    fn = memo(_G0_CACHE, (fkey(problem), id(reference.dynamics)), build,
-              keep=(problem, reference))
+    fn = problem_kernel("G0", problem, reference.dynamics, build=build)
     return float(fn(Interval(jnp.zeros(problem.xi_dim, jnp.float64))))
 
 
@@ -362,6 +352,7 @@ def compute_constants(problem, reference, R0: float | None = None, *, L=None,
 
     ``L``: the ``L(R)`` the trigger uses (default: the problem's claimed ``lipschitz``).
     """
+    require_x64()
     R0 = initial_radius(problem, reference) if R0 is None else max(float(R0), problem.r)
     lyap = problem.lyapunov
     mu0 = float(_I(lyap.mu, R0).upper)

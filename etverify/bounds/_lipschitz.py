@@ -33,6 +33,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import problem_kernel
+from etverify._config import require_x64
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import REFERENCE_SETS, branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
@@ -41,9 +43,7 @@ from etverify.bounds._sets import (
     CoveredSet,
     _membership,
     covered_set,
-    fkey,
     inside_fn,
-    memo,
     sample_set,
     set_params,
 )
@@ -61,9 +61,6 @@ def _controller_jac_fn(problem):
     return jax.jacfwd(F, argnums=1)
 
 
-
-
-_KERNEL_CACHE: dict = {}
 
 
 def _lip_kernels(problem, kind: str):
@@ -99,7 +96,7 @@ def _lip_kernels(problem, kind: str):
         return (jax.jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
                 jax.jit(jax.vmap(point_val, in_axes=(0, None, None))))
 
-    box_k, point_k = memo(_KERNEL_CACHE, fkey(problem), build, keep=problem)
+    box_k, point_k = problem_kernel("lipschitz", problem, build=build)
     ball = jnp.asarray(kind == "ball")
     return (lambda lo_, hi_, params: box_k(lo_, hi_, params, ball),
             lambda p, params: point_k(p, params, ball))
@@ -138,6 +135,7 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set: str = "bal
 
     **Returns:** :class:`LipschitzBracket` with vectors of length ``2n + q``.
     """
+    require_x64()
     cover = covered_set(problem, reference, R, reference_set)
     dxi = problem.xi_dim
     xlo, xhi = x_box(problem, cover)
@@ -169,9 +167,6 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set: str = "bal
                             res.argmax[:, :dxi], res.boxes, res.converged, drawn)
 
 
-_ASCENT_CACHE: dict = {}
-
-
 def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: int = 6,
             iterations: int = 60) -> np.ndarray:
     """Projected gradient ascent of each column norm ``||d_j F_x(xi)||`` (``x`` coupled to
@@ -194,7 +189,7 @@ def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: in
 
         return jax.jit(jax.vmap(colnorms)), jax.jit(jax.vmap(jax.grad(weighted)))
 
-    val_fn, grad_fn = memo(_ASCENT_CACHE, fkey(problem), build, keep=problem)
+    val_fn, grad_fn = problem_kernel("ascent", problem, build=build)
     inside = inside_fn(problem, cover)
     vals = np.asarray(val_fn(jnp.asarray(points)))
     m = vals.shape[1]
@@ -230,9 +225,6 @@ def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: in
     return P
 
 
-_PROJ_CACHE: dict = {}
-
-
 def _projector(problem, cover: CoveredSet):
     """Points ``(B, D)`` -> the same with ``xi`` pulled into ``S(R)``: ``xt`` scaled by
     ``sqrt(alpha2(R) / V(xt))`` where ``V > alpha2(R)`` (onto the boundary for a quadratic
@@ -261,12 +253,9 @@ def _projector(problem, cover: CoveredSet):
 
         return jax.jit(jax.vmap(proj, in_axes=(0, None)))
 
-    fn = memo(_PROJ_CACHE, (fkey(problem), cover.kind), build, keep=problem)
+    fn = problem_kernel("projector", problem, cover.kind, build=build)
     params = set_params(cover)
     return lambda pts: fn(jnp.asarray(pts, jnp.float64), params)
-
-
-_PAIR_CACHE: dict = {}
 
 
 def _lip_sides(problem):
@@ -290,16 +279,16 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
     pts = bracket.samples
     if pts is None or len(pts) < 2:
         return None
-    key = fkey(problem)
-    if key not in _PAIR_CACHE:
+    def build():
         sides = _lip_sides(problem)
 
         def ratio(a, b, L):
             lhs, rhs = sides(a, b, L)
             return lhs / jnp.maximum(rhs, 1e-300)
 
-        _PAIR_CACHE[key] = (problem, jax.jit(jax.vmap(ratio, in_axes=(0, 0, None))))
-    fn = _PAIR_CACHE[key][1]
+        return jax.jit(jax.vmap(ratio, in_axes=(0, 0, None)))
+
+    fn = problem_kernel("pair_ratio", problem, build=build)
     rng = np.random.default_rng(seed)
     i = rng.integers(0, len(pts), n_pairs)
     j = rng.integers(0, len(pts), n_pairs)
@@ -324,14 +313,10 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
     return pair
 
 
-_GAP_CACHE: dict = {}
-
-
 def _gap_fn(problem):
     """Jitted ``(xi, xi2, L) -> (lhs, rhs, lhs_lower, rhs_upper)`` of eqn:lip_gamma, the last
     two from outward-rounded intervals (the points and ``L`` as point intervals)."""
-    key = fkey(problem)
-    if key not in _GAP_CACHE:
+    def build():
         sides = _lip_sides(problem)
         sides_I = natural_inclusion(sides)
 
@@ -340,8 +325,9 @@ def _gap_fn(problem):
             lhs_I, rhs_I = sides_I(Interval(xi), Interval(xi2), Interval(L))
             return lhs, rhs, lhs_I.lower, rhs_I.upper
 
-        _GAP_CACHE[key] = (problem, jax.jit(both))
-    return _GAP_CACHE[key][1]
+        return jax.jit(both)
+
+    return problem_kernel("gap", problem, build=build)
 
 
 def lipschitz_gap(problem, pair) -> tuple[float, float]:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._config import require_x64
 from etverify.bounds._lipschitz import (
     LipschitzBracket,
     _gap_eval,
@@ -79,7 +80,7 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
 
 def lipschitz_verdict(problem, reference, bracket: LipschitzBracket) -> Verdict:
     """VERIFIED if ``L_claimed >= L_certified`` component-wise; FALSIFIED with a replayable
-    pair; else UNKNOWN with the bracket (SPEC.md section 5)."""
+    pair; else UNKNOWN with the bracket (docs/theory.md section 8)."""
     claimed = np.asarray(problem.lipschitz(jnp.asarray(bracket.R, jnp.float64)), np.float64)
     evidence = {"R": bracket.R, "set": bracket.cover.to_dict(),
                 "L_sampled": bracket.sampled, "L_certified": bracket.certified,
@@ -105,6 +106,7 @@ def check_lipschitz_claim(problem, reference, R_values, *, reference_set: str = 
     The combined verdict is FALSIFIED if any radius gives a counterexample, VERIFIED if every
     radius is verified, else UNKNOWN.
     """
+    require_x64()
     parts = []
     for R in R_values:
         br = lipschitz_bracket(problem, reference, float(R), reference_set=reference_set,

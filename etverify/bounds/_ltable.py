@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._config import require_x64
 from etverify.bounds._constants import initial_radius
 from etverify.bounds._lipschitz import lipschitz_bracket
 from etverify.errors import InputError
@@ -18,7 +19,7 @@ from etverify.errors import InputError
 @jax.tree_util.register_pytree_node_class
 class CertifiedLTable:
     """A certified ``L(R)``: values at grid radii, non-decreasing, read at the next grid point
-    at or above ``R`` (Remark rem:Li, SPEC.md section 1).
+    at or above ``R`` (Remark rem:Li, docs/theory.md section 1).
 
     Soundness: ``S(R) subset S(R_k)`` for ``R <= R_k`` (``alpha2`` increasing), so the certified
     bound on ``S(R_k)`` satisfies eqn:lip_gamma on ``S(R)``; a cumulative maximum over the grid
@@ -69,6 +70,7 @@ def certified_lipschitz_table(problem, reference, R_max: float | None = None, *,
 
     **Returns:** the table; use it as the engine's ``--L certified`` policy.
     """
+    require_x64()
     if R_max is None:
         R_max = 2.0 * initial_radius(problem, reference)
     if R_min is None:

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import kernel, problem_kernel
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import REFERENCE_SETS
 from etverify.bounds._interpreter import natural_inclusion
@@ -21,33 +22,11 @@ from etverify.errors import InputError
 # ==================================================================================== the set
 
 
-def fkey(problem) -> tuple:
-    """Cache key of the compiled kernels: the functions they trace, not the problem object,
-    so that a problem copied with another claimed ``L`` (``problem.replace(lipschitz=...)``)
-    reuses them. The caches keep the problem alive, so the ids stay unique."""
-    return (id(problem.plant), id(problem.controller), id(problem.lyapunov), problem.n,
-            problem.q)
-
-
-def memo(cache: dict, key, build: Callable, keep=None):
-    """``cache[key]``, made by ``build()`` the first time. ``keep``: the objects whose ids are
-    in ``key``, held by the cache so that the ids stay unique while the entry lives."""
-    if key not in cache:
-        cache[key] = (keep, build())
-    return cache[key][1]
-
-
-_SCALAR_CACHE: dict = {}
-
-
 def _interval_scalar_fn(fn, x) -> Interval:
     """Natural inclusion of a scalar function at a float or an interval (jitted, cached)."""
-    inc = memo(_SCALAR_CACHE, id(fn), lambda: jax.jit(natural_inclusion(
-        lambda s: jnp.asarray(fn(s), jnp.float64))), keep=fn)
+    inc = kernel("interval_scalar", fn, build=lambda: jax.jit(natural_inclusion(
+        lambda s: jnp.asarray(fn(s), jnp.float64))))
     return inc(x if isinstance(x, Interval) else Interval(jnp.float64(x)))
-
-
-_D_CACHE: dict = {}
 
 
 def certified_d(reference) -> float:
@@ -56,7 +35,7 @@ def certified_d(reference) -> float:
         lo_, hi_ = (np.asarray(b, np.float64) for b in reference.bounds)
         return iv.norm_up_f(np.maximum(np.abs(lo_), np.abs(hi_)))
 
-    return memo(_D_CACHE, id(reference), build, keep=reference)
+    return kernel("certified_d", reference, build=build)
 
 
 def xt_half_widths(lyapunov, R: float) -> np.ndarray:
@@ -171,26 +150,20 @@ def _membership(problem, kind: str):
     return excluded, inside
 
 
-_INSIDE_CACHE: dict = {}
-
-
 def inside_fn(problem, cover: CoveredSet) -> Callable:
     """A jitted batched membership test of ``S(R)``: ``points (B, 2n+q) -> bool (B,)``."""
-    fn = memo(_INSIDE_CACHE, (fkey(problem), cover.kind), lambda: jax.jit(jax.vmap(
-        _membership(problem, cover.kind)[1], in_axes=(0, None))), keep=problem)
+    fn = problem_kernel("inside", problem, cover.kind, build=lambda: jax.jit(jax.vmap(
+        _membership(problem, cover.kind)[1], in_axes=(0, None))))
     params = set_params(cover)
     return lambda pts: fn(jnp.asarray(pts, jnp.float64).reshape(-1, cover.lo.shape[0]), params)
 
 
 # ============================================================================== sampling S(R)
 
-_V_CACHE: dict = {}
-
-
 def _batched_V(V) -> Callable:
     """``jit(vmap(V))``, one per function (a fresh ``jit`` per call would retrace and
     recompile it every time)."""
-    return memo(_V_CACHE, id(V), lambda: jax.jit(jax.vmap(V)), keep=V)
+    return kernel("batched_V", V, build=lambda: jax.jit(jax.vmap(V)))
 
 
 

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._config import require_x64
 from etverify.bounds import interval as iv
 from etverify.bounds._constants import (
     _I,
@@ -23,7 +24,6 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._sets import (
     _membership,
     covered_set,
-    fkey,
     sample_set,
     set_params,
 )
@@ -158,6 +158,7 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
     ``affine``: enclose ``D`` in affine arithmetic (intersected with intervals; tighter where
     ``gamma`` cancels plant terms, slower to compile) rather than natural intervals.
     """
+    require_x64()
     n = problem.n
     G = closed_loop_error(problem, reference)
     lyap = problem.lyapunov
@@ -178,9 +179,8 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
     res = _sup_bnb(D, lambda b: D_I(b).upper, cover.lo, cover.hi, params=set_params(cover),
                    rtol=1e-3, atol=1e-6 * scale, max_boxes=max_boxes, extra_points=pts,
                    excluded=excluded, inside=inside,
-                   key=(("A1", fkey(problem), id(reference.dynamics), reference_set, affine),
-                        problem,
-                        reference))
+                   cache=("A1", problem.controller, problem.plant, problem.lyapunov,
+                          reference.dynamics, reference_set, affine))
     cert, samp = float(res.certified[0]), float(res.sampled[0])
     evidence = {"R": float(R), "set": cover.to_dict(), "sup_sampled": samp,
                 "sup_certified": cert, "boxes": res.boxes, "scale_alpha3_R": scale}

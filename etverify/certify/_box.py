@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import kernel
 from etverify.bounds import interval as iv
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
@@ -164,20 +165,17 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
 
 class _Kernels(NamedTuple):
     model: _Model
-    box_T: dict  # policy -> jitted per-box bound, built on first use
     keep: Callable
     initial_sup: Callable
 
 
-_KERNELS: dict = {}
-
-
 def _kernels(problem, reference) -> _Kernels:
-    """The jitted pieces for a problem and reference, built once per process (problems and
-    references compare by identity), so repeated certificates compile once."""
-    key = (problem, reference)
-    if key in _KERNELS:
-        return _KERNELS[key]
+    """The jitted pieces for a problem and reference, built once (problems and references
+    compare by identity; kept in the kernel cache), so repeated certificates compile once."""
+    return kernel("certify", problem, reference, build=lambda: _build_kernels(problem, reference))
+
+
+def _build_kernels(problem, reference) -> _Kernels:
     n, r = problem.n, float(problem.r)
     model = _Model(problem, reference)
     V_I = natural_inclusion(problem.lyapunov.V)
@@ -202,12 +200,10 @@ def _kernels(problem, reference) -> _Kernels:
         Vm, Rm = jax.lax.map(lambda ab: one_cell(*ab), (rlo, rhi))
         return jnp.max(Vm), jnp.max(Rm)
 
-    _KERNELS[key] = _Kernels(model, {}, keep, initial_sup)
-    return _KERNELS[key]
+    return _Kernels(model, keep, initial_sup)
 
 
 def _box_T(problem, reference, policy: str) -> Callable:
-    kernels = _kernels(problem, reference)
-    if policy not in kernels.box_T:
-        kernels.box_T[policy] = _box_T_kernel(kernels.model, problem, reference, policy)
-    return kernels.box_T[policy]
+    """The jitted per-box bound of one L policy, built on first use."""
+    return kernel("certify_box_T", problem, reference, policy, build=lambda: _box_T_kernel(
+        _kernels(problem, reference).model, problem, reference, policy))

@@ -45,6 +45,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._config import require_x64
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import _run_chunked
 from etverify.bounds._interpreter import natural_inclusion
@@ -142,6 +143,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
 
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
+    require_x64()
     if policy not in L_POLICIES:
         raise InputError("L", f"one of {list(L_POLICIES)}", policy)
     if isinstance(reference, str):

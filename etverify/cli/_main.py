@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 
+from etverify._config import configure
 from etverify.errors import InputError
 
 # Subcommand modules, each with ``register(subparsers)`` that sets ``func`` on its parser.
@@ -34,13 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:  # a real import error inside an existing module
-                raise
-            continue
-        module.register(subparsers)
+        importlib.import_module(name).register(subparsers)
     return parser
 
 
@@ -50,6 +45,7 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    configure()  # float64 and one CPU device per core, before any JAX computation
     try:
         return int(args.func(args) or 0)
     except InputError as exc:

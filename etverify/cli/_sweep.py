@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import sys
 
+from etverify._config import configure
 from etverify.errors import InputError
 
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
-CACHE_MAX_BYTES = 1 << 30  # persistent compilation cache size (with filelock: LRU eviction)
 
 
 def compile_cache_dir() -> str | None:
@@ -28,33 +28,7 @@ def compile_cache_dir() -> str | None:
     ``ETVERIFY_COMPILE_CACHE_DIR``, else ``$XDG_CACHE_HOME/etverify/jax-compilation`` (default
     ``~/.cache``); ``ETVERIFY_COMPILE_CACHE=0`` turns it off; a cache folder chosen for JAX
     itself (``JAX_COMPILATION_CACHE_DIR``) is left as it is."""
-    import os
-
-    import jax
-
-    if os.environ.get("ETVERIFY_COMPILE_CACHE", "1") == "0":
-        return None
-    if jax.config.jax_compilation_cache_dir:
-        return jax.config.jax_compilation_cache_dir
-    path = os.environ.get("ETVERIFY_COMPILE_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-        "etverify", "jax-compilation")
-    try:
-        from jax.experimental.compilation_cache import compilation_cache
-    except ImportError:  # pragma: no cover - no persistent cache in this JAX
-        return None
-    jax.config.update("jax_compilation_cache_dir", path)
-    # the engine loops and the interval kernels (0.2 s and more), not the many tiny ops
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    if jax.config.jax_compilation_cache_max_size in (-1, None):
-        try:  # JAX bounds the folder (least recently used out) only with filelock
-            import filelock  # noqa: F401
-
-            jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
-        except ImportError:
-            pass
-    compilation_cache.reset_cache()  # etverify compiled at import: look at the setting again
-    return path
+    return configure(compile_cache=True)["compile_cache"]
 
 
 def register(subparsers):

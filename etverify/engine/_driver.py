@@ -50,6 +50,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec
 
+from etverify._cache import kernel
+from etverify._config import require_x64
 from etverify.engine._config import DONE, EngineConfig, Rollout, _Lane
 from etverify.engine._lane import _lane_body, _lane_init
 from etverify.engine._model import _make_model
@@ -177,8 +179,15 @@ def _outputs(model, lane: _Lane, events, traces) -> dict:
     return out
 
 
-@functools.lru_cache(maxsize=64)
 def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_devices: int):
+    """:func:`_build_compiled`, kept in the kernel cache (compiled once per problem, reference,
+    config and device count)."""
+    return kernel("engine", problem, reference, config, n_devices,
+                  build=lambda: _build_compiled(problem, reference, config, n_devices))
+
+
+def _build_compiled(problem: Problem, reference: Reference, config: EngineConfig,
+                    n_devices: int):
     """A jitted ``(x0s, phases, horizon) -> dict of arrays`` sharded over ``n_devices``, and
     the shardings of the batched inputs and of the (replicated) horizon and sampling period.
     ``config.horizon`` and the value of ``config.sampling_period`` are not used: pass a config
@@ -234,6 +243,7 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
 
     **Returns:** a :class:`Rollout` of numpy arrays with a leading batch axis.
     """
+    require_x64()
     config = (EngineConfig() if config is None else config).validated()
     if isinstance(reference, str):
         reference = problem.reference(reference)

@@ -27,18 +27,10 @@ def _pendulum(gain=None) -> Problem:
 
     if gain is None:
         return pendulum.PENDULUM
-    if not hasattr(pendulum, "make_pendulum"):
-        raise InputError("gain", "no gain option for problem 'pendulum'")
     return pendulum.make_pendulum(K=gain)
 
 
-BUILTIN: dict[str, Callable[..., Problem]] = {"spring": _spring}
-try:  # the second built-in problem lives in its own module
-    import etverify.problem.pendulum as pendulum  # noqa: F401
-
-    BUILTIN["pendulum"] = _pendulum
-except ImportError:  # pragma: no cover - module not present
-    pass
+BUILTIN: dict[str, Callable[..., Problem]] = {"spring": _spring, "pendulum": _pendulum}
 
 
 def load_problem(spec: str, gain=None, sigma=None, r=None) -> Problem:

@@ -60,10 +60,10 @@ def quadratic_lyapunov(A_tilde, H, B, field_name: str = "gain K") -> Lyapunov:
     lam_min, lam_max = float(eig_P[0]), float(eig_P[-1])
     a = float(eig_H[0])
     pb_norm = float(np.linalg.norm(P @ B, 2))
-    P_j = jnp.asarray(P)
 
     return Lyapunov(
-        V=lambda xt: ordered_sum(ordered_sum(xt[:, None] * P_j * xt[None, :])),
+        V=lambda xt: ordered_sum(ordered_sum(xt[:, None] * P * xt[None, :])),  # P: numpy, no
+        # JAX array at definition time (a problem is defined before JAX is configured)
         alpha1=lambda s: lam_min * s**2,
         alpha2=lambda s: lam_max * s**2,
         alpha3=lambda s: a * s**2,

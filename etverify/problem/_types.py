@@ -1,6 +1,6 @@
 """Problem definition: plant, reference system, exogenous input, controller and Lyapunov data.
 
-A problem is plain data plus pure JAX-traceable functions (SPEC.md section 1). Every callable
+A problem is plain data plus pure JAX-traceable functions (docs/theory.md section 1). Every callable
 takes and returns ``jax.numpy`` arrays in float64 and must be traceable by ``jax.jit``; nothing
 here holds mutable state. The objects are frozen dataclasses compared by identity, so a problem
 can key a compilation cache.
@@ -78,7 +78,8 @@ class Reference:
 
     ``initial(phase)`` returns ``(xd0, w0, mode0)``: the reference system's and the exosystem's
     state at time ``phase`` of the unshifted reference, so that the simulation from time 0 sees
-    ``xd(t + phase)`` and ``v(t + phase)`` (SPEC.md section 2). It must be traceable in ``phase``.
+    ``xd(t + phase)`` and ``v(t + phase)`` (docs/theory.md section 6). It must be traceable in
+    ``phase``.
 
     ``bounds`` is a box ``(lo, hi)`` containing ``[xd; v]`` for all admissible times (A3);
     ``exo_bounds`` a box containing ``w``. ``jump_size`` (J_v) and ``dwell_time`` (T_v) describe
@@ -105,7 +106,7 @@ class Reference:
 
 @dataclass(frozen=True, eq=False)
 class Problem:
-    """An event-triggered tracking design to verify (SPEC.md section 1).
+    """An event-triggered tracking design to verify (docs/theory.md section 1).
 
     ``lipschitz(R)`` is the claimed ``L(R)`` of eqn:lip_gamma (length ``2n+q``, components
     ordered as ``e = [e_xt; e_xd; e_v]``), non-decreasing in ``R``. ``sigma`` in (0, 1) and

@@ -71,7 +71,7 @@ def make_pendulum(a: float = 1.0, b: float = 0.5, K=(-10.0, -6.0), H=((1.0, 0.0)
         raise InputError("K", "2 finite gains k1,k2", K.tolist())
     A_tilde = A0 + np.outer(B, K)
     lyap = quadratic_lyapunov(A_tilde, np.asarray(H, dtype=np.float64), B, field_name="K")
-    K_j = jnp.asarray(K)
+    K_j = K  # numpy: defining a problem creates no JAX array (JAX may not be set up yet)
     k1, k2 = float(K[0]), float(K[1])
 
     def plant(x, u):

@@ -1,7 +1,7 @@
 """The paper's example (section sec:sim, eqn:nonlin_spring): a nonlinear spring tracking xd.
 
 ``f(x, u) = A x + [0; -x1^3] + B u``, reference ``xd1' = xd2, xd2' = v``, controller
-``gamma(xi) = K xt + v + (xt1 + xd1)^3 + xd2``. Two references (SPEC.md section 2):
+``gamma(xi) = K xt + v + (xt1 + xd1)^3 + xd2``. Two references (docs/theory.md section 6):
 
 - ``case1``: ``v(t) = -sin(t)``, ``[xd1, xd2](0) = [pi/3, 1]`` (Theorem thm:vdot_bound);
 - ``case2``: ``v(t) = -sin(t)`` rounded to the nearest multiple of 0.1, ties to the higher value
@@ -217,9 +217,8 @@ def make_spring(
     A_tilde = A + np.outer(B, K)
     lyap = quadratic_lyapunov(A_tilde, np.asarray(H, dtype=np.float64), B, field_name="K")
     k1, k2 = float(K[0]), float(K[1])
-    K_j = jnp.asarray(K)
-    A_j = jnp.asarray(A)
-    B_j = jnp.asarray(B)
+    # numpy constants: defining a problem creates no JAX array (JAX may not be set up yet)
+    K_j, A_j, B_j = K, A, B
 
     def plant(x, u):
         return small_matvec(A_j, x) + jnp.stack([0.0 * x[0], -x[0] ** 3]) + B_j * u[0]

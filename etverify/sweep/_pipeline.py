@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from etverify._config import require_x64
 from etverify._fileio import atomic_write_json
 from etverify.errors import InputError
 from etverify.sweep._baselines import periodic_baseline
@@ -164,6 +165,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     multi-process sweep, processes other than 0 return ``complete=False`` and a summary of
     their share (``process_id``, ``num_processes``, ``chunks_computed``, ``wall_time_s``).
     """
+    require_x64()
     from etverify.engine._config import EngineConfig
     from etverify.engine._driver import constant_L_event_buffer
 

@@ -1,0 +1,90 @@
+"""JAX settings that etverify's verdicts depend on, made in one place: :func:`configure`.
+
+``import etverify`` changes nothing and runs nothing in JAX, so a user can set JAX up before or
+after importing it. :func:`configure` (called by the command line and the test suite) turns on
+float64, asks for one CPU device per core and, optionally, JAX's persistent compilation cache.
+Library entry points call :func:`require_x64`, which turns float64 on where it is off (a
+verdict computed in float32 would be meaningless); the device count cannot change once JAX has
+run, so only :func:`configure` sets it.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+
+CACHE_MAX_BYTES = 1 << 30  # the persistent compilation cache's size (LRU with filelock)
+_MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not the tiny ops
+
+
+def _cores() -> int:
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, int(os.cpu_count() or 1))
+
+
+def _device_count_chosen_by_user() -> bool:
+    return ("xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
+            or bool(os.environ.get("JAX_NUM_CPU_DEVICES"))
+            or getattr(jax.config, "jax_num_cpu_devices", -1) not in (-1, None))
+
+
+def require_x64() -> None:
+    """Turn on float64 if it is off (every verdict depends on it); idempotent and cheap."""
+    if not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+
+
+def configure(*, cpu_devices: int | str | None = "auto", compile_cache: bool | str = False
+              ) -> dict:
+    """Set JAX up for etverify; returns what was set.
+
+    - float64 (``jax_enable_x64``);
+    - ``cpu_devices``: ``"auto"`` asks for one CPU device per core (on CPU, XLA runs the
+      batched loops faster as several host devices sharded with ``shard_map`` than as one
+      device using its own threads), an int asks for that many, None leaves JAX's default. A
+      count the user chose (``XLA_FLAGS``'s ``--xla_force_host_platform_device_count``,
+      ``JAX_NUM_CPU_DEVICES``, ``jax_num_cpu_devices``) is kept, and once JAX has run the
+      count cannot change: then it is left as it is;
+    - ``compile_cache``: True keeps JAX's persistent compilation cache in
+      ``$ETVERIFY_COMPILE_CACHE_DIR`` or ``~/.cache/etverify/jax-compilation``
+      (``$XDG_CACHE_HOME`` is honoured; ``ETVERIFY_COMPILE_CACHE=0`` turns it off), a string
+      names the folder; a folder chosen for JAX itself (``JAX_COMPILATION_CACHE_DIR``) is kept.
+    """
+    require_x64()
+    done: dict = {"x64": True, "cpu_devices": None, "compile_cache": None}
+    if cpu_devices is not None and not _device_count_chosen_by_user():
+        count = _cores() if cpu_devices == "auto" else int(cpu_devices)
+        try:
+            jax.config.update("jax_num_cpu_devices", count)
+            done["cpu_devices"] = count
+        except RuntimeError:  # JAX has already run: its backends keep their devices
+            pass
+    if compile_cache:
+        done["compile_cache"] = _use_compile_cache(
+            None if compile_cache is True else str(compile_cache))
+    return done
+
+
+def _use_compile_cache(path: str | None) -> str | None:
+    if os.environ.get("ETVERIFY_COMPILE_CACHE", "1") == "0":
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    path = path or os.environ.get("ETVERIFY_COMPILE_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "etverify", "jax-compilation")
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", _MIN_COMPILE_SECONDS)
+    if jax.config.jax_compilation_cache_max_size in (-1, None):
+        try:  # JAX bounds the folder (least recently used out) only with filelock
+            import filelock  # noqa: F401
+
+            jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
+        except ImportError:  # an optional package of JAX's, not ours
+            pass
+    from jax.experimental.compilation_cache import compilation_cache
+
+    compilation_cache.reset_cache()  # read the settings again if JAX compiled before
+    return path

@@ -1,0 +1,5 @@
+"""The test suite's JAX set-up: what the command line does before any computation."""
+
+import etverify
+
+etverify.configure()

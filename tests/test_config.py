@@ -1,0 +1,114 @@
+"""etverify's JAX set-up (etverify/_config.py), each case in a fresh interpreter: importing
+etverify changes nothing in JAX, and ``etverify.configure()`` sets float64 and the devices."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+PROBE = ("import json, jax, etverify; {before}"
+         "print(json.dumps({{'x64': jax.config.jax_enable_x64, 'devices': len(jax.devices())}}))")
+
+
+def _run(code: str, **env_changes) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES",
+                                                            "JAX_ENABLE_X64")}
+    env.update(env_changes, JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def test_import_creates_no_backend_and_changes_no_setting():
+    # xla_bridge is private JAX API: used here, in a test, only to observe; never in etverify
+    code = ("import json, jax; x64 = jax.config.jax_enable_x64; import etverify, etverify.cli, "
+            "etverify.sweep, etverify.certify, etverify.figures, etverify.bounds, "
+            "etverify.engine, etverify.problem; from jax._src import xla_bridge; "
+            "print(json.dumps({'backends': xla_bridge.backends_are_initialized(), "
+            "'x64_changed': jax.config.jax_enable_x64 != x64}))")
+    got = _run(code)
+    assert got == {"backends": False, "x64_changed": False}
+
+
+def test_no_private_jax_api_in_the_package():
+    root = os.path.join(os.path.dirname(__file__), "..", "etverify")
+    hits = []
+    for folder, _, files in os.walk(root):
+        for name in files:
+            if name.endswith(".py"):
+                path = os.path.join(folder, name)
+                with open(path) as f:
+                    if "jax._src" in f.read():
+                        hits.append(path)
+    assert hits == []
+
+
+def test_configure_gives_float64_and_one_device_per_core():
+    got = _run(PROBE.format(before="etverify.configure(); "))
+    assert got == {"x64": True, "devices": _cores()}
+
+
+def test_the_users_device_count_is_kept():
+    before = "etverify.configure(); "
+    assert _run(PROBE.format(before=before),
+                XLA_FLAGS="--xla_force_host_platform_device_count=3")["devices"] == 3
+    assert _run(PROBE.format(before=before), JAX_NUM_CPU_DEVICES="1")["devices"] == 1
+    assert _run(PROBE.format(before=before + "etverify.configure(cpu_devices=1); "))[
+        "devices"] == _cores()  # asked twice: a count already set (by the first call) is kept
+
+
+def test_configure_after_jax_ran_keeps_the_devices_and_turns_on_float64():
+    got = _run(PROBE.format(before="jax.numpy.zeros(1); etverify.configure(); "))
+    assert got == {"x64": True, "devices": 1}
+
+
+def test_a_library_entry_point_turns_on_float64():
+    code = ("import json, jax, etverify; p = etverify.load_problem('spring'); "
+            "ro = etverify.simulate(p, 'case1', [[5.0, -1.0]], [0.0], "
+            "etverify.EngineConfig(horizon=0.05)); "
+            "print(json.dumps({'x64': jax.config.jax_enable_x64, "
+            "'dtype': str(ro.xt_final.dtype)}))")
+    assert _run(code) == {"x64": True, "dtype": "float64"}
+
+
+def test_kernels_live_with_their_problem_and_clear_caches_drops_them():
+    import gc
+    import weakref
+
+    import numpy as np
+
+    import etverify
+    from etverify import _cache
+    from etverify.bounds import certified_d
+
+    spring = etverify.load_problem("spring")
+    copy = spring.replace(sigma=0.5)  # same functions: the same kernels
+    built = []
+
+    def build():
+        built.append(1)
+        return object()
+
+    a = _cache.problem_kernel("probe", spring, 3, build=build)
+    b = _cache.problem_kernel("probe", copy, 3, build=build)
+    c = _cache.problem_kernel("probe", spring, 4, build=build)
+    assert a is b and a is not c and len(built) == 2
+    # an owner is freed with its kernels, even one that refers to it (no global dict holds it)
+    owner = type("Owner", (), {})()
+    alive = weakref.ref(owner)
+    _cache.kernel("probe", owner, build=lambda o=owner: (lambda: o))  # the kernel refers to it
+    del owner
+    gc.collect()
+    assert alive() is None
+    assert np.isfinite(certified_d(spring.reference("case1")))
+    assert "_etverify_kernels" in vars(spring.reference("case1"))
+    etverify.clear_caches()
+    assert "_etverify_kernels" not in vars(spring.reference("case1"))
+    assert "_etverify_kernels" not in vars(spring.controller)
+    assert _cache.problem_kernel("probe", spring, 3, build=build) is not a
