@@ -82,3 +82,39 @@ def test_x0_inside_ball_waits_for_exit():
     res = ref.simulate_reference("case1", xd0 + np.array([0.0, 0.01]), 0.0, 0.2)
     assert res["t0"] > 0 and res["event_kinds"][0] == "t0"
     assert res["xt_norm_at_events"][0] == pytest.approx(ref.R_TRIG, abs=1e-9)
+
+
+# ------------------------------------------------ the other rules (tests/scipy_triggers.py)
+
+
+def test_dynamic_rule_tends_to_the_static_rule_as_theta_grows():
+    """``eta + theta g <= 0`` is ``g <= -eta / theta``: for a huge theta, the static rule."""
+    from tests import scipy_triggers as trig
+
+    static = ref.simulate_reference("case1", horizon=1.5)
+    dynamic = trig.simulate_dynamic("case1", horizon=1.5, eta_rate=1.0, theta=1e9)
+    assert dynamic["n_events"] == static["n_events"]
+    np.testing.assert_allclose(dynamic["event_times"], static["event_times"], atol=1e-7, rtol=0)
+
+
+def test_dynamic_rule_keeps_eta_nonnegative_and_waits_longer_than_static():
+    """Between events ``g >= -eta / theta`` keeps ``eta >= 0``; so ``g <= -eta/theta <= 0`` at
+    every event: no event before the static condition holds, and fewer events."""
+    from tests import scipy_triggers as trig
+
+    static = ref.simulate_reference("case1", horizon=1.5)
+    dynamic = trig.simulate_dynamic("case1", horizon=1.5, eta_rate=1.0, theta=1.0)
+    assert np.all(dynamic["eta_at_events"] >= -1e-9)
+    assert dynamic["n_events"] < static["n_events"]
+    assert dynamic["min_inter_event"] >= static["min_inter_event"] - 1e-9
+
+
+@pytest.mark.parametrize("period", [1e-3, 4e-3])
+def test_petc_events_are_samples_and_gaps_at_least_the_period(period):
+    from tests import scipy_triggers as trig
+
+    res = trig.simulate_petc("case1", horizon=1.5, period=period)
+    k = res["event_times"] / period
+    np.testing.assert_allclose(k, np.round(k), atol=1e-9, rtol=0)
+    assert res["min_inter_event"] >= period - 1e-12
+    assert res["n_events"] > 10
