@@ -30,7 +30,7 @@ from etverify.bounds._interpreter import (
 )
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._rounding import EPS, TINY
-from etverify.bounds._rules_arith import _PRIMS
+from etverify.bounds._rules_arith import primitives
 
 # ------------------------------------------------------------------------------ rules
 
@@ -215,7 +215,9 @@ def _convert(x, *, new_dtype, **params):
 
 def _structural(name):
     def rule(*args, **params):
-        prim = _PRIMS[name]
+        prim = primitives().get(name)
+        if prim is None:  # as the interval interpreter: no such primitive, no rule
+            raise UnsupportedPrimitiveError(name)
         K = _K_of(args)
         data = [_is_data(a) for a in args]
         affs = [_as_aff(a, K) if d else a for a, d in zip(args, data)]
@@ -237,8 +239,7 @@ def _structural(name):
 for _name in ["broadcast_in_dim", "reshape", "slice", "squeeze", "expand_dims", "transpose",
               "concatenate", "stack", "split", "rev", "copy", "copy_p", "pad", "dynamic_slice",
               "gather"]:
-    if _name in _PRIMS:
-        AFFINE_RULES[_name] = _structural(_name)
+    AFFINE_RULES[_name] = _structural(_name)
 
 
 @_reg("select_n")

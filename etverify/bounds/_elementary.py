@@ -13,9 +13,15 @@ import numpy as np
 from etverify.bounds._interval_ops import Interval, as_interval, hi, integer_pow, lo, mul, sqrt
 from etverify.bounds._rounding import (
     EPS,
+    HALF_PI_HI,
+    HALF_PI_LO,
+    LN2_HI,
+    LN2_LO,
     PAD_ULPS,
+    PI_LO,
     TINY,
     TRIG_MAX_ARG,
+    TWO_PI_LO,
     _is_float,
     add_down,
     add_up,
@@ -45,22 +51,43 @@ def exp(a) -> Interval:
     return _monotone_increasing(jnp.exp, a, low_clamp=0.0)
 
 
+def exp2(a) -> Interval:
+    """``2**a = exp(a ln 2)``, with ``ln 2`` enclosed by two floats (``[LN2_LO, LN2_HI]``)."""
+    return exp(mul(a, Interval(LN2_LO, LN2_HI)))
+
+
 def expm1(a) -> Interval:
     return _monotone_increasing(jnp.expm1, a, low_clamp=-1.0)
 
 
+# log x >= log(2^-1074) = -744.44... for every positive float x (subnormals included).
+_LOG_MIN_POSITIVE_LO = -745.0
+
+
 def log(a) -> Interval:
-    """``log`` on the positive part; ``-inf`` lower end when ``a`` reaches 0."""
+    """``log`` on the positive part; ``-inf`` lower end when ``a`` reaches 0.
+
+    A positive lower end below the smallest normal number (a subnormal, which the CPU may read
+    as 0) gets the bound ``log(2^-1074) > -745`` of every positive float.
+    """
     a = as_interval(a)
-    low = jnp.where(a.lower > 0, pad_down(jnp.log(jnp.maximum(a.lower, TINY))), -jnp.inf)
+    low = jnp.where(a.lower >= TINY, pad_down(jnp.log(jnp.maximum(a.lower, TINY))),
+                    jnp.where(a.lower > 0, _LOG_MIN_POSITIVE_LO, -jnp.inf))
     high = jnp.where(a.upper > 0, pad_up(jnp.log(jnp.maximum(a.upper, TINY))), -jnp.inf)
     return Interval._raw(low, high)
 
 
+# The float just above -1 is -(1 - 2^-53) = -1 + EPS/2 (exact): the smallest argument > -1.
+_ABOVE_MINUS_ONE = -1.0 + EPS / 2
+
+
 def log1p(a) -> Interval:
+    """``log(1 + a)`` on ``a > -1``; ``-inf`` lower end when ``a`` reaches -1."""
     a = as_interval(a)
-    low = jnp.where(a.lower > -1, pad_down(jnp.log1p(jnp.maximum(a.lower, -1 + EPS))), -jnp.inf)
-    high = jnp.where(a.upper > -1, pad_up(jnp.log1p(jnp.maximum(a.upper, -1 + EPS))), -jnp.inf)
+    low = jnp.where(a.lower > -1, pad_down(jnp.log1p(jnp.maximum(a.lower, _ABOVE_MINUS_ONE))),
+                    -jnp.inf)
+    high = jnp.where(a.upper > -1, pad_up(jnp.log1p(jnp.maximum(a.upper, _ABOVE_MINUS_ONE))),
+                     -jnp.inf)
     return Interval._raw(low, high)
 
 
@@ -70,8 +97,9 @@ def tanh(a) -> Interval:
 
 
 def arctan(a) -> Interval:
-    half_pi_up = round_up(math.pi / 2)
-    return _monotone_increasing(jnp.arctan, a, low_clamp=-half_pi_up, high_clamp=half_pi_up)
+    """``arctan``, clamped to ``[-HALF_PI_HI, HALF_PI_HI]``, a float range that holds
+    ``(-pi/2, pi/2)``."""
+    return _monotone_increasing(jnp.arctan, a, low_clamp=-HALF_PI_HI, high_clamp=HALF_PI_HI)
 
 
 def logistic(a) -> Interval:
@@ -83,8 +111,19 @@ def _contains_phase(lower, upper, offset):
     """Whether ``[lower, upper]`` may contain ``offset + 2 k pi`` for an integer ``k``.
 
     Decided with a relative margin, so that rounding can only make the answer "yes".
+
+    Why the margin covers the rounding (``u = 2^-53``, ``|lower|, |upper| <= TRIG_MAX_ARG``, as
+    :func:`_trig` ensures before trusting the answer): ``offset`` is the float ``o_f`` of an
+    exact phase ``o`` in ``{0, +-pi/2, pi}`` with ``|o_f - o| <= 1.3e-16``, and
+    ``TWO_PI_LO = 2 pi (1 + d2)``, ``|d2| <= u``. The computed ``t = fl(fl(x - o_f) / TWO_PI_LO)``
+    of the exact ``t* = (x - o) / (2 pi)`` is ``(x - o_f)(1 + d1)(1 + d3) / (2 pi (1 + d2))``,
+    so ``|t - t*| <= 2.1e-17 + 3.1 u |t*| < 1e-15 (1 + |t|)``. The margin, computed as
+    ``>= 0.99e-9 (1 + |tl| + |tu|)``, exceeds both ends' errors by a factor of 10^5, and the
+    additions ``tu + margin``, ``tl - margin`` lose at most ``u (|t| + margin)``. So if
+    ``o + 2 k pi`` lies in ``[lower, upper]`` (``tl* <= k <= tu*``), then ``floor(tu + margin)
+    >= k >= ceil(tl - margin)``: the answer is "yes". (floor and ceil are exact.)
     """
-    two_pi = 2.0 * math.pi
+    two_pi = TWO_PI_LO
     tl = (lower - offset) / two_pi
     tu = (upper - offset) / two_pi
     margin = 1e-9 * (1.0 + jnp.abs(tl) + jnp.abs(tu))
@@ -102,7 +141,8 @@ def _trig(fn, a, max_offset, min_offset) -> Interval:
     high = pad_up(jnp.maximum(yl, yh), absolute=absolute)
     has_max = _contains_phase(al, ah, max_offset)
     has_min = _contains_phase(al, ah, min_offset)
-    wide = ((ah - al) >= 2.0 * math.pi) | (mag > TRIG_MAX_ARG) | ~jnp.isfinite(mag)
+    # a width >= 2 pi holds a full period (a float width >= TWO_PI_LO only widens more boxes)
+    wide = ((ah - al) >= TWO_PI_LO) | (mag > TRIG_MAX_ARG) | ~jnp.isfinite(mag)
     high = jnp.where(has_max | wide, 1.0, jnp.minimum(high, 1.0))
     low = jnp.where(has_min | wide, -1.0, jnp.maximum(low, -1.0))
     return Interval._raw(low, high)
@@ -110,11 +150,11 @@ def _trig(fn, a, max_offset, min_offset) -> Interval:
 
 def sin(a) -> Interval:
     """``sin``: endpoint values padded, extrema included where ``pi/2 + 2k pi`` etc. may lie."""
-    return _trig(jnp.sin, a, math.pi / 2, -math.pi / 2)
+    return _trig(jnp.sin, a, HALF_PI_LO, -HALF_PI_LO)
 
 
 def cos(a) -> Interval:
-    return _trig(jnp.cos, a, 0.0, math.pi)
+    return _trig(jnp.cos, a, 0.0, PI_LO)
 
 
 def power(a, b) -> Interval:

@@ -4,6 +4,8 @@ by ulps.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +17,23 @@ TINY = float(np.finfo(np.float64).tiny)  # smallest normal number, 2^-1022
 PAD_ULPS = 4.0  # padding of transcendental endpoint values, in ulp (relative)
 TRIG_MAX_ARG = 1.0e8  # beyond this |x|, sin and cos are enclosed by [-1, 1]
 HUGE = float(np.finfo(np.float64).max)
+
+# ------------------------------------------------------------------ enclosed constants
+#
+# An irrational constant inside an enclosure is a pair of adjacent floats around it, never its
+# rounded value alone. The digits (tests/test_enclosures_mpmath.py checks each pair against
+# mpmath at 50 digits):
+#   ln 2  = 0.693147180559945309417232...  float 0x1.62e42fefa39efp-1 = 0.693147180559945286...
+#           is 2.3e-17 below it, the next float (+1.1e-16) above it.
+#   pi    = 3.141592653589793238462643...  float 0x1.921fb54442d18p+1 = 3.141592653589793115...
+#           is 1.2e-16 below it, the next float (+4.4e-16) above it.
+#   pi/2, 2 pi: the pi pair scaled by a power of 2 (exact).
+LN2_LO = float.fromhex("0x1.62e42fefa39efp-1")
+LN2_HI = float.fromhex("0x1.62e42fefa39f0p-1")
+PI_LO = float.fromhex("0x1.921fb54442d18p+1")
+PI_HI = float.fromhex("0x1.921fb54442d19p+1")
+HALF_PI_LO, HALF_PI_HI = PI_LO / 2, PI_HI / 2
+TWO_PI_LO, TWO_PI_HI = 2 * PI_LO, 2 * PI_HI
 
 
 def _is_float(x) -> bool:
@@ -76,8 +95,8 @@ def _clean_upper(x):
 # exact rounding error from + - * alone, so the step is taken only on the side where the
 # exact value lies, and not at all when the error is 0. They are exact in round-to-nearest
 # unless something underflows or overflows: the results are used only where all magnitudes
-# lie in [SAFE_MIN, SAFE_MAX] (or are 0), and a self-test at import turns them off if the
-# compiler reassociates or contracts the operations.
+# lie in [SAFE_MIN, SAFE_MAX] (or are 0), and a self-test (run once, on first use: nothing
+# runs at import) turns them off if the compiler reassociates or contracts the operations.
 
 SAFE_MIN = 2.0**-900
 SAFE_MAX = 2.0**995
@@ -116,15 +135,19 @@ def _ok_mag(x):
 
 
 def _eft_self_test() -> bool:
-    """Whether TwoSum/TwoProduct are exact under jit on this backend (checked once)."""
+    """Whether TwoSum/TwoProduct are exact under jit on this backend (checked against exact
+    rational arithmetic on a few operands)."""
     from fractions import Fraction
 
     a = np.array([0.1, 1e10 + 0.3, -3.7e-5, 7.0, 1.0 / 3.0, 123456.789, -2.5e12])
     b = np.array([0.2, -1e10, 1.1e-5, -0.5, 3.0, 1e-7, 3.3e-9])
     try:
-        s, e = jax.jit(two_sum)(jnp.asarray(a), jnp.asarray(b))
-        p, f = jax.jit(two_prod)(jnp.asarray(a), jnp.asarray(b))
-        s, e, p, f = (np.asarray(v) for v in (s, e, p, f))
+        # The first call may come while an outer function is being traced: evaluate the
+        # compiled test on concrete values there rather than staging it into that trace.
+        with jax.ensure_compile_time_eval():
+            s, e = jax.jit(two_sum)(jnp.asarray(a), jnp.asarray(b))
+            p, f = jax.jit(two_prod)(jnp.asarray(a), jnp.asarray(b))
+            s, e, p, f = (np.asarray(v) for v in (s, e, p, f))
         for i in range(len(a)):
             if Fraction(a[i]) + Fraction(b[i]) != Fraction(s[i]) + Fraction(e[i]):
                 return False
@@ -135,13 +158,17 @@ def _eft_self_test() -> bool:
     return True
 
 
-EXACT_ROUNDING = _eft_self_test()
+@functools.cache
+def exact_rounding() -> bool:
+    """Whether the error-free transformations are exact here, so that exact results are kept
+    unstepped (the self-test runs on the first call and is cached; never at import)."""
+    return _eft_self_test()
 
 
 def _directed(r, err, valid):
     """Tight ends from a rounded result ``r`` and the sign of its exact error ``err``."""
     step_lo, step_hi = round_down(r), round_up(r)
-    if not EXACT_ROUNDING:
+    if not exact_rounding():
         return step_lo, step_hi
     good = valid & jnp.isfinite(r) & jnp.isfinite(err)
     low = jnp.where(err < 0, step_lo, r)
@@ -185,7 +212,7 @@ def _div_ends(a, b):
     p, e = two_prod(q, b)
     exact = (p == a) & (e == 0) & _ok_mag(a) & _in_range(b) & (_in_range(q) | (a == 0))
     step_lo, step_hi = round_down(q), round_up(q)
-    if not EXACT_ROUNDING:
+    if not exact_rounding():
         return step_lo, step_hi
     return jnp.where(exact, q, step_lo), jnp.where(exact, q, step_hi)
 
@@ -195,7 +222,7 @@ def _sqrt_ends(x):
     p, e = two_prod(s, s)
     exact = (p == x) & (e == 0) & (_in_range(x) & _in_range(s) | (x == 0))
     step_lo, step_hi = round_down(round_down(s)), round_up(round_up(s))
-    if not EXACT_ROUNDING:
+    if not exact_rounding():
         return step_lo, step_hi
     return jnp.where(exact, s, step_lo), jnp.where(exact, s, step_hi)
 

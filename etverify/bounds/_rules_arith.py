@@ -4,7 +4,7 @@ registered in the interpreter's table.
 
 from __future__ import annotations
 
-import math
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -38,7 +38,9 @@ def _structural(prim_name: str):
     """
 
     def rule(*args, **params):
-        prim = _PRIMS[prim_name]
+        prim = primitives().get(prim_name)
+        if prim is None:  # a name this jax version does not define under lax
+            raise UnsupportedPrimitiveError(prim_name)
         los, his = _lohi(args)
         out_lo = _bind(prim, los, params)
         out_hi = _bind(prim, his, params)
@@ -49,8 +51,13 @@ def _structural(prim_name: str):
     return rule
 
 
-def _find_primitives() -> dict:
-    """Map primitive names to primitive objects, found by tracing small functions."""
+@functools.cache
+def primitives() -> dict:
+    """Map primitive names to primitive objects, found by tracing small functions.
+
+    Traced on the first call (a structural rule's first use) and cached: importing the
+    package traces nothing and starts no JAX backend.
+    """
     found: dict = {}
 
     def collect(jaxpr):
@@ -96,16 +103,15 @@ def _find_primitives() -> dict:
     return found
 
 
-_PRIMS = _find_primitives()
-
+# Registered by name; a name this jax version lacks is never looked up (the interpreter keys
+# its rules by ``eqn.primitive.name``).
 for _name in [
     "broadcast_in_dim", "reshape", "slice", "squeeze", "expand_dims", "transpose",
     "concatenate", "stack", "split", "rev", "copy", "copy_p", "dynamic_slice",
     "dynamic_update_slice", "gather", "reduce_max", "reduce_min", "pad",
     "optimization_barrier", "unstack",
 ]:
-    if _name in _PRIMS:
-        INCLUSION_RULES[_name] = _structural(_name)
+    INCLUSION_RULES[_name] = _structural(_name)
 
 
 # ------------------------------------------------------------------------- arithmetic rules
@@ -217,7 +223,7 @@ def _exp(x, **params):
 
 @register("exp2")
 def _exp2(x, **params):
-    return iv.exp(iv.mul(x, Interval(math.log(2.0))))
+    return iv.exp2(x)
 
 
 @register("expm1")
