@@ -1,0 +1,373 @@
+"""The elementary enclosures hold the true range, computed by mpmath at 50 digits, over wide
+argument ranges: point intervals and wide intervals, through ``etverify.bounds.interval`` and
+through the jaxpr interpreter's rules (``natural_inclusion``).
+
+The reference is the exact range of the function over the interval (monotone functions: the
+ends; sin/cos: the ends and every extremum ``pi/2 + k pi`` inside, located in mpmath), so a
+rounding error in an endpoint value, a constant (ln 2, pi) or the phase test shows up as a
+missed containment. The default run draws a few hundred intervals per function;
+``-m slow`` runs the larger sweep.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import textwrap
+import zlib
+
+import jax
+import jax.numpy as jnp
+import mpmath
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import etverify  # noqa: F401  (float64)
+from etverify.bounds import Interval, natural_inclusion
+from etverify.bounds import interval as iv
+
+mpmath.mp.dps = 50
+
+BATCH = 32  # intervals per jitted call (one compiled shape per function)
+TRIG_MAX = iv.TRIG_MAX_ARG
+
+
+def _mp(x: float):
+    return mpmath.mpf(float(x))
+
+
+def _real_cbrt(x):
+    return mpmath.sign(x) * mpmath.cbrt(abs(x))
+
+
+def _sigmoid(x):
+    return 1 / (1 + mpmath.exp(-x))
+
+
+# name: (enclosure of an Interval, mpmath function, domain (lo, hi), increasing?)
+# Domains run to where the result overflows or underflows.
+MONOTONE = {
+    "exp": (iv.exp, mpmath.exp, (-800.0, 800.0), True),
+    "exp2": (iv.exp2, lambda x: mpmath.power(2, x), (-1200.0, 1200.0), True),
+    "expm1": (iv.expm1, mpmath.expm1, (-800.0, 800.0), True),
+    "log": (iv.log, mpmath.log, (0.0, 1e308), True),
+    "log1p": (iv.log1p, mpmath.log1p, (-1.0, 1e308), True),
+    "sqrt": (iv.sqrt, mpmath.sqrt, (0.0, 1e308), True),
+    "tanh": (iv.tanh, mpmath.tanh, (-1e300, 1e300), True),
+    "arctan": (iv.arctan, mpmath.atan, (-1e300, 1e300), True),
+    "logistic": (iv.logistic, _sigmoid, (-1e300, 1e300), True),
+    "power_0.5": (lambda a: iv.power(a, 0.5), lambda x: x ** mpmath.mpf(0.5), (1e-300, 1e300),
+                  True),
+    "power_2.5": (lambda a: iv.power(a, 2.5), lambda x: x ** mpmath.mpf(2.5), (1e-100, 1e100),
+                  True),
+    "power_-0.7": (lambda a: iv.power(a, -0.7), lambda x: x ** mpmath.mpf(-0.7),
+                   (1e-300, 1e300), False),
+    # through the interpreter's rules (natural_inclusion of the jax.numpy function)
+    "ni_exp2": (natural_inclusion(jnp.exp2), lambda x: mpmath.power(2, x), (-1200.0, 1200.0),
+                True),
+    "ni_exp": (natural_inclusion(jnp.exp), mpmath.exp, (-800.0, 800.0), True),
+    "ni_expm1": (natural_inclusion(jnp.expm1), mpmath.expm1, (-800.0, 800.0), True),
+    "ni_log": (natural_inclusion(jnp.log), mpmath.log, (1e-300, 1e308), True),
+    "ni_log1p": (natural_inclusion(jnp.log1p), mpmath.log1p, (-1.0, 1e308), True),
+    "ni_sqrt": (natural_inclusion(jnp.sqrt), mpmath.sqrt, (0.0, 1e308), True),
+    "ni_cbrt": (natural_inclusion(jnp.cbrt), _real_cbrt, (-1e300, 1e300), True),
+    "ni_tanh": (natural_inclusion(jnp.tanh), mpmath.tanh, (-1e300, 1e300), True),
+    "ni_arctan": (natural_inclusion(jnp.arctan), mpmath.atan, (-1e300, 1e300), True),
+    "ni_logistic": (natural_inclusion(jax.nn.sigmoid), _sigmoid, (-1e300, 1e300), True),
+    "ni_pow_1.5": (natural_inclusion(lambda x: jnp.power(x, 1.5)),
+                   lambda x: x ** mpmath.mpf(1.5), (1e-150, 1e150), True),
+    "ni_cube": (natural_inclusion(lambda x: x**3), lambda x: x**3, (-1e100, 1e100), True),
+}
+
+# integer powers: (k, domain); negative k on one side of 0 (the range is unbounded across it)
+INTEGER_POW = {
+    "ipow_2": (2, (-1e150, 1e150)),
+    "ipow_3": (3, (-1e100, 1e100)),
+    "ipow_4": (4, (-1e75, 1e75)),
+    "ipow_7": (7, (-1e40, 1e40)),
+    "ipow_-1": (-1, (1e-300, 1e300)),
+    "ipow_-2": (-2, (1e-150, 1e150)),
+    "ipow_-3": (-3, (-1e100, -1e-100)),
+    "ni_ipow_5": (5, (-1e60, 1e60)),
+}
+
+TRIG = {
+    "sin": (iv.sin, "sin"),
+    "cos": (iv.cos, "cos"),
+    "ni_sin": (natural_inclusion(jnp.sin), "sin"),
+    "ni_cos": (natural_inclusion(jnp.cos), "cos"),
+}
+
+
+def _ipow_fn(name):
+    k = INTEGER_POW[name][0]
+    if name.startswith("ni_"):
+        return natural_inclusion(lambda x: jax.lax.integer_pow(x, k))
+    return lambda a: iv.integer_pow(a, k)
+
+
+def _enclosure_fn(name):
+    if name in MONOTONE:
+        return MONOTONE[name][0]
+    if name in INTEGER_POW:
+        return _ipow_fn(name)
+    return TRIG[name][0]
+
+
+_JITTED: dict = {}
+
+
+def _enclose(name, los, his):
+    """Ends of the enclosure of ``name`` over each ``[los[i], his[i]]`` (one jitted call)."""
+    if name not in _JITTED:
+        fn = _enclosure_fn(name)
+        _JITTED[name] = jax.jit(lambda l_, h_: (lambda r: (r.lower, r.upper))(
+            fn(Interval(l_, h_))))
+    n = len(los)
+    pad = (-n) % BATCH
+    l_ = np.concatenate([np.asarray(los, np.float64), np.full(pad, los[0])])
+    h_ = np.concatenate([np.asarray(his, np.float64), np.full(pad, his[0])])
+    out_l, out_h = [], []
+    for i in range(0, len(l_), BATCH):
+        a, b = _JITTED[name](jnp.asarray(l_[i:i + BATCH]), jnp.asarray(h_[i:i + BATCH]))
+        out_l.append(np.asarray(a))
+        out_h.append(np.asarray(b))
+    return np.concatenate(out_l)[:n], np.concatenate(out_h)[:n]
+
+
+# --------------------------------------------------------------- exact ranges in mpmath
+
+
+def _trig_range(kind, lo_, hi_):
+    """Exact range of sin/cos over ``[lo_, hi_]``: the ends and any extremum inside."""
+    a, b = _mp(lo_), _mp(hi_)
+    f = mpmath.sin if kind == "sin" else mpmath.cos
+    fa, fb = f(a), f(b)
+    low, high = min(fa, fb), max(fa, fb)
+    two_pi = 2 * mpmath.pi
+    top, bottom = (mpmath.pi / 2, -mpmath.pi / 2) if kind == "sin" else (0, mpmath.pi)
+    if mpmath.floor((b - top) / two_pi) >= mpmath.ceil((a - top) / two_pi):
+        high = mpmath.mpf(1)
+    if mpmath.floor((b - bottom) / two_pi) >= mpmath.ceil((a - bottom) / two_pi):
+        low = mpmath.mpf(-1)
+    return low, high
+
+
+def _true_range(name, lo_, hi_):
+    """``(low, high)`` in mpmath, or ``None`` where the box leaves the function's domain."""
+    if name in MONOTONE:
+        _, f, _, increasing = MONOTONE[name]
+        if name.endswith("log") or name.endswith("log1p"):
+            edge = 0 if name.endswith("log") else -1
+            if lo_ <= edge:
+                return (mpmath.mpf("-inf"), f(_mp(hi_)) if hi_ > edge else mpmath.mpf("-inf"))
+        fa, fb = f(_mp(lo_)), f(_mp(hi_))
+        return (fa, fb) if increasing else (fb, fa)
+    if name in INTEGER_POW:
+        k = INTEGER_POW[name][0]
+        vals = [_mp(lo_) ** k, _mp(hi_) ** k]
+        if k > 0 and lo_ <= 0 <= hi_:
+            vals.append(mpmath.mpf(0))
+        return min(vals), max(vals)
+    return _trig_range(TRIG[name][1], lo_, hi_)
+
+
+def _check(name, los, his):
+    el, eh = _enclose(name, los, his)
+    for a, b, lo_e, hi_e in zip(los, his, el, eh):
+        exact = _true_range(name, float(a), float(b))
+        assert not (math.isnan(lo_e) or math.isnan(hi_e)), (name, a, b)
+        assert _mp(lo_e) <= exact[0], (name, a, b, float(lo_e), exact[0])
+        assert exact[1] <= _mp(hi_e), (name, a, b, float(hi_e), exact[1])
+    return el, eh
+
+
+# ------------------------------------------------------------------------ argument draws
+
+
+def _domain(name):
+    if name in MONOTONE:
+        return MONOTONE[name][2]
+    if name in INTEGER_POW:
+        return INTEGER_POW[name][1]
+    return (-TRIG_MAX, TRIG_MAX)
+
+
+def _log_uniform(rng, lo_, hi_, n):
+    """Floats in ``[lo_, hi_]`` spread over every order of magnitude in it (and over plain
+    uniform values), so that huge, tiny and moderate arguments all occur."""
+    mags = []
+    for bound in (lo_, hi_):
+        if bound != 0:
+            mags.append(abs(bound))
+    top = math.log10(max(mags)) if mags else 0.0
+    e = rng.uniform(-300, top, n)
+    sign = 1.0 if lo_ >= 0 else -1.0 if hi_ <= 0 else rng.choice([-1.0, 1.0], n)
+    x = sign * 10.0**e
+    x = np.where(rng.random(n) < 0.3, rng.uniform(lo_, hi_, n), x)
+    return np.clip(x, lo_, hi_)
+
+
+def _draw_boxes(rng, name, n):
+    lo_, hi_ = _domain(name)
+    a = _log_uniform(rng, lo_, hi_, n)
+    b = _log_uniform(rng, lo_, hi_, n)
+    point = rng.random(n) < 0.4
+    b = np.where(point, a, b)
+    near = rng.random(n) < 0.3  # narrow boxes: a few ulp to a relative 1e-6
+    b = np.where(near & ~point, a + np.abs(a) * 10.0 ** rng.uniform(-15, -6, n), b)
+    b = np.clip(b, lo_, hi_)
+    return np.minimum(a, b), np.maximum(a, b)
+
+
+ALL = sorted(MONOTONE) + sorted(INTEGER_POW) + sorted(TRIG)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_batch_of_wide_and_point_intervals(name):
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    los, his = _draw_boxes(rng, name, 48)
+    _check(name, los, his)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ALL)
+def test_large_sweep_of_intervals(name):
+    rng = np.random.default_rng(1 + zlib.crc32(name.encode()))
+    los, his = _draw_boxes(rng, name, 4000)
+    _check(name, los, his)
+
+
+def _boxes(name):
+    lo_, hi_ = _domain(name)
+    value = st.floats(min_value=lo_, max_value=hi_, allow_nan=False, allow_infinity=False)
+
+    @st.composite
+    def box(draw):
+        a = draw(value)
+        b = a if draw(st.booleans()) else draw(value)
+        return min(a, b), max(a, b)
+
+    return st.lists(box(), min_size=1, max_size=BATCH)
+
+
+@pytest.mark.parametrize("name", ["exp2", "ni_exp2", "exp", "log", "log1p", "expm1", "sin",
+                                  "cos", "ni_sin", "tanh", "ni_cbrt", "logistic", "arctan",
+                                  "power_2.5", "ipow_3", "ni_pow_1.5"])
+def test_hypothesis_intervals(name):
+    @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(_boxes(name))
+    def check(boxes):
+        _check(name, [b[0] for b in boxes], [b[1] for b in boxes])
+
+    check()
+
+
+# ------------------------------------------------------------------- targeted edge cases
+
+
+def test_enclosed_constants_bracket_the_real_ones():
+    """Each constant pair is two adjacent floats with the real constant strictly between."""
+    for low, high, exact in [(iv.LN2_LO, iv.LN2_HI, mpmath.log(2)),
+                             (iv.PI_LO, iv.PI_HI, mpmath.pi),
+                             (iv.HALF_PI_LO, iv.HALF_PI_HI, mpmath.pi / 2),
+                             (iv.TWO_PI_LO, iv.TWO_PI_HI, 2 * mpmath.pi)]:
+        assert _mp(low) < exact < _mp(high)
+        assert math.nextafter(low, math.inf) == high
+
+
+def test_exp2_of_integers_contains_the_exact_power_and_is_tight():
+    """2**k is exact in floats; the enclosure holds it. ``exp(k [ln 2])`` is as wide as the
+    enclosure of ``k ln 2`` allows: about ``|k| ln 2`` ulp relative, plus the padding."""
+    ks = np.arange(-1000, 1001, 7, dtype=np.float64)
+    el, eh = _check("exp2", ks, ks)
+    assert np.all(eh - el <= (64 + 2 * np.abs(ks)) * iv.EPS * 2.0**ks)
+
+
+def test_trig_extrema_of_huge_arguments_are_found():
+    """Boxes of two adjacent floats around ``pi/2 + 2 k pi`` (``|x|`` up to TRIG_MAX_ARG) hold
+    the maximum 1 of sin, and around ``pi + 2 k pi`` the minimum -1 of cos."""
+    rng = np.random.default_rng(7)
+    for kind, offset in (("sin", mpmath.pi / 2), ("cos", mpmath.pi)):
+        los, his = [], []
+        for k in rng.integers(-int(TRIG_MAX / 7), int(TRIG_MAX / 7), 32):
+            t = offset + 2 * mpmath.pi * int(k)
+            a = float(t)
+            a = a if _mp(a) < t else math.nextafter(a, -math.inf)
+            los.append(a)
+            his.append(math.nextafter(a, math.inf))
+        el, eh = _check(kind, los, his)
+        if kind == "sin":
+            assert np.all(eh == 1.0)
+        else:
+            assert np.all(el == -1.0)
+
+
+def test_point_enclosures_are_narrow():
+    """Containment alone would pass for [-inf, inf]: point enclosures are a few ulp wide
+    (sin/cos: a few ulp of the argument's magnitude)."""
+    xs = np.array([1e-300, 1e-10, 0.3, 1.0, 2.5, 17.0, 300.0])
+    for name in ["exp", "exp2", "expm1", "log", "log1p", "sqrt", "tanh", "arctan", "ni_cbrt"]:
+        el, eh = _enclose(name, xs, xs)
+        # exp2 inherits the relative width |x| ulp of the enclosure of their exponent
+        rel = 64 + (2 * xs if name == "exp2" else 0.0)
+        width_ok = eh - el <= rel * iv.EPS * np.abs(0.5 * (el + eh)) + 1e-300
+        assert np.all(width_ok), (name, el, eh)
+    xs = np.array([0.3, 17.0, 1e4, 1e8])
+    for name in ["sin", "cos"]:
+        el, eh = _enclose(name, xs, xs)
+        assert np.all(eh - el <= 64 * iv.EPS * (1.0 + xs)), (name, el, eh)
+
+
+def test_log_of_subnormal_and_log1p_just_above_minus_one():
+    """A subnormal lower end (built raw, so not moved to 0) and the float next to -1."""
+    sub = jax.jit(lambda a: iv.log(Interval._raw(a, jnp.float64(1.0))).lower)(5e-324)
+    assert _mp(sub) <= mpmath.log(_mp(5e-324))
+    above = math.nextafter(-1.0, 0.0)
+    el, eh = _check("log1p", [above, above], [above, 0.5])
+    assert el[0] > -40.0  # finite and tight: log(2^-53) = -36.7
+
+
+# --------------------------------------------------------------------- nothing at import
+
+_NO_BACKEND = textwrap.dedent("""
+    import os, sys, types
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    from jax._src import xla_bridge
+    {parent}
+    import etverify.bounds
+    from etverify.bounds import interval as iv
+    assert iv.exact_rounding.cache_info().currsize == 0
+    print("BACKENDS", xla_bridge.backends_are_initialized())
+""")
+
+# The bounds modules without the package's own __init__ (a bare parent package), so that
+# this checks only the bounds part's import-time work.
+_BARE_PARENT = ("pkg = types.ModuleType('etverify'); "
+                "pkg.__path__ = [os.path.join({root!r}, 'etverify')]; "
+                "sys.modules['etverify'] = pkg")
+
+
+def _run_fresh(code):
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, "-c", code.replace("{root!r}", repr(root))],
+                         capture_output=True, text=True, env=env, timeout=300, check=True)
+    return out.stdout
+
+
+def test_importing_the_bounds_modules_starts_no_jax_backend():
+    out = _run_fresh(_NO_BACKEND.format(parent=_BARE_PARENT))
+    assert "BACKENDS False" in out, out
+
+
+@pytest.mark.xfail(strict=False, reason="etverify/__init__ and _jax_setup still do work at "
+                                        "import (another engineer's part of issue 12)")
+def test_importing_etverify_starts_no_jax_backend():
+    out = _run_fresh(_NO_BACKEND.format(parent=""))
+    assert "BACKENDS False" in out, out
