@@ -371,3 +371,30 @@ def test_importing_the_bounds_modules_starts_no_jax_backend():
 def test_importing_etverify_starts_no_jax_backend():
     out = _run_fresh(_NO_BACKEND.format(parent=""))
     assert "BACKENDS False" in out, out
+
+
+# -------------------------------------------- pads outside the elementary functions
+
+
+@pytest.mark.parametrize("P", [
+    [[2.0, 0.5], [0.5, 1.0]],  # well conditioned: the float inverse's 1e-9 pad is enough
+    [[1.0, 1.0 - 1e-13], [1.0 - 1e-13, 1.0]],  # condition ~2e13
+    # nearly singular, where the float inverse's error exceeds the 1e-9 pad
+    [[1.0, 0.9511467134600077], [0.9511467134600077, 0.9046800706458055]],
+    [[1.0 / (i + j + 1) for j in range(7)] for i in range(7)],  # Hilbert, condition ~5e8
+])
+def test_xt_half_widths_hold_the_sublevel_set(P):
+    """``sqrt(alpha2 (P^-1)_jj)``, the extent of ``{x^T P x <= alpha2}`` along axis j, with
+    ``P^-1`` from mpmath at 50 digits, lies within the half-widths."""
+    from types import SimpleNamespace
+
+    from etverify.bounds import xt_half_widths
+
+    lyap = SimpleNamespace(P=np.array(P), alpha2=lambda s: 1.5 * s * s)
+    R = 0.7
+    hw = xt_half_widths(lyap, R)
+    Pinv = mpmath.inverse(mpmath.matrix([[mpmath.mpf(v) for v in row] for row in P]))
+    a2 = mpmath.mpf(1.5) * _mp(R) ** 2
+    for j in range(len(P)):
+        assert mpmath.sqrt(a2 * Pinv[j, j]) <= _mp(hw[j]), (j, hw[j])
+        assert _mp(hw[j]) <= mpmath.sqrt(a2 * Pinv[j, j]) * (1 + mpmath.mpf(2e-9))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
 
 import jax
 import jax.numpy as jnp
@@ -59,16 +60,54 @@ def certified_d(reference) -> float:
     return memo(_D_CACHE, id(reference), build, keep=reference)
 
 
+def _inverse_diagonal_exact(P: np.ndarray) -> list[Fraction]:
+    """The diagonal of ``P^-1`` in exact rational arithmetic (Gauss-Jordan on the floats of
+    ``P``, read exactly); ``None`` entries if ``P`` is singular."""
+    n = P.shape[0]
+    rows = [[Fraction(float(v)) for v in P[i]] + [Fraction(int(i == j)) for j in range(n)]
+            for i in range(n)]
+    for c in range(n):
+        pivot = next((r for r in range(c, n) if rows[r][c] != 0), None)
+        if pivot is None:
+            return [None] * n
+        rows[c], rows[pivot] = rows[pivot], rows[c]
+        pv = rows[c][c]
+        rows[c] = [v / pv for v in rows[c]]
+        for r in range(n):
+            if r != c and rows[r][c] != 0:
+                f = rows[r][c]
+                rows[r] = [a - f * b for a, b in zip(rows[r], rows[c])]
+    return [rows[j][n + j] for j in range(n)]
+
+
+def _sqrt_up(q: Fraction) -> float:
+    """A float ``>= sqrt(q)`` for an exact rational ``q >= 0`` (checked by squaring exactly)."""
+    s = math.sqrt(float(q))
+    while Fraction(s) ** 2 < q:
+        s = math.nextafter(s, math.inf)
+    return s
+
+
 def xt_half_widths(lyapunov, R: float) -> np.ndarray:
     """Half-widths of a box containing the sublevel set ``{V(xt) <= alpha2(R)}``.
 
-    Quadratic ``V = xt^T P xt``: exactly ``sqrt(alpha2(R) (P^-1)_jj)`` (padded by 1e-9
-    relative for the inversion). Otherwise the ball ``||xt|| <= mu(R)`` of eqn:S0_bound.
+    Quadratic ``V = xt^T P xt``: ``sqrt(alpha2(R) (P^-1)_jj)``, from the float inverse padded
+    by 1e-9 relative; each half-width is checked against the exact rational value of
+    ``alpha2(R) (P^-1)_jj`` and raised to its rounded-up square root where the pad falls short
+    (an ill-conditioned ``P``), so the box holds the set whatever the inversion's error.
+    Otherwise the ball ``||xt|| <= mu(R)`` of eqn:S0_bound.
     """
     a2 = float(_interval_scalar_fn(lyapunov.alpha2, R).upper)
     if lyapunov.P is not None:
-        Pinv = np.linalg.inv(np.asarray(lyapunov.P, np.float64))
-        return np.sqrt(np.maximum(a2 * np.diag(Pinv), 0.0)) * (1 + 1e-9) + 1e-300
+        P = np.asarray(lyapunov.P, np.float64)
+        Pinv = np.linalg.inv(P)
+        hw = np.sqrt(np.maximum(a2 * np.diag(Pinv), 0.0)) * (1 + 1e-9) + 1e-300
+        for j, inv_jj in enumerate(_inverse_diagonal_exact(P)):
+            if inv_jj is None or inv_jj < 0 or not math.isfinite(a2):
+                hw[j] = math.inf  # not positive definite: no bounded sublevel box
+            elif Fraction(float(hw[j])) ** 2 < Fraction(a2) * inv_jj:
+                hw[j] = _sqrt_up(Fraction(a2) * inv_jj)
+        return hw
     mu = float(_interval_scalar_fn(lyapunov.mu, R).upper)
     return None if not np.isfinite(mu) else np.full(1, mu * (1 + 1e-9))
 
