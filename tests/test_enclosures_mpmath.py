@@ -398,3 +398,63 @@ def test_xt_half_widths_hold_the_sublevel_set(P):
     for j in range(len(P)):
         assert mpmath.sqrt(a2 * Pinv[j, j]) <= _mp(hw[j]), (j, hw[j])
         assert _mp(hw[j]) <= mpmath.sqrt(a2 * Pinv[j, j]) * (1 + mpmath.mpf(2e-9))
+
+
+def _spring_case2_exact(phase):
+    """Case II's reference at ``phase`` in mpmath: breakpoints ``-sin t = (j + 1/2) 0.1`` and
+    the piecewise-quadratic ``xd`` from ``CASE2_XD0``, all at 50 digits (none of the float
+    schedule)."""
+    from etverify.problem import spring
+
+    q = mpmath.mpf(spring.QUANTUM)
+    two_pi = 2 * mpmath.pi
+    times = {mpmath.mpf(0), two_pi}
+    for j in range(-10, 10):
+        level = (j + mpmath.mpf(0.5)) * q
+        times.add(mpmath.asin(-level) % two_pi)
+        times.add((mpmath.pi - mpmath.asin(-level)) % two_pi)
+    times = sorted(times)
+    x1, x2 = (_mp(v) for v in spring.CASE2_XD0)
+    start, state = [], []
+    for a, b in zip(times[:-1], times[1:]):
+        v = q * mpmath.nint(-mpmath.sin((a + b) / 2) / q)
+        start.append((a, v))
+        state.append((x1, x2))
+        dt = b - a
+        x1, x2 = x1 + x2 * dt + v * dt * dt / 2, x2 + v * dt
+    drift1 = x1 - _mp(spring.CASE2_XD0[0])
+    t = _mp(phase)
+    periods = mpmath.floor(t / two_pi)
+    rem = t - periods * two_pi
+    i = max(k for k, (a, _) in enumerate(start) if a <= rem)
+    (a, v), (s1, s2) = start[i], state[i]
+    dt = rem - a
+    xd = [s1 + periods * drift1 + s2 * dt + v * dt * dt / 2, s2 + v * dt]
+    return xd + [-mpmath.sin(t), -mpmath.cos(t)]
+
+
+def _built_in_references():
+    from etverify.problem import pendulum, spring
+
+    amp = 0.8
+    return [
+        (spring.CASE1, lambda t: [mpmath.pi / 3 + mpmath.sin(t), mpmath.cos(t), -mpmath.sin(t),
+                                  -mpmath.cos(t)]),
+        (spring.CASE2, _spring_case2_exact),
+        (pendulum.make_sine_reference(amp), lambda t: [amp * mpmath.sin(t), amp * mpmath.cos(t),
+                                                  -amp * mpmath.sin(t), -amp * mpmath.cos(t)]),
+    ]
+
+
+def test_reference_cells_pad_covers_the_float_evaluation_of_built_in_references():
+    """certify's reference cells pad the float ``[xd; w](theta)`` by ``1e-9 (1 + |r|)``: for
+    the built-in references the float value is within 1e-13 (1 + |r|) of the exact one."""
+    rng = np.random.default_rng(3)
+    phases = np.concatenate([rng.uniform(0.0, 4 * math.pi, 60), [0.0, math.pi, 2 * math.pi]])
+    for reference, exact in _built_in_references():
+        vals = jax.jit(jax.vmap(lambda p: jnp.concatenate(reference.initial(p)[:2])))(
+            jnp.asarray(phases))
+        for p, row in zip(phases, np.asarray(vals)):
+            for got, want in zip(row, exact(p)):
+                assert abs(_mp(got) - want) <= mpmath.mpf(1e-13) * (1 + abs(want)), (
+                    reference.name, p, got, want)

@@ -45,7 +45,12 @@ def _reference_cells(reference, n: int, rate: np.ndarray, th_lo, th_hi):
     With ``r_a = r(th_lo)``, ``r_b = r(th_hi)`` and ``|r_j'| <= M_j``, every ``r_j(theta)`` in
     the cell is within ``[(r_a + r_b - h M) / 2, (r_a + r_b + h M) / 2]``, ``h = th_hi - th_lo``
     (the two cones from the ends meet there). The ends are float evaluations of
-    ``reference.initial``; a pad of ``1e-9 (1 + |r|)`` covers their rounding.
+    ``reference.initial``; a pad of ``1e-9 (1 + |r|)`` covers their rounding. (The built-in
+    references evaluate a few sin/cos and products of magnitude <= 3 after one range
+    reduction: within 1e-15 (1 + |r|) of the exact value, 10^5 times inside the pad;
+    tests/test_enclosures_mpmath.py checks them against mpmath. A user's reference must be
+    as accurate. The half-width ``h M / 2`` and the sums are rounded to nearest, each within a
+    relative 2^-53 of values <= 1e3 here, also far inside the pad.)
     """
     def state(theta):
         xd, w, _ = reference.initial(theta)
