@@ -58,6 +58,11 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
     U = model.control(B, mode)
     Z, ok = _picard(model, B, U, mode, T)
     rate = model.xi_dot(Z, U, mode).magnitude()
+    # Upper bounds in round-to-nearest (u = 2^-53, all terms >= 0): fl(fl(T rate) (1 + 8u)) >=
+    # T rate (1 - u)^2 (1 + 8u) >= T rate, likewise for the jump term; the one unrounded
+    # addition below (u), the products Lcap e_mag (u), their sum (gamma_{m-1}) and the final
+    # product (u) lose at most a relative (m + 2) u + O(u^2) < 2 (m + 4) u, the factor applied.
+    # The 1e-12 in _picard is epsilon inflation only: Z counts once the contraction test holds.
     e_mag = iv.round_up(T * rate * (1.0 + 4 * iv.EPS))
     if jump_size > 0:
         k = jnp.floor(T / dwell_time) + 1.0
