@@ -344,6 +344,10 @@ _NO_BACKEND = textwrap.dedent("""
     from etverify.bounds import interval as iv
     assert iv.exact_rounding.cache_info().currsize == 0
     print("BACKENDS", xla_bridge.backends_are_initialized())
+    # first use inside a trace (jit of vmap): the self-test still runs on concrete values
+    f = jax.jit(jax.vmap(lambda a: iv.add(iv.Interval(a), iv.Interval(0.0)).upper))
+    assert float(f(jax.numpy.asarray([400.0]))[0]) == 400.0  # exact: no outward step
+    print("EXACT", iv.exact_rounding())
 """)
 
 # The bounds modules without the package's own __init__ (a bare parent package), so that
@@ -363,7 +367,7 @@ def _run_fresh(code):
 
 def test_importing_the_bounds_modules_starts_no_jax_backend():
     out = _run_fresh(_NO_BACKEND.format(parent=_BARE_PARENT))
-    assert "BACKENDS False" in out, out
+    assert "BACKENDS False" in out and "EXACT True" in out, out
 
 
 @pytest.mark.xfail(strict=False, reason="etverify/__init__ and _jax_setup still do work at "
