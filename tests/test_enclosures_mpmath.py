@@ -462,3 +462,14 @@ def test_reference_cells_pad_covers_the_float_evaluation_of_built_in_references(
             for got, want in zip(row, exact(p)):
                 assert abs(_mp(got) - want) <= mpmath.mpf(1e-13) * (1 + abs(want)), (
                     reference.name, p, got, want)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(min_value=0.0, max_value=1e300, allow_nan=False),
+       st.lists(st.floats(min_value=-1e150, max_value=1e150, allow_nan=False), min_size=1,
+                max_size=6))
+def test_host_scalar_bounds(x, v):
+    """The host-float helpers behind T (eqn:T_case1..3): log1p_dn_f and norm_up_f bound the
+    mpmath values from the stated side."""
+    assert _mp(iv.log1p_dn_f(x)) <= mpmath.log1p(_mp(x))
+    assert mpmath.sqrt(mpmath.fsum(_mp(t) ** 2 for t in v)) <= _mp(iv.norm_up_f(v))
