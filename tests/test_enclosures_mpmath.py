@@ -289,8 +289,10 @@ def test_exp2_of_integers_contains_the_exact_power_and_is_tight():
 
 
 def test_trig_extrema_of_huge_arguments_are_found():
-    """Boxes of two adjacent floats around ``pi/2 + 2 k pi`` (``|x|`` up to TRIG_MAX_ARG) hold
-    the maximum 1 of sin, and around ``pi + 2 k pi`` the minimum -1 of cos."""
+    """Boxes around ``pi/2 + 2 k pi`` (``|x|`` up to TRIG_MAX_ARG) hold the maximum 1 of sin,
+    and around ``pi + 2 k pi`` the minimum -1 of cos: boxes of two adjacent floats (the
+    endpoint padding covers those) and boxes whose ends lie 1e-6 to 0.3 from the extremum,
+    where only the phase test can add it."""
     rng = np.random.default_rng(7)
     for kind, offset in (("sin", mpmath.pi / 2), ("cos", mpmath.pi)):
         los, his = [], []
@@ -300,6 +302,9 @@ def test_trig_extrema_of_huge_arguments_are_found():
             a = a if _mp(a) < t else math.nextafter(a, -math.inf)
             los.append(a)
             his.append(math.nextafter(a, math.inf))
+            below, above = 10.0 ** rng.uniform(-6, -0.5, 2)
+            los.append(float(t - below))
+            his.append(float(t + above))
         el, eh = _check(kind, los, his)
         if kind == "sin":
             assert np.all(eh == 1.0)
