@@ -461,7 +461,7 @@ def test_reference_cells_pad_covers_the_float_evaluation_of_built_in_references(
     rng = np.random.default_rng(3)
     phases = np.concatenate([rng.uniform(0.0, 4 * math.pi, 60), [0.0, math.pi, 2 * math.pi]])
     for reference, exact in _built_in_references():
-        vals = jax.jit(jax.vmap(lambda p: jnp.concatenate(reference.initial(p)[:2])))(
+        vals = jax.jit(jax.vmap(lambda p, r=reference: jnp.concatenate(r.initial(p)[:2])))(
             jnp.asarray(phases))
         for p, row in zip(phases, np.asarray(vals)):
             for got, want in zip(row, exact(p)):
