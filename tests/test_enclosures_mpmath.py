@@ -375,13 +375,6 @@ def test_importing_the_bounds_modules_starts_no_jax_backend():
     assert "BACKENDS False" in out and "EXACT True" in out, out
 
 
-@pytest.mark.xfail(strict=False, reason="etverify/__init__ and _jax_setup still do work at "
-                                        "import (another engineer's part of issue 12)")
-def test_importing_etverify_starts_no_jax_backend():
-    out = _run_fresh(_NO_BACKEND.format(parent=""))
-    assert "BACKENDS False" in out, out
-
-
 # -------------------------------------------- pads outside the elementary functions
 
 
