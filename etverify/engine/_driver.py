@@ -1,8 +1,10 @@
 """Batched rollout of the event-triggered closed loop (eqn:xt_trig, eqn:trig_con).
 
 One trajectory is one lane of a ``jax.vmap`` over a ``lax.while_loop``; batches are cut into
-chunks and the chunks are sharded over all JAX devices with ``shard_map``. Every loop iteration
-of a lane integrates exactly one RK4 step from the lane's current point and then does one of:
+chunks and the chunks are sharded over this process's JAX devices (``jax.local_devices()``, so
+that in a multi-process run no chunk spans two processes) with ``shard_map``. Every loop
+iteration of a lane integrates exactly one RK4 step from the lane's current point and then does
+one of:
 
 - STEP: a full step of size ``h`` (clipped to the horizon). If the event function
   ``c = max(min(h1, h2), s)`` is ``>= 0`` at its end, the lane switches to REFINE on that
@@ -186,7 +188,7 @@ def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_de
     model = _make_model(problem, reference, periodic=config.sampling_period is not None)
     batched = functools.partial(_rollout_batch, model, problem, reference, config)
     if n_devices > 1:
-        mesh = jax.make_mesh((n_devices,), ("batch",), devices=jax.devices()[:n_devices])
+        mesh = jax.make_mesh((n_devices,), ("batch",), devices=jax.local_devices()[:n_devices])
         spec = PartitionSpec("batch")
         batched = jax.shard_map(batched, mesh=mesh,
                                 in_specs=(spec, spec, PartitionSpec(), PartitionSpec()),
@@ -194,7 +196,7 @@ def _compiled(problem: Problem, reference: Reference, config: EngineConfig, n_de
         sharding = jax.sharding.NamedSharding(mesh, spec)
         replicated = jax.sharding.NamedSharding(mesh, PartitionSpec())
     else:
-        sharding = replicated = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        sharding = replicated = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     return jax.jit(batched), sharding, replicated
 
 
@@ -229,7 +231,7 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
       (a scalar or a single state is broadcast).
     - ``config``: :class:`EngineConfig` (default settings if None); ``chunk``: trajectories
       per compiled call (a multiple
-      of the device count; default :func:`default_chunk`); ``progress(done, total)`` is called
+      of this process's device count; default :func:`default_chunk`); ``progress(done, total)`` is called
       after each chunk.
 
     **Returns:** a :class:`Rollout` of numpy arrays with a leading batch axis.
@@ -253,7 +255,7 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     if not (np.all(np.isfinite(x0s)) and np.all(np.isfinite(phases))):
         raise InputError("x0/phase", "finite numbers")
 
-    n_dev = len(jax.devices())
+    n_dev = len(jax.local_devices())  # this process's (a multi-process run shares no chunk)
     # Small batches run on one device: sharding them would only add padding.
     n_use = n_dev if batch >= 2 * n_dev else 1
     if chunk is None:
