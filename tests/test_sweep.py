@@ -372,13 +372,71 @@ def test_periodic_bisection_brackets_the_longest_period(tmp_path):
     assert pb["updates_per_trajectory"] == pytest.approx(10.0 / lo, abs=2)
 
 
-def test_verify_bound_stage_failure_is_unknown_not_a_traceback(tmp_path):
-    def broken(problem, reference, R):
-        raise RuntimeError("not ready")
+def _unsupported_problem():
+    """Spring whose alpha2 goes through erf (no interval rule): the engine runs it as before
+    (``1 + 0 * erf(s)`` is exactly 1), the bound module cannot enclose mu."""
+    import dataclasses
 
-    s = run_sweep(small(tmp_path, n=4, horizon=0.05), bounds=broken).summary
+    import jax.numpy as jnp
+    from jax import lax
+
+    spring = load_problem("spring")
+    lyap = spring.lyapunov
+    alpha2 = lyap.alpha2
+    return spring.replace(lyapunov=dataclasses.replace(
+        lyap, alpha2=lambda s: alpha2(s) * (1.0 + 0.0 * lax.erf(jnp.asarray(s)))))
+
+
+def test_verify_bound_stage_unsupported_primitive_is_unknown_a_bug_propagates(tmp_path):
+    from etverify.bounds._interpreter import UnsupportedPrimitiveError
+
+    def unsupported(problem, reference, R):
+        raise UnsupportedPrimitiveError("erf")
+
+    s = run_sweep(small(tmp_path, "u", n=4, horizon=0.05), bounds=unsupported).summary
     v = s["verdicts_bounds"]["L_claim"]
-    assert v["status"] == UNKNOWN and "bound module unavailable" in v["evidence"]["error"]
+    assert v["status"] == UNKNOWN
+    assert "UnsupportedPrimitiveError" in v["evidence"]["error"] and "'erf'" in \
+        v["evidence"]["error"]
+
+    def bug(problem, reference, R):
+        raise RuntimeError("a bug in the bound stage")
+
+    for overlap in (True, False):  # beside the batch, and one stage after the other
+        with pytest.raises(RuntimeError, match="a bug in the bound stage"):
+            run_sweep(small(tmp_path, f"bug{overlap}", n=4, horizon=0.05), bounds=bug,
+                      overlap=overlap)
+
+
+def test_T_unavailable_for_an_unsupported_primitive_in_the_problem(tmp_path):
+    res = run_sweep(small(tmp_path, n=4, horizon=0.05, theorem_T=True, certified_L_sample=2),
+                    problem=_unsupported_problem(), problem_tag="alpha2 through erf")
+    k = res.summary["conservatism"]
+    assert k["T_status"] == "unavailable"
+    assert "UnsupportedPrimitiveError" in k["T_reason"] and "'erf'" in k["T_reason"]
+    assert np.all(np.isnan(res.table["T_theorem"]))
+    a = res.summary["checks"]["a_inter_event_T"]
+    assert a["status"] == UNKNOWN and "'erf'" in a["evidence"]["reason"]
+    # the certified-L table needs mu too: no certified-L rates, and the reason instead
+    assert res.summary["rates_hz"]["certified"] is None
+    assert "UnsupportedPrimitiveError" in res.summary["rates_hz"]["certified_note"]
+
+
+def test_a_bug_in_the_bound_module_propagates_not_unknown(monkeypatch):
+    from etverify.bounds import _ltable
+    from etverify.sweep import _bounds as sweep_bounds
+    from etverify.sweep import certified_table, theorem_T
+
+    def broken(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+
+    spring = load_problem("spring")
+    monkeypatch.setattr(sweep_bounds, "_theorem_T_grid", broken)
+    with pytest.raises(ZeroDivisionError, match="a bug"):
+        theorem_T(spring, spring.reference("case1"), np.array([1.0, 2.0]))
+    monkeypatch.setattr(_ltable, "certified_lipschitz_table", broken)
+    with pytest.raises(ZeroDivisionError, match="a bug"):
+        certified_table(spring, spring.reference("case1"), np.array([1.0, 2.0]))
 
 
 def test_resumed_verify_reuses_its_bounds_only_from_the_same_bound_code(tmp_path):
@@ -401,21 +459,47 @@ def test_resumed_verify_reuses_its_bounds_only_from_the_same_bound_code(tmp_path
     assert len(calls) == 2
 
 
-def test_T_reports_unavailable_bound_module_instead_of_numbers(monkeypatch):
-    import sys
+def test_unavailable_T_makes_check_a_unknown_with_the_reason():
+    from etverify.sweep import TheoremT, check_inter_event
 
-    import etverify
-    from etverify.sweep import TheoremT, check_inter_event, theorem_T
-
-    monkeypatch.setitem(sys.modules, "etverify.bounds", None)  # import fails
-    monkeypatch.delattr(etverify, "bounds", raising=False)
-    spring = load_problem("spring")
-    Tt = theorem_T(spring, spring.reference("case1"), np.array([1.0, 2.0]))
-    assert isinstance(Tt, TheoremT) and Tt.status == "unavailable"
-    assert "bound module unavailable" in Tt.reason and np.all(np.isnan(Tt.T))
+    Tt = TheoremT(np.full(2, np.nan), "unavailable", "bound module unavailable: reason X")
     res = {"min_inter_event": np.array([0.01, 0.02])}
     v = check_inter_event(SweepConfig(n=2), res, Tt, np.zeros((2, 2)), np.zeros(2), 1e-10)
-    assert v.status == UNKNOWN and "bound module unavailable" in v.evidence["reason"]
+    assert v.status == UNKNOWN and "reason X" in v.evidence["reason"]
+
+
+def test_user_problem_file_in_the_chunk_fingerprint(tmp_path, capsys):
+    """Saved chunks of a user's problem file are reused only while the file is unchanged."""
+    from etverify.sweep import BOUND_SOURCES, ENGINE_SOURCES, code_hash
+
+    problem_file = tmp_path / "mine.py"
+    text = textwrap.dedent("""
+        from etverify.problem import load_problem
+
+        MINE = load_problem("spring")
+    """)
+    problem_file.write_text(text)
+    path = write(tmp_path, BASE_TOML)
+    out = tmp_path / "mine-out"
+    args = ("sweep", path, "--problem", f"{problem_file}:MINE", "--out", out, "--quiet",
+            "--no-T", "--constant-sample", "0", "--periodic-sample", "0", "--horizon", "0.05",
+            "--max-chunks", "1")  # n = 8 in chunks of 4: two chunks
+    assert run_cli(capsys, *args)[0] == 3
+    first = (out / "chunks" / "main_00000.npz").read_bytes()
+    # unchanged file: chunk 0 is reused, so one new chunk finishes the sweep
+    assert run_cli(capsys, *args)[0] == 0
+    assert (out / "summary.json").exists()
+    assert (out / "chunks" / "main_00000.npz").read_bytes() == first
+    hashes = [code_hash(names, [problem_file]) for names in (ENGINE_SOURCES, BOUND_SOURCES)]
+    problem_file.write_text(text + "# an edit\n")
+    assert all(code_hash(names, [problem_file]) != h
+               for names, h in zip((ENGINE_SOURCES, BOUND_SOURCES), hashes))
+    # edited file: the saved chunks are dropped, the limit stops the run after chunk 0 again
+    assert run_cli(capsys, *args)[0] == 3
+    assert sorted(p.name for p in (out / "chunks").glob("main_*.npz")) == ["main_00000.npz"]
+    problem_file.unlink()
+    with pytest.raises(FileNotFoundError):
+        code_hash(ENGINE_SOURCES, [problem_file])
 
 
 @pytest.mark.slow
@@ -452,9 +536,19 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
-def test_two_process_distributed_sweep_equals_one_process(tmp_path):
-    """Two processes on localhost (jax.distributed's coordination service) share the chunks
-    of one sweep; process 0's outputs equal those of a one-process run."""
+# jax.distributed.initialize before etverify is imported (as a program embedding etverify
+# does): the backend then spans both processes and each must simulate on its local devices
+_JAX_FIRST = ("import sys, jax; a = sys.argv[1:]; "
+              "jax.distributed.initialize(a[a.index('--coordinator') + 1], 2, "
+              "int(a[a.index('--process-id') + 1])); "
+              "from etverify.cli import main; sys.exit(main(a))")
+
+
+@pytest.mark.parametrize("launch", ["cli", "jax_first"])
+def test_two_process_distributed_sweep_equals_one_process(tmp_path, launch):
+    """Two processes on localhost (jax.distributed, claims and barriers as files in the
+    output folder) share the chunks of one sweep; process 0's outputs equal those of a
+    one-process run."""
     import os
     import subprocess
     import sys
@@ -470,8 +564,9 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path):
     procs = []
     for i, (so, se) in enumerate(logs):
         with open(so, "w") as fo, open(se, "w") as fe:
+            start = ["-m", "etverify.cli"] if launch == "cli" else ["-c", _JAX_FIRST]
             procs.append(subprocess.Popen(
-                [sys.executable, "-m", "etverify.cli", "sweep", str(cfg_path), "--out", str(out),
+                [sys.executable, *start, "sweep", str(cfg_path), "--out", str(out),
                  "--quiet", "--json", "--coordinator", f"localhost:{port}", "--num-processes",
                  "2", "--process-id", str(i)], stdout=fo, stderr=fe, env=env))
     results = []
@@ -488,6 +583,11 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path):
     lead, worker = results
     assert worker["process_id"] == 1 and worker["num_processes"] == 2
     assert worker["chunks_computed"] >= 1  # the worker simulated part of the batch
+    if launch == "jax_first":
+        assert worker["jax_distributed"] is True
+    claims = sorted(p.name for p in (out / "chunks" / "cluster").glob("*/claims/*"))
+    assert claims == sorted([f"main.{c:05d}" for c in range(4)]
+                            + [f"constant.{c:05d}" for c in range(2)])  # each claimed once
     chunks = sorted(p.name for p in (out / "chunks").glob("*.npz"))
     assert chunks == sorted([f"main_{c:05d}.npz" for c in range(4)]
                             + [f"constant_{c:05d}.npz" for c in range(2)])

@@ -130,7 +130,14 @@ def _run(args, with_bounds: bool) -> int:
 
     if args.max_chunks is not None and args.max_chunks < 0:
         raise InputError("max-chunks", "an integer >= 0", args.max_chunks)
-    cfg = load_config(args.config, _overrides(args))
+    cfg = load_config(args.config, _overrides(args))  # (reads TOML: no JAX yet)
+    # jax.distributed must be joined before any JAX computation (loading the problem runs some)
+    cluster = None
+    if (args.distributed or args.coordinator is not None or args.num_processes is not None
+            or args.process_id is not None):
+        from etverify.sweep._cluster import connect_cluster
+
+        cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id)
     resolve_problem(cfg)  # every input error before anything is written
     compile_cache_dir()
     bounds = None
@@ -140,12 +147,6 @@ def _run(args, with_bounds: bool) -> int:
 
             return compute_bounds(problem, reference, R, reference_set=cfg.reference_set,
                                   rtol=cfg.bounds_rtol)
-    cluster = None
-    if (args.distributed or args.coordinator is not None or args.num_processes is not None
-            or args.process_id is not None):
-        from etverify.sweep._cluster import connect_cluster
-
-        cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id)
     try:
         result = run_sweep(cfg, quiet=args.quiet, max_chunks=args.max_chunks, bounds=bounds,
                            cluster=cluster)

@@ -14,7 +14,7 @@ from etverify.sweep._checks import (
     locators,
     replay_command,
 )
-from etverify.sweep._cluster import Cluster, connect_cluster
+from etverify.sweep._cluster import BarrierTimeout, Cluster, Session, connect_cluster
 from etverify.sweep._config import (
     L_POLICIES,
     PHASE_SAMPLINGS,
@@ -49,10 +49,14 @@ from etverify.sweep._runner import (
     read_json,
     reduce_rollout,
 )
+from etverify.sweep._stages import Baselines, Checks, SweepInputs, prepare
 
 __all__ = [
     "BOUND_SOURCES",
+    "BarrierTimeout",
+    "Baselines",
     "CHECK_NAMES",
+    "Checks",
     "ChunkLimitReached",
     "Cluster",
     "ENGINE_SOURCES",
@@ -63,7 +67,9 @@ __all__ = [
     "Progress",
     "REQUIRED",
     "Runner",
+    "Session",
     "SweepConfig",
+    "SweepInputs",
     "SweepResult",
     "TheoremT",
     "X0_SAMPLINGS",
@@ -82,6 +88,7 @@ __all__ = [
     "locators",
     "npz_bytes",
     "periodic_baseline",
+    "prepare",
     "read_json",
     "reduce_rollout",
     "replay_command",

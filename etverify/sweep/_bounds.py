@@ -3,8 +3,10 @@ L table.
 
 :func:`theorem_T` computes ``T`` on a grid of radii with the certified constants of
 :mod:`etverify.bounds` (cached under ``OUT/chunks/``); :func:`certified_table` is the
-certified ``L(R)`` table of the certified-L baseline. The bound module is imported lazily: a
-missing or failing one gives ``UNKNOWN``, never a number.
+certified ``L(R)`` table of the certified-L baseline. Only the failures the bound module
+expects (:data:`EXPECTED_FAILURES`: a primitive with no interval rule in the user's problem, an
+input it does not accept) make ``T`` or the table unavailable, with the reason; anything else
+is a bug and propagates.
 """
 
 from __future__ import annotations
@@ -17,8 +19,18 @@ from pathlib import Path
 import numpy as np
 
 from etverify._fileio import atomic_write_json
+from etverify.bounds._interpreter import UnsupportedPrimitiveError
+from etverify.errors import InputError
 from etverify.sweep._runner import BOUND_SOURCES, code_hash, read_json
 from etverify.verdicts import jsonable
+
+# What the bound module raises on a problem it cannot bound (reported, never faked or hidden).
+EXPECTED_FAILURES = (UnsupportedPrimitiveError, InputError)
+
+
+def failure_reason(exc: BaseException) -> str:
+    """The one-line reason an expected failure of the bound module is reported with."""
+    return f"bound module unavailable: {type(exc).__name__}: {exc}"
 
 
 @dataclass
@@ -33,7 +45,7 @@ class TheoremT:
 
 
 def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int = 32,
-              cache: Path | None = None) -> TheoremT:
+              cache: Path | None = None, extra_files=()) -> TheoremT:
     """The theorem's lower bound ``T`` on inter-event times for each trajectory's own
     ``R0 = ||xt(t_0)||`` (``mu0 = mu(R0)``): eqn:T_case1 for a smooth input, eqn:T_case3 for a
     jumping one, with the certified constants of :mod:`etverify.bounds`.
@@ -44,6 +56,9 @@ def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int
     ``L0 = L(R)`` are taken at each point of a geometric grid ``r..R_top``, and each trajectory
     uses the grid point at or above its ``R0`` (``T`` is non-increasing in ``R``, so this is a
     lower bound of its own ``T``).
+
+    ``cache``: a JSON file keeping the grid between runs, keyed by the bound sources' hash and
+    ``extra_files`` (the user's problem file) besides the arguments.
     """
     R0 = np.maximum(np.asarray(R0, np.float64), float(problem.r))
     finite = np.isfinite(R0)
@@ -53,7 +68,7 @@ def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int
     R_top = _grid_top(float(np.max(R0[finite])))
     key = {"problem": problem.name, "reference": reference.name, "r": float(problem.r),
            "sigma": float(problem.sigma), "R_top": R_top, "rtol": rtol, "n_grid": n_grid,
-           "code": code_hash(BOUND_SOURCES)}
+           "code": code_hash(BOUND_SOURCES, extra_files)}
     cached = read_json(cache) if cache is not None else None
     if cached is not None and cached.get("key") == jsonable(key):
         grid_T = cached["grid_T"]
@@ -61,11 +76,8 @@ def theorem_T(problem, reference, R0: np.ndarray, rtol: float = 0.1, n_grid: int
     else:
         try:
             grid_T, res = _theorem_T_grid(problem, reference, R_top, rtol, n_grid)
-        except ImportError as exc:  # the bound module is not there (yet)
-            return TheoremT(T, "unavailable", f"bound module unavailable: {exc}")
-        except Exception as exc:  # noqa: BLE001 - a failing bound module must not fake T
-            return TheoremT(T, "unavailable", f"bound module unavailable: "
-                            f"{type(exc).__name__}: {exc}")
+        except EXPECTED_FAILURES as exc:
+            return TheoremT(T, "unavailable", failure_reason(exc))
         if cache is not None:
             atomic_write_json(cache, jsonable({"key": key, "grid_T": grid_T, "result": res}))
     if res["status"] != "ok":
@@ -160,14 +172,12 @@ def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
 
 def certified_table(problem, reference, R_start):
     """``(table, None)``: the bound module's certified L(R) table up to the batch's largest
-    initial ``||xt||``, or ``(None, why)``."""
-    try:
-        from etverify.bounds._ltable import certified_lipschitz_table
-    except ImportError as exc:
-        return None, f"bound module unavailable: {exc}"
+    initial ``||xt||``, or ``(None, why)`` after an expected failure."""
+    from etverify.bounds._ltable import certified_lipschitz_table
+
     try:
         table = certified_lipschitz_table(problem, reference,
                                           R_max=float(np.max(R_start)) * 1.01)
-    except Exception as exc:  # noqa: BLE001
+    except EXPECTED_FAILURES as exc:
         return None, f"certified L table failed: {type(exc).__name__}: {exc}"
     return table, None

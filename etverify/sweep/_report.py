@@ -8,6 +8,7 @@ described in ``docs/sweep_format.md``.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,10 @@ from etverify._fileio import (
 from etverify.statistics import finite_stats, reduced_rates
 from etverify.sweep._runner import HIST_EDGES, npz_bytes
 from etverify.verdicts import FALSIFIED, jsonable, worst
+
+if TYPE_CHECKING:  # (the stages import FORMAT from here)
+    from etverify.sweep._bounds import TheoremT
+    from etverify.sweep._stages import Baselines, Checks, SweepInputs
 
 FORMAT = "etverify-sweep/1"
 
@@ -37,7 +42,12 @@ def _rate_summary(res, idx=None, main=None) -> dict:
     return out
 
 
-def trajectory_table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx_z) -> dict:
+def trajectory_table(inp: SweepInputs, main: dict, Tt: TheoremT, baselines: Baselines) -> dict:
+    """The per-trajectory table (``trajectories.npz`` / ``.csv``, see docs/sweep_format.md)."""
+    problem, x0s, phases = inp.problem, inp.x0s, inp.phases
+    r1 = float(problem.r1)
+    const, cert = baselines.constant, baselines.certified
+    idx_c, idx_z = inp.idx_c, inp.idx_z
     N = len(x0s)
     whole, before = reduced_rates(main)
     t = {"index": np.arange(N, dtype=np.int64)}
@@ -99,8 +109,15 @@ def trajectory_table(problem, main, x0s, phases, Tt, r1, const, idx_c, cert, idx
     return t
 
 
-def build_summary(cfg, problem, reference, main, table, Tt, checks, extra, const, cert,
-                  cert_note, periodic, bounds_out, r1, idx_c, idx_z) -> dict:
+def build_summary(inp: SweepInputs, main: dict, table: dict, Tt: TheoremT, checks: Checks,
+                  baselines: Baselines, bounds_out: dict | None) -> dict:
+    """``summary.json`` less its run-time fields (see docs/sweep_format.md)."""
+    cfg, problem, reference = inp.cfg, inp.problem, inp.reference
+    r1 = float(problem.r1)
+    const, cert = baselines.constant, baselines.certified
+    idx_c, idx_z = inp.idx_c, inp.idx_z
+    extra = checks.bounds
+    checks = checks.sweep
     N = len(main["n_events"])
 
     def flags(res):
@@ -134,12 +151,12 @@ def build_summary(cfg, problem, reference, main, table, Tt, checks, extra, const
                      _rate_summary(main),
                      "constant": None if const is None else _rate_summary(const, idx_c, main),
                      "certified": None if cert is None else _rate_summary(cert, idx_z, main)},
-        "periodic_baseline": periodic,
+        "periodic_baseline": baselines.periodic,
         "replay": {k: v.evidence["counterexample"]["replay"] for k, v in checks.items()
                    if v.status == FALSIFIED and "counterexample" in v.evidence},
     }
-    if cert_note:
-        s["rates_hz"]["certified_note"] = cert_note
+    if baselines.certified_note:
+        s["rates_hz"]["certified_note"] = baselines.certified_note
     if const is not None:
         s["flags_constant"] = flags(const)
     if extra:
@@ -170,7 +187,9 @@ def _csv_lines(table: dict):
         yield ",".join(_csv_cell(a, a[i]) for a in arrays) + "\n"
 
 
-def write_outputs(out: Path, table, summary, main, const, Tt):
+def write_outputs(out: Path, table: dict, summary: dict, main: dict, const: dict | None,
+                  Tt: TheoremT) -> None:
+    """Every output file of the folder ``out``, each written atomically."""
     atomic_write_bytes(out / "trajectories.npz", npz_bytes(table))
     atomic_write_lines(out / "trajectories.csv", _csv_lines(table))
     hist = {"edges": HIST_EDGES, "counts": main["hist"],

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from etverify._fileio import atomic_write_bytes
-from etverify.sweep._cluster import Cluster
+from etverify.sweep._cluster import Session
 
 # Histogram of inter-event times: log-spaced edges from 1e-10 s to 100 s (gaps outside land in
 # the first / last bin).
@@ -82,8 +82,8 @@ class Runner:
     """Runs stages chunk by chunk, saving each chunk under ``chunk_dir`` (resume state).
 
     ``show``: the stages that draw the progress bar (None: all); ``poll``: called after each
-    chunk (raises to stop the batch); ``cluster``: in a multi-process sweep, :meth:`share`
-    computes the chunks this process claims."""
+    chunk (raises to stop the batch); ``session``: in a multi-process sweep, the
+    :class:`~etverify.sweep._cluster.Session` from which :meth:`share` claims chunks."""
 
     chunk_dir: Path
     chunk: int
@@ -92,7 +92,7 @@ class Runner:
     new_chunks: int = 0
     show: set | None = None
     poll: Callable | None = None
-    cluster: Cluster | None = None
+    session: Session | None = None
 
     def _bounds(self, N, c):
         return c * self.chunk, min(N, (c + 1) * self.chunk)
@@ -147,16 +147,13 @@ class Runner:
         return out
 
     def share(self, stage: str, problem, reference, config, x0s, phases) -> int:
-        """Multi-process sweeps: claim chunks of ``stage`` one at a time from the cluster's
-        shared counter (a process that is busy elsewhere claims fewer) and compute those not
-        saved yet. Returns the number of chunks this process computed."""
+        """Multi-process sweeps: claim chunks of ``stage`` one at a time from the session's
+        claim files (a process that is busy elsewhere claims fewer) and compute those not saved
+        yet. Returns the number of chunks this process computed."""
         N = len(x0s)
         n_chunks = max(1, -(-N // self.chunk))
         done = 0
-        while True:
-            c = self.cluster.claim(stage)
-            if c >= n_chunks:
-                return done
+        while (c := self.session.claim(stage, n_chunks)) is not None:
             path = self.chunk_dir / f"{stage}_{c:05d}.npz"
             lo, hi = self._bounds(N, c)
             if self._saved(path, hi - lo) is None:
@@ -164,6 +161,7 @@ class Runner:
                 done += 1
             if self.poll is not None:
                 self.poll()
+        return done
 
 
 def reduce_rollout(rollout) -> dict:

@@ -1,0 +1,358 @@
+"""The stages of a sweep and the typed records they pass to each other.
+
+:func:`prepare` turns a config into the :class:`SweepInputs` every later stage reads (the
+sample, the engine configs, the baselines' sample indices, the fingerprints); :func:`open_chunks`
+makes the output folder's chunks those of this sweep; then the batch (:func:`main_batch`), the
+baselines (:func:`constant_L`, :func:`certified_L_table` and :func:`certified_L`,
+:func:`periodic`, gathered in :class:`Baselines`), verify's bounds (:func:`verify_bounds`), the
+theorem's ``T`` (:func:`theorem_T_stage`) and the checks (:func:`run_checks`, a
+:class:`Checks`). :mod:`etverify.sweep._pipeline` decides their order (one after the other, or
+the bound module and the baselines beside the batch).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from etverify._fileio import atomic_write_json
+from etverify.errors import InputError
+from etverify.sweep._baselines import periodic_baseline
+from etverify.sweep._bounds import (
+    EXPECTED_FAILURES,
+    TheoremT,
+    certified_table,
+    failure_reason,
+    theorem_T,
+)
+from etverify.sweep._checks import (
+    check_accumulation,
+    check_decrease,
+    check_divergence,
+    check_inter_event,
+    check_ultimate_bound,
+    locators,
+)
+from etverify.sweep._cluster import BarrierTimeout, Session
+from etverify.sweep._config import (
+    SweepConfig,
+    check_dims,
+    resolve_problem,
+    sample_indices,
+    sample_initial_states,
+)
+from etverify.sweep._report import FORMAT
+from etverify.sweep._runner import (
+    BOUND_SOURCES,
+    ENGINE_SOURCES,
+    Progress,
+    Runner,
+    code_hash,
+    read_json,
+)
+from etverify.verdicts import UNKNOWN, Verdict, jsonable
+
+# ================================================================================= records
+
+
+@dataclass(frozen=True, eq=False)
+class SweepInputs:
+    """Everything the stages read, fixed before the first chunk: the config and the problem,
+    the sample ``(x0s, phases)`` and ``R_start`` (each trajectory's ``max(||xt(0)||, r)``), the
+    baselines' sample indices, the engine configs of the batch and of the constant-L baseline,
+    and the fingerprints that decide which saved results may be reused."""
+
+    cfg: SweepConfig
+    problem: object
+    reference: object
+    problem_tag: str
+    engine_cfg: object
+    constant_cfg: object
+    x0s: np.ndarray
+    phases: np.ndarray
+    R_start: np.ndarray
+    idx_c: np.ndarray  # constant-L sample
+    idx_z: np.ndarray  # certified-L sample
+    idx_p: np.ndarray  # periodic-sampling sample
+    fingerprint: str  # of the chunks: config, sample, engine sources, problem file, tag
+    problem_files: tuple  # the user's problem file, hashed into both fingerprints
+    bounds: Callable | None  # verify's bound stage ``(problem, reference, R) -> dict``
+    localize_iterations: int
+
+    @property
+    def out(self) -> Path:
+        return Path(self.cfg.out)
+
+    @property
+    def chunk_dir(self) -> Path:
+        return self.out / "chunks"
+
+    @property
+    def n(self) -> int:
+        return len(self.x0s)
+
+    @property
+    def bound_code(self) -> str:
+        """The hash that keys the saved results of the bound module."""
+        return code_hash(BOUND_SOURCES, self.problem_files)
+
+
+class Baselines(NamedTuple):
+    """The baselines' reduced results (None: not run): constant L, certified L (with the
+    reason when its table is unavailable) and the periodic-sampling bisection's summary."""
+
+    constant: dict | None
+    certified: dict | None
+    certified_note: str | None
+    periodic: dict | None
+
+
+class Checks(NamedTuple):
+    """The verdicts of checks (a)-(e), and verify's L(R) claim (empty for a plain sweep)."""
+
+    sweep: dict
+    bounds: dict
+
+
+class Timings:
+    """Seconds per stage, summed (stages in two threads may add to the same name)."""
+
+    def __init__(self):
+        self.seconds: dict = {}
+        self._lock = threading.Lock()
+
+    def add(self, name: str, seconds: float) -> None:
+        with self._lock:
+            self.seconds[name] = self.seconds.get(name, 0.0) + seconds
+
+    def timed(self, name: str, fn, *args):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            self.add(name, time.perf_counter() - t0)
+
+
+# =================================================================================== setup
+
+
+def problem_files(cfg: SweepConfig) -> tuple:
+    """The user's problem file of ``--problem path/file.py:NAME`` (empty for a built-in)."""
+    spec = cfg.problem
+    if ":" in spec and spec.rsplit(":", 1)[0].endswith(".py"):
+        return (spec.rsplit(":", 1)[0],)
+    return ()
+
+
+def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "",
+            bounds: Callable | None = None, localize_iterations: int = 12) -> SweepInputs:
+    """The :class:`SweepInputs` of a config (``problem`` / ``reference`` replace the names in
+    it, see :func:`~etverify.sweep.run_sweep`)."""
+    from etverify.engine._config import EngineConfig
+    from etverify.engine._driver import constant_L_event_buffer
+
+    if problem is None:
+        problem, ref_named = resolve_problem(cfg)
+        reference = reference or ref_named
+    elif reference is None:
+        reference = problem.reference(cfg.reference)
+    check_dims(cfg, problem)
+    engine_cfg = EngineConfig(horizon=cfg.horizon, step=cfg.step, L_policy=cfg.L_policy,
+                              max_events=cfg.max_events).validated()
+    x0s, phases = sample_initial_states(cfg, problem.n)
+    N = len(x0s)
+    files = problem_files(cfg)
+    fingerprint = "-".join([cfg.fingerprint(), hashlib.sha256(
+        x0s.tobytes() + phases.tobytes()).hexdigest()[:12], code_hash(ENGINE_SOURCES, files),
+        problem_tag])
+    me = max(cfg.max_events, constant_L_event_buffer(cfg.horizon))
+    return SweepInputs(
+        cfg=cfg, problem=problem, reference=reference, problem_tag=problem_tag,
+        engine_cfg=engine_cfg, constant_cfg=engine_cfg._replace(L_policy="constant",
+                                                                max_events=me),
+        x0s=x0s, phases=phases,
+        R_start=np.maximum(_initial_xt_norm(reference, x0s, phases), float(problem.r)),
+        idx_c=sample_indices(N, cfg.constant_L_sample),
+        idx_z=sample_indices(N, cfg.certified_L_sample),
+        idx_p=sample_indices(N, cfg.periodic_sample),
+        fingerprint=fingerprint, problem_files=files, bounds=bounds,
+        localize_iterations=localize_iterations)
+
+
+def _initial_xt_norm(reference, x0s, phases) -> np.ndarray:
+    import jax
+    import jax.numpy as jnp
+
+    xd0 = np.asarray(jax.vmap(lambda ph: reference.initial(ph)[0])(jnp.asarray(phases)))
+    return np.linalg.norm(x0s - xd0, axis=1)
+
+
+def open_chunks(inp: SweepInputs, progress: Progress, session: Session | None) -> None:
+    """Make ``OUT/chunks/`` hold this sweep's chunks only: process 0 (or the only process)
+    deletes chunks of another fingerprint and writes the manifest; in a multi-process sweep
+    every other process then checks, after a barrier, that it runs the same sweep."""
+    chunk_dir = inp.chunk_dir
+    manifest_path = chunk_dir / "manifest.json"
+    worker = session is not None and session.cluster.process_id != 0
+    if not worker:
+        manifest = read_json(manifest_path)
+        if manifest is not None and manifest.get("fingerprint") != inp.fingerprint:
+            progress.note(f"sweep: {inp.out} holds chunks of another configuration; "
+                          "starting over")
+            for p in chunk_dir.glob("*.npz"):
+                p.unlink()
+            for p in chunk_dir.glob("*.json"):
+                p.unlink()
+        atomic_write_json(manifest_path, {"format": FORMAT, "fingerprint": inp.fingerprint,
+                                          "config": inp.cfg.to_dict()})
+    if session is None:
+        return
+    session.barrier("setup")  # process 0 has cleared stale chunks and written the manifest
+    if worker and (read_json(manifest_path) or {}).get("fingerprint") != inp.fingerprint:
+        raise InputError("out", "the same sweep (config, problem and code) in every process "
+                         "and an output folder they share",
+                         f"process {session.cluster.process_id} does not find process 0's "
+                         f"manifest {inp.fingerprint} in {manifest_path}")
+
+
+# ============================================================================= engine runs
+
+
+def share_chunks(inp: SweepInputs, runner: Runner, session: Session) -> None:
+    """A multi-process sweep's shared part: the batch's and the constant-L sample's chunks,
+    claimed one at a time by whichever process is free, then the barrier after them."""
+    runner.share("main", inp.problem, inp.reference, inp.engine_cfg, inp.x0s, inp.phases)
+    if inp.idx_c.size:
+        runner.share("constant", inp.problem, inp.reference, inp.constant_cfg,
+                     inp.x0s[inp.idx_c], inp.phases[inp.idx_c])
+    session.barrier("chunks")
+
+
+def main_batch(inp: SweepInputs, runner: Runner, session: Session | None,
+               progress: Progress) -> dict:
+    """The checked batch's reduced results (in a multi-process sweep, after this process's
+    share; a chunk another process did not deliver is computed here)."""
+    if session is not None:
+        try:
+            share_chunks(inp, runner, session)
+        except BarrierTimeout as exc:  # process 0 computes what is missing
+            progress.note(f"sweep: {exc}; computing the missing chunks here")
+    return runner.run("main", inp.problem, inp.reference, inp.engine_cfg, inp.x0s, inp.phases)
+
+
+def constant_L(inp: SweepInputs, runner: Runner) -> dict | None:
+    """The constant-L baseline on its sample (Remark rem:Li's ``L_i = L_0``)."""
+    if not inp.idx_c.size:
+        return None
+    return runner.run("constant", inp.problem, inp.reference, inp.constant_cfg,
+                      inp.x0s[inp.idx_c], inp.phases[inp.idx_c])
+
+
+def certified_L_table(inp: SweepInputs) -> tuple:
+    """``(table, note)``: the certified L(R) table of the certified-L baseline, or
+    ``(None, why)``; ``(None, None)`` when the baseline is off."""
+    if not inp.idx_z.size:
+        return None, None
+    return certified_table(inp.problem, inp.reference, inp.R_start)
+
+
+def certified_L(inp: SweepInputs, runner: Runner, get_table: Callable) -> tuple:
+    """``(results, note)`` of the certified-L baseline; ``get_table()`` gives the table's
+    :func:`certified_L_table` (it may wait for the thread computing it)."""
+    if not inp.idx_z.size:
+        return None, None
+    table, note = get_table()
+    if table is None:
+        return None, note
+    certified = inp.problem.replace(lipschitz=table)
+    return runner.run("certified", certified, inp.reference, inp.engine_cfg,
+                      inp.x0s[inp.idx_z], inp.phases[inp.idx_z]), None
+
+
+def periodic(inp: SweepInputs, runner: Runner, progress: Progress) -> dict | None:
+    """The periodic-sampling baseline on its sample (:func:`periodic_baseline`)."""
+    if not inp.idx_p.size:
+        return None
+    return periodic_baseline(runner, inp.cfg, inp.problem, inp.reference, inp.engine_cfg,
+                             inp.x0s, inp.phases, inp.idx_p, None, progress)
+
+
+# ============================================================================ bound module
+
+
+def verify_bounds(inp: SweepInputs, progress: Progress) -> dict | None:
+    """``verify``'s bound stage (the L(R) claim, the constants, T), saved under
+    ``chunks/bounds.json`` keyed by the bound code's hash (with the user's problem file) and
+    ``R``. An expected failure of the bound module gives an UNKNOWN claim with its reason; a
+    bad input (:class:`InputError`) stops the sweep; anything else propagates."""
+    if inp.bounds is None:
+        return None
+    path = inp.chunk_dir / "bounds.json"
+    key = {"code": inp.bound_code, "R": float(np.max(inp.R_start))}
+    saved = read_json(path)
+    if isinstance(saved, dict) and saved.get("key") == key and saved.get("bounds") is not None:
+        return saved["bounds"]
+    progress.note("verify: computing the bounds (L(R) claim, constants, T)")
+    try:
+        bounds_out = jsonable(inp.bounds(inp.problem, inp.reference, key["R"]))
+    except InputError:
+        raise
+    except EXPECTED_FAILURES as exc:
+        return {"verdict": UNKNOWN, "error": failure_reason(exc)}
+    atomic_write_json(path, {"key": key, "bounds": bounds_out})
+    return bounds_out
+
+
+def theorem_T_stage(inp: SweepInputs, R0: np.ndarray) -> TheoremT:
+    """The theorem's ``T`` at each radius of ``R0`` (cached in ``chunks/theorem_T.json``)."""
+    cfg = inp.cfg
+    if not cfg.theorem_T:
+        return TheoremT(np.full(inp.n, np.nan), "disabled",
+                        "T not computed (bounds.theorem_T = false)")
+    return theorem_T(inp.problem, inp.reference, R0, rtol=cfg.bounds_rtol, n_grid=cfg.T_grid,
+                     cache=inp.chunk_dir / "theorem_T.json", extra_files=inp.problem_files)
+
+
+def trajectory_R0(inp: SweepInputs, main: dict) -> np.ndarray:
+    """Each trajectory's ``R0 = max(||xt(t_0)||, r, R_start)`` (NaN: it never reached t_0)."""
+    xt0 = main["xt_at_t0"]
+    R0 = np.maximum(xt0, float(inp.problem.r))
+    return np.where(np.isfinite(xt0), np.maximum(R0, inp.R_start), np.nan)
+
+
+# ================================================================================== checks
+
+
+def run_checks(inp: SweepInputs, main: dict, Tt: TheoremT, bounds_out: dict | None) -> Checks:
+    """Checks (a)-(e) on the batch, and verify's L(R) claim from ``bounds_out``."""
+    cfg, problem = inp.cfg, inp.problem
+    x0s, phases = inp.x0s, inp.phases
+    locate_bound, locate_decrease = locators(cfg, problem, inp.reference, inp.engine_cfg,
+                                             x0s, phases)
+    sweep = {
+        "a_inter_event_T": check_inter_event(cfg, main, Tt, x0s, phases,
+                                             inp.engine_cfg.event_tol),
+        "b_ultimate_bound": check_ultimate_bound(cfg, main, float(problem.r1), x0s, phases,
+                                                 locate_bound),
+        "c_decrease": check_decrease(
+            cfg, main, problem, x0s, phases,
+            lambda i, tol: locate_decrease(i, iterations=inp.localize_iterations, tol=tol)),
+        "d_no_accumulation": check_accumulation(cfg, main, x0s, phases),
+        "e_no_divergence": check_divergence(cfg, main, x0s, phases),
+    }
+    claims = {}
+    if bounds_out is not None:
+        claims["L_claim"] = Verdict(
+            bounds_out.get("verdict", UNKNOWN), "L(R) claim eqn:lip_gamma (etverify bounds)",
+            {"R": bounds_out.get("R"), "error": bounds_out.get("error"),
+             "L_certified": bounds_out.get("L_certified"),
+             "L_claimed": bounds_out.get("L_claimed"),
+             "counterexample": bounds_out.get("counterexample")})
+    return Checks(sweep, claims)
