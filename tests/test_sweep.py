@@ -361,6 +361,26 @@ def test_constant_and_certified_rates_and_periodic_baseline(tmp_path):
     assert not any(ok for _, ok, _ in pb["tried"])
 
 
+def test_overlapped_stages_equal_the_sequential_order(tmp_path, monkeypatch):
+    """The bound module and the baselines beside the batch compute what they compute one
+    after the other (ETVERIFY_SWEEP_OVERLAP=0), chunk files included."""
+    base = dict(n=4, horizon=0.3, chunk=2, constant_L_sample=2, periodic_sample=2,
+                periodic_rel_tol=0.5)
+    side = run_sweep(small(tmp_path, "side", **base))
+    monkeypatch.setenv("ETVERIFY_SWEEP_OVERLAP", "0")
+    seq = run_sweep(small(tmp_path, "seq", **base))
+    assert tables_equal(side.table, seq.table)
+    assert stable(side.summary) == stable(seq.summary)
+    assert side.summary["periodic_baseline"]["tried"]  # the baselines did run
+    assert side.summary["rates_hz"]["constant"]["trajectories"] == 2
+    names = sorted(p.name for p in (tmp_path / "seq" / "chunks").glob("*.npz"))
+    assert names == sorted(p.name for p in (tmp_path / "side" / "chunks").glob("*.npz"))
+    for name in names:
+        with np.load(tmp_path / "seq" / "chunks" / name) as a, \
+                np.load(tmp_path / "side" / "chunks" / name) as b:
+            assert tables_equal(dict(a), dict(b)), name
+
+
 @pytest.mark.slow
 def test_periodic_bisection_brackets_the_longest_period(tmp_path):
     cfg = small(tmp_path, n=4, horizon=10.0, periodic_sample=2, periodic_rel_tol=0.5)

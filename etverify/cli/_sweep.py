@@ -39,10 +39,8 @@ def compile_cache_dir() -> str | None:
     path = os.environ.get("ETVERIFY_COMPILE_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
         "etverify", "jax-compilation")
-    try:
-        from jax.experimental.compilation_cache import compilation_cache
-    except ImportError:  # pragma: no cover - no persistent cache in this JAX
-        return None
+    from jax.experimental.compilation_cache import compilation_cache  # (every jax >= 0.4.30)
+
     jax.config.update("jax_compilation_cache_dir", path)
     # the engine loops and the interval kernels (0.2 s and more), not the many tiny ops
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
@@ -123,6 +121,7 @@ def _overrides(args) -> dict:
 def _run(args, with_bounds: bool) -> int:
     import json
 
+    from etverify.sweep._cluster import connect_cluster
     from etverify.sweep._config import load_config, resolve_problem
     from etverify.sweep._pipeline import run_sweep
     from etverify.sweep._runner import ChunkLimitReached
@@ -135,8 +134,6 @@ def _run(args, with_bounds: bool) -> int:
     cluster = None
     if (args.distributed or args.coordinator is not None or args.num_processes is not None
             or args.process_id is not None):
-        from etverify.sweep._cluster import connect_cluster
-
         cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id)
     resolve_problem(cfg)  # every input error before anything is written
     compile_cache_dir()

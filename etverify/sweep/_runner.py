@@ -12,6 +12,7 @@ import io
 import json
 import sys
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -192,8 +193,8 @@ def _load_npz(path: Path) -> dict | None:
     try:
         with np.load(path, allow_pickle=False) as data:
             return {k: data[k] for k in data.files}
-    except Exception:  # a damaged chunk file is recomputed
-        return None
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+        return None  # a damaged chunk file (e.g. a run killed while the disk was full) is redone
 
 
 def read_json(path: Path | None):
