@@ -556,6 +556,39 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+def test_cluster_session_claims_each_chunk_once_and_ignores_an_earlier_runs_files(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from etverify.errors import InputError
+    from etverify.sweep import BarrierTimeout, Cluster
+
+    folder = tmp_path / "cluster"
+    (folder / "oldtoken" / "claims").mkdir(parents=True)
+    (folder / "oldtoken" / "claims" / "main.00000").write_text("1\n")  # an earlier run's
+    (folder / "ack.1").write_text("oldnonce oldtoken\n")
+    (folder / "join.1").write_text("oldnonce\n")
+    n = 3
+    with ThreadPoolExecutor(n) as pool:
+        sessions = list(pool.map(lambda p: Cluster(p, n).session(folder), range(n)))
+        assert len({s.root for s in sessions}) == 1 and sessions[0].root.name != "oldtoken"
+
+        def claim_all(session):
+            got = []
+            while (c := session.claim("main", 60)) is not None:
+                got.append(c)
+            session.barrier("end")
+            return got
+
+        claimed = list(pool.map(claim_all, sessions))
+    flat = sorted(c for got in claimed for c in got)
+    assert flat == list(range(60))  # every chunk once, chunk 0 too (the stale claim is gone)
+    assert not (folder / "oldtoken").exists()
+    with pytest.raises(BarrierTimeout):
+        sessions[0].barrier("alone", timeout_s=0.2)
+    with pytest.raises(InputError, match="out"):  # nobody answers: one line, exit 2
+        Cluster(1, 2, join_timeout_s=0.3).session(tmp_path / "nobody")
+
+
 # jax.distributed.initialize before etverify is imported (as a program embedding etverify
 # does): the backend then spans both processes and each must simulate on its local devices
 _JAX_FIRST = ("import sys, jax; a = sys.argv[1:]; "
