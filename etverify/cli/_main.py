@@ -16,6 +16,7 @@ COMMANDS = (
     "etverify.cli._sweep",
     "etverify.cli._figures",
     "etverify.cli._certify",
+    "etverify.cli._falsify",
 )
 
 

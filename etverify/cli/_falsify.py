@@ -1,0 +1,184 @@
+"""``etverify falsify``: search a region for the trajectory with the shortest inter-event time
+(or the largest violation of the sweep's other checks) and print the command that replays it.
+
+``etverify falsify [--problem P] [--reference R] [--x0-box=LO:HI] [--phases LO:HI]
+[--horizon T] [--L adaptive|constant] [--budget SECONDS] [--objective OBJ] [--seed S] [--json]``.
+The last line of stdout is one JSON object (``min_inter_event``, ``x0``, ``phase``,
+``event_index``, ``t_event``, ``replay``, ``evaluations``, ``seconds``, ...). Progress goes to
+stderr unless ``--quiet``. Exit status 0; 2 for bad input. Method: docs/falsify.md.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+
+import numpy as np
+
+from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.errors import InputError
+
+_PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal
+_ELITES = 8
+
+
+def register(subparsers):
+    from etverify.falsify import OBJECTIVES
+
+    p = subparsers.add_parser(
+        "falsify", help="search a region for the shortest inter-event time (a witness)",
+        description="Search a region of initial states x(0) and reference phases for the "
+        "trajectory with the shortest inter-event time (events in [0, horizon]): a "
+        "space-filling sample (box corners and faces included), then a batched evolution "
+        "strategy around the best few, each generation one engine batch (docs/falsify.md). "
+        "The result is a witness, an upper end for the true minimum that `etverify certify` "
+        "bounds from below. Other objectives search for the largest ||xt|| after the first "
+        "entry into the r-ball (against r1) or the largest decrease margin Vdot + (1 - sigma) "
+        "alpha3 (against 0). Default region: x(0) in [-5, 5]^n, phases [0, 2 pi], 10 s.")
+    add_problem_arguments(p)
+    p.add_argument("--x0-box", default=None, metavar="LO:HI",
+                   help="box of plant initial states, e.g. --x0-box=-5,-5:5,5 (write it with "
+                   "'=' for a leading minus; default [-5, 5]^n)")
+    p.add_argument("--phases", default=None, metavar="LO:HI",
+                   help="range of reference phases in radians (default 0:2pi)")
+    p.add_argument("--horizon", type=positive_float("horizon"), default=10.0,
+                   help="simulated time in seconds (default 10)")
+    p.add_argument("--L", dest="L_policy", default="adaptive", choices=("adaptive", "constant"),
+                   help="L_i policy of the trigger (default adaptive)")
+    p.add_argument("--budget", type=positive_float("budget"), default=300.0,
+                   help="wall time of the search in seconds (default 300); 40%% goes to the "
+                   "initial sample")
+    p.add_argument("--objective", default="min-gap", choices=OBJECTIVES,
+                   help="min-gap: shortest inter-event time (default); max-xt-after-entry: "
+                   "largest ||xt|| after the first entry into the r-ball; max-decrease: "
+                   "largest Vdot + (1 - sigma) alpha3 at step points with ||xt|| >= r")
+    p.add_argument("--seed", type=int, default=0, help="random seed, an integer >= 0 "
+                   "(default 0)")
+    p.add_argument("--batch", type=int, default=512,
+                   help="trajectories per engine batch, a multiple of 8 (default 512; each "
+                   "refinement generation is one batch: 8 elites x batch/8 offspring)")
+    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run, step=None, max_events=None, constant_L=False)
+
+
+def region_from_args(args, n: int, horizon: float):
+    """The :class:`~etverify.certify._region.Region` of ``--x0-box`` and ``--phases``."""
+    from etverify.certify._region import Region
+    from etverify.cli._certify import DEFAULT_BOX, DEFAULT_PHASES, _parse_range
+
+    lo, hi = np.full(n, DEFAULT_BOX[0]), np.full(n, DEFAULT_BOX[1])
+    if args.x0_box is not None:
+        lo, hi = _parse_range(args.x0_box, "x0-box", n)
+    p_lo, p_hi = DEFAULT_PHASES
+    if args.phases is not None:
+        (p_lo,), (p_hi,) = _parse_range(args.phases, "phases", 1)
+    return Region(lo, hi, float(p_lo), float(p_hi), float(horizon)).validated(n)
+
+
+def replay_command(args, x0, phase: float, horizon: float, policy: str) -> str:
+    """The ``etverify simulate`` command that replays one trajectory (floats written with
+    ``repr``, so the replay starts from the same bits)."""
+    parts = ["etverify", "simulate", "--problem", args.problem, "--reference", args.reference]
+    for flag, value in (("--sigma", args.sigma), ("--r", args.r), ("--gain", args.gain)):
+        if value is not None:
+            parts += [flag, str(value)]
+    parts += ["--x0=" + ",".join(repr(float(v)) for v in x0), "--phase", repr(float(phase)),
+              "--horizon", repr(float(horizon)), "--L", policy, "--json"]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def _progress_printer(quiet: bool):
+    if quiet:
+        return None
+    tty = sys.stderr.isatty()
+    t0 = time.perf_counter()
+    last = [-_PROGRESS_EVERY_S]
+
+    def show(message):
+        now = time.perf_counter() - t0
+        if tty:
+            print(f"\r[{now:6.1f} s] {message}\033[K", end="", file=sys.stderr, flush=True)
+        elif now - last[0] >= _PROGRESS_EVERY_S:
+            last[0] = now
+            print(f"[{now:6.1f} s] {message}", file=sys.stderr, flush=True)
+
+    return show
+
+
+def run(args) -> int:
+    from etverify.cli._simulate import engine_config
+    from etverify.falsify import falsify
+
+    if args.seed < 0:
+        raise InputError("seed", "an integer >= 0", args.seed)
+    if args.batch < _ELITES or args.batch % _ELITES:
+        raise InputError("batch", f"a multiple of {_ELITES} >= {_ELITES}", args.batch)
+    problem, reference = problem_from_args(args)
+    region = region_from_args(args, problem.n, args.horizon)
+    config = engine_config(args, region.horizon)
+    show = _progress_printer(args.quiet)
+    res = falsify(problem, reference, region, config, objective=args.objective,
+                  budget_s=args.budget, seed=args.seed, batch=args.batch, elites=_ELITES,
+                  progress=show)
+    if show is not None and sys.stderr.isatty():
+        print(file=sys.stderr)
+    out = result_json(args, problem, reference, region, config.L_policy, res)
+    if not args.json:
+        print(format_result(out))
+    print(json.dumps(out))
+    return 0
+
+
+def result_json(args, problem, reference, region, policy: str, res) -> dict:
+    """The JSON object of ``falsify --json`` (also read back by ``certify --witness``)."""
+    det = res.details
+    out = {
+        "problem": problem.name, "reference": reference.name, "L_policy": policy,
+        "objective": res.objective,
+        "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
+                   "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
+                   "horizon": region.horizon},
+        "min_inter_event": det.get("min_inter_event"),
+        "x0": [float(v) for v in res.x0], "phase": float(res.phase),
+        "event_index": det.get("event_index"), "t_event": det.get("t_event"),
+        "replay": replay_command(args, res.x0, res.phase, region.horizon, policy),
+        "evaluations": res.evaluations, "seconds": round(res.seconds, 3),
+        "value": res.value, "threshold": res.threshold,
+        "exceeds_threshold": (None if res.threshold is None else bool(res.value > res.threshold)),
+        "initial_value": res.initial_value, "initial_evaluations": res.initial_evaluations,
+        "generations": res.generations, "restarts": res.restarts, "seed": args.seed,
+        "budget": args.budget, "batch": args.batch,
+    }
+    out.update({k: det.get(k) for k in ("n_events", "xt_max_after_entry", "t_xt_max_after_entry",
+                                        "decrease_margin_max", "t_decrease_margin_max",
+                                        "flags")})
+    return out
+
+
+def format_result(o: dict) -> str:
+    reg = o["region"]
+    box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(reg["x0_lo"], reg["x0_hi"]))
+    gap = "n/a" if o["min_inter_event"] is None else f"{o['min_inter_event']:.9g} s"
+    t_ev = "n/a" if o["t_event"] is None else f"{o['t_event']:.9g} s"
+    lines = [
+        f"falsify {o['problem']}/{o['reference']} (L {o['L_policy']}, objective "
+        f"{o['objective']}): x(0) in {box}, phases [{reg['phase_lo']:g}, "
+        f"{reg['phase_hi']:g}], horizon {reg['horizon']:g} s",
+        f"  {o['evaluations']} trajectories in {o['seconds']:.1f} s ({o['initial_evaluations']} "
+        f"sampled, {o['generations']} refinement generations)",
+        f"  best: x0 = {o['x0']}, phase = {o['phase']!r}",
+        f"  shortest inter-event time {gap} (event {o['event_index']} at t = {t_ev})",
+    ]
+    if o["objective"] != "min-gap":
+        verdict = "EXCEEDS" if o["exceeds_threshold"] else "within"
+        lines.append(f"  {o['objective']}: {o['value']:.9g} ({verdict} the threshold "
+                     f"{o['threshold']:.9g}); best of the initial sample {o['initial_value']:.9g}")
+    else:
+        lines.append(f"  best of the initial sample {o['initial_value']:.9g} s")
+    if o["flags"]:
+        lines.append(f"  WARNING: the run stopped early ({', '.join(o['flags'])})")
+    lines.append(f"  replay: {o['replay']}")
+    return "\n".join(lines)

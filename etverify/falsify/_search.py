@@ -1,0 +1,161 @@
+"""The search: a space-filling sample of the region, then local refinement of the best few,
+with the engine (:func:`etverify.engine.simulate`, one batch per block or generation) as the
+inner loop, within a wall-time budget."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from etverify.certify._region import Region
+from etverify.engine import EngineConfig, simulate
+from etverify.errors import InputError
+from etverify.falsify import _design, _objectives, _refine
+
+DEFAULT_BATCH = 512  # trajectories per engine batch (the engine's default chunk on one device)
+DEFAULT_ELITES = 8
+
+
+@dataclass(frozen=True)
+class FalsifyResult:
+    """The most extreme trajectory found.
+
+    - ``objective``; ``value``: its value there (the shortest gap in s for ``min-gap``, the
+      largest ``||xt||`` after entry or decrease margin otherwise); ``threshold``: what the
+      value is checked against (``r1``, 0; None for ``min-gap``).
+    - ``x0`` ``(n,)`` and ``phase``: the trajectory; ``details``: its shortest gap
+      (``min_inter_event``, ``event_index``, ``t_event``) and the other objectives' values
+      (:func:`etverify.falsify._objectives.details`).
+    - ``initial_value``: the best value over the initial sample alone; ``evaluations``
+      (trajectories simulated), ``initial_evaluations``, ``generations``, ``restarts``,
+      ``seconds``; ``history``: ``(evaluations, seconds, best value)`` after each batch.
+    """
+
+    objective: str
+    value: float
+    threshold: float | None
+    x0: np.ndarray
+    phase: float
+    details: dict
+    initial_value: float
+    evaluations: int
+    initial_evaluations: int
+    generations: int
+    restarts: int
+    seconds: float
+    history: tuple
+
+
+class _Best:
+    """The best trajectory over every batch so far."""
+
+    def __init__(self):
+        self.loss, self.x0, self.phase, self.details = math.inf, None, math.nan, {}
+
+    def offer(self, loss, points, rollout):
+        i = int(np.argmin(loss))
+        if self.x0 is None or loss[i] < self.loss:
+            self.loss, self.x0, self.phase = float(loss[i]), points[i, :-1].copy(), \
+                float(points[i, -1])
+            self.details = _objectives.details(rollout, i)
+
+
+def falsify(problem, reference, region: Region, config: EngineConfig | None = None,
+            objective: str = "min-gap", budget_s: float | None = 300.0, seed: int = 0,
+            batch: int = DEFAULT_BATCH, elites: int = DEFAULT_ELITES,
+            initial_share: float = 0.4, n_initial: int | None = None,
+            generations: int | None = None,
+            progress: Callable[[str], None] | None = None) -> FalsifyResult:
+    """Search ``region`` for the trajectory that minimises ``objective``'s loss.
+
+    **Arguments:**
+    - ``problem``, ``reference``: the design; ``region``: x0 box, phases and horizon (the
+      engine runs to ``region.horizon``; ``config``'s other settings are kept).
+    - ``objective``: one of :data:`OBJECTIVES`; ``seed``: the random stream (with fixed
+      ``n_initial`` and ``generations`` the result is a function of the seed alone).
+    - ``budget_s``: wall time in seconds; the initial sample takes ``initial_share`` of it and
+      refinement the rest; no batch is started that the last one's duration says would end
+      past the budget. None: no time limit (then give ``n_initial`` and ``generations``).
+    - ``batch``: trajectories per engine batch; ``elites``: points refined at once (each draws
+      ``batch // elites`` offspring per generation).
+    - ``n_initial``: size of the initial sample (rounded up to whole batches) instead of the
+      time share; ``generations``: refinement generations instead of the rest of the budget.
+    - ``progress(message)``: called after each batch.
+
+    **Returns:** a :class:`FalsifyResult`.
+    """
+    if objective not in _objectives.OBJECTIVES:
+        raise InputError("objective", f"one of {_objectives.OBJECTIVES}", objective)
+    if budget_s is None and (n_initial is None or generations is None):
+        raise ValueError("without a time budget give n_initial and generations")
+    if not (isinstance(batch, int) and isinstance(elites, int) and 1 <= elites <= batch
+            and batch % elites == 0):
+        raise InputError("batch", "integers 1 <= elites <= batch, batch a multiple of elites",
+                         (batch, elites))
+    config = (EngineConfig() if config is None else config)._replace(
+        horizon=float(region.horizon)).validated()
+    if isinstance(reference, str):
+        reference = problem.reference(reference)
+    lo = np.append(region.x0_lo, region.phase_lo).astype(np.float64)
+    hi = np.append(region.x0_hi, region.phase_hi).astype(np.float64)
+    d = len(lo)
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    best, history = _Best(), []
+    counts = {"evaluations": 0, "last": 0.0}
+
+    def evaluate(u):
+        start = time.perf_counter()
+        points = _design.to_region(u, lo, hi)
+        rollout = simulate(problem, reference, points[:, :-1], points[:, -1], config,
+                           chunk=batch)
+        loss = _objectives.losses(objective, rollout)
+        best.offer(loss, points, rollout)
+        counts["evaluations"] += len(u)
+        counts["last"] = time.perf_counter() - start
+        elapsed = time.perf_counter() - t0
+        history.append((counts["evaluations"], round(elapsed, 3),
+                        _objectives.value_of(objective, best.loss)))
+        return loss
+
+    def time_left(share):
+        if budget_s is None:
+            return True
+        return time.perf_counter() - t0 + counts["last"] <= share * budget_s
+
+    def report(stage):
+        if progress is not None:
+            progress(f"{stage}: {counts['evaluations']} trajectories, best "
+                     f"{_objectives.value_of(objective, best.loss):.9g}")
+
+    # 1. the space-filling sample, one Latin-hypercube block per batch
+    sample_u, sample_loss = [], []
+    while not sample_u or (len(sample_u) * batch < n_initial if n_initial is not None
+                           else time_left(initial_share)):
+        u = _design.design_block(batch, d, rng, first=not sample_u)
+        sample_u.append(u)
+        sample_loss.append(evaluate(u))
+        report("sample")
+    u_all, loss_all = np.concatenate(sample_u), np.concatenate(sample_loss)
+    initial = _objectives.value_of(objective, float(np.min(loss_all)))
+    n_sample = counts["evaluations"]
+
+    # 2. refinement of the best few, one generation per batch
+    state = _refine.select_elites(u_all, loss_all, min(elites, len(u_all)))
+    lam = batch // len(state.u)
+    done = 0
+    while (done < generations) if generations is not None else time_left(1.0):
+        children = _refine.offspring(state, lam, rng)
+        state = _refine.update(state, children, evaluate(children), lam)
+        done += 1
+        report(f"refine {done}")
+    return FalsifyResult(
+        objective=objective, value=_objectives.value_of(objective, best.loss),
+        threshold=_objectives.threshold(objective, problem), x0=best.x0, phase=best.phase,
+        details=best.details, initial_value=initial, evaluations=counts["evaluations"],
+        initial_evaluations=n_sample, generations=done, restarts=state.restarts,
+        seconds=time.perf_counter() - t0, history=tuple(history))
