@@ -70,7 +70,7 @@ def main():
         i = int(np.argmin(gaps))
         random_min = float(gaps[i])
         print(f"random sample: {random_min!r} s at x0 = {x0s[i].tolist()}, phase = "
-              f"{phases[i]!r}; {args.n} trajectories in {t_random:.1f} s", flush=True)
+              f"{float(phases[i])!r}; {args.n} trajectories in {t_random:.1f} s", flush=True)
         print(f"witness <= random minimum: {w['min_inter_event'] <= random_min} "
               f"(ratio {w['min_inter_event'] / random_min:.4f})")
 

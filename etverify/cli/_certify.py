@@ -8,6 +8,9 @@ its ratio to the bound. The last line of stdout is one JSON object (``T_certifie
 ``observed_min`` and ``ratio`` when a sweep is given, ...). Exit status: 0; 1 when a sweep
 shows an inter-event time below the certified bound (a broken premise or a bug: it is named);
 2 for bad input. Method and soundness: docs/certify.md.
+
+``--witness FILE`` or ``--falsify-budget S`` add the bracket ``[T_certified, witness]``
+(etverify/cli/_bracket.py, docs/falsify.md).
 """
 
 from __future__ import annotations
@@ -20,8 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from etverify.cli._bracket import add_bracket_arguments, bracket_fields, bracket_lines
-from etverify.cli._bracket import witness_from_args
+from etverify.cli import _bracket
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
 from etverify.errors import InputError
 
@@ -59,7 +61,7 @@ def register(subparsers):
     p.add_argument("--sweep", default=None, metavar="OUT",
                    help="a sweep output folder over the same region: report the observed "
                    "minimum inter-event time and the ratio to the bound")
-    add_bracket_arguments(p)
+    _bracket.add_bracket_arguments(p)
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
@@ -158,7 +160,7 @@ def run(args) -> int:
                          "certified region", f"sweep x0 in {s_lo.tolist()}..{s_hi.tolist()}, "
                          f"phases [{p_lo}, {p_hi}], horizon {hz}")
     policy = args.L_policy or "adaptive"
-    witness = witness_from_args(args, problem, reference, region, policy)
+    witness = _bracket.witness_from_args(args, problem, reference, region, policy)
     show = not (args.quiet or args.json) and sys.stderr.isatty()
     t0 = time.perf_counter()
 
@@ -198,8 +200,8 @@ def run(args) -> int:
                 "trajectory": i, "x0": table["x0"][i].tolist(), "phase": float(table["phase"][i]),
                 "event_index": int(table["min_inter_event_index"][i]), "gap": float(gaps[i])}
             status = 1
-    out.update(bracket_fields(args, problem, reference, region, policy, res.T_certified,
-                              witness, progress))
+    out.update(_bracket.bracket_fields(args, problem, reference, region, policy,
+                                       res.T_certified, witness, progress))
     if out.get("sound_on_witness") is False:
         status = 1
     if not args.json:
@@ -234,7 +236,7 @@ def _report(o: dict) -> str:
             lines.append(f"  FALSIFIED: trajectory {ce['trajectory']} (x0 = {ce['x0']}, phase = "
                          f"{ce['phase']!r}) has a gap of {ce['gap']:.6g} s at event "
                          f"{ce['event_index']}, below the bound: a premise fails or a bug")
-    lines += bracket_lines(o)
+    lines += _bracket.bracket_lines(o)
     for note in o["notes"]:
         lines.append(f"  note: {note}")
     return "\n".join(lines)

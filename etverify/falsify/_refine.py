@@ -4,9 +4,10 @@ Each of ``k`` elites (a point of the unit cube, its loss and its step size) draw
 Gaussian offspring, clipped onto the cube (so that the search reaches the box's faces); all
 ``k * lambda`` offspring are one engine batch. An elite moves to its best offspring when that
 one is strictly better and then doubles its step (capped); otherwise it halves it. An elite whose
-step falls below ``min_step`` has converged: it is replaced by the next unused candidate of the
-ranked initial sample, with a fresh step. The loss need not be smooth or even continuous (an
-event sequence changes at a bifurcation); the strategy only compares values.
+step falls below ``MIN_STEP`` has converged: it is replaced by the best unused candidate of
+the ranked initial sample that lies away from the other elites, with a fresh step. The loss
+need not be smooth or even continuous (an event sequence changes at a bifurcation); the
+strategy only compares values.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ INITIAL_STEP = 0.05  # in units of the box's widths
 MAX_STEP = 0.5
 MIN_STEP = 1e-9
 GROW, SHRINK = 2.0, 0.5
+MIN_DISTANCE = 0.02  # max-norm distance in the unit cube between elites at selection
 
 
 @dataclass
@@ -35,7 +37,8 @@ class Elites:
     restarts: int = 0
 
 
-def select_elites(u: np.ndarray, loss: np.ndarray, k: int, min_distance: float = 0.02) -> Elites:
+def select_elites(u: np.ndarray, loss: np.ndarray, k: int,
+                  min_distance: float = MIN_DISTANCE) -> Elites:
     """The ``k`` best points of a sample (finite losses first), skipping any within
     ``min_distance`` (max-norm, unit cube) of one already chosen so that the elites differ;
     the rest of the ranking is the restart pool."""
@@ -77,8 +80,14 @@ def update(elites: Elites, children: np.ndarray, child_loss: np.ndarray, lam: in
         if not len(elites.pool):
             elites.step[j] = INITIAL_STEP  # nothing left to restart from: widen in place
             continue
-        elites.u[j], elites.loss[j] = elites.pool[0], elites.pool_loss[0]
-        elites.pool, elites.pool_loss = elites.pool[1:], elites.pool_loss[1:]
+        # the best unused candidate away from the other elites (else the best unused one)
+        others = np.delete(elites.u, j, axis=0)
+        far = np.ones(len(elites.pool), bool) if not len(others) else np.min(np.max(np.abs(
+            elites.pool[:, None, :] - others[None, :, :]), axis=2), axis=1) >= MIN_DISTANCE
+        i = int(np.argmax(far)) if np.any(far) else 0
+        elites.u[j], elites.loss[j] = elites.pool[i], elites.pool_loss[i]
+        elites.pool = np.delete(elites.pool, i, axis=0)
+        elites.pool_loss = np.delete(elites.pool_loss, i)
         elites.step[j] = INITIAL_STEP
         elites.restarts += 1
     return elites
