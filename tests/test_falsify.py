@@ -34,7 +34,7 @@ def result():
 
 
 def _own_initial_sample():
-    """The search's initial sample, drawn again from the seed and simulated in one batch."""
+    """The search's initial sample, drawn again from the seed."""
     rng = np.random.default_rng(SEED)
     u = np.concatenate([design_block(BATCH, 3, rng, first=(b == 0))
                         for b in range(N_INITIAL // BATCH)])
@@ -45,7 +45,7 @@ def _own_initial_sample():
 
 def test_witness_no_worse_than_its_initial_sample(result):
     pts = _own_initial_sample()
-    ro = simulate(SPRING, "case1", pts[:, :2], pts[:, 2], CONFIG)
+    ro = simulate(SPRING, "case1", pts[:, :2], pts[:, 2], CONFIG, chunk=BATCH)  # one compile
     gaps = np.diff(ro.event_times, axis=1)  # every gap, not the engine's running minimum
     sample_min = float(np.nanmin(gaps))
     assert result.evaluations == N_INITIAL + GENERATIONS * BATCH
