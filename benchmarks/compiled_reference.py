@@ -174,19 +174,22 @@ def compare(engine_rollout, compiled: dict) -> dict:
     n_e = np.asarray(engine_rollout.n_events)
     n_c = np.asarray(compiled["n_events"])
     same = n_e == n_c
-    dt = 0.0
+    per = [0.0]
     for i in np.nonzero(same)[0]:
         k = int(n_e[i])
         if k:
             diff = np.abs(engine_rollout.event_times[i, :k] - compiled["event_times"][i, :k])
-            dt = max(dt, float(np.max(diff)))
-    return dict(equal=int(np.sum(same)), total=len(same), max_dt=dt,
+            per.append(float(np.max(diff)))
+    return dict(equal=int(np.sum(same)), total=len(same), max_dt=max(per),
+                median_dt=float(np.median(per)), q99_dt=float(np.quantile(per, 0.99)),
                 differing=np.nonzero(~same)[0].tolist())
 
 
 def main(argv=None):
     import _common  # noqa: F401  (repository root on sys.path)
 
+    # one JAX CPU device per core (importing etverify runs JAX: see benchmarks/rollout.py)
+    os.environ.setdefault("JAX_NUM_CPU_DEVICES", str(len(os.sched_getaffinity(0))))
     import etverify
 
     etverify.configure()
@@ -217,7 +220,8 @@ def main(argv=None):
     print(f"engine {t_engine:.2f} s (with compilation), compiled reference {t_c:.2f} s; "
           f"events engine {int(np.sum(eng.n_events))}, compiled {int(np.sum(ref['n_events']))}")
     print(f"event counts equal on {cmp['equal']} of {cmp['total']}; max |dt| of event times "
-          f"(equal counts) {cmp['max_dt']:.3g} s; flags set: engine "
+          f"(equal counts) {cmp['max_dt']:.3g} s (per trajectory: median {cmp['median_dt']:.2g} s, "
+          f"99% {cmp['q99_dt']:.2g} s); flags set: engine "
           f"{int(np.sum(eng.overflow | eng.diverged | eng.truncated))}, compiled "
           f"{int(np.sum(ref['flags'] != 0))}")
     for i in cmp["differing"][:10]:

@@ -1,24 +1,40 @@
 """Rollout speed: compile time, wall time, trajectory-steps/s and peak RSS per batch size,
-with the scipy per-trajectory loop on a few of the same trajectories at the same check spacing.
+with the scipy per-trajectory loop on a few of the same trajectories at the same check spacing,
+and with the compiled reference (benchmarks/compiled_reference.c: the engine's algorithm as a
+plain C loop, OpenMP over the cores) on the largest batch.
 
     python benchmarks/rollout.py [--batches 1 1024 16384] [--reference case1] [--scipy 3]
+                                 [--no-compiled] [--threads N]
 
-The comparison is a ratio measured in one run (the machine is shared and noisy): scipy's
-time per trajectory over the engine's time per trajectory at the largest batch.
+The comparisons are ratios measured in one run (the machine is shared and noisy): scipy's
+time per trajectory over the engine's time per trajectory at the largest batch, and the
+engine's time over the compiled reference's on that same batch, timed right after it (with
+the machine's load average). The compiled reference's time leaves out its build (cc) and the
+initial states (the reference's ``initial(phase)``, computed in JAX for both); the engine's
+leaves out its compilation.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import _common
-import jax
-import numpy as np
 
-import etverify
-from etverify.engine import EngineConfig, simulate
-from etverify.problem import load_problem
+# One JAX CPU device per core, chosen before anything imports JAX: importing etverify runs a JAX
+# computation (etverify/bounds/_rounding.py's self-test), after which configure() can no
+# longer set the device count, and the engine would run on one device.
+os.environ.setdefault("JAX_NUM_CPU_DEVICES", str(len(os.sched_getaffinity(0))
+                                                 if hasattr(os, "sched_getaffinity")
+                                                 else os.cpu_count() or 1))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+import etverify  # noqa: E402
+from etverify.engine import EngineConfig, simulate  # noqa: E402
+from etverify.problem import load_problem  # noqa: E402
 
 etverify.configure()  # float64 and one CPU device per core, before any JAX computation
 
@@ -29,6 +45,9 @@ def main():
     ap.add_argument("--reference", default="case1")
     ap.add_argument("--scipy", type=int, default=3, help="scipy trajectories to time")
     ap.add_argument("--horizon", type=float, default=10.0)
+    ap.add_argument("--no-compiled", action="store_true", help="skip the compiled reference")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="OpenMP threads of the compiled reference (0: all cores)")
     args = ap.parse_args()
     problem = load_problem("spring")
     config = EngineConfig(horizon=args.horizon)
@@ -53,6 +72,8 @@ def main():
         per_traj = wall / batch
         print(f"{batch:7d} {compile_s:10.2f} {wall:8.2f} {steps / wall:13.3g} {iters / wall:10.3g} "
               f"{1e3 * per_traj:8.3f} {_common.peak_rss_mib():13.0f}", flush=True)
+    if not args.no_compiled:
+        compiled_ratio(problem, args, config, x0s, phases, res, wall)
     if args.scipy > 0:
         from tests.scipy_reference import simulate_reference
 
@@ -67,6 +88,32 @@ def main():
         scipy_per = float(np.mean(times))
         print(f"ratio scipy per-trajectory / engine per-trajectory (batch {args.batches[-1]}): "
               f"{scipy_per / per_traj:.0f}x")
+
+
+def compiled_ratio(problem, args, config, x0s, phases, res, engine_wall):
+    """Time the compiled reference on the largest batch right after the engine and print the
+    ratio engine / compiled, both times, the load averages and the event-count agreement."""
+    import compiled_reference as cref
+
+    if cref.compiler() is None or args.reference not in ("case1", "case2"):
+        print("compiled reference: skipped (no C compiler, or a reference it does not know)")
+        return
+    cref.build()
+    y0s, modes = cref.initial_states(problem, args.reference, x0s, phases)
+    params = cref.spring_params(problem, args.reference, config)
+    load_before = os.getloadavg()
+    start = time.perf_counter()
+    out = cref.run(params, y0s, modes, threads=args.threads)
+    wall = time.perf_counter() - start
+    load_after = os.getloadavg()
+    same = int(np.sum(out["n_events"] == res.n_events))
+    print(f"compiled reference (cc -O3 -fopenmp, {args.threads or os.cpu_count()} threads), "
+          f"batch {len(x0s)}: {wall:.2f} s; engine {engine_wall:.2f} s; event counts equal on "
+          f"{same} of {len(x0s)}; load average (1, 5, 15 min) before "
+          f"{tuple(round(v, 2) for v in load_before)}, after "
+          f"{tuple(round(v, 2) for v in load_after)}")
+    print(f"ratio engine / compiled reference (batch {len(x0s)}): {engine_wall / wall:.2f}x",
+          flush=True)
 
 
 if __name__ == "__main__":
