@@ -5,7 +5,8 @@
  * Per trajectory, each iteration integrates one RK4 step from the current point and is one of
  * (as in _lane_body):
  *   STEP    a full step h (clipped to the horizon); a hit (c >= 0 at its end) starts REFINE on
- *           [0, h]; else, if the Hermite cubics of (h1, h2, s) suggest c >= 0 inside the step,
+ *           [0, h]; else, unless the step is surely quiet (the Bernstein test of the engine's
+ *           fast path), if the Hermite cubics of (h1, h2, s) suggest c >= 0 inside the step,
  *           PROBE the suspected point; else accept the step.
  *   REFINE  one trial on the bracket [lo, hi] (Newton aimed tol/4 past the root, else Illinois
  *           regula falsi, bisection after two iterations that did not halve the bracket; the
@@ -225,6 +226,21 @@ static int hermite_suspect(const double *c0, const double *d0, const double *c1,
     return best_val >= 0.0;
 }
 
+/* True where no candidate point of hermite_suspect can have c >= 0 and the step has no hit
+ * (_surely_quiet of etverify/engine/_schedule.py: a cubic lies below its Bernstein control
+ * points). The engine takes such a step as a plain step without the probe test; so does this
+ * loop, so that both decide alike even where rounding would make the two tests disagree. */
+static int surely_quiet(const double *c0, const double *d0, const double *c1, const double *d1,
+                        double tau) {
+    double top[3];
+    for (int j = 0; j < 3; j++) {
+        double m0 = tau * d0[j], m1 = tau * d1[j];
+        double t = dmax(dmax(c0[j], c1[j]), dmax(c0[j] + m0 / 3.0, c1[j] - m1 / 3.0));
+        top[j] = t + 1e-12 * (((fabs(c0[j]) + fabs(c1[j])) + fabs(m0)) + fabs(m1));
+    }
+    return dmax(dmin(top[0], top[1]), top[2]) < 0.0;
+}
+
 static void rk4(const Params *p, const double *y, double tau, const double *k1, double u,
                 double mode, double *out) {
     double k2[6], k3[6], k4[6], tmp[6];
@@ -323,7 +339,9 @@ static void run_lane(const Params *p, const double *y0, double mode0, double *ev
         int in_restart = st == RESTART;
         int suspect = 0;
         double theta = 0.5;
-        if (p->interpolant_check != 0.0 && in_step && !hit)  /* only a STEP reads it */
+        /* only a STEP reads the probe test, and not where the step is surely quiet */
+        if (p->interpolant_check != 0.0 && in_step && !hit
+            && !surely_quiet(comp0, dcomp0, comp1, dcomp1, tau))
             suspect = hermite_suspect(comp0, dcomp0, comp1, dcomp1, tau, &theta);
 
         /* the REFINE bracket (also started by a STEP or PROBE that hits) */
