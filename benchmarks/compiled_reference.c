@@ -42,7 +42,12 @@ typedef struct {
     double sigma, r, k1, k2, d1, lam_min, lam_max, a, pb_norm;
     double step, event_tol, horizon, divergence_bound;
     double case2, adaptive, interpolant_check, max_events;
+    double r1, p00, p01, p10, p11;  /* the ultimate bound r1 and V's matrix P */
 } Params;
+
+/* Per-trajectory statistics, as the engine's Rollout has them (etverify/engine/_config.py). */
+enum { ST_T_ENTRY, ST_T_ENTRY_R1, ST_EVENTS_BEFORE_ENTRY, ST_DECREASE_MAX, ST_T_DECREASE_MAX,
+       N_STATS };
 
 /* xi = [x - xd; xd; v] and its rate along y' = f. */
 static void xi_of(const Params *p, const double *y, double mode, double *xi) {
@@ -258,7 +263,40 @@ typedef struct {
     int started, status, n_events, overflow;
     double *events;
     long n_events_cap;
+    int entered, entered_r1, events_before_entry;
+    double t_entry, t_entry_r1, decrease_max, t_decrease_max;
 } Lane;
+
+static double norm_xt_of_y(const double *y) {
+    double a = y[0] - y[2], b = y[1] - y[3];
+    return sqrt(a * a + b * b);
+}
+
+/* First entries into the r- and r1-balls, by linear interpolation of ||xt|| (_record_entry). */
+static void record_entry(const Params *p, Lane *ln, double t_old, double s_old, double t_new,
+                         double s_new) {
+    double radius[2] = {p->r, p->r1};
+    for (int k = 0; k < 2; k++) {
+        int *entered = k == 0 ? &ln->entered : &ln->entered_r1;
+        double *t_entry = k == 0 ? &ln->t_entry : &ln->t_entry_r1;
+        if (*entered || !(s_new < radius[k])) continue;
+        double frac = s_old > s_new ? (s_old - radius[k]) / (s_old - s_new) : 0.0;
+        *t_entry = t_old + clip(frac, 0.0, 1.0) * (t_new - t_old);
+        *entered = 1;
+        if (k == 0) ln->events_before_entry = ln->n_events;
+    }
+}
+
+/* Vdot + (1 - sigma) alpha3(||xt||) at y with y' = f (the engine's decrease margin,
+ * eqn:Vdot_neg holds where it is <= 0); V = xt^T P xt. */
+static double decrease(const Params *p, const double *y, const double *f) {
+    double x0 = y[0] - y[2], x1 = y[1] - y[3];
+    double d0 = f[0] - f[2], d1 = f[1] - f[3];
+    double g0 = (p->p00 * x0 + p->p01 * x1) + (x0 * p->p00 + x1 * p->p10);
+    double g1 = (p->p10 * x0 + p->p11 * x1) + (x0 * p->p01 + x1 * p->p11);
+    double s = sqrt(x0 * x0 + x1 * x1);
+    return (g0 * d0 + g1 * d1) + (1.0 - p->sigma) * (p->a * (s * s));
+}
 
 /* At a located point: switch the input if due, then fire an event if the trigger holds (_land). */
 static void land(const Params *p, Lane *ln, double t_new, const double *y_new, int check_switch) {
@@ -293,13 +331,17 @@ static void land(const Params *p, Lane *ln, double t_new, const double *y_new, i
 /* One trajectory from y0 (with the exogenous mode mode0) to the horizon. */
 static void run_lane(const Params *p, const double *y0, double mode0, double *events,
                      int *n_events, double *t_end, int *flags, long *n_iter_out,
-                     long *n_probes_out) {
+                     long *n_probes_out, double *stats) {
     const double h = p->step, tol = p->event_tol, horizon = p->horizon;
     Lane ln = {0};
     ln.mode = mode0;
     ln.events = events;
     ln.n_events_cap = (long)p->max_events;
+    ln.t_entry = ln.t_entry_r1 = ln.t_decrease_max = NAN;
+    ln.decrease_max = -INFINITY;
     double zero6[6] = {0};
+    double s0 = norm_xt_of_y(y0);
+    record_entry(p, &ln, 0.0, s0, 0.0, s0);
     land(p, &ln, 0.0, y0, 0);  /* t_0 = 0 if ||xt(0)|| >= r */
     ln.status = RESTART;
     double lo = 0, hi = 0, c_lo = 0, c_hi = 0, width_ref = 0, tau_last = 0, c_last = 0;
@@ -384,15 +426,24 @@ static void run_lane(const Params *p, const double *y0, double mode0, double *ev
         n_iter += 1;
 
         if (converged) {
-            land(p, &ln, ln.t + hi, y_hi, 1);
+            double t_new = ln.t + hi;
+            record_entry(p, &ln, ln.t, norm_xt_of_y(ln.y), t_new, norm_xt_of_y(y_hi));
+            land(p, &ln, t_new, y_hi, 1);
         } else if (accept_plain) {
             const double *y_plain = in_probe ? y_full : y_try;
-            ln.t = ln.t + (in_probe ? tau_full : tau);
+            double t_new = ln.t + (in_probe ? tau_full : tau);
+            record_entry(p, &ln, ln.t, norm_xt_of_y(ln.y), t_new, norm_xt_of_y(y_plain));
+            ln.t = t_new;
             for (int i = 0; i < 6; i++) ln.y[i] = y_plain[i];
         }
         if (step_plain || in_restart) {
             for (int i = 0; i < 6; i++) k1[i] = f_try[i];
             for (int j = 0; j < 3; j++) comp0[j] = comp1[j], dcomp0[j] = dcomp1[j];
+            /* the decrease on [t_i, t_{i+1}) at each new point, with the control from it on */
+            if (ln.started && comp1[1] >= 0.0) {
+                double margin = decrease(p, y_try, f_try);
+                if (margin > ln.decrease_max) ln.decrease_max = margin, ln.t_decrease_max = ln.t;
+            }
         }
         int next = (step_plain || in_restart) ? STEP
                    : ((accept_plain || converged) ? RESTART
@@ -409,12 +460,18 @@ static void run_lane(const Params *p, const double *y0, double mode0, double *ev
              | (ln.status != DONE ? FLAG_TRUNCATED : 0);
     *n_iter_out = n_iter;
     *n_probes_out = n_probes;
+    stats[ST_T_ENTRY] = ln.t_entry;
+    stats[ST_T_ENTRY_R1] = ln.t_entry_r1;
+    stats[ST_EVENTS_BEFORE_ENTRY] = ln.entered ? ln.events_before_entry : ln.n_events;
+    stats[ST_DECREASE_MAX] = ln.decrease_max;
+    stats[ST_T_DECREASE_MAX] = ln.t_decrease_max;
 }
 
-/* The batch: y0s (batch x 6), modes (batch), event_times (batch x max_events, or NULL). */
+/* The batch: y0s (batch x 6), modes (batch), event_times (batch x max_events, or NULL),
+ * stats (batch x N_STATS). */
 int et_rollout(const double *params, long batch, const double *y0s, const double *modes,
                double *event_times, int *n_events, double *t_end, int *flags, long *n_iter,
-               long *n_probes, int threads) {
+               long *n_probes, double *stats, int threads) {
     const Params *p = (const Params *)params;
     long max_events = (long)p->max_events;
 #ifdef _OPENMP
@@ -423,7 +480,8 @@ int et_rollout(const double *params, long batch, const double *y0s, const double
 #pragma omp parallel for schedule(dynamic, 16)
     for (long b = 0; b < batch; b++) {
         run_lane(p, y0s + 6 * b, modes[b], event_times ? event_times + max_events * b : NULL,
-                 n_events + b, t_end + b, flags + b, n_iter + b, n_probes + b);
+                 n_events + b, t_end + b, flags + b, n_iter + b, n_probes + b,
+                 stats + N_STATS * b);
     }
     return 0;
 }

@@ -32,7 +32,10 @@ SOURCE = Path(__file__).with_name("compiled_reference.c")
 # The C struct Params, field by field (all doubles).
 PARAM_NAMES = ("sigma", "r", "k1", "k2", "d1", "lam_min", "lam_max", "a", "pb_norm", "step",
                "event_tol", "horizon", "divergence_bound", "case2", "adaptive",
-               "interpolant_check", "max_events")
+               "interpolant_check", "max_events", "r1", "p00", "p01", "p10", "p11")
+# The per-trajectory statistics the C loop returns, in its order (named as in Rollout).
+STAT_NAMES = ("t_first_entry", "t_first_entry_r1", "events_before_entry",
+              "decrease_margin_max", "t_decrease_margin_max")
 FLAG_OVERFLOW, FLAG_DIVERGED, FLAG_TRUNCATED = 1, 2, 4
 
 _LIB = None
@@ -63,7 +66,8 @@ def build():
     dp = ctypes.POINTER(ctypes.c_double)
     ip = ctypes.POINTER(ctypes.c_int)
     lp = ctypes.POINTER(ctypes.c_long)
-    lib.et_rollout.argtypes = [dp, ctypes.c_long, dp, dp, dp, ip, dp, ip, lp, lp, ctypes.c_int]
+    lib.et_rollout.argtypes = [dp, ctypes.c_long, dp, dp, dp, ip, dp, ip, lp, lp, dp,
+                               ctypes.c_int]
     lib.et_rollout.restype = ctypes.c_int
     _LIB = lib
     return lib
@@ -89,7 +93,8 @@ def spring_params(problem, reference: str, config) -> np.ndarray:
                   case2=float(reference == "case2"),
                   adaptive=float(config.L_policy == "adaptive"),
                   interpolant_check=float(config.interpolant_check),
-                  max_events=float(config.max_events))
+                  max_events=float(config.max_events), r1=problem.r1,
+                  p00=lyap.P[0, 0], p01=lyap.P[0, 1], p10=lyap.P[1, 0], p11=lyap.P[1, 1])
     return np.array([float(values[k]) for k in PARAM_NAMES], dtype=np.float64)
 
 
@@ -128,7 +133,8 @@ def run(params: np.ndarray, y0s: np.ndarray, modes: np.ndarray, threads: int = 0
         keep_events: bool = True) -> dict:
     """The C loop on a batch. **Returns:** ``n_events``, ``event_times`` (``(batch,
     max_events)``, valid up to ``n_events``; None without ``keep_events``), ``t_end``,
-    ``flags`` (1 overflow, 2 diverged, 4 truncated), ``n_iterations``, ``n_probes``."""
+    ``flags`` (1 overflow, 2 diverged, 4 truncated), ``n_iterations``, ``n_probes`` and the
+    statistics of STAT_NAMES (as the engine's Rollout defines them)."""
     lib = build()
     batch = len(y0s)
     max_events = int(params[PARAM_NAMES.index("max_events")])
@@ -142,6 +148,7 @@ def run(params: np.ndarray, y0s: np.ndarray, modes: np.ndarray, threads: int = 0
     flags = np.zeros(batch, np.intc)
     n_iter = np.zeros(batch, np.int_)
     n_probes = np.zeros(batch, np.int_)
+    stats = np.zeros((batch, len(STAT_NAMES)))
 
     def ptr(a, kind):
         return None if a is None else a.ctypes.data_as(ctypes.POINTER(kind))
@@ -150,12 +157,15 @@ def run(params: np.ndarray, y0s: np.ndarray, modes: np.ndarray, threads: int = 0
                    ptr(modes, ctypes.c_double), ptr(events, ctypes.c_double),
                    ptr(n_events, ctypes.c_int), ptr(t_end, ctypes.c_double),
                    ptr(flags, ctypes.c_int), ptr(n_iter, ctypes.c_long),
-                   ptr(n_probes, ctypes.c_long), int(threads))
+                   ptr(n_probes, ctypes.c_long), ptr(stats, ctypes.c_double), int(threads))
     if events is not None:
         mask = np.arange(max_events)[None, :] >= n_events[:, None]
         events[mask] = np.nan
-    return dict(n_events=n_events.astype(np.int64), event_times=events, t_end=t_end, flags=flags,
-                n_iterations=n_iter, n_probes=n_probes)
+    out = dict(n_events=n_events.astype(np.int64), event_times=events, t_end=t_end, flags=flags,
+               n_iterations=n_iter, n_probes=n_probes)
+    out.update({name: stats[:, k] for k, name in enumerate(STAT_NAMES)})
+    out["events_before_entry"] = out["events_before_entry"].astype(np.int64)
+    return out
 
 
 def simulate_compiled(problem, reference: str, x0s, phases, config=None, threads: int = 0,
@@ -174,15 +184,28 @@ def compare(engine_rollout, compiled: dict) -> dict:
     n_e = np.asarray(engine_rollout.n_events)
     n_c = np.asarray(compiled["n_events"])
     same = n_e == n_c
-    per = [0.0]
+    per = []
     for i in np.nonzero(same)[0]:
         k = int(n_e[i])
         if k:
             diff = np.abs(engine_rollout.event_times[i, :k] - compiled["event_times"][i, :k])
             per.append(float(np.max(diff)))
-    return dict(equal=int(np.sum(same)), total=len(same), max_dt=max(per),
+    per = np.asarray(per or [0.0])
+
+    def worst(name):  # largest |difference| of a statistic, NaN where only one side is NaN
+        e, c = np.asarray(getattr(engine_rollout, name)), np.asarray(compiled[name])
+        both_nan = np.isnan(e) & np.isnan(c)
+        d = np.where(both_nan, 0.0, np.abs(e - c))
+        return float(np.max(d)) if np.all(np.isfinite(d)) else float("nan")
+
+    return dict(equal=int(np.sum(same)), total=len(same), max_dt=float(np.max(per)),
                 median_dt=float(np.median(per)), q99_dt=float(np.quantile(per, 0.99)),
-                differing=np.nonzero(~same)[0].tolist())
+                differing=np.nonzero(~same)[0].tolist(),
+                events_before_entry_equal=int(np.sum(
+                    np.asarray(engine_rollout.events_before_entry)
+                    == compiled["events_before_entry"])),
+                max_dt_entry=worst("t_first_entry"), max_dt_entry_r1=worst("t_first_entry_r1"),
+                max_d_decrease=worst("decrease_margin_max"))
 
 
 def main(argv=None):
@@ -224,6 +247,10 @@ def main(argv=None):
           f"99% {cmp['q99_dt']:.2g} s); flags set: engine "
           f"{int(np.sum(eng.overflow | eng.diverged | eng.truncated))}, compiled "
           f"{int(np.sum(ref['flags'] != 0))}")
+    print(f"statistics: events before the r-ball entry equal on "
+          f"{cmp['events_before_entry_equal']} of {cmp['total']}; max |dt| of the first entry "
+          f"into the r-ball {cmp['max_dt_entry']:.3g} s, the r1-ball {cmp['max_dt_entry_r1']:.3g}"
+          f" s; max |difference| of the decrease margin max {cmp['max_d_decrease']:.3g}")
     for i in cmp["differing"][:10]:
         print(f"  differs: #{i} x0 = {x0s[i].tolist()}, phase {phases[i]!r}: engine "
               f"{int(eng.n_events[i])}, compiled {int(ref['n_events'][i])}")
