@@ -64,16 +64,17 @@ def main():
         simulate(problem, args.reference, x0s[: min(batch, 1024)], phases[: min(batch, 1024)],
                  config._replace(horizon=1e-3))
         compile_s = time.perf_counter() - start
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         res = simulate(problem, args.reference, x0s, phases, config)
         wall = time.perf_counter() - start
+        cpu = time.process_time() - cpu_start
         steps = float(np.sum(res.n_steps))
         iters = float(np.sum(res.n_iterations))
         per_traj = wall / batch
         print(f"{batch:7d} {compile_s:10.2f} {wall:8.2f} {steps / wall:13.3g} {iters / wall:10.3g} "
               f"{1e3 * per_traj:8.3f} {_common.peak_rss_mib():13.0f}", flush=True)
     if not args.no_compiled:
-        compiled_ratio(problem, args, config, x0s, phases, res, wall)
+        compiled_ratio(problem, args, config, x0s, phases, res, wall, cpu)
     if args.scipy > 0:
         from tests.scipy_reference import simulate_reference
 
@@ -90,9 +91,10 @@ def main():
               f"{scipy_per / per_traj:.0f}x")
 
 
-def compiled_ratio(problem, args, config, x0s, phases, res, engine_wall):
+def compiled_ratio(problem, args, config, x0s, phases, res, engine_wall, engine_cpu):
     """Time the compiled reference on the largest batch right after the engine and print the
-    ratio engine / compiled, both times, the load averages and the event-count agreement."""
+    ratio engine / compiled, both times (wall and CPU seconds of this process, all threads),
+    the load averages and the event-count agreement."""
     import compiled_reference as cref
 
     if cref.compiler() is None or args.reference not in ("case1", "case2"):
@@ -102,18 +104,20 @@ def compiled_ratio(problem, args, config, x0s, phases, res, engine_wall):
     y0s, modes = cref.initial_states(problem, args.reference, x0s, phases)
     params = cref.spring_params(problem, args.reference, config)
     load_before = os.getloadavg()
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     out = cref.run(params, y0s, modes, threads=args.threads)
     wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
     load_after = os.getloadavg()
     same = int(np.sum(out["n_events"] == res.n_events))
     print(f"compiled reference (cc -O3 -fopenmp, {args.threads or os.cpu_count()} threads), "
-          f"batch {len(x0s)}: {wall:.2f} s; engine {engine_wall:.2f} s; event counts equal on "
+          f"batch {len(x0s)}: {wall:.2f} s (CPU {cpu:.2f} s); engine {engine_wall:.2f} s (CPU "
+          f"{engine_cpu:.2f} s); event counts equal on "
           f"{same} of {len(x0s)}; load average (1, 5, 15 min) before "
           f"{tuple(round(v, 2) for v in load_before)}, after "
           f"{tuple(round(v, 2) for v in load_after)}")
-    print(f"ratio engine / compiled reference (batch {len(x0s)}): {engine_wall / wall:.2f}x",
-          flush=True)
+    print(f"ratio engine / compiled reference (batch {len(x0s)}): {engine_wall / wall:.2f}x "
+          f"(CPU seconds: {engine_cpu / cpu:.2f}x)", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""The compiled reference (benchmarks/compiled_reference.c) against the engine.
+"""The compiled reference (benchmarks/compiled_reference.c) against the engine (Issue 15).
 
 The C loop is a separate implementation of the engine's algorithm (RK4, the Hermite probe, the
 locator placing each event at its bracket's ``hi``, the r-ball rule, u = 0 before t_0, adaptive
@@ -56,6 +56,27 @@ def test_same_event_counts_and_times_as_the_engine(spring):
     assert np.all(ref["flags"] == 0)
     np.testing.assert_array_equal(ref["n_events"], eng.n_events)
     assert eng.event_times[4, 0] > 0.0  # the start inside the r-ball has t_0 > 0
+    for i, k in enumerate(eng.n_events):
+        np.testing.assert_allclose(ref["event_times"][i, :k], eng.event_times[i, :k], rtol=0,
+                                   atol=TIME_TOL)
+    # the r-ball statistics: starts 3 and 4 enter it within the horizon
+    assert np.all(np.isfinite(eng.t_first_entry[3:]))
+    np.testing.assert_array_equal(ref["events_before_entry"], eng.events_before_entry)
+    np.testing.assert_allclose(ref["t_first_entry"], eng.t_first_entry, rtol=0, atol=TIME_TOL)
+    np.testing.assert_allclose(ref["decrease_margin_max"], eng.decrease_margin_max, rtol=1e-9,
+                               atol=1e-12)
+
+
+def test_case2_same_event_counts_as_the_engine(spring):
+    """Case II: the quantized input's jumps are located like events (the switching function
+    ``s`` in ``c = max(min(h1, h2), s)``)."""
+    x0s, phases = np.array([(5.0, -1.0), (-2.0, -3.5)]), np.array([0.0, 2.9])
+    config = EngineConfig(horizon=HORIZON)
+    eng = simulate(spring, "case2", x0s, phases, config)
+    ref = cref.simulate_compiled(spring, "case2", x0s, phases, config)
+    assert np.all(ref["flags"] == 0)
+    assert np.all(eng.jumps > 0)
+    np.testing.assert_array_equal(ref["n_events"], eng.n_events)
     for i, k in enumerate(eng.n_events):
         np.testing.assert_allclose(ref["event_times"][i, :k], eng.event_times[i, :k], rtol=0,
                                    atol=TIME_TOL)
