@@ -255,7 +255,8 @@ static void rk4(const Params *p, const double *y, double tau, const double *k1, 
     rhs(p, tmp, u, mode, k3);
     for (int i = 0; i < 6; i++) tmp[i] = y[i] + tau * k3[i];
     rhs(p, tmp, u, mode, k4);
-    for (int i = 0; i < 6; i++) out[i] = y[i] + (tau / 6.0) * ((k1[i] + 2.0 * (k2[i] + k3[i])) + k4[i]);
+    for (int i = 0; i < 6; i++)
+        out[i] = y[i] + (tau / 6.0) * ((k1[i] + 2.0 * (k2[i] + k3[i])) + k4[i]);
 }
 
 typedef struct {
@@ -360,7 +361,8 @@ static void run_lane(const Params *p, const double *y0, double mode0, double *ev
             double mid = 0.5 * (lo + hi);
             double falsi = hi - c_hi * (hi - lo) / (c_hi - c_lo);
             int bisect = stall >= 2;
-            double newton = (tau_last - c_last / d_last) + (c_last >= 0.0 ? -0.25 * tol : 0.25 * tol);
+            double newton = (tau_last - c_last / d_last)
+                            + (c_last >= 0.0 ? -0.25 * tol : 0.25 * tol);
             int newton_ok = isfinite(newton) && newton > lo && newton < hi && !bisect;
             double guess = newton_ok ? newton : ((bisect || !isfinite(falsi)) ? mid : falsi);
             tau = clip(guess, lo + 0.5 * tol, hi - 0.5 * tol);
@@ -392,7 +394,8 @@ static void run_lane(const Params *p, const double *y0, double mode0, double *ev
         int take_lo = in_refine && !hit;
         double new_lo = start_refine ? 0.0 : (take_lo ? tau : lo);
         double new_hi = take_hi ? tau : hi;
-        double new_c_lo = start_refine ? c0 : (take_lo ? c_try : ((in_refine && side == -1) ? 0.5 * c_lo : c_lo));
+        double new_c_lo = start_refine ? c0
+                          : (take_lo ? c_try : ((in_refine && side == -1) ? 0.5 * c_lo : c_lo));
         double new_c_hi = take_hi ? c_try : ((in_refine && side == 1) ? 0.5 * c_hi : c_hi);
         int new_side = start_refine ? 0 : (in_refine ? (hit ? -1 : 1) : side);
         if (take_hi)
