@@ -211,7 +211,7 @@ def compare(engine_rollout, compiled: dict) -> dict:
 def main(argv=None):
     import _common  # noqa: F401  (repository root on sys.path)
 
-    # one JAX CPU device per core (importing etverify runs JAX: see benchmarks/rollout.py)
+    # one JAX CPU device per core, whatever an import runs (see benchmarks/rollout.py)
     os.environ.setdefault("JAX_NUM_CPU_DEVICES", str(len(os.sched_getaffinity(0))))
     import etverify
 

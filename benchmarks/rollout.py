@@ -22,9 +22,9 @@ import time
 
 import _common
 
-# One JAX CPU device per core, chosen before anything imports JAX: importing etverify runs a JAX
-# computation (etverify/bounds/_rounding.py's self-test), after which configure() can no
-# longer set the device count, and the engine would run on one device.
+# One JAX CPU device per core, chosen before anything imports JAX, so that the engine runs on
+# every core even where an import has already run JAX (configure() can no longer set the count
+# then: etverify/bounds/_rounding.py's import-time self-test did so on this branch's base).
 os.environ.setdefault("JAX_NUM_CPU_DEVICES", str(len(os.sched_getaffinity(0))
                                                  if hasattr(os, "sched_getaffinity")
                                                  else os.cpu_count() or 1))
