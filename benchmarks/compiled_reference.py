@@ -130,9 +130,10 @@ def initial_states(problem, reference: str, x0s, phases):
 
 
 def run(params: np.ndarray, y0s: np.ndarray, modes: np.ndarray, threads: int = 0,
-        keep_events: bool = True) -> dict:
+        keep_events: bool = True, fill_nan: bool = True) -> dict:
     """The C loop on a batch. **Returns:** ``n_events``, ``event_times`` (``(batch,
-    max_events)``, valid up to ``n_events``; None without ``keep_events``), ``t_end``,
+    max_events)``, valid up to ``n_events`` and NaN past it with ``fill_nan``, which touches
+    the whole buffer: 512 MiB for 16384 trajectories; None without ``keep_events``), ``t_end``,
     ``flags`` (1 overflow, 2 diverged, 4 truncated), ``n_iterations``, ``n_probes`` and the
     statistics of STAT_NAMES (as the engine's Rollout defines them)."""
     lib = build()
@@ -158,7 +159,7 @@ def run(params: np.ndarray, y0s: np.ndarray, modes: np.ndarray, threads: int = 0
                    ptr(n_events, ctypes.c_int), ptr(t_end, ctypes.c_double),
                    ptr(flags, ctypes.c_int), ptr(n_iter, ctypes.c_long),
                    ptr(n_probes, ctypes.c_long), ptr(stats, ctypes.c_double), int(threads))
-    if events is not None:
+    if events is not None and fill_nan:
         mask = np.arange(max_events)[None, :] >= n_events[:, None]
         events[mask] = np.nan
     out = dict(n_events=n_events.astype(np.int64), event_times=events, t_end=t_end, flags=flags,

@@ -9,9 +9,9 @@ plain C loop, OpenMP over the cores) on the largest batch.
 The comparisons are ratios measured in one run (the machine is shared and noisy): scipy's
 time per trajectory over the engine's time per trajectory at the largest batch, and the
 engine's time over the compiled reference's on that same batch, timed right after it (with
-the machine's load average). The compiled reference's time leaves out its build (cc) and the
-initial states (the reference's ``initial(phase)``, computed in JAX for both); the engine's
-leaves out its compilation.
+the machine's load average). The compiled reference's time leaves out its build (cc), the
+initial states (the reference's ``initial(phase)``, computed in JAX for both) and the NaN
+padding of its event buffer; the engine's leaves out its compilation.
 """
 
 from __future__ import annotations
@@ -105,7 +105,9 @@ def compiled_ratio(problem, args, config, x0s, phases, res, engine_wall, engine_
     params = cref.spring_params(problem, args.reference, config)
     load_before = os.getloadavg()
     start, cpu_start = time.perf_counter(), time.process_time()
-    out = cref.run(params, y0s, modes, threads=args.threads)
+    # The event times are written as the engine writes them (one row per trajectory), but not
+    # NaN-padded afterwards: that numpy pass over the whole buffer costs seconds under load.
+    out = cref.run(params, y0s, modes, threads=args.threads, fill_nan=False)
     wall = time.perf_counter() - start
     cpu = time.process_time() - cpu_start
     load_after = os.getloadavg()
