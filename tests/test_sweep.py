@@ -635,8 +635,7 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path, launch):
     lead, worker = results
     assert worker["process_id"] == 1 and worker["num_processes"] == 2
     assert worker["chunks_computed"] >= 1  # the worker simulated part of the batch
-    if launch == "jax_first":
-        assert worker["jax_distributed"] is True
+    assert worker["jax_distributed"] is True  # import etverify runs nothing: the CLI is first
     claims = sorted(p.name for p in (out / "chunks" / "cluster").glob("*/claims/*"))
     assert claims == sorted([f"main.{c:05d}" for c in range(4)]
                             + [f"constant.{c:05d}" for c in range(2)])  # each claimed once
