@@ -47,6 +47,7 @@ from etverify.bounds._sets import (
     set_params,
 )
 from etverify.errors import InputError
+from etverify.loop import StaticTrigger, error_dynamics
 
 # ====================================================================== small enclosures
 
@@ -87,14 +88,9 @@ Array = jnp.ndarray
 
 
 def closed_loop_error(problem, reference):
-    """``G(xi) = f(xt + xd, gamma(xi)) - f_r(xd, v)``: the error dynamics of eqn:xt_uc."""
-    n = problem.n
-
-    def G(xi):
-        xt, xd, v = xi[:n], xi[n:2 * n], xi[2 * n:]
-        return problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
-
-    return G
+    """``G(xi) = f(xt + xd, gamma(xi)) - f_r(xd, v)``: the error dynamics of eqn:xt_uc
+    (:func:`etverify.loop.error_dynamics`)."""
+    return error_dynamics(problem, reference)
 
 
 _SUP_CACHE: dict = {}
@@ -164,12 +160,8 @@ def delta_min(problem, s1: float, s2: float, rtol: float = 1e-6) -> Bound:
     s1, s2 = float(s1), float(s2)
     if not (0 < s1 <= s2 and np.isfinite(s2)):
         raise InputError("Delta range", "0 < s1 <= s2 < inf", (s1, s2))
-    lyap = problem.lyapunov
     sigma = float(problem.sigma)
-
-    def g(s):
-        return sigma * lyap.alpha3(s) / lyap.beta(s)
-
+    g = StaticTrigger(problem).threshold  # sigma alpha3(s) / beta(s), eqn:trig_con
     g_I = natural_inclusion(lambda s: jnp.asarray(g(s), jnp.float64))
     pts = np.linspace(s1, s2, 257).reshape(-1, 1)
     res = _sup_bnb(lambda x: -g(x[0]), lambda b: -g_I(b[0]).lower, [s1], [s2], rtol=rtol,

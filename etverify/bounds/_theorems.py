@@ -15,7 +15,6 @@ from etverify.bounds._constants import (
     _I,
     Constants,
     _sup_bnb,
-    closed_loop_error,
     delta_min,
     initial_radius,
 )
@@ -27,6 +26,7 @@ from etverify.bounds._sets import (
     sample_set,
     set_params,
 )
+from etverify.loop import error_dynamics
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 # ==================================================================================== T
@@ -159,7 +159,7 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
     ``gamma`` cancels plant terms, slower to compile) rather than natural intervals.
     """
     n = problem.n
-    G = closed_loop_error(problem, reference)
+    G = error_dynamics(problem, reference)  # eqn:xt_uc
     lyap = problem.lyapunov
 
     def D(xi):

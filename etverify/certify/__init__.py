@@ -4,8 +4,9 @@ reference phases (interval enclosures of the held-control flow, branch and bound
 
 from etverify.certify._box import BoxParams, ThresholdTable, threshold_lower, threshold_table
 from etverify.certify._event_set import mode_hull
-from etverify.certify._region import L_POLICIES, CertifyResult, Region
+from etverify.certify._region import CertifyResult, Region
 from etverify.certify._search import certify, initial_set_bounds
+from etverify.loop import L_POLICIES
 
 __all__ = [
     "BoxParams",

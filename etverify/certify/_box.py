@@ -17,6 +17,7 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.certify._event_set import _reference_cells
 from etverify.certify._model import _Model
+from etverify.loop import StaticTrigger, next_L
 
 # ================================================================ step 2: T for one box
 
@@ -88,7 +89,7 @@ def threshold_table(problem, s_max: float, cells: int = 4096) -> ThresholdTable:
     s_max = max(float(s_max), 2.0 * r)
     edges = np.geomspace(r, s_max, cells + 1)
     edges[0], edges[-1] = r, s_max
-    g_I = natural_inclusion(lambda s: problem.trigger_threshold(s))
+    g_I = natural_inclusion(StaticTrigger(problem).threshold)  # eqn:trig_con's right side
     low = np.asarray(jax.jit(lambda a, b: g_I(Interval(a, b)).lower)(
         jnp.asarray(edges[:-1]), jnp.asarray(edges[1:])))
     low = np.where(np.isnan(low), -np.inf, low)
@@ -131,10 +132,8 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
         B = Interval(jnp.concatenate([xlo, rlo]), jnp.concatenate([xhi, rhi]))
         mode = Interval(p.mode_lo, p.mode_hi)
         s = iv.norm2(Interval(xlo, xhi))
-        if policy == "adaptive":  # L_i <= min(L_0, L(||xt(t_i)||)), Remark rem:Li
-            Lcap = jnp.minimum(p.L0_cap, model.lipschitz(Interval(s.lower, s.upper)).upper)
-        else:  # L_i = L_0
-            Lcap = p.L0_cap
+        # adaptive: L_i <= min(L_0, L(||xt(t_i)||)) (Remark rem:Li); constant: L_i = L_0
+        Lcap = next_L(policy, p.L0_cap, model.lipschitz(Interval(s.lower, s.upper)).upper)
 
         def threshold_low(a, b):
             return threshold_lower(model.threshold, p.table, a, b)

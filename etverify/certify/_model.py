@@ -1,43 +1,22 @@
-"""The closed loop as certify encloses it, in ``z = (xt, xd, w)``."""
+"""The closed loop as certify encloses it, in ``z = (xt, xd, w)`` (:mod:`etverify.loop`)."""
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
-
 from etverify.bounds._interpreter import natural_inclusion
+from etverify.loop import ClosedLoop
 
 # ================================================================ the model in z = (xt, xd, w)
 
 
 class _Model:
-    """Flow, ``xi`` and ``xi'`` in coordinates ``z = [xt; xd; w]`` with the control held."""
+    """Natural interval inclusions of the held-control flow ``z'``, ``gamma(xi)``, ``xi'`` (in
+    coordinates ``z = [xt; xd; w]``), the static rule's threshold and ``L(R)``."""
 
     def __init__(self, problem, reference):
-        n = problem.n
-
-        def v_of(w, mode):
-            return reference.exo_output(w, mode)
-
-        def zdot(z, u, mode):
-            xt, xd, w = z[:n], z[n:2 * n], z[2 * n:]
-            v = v_of(w, mode)
-            xd_dot = reference.dynamics(xd, v)
-            x_dot = problem.plant(xt + xd, u)
-            return jnp.concatenate([x_dot - xd_dot, xd_dot, reference.exo_dynamics(w)])
-
-        def control(z, mode):
-            xt, xd, w = z[:n], z[n:2 * n], z[2 * n:]
-            return problem.controller(jnp.concatenate([xt, xd, v_of(w, mode)]))
-
-        def xi_dot(z, u, mode):
-            dz = zdot(z, u, mode)
-            w = z[2 * n:]
-            _, v_dot = jax.jvp(lambda ww: v_of(ww, mode), (w,), (dz[2 * n:],))
-            return jnp.concatenate([dz[:2 * n], v_dot])
-
-        self.zdot = natural_inclusion(zdot)
-        self.threshold = natural_inclusion(lambda s: problem.trigger_threshold(s))
-        self.control = natural_inclusion(control)
-        self.xi_dot = natural_inclusion(xi_dot)
+        loop = ClosedLoop(problem, reference)
+        self.loop = loop
+        self.zdot = natural_inclusion(loop.flow_z)
+        self.threshold = natural_inclusion(lambda s: loop.trigger.threshold(s))
+        self.control = natural_inclusion(loop.control_z)
+        self.xi_dot = natural_inclusion(loop.xi_rate_z)
         self.lipschitz = natural_inclusion(lambda R: problem.lipschitz(R))

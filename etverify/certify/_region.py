@@ -9,7 +9,6 @@ import numpy as np
 
 from etverify.errors import InputError
 
-L_POLICIES = ("adaptive", "constant")
 _CHUNK = 4096  # boxes per compiled evaluation
 
 

@@ -57,8 +57,9 @@ from etverify.certify._event_set import (
     _reference_rate_bound,
     mode_hull,
 )
-from etverify.certify._region import _CHUNK, L_POLICIES, CertifyResult, Region
+from etverify.certify._region import _CHUNK, CertifyResult, Region
 from etverify.errors import InputError
+from etverify.loop import L_POLICIES
 
 # ================================================================ step 3: branch and bound
 

@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.errors import InputError
+from etverify.loop import L_POLICIES
 
 STEP, REFINE, PROBE, DONE, RESTART = 0, 1, 2, 3, 4
 _FAR = 1e30  # stands for +infinity in h1 before t_0 (finite, so the interpolant stays finite)
-L_POLICIES = ("adaptive", "constant")
 
 
 class EngineConfig(NamedTuple):

@@ -11,13 +11,14 @@ from etverify.engine._config import DONE, PROBE, REFINE, RESTART, STEP, EngineCo
 from etverify.engine._events import _event_rate, _event_value, _hermite_root, _hermite_suspect
 from etverify.engine._integrators import rk4_step
 from etverify.engine._model import _Model
+from etverify.loop import event_L
 from etverify.problem._types import Problem, Reference
 
 
 def _lane_init(model: _Model, problem: Problem, reference: Reference, config: EngineConfig,
                x0, phase):
     xd0, w0, mode0 = reference.initial(phase)
-    y0 = jnp.concatenate([jnp.asarray(x0, jnp.float64), xd0, w0])
+    y0 = model.loop.initial_y(x0, xd0, w0)
     dim_xi = problem.xi_dim
     zero = jnp.zeros((), jnp.float64)
     lane = _Lane(
@@ -90,11 +91,7 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
 
     xi = model.xi(y_new, mode)
     s = jnp.sqrt(jnp.sum(xi[:problem.n] ** 2))
-    L_here = model.lipschitz(s)
-    if config.L_policy == "adaptive":
-        L_next = jnp.where(lane.started, jnp.minimum(lane.L, L_here), L_here)
-    else:
-        L_next = jnp.where(lane.started, lane.L, L_here)
+    L_next = event_L(config.L_policy, lane.started, lane.L, model.lipschitz(s))  # Remark rem:Li
     full = lane.n_events >= config.max_events
     record = fire & ~full
     gap = t_new - lane.last_event
@@ -129,8 +126,9 @@ def _point_write(model: _Model, problem: Problem, config: EngineConfig, lane: _L
                       is_event=jnp.asarray(is_event))
     xi = model.xi(y, mode)
     s = jnp.sqrt(jnp.sum(xi[:problem.n] ** 2))
-    lhs = jnp.where(lane.started, jnp.sum(lane.L * jnp.abs(lane.xi_hold - xi)), jnp.nan)
-    rhs = problem.trigger_threshold(jnp.maximum(s, 1e-300))
+    trigger = model.loop.trigger
+    lhs = jnp.where(lane.started, trigger.lhs(lane.xi_hold - xi, lane.L), jnp.nan)
+    rhs = trigger.threshold(jnp.maximum(s, 1e-300))
     return _Write(event=false, event_index=jnp.int32(0), event_t=t, point=jnp.bool_(True),
                   point_index=lane.n_steps, t=t, xt=s, lhs=lhs, rhs=rhs,
                   is_event=jnp.asarray(is_event))

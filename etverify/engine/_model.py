@@ -1,5 +1,5 @@
-"""The closed loop as the engine integrates it: ``y = [xt; xd; w; u_held]`` and the event
-function's components.
+"""The closed loop as the engine integrates it: ``y = [x; xd; w]`` (:mod:`etverify.loop`) and
+the event function's components.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from etverify.engine._config import _FAR
+from etverify.loop import ClosedLoop
 from etverify.problem._types import Problem, Reference
 
 
@@ -20,48 +21,43 @@ class _Model(NamedTuple):
     rhs: Callable  # (y, u, mode) -> y'
     parts: Callable  # y -> (x, xd, w)
     xi: Callable  # (y, mode) -> xi
-    components: Callable  # (y, mode, lane) -> (h1, h2, s)
+    components: Callable  # (y, mode, started, xi_hold, L) -> (h1, h2, s)
     decrease: Callable  # (y, y') -> Vdot + (1 - sigma) alpha3
     next_mode: Callable  # (y, mode) -> mode after a switch
     lipschitz: Callable
     has_jumps: bool
+    loop: ClosedLoop
 
 
 def _make_model(problem: Problem, reference: Reference, periodic: bool = False) -> _Model:
-    n, q = problem.n, problem.q
+    """The engine's view of :class:`etverify.loop.ClosedLoop` with the static rule.
+
+    Components: ``h1`` and ``h2`` of the trigger (eqn:trig_con, ``h1 = _FAR`` before ``t_0``)
+    and ``s``, the exogenous input's switching function (``-1`` for a smooth input). With
+    ``periodic`` (the sampling baseline) the instants are placed by the step rule, so
+    ``h1 = -1``. A rule with state or sampled checks (:class:`etverify.loop.Trigger`) would
+    also need the held ``xi(t_i)`` and ``L_i`` in ``rhs`` and its own placement of the
+    instants; the engine runs the static rule only.
+    """
+    loop = ClosedLoop(problem, reference)
+    n = problem.n
     lyap = problem.lyapunov
-    r = float(problem.r)
     sigma = float(problem.sigma)
-
-    def parts(y):
-        return y[:n], y[n:2 * n], y[2 * n:]
-
-    def xi_of(y, mode):
-        x, xd, w = parts(y)
-        return jnp.concatenate([x - xd, xd, reference.exo_output(w, mode)])
+    parts = loop.layout.split_state
+    no_state = jnp.zeros((0,), jnp.float64)
 
     def rhs(y, u, mode):
-        x, xd, w = parts(y)
-        v = reference.exo_output(w, mode)
-        return jnp.concatenate([problem.plant(x, u), reference.dynamics(xd, v),
-                                reference.exo_dynamics(w)])
+        return loop.flow_y(y, u, mode)
 
     def components(y, mode, started, xi_hold, L):
-        xi = xi_of(y, mode)
-        xt = xi[:n]
-        s = jnp.sqrt(jnp.sum(xt * xt))
-        # The threshold is only used where ||xt|| >= r; evaluating it at max(s, r) keeps
-        # alpha3 / beta finite at xt = 0.
-        threshold = problem.trigger_threshold(jnp.maximum(s, r))
-        h1 = jnp.where(started, jnp.sum(L * jnp.abs(xi_hold - xi)) - threshold, _FAR)
-        h2 = s - r
+        xi = loop.xi_y(y, mode)
+        h1, h2, s = loop.event_parts(xi, started, xi_hold, L, no_state, _FAR)
         if periodic:  # sampling instants are placed by the step rule, not by the trigger
             h1 = -jnp.ones_like(s)
         if reference.switch is None:
             sw = -jnp.ones_like(s)
         else:
-            x, xd, w = parts(y)
-            sw = reference.switch(w, mode)
+            sw = reference.switch(parts(y)[2], mode)
         return jnp.stack([h1, h2, sw])
 
     def decrease(y, y_dot):
@@ -76,6 +72,5 @@ def _make_model(problem: Problem, reference: Reference, periodic: bool = False) 
             return mode
         return reference.next_mode(parts(y)[2], mode)
 
-    del q
-    return _Model(rhs, parts, xi_of, components, decrease, next_mode, problem.lipschitz,
-                  reference.has_jumps)
+    return _Model(rhs, parts, loop.xi_y, components, decrease, next_mode, problem.lipschitz,
+                  reference.has_jumps, loop)

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from etverify.errors import InputError
+from etverify.loop import L_POLICIES
 from etverify.verdicts import jsonable
 
 X0_SAMPLINGS = ("uniform", "grid", "list")
 PHASE_SAMPLINGS = ("grid", "random")
-L_POLICIES = ("adaptive", "constant")
 
 
 # =================================================================================== config

@@ -1,0 +1,83 @@
+"""One closed loop: a problem, a reference and a triggering rule, with the functions the engine
+and certify integrate and watch."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from etverify.loop._flow import (
+    error_dynamics,
+    held_flow_y,
+    held_flow_z,
+    held_xi_rate_z,
+    xi_of_y,
+    xi_of_z,
+)
+from etverify.loop._layout import Layout
+from etverify.loop._trigger import StaticTrigger, Trigger
+
+
+class ClosedLoop:
+    """The event-triggered closed loop (eqn:xt_trig, eqn:trig_con) of ``problem`` tracking
+    ``reference`` under ``trigger`` (default: the paper's static rule, :class:`StaticTrigger`).
+
+    **Attributes** (functions of JAX arrays, float64):
+
+    - ``layout``: the :class:`Layout` (``trigger.state_dim`` entries of trigger state appended
+      to the integrated state);
+    - ``G(xi)``: the error dynamics with the control continuous (eqn:xt_uc);
+    - engine coordinates ``y = [x; xd; w; eta]``: ``xi_y(y, mode)``, ``flow_y(y, u, mode,
+      xi_hold, L)``, ``initial_y(x0, xd0, w0)``, ``event_parts(xi, started, xi_hold, L, eta,
+      before)``;
+    - certify coordinates ``z = [xt; xd; w]``: ``xi_z(z, mode)``, ``flow_z(z, u, mode)``,
+      ``xi_rate_z(z, u, mode)``, ``control_z(z, mode) = gamma(xi)``.
+    """
+
+    def __init__(self, problem, reference, trigger: Trigger | None = None):
+        self.problem = problem
+        self.reference = reference
+        self.trigger = StaticTrigger(problem) if trigger is None else trigger
+        self.layout = Layout(problem.n, problem.q, int(self.trigger.state_dim))
+        self.r = float(problem.r)
+        self.G = error_dynamics(problem, reference)
+        self.xi_y = xi_of_y(reference, self.layout)
+        self._plant_flow_y = held_flow_y(problem, reference, self.layout)
+        if self.layout.extra == 0:
+            self.xi_z = xi_of_z(reference, self.layout)
+            self.flow_z = held_flow_z(problem, reference, self.layout)
+            self.xi_rate_z = held_xi_rate_z(reference, self.layout, self.flow_z)
+        # certify encloses the static rule only; with trigger state it has no z functions.
+
+    def control_z(self, z, mode):
+        """``gamma(xi)`` at a state in ``z`` coordinates (eqn:u)."""
+        return self.problem.controller(self.xi_z(z, mode))
+
+    def initial_y(self, x0, xd0, w0):
+        """``y(0) = [x0; xd0; w0; eta(0)]``."""
+        eta0 = self.trigger.initial_state() if self.layout.extra else None
+        return self.layout.join_state(jnp.asarray(x0, jnp.float64), xd0, w0, eta0)
+
+    def flow_y(self, y, u, mode, xi_hold=None, L=None):
+        """``y'`` with the control ``u = gamma(xi(t_i))`` held: the plant, the reference, the
+        exosystem and (with trigger state) ``eta' = trigger.state_rate``, which needs the held
+        ``xi_hold = xi(t_i)`` and ``L = L_i``."""
+        plant = self._plant_flow_y(y, u, mode)
+        if self.layout.extra == 0:
+            return plant
+        xi = self.xi_y(y, mode)
+        s = _norm(xi[:self.layout.n])
+        eta_dot = self.trigger.state_rate(s, xi_hold - xi, L, self.layout.trigger_state(y))
+        return jnp.concatenate([plant, eta_dot])
+
+    def event_parts(self, xi, started, xi_hold, L, eta, before):
+        """The trigger's parts of the event function at ``xi``: ``(h1, h2, s)`` with
+        ``h1 = trigger.value(s, xi_hold - xi, L, eta)`` (``before`` until ``t_0``, where no
+        control is held), ``h2 = ||xt|| - r`` and ``s = ||xt||`` (eqn:trig_con)."""
+        s = _norm(xi[:self.layout.n])
+        h1 = jnp.where(started, self.trigger.value(s, xi_hold - xi, L, eta), before)
+        return h1, s - self.r, s
+
+
+def _norm(xt):
+    """``||xt||`` as the engine computes it."""
+    return jnp.sqrt(jnp.sum(xt * xt))

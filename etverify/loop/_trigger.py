@@ -1,0 +1,85 @@
+"""Triggering rules: the seam where a rule plugs into the closed loop, and the paper's static
+rule (eqn:trig_con).
+
+A rule decides when the control is recomputed. The closed loop asks it for
+
+- ``state_dim``: the length of its internal state ``eta``, appended to the integrated state
+  (``y = [x; xd; w; eta]``) and integrated with the plant (0: no state);
+- ``period``: ``None`` when its event function is watched continuously (events located to
+  the engine's tolerance), or ``h > 0`` when it is only checked at ``t = k h``;
+- ``initial_state()``: ``eta(0)`` (length ``state_dim``);
+- ``state_rate(s, e, L, eta)``: ``eta'`` with the control held;
+- ``value(s, e, L, eta)``: the trigger part ``h1`` of the event function, ``>= 0`` when the
+  rule asks for an event (the event itself also needs ``h2 = ||xt|| - r >= 0``);
+- ``at_event(eta)``: ``eta`` just after an event.
+
+Here ``s = ||xt||``, ``e = xi(t_i) - xi`` (eqn:e) and ``L = L_i``. A dynamic rule with
+``eta' = -lambda eta + g``, ``g = sigma alpha3(s) - beta(s) L^T |e|`` and an event when
+``eta + theta g <= 0`` is ``state_dim = 1``, ``state_rate = -lambda eta + g`` and
+``value = -(eta + theta g)``; a periodic event-triggered rule is the static value with
+``period = h``. Only the static rule is implemented.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import jax.numpy as jnp
+
+
+class Trigger(Protocol):
+    """The interface of a triggering rule (see the module docstring)."""
+
+    state_dim: int
+    period: float | None
+
+    def initial_state(self): ...
+
+    def state_rate(self, s, e, L, eta): ...
+
+    def value(self, s, e, L, eta): ...
+
+    def at_event(self, eta): ...
+
+
+class StaticTrigger:
+    """eqn:trig_con: an event when ``L_i^T |e| >= sigma alpha3(||xt||) / beta(||xt||)`` (and
+    ``||xt|| >= r``).
+
+    ``h1 = L^T |e| - sigma alpha3(max(s, r)) / beta(max(s, r))``: the threshold is only used
+    where ``s >= r``, and evaluating it at ``max(s, r)`` keeps ``alpha3 / beta`` finite at
+    ``xt = 0``. No internal state; watched continuously.
+    """
+
+    state_dim = 0
+    period = None
+
+    def __init__(self, problem):
+        self.problem = problem
+        self.r = float(problem.r)
+
+    @property
+    def sampled(self) -> bool:
+        return self.period is not None
+
+    def lhs(self, e, L):
+        """``L^T |e|``, the left side of eqn:trig_con."""
+        return jnp.sum(L * jnp.abs(e))
+
+    def threshold(self, s):
+        """``sigma alpha3(s) / beta(s)``, the right side of eqn:trig_con."""
+        return self.problem.trigger_threshold(s)
+
+    def initial_state(self):
+        return jnp.zeros((0,), jnp.float64)
+
+    def state_rate(self, s, e, L, eta):
+        return jnp.zeros((0,), jnp.float64)
+
+    def value(self, s, e, L, eta):
+        # The threshold first, then the sum: the engine's order of operations.
+        threshold = self.threshold(jnp.maximum(s, self.r))
+        return self.lhs(e, L) - threshold
+
+    def at_event(self, eta):
+        return eta
