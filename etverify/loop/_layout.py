@@ -10,8 +10,9 @@ import jax.numpy as jnp
 class Layout(NamedTuple):
     """Where each part of ``xi`` and of an integrated state sits.
 
-    ``xi = [xt; xd; v]`` has length ``dim = 2 n + q`` (eqn:u); the error ``e = xi(t_i) - xi``
-    and the Lipschitz vector ``L`` of eqn:lip_gamma use the same order. The closed loop is
+    ``xi = [xt; xd; v]`` has length ``dim = 2 n + q`` (eqn:u); the error
+    ``e = xi(t_i) - xi`` (eqn:edef) and the Lipschitz vector ``L`` of eqn:lip_gamma use the
+    same order. The closed loop is
     integrated in one of two coordinates, both ``[a; xd; w]`` followed by ``extra`` entries of
     trigger state (0 for the static rule of eqn:trig_con):
 

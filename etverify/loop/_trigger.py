@@ -13,7 +13,7 @@ A rule decides when the control is recomputed. The closed loop asks it for
   rule asks for an event (the event itself also needs ``h2 = ||xt|| - r >= 0``);
 - ``at_event(eta)``: ``eta`` just after an event.
 
-Here ``s = ||xt||``, ``e = xi(t_i) - xi`` (eqn:e) and ``L = L_i``. A dynamic rule with
+Here ``s = ||xt||``, ``e = xi(t_i) - xi`` (eqn:edef) and ``L = L_i``. A dynamic rule with
 ``eta' = -lambda eta + g``, ``g = sigma alpha3(s) - beta(s) L^T |e|`` and an event when
 ``eta + theta g <= 0`` is ``state_dim = 1``, ``state_rate = -lambda eta + g`` and
 ``value = -(eta + theta g)``; a periodic event-triggered rule is the static value with
