@@ -7,11 +7,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import kernel, problem_kernel
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import REFERENCE_SETS
 from etverify.bounds._interpreter import natural_inclusion
@@ -21,33 +23,11 @@ from etverify.errors import InputError
 # ==================================================================================== the set
 
 
-def fkey(problem) -> tuple:
-    """Cache key of the compiled kernels: the functions they trace, not the problem object,
-    so that a problem copied with another claimed ``L`` (``problem.replace(lipschitz=...)``)
-    reuses them. The caches keep the problem alive, so the ids stay unique."""
-    return (id(problem.plant), id(problem.controller), id(problem.lyapunov), problem.n,
-            problem.q)
-
-
-def memo(cache: dict, key, build: Callable, keep=None):
-    """``cache[key]``, made by ``build()`` the first time. ``keep``: the objects whose ids are
-    in ``key``, held by the cache so that the ids stay unique while the entry lives."""
-    if key not in cache:
-        cache[key] = (keep, build())
-    return cache[key][1]
-
-
-_SCALAR_CACHE: dict = {}
-
-
 def _interval_scalar_fn(fn, x) -> Interval:
     """Natural inclusion of a scalar function at a float or an interval (jitted, cached)."""
-    inc = memo(_SCALAR_CACHE, id(fn), lambda: jax.jit(natural_inclusion(
-        lambda s: jnp.asarray(fn(s), jnp.float64))), keep=fn)
+    inc = kernel("interval_scalar", fn, build=lambda: jax.jit(natural_inclusion(
+        lambda s: jnp.asarray(fn(s), jnp.float64))))
     return inc(x if isinstance(x, Interval) else Interval(jnp.float64(x)))
-
-
-_D_CACHE: dict = {}
 
 
 def certified_d(reference) -> float:
@@ -56,19 +36,57 @@ def certified_d(reference) -> float:
         lo_, hi_ = (np.asarray(b, np.float64) for b in reference.bounds)
         return iv.norm_up_f(np.maximum(np.abs(lo_), np.abs(hi_)))
 
-    return memo(_D_CACHE, id(reference), build, keep=reference)
+    return kernel("certified_d", reference, build=build)
+
+
+def _inverse_diagonal_exact(P: np.ndarray) -> list[Fraction]:
+    """The diagonal of ``P^-1`` in exact rational arithmetic (Gauss-Jordan on the floats of
+    ``P``, read exactly); ``None`` entries if ``P`` is singular."""
+    n = P.shape[0]
+    rows = [[Fraction(float(v)) for v in P[i]] + [Fraction(int(i == j)) for j in range(n)]
+            for i in range(n)]
+    for c in range(n):
+        pivot = next((r for r in range(c, n) if rows[r][c] != 0), None)
+        if pivot is None:
+            return [None] * n
+        rows[c], rows[pivot] = rows[pivot], rows[c]
+        pv = rows[c][c]
+        rows[c] = [v / pv for v in rows[c]]
+        for r in range(n):
+            if r != c and rows[r][c] != 0:
+                f = rows[r][c]
+                rows[r] = [a - f * b for a, b in zip(rows[r], rows[c])]
+    return [rows[j][n + j] for j in range(n)]
+
+
+def _sqrt_up(q: Fraction) -> float:
+    """A float ``>= sqrt(q)`` for an exact rational ``q >= 0`` (checked by squaring exactly)."""
+    s = math.sqrt(float(q))
+    while Fraction(s) ** 2 < q:
+        s = math.nextafter(s, math.inf)
+    return s
 
 
 def xt_half_widths(lyapunov, R: float) -> np.ndarray:
     """Half-widths of a box containing the sublevel set ``{V(xt) <= alpha2(R)}``.
 
-    Quadratic ``V = xt^T P xt``: exactly ``sqrt(alpha2(R) (P^-1)_jj)`` (padded by 1e-9
-    relative for the inversion). Otherwise the ball ``||xt|| <= mu(R)`` of eqn:S0_bound.
+    Quadratic ``V = xt^T P xt``: ``sqrt(alpha2(R) (P^-1)_jj)``, from the float inverse padded
+    by 1e-9 relative; each half-width is checked against the exact rational value of
+    ``alpha2(R) (P^-1)_jj`` and raised to its rounded-up square root where the pad falls short
+    (an ill-conditioned ``P``), so the box holds the set whatever the inversion's error.
+    Otherwise the ball ``||xt|| <= mu(R)`` of eqn:S0_bound.
     """
     a2 = float(_interval_scalar_fn(lyapunov.alpha2, R).upper)
     if lyapunov.P is not None:
-        Pinv = np.linalg.inv(np.asarray(lyapunov.P, np.float64))
-        return np.sqrt(np.maximum(a2 * np.diag(Pinv), 0.0)) * (1 + 1e-9) + 1e-300
+        P = np.asarray(lyapunov.P, np.float64)
+        Pinv = np.linalg.inv(P)
+        hw = np.sqrt(np.maximum(a2 * np.diag(Pinv), 0.0)) * (1 + 1e-9) + 1e-300
+        for j, inv_jj in enumerate(_inverse_diagonal_exact(P)):
+            if inv_jj is None or inv_jj < 0 or not math.isfinite(a2):
+                hw[j] = math.inf  # not positive definite: no bounded sublevel box
+            elif Fraction(float(hw[j])) ** 2 < Fraction(a2) * inv_jj:
+                hw[j] = _sqrt_up(Fraction(a2) * inv_jj)
+        return hw
     mu = float(_interval_scalar_fn(lyapunov.mu, R).upper)
     return None if not np.isfinite(mu) else np.full(1, mu * (1 + 1e-9))
 
@@ -171,26 +189,20 @@ def _membership(problem, kind: str):
     return excluded, inside
 
 
-_INSIDE_CACHE: dict = {}
-
-
 def inside_fn(problem, cover: CoveredSet) -> Callable:
     """A jitted batched membership test of ``S(R)``: ``points (B, 2n+q) -> bool (B,)``."""
-    fn = memo(_INSIDE_CACHE, (fkey(problem), cover.kind), lambda: jax.jit(jax.vmap(
-        _membership(problem, cover.kind)[1], in_axes=(0, None))), keep=problem)
+    fn = problem_kernel("inside", problem, cover.kind, build=lambda: jax.jit(jax.vmap(
+        _membership(problem, cover.kind)[1], in_axes=(0, None))))
     params = set_params(cover)
     return lambda pts: fn(jnp.asarray(pts, jnp.float64).reshape(-1, cover.lo.shape[0]), params)
 
 
 # ============================================================================== sampling S(R)
 
-_V_CACHE: dict = {}
-
-
 def _batched_V(V) -> Callable:
     """``jit(vmap(V))``, one per function (a fresh ``jit`` per call would retrace and
     recompile it every time)."""
-    return memo(_V_CACHE, id(V), lambda: jax.jit(jax.vmap(V)), keep=V)
+    return kernel("batched_V", V, build=lambda: jax.jit(jax.vmap(V)))
 
 
 

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import kernel
 from etverify.bounds import interval as iv
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
@@ -59,6 +60,11 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
     U = model.control(B, mode)
     Z, ok = _picard(model, B, U, mode, T)
     rate = model.xi_dot(Z, U, mode).magnitude()
+    # Upper bounds in round-to-nearest (u = 2^-53, all terms >= 0): fl(fl(T rate) (1 + 8u)) >=
+    # T rate (1 - u)^2 (1 + 8u) >= T rate, likewise for the jump term; the one unrounded
+    # addition below (u), the products Lcap e_mag (u), their sum (gamma_{m-1}) and the final
+    # product (u) lose at most a relative (m + 2) u + O(u^2) < 2 (m + 4) u, the factor applied.
+    # The 1e-12 in _picard is epsilon inflation only: Z counts once the contraction test holds.
     e_mag = iv.round_up(T * rate * (1.0 + 4 * iv.EPS))
     if jump_size > 0:
         k = jnp.floor(T / dwell_time) + 1.0
@@ -163,20 +169,17 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
 
 class _Kernels(NamedTuple):
     model: _Model
-    box_T: dict  # policy -> jitted per-box bound, built on first use
     keep: Callable
     initial_sup: Callable
 
 
-_KERNELS: dict = {}
-
-
 def _kernels(problem, reference) -> _Kernels:
-    """The jitted pieces for a problem and reference, built once per process (problems and
-    references compare by identity), so repeated certificates compile once."""
-    key = (problem, reference)
-    if key in _KERNELS:
-        return _KERNELS[key]
+    """The jitted pieces for a problem and reference, built once (problems and references
+    compare by identity; kept in the kernel cache), so repeated certificates compile once."""
+    return kernel("certify", problem, reference, build=lambda: _build_kernels(problem, reference))
+
+
+def _build_kernels(problem, reference) -> _Kernels:
     n, r = problem.n, float(problem.r)
     model = _Model(problem, reference)
     V_I = natural_inclusion(problem.lyapunov.V)
@@ -201,12 +204,10 @@ def _kernels(problem, reference) -> _Kernels:
         Vm, Rm = jax.lax.map(lambda ab: one_cell(*ab), (rlo, rhi))
         return jnp.max(Vm), jnp.max(Rm)
 
-    _KERNELS[key] = _Kernels(model, {}, keep, initial_sup)
-    return _KERNELS[key]
+    return _Kernels(model, keep, initial_sup)
 
 
 def _box_T(problem, reference, policy: str) -> Callable:
-    kernels = _kernels(problem, reference)
-    if policy not in kernels.box_T:
-        kernels.box_T[policy] = _box_T_kernel(kernels.model, problem, reference, policy)
-    return kernels.box_T[policy]
+    """The jitted per-box bound of one L policy, built on first use."""
+    return kernel("certify_box_T", problem, reference, policy, build=lambda: _box_T_kernel(
+        _kernels(problem, reference).model, problem, reference, policy))
