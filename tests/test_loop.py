@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_lyapunov
 
-import etverify  # noqa: F401  (float64)
+import etverify
 from etverify.engine import EngineConfig
 from etverify.loop import L_POLICIES, ClosedLoop, Layout, StaticTrigger, event_L, next_L
 from etverify.problem.spring import make_spring
