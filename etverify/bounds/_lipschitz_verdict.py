@@ -20,15 +20,31 @@ from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 # ==================================================================== counterexamples, verdict
 
+ROUNDING_RTOL = 1e-12  # a claim within this relative distance below the certified bound passes
+DEFAULT_BUDGET_S = 120.0
 
 
+def lipschitz_claim_verdict(problem, reference, R_lo: float, R_hi: float, *,
+                            reference_set="trajectory", n_radii: int = 12,
+                            budget_s: float = DEFAULT_BUDGET_S, seed: int = 0) -> Verdict:
+    """The problem's claimed ``L(R)`` (eqn:lip_gamma) decided at radii geometrically spaced in
+    ``[R_lo, R_hi]`` (``R_hi`` included; one radius if ``R_lo == R_hi``).
 
+    **Arguments:** ``reference_set``: a :class:`~etverify.bounds._refset.ReferenceSet` or a
+    kind name (``"trajectory"``, ``"ball"``, ``"box"``); ``budget_s``: seconds for the whole
+    refinement (branch and bound for the certified bound, local ascent for the sampled
+    bound), shared by the radii.
 
-
-
-
-
-
+    **Returns:** a :class:`Verdict`: FALSIFIED if some radius has a counterexample (a pair in
+    ``S(R)``, ``evidence["counterexample"]``), VERIFIED if at every radius
+    ``L_claimed (1 + ROUNDING_RTOL) >= L_certified`` component-wise, else UNKNOWN.
+    ``evidence``: ``radii``, ``statuses``, ``reference_set`` (its description),
+    ``rounding_rtol``, ``per_radius`` (``L_sampled``, ``L_certified``, ``L_claimed``) and
+    ``undecided`` (``R``, ``component``, ``sampled``, ``certified``, ``claimed`` of each
+    component left open); ``bracket``: ``(L_sampled, L_certified)`` at the deciding radius
+    (the first falsified, else the first undecided, else ``R_hi``).
+    """
+    raise NotImplementedError("signature for part 2; implemented in the next commit")
 
 
 def replay_counterexample(problem, reference, pair, reference_set: str | None = None) -> dict:
