@@ -4,12 +4,13 @@ point values.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 CHUNK = 4096
-REFERENCE_SETS = ("ball", "box")
+REFERENCE_SETS = ("trajectory", "ball", "box")  # the W-part of S(R): bounds/_refset.py
 
 
 # ============================================================================ branch and bound
@@ -50,7 +51,8 @@ def _run_chunked(fn, arrays, chunk):
 
 def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: float = 1e-12,
                      max_boxes: int = 400_000, chunk: int = CHUNK, extra_points=None,
-                     max_active: int = 20_000, weights=None, project=None) -> BnBResult:
+                     max_active: int = 20_000, weights=None, project=None, targets=None,
+                     deadline: float | None = None) -> BnBResult:
     """Certified supremum of a vector function over a set covered by boxes.
 
     **Arguments:**
@@ -66,6 +68,13 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
       cover) but do not drive the refinement.
     - ``project``: optional map of box centres to nearby points meant to lie in the set
       (e.g. radially onto its boundary); the centres and their projections are both tried.
+    - ``targets``: optional per-component thresholds (a claim to separate from the bracket):
+      a box is also retired for component ``j`` once ``ub_j <= targets[j]``, and component
+      ``j`` stops driving the refinement once a sampled value exceeds ``targets[j]`` (the
+      claim is then beaten from below). Tightens each component only as far as the
+      threshold needs.
+    - ``deadline``: a ``time.perf_counter()`` value; the refinement stops (``converged``
+      false) at the first round that starts after it.
 
     Boxes are split in two along the coordinate that lowers the larger half's bound most
     (all coordinates are tried); a box is retired once all its bounds are within the
@@ -109,6 +118,8 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
     m = ub.shape[1] if len(ub) else (len(sampled) if sampled is not None else 1)
     retired = np.full(m, -np.inf)
     wmask = np.ones(m, bool) if weights is None else np.asarray(weights) > 0
+    if targets is not None:
+        targets = np.broadcast_to(np.asarray(targets, np.float64), (m,))
     converged = True
     # coordinates worth trying: all at first and every 4th round; in between only those
     # that were chosen for at least 1% of the splits of the last full round
@@ -119,18 +130,23 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         low = np.where(np.isfinite(sampled), sampled, -np.inf) if sampled is not None \
             else np.full(m, -np.inf)
         target = np.where(np.isfinite(low), low + rtol * np.abs(low) + atol, -np.inf)
-        done = np.all((ub <= target) | ~wmask, axis=1)
+        active = wmask
+        if targets is not None:
+            target = np.maximum(target, targets)
+            active = wmask & ~(low > targets)
+        done = np.all((ub <= target) | ~active, axis=1)
         if np.any(done):
             retired = np.maximum(retired, ub[done].max(axis=0))
         lo, hi, ub = lo[~done], hi[~done], ub[~done]
         if not len(lo):
             break
-        if evaluated >= max_boxes or len(split_dims) == 0:
+        if evaluated >= max_boxes or len(split_dims) == 0 or (
+                deadline is not None and time.perf_counter() > deadline):
             converged = False
             break
         scale = np.maximum(np.abs(low), atol)
         scale = np.where(np.isfinite(scale), scale, 1.0)
-        excess = np.max(np.where(wmask, (ub - np.where(np.isfinite(low), low, 0.0)) / scale,
+        excess = np.max(np.where(active, (ub - np.where(np.isfinite(low), low, 0.0)) / scale,
                                  -np.inf), axis=1)
         order = np.argsort(-excess)
         take = order[:max_active]
@@ -152,8 +168,8 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         evaluated += len(flat_lo)
         c_ub = np.where(c_ex[:, None], -np.inf, c_ub).reshape(n_a, n_d, 2, m)
         lowv = np.where(np.isfinite(low), low, 0.0)
-        score = np.max(np.where(wmask, (c_ub - lowv) / scale, -np.inf), axis=(2, 3))
-        parent = np.max(np.where(wmask, (a_ub - lowv) / scale, -np.inf), axis=1)
+        score = np.max(np.where(active, (c_ub - lowv) / scale, -np.inf), axis=(2, 3))
+        parent = np.max(np.where(active, (a_ub - lowv) / scale, -np.inf), axis=1)
         best = np.argmin(score, axis=1)
         gain = parent - score[np.arange(n_a), best]
         rel_w = (a_hi - a_lo)[:, trial] / scale0[trial]

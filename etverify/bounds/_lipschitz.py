@@ -47,18 +47,21 @@ from etverify.bounds._sets import (
     sample_set,
     set_params,
 )
+from etverify.bounds._tight_jvp import tight_jvp
 from etverify.errors import InputError
 
 # ============================================================================ L(R) bracket
 
 
 def _controller_jac_fn(problem):
-    """``(x, zeta) -> d/dzeta f(x, gamma(zeta))``, shape ``(n, 2n+q)``."""
+    """``(x, zeta) -> d/dzeta f(x, gamma(zeta))``, shape ``(n, 2n+q)``; ``tanh`` and
+    ``logistic`` differentiated in the square form that intervals enclose tightly
+    (:mod:`etverify.bounds._tight_jvp`)."""
 
     def F(x, zeta):
         return problem.plant(x, problem.controller(zeta))
 
-    return jax.jacfwd(F, argnums=1)
+    return jax.jacfwd(tight_jvp(F), argnums=1)
 
 
 
@@ -68,41 +71,45 @@ _KERNEL_CACHE: dict = {}
 
 def _lip_kernels(problem, kind: str):
     """Jitted box and point kernels of the L(R) branch and bound, ``(lo, hi, params)`` and
-    ``(points, params)``. One compile per problem serves both set kinds: the kind is a traced
-    flag that selects between the two membership tests (the Jacobian enclosure, most of the
-    kernel's tracing and compile time, is the same for both)."""
+    ``(points, params)``. One compile per problem (and ``params`` shape) serves every set
+    kind: the kind is a traced index that selects the membership tests (the Jacobian
+    enclosure, most of the kernel's tracing and compile time, is the same for all)."""
     if kind not in REFERENCE_SETS:
         raise InputError("reference_set", f"one of {REFERENCE_SETS}", kind)
+
     def build():
         n = problem.n
         dxi = 2 * n + problem.q
         jac = _controller_jac_fn(problem)
         jac_I = natural_inclusion(jac)
-        ex_ball, in_ball = _membership(problem, "ball")
-        ex_box, in_box = _membership(problem, "box")
+        ex_v, _ = _membership(problem, "box")  # the V test; "box" adds nothing to it
+        points = [_membership(problem, k)[1] for k in REFERENCE_SETS]
 
-        def box_ub(lo_, hi_, params, ball):
+        def box_ub(lo_, hi_, params, which):
             box = Interval(lo_, hi_)
             zeta, x = box[:dxi], box[dxi:]
             J = jac_I(x, zeta)
             col = iv.norm2(J, axis=0)
             sub = box[:dxi]
-            return col.upper, jnp.where(ball, ex_ball(sub, params), ex_box(sub, params))
+            out = ex_v(sub, params)
+            out_w = iv.norm2_squared(sub[n:], axis=0).lower > params[1]
+            is_ball = which == REFERENCE_SETS.index("ball")
+            return col.upper, out | (is_ball & out_w)
 
-        def point_val(p, params, ball):
+        def point_val(p, params, which):
             zeta = p[:dxi]
             x = zeta[:n] + zeta[n:2 * n]
             J = jac(x, zeta)
-            ok = jnp.where(ball, in_ball(zeta, params), in_box(zeta, params))
-            return jnp.sqrt(jnp.sum(J**2, axis=0)), ok
+            ok = jnp.stack([t(zeta, params) for t in points])
+            return jnp.sqrt(jnp.sum(J**2, axis=0)), ok[which]
 
         return (jax.jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
                 jax.jit(jax.vmap(point_val, in_axes=(0, None, None))))
 
     box_k, point_k = memo(_KERNEL_CACHE, fkey(problem), build, keep=problem)
-    ball = jnp.asarray(kind == "ball")
-    return (lambda lo_, hi_, params: box_k(lo_, hi_, params, ball),
-            lambda p, params: point_k(p, params, ball))
+    which = jnp.asarray(REFERENCE_SETS.index(kind))
+    return (lambda lo_, hi_, params: box_k(lo_, hi_, params, which),
+            lambda p, params: point_k(p, params, which))
 
 
 def x_box(problem, cover: CoveredSet):
@@ -127,14 +134,15 @@ class LipschitzBracket:
     samples: np.ndarray | None = None  # the points of S(R) drawn (for the pair search)
 
 
-def lipschitz_bracket(problem, reference, R: float, *, reference_set: str = "ball",
+def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
                       rtol: float = 1e-2, n_samples: int = 2000, seed: int = 0,
                       max_boxes: int = 400_000) -> LipschitzBracket:
     """Sampled lower and certified upper bounds of the minimal ``L(R)`` of eqn:lip_gamma.
 
-    **Arguments:** ``R``: the radius (``S(R)`` of eqn:Sdef); ``reference_set``: ``"ball"``
-    (the paper's ``||[xd; v]|| <= d``) or ``"box"`` (the reference's bounds box);
-    ``rtol``: relative tolerance of the branch and bound.
+    **Arguments:** ``R``: the radius (``S(R)`` of eqn:Sdef); ``reference_set``: a
+    :class:`~etverify.bounds._refset.ReferenceSet` or ``"trajectory"`` (what the reference
+    visits), ``"ball"`` (the paper's ``||[xd; v]|| <= d``), ``"box"`` (the reference's
+    bounds box); ``rtol``: relative tolerance of the branch and bound.
 
     **Returns:** :class:`LipschitzBracket` with vectors of length ``2n + q``.
     """
@@ -167,6 +175,44 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set: str = "bal
         res = run(drawn, max_boxes)
     return LipschitzBracket(float(R), cover, res.sampled, res.certified,
                             res.argmax[:, :dxi], res.boxes, res.converged, drawn)
+
+
+def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
+                   deadline: float | None = None, max_boxes: int = 20_000_000,
+                   seed: int = 1) -> LipschitzBracket:
+    """``bracket`` tightened for the given components until each is separated from its
+    target (a claim): the certified bound at or below it, or a sampled value above it.
+
+    More local ascent (from the best points so far, ``x`` coupled) raises the sampled bound;
+    a branch and bound driven only by ``components`` with ``targets`` as retirement
+    thresholds (:func:`~etverify.bounds._bnb.branch_and_bound`) lowers the certified one,
+    until ``deadline``. Both results are sound, so the new bracket is the intersection.
+    """
+    cover = bracket.cover
+    components = np.asarray(components, bool)
+    if not np.any(components):
+        return bracket
+    xlo, xhi = x_box(problem, cover)
+    box_k, point_k = _lip_kernels(problem, cover.kind)
+    params = set_params(cover)
+    project = _projector(problem, cover)
+    pts = bracket.samples
+    best = np.asarray(bracket.argmax)[components]
+    best = best[np.all(np.isfinite(best), axis=1)]
+    start = np.concatenate([pts, best]) if len(best) else pts
+    climbed = _ascend(problem, cover, start, project, n_start=12, iterations=200)
+    pts = np.concatenate([pts, climbed, best]) if len(best) else np.concatenate([pts, climbed])
+    pad = np.concatenate([pts, np.zeros((len(pts), problem.n))], axis=1)
+    res = branch_and_bound(lambda a, b: box_k(a, b, params), lambda p: point_k(p, params),
+                           np.concatenate([cover.lo, xlo]), np.concatenate([cover.hi, xhi]),
+                           rtol=0.0, atol=0.0, max_boxes=max_boxes, extra_points=pad,
+                           project=project, weights=components.astype(float),
+                           targets=np.where(components, targets, np.inf), deadline=deadline)
+    better = res.sampled > bracket.sampled
+    argmax = np.where(better[:, None], res.argmax[:, :problem.xi_dim], bracket.argmax)
+    return LipschitzBracket(bracket.R, cover, np.maximum(bracket.sampled, res.sampled),
+                            np.minimum(bracket.certified, res.certified), argmax,
+                            bracket.boxes + res.boxes, res.converged, pts)
 
 
 _ASCENT_CACHE: dict = {}
@@ -236,12 +282,14 @@ _PROJ_CACHE: dict = {}
 def _projector(problem, cover: CoveredSet):
     """Points ``(B, D)`` -> the same with ``xi`` pulled into ``S(R)``: ``xt`` scaled by
     ``sqrt(alpha2(R) / V(xt))`` where ``V > alpha2(R)`` (onto the boundary for a quadratic
-    ``V``), ``[xd; v]`` scaled into the ball or clipped into the box, both just inside. The
+    ``V``), ``[xd; v]`` scaled into the ball, clipped into the box or onto the nearest time
+    cell of the trajectory set, just inside. The
     membership test still decides whether a projected point counts."""
     n = problem.n
     dxi = problem.xi_dim
     def build():
         ball = cover.kind == "ball"
+        traj = cover.kind == "trajectory"
         nw = problem.n + problem.q
 
         def proj(p, params):
@@ -255,6 +303,10 @@ def _projector(problem, cover: CoveredSet):
                 t = jnp.where(nw2 > d2, jnp.sqrt(d2 / jnp.maximum(nw2, 1e-300)) * (1 - 1e-9),
                               1.0)
                 w = w * t
+            elif traj:  # onto the nearest time cell
+                cells = params[2 + 2 * nw:].reshape(2, -1, nw)
+                c = jnp.clip(w[None, :], cells[0], cells[1])
+                w = c[jnp.argmin(jnp.sum((c - w[None, :]) ** 2, axis=1))]
             else:
                 w = jnp.clip(w, w_lo, w_hi)
             return jnp.concatenate([xt * s, w, p[dxi:]])
@@ -315,7 +367,8 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
     k = int(np.argmax(r))
     if not r[k] > 1.0 + 1e-9:
         return None
-    pair = {"R": bracket.cover.R, "reference_set": bracket.cover.kind, "component": None,
+    pair = {"R": bracket.cover.R, "reference_set_spec": bracket.cover.spec.to_dict(),
+            "reference_set": bracket.cover.kind, "component": None,
             "xi": pts[i][k].tolist(), "xi_e": b[k].tolist()}
     lhs, rhs = lipschitz_gap(problem, pair)
     if not (lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair)):

@@ -4,6 +4,8 @@ and the claim's verdict.
 
 from __future__ import annotations
 
+import time
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -14,14 +16,24 @@ from etverify.bounds._lipschitz import (
     lipschitz_bracket,
     lipschitz_gap,
     pair_search,
+    refine_bracket,
 )
 from etverify.bounds._sets import covered_set, inside_fn
+from etverify.errors import InputError
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 # ==================================================================== counterexamples, verdict
 
-ROUNDING_RTOL = 1e-12  # a claim within this relative distance below the certified bound passes
+ROUNDING_RTOL = 1e-12  # VERIFIED when L_claimed (1 + ROUNDING_RTOL) >= L_certified
 DEFAULT_BUDGET_S = 120.0
+CHECK = "lipschitz L(R) eqn:lip_gamma"
+
+
+def component_names(problem) -> list[str]:
+    """``xi = [xt; xd; v]``: the coordinate that each component of ``L`` multiplies."""
+    n, q = problem.n, problem.q
+    return ([f"xt{j + 1}" for j in range(n)] + [f"xd{j + 1}" for j in range(n)]
+            + [f"v{j + 1}" for j in range(q)])
 
 
 def lipschitz_claim_verdict(problem, reference, R_lo: float, R_hi: float, *,
@@ -44,13 +56,65 @@ def lipschitz_claim_verdict(problem, reference, R_lo: float, R_hi: float, *,
     component left open); ``bracket``: ``(L_sampled, L_certified)`` at the deciding radius
     (the first falsified, else the first undecided, else ``R_hi``).
     """
-    raise NotImplementedError("signature for part 2; implemented in the next commit")
+    R_lo, R_hi = float(R_lo), float(R_hi)
+    if not (np.isfinite(R_lo) and np.isfinite(R_hi) and 0 < R_lo <= R_hi):
+        raise InputError("R_lo, R_hi", "finite numbers with 0 < R_lo <= R_hi", (R_lo, R_hi))
+    if not (isinstance(n_radii, (int, np.integer)) and n_radii >= 1):
+        raise InputError("n_radii", "an integer >= 1", n_radii)
+    if not (np.isfinite(budget_s) and budget_s > 0):
+        raise InputError("budget", "a finite number of seconds > 0", budget_s)
+    radii = [R_hi] if (R_lo == R_hi or n_radii == 1) else \
+        list(np.geomspace(R_lo, R_hi, int(n_radii)))
+    verdict, _parts = decide_radii(problem, reference, radii, reference_set=reference_set,
+                                   budget_s=budget_s, seed=seed)
+    return verdict
 
 
-def replay_counterexample(problem, reference, pair, reference_set: str | None = None) -> dict:
-    """Re-check a FALSIFIED pair: both points in ``S(R)`` and ``lhs > rhs`` (eqn:lip_gamma)."""
-    kind = reference_set or pair.get("reference_set", "ball")
-    cover = covered_set(problem, reference, pair["R"], kind)
+def decide_radii(problem, reference, radii, *, reference_set="trajectory",
+                 budget_s: float = DEFAULT_BUDGET_S, seed: int = 0, n_samples: int = 500,
+                 rtol: float = 1e-2, top_samples: int = 2000):
+    """The claim decided at each radius (largest first, ``top_samples`` points there, the
+    budget shared); returns ``(combined verdict, [per-radius verdicts in radii's order])``.
+    ``rtol``: the first branch and bound's tolerance (the bracket reported where the claim
+    is far from it); refinement past it only where the claim needs it."""
+    deadline = time.perf_counter() + float(budget_s)
+    order = sorted(range(len(radii)), key=lambda i: -float(radii[i]))
+    parts: list = [None] * len(radii)
+    for rank, i in enumerate(order):
+        br = lipschitz_bracket(problem, reference, float(radii[i]), reference_set=reference_set,
+                               rtol=rtol, n_samples=top_samples if rank == 0 else n_samples,
+                               seed=seed)
+        parts[i] = lipschitz_verdict(problem, reference, br, deadline=deadline)
+    return combine(problem, parts), parts
+
+
+def combine(problem, parts) -> Verdict:
+    """FALSIFIED if a radius is, VERIFIED if all are, else UNKNOWN; with the deciding
+    radius' bracket and every undecided component."""
+    statuses = [p.status for p in parts]
+    status = FALSIFIED if FALSIFIED in statuses else (
+        VERIFIED if all(s == VERIFIED for s in statuses) else UNKNOWN)
+    decider = next((p for p in parts if p.status == FALSIFIED), None) or next(
+        (p for p in parts if p.status == UNKNOWN), None) or max(
+        parts, key=lambda p: p.evidence["R"])
+    ev0 = decider.evidence
+    evidence = {"radii": [p.evidence["R"] for p in parts], "statuses": statuses,
+                "reference_set": ev0["reference_set"], "rounding_rtol": ROUNDING_RTOL,
+                "R_deciding": ev0["R"],
+                "undecided": [u for p in parts for u in p.evidence["undecided"]],
+                "per_radius": [{k: p.evidence[k] for k in ("R", "L_sampled", "L_certified",
+                                                           "L_claimed", "within_rounding")}
+                               for p in parts]}
+    if "counterexample" in ev0:
+        evidence["counterexample"] = ev0["counterexample"]
+    return Verdict(status, CHECK + " over radii", evidence, decider.bracket)
+
+
+def replay_counterexample(problem, reference, pair, reference_set=None) -> dict:
+    """Re-check a FALSIFIED pair: both points in ``S(R)`` and ``lhs > rhs`` (eqn:lip_gamma).
+    ``reference_set``: default the pair's own (``reference_set_spec``, else its kind)."""
+    spec = reference_set or pair.get("reference_set_spec") or pair.get("reference_set", "ball")
+    cover = covered_set(problem, reference, pair["R"], spec)
     inside = inside_fn(problem, cover)
     in1 = bool(inside(pair["xi"])[0])
     in2 = bool(inside(pair["xi_e"])[0])
@@ -71,7 +135,7 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
     inside = inside_fn(problem, cover)
     order = np.argsort(-(bracket.sampled - claimed) / np.maximum(claimed, 1e-300))
     for j in order:
-        if not bracket.sampled[j] > claimed[j] * (1 + 1e-7):
+        if not bracket.sampled[j] > claimed[j]:
             continue
         xi = np.asarray(bracket.argmax[j], np.float64)
         if not np.all(np.isfinite(xi)):
@@ -83,7 +147,8 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
                 xi2 = xi.copy()
                 xi2[j] += sign * h
                 if bool(inside(xi)[0]) and bool(inside(xi2)[0]):
-                    pair = {"R": cover.R, "reference_set": cover.kind, "component": int(j),
+                    pair = {"R": cover.R, "reference_set_spec": cover.spec.to_dict(),
+                    "reference_set": cover.kind, "component": int(j),
                             "xi": xi.tolist(), "xi_e": xi2.tolist()}
                     lhs, rhs = lipschitz_gap(problem, pair)
                     if lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair):
@@ -93,44 +158,67 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
     return None
 
 
-def lipschitz_verdict(problem, reference, bracket: LipschitzBracket) -> Verdict:
-    """VERIFIED if ``L_claimed >= L_certified`` component-wise; FALSIFIED with a replayable
-    pair; else UNKNOWN with the bracket (SPEC.md section 5)."""
-    claimed = np.asarray(problem.lipschitz(jnp.asarray(bracket.R, jnp.float64)), np.float64)
-    evidence = {"R": bracket.R, "set": bracket.cover.to_dict(),
-                "L_sampled": bracket.sampled, "L_certified": bracket.certified,
-                "L_claimed": claimed, "boxes": bracket.boxes, "converged": bracket.converged}
-    if np.all(claimed >= bracket.certified):
-        return Verdict(VERIFIED, "lipschitz L(R) eqn:lip_gamma", evidence,
-                       (bracket.sampled, bracket.certified))
-    pair = find_counterexample(problem, reference, bracket, claimed)
-    if pair is None:
-        pair = pair_search(problem, bracket, claimed)
-    if pair is not None:
-        evidence["counterexample"] = pair
-        return Verdict(FALSIFIED, "lipschitz L(R) eqn:lip_gamma", evidence,
-                       (bracket.sampled, bracket.certified))
-    return Verdict(UNKNOWN, "lipschitz L(R) eqn:lip_gamma", evidence,
-                   (bracket.sampled, bracket.certified))
+def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
+                      deadline: float | None = None, refine: bool = True) -> Verdict:
+    """The claim at one radius (SPEC.md section 5), refined until it decides or ``deadline``.
 
-
-def check_lipschitz_claim(problem, reference, R_values, *, reference_set: str = "ball",
-                          rtol: float = 1e-2, n_samples: int = 1000, seed: int = 0):
-    """The claim ``L(R)`` checked at several radii; returns ``(verdict, [per-R verdicts])``.
-
-    The combined verdict is FALSIFIED if any radius gives a counterexample, VERIFIED if every
-    radius is verified, else UNKNOWN.
+    VERIFIED if ``L_claimed (1 + ROUNDING_RTOL) >= L_certified`` in every component (within
+    rounding: a claim equal to the supremum passes, whatever the outward rounding of its
+    enclosure); FALSIFIED with a pair of ``S(R)`` whose eqn:lip_gamma lhs exceeds its rhs
+    beyond the rounding of both (replayable); else, the components with
+    ``L_sampled <= L_claimed`` but ``L_certified > L_claimed (1 + ROUNDING_RTOL)`` are refined
+    (:func:`~etverify.bounds._lipschitz.refine_bracket`, only as far as the claim needs) and the
+    verdict is UNKNOWN only if that does not separate them by ``deadline`` (``refine``:
+    whether to try), naming each open component and its bracket.
     """
-    parts = []
-    for R in R_values:
-        br = lipschitz_bracket(problem, reference, float(R), reference_set=reference_set,
-                               rtol=rtol, n_samples=n_samples, seed=seed)
-        parts.append(lipschitz_verdict(problem, reference, br))
-    statuses = [p.status for p in parts]
-    status = FALSIFIED if FALSIFIED in statuses else (
-        VERIFIED if all(s == VERIFIED for s in statuses) else UNKNOWN)
-    first_bad = next((p for p in parts if p.status == FALSIFIED), None)
-    evidence = {"radii": [float(R) for R in R_values], "statuses": statuses}
-    if first_bad is not None:
-        evidence["counterexample"] = first_bad.evidence["counterexample"]
-    return Verdict(status, "lipschitz L(R) over radii", evidence), parts
+    claimed = np.asarray(problem.lipschitz(jnp.asarray(bracket.R, jnp.float64)), np.float64)
+    thr = claimed * (1 + ROUNDING_RTOL)
+    t0 = time.perf_counter()
+
+    def counterexample(br):
+        pair = find_counterexample(problem, reference, br, claimed)
+        return pair if pair is not None else pair_search(problem, br, claimed)
+
+    pair = None
+    if np.any(bracket.sampled > claimed):
+        pair = counterexample(bracket)
+    open_ = (bracket.certified > thr) & ~(bracket.sampled > claimed)
+    if pair is None and refine and np.any(open_) and (
+            deadline is None or time.perf_counter() < deadline):
+        bracket = refine_bracket(problem, bracket, thr, open_, deadline=deadline)
+        if np.any(bracket.sampled > claimed):
+            pair = counterexample(bracket)
+    names = component_names(problem)
+    ok = thr >= bracket.certified
+    undecided = [] if pair is not None else [
+        {"R": bracket.R, "component": j + 1, "coordinate": names[j],
+         "sampled": float(bracket.sampled[j]), "certified": float(bracket.certified[j]),
+         "claimed": float(claimed[j])} for j in np.nonzero(~ok)[0]]
+    evidence = {"R": bracket.R, "set": bracket.cover.to_dict(),
+                "reference_set": bracket.cover.describe_w(),
+                "L_sampled": bracket.sampled, "L_certified": bracket.certified,
+                "L_claimed": claimed, "boxes": bracket.boxes, "converged": bracket.converged,
+                "rounding_rtol": ROUNDING_RTOL,
+                "within_rounding": [int(j + 1) for j in np.nonzero(
+                    ok & (claimed < bracket.certified))[0]],
+                "undecided": undecided, "seconds_refining": time.perf_counter() - t0}
+    br = (bracket.sampled, bracket.certified)
+    if pair is not None:
+        j = pair.get("component")
+        if j is not None:
+            pair["coordinate"] = names[j]
+        evidence["counterexample"] = pair
+        return Verdict(FALSIFIED, CHECK, evidence, br)
+    if np.all(ok):
+        return Verdict(VERIFIED, CHECK, evidence, br)
+    return Verdict(UNKNOWN, CHECK, evidence, br)
+
+
+def check_lipschitz_claim(problem, reference, R_values, *, reference_set="ball",
+                          rtol: float = 1e-2, n_samples: int = 1000, seed: int = 0,
+                          budget_s: float = DEFAULT_BUDGET_S):
+    """The claim ``L(R)`` checked at several radii; returns ``(verdict, [per-R verdicts])``
+    (:func:`decide_radii` with the same sample count at every radius)."""
+    return decide_radii(problem, reference, list(R_values), reference_set=reference_set,
+                        budget_s=budget_s, seed=seed, n_samples=n_samples, rtol=rtol,
+                        top_samples=n_samples)

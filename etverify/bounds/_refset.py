@@ -59,6 +59,18 @@ class ReferenceSet:
         return self
 
 
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "d": self.d, "phases": [float(p) for p in self.phases],
+                "horizon": float(self.horizon), "cells": int(self.cells)}
+
+    @staticmethod
+    def from_dict(data: dict) -> ReferenceSet:
+        return ReferenceSet(kind=data["kind"], d=data.get("d"),
+                            phases=tuple(data.get("phases", (0.0, 2 * math.pi))),
+                            horizon=float(data.get("horizon", 20.0)),
+                            cells=int(data.get("cells", CELLS))).validated()
+
+
 def as_reference_set(spec) -> ReferenceSet:
     """A :class:`ReferenceSet` from itself or a kind name (``"trajectory"``, ``"ball"``,
     ``"box"``, each with its defaults)."""
@@ -66,4 +78,6 @@ def as_reference_set(spec) -> ReferenceSet:
         return spec.validated()
     if isinstance(spec, str):
         return ReferenceSet(kind=spec).validated()
+    if isinstance(spec, dict):
+        return ReferenceSet.from_dict(spec)
     raise InputError("reference_set", f"one of {KINDS} or a ReferenceSet", spec)

@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.bounds import interval as iv
-from etverify.bounds._bnb import REFERENCE_SETS
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
+from etverify.bounds._refset import ReferenceSet, as_reference_set
 from etverify.errors import InputError
 
 # ==================================================================================== the set
@@ -77,7 +77,9 @@ def xt_half_widths(lyapunov, R: float) -> np.ndarray:
 class CoveredSet:
     """``S(R) = {V(xt) <= alpha2(R)} x W``, with the box that holds it (eqn:Sdef).
 
-    ``W`` is the ball ``||[xd; v]|| <= d`` (``kind="ball"``) or the reference box (``"box"``).
+    ``W`` is the ball ``||[xd; v]|| <= d`` (``kind="ball"``), the reference box (``"box"``) or
+    the union of the reference's time-cell boxes ``cells_lo, cells_hi`` (``"trajectory"``;
+    ``lo, hi`` then hold their bounding box, over which certified bounds are taken).
     """
 
     R: float
@@ -88,22 +90,85 @@ class CoveredSet:
     d: float
     lo: np.ndarray  # bounding box of S(R) in xi
     hi: np.ndarray
+    spec: ReferenceSet | None = None
+    cells_lo: np.ndarray | None = None  # (cells, n + q), "trajectory" only
+    cells_hi: np.ndarray | None = None
+
+    def describe_w(self) -> str:
+        """The W-part in words (named in every output)."""
+        if self.kind == "ball":
+            src = "user-given" if self.spec is not None and self.spec.d is not None else \
+                "norm of the reference box's corner"
+            return f"ball ||[xd; v]|| <= d = {self.d:.6g} ({src})"
+        if self.kind == "box":
+            return "box: [xd; v] in the reference's bounds box"
+        sp = self.spec
+        return (f"trajectory: [xd; v] along the reference at times in [{sp.phases[0]:.6g}, "
+                f"{sp.phases[1]:.6g} + {sp.horizon:.6g}] ({len(self.cells_lo)} time-cell "
+                f"boxes; certified bounds over their bounding box)")
 
     def describe(self) -> str:
-        w = (f"||[xd; v]|| <= d = {self.d:.6g}" if self.kind == "ball"
-             else "[xd; v] in the reference's bounds box")
-        return f"S(R) = {{V(xt) <= alpha2(R) = {self.alpha2_R:.6g}}} x {{{w}}} at R = {self.R:.6g}"
+        return (f"S(R) = {{V(xt) <= alpha2(R) = {self.alpha2_R:.6g}}} x W at R = {self.R:.6g}, "
+                f"W = {self.describe_w()}")
 
     def to_dict(self) -> dict:
-        return {"R": self.R, "reference_set": self.kind, "alpha2_R": self.alpha2_R,
-                "d": self.d, "box_lo": self.lo.tolist(), "box_hi": self.hi.tolist(),
-                "description": self.describe()}
+        out = {"R": self.R, "reference_set": self.kind, "alpha2_R": self.alpha2_R,
+               "d": self.d, "box_lo": self.lo.tolist(), "box_hi": self.hi.tolist(),
+               "W": self.describe_w(), "description": self.describe()}
+        if self.kind == "trajectory":
+            out.update({"phases": list(self.spec.phases), "horizon": self.spec.horizon,
+                        "cells": len(self.cells_lo)})
+        return out
 
 
-def covered_set(problem, reference, R: float, reference_set: str = "ball") -> CoveredSet:
-    """The set ``S(R)`` of eqn:Sdef for a problem and reference, with its bounding box."""
-    if reference_set not in REFERENCE_SETS:
-        raise InputError("reference_set", f"one of {REFERENCE_SETS}", reference_set)
+_CELLS_CACHE: dict = {}
+
+
+def reference_cells(problem, reference, spec: ReferenceSet) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes ``(cells, n + q)`` enclosing ``[xd; v]`` at reference times in
+    ``[phase_lo, phase_hi + horizon]``, one per time cell (certify's ``_reference_cells`` for
+    ``[xd; w]``, then ``v = exo_output(w, mode)`` by natural inclusion over the modes taken),
+    each intersected with the reference box (A3: the rate bound is taken over it)."""
+    from etverify.certify._event_set import _reference_cells, _reference_rate_bound, mode_hull
+
+    n = problem.n
+    th_lo, th_hi = float(spec.phases[0]), float(spec.phases[1]) + float(spec.horizon)
+
+    def build():
+        edges = np.array([th_lo, th_hi]) if th_hi == th_lo else \
+            np.linspace(th_lo, th_hi, spec.cells + 1)
+        rate = _reference_rate_bound(problem, reference)
+        mode_I = mode_hull(reference, th_lo, th_hi)
+        out_I = natural_inclusion(lambda w, m: jnp.asarray(reference.exo_output(w, m),
+                                                           jnp.float64))
+
+        @jax.jit
+        def cells(a, b):
+            lo_, hi_ = _reference_cells(reference, n, rate, a, b)
+            v_I = jax.vmap(lambda c, d: out_I(Interval(c, d), mode_I))(lo_[:, n:], hi_[:, n:])
+            return lo_[:, :n], hi_[:, :n], v_I.lower, v_I.upper
+
+        xd_lo, xd_hi, v_lo, v_hi = (np.asarray(a) for a in cells(jnp.asarray(edges[:-1]),
+                                                                  jnp.asarray(edges[1:])))
+        r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
+        c_lo = np.maximum(np.concatenate([xd_lo, v_lo], 1), r_lo)
+        c_hi = np.minimum(np.concatenate([xd_hi, v_hi], 1), r_hi)
+        c_hi = np.maximum(c_hi, c_lo)  # an empty intersection would mean a wrong box claim
+        if len(c_lo) < spec.cells:  # a fixed count keeps the kernels' shapes
+            c_lo = np.concatenate([c_lo, np.repeat(c_lo[-1:], spec.cells - len(c_lo), 0)])
+            c_hi = np.concatenate([c_hi, np.repeat(c_hi[-1:], spec.cells - len(c_hi), 0)])
+        return c_lo, c_hi
+
+    key = (id(reference), n, th_lo, th_hi, spec.cells)
+    return memo(_CELLS_CACHE, key, build, keep=reference)
+
+
+def covered_set(problem, reference, R: float, reference_set="ball") -> CoveredSet:
+    """The set ``S(R)`` of eqn:Sdef for a problem and reference, with its bounding box.
+
+    ``reference_set``: a :class:`ReferenceSet` or a kind name (``"trajectory"``, ``"ball"``,
+    ``"box"``)."""
+    spec = as_reference_set(reference_set)
     R = float(R)
     if not (np.isfinite(R) and R >= 0):
         raise InputError("R", "a finite number >= 0", R)
@@ -112,22 +177,36 @@ def covered_set(problem, reference, R: float, reference_set: str = "ball") -> Co
     a2 = float(_interval_scalar_fn(lyap.alpha2, R).upper)
     hw = xt_half_widths(lyap, R)
     hw = np.broadcast_to(hw, (n,)).astype(np.float64)
-    d = certified_d(reference)
+    d = certified_d(reference) if spec.d is None else float(spec.d)
     r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
-    if reference_set == "ball":
+    cells = (None, None)
+    if spec.kind == "ball":
         w_lo, w_hi = np.full(n + q, -d), np.full(n + q, d)
-    else:
+    elif spec.kind == "box":
         w_lo, w_hi = r_lo, r_hi
+    else:
+        cells = reference_cells(problem, reference, spec)
+        w_lo, w_hi = cells[0].min(axis=0), cells[1].max(axis=0)
     lo_ = np.concatenate([-hw, w_lo])
     hi_ = np.concatenate([hw, w_hi])
-    return CoveredSet(R, reference_set, n, q, a2, d, lo_, hi_)
+    return CoveredSet(R, spec.kind, n, q, a2, d, lo_, hi_, spec, *cells)
 
 
 def set_params(cover: CoveredSet) -> jnp.ndarray:
-    """The numbers that pin ``S(R)`` down for the jitted kernels: ``[alpha2(R), d^2, W box]``."""
+    """The numbers that pin ``S(R)`` down for the jitted kernels: ``[alpha2(R), d^2, W box]``
+    and, for ``"trajectory"``, the cells' lower then upper corners (flattened)."""
     d2 = iv.mul_up_f(cover.d, cover.d)
     n = cover.n
-    return jnp.asarray(np.concatenate([[cover.alpha2_R, d2], cover.lo[n:], cover.hi[n:]]))
+    parts = [[cover.alpha2_R, d2], cover.lo[n:], cover.hi[n:]]
+    if cover.cells_lo is not None:
+        parts += [cover.cells_lo.ravel(), cover.cells_hi.ravel()]
+    return jnp.asarray(np.concatenate(parts))
+
+
+def _in_cells(w, params, nw: int):
+    """Whether ``w`` lies in one of the cells packed at the end of ``params``."""
+    cells = params[2 + 2 * nw:].reshape(2, -1, nw)
+    return jnp.any(jnp.all((w >= cells[0]) & (w <= cells[1]), axis=-1))
 
 
 def _membership(problem, kind: str):
@@ -136,7 +215,10 @@ def _membership(problem, kind: str):
     The exclusion test is sound: it says "outside" only when the interval lower bound of
     ``V(xt)`` exceeds ``alpha2(R)`` (or that of ``||[xd; v]||^2`` exceeds ``d^2``). The point
     test keeps a relative margin of 1e-12 so that a point it accepts is in the set.
+    ``"trajectory"`` excludes by ``V`` only (bounds cover the cells' bounding box, the
+    domain of the branch and bound); its points must lie in a cell.
     """
+    kind = getattr(kind, "kind", kind)
     n = problem.n
     nw = problem.n + problem.q
     V_I = natural_inclusion(problem.lyapunov.V)
@@ -166,6 +248,8 @@ def _membership(problem, kind: str):
             ok = ok & (jnp.sum(xi[n:] ** 2) <= d2 * (1 - 1e-12))
         else:
             ok = ok & jnp.all(xi[n:] >= w_lo) & jnp.all(xi[n:] <= w_hi)
+        if kind == "trajectory":
+            ok = ok & _in_cells(xi[n:], params, nw)
         return ok
 
     return excluded, inside
@@ -206,12 +290,20 @@ def sample_set(problem, cover: CoveredSet, n_points: int, seed: int = 0) -> np.n
     pts = []
     got = 0
     tries = 0
-    while got < n_points and tries < 50:
+    while cover.kind != "trajectory" and got < n_points and tries < 50:
         cand = rng.uniform(cover.lo, cover.hi, size=(max(2 * n_points, 64), dim))
         ok = np.asarray(inside_b(jnp.asarray(cand)))
         pts.append(cand[ok])
         got += int(ok.sum())
         tries += 1
+    if cover.kind == "trajectory":  # the hull box is mostly empty: w from the cells
+        k = max(2 * n_points, 64)
+        cell = rng.integers(0, len(cover.cells_lo), k)
+        w = rng.uniform(cover.cells_lo[cell], cover.cells_hi[cell])
+        xt = rng.uniform(cover.lo[:n], cover.hi[:n], size=(k, n))
+        cand = np.concatenate([xt, w], axis=1)
+        ok = np.asarray(inside_b(jnp.asarray(cand)))
+        pts = [cand[ok]]
     uniform = np.concatenate(pts)[:n_points] if pts else np.zeros((0, dim))
     out = [uniform]
     if len(uniform) and cover.R > 0:
@@ -257,11 +349,15 @@ def sample_set(problem, cover: CoveredSet, n_points: int, seed: int = 0) -> np.n
                 e[j] = s * cover.d * (1 - 1e-9)
                 w_pts.append(e)
         del ref_lo, ref_hi
+    elif cover.kind == "trajectory":
+        w_pts = list(0.5 * (cover.cells_lo + cover.cells_hi)) + list(cover.cells_lo) + \
+            list(cover.cells_hi)
     else:
         w_pts = []
     corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(w_lo, w_hi)],
                                    indexing="ij")).reshape(len(w_lo), -1).T
-    w_pts += list(corners)
+    if cover.kind != "trajectory":
+        w_pts += list(corners)
     combo = np.array([np.concatenate([x, w]) for x in extremes for w in w_pts])
     ok = np.asarray(inside_b(jnp.asarray(combo)))
     out.append(combo[ok])

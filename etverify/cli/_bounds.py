@@ -7,7 +7,12 @@ input), ``T_theorem3`` (for an input with jumps) and ``r_min`` (where Theorem 3 
 
 Defaults: ``R = ||xt(0)||`` of the problem's initial state (``max(.., r)``); the claim is also
 checked at radii geometrically spaced down to ``1e-3 R``, since ``L(R)`` is claimed for every
-radius the trigger may meet. Bad input raises :class:`etverify.errors.InputError`.
+radius the trigger may meet. The W-part of ``S(R)`` is the reference's own trajectory over
+``--phases`` and ``--horizon`` (``--reference-set ball --d D`` and ``box`` are options), named
+in the text and the JSON and used by every premise check (``--decrease`` too). The verdict is
+refined until it decides or ``--budget`` seconds are spent. Exit status as ``verify``: 0 when
+nothing is FALSIFIED, 1 when something is, 2 for bad input
+(:class:`etverify.errors.InputError`).
 """
 
 from __future__ import annotations
@@ -15,14 +20,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
 
 import numpy as np
 
 from etverify.bounds._bnb import REFERENCE_SETS
 from etverify.bounds._constants import compute_constants, initial_radius
-from etverify.bounds._lipschitz import lipschitz_bracket
-from etverify.bounds._lipschitz_verdict import check_lipschitz_claim, lipschitz_verdict
+from etverify.bounds._lipschitz_verdict import DEFAULT_BUDGET_S, ROUNDING_RTOL, decide_radii
+from etverify.bounds._refset import ReferenceSet
 from etverify.bounds._theorems import (
     decrease_check,
     smallest_admissible_r,
@@ -32,7 +38,7 @@ from etverify.bounds._theorems import (
 )
 from etverify.errors import InputError
 from etverify.problem._loader import load_problem
-from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, jsonable
+from etverify.verdicts import FALSIFIED, VERIFIED, jsonable
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -47,8 +53,18 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--reference", default=None, help="reference name (default: the first)")
     p.add_argument("--R", type=float, default=None,
                    help="radius of S(R) (default: ||xt(0)|| of the problem's initial state)")
-    p.add_argument("--reference-set", default="ball", choices=REFERENCE_SETS,
-                   help="W in S(R): the paper's ball ||[xd; v]|| <= d, or the reference box")
+    p.add_argument("--reference-set", default="trajectory", choices=REFERENCE_SETS,
+                   help="W in S(R): what the reference visits over --phases and --horizon "
+                   "(default), the paper's ball ||[xd; v]|| <= d (--d), or the reference box")
+    p.add_argument("--d", type=float, default=None,
+                   help="radius of the ball W (--reference-set ball; default: the norm of "
+                   "the reference box's corner)")
+    p.add_argument("--phases", default=None, metavar="LO:HI",
+                   help="reference phases of the trajectory set (default 0:2pi)")
+    p.add_argument("--horizon", type=float, default=None,
+                   help="run length of the trajectory set in seconds (default 20)")
+    p.add_argument("--budget", type=float, default=DEFAULT_BUDGET_S, metavar="SECONDS",
+                   help="time for refining an undecided L(R) verdict (default %(default)g s)")
     p.add_argument("--radii", type=int, default=12,
                    help="number of radii in [1e-3 R, R] at which the claim L(R) is checked")
     p.add_argument("--rtol", type=float, default=1e-2, help="branch-and-bound tolerance")
@@ -66,24 +82,47 @@ def _finite_or_none(x):
     return x if np.isfinite(x) else None
 
 
-def compute_bounds(problem, reference, R=None, *, reference_set="ball", radii=12, rtol=1e-2,
-                   decrease=False) -> dict:
-    """Everything ``bounds`` reports, as a JSON-ready dict."""
+def reference_set_from(reference_set="trajectory", d=None, phases=None,
+                       horizon=None) -> ReferenceSet:
+    """The :class:`ReferenceSet` of the options (``phases``: ``(lo, hi)`` or ``"LO:HI"``)."""
+    if isinstance(reference_set, ReferenceSet):
+        return reference_set.validated()
+    if isinstance(phases, str):
+        parts = phases.split(":")
+        try:
+            phases = tuple(float(x) for x in parts)
+        except ValueError:
+            phases = None
+        if phases is None or len(phases) != 2:
+            raise InputError("--phases", "LO:HI, two numbers with LO <= HI", ":".join(parts))
+    kw = {"kind": reference_set, "d": d}
+    if phases is not None:
+        kw["phases"] = tuple(phases)
+    if horizon is not None:
+        kw["horizon"] = float(horizon)
+    return ReferenceSet(**kw).validated()
+
+
+def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", radii=12,
+                   rtol=1e-2, decrease=False, d=None, phases=None, horizon=None,
+                   budget_s=DEFAULT_BUDGET_S) -> dict:
+    """Everything ``bounds`` reports, as a JSON-ready dict. ``reference_set``: a
+    :class:`ReferenceSet` or a kind name, with ``d``, ``phases``, ``horizon`` for it."""
     t0 = time.perf_counter()
+    spec = reference_set_from(reference_set, d, phases, horizon)
     R = initial_radius(problem, reference) if R is None else float(R)
     if not (np.isfinite(R) and R > 0):
         raise InputError("R", "a finite number > 0", R)
-    bracket = lipschitz_bracket(problem, reference, R, reference_set=reference_set, rtol=rtol)
-    at_R = lipschitz_verdict(problem, reference, bracket)
+    if not (math.isfinite(budget_s) and budget_s > 0):
+        raise InputError("--budget", "a finite number of seconds > 0", budget_s)
     radii_list = list(np.geomspace(1e-3 * R, R, max(int(radii), 1))) if radii > 1 else [R]
-    over_radii, parts = check_lipschitz_claim(problem, reference, radii_list,
-                                              reference_set=reference_set, rtol=rtol,
-                                              n_samples=500)
-    statuses = [at_R.status, over_radii.status]
-    verdict = FALSIFIED if FALSIFIED in statuses else (
-        VERIFIED if all(s == VERIFIED for s in statuses) else UNKNOWN)
-    counterexample = at_R.evidence.get("counterexample") or over_radii.evidence.get(
-        "counterexample")
+    radii_list[-1] = R
+    over_radii, parts = decide_radii(problem, reference, radii_list, reference_set=spec,
+                                     budget_s=budget_s, rtol=rtol)
+    at_R = parts[-1]
+    verdict = over_radii.status
+    counterexample = over_radii.evidence.get("counterexample")
+    ev_R = at_R.evidence
 
     k = compute_constants(problem, reference, R, rtol=rtol)
     n = problem.n
@@ -93,23 +132,29 @@ def compute_bounds(problem, reference, R=None, *, reference_set="ball", radii=12
     T3 = theorem3_T(k, n) if jumps else None
     rmin = smallest_admissible_r(problem, reference, R, theorem=3) if jumps else None
     rmin2 = smallest_admissible_r(problem, reference, R, theorem=2)
-    claimed = np.asarray(at_R.evidence["L_claimed"])
-    ratio = claimed / np.maximum(bracket.certified, 1e-300)
+    claimed = np.asarray(ev_R["L_claimed"])
+    certified = np.asarray(ev_R["L_certified"], np.float64)
+    ratio = claimed / np.maximum(certified, 1e-300)
     # the same theorems if the trigger used the certified L (L0 = L_certified(R0))
-    k_cert = dataclasses.replace(k, L0=np.asarray(bracket.certified, np.float64))
+    k_cert = dataclasses.replace(k, L0=certified)
     T_cert = (theorem3_T(k_cert, n) if jumps else theorem1_T(k_cert))["T"]
     out = {
         "problem": problem.name,
         "reference": reference.name,
         "R": R,
-        "set_covered": bracket.cover.to_dict(),
-        "L_sampled": bracket.sampled,
-        "L_certified": bracket.certified,
+        "reference_set": {**spec.to_dict(), "description": ev_R["reference_set"]},
+        "set_covered": ev_R["set"],
+        "L_sampled": ev_R["L_sampled"],
+        "L_certified": certified,
         "L_claimed": claimed,
         "L_claimed_over_certified": ratio,
         "verdict": verdict,
         "verdict_at_R": at_R.status,
         "verdict_over_radii": {"radii": radii_list, "statuses": [p.status for p in parts]},
+        "rounding_rtol": ROUNDING_RTOL,
+        "within_rounding": sorted({j for p in parts for j in p.evidence["within_rounding"]}),
+        "undecided": over_radii.evidence["undecided"],
+        "budget_s": float(budget_s),
         "counterexample": counterexample,
         "constants": k.to_dict(),
         "T_theorem1": None if T1 is None else _finite_or_none(T1["T"]),
@@ -126,7 +171,7 @@ def compute_bounds(problem, reference, R=None, *, reference_set="ball", radii=12
         out["r_min"] = rmin["r_min"]
         out["r_min_sampled"] = rmin["r_min_sampled"]
     if decrease:
-        dec = decrease_check(problem, reference, R, reference_set="box", max_boxes=100_000)
+        dec = decrease_check(problem, reference, R, reference_set=spec, max_boxes=100_000)
         out["decrease_A1"] = dec.to_dict()
     out["seconds"] = time.perf_counter() - t0
     return jsonable(out)
@@ -135,15 +180,28 @@ def compute_bounds(problem, reference, R=None, *, reference_set="ball", radii=12
 def _report(out: dict) -> str:
     names = [f"L{j + 1}" for j in range(len(out["L_claimed"]))]
     lines = [f"bounds: problem {out['problem']}, reference {out['reference']}, R = {out['R']:.6g}",
+             f"  reference set W: {out['reference_set']['description']}",
              f"  set covered: {out['set_covered']['description']}",
              "  component   sampled       certified     claimed       claimed/certified"]
     for j, nm in enumerate(names):
         lines.append(f"  {nm:<10}  {out['L_sampled'][j]:<12.6g}  {out['L_certified'][j]:<12.6g}"
                      f"  {out['L_claimed'][j]:<12.6g}  {out['L_claimed_over_certified'][j]:.4g}")
-    lines.append(f"  verdict on the claimed L(R): {out['verdict']} (at R: {out['verdict_at_R']})")
+    st = out["verdict_over_radii"]["statuses"]
+    verdict = out["verdict"]
+    if verdict == VERIFIED:
+        verdict += f" within rounding {out['rounding_rtol']:.0e}"
+    lines.append(f"  verdict on the claimed L(R): {verdict} (at R: {out['verdict_at_R']}; "
+                 f"{st.count(VERIFIED)} of {len(st)} radii verified in "
+                 f"[{out['verdict_over_radii']['radii'][0]:.4g}, {out['R']:.4g}])")
+    for u in out.get("undecided", []):
+        lines.append(f"  UNKNOWN at R = {u['R']:.6g}, component L{u['component']} "
+                     f"({u['coordinate']}): bracket [sampled {u['sampled']:.15g}, certified "
+                     f"{u['certified']:.15g}] against claim {u['claimed']:.15g} (undecided "
+                     f"within the budget of {out['budget_s']:g} s)")
     if out.get("counterexample"):
         ce = out["counterexample"]
-        comp = "pair" if ce.get("component") is None else f"component {ce['component'] + 1}"
+        comp = "pair" if ce.get("component") is None else \
+            f"component L{ce['component'] + 1} ({ce.get('coordinate', '')})"
         lines.append(f"  counterexample (R = {ce['R']:.6g}, {comp}): "
                      f"xi = {ce['xi']}, xi + e = {ce['xi_e']}, lhs {ce['lhs']:.6g} > "
                      f"rhs {ce['rhs']:.6g}")
@@ -174,7 +232,8 @@ def _report(out: dict) -> str:
 
 
 def run_bounds(args) -> int:
-    """Run ``bounds`` for parsed arguments; prints the report and the JSON line; returns 0."""
+    """Run ``bounds`` for parsed arguments; prints the report and the JSON line; returns 1
+    when the verdict is FALSIFIED, else 0."""
     problem = load_problem(args.problem)
     ref_name = args.reference if args.reference is not None else next(iter(problem.references))
     reference = problem.reference(ref_name)
@@ -184,14 +243,26 @@ def run_bounds(args) -> int:
         raise InputError("--rtol", "a number in (0, 1)", args.rtol)
     if getattr(args, "radii", 12) < 1:
         raise InputError("--radii", "an integer >= 1", args.radii)
-    out = compute_bounds(problem, reference, args.R,
-                         reference_set=getattr(args, "reference_set", "ball"),
+    budget = getattr(args, "budget", DEFAULT_BUDGET_S)
+    if not (math.isfinite(budget) and budget > 0):
+        raise InputError("--budget", "a finite number of seconds > 0", budget)
+    kind = getattr(args, "reference_set", "trajectory")
+    d = getattr(args, "d", None)
+    if d is not None and kind != "ball":
+        raise InputError("--d", "only with --reference-set ball", d)
+    if d is not None and not (math.isfinite(d) and d > 0):
+        raise InputError("--d", "a finite number > 0", d)
+    horizon = getattr(args, "horizon", None)
+    if horizon is not None and not (math.isfinite(horizon) and horizon >= 0):
+        raise InputError("--horizon", "a finite number >= 0", horizon)
+    spec = reference_set_from(kind, d, getattr(args, "phases", None), horizon)
+    out = compute_bounds(problem, reference, args.R, reference_set=spec,
                          radii=getattr(args, "radii", 12), rtol=getattr(args, "rtol", 1e-2),
-                         decrease=getattr(args, "decrease", False))
+                         decrease=getattr(args, "decrease", False), budget_s=budget)
     if not args.json:
         print(_report(out))
     print(json.dumps(out))
-    return 0
+    return 1 if out["verdict"] == FALSIFIED else 0
 
 
 def main(argv=None) -> int:  # pragma: no cover - standalone use without the main CLI

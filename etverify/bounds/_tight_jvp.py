@@ -1,0 +1,87 @@
+"""Functions re-traced with derivatives that interval arithmetic encloses tightly.
+
+JAX differentiates ``tanh`` as ``(g + g t) (1 - t)`` and ``logistic`` as ``g t (1 - t)``
+(``t`` the primal output): products of two intervals in the same ``t``, which enclosures cannot
+see are one variable. Over a box where ``t`` spans ``[-w, w]`` the enclosure of ``tanh'`` is
+``[.., 1 + 2w + w^2]``, so a supremum attained at ``tanh' = 1`` (``|k3| + c`` of a controller
+cancelling ``c tanh(x3)``) is never certified within rounding, however fine the boxes. The same
+derivatives written as ``g (1 - t^2)`` and ``g (1/4 - (t - 1/2)^2)`` are the same real
+functions, and the square's enclosure is exact: ``[0, w^2]``, so ``tanh' <= 1`` on every box.
+
+:func:`tight_jvp` re-evaluates a function's jaxpr with those two primitives replaced by
+``custom_jvp`` versions carrying the rewritten derivative (recursively through nested ``jit``
+calls); every other equation is bound as traced. Values agree with the original to rounding.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.extend import core as jcore
+
+
+@jax.custom_jvp
+def _tanh(x):
+    return jnp.tanh(x)
+
+
+@_tanh.defjvp
+def _tanh_jvp(primals, tangents):
+    (x,), (g,) = primals, tangents
+    t = jnp.tanh(x)
+    return t, g * (1.0 - jnp.square(t))
+
+
+@jax.custom_jvp
+def _logistic(x):
+    return jax.nn.sigmoid(x)
+
+
+@_logistic.defjvp
+def _logistic_jvp(primals, tangents):
+    (x,), (g,) = primals, tangents
+    t = jax.nn.sigmoid(x)
+    return t, g * (0.25 - jnp.square(t - 0.5))
+
+
+_SUBSTITUTES = {"tanh": _tanh, "logistic": _logistic}
+_CALLS = ("pjit", "jit", "closed_call", "core_call")
+
+
+def _eval(jaxpr, consts, *args):
+    env = {}
+
+    def read(v):
+        return v.val if isinstance(v, jcore.Literal) else env[v]
+
+    for v, c in zip(jaxpr.constvars, consts):
+        env[v] = c
+    for v, a in zip(jaxpr.invars, args):
+        env[v] = a
+    for eqn in jaxpr.eqns:
+        invals = [read(v) for v in eqn.invars]
+        name = eqn.primitive.name
+        if name in _SUBSTITUTES and not eqn.params.get("accuracy"):
+            outs = [_SUBSTITUTES[name](*invals)]
+        elif name in _CALLS and "jaxpr" in eqn.params:
+            sub = eqn.params["jaxpr"]
+            inner = getattr(sub, "jaxpr", sub)
+            outs = _eval(inner, getattr(sub, "consts", ()), *invals)
+        else:
+            outs = eqn.primitive.bind(*invals, **eqn.params)
+            outs = outs if eqn.primitive.multiple_results else [outs]
+        for v, o in zip(eqn.outvars, outs):
+            env[v] = o
+    return [read(v) for v in jaxpr.outvars]
+
+
+def tight_jvp(fn):
+    """``fn`` with ``tanh`` and ``logistic`` differentiated in the square form (module
+    docstring); same values, same signature (array arguments, one array result)."""
+
+    def wrapped(*args):
+        closed = jax.make_jaxpr(fn)(*args)
+        out = _eval(closed.jaxpr, closed.consts, *args)
+        return out[0]
+
+    return wrapped
