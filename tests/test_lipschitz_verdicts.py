@@ -172,3 +172,16 @@ def test_cli_bad_budget_exits_2(capsys):
     assert main(["bounds", "--budget", "-1"]) == 2
     assert main(["bounds", "--reference-set", "box", "--d", "2"]) == 2
     assert "--d" in capsys.readouterr().err
+
+
+def test_report_cell_names_the_set_and_the_undecided_bracket():
+    from etverify.sweep._report import _lclaim_evidence
+
+    b = {"verdict": "UNKNOWN", "R": 1.5, "reference_set": {"kind": "ball",
+                                                            "description": "ball d = 2"},
+         "undecided": [{"R": 1.5, "component": 2, "coordinate": "xt2", "sampled": 28.1,
+                        "certified": 28.3, "claimed": 28.2}]}
+    cell = _lclaim_evidence(b)
+    assert "ball d = 2" in cell and "L2 (xt2)" in cell and "[28.1, 28.3] vs claim 28.2" in cell
+    b = {"verdict": "VERIFIED", "R": 1.5, "rounding_rtol": 1e-12, "reference_set": None}
+    assert "within rounding 1e-12" in _lclaim_evidence(b)

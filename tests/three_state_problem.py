@@ -217,10 +217,11 @@ def make_three_state(claim_scale=None, *, K=None, poles=NOMINAL_POLES,
     """The 3-state problem of the module docstring.
 
     ``K`` (or ``poles``) sets the controller's gains; ``lyapunov_poles`` (default None: the
-    controller's own closed loop ``A0 + B K``) the closed loop that ``V`` is built from. ``claim`` is ``"ball"`` or ``"box"``:
-    which reference set the claimed ``L(R)`` was derived for. ``claim_scale`` multiplies the
-    claim (a number, a length-7 sequence, or ``{0-based component: factor}``). ``r`` defaults
-    to the radius giving the ultimate bound ``r1``.
+    controller's own closed loop ``A0 + B K``) the closed loop that ``V`` is built from.
+    ``claim`` is ``"ball"`` or ``"box"``: which reference set the claimed ``L(R)`` was
+    derived for. ``claim_scale`` multiplies the claim (a number, a length-7 sequence, or
+    ``{0-based component: factor}``). ``r`` defaults to the radius giving the ultimate bound
+    ``r1``.
     """
     if claim not in ("ball", "box"):
         raise InputError("claim", "'ball' or 'box'", claim)

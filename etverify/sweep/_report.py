@@ -147,7 +147,9 @@ def build_summary(cfg, problem, reference, main, table, Tt, checks, extra, const
     if bounds_out is not None:
         s["bounds"] = {k: bounds_out.get(k) for k in ("R", "verdict", "T_theorem1",
                                                        "T_theorem3", "r_min", "L_certified",
-                                                       "L_claimed")}
+                                                       "L_claimed", "L_sampled", "undecided",
+                                                       "reference_set", "rounding_rtol",
+                                                       "counterexample", "error")}
     return jsonable(s)
 
 
@@ -211,6 +213,31 @@ def _brief_evidence(key: str, ev: dict, bracket) -> str:
     return ""
 
 
+def _lclaim_evidence(b: dict) -> str:
+    """The L(R) claim's evidence cell: the set, then the counterexample, the undecided
+    components with their brackets, or the rounding tolerance of a VERIFIED claim."""
+    if b.get("error"):
+        return str(b["error"])
+    ref = b.get("reference_set")
+    where = f"W = {ref.get('description', ref.get('kind'))}; " if isinstance(ref, dict) else ""
+    ce = b.get("counterexample")
+    if isinstance(ce, dict):
+        comp = "a pair" if ce.get("component") is None else f"L{ce['component'] + 1}"
+        return (f"{where}counterexample at R = {_fmt(ce.get('R'))} ({comp}): lhs "
+                f"{_fmt(ce.get('lhs'))} > rhs {_fmt(ce.get('rhs'))}")
+    und = b.get("undecided") or []
+    if und:
+        return where + "; ".join(
+            f"R = {_fmt(u['R'])}, L{u['component']} ({u.get('coordinate', '')}): "
+            f"[{u['sampled']:.10g}, {u['certified']:.10g}] vs claim {u['claimed']:.10g}"
+            for u in und[:4]) + (f"; {len(und) - 4} more" if len(und) > 4 else "")
+    if b.get("verdict") == "VERIFIED":
+        tol = b.get("rounding_rtol")
+        return where + (f"within rounding {tol:.0e}" if tol is not None else "") + \
+            f" at R = {_fmt(b.get('R'))} and below"
+    return where.rstrip("; ")
+
+
 def report_markdown(s: dict) -> str:
     """The human-readable ``report.md`` of a summary."""
     p = s["problem"]
@@ -233,7 +260,8 @@ def report_markdown(s: dict) -> str:
                         if "event_index" in ce else ""))
         lines.append(f"| {_cell(v['check'])} | {v['status']} | {_cell(brief)} |")
     for v in (s.get("verdicts_bounds") or {}).values():
-        lines.append(f"| {_cell(v['check'])} | {v['status']} | |")
+        lines.append(f"| {_cell(v['check'])} | {v['status']} | "
+                     f"{_cell(_lclaim_evidence(s.get('bounds') or {}))} |")
     if s.get("replay"):
         lines += ["", "Replay the counterexamples:", ""]
         for key, cmd in s["replay"].items():
