@@ -30,14 +30,17 @@ from etverify.bounds._interpreter import (
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._lipschitz import LipschitzBracket, lipschitz_bracket, pair_search, x_box
 from etverify.bounds._lipschitz_verdict import (
+    ROUNDING_RTOL,
     certified_violation,
     check_lipschitz_claim,
     find_counterexample,
+    lipschitz_claim_verdict,
     lipschitz_gap,
     lipschitz_verdict,
     replay_counterexample,
 )
 from etverify.bounds._ltable import CertifiedLTable, certified_lipschitz_table
+from etverify.bounds._refset import ReferenceSet
 from etverify.bounds._sets import (
     CoveredSet,
     certified_d,
@@ -78,6 +81,9 @@ __all__ = [
     "certified_lipschitz_table",
     "certified_violation",
     "check_lipschitz_claim",
+    "lipschitz_claim_verdict",
+    "ReferenceSet",
+    "ROUNDING_RTOL",
     "closed_loop_error",
     "compute_constants",
     "covered_set",
