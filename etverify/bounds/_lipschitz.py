@@ -178,7 +178,7 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
 
 
 def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
-                   deadline: float | None = None, max_boxes: int = 20_000_000,
+                   deadline: float | None = None, max_boxes: int = 2_000_000,
                    seed: int = 1) -> LipschitzBracket:
     """``bracket`` tightened for the given components until each is separated from its
     target (a claim): the certified bound at or below it, or a sampled value above it.
@@ -186,7 +186,8 @@ def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
     More local ascent (from the best points so far, ``x`` coupled) raises the sampled bound;
     a branch and bound driven only by ``components`` with ``targets`` as retirement
     thresholds (:func:`~etverify.bounds._bnb.branch_and_bound`) lowers the certified one,
-    until ``deadline``. Both results are sound, so the new bracket is the intersection.
+    until ``deadline`` or ``max_boxes`` interval evaluations (a memory cap: the open boxes
+    are kept). Both results are sound, so the new bracket is the intersection.
     """
     cover = bracket.cover
     components = np.asarray(components, bool)

@@ -190,6 +190,8 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
             pair = counterexample(bracket)
     names = component_names(problem)
     ok = thr >= bracket.certified
+    if pair is None and not np.all(ok):  # last resort: random pairs of the points drawn
+        pair = pair_search(problem, bracket, claimed)
     undecided = [] if pair is not None else [
         {"R": bracket.R, "component": j + 1, "coordinate": names[j],
          "sampled": float(bracket.sampled[j]), "certified": float(bracket.certified[j]),
