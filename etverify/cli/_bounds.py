@@ -225,7 +225,7 @@ def _report(out: dict) -> str:
                      f"{out['T_with_L_certified']:.6g} s")
     if "decrease_A1" in out:
         d = out["decrease_A1"]
-        lines.append(f"  (A1) decrease: {d['status']}, sup(dV/dxt G + alpha3) in "
+        lines.append(f"  (A1) decrease (same W): {d['status']}, sup(dV/dxt G + alpha3) in "
                      f"[{d['evidence']['sup_sampled']:.3g}, {d['evidence']['sup_certified']:.3g}]")
     lines.append(f"  ({out['seconds']:.1f} s)")
     return "\n".join(lines)
