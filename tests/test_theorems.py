@@ -211,8 +211,10 @@ def test_bounds_cli_json_case2_and_planted_fault(tmp_path, capsys):
         "    one = jnp.ones_like(c)\n"
         "    return jnp.stack([c + 20.0, 20.0 * one, c, one, one])\n"
         "BAD = S.replace(lipschitz=L)\n")
-    # exit 1: bounds exits as verify does when something is FALSIFIED
-    assert main(["bounds", "--problem", f"{fault}:BAD", "--reference", "case1", "--json"]) == 1
+    # the fault is planted against the ball W (on the trajectory set the claim holds); exit 1:
+    # bounds exits as verify does when something is FALSIFIED
+    assert main(["bounds", "--problem", f"{fault}:BAD", "--reference", "case1",
+                 "--reference-set", "ball", "--json"]) == 1
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["verdict"] == "FALSIFIED"
     ce = out["counterexample"]
