@@ -9,16 +9,20 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
+from etverify.bounds._bnb import branch_and_bound
 from etverify.bounds._lipschitz import (
     LipschitzBracket,
+    _ascend,
     _gap_eval,
+    _lip_kernels,
+    _projector,
     certified_violation,
     lipschitz_bracket,
     lipschitz_gap,
     pair_search,
-    refine_bracket,
+    x_box,
 )
-from etverify.bounds._sets import covered_set, inside_fn
+from etverify.bounds._sets import covered_set, inside_fn, set_params
 from etverify.errors import InputError
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
@@ -110,6 +114,45 @@ def combine(problem, parts) -> Verdict:
     return Verdict(status, CHECK + " over radii", evidence, decider.bracket)
 
 
+def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
+                   deadline: float | None = None, max_boxes: int = 2_000_000,
+                   seed: int = 1) -> LipschitzBracket:
+    """``bracket`` tightened for the given components until each is separated from its
+    target (a claim): the certified bound at or below it, or a sampled value above it.
+
+    More local ascent (from the best points so far, ``x`` coupled) raises the sampled bound;
+    a branch and bound driven only by ``components`` with ``targets`` as retirement
+    thresholds (:func:`~etverify.bounds._bnb.branch_and_bound`) lowers the certified one,
+    until ``deadline`` or ``max_boxes`` interval evaluations (a memory cap: the open boxes
+    are kept). Both results are sound, so the new bracket is the intersection.
+    """
+    cover = bracket.cover
+    components = np.asarray(components, bool)
+    if not np.any(components):
+        return bracket
+    xlo, xhi = x_box(problem, cover)
+    box_k, point_k = _lip_kernels(problem, cover.kind)
+    params = set_params(cover)
+    project = _projector(problem, cover)
+    pts = bracket.samples
+    best = np.asarray(bracket.argmax)[components]
+    best = best[np.all(np.isfinite(best), axis=1)]
+    start = np.concatenate([pts, best]) if len(best) else pts
+    climbed = _ascend(problem, cover, start, project, n_start=12, iterations=200)
+    pts = np.concatenate([pts, climbed, best]) if len(best) else np.concatenate([pts, climbed])
+    pad = np.concatenate([pts, np.zeros((len(pts), problem.n))], axis=1)
+    res = branch_and_bound(lambda a, b: box_k(a, b, params), lambda p: point_k(p, params),
+                           np.concatenate([cover.lo, xlo]), np.concatenate([cover.hi, xhi]),
+                           rtol=0.0, atol=0.0, max_boxes=max_boxes, extra_points=pad,
+                           project=project, weights=components.astype(float),
+                           targets=np.where(components, targets, np.inf), deadline=deadline)
+    better = res.sampled > bracket.sampled
+    argmax = np.where(better[:, None], res.argmax[:, :problem.xi_dim], bracket.argmax)
+    return LipschitzBracket(bracket.R, cover, np.maximum(bracket.sampled, res.sampled),
+                            np.minimum(bracket.certified, res.certified), argmax,
+                            bracket.boxes + res.boxes, res.converged, pts)
+
+
 def replay_counterexample(problem, reference, pair, reference_set=None) -> dict:
     """Re-check a FALSIFIED pair: both points in ``S(R)`` and ``lhs > rhs`` (eqn:lip_gamma).
     ``reference_set``: default the pair's own (``reference_set_spec``, else its kind)."""
@@ -167,7 +210,7 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
     enclosure); FALSIFIED with a pair of ``S(R)`` whose eqn:lip_gamma lhs exceeds its rhs
     beyond the rounding of both (replayable); else, the components with
     ``L_sampled <= L_claimed`` but ``L_certified > L_claimed (1 + ROUNDING_RTOL)`` are refined
-    (:func:`~etverify.bounds._lipschitz.refine_bracket`, only as far as the claim needs) and the
+    (:func:`refine_bracket`, only as far as the claim needs) and the
     verdict is UNKNOWN only if that does not separate them by ``deadline`` (``refine``:
     whether to try), naming each open component and its bracket.
     """
