@@ -4,38 +4,162 @@ and the claim's verdict.
 
 from __future__ import annotations
 
+import time
+
 import jax.numpy as jnp
 import numpy as np
 
 from etverify._config import require_x64
+from etverify.bounds._bnb import branch_and_bound
 from etverify.bounds._lipschitz import (
     LipschitzBracket,
+    _ascend,
     _gap_eval,
+    _lip_kernels,
+    _projector,
     certified_violation,
     lipschitz_bracket,
     lipschitz_gap,
     pair_search,
+    x_box,
 )
-from etverify.bounds._sets import covered_set, inside_fn
+from etverify.bounds._sets import covered_set, inside_fn, set_params
+from etverify.errors import InputError
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 
 # ==================================================================== counterexamples, verdict
 
+ROUNDING_RTOL = 1e-12  # VERIFIED when L_claimed (1 + ROUNDING_RTOL) >= L_certified
+DEFAULT_BUDGET_S = 120.0
+CHECK = "lipschitz L(R) eqn:lip_gamma"
 
 
+def component_names(problem) -> list[str]:
+    """``xi = [xt; xd; v]``: the coordinate that each component of ``L`` multiplies."""
+    n, q = problem.n, problem.q
+    return ([f"xt{j + 1}" for j in range(n)] + [f"xd{j + 1}" for j in range(n)]
+            + [f"v{j + 1}" for j in range(q)])
 
 
+def lipschitz_claim_verdict(problem, reference, R_lo: float, R_hi: float, *,
+                            reference_set="trajectory", n_radii: int = 12,
+                            budget_s: float = DEFAULT_BUDGET_S, seed: int = 0) -> Verdict:
+    """The problem's claimed ``L(R)`` (eqn:lip_gamma) decided at radii geometrically spaced in
+    ``[R_lo, R_hi]`` (``R_hi`` included; one radius if ``R_lo == R_hi``).
+
+    **Arguments:** ``reference_set``: a :class:`~etverify.bounds._refset.ReferenceSet` or a
+    kind name (``"trajectory"``, ``"ball"``, ``"box"``); ``budget_s``: seconds for the whole
+    refinement (branch and bound for the certified bound, local ascent for the sampled
+    bound), shared by the radii.
+
+    **Returns:** a :class:`Verdict`: FALSIFIED if some radius has a counterexample (a pair in
+    ``S(R)``, ``evidence["counterexample"]``), VERIFIED if at every radius
+    ``L_claimed (1 + ROUNDING_RTOL) >= L_certified`` component-wise, else UNKNOWN.
+    ``evidence``: ``radii``, ``statuses``, ``reference_set`` (its description),
+    ``rounding_rtol``, ``per_radius`` (``L_sampled``, ``L_certified``, ``L_claimed``) and
+    ``undecided`` (``R``, ``component``, ``sampled``, ``certified``, ``claimed`` of each
+    component left open); ``bracket``: ``(L_sampled, L_certified)`` at the deciding radius
+    (the first falsified, else the first undecided, else ``R_hi``).
+    """
+    R_lo, R_hi = float(R_lo), float(R_hi)
+    if not (np.isfinite(R_lo) and np.isfinite(R_hi) and 0 < R_lo <= R_hi):
+        raise InputError("R_lo, R_hi", "finite numbers with 0 < R_lo <= R_hi", (R_lo, R_hi))
+    if not (isinstance(n_radii, (int, np.integer)) and n_radii >= 1):
+        raise InputError("n_radii", "an integer >= 1", n_radii)
+    if not (np.isfinite(budget_s) and budget_s > 0):
+        raise InputError("budget", "a finite number of seconds > 0", budget_s)
+    radii = [R_hi] if (R_lo == R_hi or n_radii == 1) else \
+        list(np.geomspace(R_lo, R_hi, int(n_radii)))
+    verdict, _parts = decide_radii(problem, reference, radii, reference_set=reference_set,
+                                   budget_s=budget_s, seed=seed)
+    return verdict
 
 
+def decide_radii(problem, reference, radii, *, reference_set="trajectory",
+                 budget_s: float = DEFAULT_BUDGET_S, seed: int = 0, n_samples: int = 500,
+                 rtol: float = 1e-2, top_samples: int = 2000):
+    """The claim decided at each radius (largest first, ``top_samples`` points there, the
+    budget shared); returns ``(combined verdict, [per-radius verdicts in radii's order])``.
+    ``rtol``: the first branch and bound's tolerance (the bracket reported where the claim
+    is far from it); refinement past it only where the claim needs it."""
+    require_x64()
+    deadline = time.perf_counter() + float(budget_s)
+    order = sorted(range(len(radii)), key=lambda i: -float(radii[i]))
+    parts: list = [None] * len(radii)
+    for rank, i in enumerate(order):
+        br = lipschitz_bracket(problem, reference, float(radii[i]), reference_set=reference_set,
+                               rtol=rtol, n_samples=top_samples if rank == 0 else n_samples,
+                               seed=seed)
+        parts[i] = lipschitz_verdict(problem, reference, br, deadline=deadline)
+    return combine(problem, parts), parts
 
 
+def combine(problem, parts) -> Verdict:
+    """FALSIFIED if a radius is, VERIFIED if all are, else UNKNOWN; with the deciding
+    radius' bracket and every undecided component."""
+    statuses = [p.status for p in parts]
+    status = FALSIFIED if FALSIFIED in statuses else (
+        VERIFIED if all(s == VERIFIED for s in statuses) else UNKNOWN)
+    decider = next((p for p in parts if p.status == FALSIFIED), None) or next(
+        (p for p in parts if p.status == UNKNOWN), None) or max(
+        parts, key=lambda p: p.evidence["R"])
+    ev0 = decider.evidence
+    evidence = {"radii": [p.evidence["R"] for p in parts], "statuses": statuses,
+                "reference_set": ev0["reference_set"], "rounding_rtol": ROUNDING_RTOL,
+                "R_deciding": ev0["R"],
+                "undecided": [u for p in parts for u in p.evidence["undecided"]],
+                "per_radius": [{k: p.evidence[k] for k in ("R", "L_sampled", "L_certified",
+                                                           "L_claimed", "within_rounding")}
+                               for p in parts]}
+    if "counterexample" in ev0:
+        evidence["counterexample"] = ev0["counterexample"]
+    return Verdict(status, CHECK + " over radii", evidence, decider.bracket)
 
 
+def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
+                   deadline: float | None = None, max_boxes: int = 2_000_000,
+                   seed: int = 1) -> LipschitzBracket:
+    """``bracket`` tightened for the given components until each is separated from its
+    target (a claim): the certified bound at or below it, or a sampled value above it.
 
-def replay_counterexample(problem, reference, pair, reference_set: str | None = None) -> dict:
-    """Re-check a FALSIFIED pair: both points in ``S(R)`` and ``lhs > rhs`` (eqn:lip_gamma)."""
-    kind = reference_set or pair.get("reference_set", "ball")
-    cover = covered_set(problem, reference, pair["R"], kind)
+    More local ascent (from the best points so far, ``x`` coupled) raises the sampled bound;
+    a branch and bound driven only by ``components`` with ``targets`` as retirement
+    thresholds (:func:`~etverify.bounds._bnb.branch_and_bound`) lowers the certified one,
+    until ``deadline`` or ``max_boxes`` interval evaluations (a memory cap: the open boxes
+    are kept). Both results are sound, so the new bracket is the intersection.
+    """
+    cover = bracket.cover
+    components = np.asarray(components, bool)
+    if not np.any(components):
+        return bracket
+    xlo, xhi = x_box(problem, cover)
+    box_k, point_k = _lip_kernels(problem, cover.kind)
+    params = set_params(cover)
+    project = _projector(problem, cover)
+    pts = bracket.samples
+    best = np.asarray(bracket.argmax)[components]
+    best = best[np.all(np.isfinite(best), axis=1)]
+    start = np.concatenate([pts, best]) if len(best) else pts
+    climbed = _ascend(problem, cover, start, project, n_start=12, iterations=200)
+    pts = np.concatenate([pts, climbed, best]) if len(best) else np.concatenate([pts, climbed])
+    pad = np.concatenate([pts, np.zeros((len(pts), problem.n))], axis=1)
+    res = branch_and_bound(lambda a, b: box_k(a, b, params), lambda p: point_k(p, params),
+                           np.concatenate([cover.lo, xlo]), np.concatenate([cover.hi, xhi]),
+                           rtol=0.0, atol=0.0, max_boxes=max_boxes, extra_points=pad,
+                           project=project, weights=components.astype(float),
+                           targets=np.where(components, targets, np.inf), deadline=deadline)
+    better = res.sampled > bracket.sampled
+    argmax = np.where(better[:, None], res.argmax[:, :problem.xi_dim], bracket.argmax)
+    return LipschitzBracket(bracket.R, cover, np.maximum(bracket.sampled, res.sampled),
+                            np.minimum(bracket.certified, res.certified), argmax,
+                            bracket.boxes + res.boxes, res.converged, pts)
+
+
+def replay_counterexample(problem, reference, pair, reference_set=None) -> dict:
+    """Re-check a FALSIFIED pair: both points in ``S(R)`` and ``lhs > rhs`` (eqn:lip_gamma).
+    ``reference_set``: default the pair's own (``reference_set_spec``, else its kind)."""
+    spec = reference_set or pair.get("reference_set_spec") or pair.get("reference_set", "ball")
+    cover = covered_set(problem, reference, pair["R"], spec)
     inside = inside_fn(problem, cover)
     in1 = bool(inside(pair["xi"])[0])
     in2 = bool(inside(pair["xi_e"])[0])
@@ -56,7 +180,7 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
     inside = inside_fn(problem, cover)
     order = np.argsort(-(bracket.sampled - claimed) / np.maximum(claimed, 1e-300))
     for j in order:
-        if not bracket.sampled[j] > claimed[j] * (1 + 1e-7):
+        if not bracket.sampled[j] > claimed[j]:
             continue
         xi = np.asarray(bracket.argmax[j], np.float64)
         if not np.all(np.isfinite(xi)):
@@ -68,7 +192,8 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
                 xi2 = xi.copy()
                 xi2[j] += sign * h
                 if bool(inside(xi)[0]) and bool(inside(xi2)[0]):
-                    pair = {"R": cover.R, "reference_set": cover.kind, "component": int(j),
+                    pair = {"R": cover.R, "reference_set_spec": cover.spec.to_dict(),
+                    "reference_set": cover.kind, "component": int(j),
                             "xi": xi.tolist(), "xi_e": xi2.tolist()}
                     lhs, rhs = lipschitz_gap(problem, pair)
                     if lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair):
@@ -78,45 +203,69 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
     return None
 
 
-def lipschitz_verdict(problem, reference, bracket: LipschitzBracket) -> Verdict:
-    """VERIFIED if ``L_claimed >= L_certified`` component-wise; FALSIFIED with a replayable
-    pair; else UNKNOWN with the bracket (docs/theory.md section 8)."""
-    claimed = np.asarray(problem.lipschitz(jnp.asarray(bracket.R, jnp.float64)), np.float64)
-    evidence = {"R": bracket.R, "set": bracket.cover.to_dict(),
-                "L_sampled": bracket.sampled, "L_certified": bracket.certified,
-                "L_claimed": claimed, "boxes": bracket.boxes, "converged": bracket.converged}
-    if np.all(claimed >= bracket.certified):
-        return Verdict(VERIFIED, "lipschitz L(R) eqn:lip_gamma", evidence,
-                       (bracket.sampled, bracket.certified))
-    pair = find_counterexample(problem, reference, bracket, claimed)
-    if pair is None:
-        pair = pair_search(problem, bracket, claimed)
-    if pair is not None:
-        evidence["counterexample"] = pair
-        return Verdict(FALSIFIED, "lipschitz L(R) eqn:lip_gamma", evidence,
-                       (bracket.sampled, bracket.certified))
-    return Verdict(UNKNOWN, "lipschitz L(R) eqn:lip_gamma", evidence,
-                   (bracket.sampled, bracket.certified))
+def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
+                      deadline: float | None = None, refine: bool = True) -> Verdict:
+    """The claim at one radius (docs/theory.md section 8), refined until it decides or ``deadline``.
 
-
-def check_lipschitz_claim(problem, reference, R_values, *, reference_set: str = "ball",
-                          rtol: float = 1e-2, n_samples: int = 1000, seed: int = 0):
-    """The claim ``L(R)`` checked at several radii; returns ``(verdict, [per-R verdicts])``.
-
-    The combined verdict is FALSIFIED if any radius gives a counterexample, VERIFIED if every
-    radius is verified, else UNKNOWN.
+    VERIFIED if ``L_claimed (1 + ROUNDING_RTOL) >= L_certified`` in every component (within
+    rounding: a claim equal to the supremum passes, whatever the outward rounding of its
+    enclosure); FALSIFIED with a pair of ``S(R)`` whose eqn:lip_gamma lhs exceeds its rhs
+    beyond the rounding of both (replayable); else, the components with
+    ``L_sampled <= L_claimed`` but ``L_certified > L_claimed (1 + ROUNDING_RTOL)`` are refined
+    (:func:`refine_bracket`, only as far as the claim needs) and the
+    verdict is UNKNOWN only if that does not separate them by ``deadline`` (``refine``:
+    whether to try), naming each open component and its bracket.
     """
-    require_x64()
-    parts = []
-    for R in R_values:
-        br = lipschitz_bracket(problem, reference, float(R), reference_set=reference_set,
-                               rtol=rtol, n_samples=n_samples, seed=seed)
-        parts.append(lipschitz_verdict(problem, reference, br))
-    statuses = [p.status for p in parts]
-    status = FALSIFIED if FALSIFIED in statuses else (
-        VERIFIED if all(s == VERIFIED for s in statuses) else UNKNOWN)
-    first_bad = next((p for p in parts if p.status == FALSIFIED), None)
-    evidence = {"radii": [float(R) for R in R_values], "statuses": statuses}
-    if first_bad is not None:
-        evidence["counterexample"] = first_bad.evidence["counterexample"]
-    return Verdict(status, "lipschitz L(R) over radii", evidence), parts
+    claimed = np.asarray(problem.lipschitz(jnp.asarray(bracket.R, jnp.float64)), np.float64)
+    thr = claimed * (1 + ROUNDING_RTOL)
+    t0 = time.perf_counter()
+
+    def counterexample(br):
+        pair = find_counterexample(problem, reference, br, claimed)
+        return pair if pair is not None else pair_search(problem, br, claimed)
+
+    pair = None
+    if np.any(bracket.sampled > claimed):
+        pair = counterexample(bracket)
+    open_ = (bracket.certified > thr) & ~(bracket.sampled > claimed)
+    if pair is None and refine and np.any(open_) and (
+            deadline is None or time.perf_counter() < deadline):
+        bracket = refine_bracket(problem, bracket, thr, open_, deadline=deadline)
+        if np.any(bracket.sampled > claimed):
+            pair = counterexample(bracket)
+    names = component_names(problem)
+    ok = thr >= bracket.certified
+    if pair is None and not np.all(ok):  # last resort: random pairs of the points drawn
+        pair = pair_search(problem, bracket, claimed)
+    undecided = [] if pair is not None else [
+        {"R": bracket.R, "component": j + 1, "coordinate": names[j],
+         "sampled": float(bracket.sampled[j]), "certified": float(bracket.certified[j]),
+         "claimed": float(claimed[j])} for j in np.nonzero(~ok)[0]]
+    evidence = {"R": bracket.R, "set": bracket.cover.to_dict(),
+                "reference_set": bracket.cover.describe_w(),
+                "L_sampled": bracket.sampled, "L_certified": bracket.certified,
+                "L_claimed": claimed, "boxes": bracket.boxes, "converged": bracket.converged,
+                "rounding_rtol": ROUNDING_RTOL,
+                "within_rounding": [int(j + 1) for j in np.nonzero(
+                    ok & (claimed < bracket.certified))[0]],
+                "undecided": undecided, "seconds_refining": time.perf_counter() - t0}
+    br = (bracket.sampled, bracket.certified)
+    if pair is not None:
+        j = pair.get("component")
+        if j is not None:
+            pair["coordinate"] = names[j]
+        evidence["counterexample"] = pair
+        return Verdict(FALSIFIED, CHECK, evidence, br)
+    if np.all(ok):
+        return Verdict(VERIFIED, CHECK, evidence, br)
+    return Verdict(UNKNOWN, CHECK, evidence, br)
+
+
+def check_lipschitz_claim(problem, reference, R_values, *, reference_set="ball",
+                          rtol: float = 1e-2, n_samples: int = 1000, seed: int = 0,
+                          budget_s: float = DEFAULT_BUDGET_S):
+    """The claim ``L(R)`` checked at several radii; returns ``(verdict, [per-R verdicts])``
+    (:func:`decide_radii` with the same sample count at every radius)."""
+    return decide_radii(problem, reference, list(R_values), reference_set=reference_set,
+                        budget_s=budget_s, seed=seed, n_samples=n_samples, rtol=rtol,
+                        top_samples=n_samples)
