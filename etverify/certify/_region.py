@@ -61,3 +61,5 @@ class CertifyResult:
     covers: str
     premises: tuple[str, ...]
     notes: tuple[str, ...] = ()
+    premise_verdicts: tuple = ()  # Verdicts of certify._premises (empty: not checked)
+    guarantee: str = "conditional"  # "certified" | "conditional" | "none" (_premises.guarantee)

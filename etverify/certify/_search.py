@@ -28,9 +28,11 @@ every inter-event time ``t_{i+1} - t_i`` with ``t_i`` in ``[0, horizon]`` is at 
    is within ``rtol`` of the bound at the centre points (what no finer split can beat).
    ``T_certified`` is the minimum over the boxes.
 
-Premises (checked elsewhere): the claimed ``L(R)`` satisfies eqn:lip_gamma on ``S(R)``
-(``etverify bounds``) and ``V`` satisfies (A1); both are the paper's assumptions, on which the
-decrease of ``V`` (step 1) rests.
+Premises (checked here, :mod:`etverify.certify._premises`): the claimed ``L(R)`` satisfies
+eqn:lip_gamma on ``S(R)`` for ``R`` in ``[r, R0_max]``, and ``V`` does not increase where
+``||xt|| >= r`` (implied by (A1), eqn:Vdot_neg); step 1 rests on both. The result's
+``guarantee`` says whether they were proved (``"certified"``), one was refuted (``"none"``) or
+neither (``"conditional"``).
 
 For an input with jumps, a jump adds at most ``J_v`` to ``|e_v|``, which the check includes, so
 the bound also covers events fired at a jump instant, provided ``T_certified < T_v``.
@@ -46,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.bounds import interval as iv
+from etverify.certify import _premises
 from etverify.bounds._bnb import _run_chunked
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
@@ -132,13 +135,18 @@ def _refine_near_ball(problem, reference, lo: np.ndarray, hi: np.ndarray, V_bar:
 def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             budget_s: float = 300.0, max_rounds: int = 200, rtol: float = 0.02,
             split_batch: int = 2048, per_axis: int = 32, theta_cell: float = 0.25,
-            progress: Callable[[str], None] | None = None) -> CertifyResult:
+            progress: Callable[[str], None] | None = None,
+            check_premises: bool = True) -> CertifyResult:
     """Certified lower bound on the inter-event times of all trajectories from ``region``.
 
     **Arguments:** ``policy``: the ``L`` update, ``"adaptive"`` (Remark rem:Li) or
     ``"constant"`` (``L_i = L_0``); ``budget_s``: wall-time budget of the branch and bound;
     ``rtol``: stop when the certified bound is within ``rtol`` of the bound at box centres;
-    ``split_batch``: boxes split per round; ``per_axis``, ``theta_cell``: the first grid.
+    ``split_batch``: boxes split per round; ``per_axis``, ``theta_cell``: the first grid;
+    ``check_premises``: check the claimed ``L(R)`` over ``[r, R0_max]`` and the decrease of
+    ``V`` over the boxes of event states (:mod:`etverify.certify._premises`); the result's
+    ``guarantee`` is ``"certified"`` only when both are VERIFIED, ``"none"`` when one is
+    FALSIFIED, else ``"conditional"`` (also when they are not checked).
 
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
@@ -232,6 +240,13 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             break
         say(f"round {rounds}: {len(Ts)} boxes, certified {float(Ts.min()):.6g} s, "
             f"centre bound {upper:.6g} s")
+    premise_verdicts: tuple = ()
+    guarantee = "conditional"
+    if check_premises:
+        say("checking the premises: L(R) over [r, R0_max], the decrease of V")
+        premise_verdicts = tuple(_premises.check(problem, reference, R0_max,
+                                                 (X_lo, X_hi, T_lo, T_hi), V_bar, rate, mode_I))
+        guarantee = _premises.guarantee(premise_verdicts)
     i = int(np.argmin(Ts))
     notes = []
     covers = (f"every inter-event time t_(i+1) - t_i with t_i in [0, {region.horizon:g}] s of "
@@ -251,7 +266,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         T_certified=float(Ts[i]), T_centres=float(upper), box=box, boxes=int(len(Ts)),
         rounds=rounds, converged=converged, seconds=time.perf_counter() - t_start,
         V_bar=V_bar, R0_max=R0_max, L0_cap=L0_cap, policy=policy, covers=covers,
-        premises=premises, notes=tuple(notes))
+        premises=premises, notes=tuple(notes), premise_verdicts=premise_verdicts,
+        guarantee=guarantee)
 
 
 def initial_set_bounds(problem, reference, region: Region, rate: np.ndarray,

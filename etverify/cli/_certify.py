@@ -4,10 +4,14 @@
 [--horizon S] [--L adaptive|constant] [--budget S] [--sweep OUT] [--json]`` prints the bound,
 the box that attains it, the boxes used and the time taken; with ``--sweep`` (a sweep output
 folder over the same region, ``etverify sweep``) also the observed minimum inter-event time and
-its ratio to the bound. The last line of stdout is one JSON object (``T_certified``, ``boxes``,
-``observed_min`` and ``ratio`` when a sweep is given, ...). Exit status: 0; 1 when a sweep
-shows an inter-event time below the certified bound (a broken premise or a bug: it is named);
-2 for bad input. Method and soundness: docs/certify.md.
+its ratio to the bound. The premises (the claimed ``L(R)`` over ``[r, R0_max]``, the decrease of
+``V``) are checked and their verdicts printed; ``guarantee`` is ``"certified"`` (both VERIFIED),
+``"conditional"`` (one UNKNOWN: the bound holds if it does) or ``"none"`` (one FALSIFIED: no
+bound is given, ``T_certified`` is null). The last line of stdout is one JSON object
+(``T_certified``, ``guarantee``, ``premises``, ``boxes``, ``observed_min`` and ``ratio`` when a
+sweep is given, ...). Exit status: 0; 1 when a premise is FALSIFIED or a sweep shows an
+inter-event time below the bound (a broken premise or a bug: it is named); 2 for bad input.
+Method and soundness: docs/certify.md.
 """
 
 from __future__ import annotations
@@ -134,7 +138,6 @@ def run(args) -> int:
             raise InputError("L", f"the sweep's L policy {used_policy!r}", args.L_policy)
         args.L_policy = used_policy
     args.problem = args.problem or "spring"
-    args.reference = args.reference or "case1"
     problem, reference = problem_from_args(args)
     n = problem.n
     if sweep_cfg is not None:
@@ -167,18 +170,22 @@ def run(args) -> int:
                   rtol=args.rtol, progress=progress)
     if show:
         print(file=sys.stderr)
+    from etverify.certify._premises import premise_summary
+
+    bound = res.T_certified if res.guarantee != "none" else None
     out = {
         "problem": problem.name, "reference": reference.name, "L_policy": policy,
         "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
                    "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
                    "horizon": region.horizon},
-        "T_certified": res.T_certified, "T_centres": res.T_centres, "box": res.box,
+        "T_certified": bound, "guarantee": res.guarantee,
+        "premises": premise_summary(res.premise_verdicts), "premises_assumed": res.premises,
+        "T_search": res.T_certified, "T_centres": res.T_centres, "box": res.box,
         "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
         "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
-        "L0_cap": res.L0_cap.tolist(), "covers": res.covers,
-        "premises": res.premises, "notes": list(res.notes),
+        "L0_cap": res.L0_cap.tolist(), "covers": res.covers, "notes": list(res.notes),
     }
-    status = 0
+    status = 1 if res.guarantee == "none" else 0
     if table is not None:
         gaps = table["min_inter_event"]
         finite = np.isfinite(gaps)
@@ -187,7 +194,7 @@ def run(args) -> int:
                    observed_min=observed if math.isfinite(observed) else None,
                    ratio=(observed / res.T_certified
                           if res.T_certified > 0 and math.isfinite(observed) else None),
-                   sound_on_sweep=bool(observed >= res.T_certified))
+                   sound_on_sweep=bool(observed >= res.T_certified and bound is not None))
         if observed < res.T_certified:
             i = int(np.argmin(np.where(finite, gaps, np.inf)))
             out["counterexample"] = {
@@ -196,7 +203,9 @@ def run(args) -> int:
             status = 1
     if not args.json:
         print(_report(out))
-    print(json.dumps(out))
+    from etverify.verdicts import _jsonable
+
+    print(json.dumps(_jsonable(out)))
     return status
 
 
@@ -209,19 +218,20 @@ def _report(o: dict) -> str:
         f"certify {o['problem']}/{o['reference']} (L {o['L_policy']}): x(0) in {box}, "
         f"phases [{reg['phase_lo']:g}, {reg['phase_hi']:g}], events in [0, {reg['horizon']:g}] s",
         f"  event states: V(xt) <= {o['V_bar']:.6g}, ||xt(t_0)|| <= {o['R0_max']:.6g}",
-        f"  T_certified = {o['T_certified']:.6g} s   (attained on xt in {xt}, reference time "
-        f"[{b['reference_time_lo']:.4g}, {b['reference_time_hi']:.4g}])",
+        _bound_line(o, xt, b),
         f"  bound at box centres {o['T_centres']:.6g} s; "
         f"{'converged' if o['converged'] else 'stopped by the budget'} after {o['rounds']} "
         f"rounds, {o['boxes']} boxes, {o['seconds']:.1f} s",
         f"  covers: {o['covers']}",
     ]
+    for p in o["premises"]:
+        lines.append(f"  premise {p['verdict']}: {p['name']}{_premise_detail(p)}")
     if "observed_min" in o:
         ratio = "n/a" if o["ratio"] is None else f"{o['ratio']:.3g}"
         obs = "n/a" if o["observed_min"] is None else f"{o['observed_min']:.6g} s"
         lines.append(f"  sweep {o['sweep']}: observed minimum inter-event time {obs} over "
                      f"{o['sweep_trajectories']} trajectories; observed / certified = {ratio}")
-        if not o["sound_on_sweep"]:
+        if not o["sound_on_sweep"] and "counterexample" in o:
             ce = o["counterexample"]
             lines.append(f"  FALSIFIED: trajectory {ce['trajectory']} (x0 = {ce['x0']}, phase = "
                          f"{ce['phase']!r}) has a gap of {ce['gap']:.6g} s at event "
@@ -229,3 +239,26 @@ def _report(o: dict) -> str:
     for note in o["notes"]:
         lines.append(f"  note: {note}")
     return "\n".join(lines)
+
+
+def _bound_line(o: dict, xt: str, b: dict) -> str:
+    where = (f"(attained on xt in {xt}, reference time [{b['reference_time_lo']:.4g}, "
+             f"{b['reference_time_hi']:.4g}])")
+    if o["guarantee"] == "none":
+        return (f"  NO GUARANTEE: a premise is FALSIFIED (below); the search's bound "
+                f"{o['T_search']:.6g} s {where} rests on it and is not a certificate")
+    label = "T_certified" if o["guarantee"] == "certified" else \
+        "T_certified (CONDITIONAL on the UNKNOWN premise below)"
+    return f"  {label} = {o['T_certified']:.6g} s   {where}"
+
+
+def _premise_detail(p: dict) -> str:
+    ev = p["evidence"]
+    if "sup_certified" in ev:
+        return (f"; sup in [{ev['sup_sampled']:.4g}, {ev['sup_certified']:.4g}] "
+                f"({ev.get('boxes', 0)} boxes)")
+    if ev.get("uncovered_cells"):
+        return f"; not proved on R in {ev['uncovered_cells']}"
+    if "counterexample" in ev:
+        return f"; counterexample {ev['counterexample']}"
+    return ""

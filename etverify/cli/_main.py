@@ -65,25 +65,29 @@ def main(argv=None) -> int:
         return 141
 
 
-def add_problem_arguments(parser: argparse.ArgumentParser, reference_default: str = "case1"):
-    """``--problem``, ``--reference`` and the design overrides shared by the subcommands."""
+def add_problem_arguments(parser: argparse.ArgumentParser, reference_default: str | None = None):
+    """``--problem``, ``--reference`` and the design overrides shared by the subcommands.
+
+    ``--reference`` defaults to None: :func:`problem_from_args` then takes the problem's first
+    reference (every command the same)."""
     parser.add_argument("--problem", default="spring",
-                        help="built-in problem name (spring, pendulum) or path/to/file.py:NAME "
-                        "(default: spring)")
+                        help="built-in problem name (spring, pendulum, flexible_joint) or "
+                        "path/to/file.py:NAME (default: spring)")
     parser.add_argument("--reference", default=reference_default,
-                        help=f"reference of the problem (spring: case1, case2; default: "
-                        f"{reference_default})")
+                        help="reference of the problem (spring: case1, case2; default: the "
+                        "problem's first)")
     parser.add_argument("--sigma", type=float, default=None,
                         help="trigger parameter sigma in (0, 1) (default: the problem's)")
     parser.add_argument("--r", type=float, default=None,
                         help="trigger radius r > 0 (default: the problem's)")
     parser.add_argument("--gain", default=None,
-                        help="controller gain K as comma-separated numbers (built-in problems; "
-                        "A + B K must be Hurwitz)")
+                        help="controller gain K as comma-separated numbers (built-in problems "
+                        "and factories; A + B K must be Hurwitz)")
 
 
 def problem_from_args(args):
-    """The problem and reference named by :func:`add_problem_arguments`' options."""
+    """The problem and reference named by :func:`add_problem_arguments`' options (the
+    problem's first reference when ``--reference`` is not given)."""
     from etverify.problem._loader import load_problem
     from etverify.problem._types import parse_vector
 
@@ -91,7 +95,10 @@ def problem_from_args(args):
     if args.gain is not None:
         gain = [float(v) for v in parse_vector(args.gain, len(args.gain.split(",")), "gain")]
     problem = load_problem(args.problem, gain=gain, sigma=args.sigma, r=args.r)
-    return problem, problem.reference(args.reference)
+    name = getattr(args, "reference", None)
+    if name is None:
+        name = next(iter(problem.references))
+    return problem, problem.reference(name)
 
 
 def positive_float(name: str):

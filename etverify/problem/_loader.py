@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import sys
 from collections.abc import Callable
@@ -32,6 +33,17 @@ def _pendulum(gain=None) -> Problem:
     return pendulum.make_pendulum(K=gain)
 
 
+def _flexible_joint(gain=None) -> Problem:
+    from etverify.problem import flexible_joint
+
+    if gain is None:
+        return flexible_joint.FLEXIBLE_JOINT
+    try:
+        return flexible_joint.make_flexible_joint(K=gain)
+    except InputError as exc:
+        raise InputError("gain", exc.accepted, exc.got) from None
+
+
 BUILTIN: dict[str, Callable[..., Problem]] = {"spring": _spring}
 try:  # the second built-in problem lives in its own module
     import etverify.problem.pendulum as pendulum  # noqa: F401
@@ -39,6 +51,7 @@ try:  # the second built-in problem lives in its own module
     BUILTIN["pendulum"] = _pendulum
 except ImportError:  # pragma: no cover - module not present
     pass
+BUILTIN["flexible_joint"] = _flexible_joint
 
 
 def load_problem(spec: str, gain=None, sigma=None, r=None) -> Problem:
@@ -50,6 +63,34 @@ def load_problem(spec: str, gain=None, sigma=None, r=None) -> Problem:
     problem = _load(spec, gain)
     changes = {k: v for k, v in (("sigma", sigma), ("r", r)) if v is not None}
     return problem.replace(**changes) if changes else problem
+
+
+def _user_error(path: Path, what: str, exc: BaseException) -> InputError:
+    """One line naming the file and the error (the last frame inside the user's file, if any)."""
+    import traceback
+
+    frames = [f for f in traceback.extract_tb(exc.__traceback__)
+              if Path(f.filename).resolve() == path.resolve()]
+    where = f"{path}:{frames[-1].lineno}" if frames else str(path)
+    return InputError("problem", f"{what} ({where}: {type(exc).__name__}: {exc})")
+
+
+class _beside(contextlib.AbstractContextManager):
+    """The problem file's folder first on ``sys.path`` (a module beside it can be imported)."""
+
+    def __init__(self, folder: Path):
+        self.folder = str(folder.resolve())
+
+    def __enter__(self):
+        sys.path.insert(0, self.folder)
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            sys.path.remove(self.folder)
+        except ValueError:  # the user's code removed it
+            pass
+        return False
 
 
 def _load(spec: str, gain) -> Problem:
@@ -64,20 +105,29 @@ def _load(spec: str, gain) -> Problem:
         module_spec = importlib.util.spec_from_file_location(module_name, path)
         module = importlib.util.module_from_spec(module_spec)
         sys.modules[module_name] = module
-        try:
-            module_spec.loader.exec_module(module)
-        except InputError:
-            raise
-        except Exception as exc:  # a user's file failed to import: say where, briefly
-            raise InputError("problem", f"a Python file that imports cleanly ({path}: "
-                             f"{type(exc).__name__}: {exc})") from None
-        if not hasattr(module, attr):
-            raise InputError("problem", f"a name defined in {path}", attr)
-        obj = getattr(module, attr)
-        if callable(obj) and not isinstance(obj, Problem):
-            obj = obj() if gain is None else obj(K=gain)
-        elif gain is not None:
-            raise InputError("gain", f"a problem factory; {path}:{attr} is a fixed Problem")
+        with _beside(path.parent):
+            try:
+                module_spec.loader.exec_module(module)
+            except InputError:  # the user's own validation names its field
+                raise
+            except Exception as exc:  # a user's file failed to import: say where, briefly
+                sys.modules.pop(module_name, None)
+                raise _user_error(path, "a Python file that imports cleanly", exc) from None
+            if not hasattr(module, attr):
+                raise InputError("problem", f"a name defined in {path}", attr)
+            obj = getattr(module, attr)
+            if callable(obj) and not isinstance(obj, Problem):
+                try:
+                    obj = obj() if gain is None else obj(K=gain)
+                except InputError as exc:
+                    field_ = "gain" if gain is not None and exc.field in ("K", "gain") \
+                        else exc.field
+                    raise InputError(field_, exc.accepted, exc.got) from None
+                except Exception as exc:  # a factory that raises: one line, not a traceback
+                    raise _user_error(path, f"a factory {attr}() that returns a Problem",
+                                      exc) from None
+            elif gain is not None:
+                raise InputError("gain", f"a problem factory; {path}:{attr} is a fixed Problem")
         if not isinstance(obj, Problem):
             raise InputError("problem", f"{path}:{attr} to be an etverify.Problem",
                              type(obj).__name__)

@@ -206,10 +206,9 @@ def validate(cfg: SweepConfig) -> SweepConfig:
     need(cfg.phase_lo <= cfg.phase_hi, "phase_lo", f"a number <= phases.hi = {cfg.phase_hi}",
          cfg.phase_lo)
     if cfg.x0_sampling in ("uniform", "grid"):
-        need(len(cfg.x0_lo) == len(cfg.x0_hi), "x0_hi", f"{len(cfg.x0_lo)} numbers (as lo)",
-             list(cfg.x0_hi))
+        # Lengths are checked against the problem (check_dims), which can tell which is wrong.
         bad = [i for i, (a, b) in enumerate(zip(cfg.x0_lo, cfg.x0_hi)) if a > b]
-        need(not bad, "x0_lo", "lo <= hi in every coordinate of the box",
+        need(not bad, "initial_states.lo", "lo <= hi in every coordinate of the box",
              f"lo = {list(cfg.x0_lo)} > hi = {list(cfg.x0_hi)}")
     else:
         need(cfg.x0_points is not None, "x0_points", "a list of points for sampling = 'list'",
