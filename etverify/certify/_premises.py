@@ -11,9 +11,12 @@ A certificate is only as good as these two:
   eqn:Vdot_asymp gives ``Vdot <= dV/dxt G(xi) + sigma alpha3(||xt||)``. So ``V`` does not increase
   while ``||xt|| >= r`` (the step of Lemma lem:bounded that bounds the event states by
   ``V_bar``) as soon as ``D_sigma(xi) = dV/dxt G(xi) + sigma alpha3(||xt||) <= 0`` on
-  ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's states. (A1) implies it (``D_sigma <= D_1``) with the margin
-  ``(1 - sigma) alpha3 > 0``, so it can be proved by interval arithmetic even where (A1) holds
-  with equality (the spring: ``D_1 = 0``), and a point with ``D_sigma > 0`` breaks (A1) too.
+  ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's states. (A1) implies it
+  (``D_sigma <= D_1``) with the margin ``(1 - sigma) alpha3 > 0``: it is strict where (A1)
+  holds with equality (the spring: ``D_1 = 0``) and can in principle be proved by intervals;
+  a point with ``D_sigma > 0`` breaks (A1) too. (For the spring the margin at the r-sphere,
+  ``(1 - sigma) alpha3(r) = 1.2e-5``, is below what the affine enclosure of the cancelling
+  cubic terms reaches within the budget: the verdict there is UNKNOWN, docs/certify.md.)
   :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's own boxes of event states
   (which cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's orbit: where the trajectory
   is while ``||xt|| >= r``); where that is inconclusive :func:`check` asks

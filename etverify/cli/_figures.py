@@ -1,4 +1,5 @@
-"""``etverify figures``: the paper's Figure 1 regenerated, or the plots of a sweep folder."""
+"""``etverify figures``: the paper's Figure 1 regenerated, the same plots for any problem
+(``--problem P [--reference R] [--x0=...] [--phase PHI]``), or the plots of a sweep folder."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from etverify.cli._main import positive_float
+from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
 
 
 def register(subparsers):
@@ -15,7 +16,17 @@ def register(subparsers):
         description="Without --sweep: simulate the paper's Case I and Case II (spring example, "
         "adaptive L) and write Figure 1 (a) Case I, (b) Case II, (c) Case I zoomed, and Case I's "
         "inter-event times against ||xt|| for adaptive vs constant L, as PNG and PDF. With "
-        "--sweep OUT: plot the sweep folder OUT (docs/sweep_format.md).")
+        "--problem or --reference: the same trace (||xt||, the trigger's left side against "
+        "its threshold, r, r1, the events) and the adaptive-vs-constant gap plot for one "
+        "trajectory of that problem (a user file too). With --sweep OUT: plot the sweep "
+        "folder OUT (docs/sweep_format.md).")
+    add_problem_arguments(p)
+    p.set_defaults(problem=None)  # None: the paper's Figure 1 (spring, case1 and case2)
+    p.add_argument("--x0", default=None,
+                   help="with --problem: plant initial state, comma-separated (default: the "
+                   "problem's); write --x0=-3,2 for a leading minus")
+    p.add_argument("--phase", type=float, default=0.0,
+                   help="with --problem: the reference's phase (default 0)")
     p.add_argument("--out", default=None,
                    help="output folder (default: figures; with --sweep: OUT/figures)")
     p.add_argument("--sweep", default=None, metavar="OUT",
@@ -36,6 +47,15 @@ def run(args) -> int:
     if args.sweep is not None:
         out = Path(args.out) if args.out is not None else Path(args.sweep) / "figures"
         paths = figures.sweep_figures(args.sweep, out, resimulate=not args.no_resimulate)
+    elif args.problem is not None or args.reference is not None or args.x0 is not None:
+        from etverify.problem._types import parse_vector
+
+        args.problem = args.problem or "spring"
+        problem, reference = problem_from_args(args)
+        x0 = None if args.x0 is None else parse_vector(args.x0, problem.n, "x0")
+        out = Path(args.out) if args.out is not None else Path("figures")
+        paths = figures.problem_figures(problem, reference, out, x0=x0, phase=args.phase,
+                                        horizon=args.horizon)
     else:
         out = Path(args.out) if args.out is not None else Path("figures")
         paths = figures.builtin_figures(out, horizon=args.horizon)

@@ -1,4 +1,5 @@
-"""Figures: the paper's Figure 1 from the engine's dense trace, and the plots of a sweep."""
+"""Figures: the paper's Figure 1 from the engine's dense trace, the same for any problem, and
+the plots of a sweep."""
 
 from etverify.figures._canvas import (
     DPI,
@@ -25,6 +26,7 @@ from etverify.figures._paper import (
     traced_config,
     write_figure1,
 )
+from etverify.figures._problem import problem_figures
 from etverify.figures._sweep import SweepData, load_sweep, sweep_figures
 from etverify.figures._sweep_plots import (
     plot_entry_time,
@@ -59,6 +61,7 @@ __all__ = [
     "plot_periodic_vs_event",
     "plot_tracking",
     "plot_update_rates",
+    "problem_figures",
     "save_figure",
     "simulate_case1_constant",
     "simulate_figure1",

@@ -123,6 +123,7 @@ of the ellipsoid per unit R) and ``D_j = d`` (the ball W, default) or ``A w^(j-1
                                                   only uses L^T |e|)
     L9 = 1                                        EXACT
 
+The claim returned is ``(1 + CLAIM_MARGIN) L`` with ``CLAIM_MARGIN = 1e-8`` (see there).
 All components are non-decreasing in R. At ``R = ||zt(0)|| = 0.7348`` (ball, ``d = 1.118``):
 ``Z = [3.461, 3.142, 3.461, 11.82]``,
 ``L = [37.461, 56.284, 16, 10, 13.461, 6.284, 21, 0, 1]`` (default) and
@@ -152,6 +153,11 @@ N = 4
 A_CHAIN = np.diag(np.ones(N - 1), 1)
 E4 = np.eye(N)[:, -1]
 POLES = (-1.0, -2.0, -3.0, -4.0)
+# The derived L(R) below is exact in L3, L4, L7, L9 and uses the same ellipsoid half-widths as
+# the verifier's box of S(R) (padded there by 1e-9 relative): an interval enclosure lands a
+# few ulps, or 1e-9 relative, above such a claim (UNKNOWN). A claim 1e-8 above the sup is
+# still a valid Lipschitz vector and costs nothing measurable in the trigger.
+CLAIM_MARGIN = 1e-8
 
 
 def gains_from_poles(poles) -> np.ndarray:
@@ -307,8 +313,9 @@ def make_flexible_joint(K=None, *, poles=POLES, I=1.0, J=1.0, Mgl=1.0, k=10.0,  
         cross = 2.0 * a * jnp.sin(jnp.minimum(0.5 * math.pi, Z1)) * Z2
         s3 = k3 + b + c  # g3 = s3 + a cos z1: the sup of |g3| is at cos z1 = 1 or at its minimum
         L3 = jnp.maximum(abs(s3 + a) * one, jnp.abs(s3 + a * jnp.cos(jnp.minimum(math.pi, Z1))))
-        return jnp.stack([abs(k1) + quad, abs(k2) + cross, L3,
-                          abs(k4) * one, quad, cross, (b + c + a) * one, 0.0 * one, one])
+        L = jnp.stack([abs(k1) + quad, abs(k2) + cross, L3,
+                       abs(k4) * one, quad, cross, (b + c + a) * one, 0.0 * one, one])
+        return (1.0 + CLAIM_MARGIN) * L
 
     return Problem(
         name=name,

@@ -1,0 +1,143 @@
+"""A user's own design (issue 11): certify checks its premises, the loader speaks plainly,
+TOML errors name their key, figures for any problem. Problems in tests/user_problems/."""
+
+from __future__ import annotations
+
+import io
+import json
+from contextlib import redirect_stdout
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from etverify.certify._premises import guarantee
+from etverify.cli import main
+from etverify.problem._lyapunov import quadratic_lyapunov
+from etverify.problem.spring import A, B
+from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
+
+HERE = Path(__file__).parent / "user_problems"
+MISMATCHED = f"{HERE / 'mismatched.py'}:MISMATCHED"
+
+
+def _last_json(text: str) -> dict:
+    return json.loads(text.strip().splitlines()[-1])
+
+
+def test_guarantee_from_premise_verdicts():
+    v, f, u = (Verdict(s, "x") for s in (VERIFIED, FALSIFIED, UNKNOWN))
+    assert guarantee([v, v]) == "certified"
+    assert guarantee([v, u]) == "conditional"
+    assert guarantee([u, f]) == "none"
+    assert guarantee([]) == "conditional"
+
+
+def test_mismatched_lyapunov_data_breaks_A1_independently():
+    """The test problem is what it claims: with V from the wrong gain, dV/dxt G + alpha3 > 0
+    at some state (closed form: G = (A + B K) xt for the spring's cancelling controller)."""
+    from tests.user_problems.beside_gains import WRONG_LYAPUNOV_GAIN
+
+    lyap = quadratic_lyapunov(A + np.outer(B, WRONG_LYAPUNOV_GAIN), np.eye(2), B,
+                              field_name="K")
+    Acl = A + np.outer(B, [-20.0, -20.0])
+    Q = Acl.T @ lyap.P + lyap.P @ Acl + np.eye(2)  # dV.G + |xt|^2 = xt^T Q xt
+    assert np.max(np.linalg.eigvalsh(Q)) > 0
+
+
+def test_certify_refuses_a_guarantee_when_a_premise_is_false(capsys):
+    """A controller that does not match its Lyapunov data: certify exits 1, no T_certified."""
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        rc = main(["certify", "--problem", MISMATCHED, "--x0-box=0.5,0.5:0.6,0.6",
+                   "--phases", "0:0.1", "--horizon", "0.5", "--budget", "5", "--rtol", "0.5",
+                   "--json", "--quiet"])
+    assert rc == 1
+    o = _last_json(buf.getvalue())
+    assert o["guarantee"] == "none" and o["T_certified"] is None
+    dec = [p for p in o["premises"] if p["name"].startswith("decrease")]
+    assert dec and dec[0]["verdict"] == FALSIFIED
+    ce = dec[0]["evidence"]["counterexample"]
+    # Replay the counterexample independently: D_sigma = dV.G + sigma alpha3 at that point.
+    from etverify.problem._loader import load_problem
+
+    P = load_problem(MISMATCHED)
+    ref = P.reference("case1")
+    xt = np.asarray(ce["xt"])
+    xd, w, mode = ref.initial(jnp.float64(ce["reference_time"]))
+    v = np.asarray(ref.exo_output(w, mode))
+    xi = jnp.asarray(np.concatenate([xt, np.asarray(xd), v]))
+    G = np.asarray(P.plant(xi[:2] + xi[2:4], P.controller(xi))) - np.asarray(
+        ref.dynamics(xi[2:4], xi[4:]))
+    D = 2 * xt @ P.lyapunov.P @ G + P.sigma * float(np.sum(xt**2))  # H = I: alpha3 = s^2
+    assert D > 0 and D == pytest.approx(ce["D_sigma"], rel=1e-9)
+
+
+def _one_line_error(capsys, argv, *needles):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+def test_loader_factory_that_raises_is_one_line(capsys):
+    spec = f"{HERE / 'mismatched.py'}:make"
+    _one_line_error(capsys, ["simulate", "--problem", spec, "--gain", "1,2,3", "--horizon",
+                             "0.01"], "mismatched.py", "ValueError")
+    _one_line_error(capsys, ["simulate", "--problem", f"{HERE / 'mismatched.py'}:broken"],
+                    "mismatched.py:", "RuntimeError", "the user's factory fails")
+
+
+def test_loader_imports_a_module_beside_the_file(capsys):
+    from etverify.problem._loader import load_problem
+
+    p = load_problem(MISMATCHED)  # mismatched.py imports beside_gains.py from its folder
+    assert p.name == "mismatched"
+    assert str(HERE.resolve()) not in __import__("sys").path  # and the path is restored
+
+
+def test_loader_broken_file_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.py"
+    bad.write_text("import numpy\nx = 1 / 0\n")
+    _one_line_error(capsys, ["simulate", "--problem", f"{bad}:P"], f"{bad}:2",
+                    "ZeroDivisionError")
+
+
+def test_toml_lo_of_the_wrong_length_names_lo(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[problem]\nname = "spring"\nreference = "case1"\n'
+                   '[initial_states]\nsampling = "uniform"\nlo = [0.0, 0.0, 0.0]\n'
+                   'hi = [1.0, 1.0]\n[phases]\nsampling = "grid"\nlo = 0.0\nhi = 1.0\n'
+                   f'[sweep]\nn = 4\nhorizon = 0.1\nout = "{tmp_path / "o"}"\n')
+    err = _one_line_error(capsys, ["sweep", str(cfg)], "initial_states.lo")
+    assert "initial_states.hi" not in err
+
+
+def test_default_reference_is_the_problems_first(capsys):
+    from types import SimpleNamespace
+
+    from etverify.cli._main import problem_from_args
+
+    args = SimpleNamespace(problem="flexible_joint", reference=None, gain=None, sigma=None,
+                           r=None)
+    problem, reference = problem_from_args(args)
+    assert reference.name == next(iter(problem.references)) == "sine"
+
+
+def test_figures_for_a_user_problem(tmp_path, capsys):
+    """`figures --problem FILE:NAME`: the trace and the gap plot, PNG and PDF each."""
+    spec = f"{HERE / 'mismatched.py'}:make"
+    out = tmp_path / "figs"
+    rc = main(["figures", "--problem", spec, "--x0=1,-0.5", "--phase", "0.3", "--horizon",
+               "0.5", "--out", str(out), "--quiet"])
+    assert rc == 0
+    printed = capsys.readouterr().out.split()
+    names = sorted(Path(p).name for p in printed)
+    assert names == ["spring_case1_gap_vs_xt.pdf", "spring_case1_gap_vs_xt.png",
+                     "spring_case1_trace.pdf", "spring_case1_trace.png"]
+    for p in printed:
+        data = Path(p).read_bytes()
+        assert data[:4] in (b"\x89PNG", b"%PDF") and len(data) > 1000
