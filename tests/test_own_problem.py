@@ -111,7 +111,7 @@ def test_toml_lo_of_the_wrong_length_names_lo(tmp_path, capsys):
     cfg.write_text('[problem]\nname = "spring"\nreference = "case1"\n'
                    '[initial_states]\nsampling = "uniform"\nlo = [0.0, 0.0, 0.0]\n'
                    'hi = [1.0, 1.0]\n[phases]\nsampling = "grid"\nlo = 0.0\nhi = 1.0\n'
-                   f'[sweep]\nn = 4\nhorizon = 0.1\nout = "{tmp_path / "o"}"\n')
+                   f'[sweep]\nn = 4\nseed = 0\nhorizon = 0.1\nout = "{tmp_path / "o"}"\n')
     err = _one_line_error(capsys, ["sweep", str(cfg)], "initial_states.lo")
     assert "initial_states.hi" not in err
 

@@ -19,8 +19,9 @@ A certificate is only as good as these two:
   cubic terms reaches within the budget: the verdict there is UNKNOWN, docs/certify.md.)
   :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's own boxes of event states
   (which cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's orbit: where the trajectory
-  is while ``||xt|| >= r``); where that is inconclusive :func:`check` asks
-  :func:`etverify.bounds.decrease_check` for (A1) itself over ``S(R0_max)``.
+  is while ``||xt|| >= r``). (:func:`etverify.bounds.decrease_check`, (A1) over ``S(R0_max)``,
+  is not called: it cannot prove (A1) where it holds with equality, and its compilation alone
+  took about a minute for the spring on the shared machine.)
 
 Each premise ends as a :class:`etverify.verdicts.Verdict` (VERIFIED, FALSIFIED with the point,
 UNKNOWN with the bracket); :func:`guarantee` turns them into ``"certified"``, ``"conditional"``
@@ -28,6 +29,8 @@ or ``"none"``.
 """
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
@@ -42,48 +45,64 @@ DECREASE = ("decrease: dV/dxt G + sigma alpha3 <= 0 where V <= V_bar, ||xt|| >= 
             "((A1), eqn:Vdot_neg)")
 
 
-def radii(r: float, R_max: float, count: int = 4) -> np.ndarray:
-    """``count + 1`` radii from ``r`` to ``R_max``, geometrically spaced (``[r]`` if equal)."""
-    if not R_max > r:
-        return np.array([float(r)])
-    return np.geomspace(float(r), float(R_max), count + 1)
-
-
-def lipschitz_premise(problem, reference, r: float, R_max: float, *, count: int = 4,
-                      reference_set: str = "box") -> Verdict:
+def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: int = 9,
+                      reference_set: str = "box", rtol_coarse: float = 0.25,
+                      rtol_fine: float = 1e-2) -> Verdict:
     """The claimed ``L(R)`` over the whole interval ``[r, R_max]`` (eqn:lip_gamma).
 
-    The bound module certifies ``L_cert(R_k)`` (the sup over ``S(R_k)``) at the radii
-    ``R_0 = r < ... < R_K = R_max`` (:func:`radii`). ``S(R)`` grows with ``R``, so
-    ``L_cert(R_{k+1})`` holds on ``S(R)`` for every ``R <= R_{k+1}``; if it is at most the
-    claim's interval lower bound over ``[R_k, R_{k+1}]`` (natural inclusion of
-    ``problem.lipschitz``), the claim holds for every ``R`` in the cell. VERIFIED when every
-    cell is covered, FALSIFIED when the bound module finds a counterexample pair at some
+    The bound module (:func:`etverify.bounds.check_lipschitz_claim`) certifies the sup
+    ``L_cert(R_k)`` over ``S(R_k)`` at radii ``r = R_0 < ... < R_K = R_max``. ``S(R)`` grows
+    with ``R``, so ``L_cert(R_{k+1})`` holds on ``S(R)`` for every ``R <= R_{k+1}``: the claim
+    holds on the cell ``[R_k, R_{k+1}]`` if ``L_cert(R_{k+1})`` is at most the claim's interval
+    lower bound over the cell (natural inclusion of ``problem.lipschitz``). The radii start as
+    ``[r, R_max]``; a cell not covered is split at its geometric midpoint, and a radius whose
+    coarse bracket (``rtol_coarse``) is not below the claim is bracketed again with
+    ``rtol_fine``, until every cell is covered or ``max_radii`` radii are used. VERIFIED when
+    every cell is covered, FALSIFIED when the bound module finds a counterexample pair at some
     radius, else UNKNOWN (the cells not covered are named in the evidence).
     """
     from etverify.bounds import check_lipschitz_claim
 
-    Rs = radii(r, R_max, count)
-    combined, parts = check_lipschitz_claim(problem, reference, Rs, reference_set=reference_set)
-    evidence = {"radii": Rs.tolist(), "reference_set": reference_set,
-                "statuses": [p.status for p in parts],
-                "L_certified": [np.asarray(p.evidence["L_certified"]).tolist() for p in parts],
-                "L_claimed": [np.asarray(p.evidence["L_claimed"]).tolist() for p in parts]}
-    if combined.status == FALSIFIED:
-        evidence["counterexample"] = combined.evidence.get("counterexample")
-        return Verdict(FALSIFIED, LIPSCHITZ, evidence)
     claim_I = natural_inclusion(problem.lipschitz)
-    uncovered = []
-    cells = [(Rs[0], Rs[0], parts[0])] + [(Rs[k], Rs[k + 1], parts[k + 1])
-                                          for k in range(len(Rs) - 1)]
-    for a, b, part in cells:
-        claim_lo = np.asarray(claim_I(Interval(float(a), float(b))).lower, np.float64)
-        cert = np.asarray(part.evidence["L_certified"], np.float64)
-        if not np.all(claim_lo >= cert):
-            uncovered.append([float(a), float(b)])
-    evidence["uncovered_cells"] = uncovered
-    status = VERIFIED if not uncovered else UNKNOWN
-    return Verdict(status, LIPSCHITZ, evidence)
+    done: dict[float, tuple] = {}  # R -> (L_certified, rtol used, verdict)
+
+    def bracket(Rs, rtol):
+        _, parts = check_lipschitz_claim(problem, reference, Rs, reference_set=reference_set,
+                                         rtol=rtol)
+        for R, part in zip(Rs, parts):
+            done[float(R)] = (np.asarray(part.evidence["L_certified"], np.float64), rtol, part)
+
+    def claim_lo(a, b):
+        return np.asarray(claim_I(Interval(float(a), float(b))).lower, np.float64)
+
+    Rs = [float(r)] if not R_max > r else [float(r), float(R_max)]
+    bracket(Rs, rtol_coarse)
+    while True:
+        bad = [p for _, _, p in done.values() if p.status == FALSIFIED]
+        if bad:
+            evidence = {"radii": sorted(done), "reference_set": reference_set,
+                        "counterexample": bad[0].evidence.get("counterexample")}
+            return Verdict(FALSIFIED, LIPSCHITZ, evidence)
+        Rs = sorted(done)
+        cells = [(Rs[0], Rs[0])] + list(zip(Rs[:-1], Rs[1:]))
+        uncovered = [(a, b) for a, b in cells if not np.all(claim_lo(a, b) >= done[b][0])]
+        if not uncovered or len(done) >= max_radii:
+            break
+        refine = sorted({b for a, b in uncovered if done[b][1] > rtol_fine})
+        if refine:  # first make the brackets at the cells' upper ends tight
+            bracket(refine, rtol_fine)
+            continue
+        mids = [math.sqrt(a * b) for a, b in uncovered if b > a * (1 + 1e-6)]
+        mids = mids[:max(0, max_radii - len(done))]
+        if not mids:
+            break
+        bracket(mids, rtol_coarse)
+    evidence = {"radii": Rs, "reference_set": reference_set,
+                "statuses": [done[R][2].status for R in Rs],
+                "L_certified": [done[R][0].tolist() for R in Rs],
+                "L_claimed": [np.asarray(done[R][2].evidence["L_claimed"]).tolist() for R in Rs],
+                "uncovered_cells": [[float(a), float(b)] for a, b in uncovered]}
+    return Verdict(UNKNOWN if uncovered else VERIFIED, LIPSCHITZ, evidence)
 
 
 def _decrease_box_kernel(problem, reference):
@@ -131,8 +150,30 @@ def _decrease_box_kernel(problem, reference):
 _BOX_KERNELS: dict = {}
 
 
+def decrease_kernel(problem, reference, n_mode: int = 1):
+    """The jitted kernel of :func:`decrease_on_boxes`, built once per problem and reference."""
+    key = (problem, reference)
+    if key not in _BOX_KERNELS:
+        _BOX_KERNELS[key] = _decrease_box_kernel(problem, reference)(n_mode)
+    return _BOX_KERNELS[key]
+
+
+def warm_up(problem, reference, rate, mode_I) -> None:
+    """Compile :func:`decrease_on_boxes`' kernel (one padded chunk of a dummy box), so that it
+    can be done beside the branch and bound."""
+    from etverify.certify._region import _CHUNK
+
+    n = problem.n
+    kern = decrease_kernel(problem, reference)
+    z = jnp.zeros((_CHUNK, n))
+    t = jnp.zeros(_CHUNK)
+    lo = jnp.atleast_1d(jnp.asarray(mode_I.lower, jnp.float64))
+    hi = jnp.atleast_1d(jnp.asarray(mode_I.upper, jnp.float64))
+    jax.block_until_ready(kern(z, z + 1.0, t, t, jnp.asarray(rate, jnp.float64), lo, hi))
+
+
 def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
-                      max_boxes: int = 150_000, max_rounds: int = 4) -> Verdict:
+                      max_boxes: int = 30_000, max_rounds: int = 2) -> Verdict:
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
     reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
@@ -140,26 +181,23 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     ``max_rounds`` rounds; boxes that provably miss the set are dropped. VERIFIED when every
     box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
     (that point breaks (A1) too); else UNKNOWN with the bracket."""
+    from etverify.bounds._bnb import _run_chunked
     from etverify.certify._box import _kernels
-    from etverify.certify._search import _chunked, _halves
+    from etverify.certify._region import _CHUNK
+    from etverify.certify._search import _halves
 
     n, r = problem.n, float(problem.r)
-    key = (problem, reference)
     mode_lo = jnp.atleast_1d(jnp.asarray(mode_I.lower, jnp.float64))
     mode_hi = jnp.atleast_1d(jnp.asarray(mode_I.upper, jnp.float64))
-    if key not in _BOX_KERNELS:
-        _BOX_KERNELS[key] = _decrease_box_kernel(problem, reference)(int(mode_lo.shape[0]))
-    kern = _BOX_KERNELS[key]
+    kern = decrease_kernel(problem, reference, int(mode_lo.shape[0]))
     rate_j = jnp.asarray(rate, jnp.float64)
     keep_k = _kernels(problem, reference).keep
     vb = jnp.float64(V_bar)
 
     def evaluate(xl, xh, tl, th):
-        ub = _chunked(lambda a, b, c, d: kern(a, b, c, d, rate_j, mode_lo, mode_hi)[0])(
-            xl, xh, tl, th)
-        ce = _chunked(lambda a, b, c, d: kern(a, b, c, d, rate_j, mode_lo, mode_hi)[1])(
-            xl, xh, tl, th)
-        return ub, ce
+        out = _run_chunked(lambda *a: kern(*a, rate_j, mode_lo, mode_hi),
+                           [xl, xh, tl, th], _CHUNK)
+        return out if out is not None else (np.zeros(0), np.zeros(0))
 
     def in_set(xc):
         V = np.asarray(jax.vmap(problem.lyapunov.V)(jnp.asarray(xc)))
@@ -222,27 +260,37 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     return Verdict(UNKNOWN, DECREASE, evidence, (sampled, cert))
 
 
-def check(problem, reference, R0_max: float, boxes, V_bar: float, rate, mode_I) -> list:
-    """Both premises of a certificate whose first events have ``||xt(t_0)|| <= R0_max`` and
-    whose event states are covered by ``boxes`` (:func:`decrease_on_boxes`); an inconclusive
-    decrease is handed to (A1) over ``S(R0_max)`` (:func:`etverify.bounds.decrease_check`)."""
-    from etverify.bounds import decrease_check
+def start(problem, reference, R0_max: float, rate, mode_I):
+    """Begin the premise checks that do not need certify's boxes, in a background thread
+    (the L(R) premise, the compilation of the decrease kernel), as the sweep runs its bound
+    module beside the batch. Returns the future of the L(R) verdict."""
+    import threading
+    from concurrent.futures import Future
 
     r = float(problem.r)
     R_max = max(float(R0_max), r)
+    future: Future = Future()
+
+    def work():
+        try:
+            warm_up(problem, reference, rate, mode_I)
+            future.set_result(lipschitz_premise(problem, reference, r, R_max))
+        except BaseException as exc:  # handed to the caller by future.result()
+            future.set_exception(exc)
+
+    # A daemon thread: a caller that stops waiting (a FALSIFIED decrease) can exit at once.
+    threading.Thread(target=work, name="etverify-premises", daemon=True).start()
+    return future
+
+
+def finish(problem, reference, lip_future, boxes, V_bar: float, rate, mode_I) -> list:
+    """Both premises: the decrease over certify's ``boxes`` (:func:`decrease_on_boxes`) and
+    the L(R) verdict from :func:`start` (waited for)."""
     dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I)
-    if dec.status == FALSIFIED:  # no guarantee either way: skip the costlier L(R) check
-        return [Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "the decrease premise is FALSIFIED"}),
-                dec]
-    lip = lipschitz_premise(problem, reference, r, R_max)
-    if dec.status == UNKNOWN:
-        a1 = decrease_check(problem, reference, R_max, reference_set="box", max_boxes=20_000)
-        evidence = dict(dec.evidence, A1=a1.to_dict())
-        if a1.status != UNKNOWN:
-            if a1.status == FALSIFIED:
-                evidence["counterexample"] = a1.evidence.get("counterexample")
-            dec = Verdict(a1.status, DECREASE, evidence, dec.bracket)
-    return [lip, dec]
+    if dec.status == FALSIFIED and not lip_future.done():  # no guarantee either way
+        return [Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not waited for: the decrease "
+                                             "premise is FALSIFIED"}), dec]
+    return [lip_future.result(), dec]
 
 
 def guarantee(premises) -> str:

@@ -48,10 +48,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.bounds import interval as iv
-from etverify.certify import _premises
 from etverify.bounds._bnb import _run_chunked
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
+from etverify.certify import _premises
 from etverify.certify._box import BoxParams, _box_T, _kernels, threshold_table
 from etverify.certify._event_set import (
     _cell_edges,
@@ -166,6 +166,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     r = float(problem.r)
     L0_cap = np.asarray(kernels.model.lipschitz(Interval(r, R0_max)).upper, np.float64)
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
+    lip_future = _premises.start(problem, reference, R0_max, rate, mode_I) \
+        if check_premises else None
 
     xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
     xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
@@ -244,8 +246,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     guarantee = "conditional"
     if check_premises:
         say("checking the premises: L(R) over [r, R0_max], the decrease of V")
-        premise_verdicts = tuple(_premises.check(problem, reference, R0_max,
-                                                 (X_lo, X_hi, T_lo, T_hi), V_bar, rate, mode_I))
+        premise_verdicts = tuple(_premises.finish(problem, reference, lip_future,
+                                                  (X_lo, X_hi, T_lo, T_hi), V_bar, rate, mode_I))
         guarantee = _premises.guarantee(premise_verdicts)
     i = int(np.argmin(Ts))
     notes = []
