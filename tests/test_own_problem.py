@@ -141,3 +141,25 @@ def test_figures_for_a_user_problem(tmp_path, capsys):
     for p in printed:
         data = Path(p).read_bytes()
         assert data[:4] in (b"\x89PNG", b"%PDF") and len(data) > 1000
+
+
+def test_flexible_joint_matches_an_independent_physical_simulation():
+    """The built-in arm against scipy in physical coordinates (tests/flexible_joint_scipy.py):
+    the same event times, so the coordinate change, controller, L(R) and engine agree."""
+    from etverify.engine._config import EngineConfig
+    from etverify.engine._driver import simulate
+    from etverify.problem.flexible_joint import ARM, FLEXIBLE_JOINT
+    from tests import flexible_joint_scipy as ref
+
+    x_phys = np.array([-0.3, 0.5, -0.3 + 0.1 * np.sin(-0.3), 0.0])
+    phi, horizon = 1.5, 1.0
+    z0 = ARM.to_z(x_phys)
+    assert np.allclose(ref.T(x_phys), z0, rtol=0, atol=1e-14)
+    events_ref = ref.simulate(x_phys, phi, horizon)
+    ro = simulate(FLEXIBLE_JOINT, "sine", z0[None, :], np.array([phi]),
+                  EngineConfig(horizon=horizon, max_events=4096))
+    n = int(ro.n_events[0])
+    events = np.asarray(ro.event_times[0, :n])
+    assert len(events_ref) > 20
+    assert n == len(events_ref)
+    assert np.max(np.abs(events - events_ref)) < 1e-6
