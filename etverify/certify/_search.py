@@ -134,7 +134,7 @@ def _refine_near_ball(problem, reference, lo: np.ndarray, hi: np.ndarray, V_bar:
 
 def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             budget_s: float = 300.0, max_rounds: int = 200, rtol: float = 0.02,
-            split_batch: int = 2048, per_axis: int = 32, theta_cell: float = 0.25,
+            split_batch: int = 2048, per_axis: int | None = None, theta_cell: float = 0.25,
             progress: Callable[[str], None] | None = None,
             check_premises: bool = True) -> CertifyResult:
     """Certified lower bound on the inter-event times of all trajectories from ``region``.
@@ -142,7 +142,9 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     **Arguments:** ``policy``: the ``L`` update, ``"adaptive"`` (Remark rem:Li) or
     ``"constant"`` (``L_i = L_0``); ``budget_s``: wall-time budget of the branch and bound;
     ``rtol``: stop when the certified bound is within ``rtol`` of the bound at box centres;
-    ``split_batch``: boxes split per round; ``per_axis``, ``theta_cell``: the first grid;
+    ``split_batch``: boxes split per round; ``per_axis``, ``theta_cell``: the first grid
+    (``per_axis`` default: 32 for ``n <= 2``, else ``max(4, round(1024^(1/n)))``, so that the
+    first grid has about a thousand tracking-error boxes and not ``32^n``);
     ``check_premises``: check the claimed ``L(R)`` over ``[r, R0_max]`` and the decrease of
     ``V`` over the boxes of event states (:mod:`etverify.certify._premises`); the result's
     ``guarantee`` is ``"certified"`` only when both are VERIFIED, ``"none"`` when one is
@@ -150,6 +152,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
 
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
+    if per_axis is None:
+        per_axis = 32 if problem.n <= 2 else max(4, int(round(1024 ** (1.0 / problem.n))))
     if policy not in L_POLICIES:
         raise InputError("L", f"one of {list(L_POLICIES)}", policy)
     if isinstance(reference, str):
