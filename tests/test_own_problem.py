@@ -163,3 +163,21 @@ def test_flexible_joint_matches_an_independent_physical_simulation():
     assert len(events_ref) > 20
     assert n == len(events_ref)
     assert np.max(np.abs(events - events_ref)) < 1e-6
+
+
+@pytest.mark.parametrize("L1,expected", [(3.0, "certified"), (1.0, "none")])
+def test_integrator_premises_closed_form(L1, expected):
+    """x' = u, u = -k xt (tests/toy_problems.py): the true Lipschitz constant of f(gamma) in
+    xt is k = 2, and dV/dxt G + sigma alpha3 = -2 k xt^2 + sigma xt^2 < 0 (V = xt^2). A claim
+    L1 = 3 >= k: both premises VERIFIED, "certified". L1 = 1 < k: L(R) FALSIFIED, "none"."""
+    from etverify import certify as C
+    from tests.toy_problems import integrator_problem
+
+    problem = integrator_problem(k=2.0, L1=L1)
+    region = C.Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 2.0)
+    res = C.certify(problem, "still", region, budget_s=60, max_rounds=10, rtol=0.1,
+                    per_axis=8)
+    statuses = {v.check.split(" ")[0]: v.status for v in res.premise_verdicts}
+    assert res.guarantee == expected
+    assert statuses["decrease:"] == VERIFIED
+    assert statuses["L(R)"] == (VERIFIED if L1 >= 2.0 else FALSIFIED)

@@ -31,6 +31,9 @@ or ``"none"``.
 from __future__ import annotations
 
 import math
+import threading
+from concurrent.futures import Future
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -260,37 +263,61 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     return Verdict(UNKNOWN, DECREASE, evidence, (sampled, cert))
 
 
-def start(problem, reference, R0_max: float, rate, mode_I):
-    """Begin the premise checks that do not need certify's boxes, in a background thread
-    (the L(R) premise, the compilation of the decrease kernel), as the sweep runs its bound
-    module beside the batch. Returns the future of the L(R) verdict."""
-    import threading
-    from concurrent.futures import Future
+class _Background(NamedTuple):
+    warm: threading.Event  # set when the decrease kernel is compiled (or its compile failed)
+    warm_error: list  # the exception of the compilation, if any
+    lip: Future  # the L(R) verdict
 
+
+def start(problem, reference, R0_max: float, rate, mode_I) -> _Background:
+    """Begin the premise checks that do not need certify's boxes in a background thread (the
+    compilation of the decrease kernel, then the L(R) premise), as the sweep runs its bound
+    module beside the batch."""
     r = float(problem.r)
     R_max = max(float(R0_max), r)
-    future: Future = Future()
+    bg = _Background(threading.Event(), [], Future())
 
     def work():
         try:
             warm_up(problem, reference, rate, mode_I)
-            future.set_result(lipschitz_premise(problem, reference, r, R_max))
-        except BaseException as exc:  # handed to the caller by future.result()
-            future.set_exception(exc)
+        except Exception as exc:  # reported as the decrease premise's UNKNOWN
+            bg.warm_error.append(exc)
+        finally:
+            bg.warm.set()
+        try:
+            bg.lip.set_result(lipschitz_premise(problem, reference, r, R_max))
+        except Exception as exc:
+            bg.lip.set_exception(exc)
 
     # A daemon thread: a caller that stops waiting (a FALSIFIED decrease) can exit at once.
     threading.Thread(target=work, name="etverify-premises", daemon=True).start()
-    return future
+    return bg
 
 
-def finish(problem, reference, lip_future, boxes, V_bar: float, rate, mode_I) -> list:
+def _failed(name: str, exc: Exception) -> Verdict:
+    return Verdict(UNKNOWN, name, {"error": f"{type(exc).__name__}: {exc}"})
+
+
+def finish(problem, reference, bg: _Background, boxes, V_bar: float, rate, mode_I) -> list:
     """Both premises: the decrease over certify's ``boxes`` (:func:`decrease_on_boxes`) and
-    the L(R) verdict from :func:`start` (waited for)."""
-    dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I)
-    if dec.status == FALSIFIED and not lip_future.done():  # no guarantee either way
+    the L(R) verdict from :func:`start`. A check that fails to run (e.g. a primitive the
+    interval rules lack) is UNKNOWN with the error as its evidence."""
+    bg.warm.wait()
+    if bg.warm_error:
+        dec = _failed(DECREASE, bg.warm_error[0])
+    else:
+        try:
+            dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I)
+        except Exception as exc:
+            dec = _failed(DECREASE, exc)
+    if dec.status == FALSIFIED and not bg.lip.done():  # no guarantee either way
         return [Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not waited for: the decrease "
                                              "premise is FALSIFIED"}), dec]
-    return [lip_future.result(), dec]
+    try:
+        lip = bg.lip.result()
+    except Exception as exc:
+        lip = _failed(LIPSCHITZ, exc)
+    return [lip, dec]
 
 
 def guarantee(premises) -> str:

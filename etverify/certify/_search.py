@@ -170,7 +170,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     r = float(problem.r)
     L0_cap = np.asarray(kernels.model.lipschitz(Interval(r, R0_max)).upper, np.float64)
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
-    lip_future = _premises.start(problem, reference, R0_max, rate, mode_I) \
+    premise_jobs = _premises.start(problem, reference, R0_max, rate, mode_I) \
         if check_premises else None
 
     xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
@@ -250,7 +250,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     guarantee = "conditional"
     if check_premises:
         say("checking the premises: L(R) over [r, R0_max], the decrease of V")
-        premise_verdicts = tuple(_premises.finish(problem, reference, lip_future,
+        premise_verdicts = tuple(_premises.finish(problem, reference, premise_jobs,
                                                   (X_lo, X_hi, T_lo, T_hi), V_bar, rate, mode_I))
         guarantee = _premises.guarantee(premise_verdicts)
     i = int(np.argmin(Ts))

@@ -47,7 +47,8 @@ def run(args) -> int:
     if args.sweep is not None:
         out = Path(args.out) if args.out is not None else Path(args.sweep) / "figures"
         paths = figures.sweep_figures(args.sweep, out, resimulate=not args.no_resimulate)
-    elif args.problem is not None or args.reference is not None or args.x0 is not None:
+    elif any(getattr(args, k) is not None
+             for k in ("problem", "reference", "x0", "sigma", "r", "gain")):
         from etverify.problem._types import parse_vector
 
         args.problem = args.problem or "spring"
