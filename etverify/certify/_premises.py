@@ -1,0 +1,333 @@
+"""The premises of a certificate, checked: the claimed ``L(R)`` (eqn:lip_gamma) and the decrease
+of ``V`` (A1) on which :func:`etverify.certify.certify`'s set of event states rests.
+
+A certificate is only as good as these two:
+
+- **L(R).** The trigger eqn:trig_con uses ``L_i = L(||xt(t_i)||)`` with ``||xt(t_i)||`` in
+  ``[r, R0_max]``; eqn:Vdot needs ``L(R)`` to satisfy eqn:lip_gamma on ``S(R)`` for every such
+  ``R``. :func:`lipschitz_premise` is the ONE place that calls the bound module's verdict
+  (:func:`etverify.bounds.check_lipschitz_claim`) for it.
+- **Decrease.** With the trigger holding ``beta L_i^T |e| <= sigma alpha3`` between events,
+  eqn:Vdot_asymp gives ``Vdot <= dV/dxt G(xi) + sigma alpha3(||xt||)``. So ``V`` does not increase
+  while ``||xt|| >= r`` (the step of Lemma lem:bounded that bounds the event states by
+  ``V_bar``) as soon as ``D_sigma(xi) = dV/dxt G(xi) + sigma alpha3(||xt||) <= 0`` on
+  ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's states. (A1) implies it
+  (``D_sigma <= D_1``) with the margin ``(1 - sigma) alpha3 > 0``: it is strict where (A1)
+  holds with equality (the spring: ``D_1 = 0``) and can in principle be proved by intervals;
+  a point with ``D_sigma > 0`` breaks (A1) too. (For the spring the margin at the r-sphere,
+  ``(1 - sigma) alpha3(r) = 1.2e-5``, is below what the affine enclosure of the cancelling
+  cubic terms reaches within the budget: the verdict there is UNKNOWN, docs/certify.md.)
+  :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's own boxes of event states
+  (which cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's orbit: where the trajectory
+  is while ``||xt|| >= r``). (:func:`etverify.bounds.decrease_check`, (A1) over ``S(R0_max)``,
+  is not called: it cannot prove (A1) where it holds with equality, and its compilation alone
+  took about a minute for the spring on the shared machine.)
+
+Each premise ends as a :class:`etverify.verdicts.Verdict` (VERIFIED, FALSIFIED with the point,
+UNKNOWN with the bracket); :func:`guarantee` turns them into ``"certified"``, ``"conditional"``
+or ``"none"``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from concurrent.futures import Future
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from etverify.bounds._interpreter import natural_inclusion
+from etverify.bounds._interval_ops import Interval
+from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, worst
+
+LIPSCHITZ = "L(R) eqn:lip_gamma on S(R), R in [r, R0_max]"
+DECREASE = ("decrease: dV/dxt G + sigma alpha3 <= 0 where V <= V_bar, ||xt|| >= r "
+            "((A1), eqn:Vdot_neg)")
+
+
+def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: int = 9,
+                      reference_set: str = "box", rtol_coarse: float = 0.25,
+                      rtol_fine: float = 1e-2) -> Verdict:
+    """The claimed ``L(R)`` over the whole interval ``[r, R_max]`` (eqn:lip_gamma).
+
+    The bound module (:func:`etverify.bounds.check_lipschitz_claim`) certifies the sup
+    ``L_cert(R_k)`` over ``S(R_k)`` at radii ``r = R_0 < ... < R_K = R_max``. ``S(R)`` grows
+    with ``R``, so ``L_cert(R_{k+1})`` holds on ``S(R)`` for every ``R <= R_{k+1}``: the claim
+    holds on the cell ``[R_k, R_{k+1}]`` if ``L_cert(R_{k+1})`` is at most the claim's interval
+    lower bound over the cell (natural inclusion of ``problem.lipschitz``). The radii start as
+    ``[r, R_max]``; a cell not covered is split at its geometric midpoint, and a radius whose
+    coarse bracket (``rtol_coarse``) is not below the claim is bracketed again with
+    ``rtol_fine``, until every cell is covered or ``max_radii`` radii are used. VERIFIED when
+    every cell is covered, FALSIFIED when the bound module finds a counterexample pair at some
+    radius, else UNKNOWN (the cells not covered are named in the evidence).
+    """
+    from etverify.bounds import check_lipschitz_claim
+
+    claim_I = natural_inclusion(problem.lipschitz)
+    done: dict[float, tuple] = {}  # R -> (L_certified, rtol used, verdict)
+
+    def bracket(Rs, rtol):
+        _, parts = check_lipschitz_claim(problem, reference, Rs, reference_set=reference_set,
+                                         rtol=rtol)
+        for R, part in zip(Rs, parts):
+            done[float(R)] = (np.asarray(part.evidence["L_certified"], np.float64), rtol, part)
+
+    def claim_lo(a, b):
+        return np.asarray(claim_I(Interval(float(a), float(b))).lower, np.float64)
+
+    Rs = [float(r)] if not R_max > r else [float(r), float(R_max)]
+    bracket(Rs, rtol_coarse)
+    while True:
+        bad = [p for _, _, p in done.values() if p.status == FALSIFIED]
+        if bad:
+            evidence = {"radii": sorted(done), "reference_set": reference_set,
+                        "counterexample": bad[0].evidence.get("counterexample")}
+            return Verdict(FALSIFIED, LIPSCHITZ, evidence)
+        Rs = sorted(done)
+        cells = [(Rs[0], Rs[0])] + list(zip(Rs[:-1], Rs[1:]))
+        uncovered = [(a, b) for a, b in cells if not np.all(claim_lo(a, b) >= done[b][0])]
+        if not uncovered or len(done) >= max_radii:
+            break
+        refine = sorted({b for a, b in uncovered if done[b][1] > rtol_fine})
+        if refine:  # first make the brackets at the cells' upper ends tight
+            bracket(refine, rtol_fine)
+            continue
+        mids = [math.sqrt(a * b) for a, b in uncovered if b > a * (1 + 1e-6)]
+        mids = mids[:max(0, max_radii - len(done))]
+        if not mids:
+            break
+        bracket(mids, rtol_coarse)
+    evidence = {"radii": Rs, "reference_set": reference_set,
+                "statuses": [done[R][2].status for R in Rs],
+                "L_certified": [done[R][0].tolist() for R in Rs],
+                "L_claimed": [np.asarray(done[R][2].evidence["L_claimed"]).tolist() for R in Rs],
+                "uncovered_cells": [[float(a), float(b)] for a, b in uncovered]}
+    return Verdict(UNKNOWN if uncovered else VERIFIED, LIPSCHITZ, evidence)
+
+
+def _decrease_box_kernel(problem, reference):
+    """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, rate, mode_lo, mode_hi) -> (upper, centre)``:
+    an affine-arithmetic upper bound of ``D_sigma`` over each box of event states (tracking
+    error box x reference-time cell, the reference enclosed on its orbit as in certify) and
+    ``D_sigma`` at the box's centre (the reference at its state at the centre time)."""
+    from etverify.bounds._affine_rules import affine_inclusion
+    from etverify.certify._event_set import _reference_cells
+
+    n = problem.n
+    sigma = float(problem.sigma)
+    lyap = problem.lyapunov
+
+    def D(y):  # y = [xt, xd, w, mode]
+        xt, xd = y[:n], y[n:2 * n]
+        w, mode = y[2 * n:-1], y[-1]
+        v = reference.exo_output(w, mode)
+        xi = jnp.concatenate([xt, xd, v])
+        G = problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
+        return jnp.dot(jax.grad(lyap.V)(xt), G) + sigma * lyap.alpha3(jnp.sqrt(jnp.sum(xt**2)))
+
+    D_I = affine_inclusion(D, intersect=True)
+
+    def build(m):
+        @jax.jit
+        def batch(xlo, xhi, th_lo, th_hi, rate, mode_lo, mode_hi):
+            rlo, rhi = _reference_cells(reference, n, rate, th_lo, th_hi)
+            k = xlo.shape[0]
+            lo = jnp.concatenate([xlo, rlo, jnp.broadcast_to(mode_lo, (k, m))], 1)
+            hi = jnp.concatenate([xhi, rhi, jnp.broadcast_to(mode_hi, (k, m))], 1)
+            ub = jax.vmap(lambda a, b: D_I(Interval(a, b)).upper)(lo, hi)
+            th_c = 0.5 * (th_lo + th_hi)
+            xd_c, w_c, _ = jax.vmap(reference.initial)(th_c)
+            rc = jnp.concatenate([xd_c, w_c], 1)
+            mc = jnp.broadcast_to(0.5 * (mode_lo + mode_hi), (k, m))
+            centre = jax.vmap(D)(jnp.concatenate([0.5 * (xlo + xhi), rc, mc], 1))
+            return ub, centre
+
+        return batch
+
+    return build
+
+
+_BOX_KERNELS: dict = {}
+
+
+def decrease_kernel(problem, reference, n_mode: int = 1):
+    """The jitted kernel of :func:`decrease_on_boxes`, built once per problem and reference."""
+    key = (problem, reference)
+    if key not in _BOX_KERNELS:
+        _BOX_KERNELS[key] = _decrease_box_kernel(problem, reference)(n_mode)
+    return _BOX_KERNELS[key]
+
+
+def warm_up(problem, reference, rate, mode_I) -> None:
+    """Compile :func:`decrease_on_boxes`' kernel (one padded chunk of a dummy box), so that it
+    can be done beside the branch and bound."""
+    from etverify.certify._region import _CHUNK
+
+    n = problem.n
+    kern = decrease_kernel(problem, reference)
+    z = jnp.zeros((_CHUNK, n))
+    t = jnp.zeros(_CHUNK)
+    lo = jnp.atleast_1d(jnp.asarray(mode_I.lower, jnp.float64))
+    hi = jnp.atleast_1d(jnp.asarray(mode_I.upper, jnp.float64))
+    jax.block_until_ready(kern(z, z + 1.0, t, t, jnp.asarray(rate, jnp.float64), lo, hi))
+
+
+def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
+                      max_boxes: int = 30_000, max_rounds: int = 2) -> Verdict:
+    """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
+    ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
+    reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
+    their widest coordinate (the reference time scaled by the reference's rate) for up to
+    ``max_rounds`` rounds; boxes that provably miss the set are dropped. VERIFIED when every
+    box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
+    (that point breaks (A1) too); else UNKNOWN with the bracket."""
+    from etverify.bounds._bnb import _run_chunked
+    from etverify.certify._box import _kernels
+    from etverify.certify._region import _CHUNK
+    from etverify.certify._search import _halves
+
+    n, r = problem.n, float(problem.r)
+    mode_lo = jnp.atleast_1d(jnp.asarray(mode_I.lower, jnp.float64))
+    mode_hi = jnp.atleast_1d(jnp.asarray(mode_I.upper, jnp.float64))
+    kern = decrease_kernel(problem, reference, int(mode_lo.shape[0]))
+    rate_j = jnp.asarray(rate, jnp.float64)
+    keep_k = _kernels(problem, reference).keep
+    vb = jnp.float64(V_bar)
+
+    def evaluate(xl, xh, tl, th):
+        out = _run_chunked(lambda *a: kern(*a, rate_j, mode_lo, mode_hi),
+                           [xl, xh, tl, th], _CHUNK)
+        return out if out is not None else (np.zeros(0), np.zeros(0))
+
+    def in_set(xc):
+        V = np.asarray(jax.vmap(problem.lyapunov.V)(jnp.asarray(xc)))
+        return (V <= V_bar * (1 - 1e-12)) & (np.sum(xc**2, 1) >= r * r * (1 + 1e-12))
+
+    xl, xh, tl, th = (np.asarray(a, np.float64) for a in boxes)
+    ub, ce = evaluate(xl, xh, tl, th)
+    point = {}
+
+    def absorb(xl, xh, tl, th, ce, best):
+        vals = np.where(in_set(0.5 * (xl + xh)), ce, -np.inf)
+        j = int(np.argmax(vals))
+        if vals[j] > best:
+            point.update(xt=(0.5 * (xl[j] + xh[j])).tolist(),
+                         reference_time=float(0.5 * (tl[j] + th[j])), D_sigma=float(vals[j]))
+            return float(vals[j])
+        return best
+
+    sampled = absorb(xl, xh, tl, th, ce, -np.inf)
+    retired_ub = -np.inf
+    total, rounds = len(xl), 0
+    scale = float(natural_inclusion(problem.lyapunov.alpha3)(Interval(r, r)).lower)
+    while True:
+        bad = ub > 0
+        if np.any(~bad):
+            retired_ub = max(retired_ub, float(ub[~bad].max()))
+        xl, xh, tl, th, ub = xl[bad], xh[bad], tl[bad], th[bad], ub[bad]
+        if not len(xl) or sampled > 1e-9 * scale or rounds >= max_rounds or total >= max_boxes:
+            break
+        rounds += 1
+        lo = np.concatenate([xl, tl[:, None]], 1)
+        hi = np.concatenate([xh, th[:, None]], 1)
+        w = (hi - lo) / np.concatenate([np.ones(n), [1.0 / max(float(np.max(rate)), 1e-12)]])
+        axis = np.argmax(w, 1)
+        kids_lo, kids_hi = [], []
+        for a in range(n + 1):
+            sel = axis == a
+            if np.any(sel):
+                for half in _halves(lo[sel], hi[sel], a):
+                    kids_lo.append(half[0])
+                    kids_hi.append(half[1])
+        lo, hi = np.concatenate(kids_lo), np.concatenate(kids_hi)
+        alive = np.asarray(keep_k(jnp.asarray(lo[:, :n]), jnp.asarray(hi[:, :n]), vb), bool)
+        lo, hi = lo[alive], hi[alive]
+        xl, xh, tl, th = lo[:, :n], hi[:, :n], lo[:, n], hi[:, n]
+        total += len(xl)
+        if not len(xl):
+            break
+        ub, ce = evaluate(xl, xh, tl, th)
+        sampled = absorb(xl, xh, tl, th, ce, sampled)
+    cert = max(retired_ub, float(ub.max()) if len(ub) else -np.inf)
+    evidence = {"V_bar": float(V_bar), "sigma": float(problem.sigma), "sup_sampled": sampled,
+                "sup_certified": cert, "boxes": int(total), "rounds": rounds,
+                "set": "certify's boxes of {V(xt) <= V_bar, ||xt|| >= r} x reference cells"}
+    if cert <= 0:
+        return Verdict(VERIFIED, DECREASE, evidence, (sampled, cert))
+    if sampled > 1e-9 * scale:
+        evidence["counterexample"] = point  # xt and the reference at its state at that time
+        return Verdict(FALSIFIED, DECREASE, evidence, (sampled, cert))
+    return Verdict(UNKNOWN, DECREASE, evidence, (sampled, cert))
+
+
+class _Background(NamedTuple):
+    warm: threading.Event  # set when the decrease kernel is compiled (or its compile failed)
+    warm_error: list  # the exception of the compilation, if any
+    lip: Future  # the L(R) verdict
+
+
+def start(problem, reference, R0_max: float, rate, mode_I) -> _Background:
+    """Begin the premise checks that do not need certify's boxes in a background thread (the
+    compilation of the decrease kernel, then the L(R) premise), as the sweep runs its bound
+    module beside the batch."""
+    r = float(problem.r)
+    R_max = max(float(R0_max), r)
+    bg = _Background(threading.Event(), [], Future())
+
+    def work():
+        try:
+            warm_up(problem, reference, rate, mode_I)
+        except Exception as exc:  # reported as the decrease premise's UNKNOWN
+            bg.warm_error.append(exc)
+        finally:
+            bg.warm.set()
+        try:
+            bg.lip.set_result(lipschitz_premise(problem, reference, r, R_max))
+        except Exception as exc:
+            bg.lip.set_exception(exc)
+
+    # A daemon thread: a caller that stops waiting (a FALSIFIED decrease) can exit at once.
+    threading.Thread(target=work, name="etverify-premises", daemon=True).start()
+    return bg
+
+
+def _failed(name: str, exc: Exception) -> Verdict:
+    return Verdict(UNKNOWN, name, {"error": f"{type(exc).__name__}: {exc}"})
+
+
+def finish(problem, reference, bg: _Background, boxes, V_bar: float, rate, mode_I) -> list:
+    """Both premises: the decrease over certify's ``boxes`` (:func:`decrease_on_boxes`) and
+    the L(R) verdict from :func:`start`. A check that fails to run (e.g. a primitive the
+    interval rules lack) is UNKNOWN with the error as its evidence."""
+    bg.warm.wait()
+    if bg.warm_error:
+        dec = _failed(DECREASE, bg.warm_error[0])
+    else:
+        try:
+            dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I)
+        except Exception as exc:
+            dec = _failed(DECREASE, exc)
+    if dec.status == FALSIFIED and not bg.lip.done():  # no guarantee either way
+        return [Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not waited for: the decrease "
+                                             "premise is FALSIFIED"}), dec]
+    try:
+        lip = bg.lip.result()
+    except Exception as exc:
+        lip = _failed(LIPSCHITZ, exc)
+    return [lip, dec]
+
+
+def guarantee(premises) -> str:
+    """``"certified"`` (every premise VERIFIED), ``"none"`` (one FALSIFIED) or
+    ``"conditional"`` (none FALSIFIED, one UNKNOWN)."""
+    status = worst(p.status for p in premises) if premises else UNKNOWN
+    return {VERIFIED: "certified", FALSIFIED: "none", UNKNOWN: "conditional"}[status]
+
+
+def premise_summary(premises) -> list[dict]:
+    """``[{"name", "verdict", "evidence"}]`` for the JSON output."""
+    return [{"name": p.check, "verdict": p.status, "evidence": p.to_dict()["evidence"]}
+            for p in premises]
