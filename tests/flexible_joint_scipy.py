@@ -108,7 +108,8 @@ def simulate(x0, phi, horizon, rtol=1e-11, atol=1e-12, max_step=1e-4):
         ev = (lambda t_, x_: h(t_, x_)) if held is None else (
             lambda t_, x_: min(g(t_, x_), h(t_, x_)))
         ev.terminal, ev.direction = True, 1.0
-        sol = solve_ivp(lambda t_, x_, u=u: physical_plant(x_, u), (t, horizon), x, events=[ev], **kw)
+        sol = solve_ivp(lambda t_, x_, u=u: physical_plant(x_, u), (t, horizon), x,
+                        events=[ev], **kw)
         assert sol.success, sol.message
         if sol.status == 1 and len(sol.t_events[0]):
             t, x = float(sol.t_events[0][0]), sol.y_events[0][0].copy()
