@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from jax.extend import core as jcore
 
 from etverify.bounds._interval_ops import Interval, as_interval
+from etverify.errors import InputError
 
 INCLUSION_RULES: dict[str, Callable] = {}
 
@@ -41,6 +42,12 @@ class UnsupportedPrimitiveError(NotImplementedError):
             f"{', '.join(sorted(INCLUSION_RULES))}. Rewrite the function with supported "
             f"operations or register a rule in etverify.bounds.INCLUSION_RULES."
         )
+
+
+# What the bound code raises on a problem it cannot bound: reported as UNKNOWN with the reason
+# by its callers (the sweep's bound stage, certify's premises), never faked or hidden; any
+# other exception is a bug and propagates.
+EXPECTED_FAILURES = (UnsupportedPrimitiveError, InputError)
 
 
 def register(*names: str):

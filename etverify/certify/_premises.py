@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from etverify.bounds._interpreter import natural_inclusion
+from etverify.bounds._interpreter import EXPECTED_FAILURES, natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, worst
 
@@ -49,7 +49,7 @@ DECREASE = ("decrease: dV/dxt G + sigma alpha3 <= 0 where V <= V_bar, ||xt|| >= 
 
 
 def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: int = 9,
-                      reference_set: str = "box", rtol_coarse: float = 0.25,
+                      reference_set="box", rtol_coarse: float = 0.25,
                       rtol_fine: float = 1e-2) -> Verdict:
     """The claimed ``L(R)`` over the whole interval ``[r, R_max]`` (eqn:lip_gamma).
 
@@ -83,7 +83,7 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     while True:
         bad = [p for _, _, p in done.values() if p.status == FALSIFIED]
         if bad:
-            evidence = {"radii": sorted(done), "reference_set": reference_set,
+            evidence = {"radii": sorted(done), "reference_set": _set_name(reference_set),
                         "counterexample": bad[0].evidence.get("counterexample")}
             return Verdict(FALSIFIED, LIPSCHITZ, evidence)
         Rs = sorted(done)
@@ -100,7 +100,7 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
         if not mids:
             break
         bracket(mids, rtol_coarse)
-    evidence = {"radii": Rs, "reference_set": reference_set,
+    evidence = {"radii": Rs, "reference_set": _set_name(reference_set),
                 "statuses": [done[R][2].status for R in Rs],
                 "L_certified": [done[R][0].tolist() for R in Rs],
                 "L_claimed": [np.asarray(done[R][2].evidence["L_claimed"]).tolist() for R in Rs],
@@ -269,10 +269,14 @@ class _Background(NamedTuple):
     lip: Future  # the L(R) verdict
 
 
-def start(problem, reference, R0_max: float, rate, mode_I) -> _Background:
+def _set_name(reference_set):
+    return reference_set if isinstance(reference_set, str) else reference_set.to_dict()
+
+
+def start(problem, reference, R0_max: float, rate, mode_I, reference_set="box") -> _Background:
     """Begin the premise checks that do not need certify's boxes in a background thread (the
-    compilation of the decrease kernel, then the L(R) premise), as the sweep runs its bound
-    module beside the batch."""
+    compilation of the decrease kernel, then the L(R) premise over ``reference_set``, the W
+    part of ``S(R)``), as the sweep runs its bound module beside the batch."""
     r = float(problem.r)
     R_max = max(float(R0_max), r)
     bg = _Background(threading.Event(), [], Future())
@@ -280,13 +284,14 @@ def start(problem, reference, R0_max: float, rate, mode_I) -> _Background:
     def work():
         try:
             warm_up(problem, reference, rate, mode_I)
-        except Exception as exc:  # reported as the decrease premise's UNKNOWN
+        except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
             bg.warm_error.append(exc)
         finally:
             bg.warm.set()
         try:
-            bg.lip.set_result(lipschitz_premise(problem, reference, r, R_max))
-        except Exception as exc:
+            bg.lip.set_result(lipschitz_premise(problem, reference, r, R_max,
+                                                reference_set=reference_set))
+        except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
             bg.lip.set_exception(exc)
 
     # A daemon thread: a caller that stops waiting (a FALSIFIED decrease) can exit at once.
@@ -295,27 +300,32 @@ def start(problem, reference, R0_max: float, rate, mode_I) -> _Background:
 
 
 def _failed(name: str, exc: Exception) -> Verdict:
+    """An expected failure (a primitive the interval rules lack, bad input) is UNKNOWN with
+    its reason; anything else is a bug and propagates."""
+    if not isinstance(exc, EXPECTED_FAILURES):
+        raise exc
     return Verdict(UNKNOWN, name, {"error": f"{type(exc).__name__}: {exc}"})
 
 
 def finish(problem, reference, bg: _Background, boxes, V_bar: float, rate, mode_I) -> list:
     """Both premises: the decrease over certify's ``boxes`` (:func:`decrease_on_boxes`) and
-    the L(R) verdict from :func:`start`. A check that fails to run (e.g. a primitive the
-    interval rules lack) is UNKNOWN with the error as its evidence."""
+    the L(R) verdict from :func:`start`. A check that fails in an expected way (a primitive
+    the interval rules lack, bad input) is UNKNOWN with the error as its evidence; any other
+    exception propagates."""
     bg.warm.wait()
     if bg.warm_error:
         dec = _failed(DECREASE, bg.warm_error[0])
     else:
         try:
             dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I)
-        except Exception as exc:
+        except EXPECTED_FAILURES as exc:
             dec = _failed(DECREASE, exc)
     if dec.status == FALSIFIED and not bg.lip.done():  # no guarantee either way
         return [Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not waited for: the decrease "
                                              "premise is FALSIFIED"}), dec]
     try:
         lip = bg.lip.result()
-    except Exception as exc:
+    except EXPECTED_FAILURES as exc:
         lip = _failed(LIPSCHITZ, exc)
     return [lip, dec]
 

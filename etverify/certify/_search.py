@@ -52,6 +52,7 @@ from etverify.bounds import interval as iv
 from etverify.bounds._bnb import _run_chunked
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
+from etverify.bounds._refset import ReferenceSet
 from etverify.certify import _premises
 from etverify.certify._box import BoxParams, _box_T, _kernels, threshold_table
 from etverify.certify._event_set import (
@@ -173,8 +174,11 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     r = float(problem.r)
     L0_cap = np.asarray(kernels.model.lipschitz(Interval(r, R0_max)).upper, np.float64)
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
-    premise_jobs = _premises.start(problem, reference, R0_max, rate, mode_I) \
-        if check_premises else None
+    # the premises over the same W as the event states: the reference at its own times
+    w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
+                         horizon=region.horizon)
+    premise_jobs = _premises.start(problem, reference, R0_max, rate, mode_I,
+                                   reference_set=w_set) if check_premises else None
 
     xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
     xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)

@@ -19,13 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from etverify._fileio import atomic_write_json
-from etverify.bounds._interpreter import UnsupportedPrimitiveError
-from etverify.errors import InputError
+from etverify.bounds._interpreter import EXPECTED_FAILURES
 from etverify.sweep._runner import BOUND_SOURCES, code_hash, read_json
 from etverify.verdicts import jsonable
-
-# What the bound module raises on a problem it cannot bound (reported, never faked or hidden).
-EXPECTED_FAILURES = (UnsupportedPrimitiveError, InputError)
 
 
 def failure_reason(exc: BaseException) -> str:
