@@ -33,6 +33,16 @@ def register(subparsers):
     p.add_argument("--max-events", type=int, default=None,
                    help="event buffer size; the run stops (flagged overflow) beyond it "
                    "(default: 4096, or 6000 per simulated second for constant L)")
+    p.add_argument("--trigger", default="static", choices=("static", "dynamic", "petc"),
+                   help="triggering rule (docs/theory.md section 10): static (eqn:trig_con, "
+                   "default), dynamic (internal eta: eta' = -LAMBDA eta + g, an event when "
+                   "eta + THETA g <= 0) or petc (eqn:trig_con checked only at t = k H)")
+    p.add_argument("--eta-rate", type=float, default=None, metavar="LAMBDA",
+                   help="dynamic rule: decay rate lambda > 0 of eta (default 1)")
+    p.add_argument("--theta", type=float, default=None, metavar="THETA",
+                   help="dynamic rule: weight theta > 0 of g in the condition (default 1)")
+    p.add_argument("--period", type=float, default=None, metavar="H",
+                   help="petc: sampling period h > 0 in seconds (default 1e-3)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (the last line of stdout)")
     p.add_argument("--events", action="store_true", help="include the event times")
@@ -57,7 +67,34 @@ def engine_config(args, horizon: float):
     config = EngineConfig(horizon=float(horizon), L_policy=policy, max_events=int(max_events))
     if args.step is not None:
         config = config._replace(step=float(args.step))
-    return config.validated()
+    return _with_trigger(config, args).validated()
+
+
+def _with_trigger(config, args):
+    """The rule of ``--trigger`` and its parameters (a parameter of another rule is an
+    error: it would be silently ignored)."""
+    from etverify.errors import InputError
+
+    rule = getattr(args, "trigger", "static") or "static"
+    given = {"eta-rate": getattr(args, "eta_rate", None), "theta": getattr(args, "theta", None),
+             "period": getattr(args, "period", None)}
+    uses = {"static": (), "dynamic": ("eta-rate", "theta"), "petc": ("period",)}[rule]
+    for name, value in given.items():
+        if value is not None and name not in uses:
+            raise InputError(name, f"only with --trigger "
+                             f"{'dynamic' if name != 'period' else 'petc'}", value)
+    for name in uses:
+        value = given[name]
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise InputError(name, "a finite number > 0", value)
+    config = config._replace(trigger=rule)
+    if given["eta-rate"] is not None:
+        config = config._replace(eta_rate=float(given["eta-rate"]))
+    if given["theta"] is not None:
+        config = config._replace(theta=float(given["theta"]))
+    if given["period"] is not None:
+        config = config._replace(trigger_period=float(given["period"]))
+    return config
 
 
 def run(args) -> int:
@@ -79,6 +116,7 @@ def run(args) -> int:
     summary = trajectory_summary(rollout, 0, events=args.events)
     summary.update(problem=problem.name, reference=reference.name, x0=[float(v) for v in x0],
                    phase=float(args.phase), L_policy=args.L_policy or config.L_policy,
+                   trigger=config.trigger,
                    horizon=config.horizon,
                    step=config.step, r=problem.r, r1=problem.r1, sigma=problem.sigma)
     if args.json:
@@ -94,7 +132,8 @@ def format_summary(s: dict) -> str:
 
     lines = [
         f"{s['problem']} / {s['reference']}  x0={s['x0']}  phase={s['phase']:g}  "
-        f"L={s['L_policy']}  horizon={s['horizon']:g} s  step={s['step']:g} s",
+        f"L={s['L_policy']}  horizon={s['horizon']:g} s  step={s['step']:g} s"
+        + (f"  trigger={s['trigger']}" if s.get("trigger", "static") != "static" else ""),
         f"  r = {s['r']:g}, ultimate bound r1 = {s['r1']:.6g}, sigma = {s['sigma']:g}",
         f"  control updates          {s['n_events']}",
         f"  min inter-event time     {f(s['min_inter_event'], '.6g')} s "

@@ -12,6 +12,7 @@ from etverify.errors import InputError
 from etverify.loop import L_POLICIES
 
 STEP, REFINE, PROBE, DONE, RESTART = 0, 1, 2, 3, 4
+TRIGGERS = ("static", "dynamic", "petc")
 _FAR = 1e30  # stands for +infinity in h1 before t_0 (finite, so the interpolant stays finite)
 
 
@@ -34,6 +35,12 @@ class EngineConfig(NamedTuple):
       that hits it is flagged ``truncated``.
     - ``sampling_period``: if set, the baseline of periodic sampling instead of the trigger:
       the control is updated at ``t = k * sampling_period`` (k = 0, 1, ...) whatever the state.
+    - ``trigger``: the triggering rule, one of :data:`TRIGGERS` (docs/theory.md section 10):
+      ``"static"`` (eqn:trig_con), ``"dynamic"`` (an internal ``eta`` with rate ``eta_rate``
+      and an event when ``eta + theta g <= 0``) or ``"petc"`` (eqn:trig_con checked only at
+      ``t = k * trigger_period``).
+    - ``eta_rate`` (``lambda > 0``), ``theta`` (``> 0``): the dynamic rule's parameters;
+      ``trigger_period`` (``h > 0``): PETC's sampling period.
     """
 
     horizon: float = 10.0
@@ -46,6 +53,10 @@ class EngineConfig(NamedTuple):
     trace_length: int = 0
     max_iterations: int | None = None
     sampling_period: float | None = None
+    trigger: str = "static"
+    eta_rate: float = 1.0
+    theta: float = 1.0
+    trigger_period: float = 1e-3
 
     def validated(self) -> EngineConfig:
         def positive(name, value):
@@ -64,7 +75,23 @@ class EngineConfig(NamedTuple):
             raise InputError("max_events", "an integer >= 1", self.max_events)
         if self.sampling_period is not None:
             positive("sampling_period", self.sampling_period)
+        if self.trigger not in TRIGGERS:
+            raise InputError("trigger", f"one of {TRIGGERS}", self.trigger)
+        if self.trigger == "dynamic":
+            positive("eta_rate", self.eta_rate)
+            positive("theta", self.theta)
+        if self.trigger == "petc":
+            positive("trigger_period", self.trigger_period)
+        if self.trigger != "static" and self.sampling_period is not None:
+            raise InputError("sampling_period", f"unset with trigger {self.trigger!r} (the "
+                             "periodic-sampling baseline replaces the trigger)",
+                             self.sampling_period)
         return self
+
+    @property
+    def sampled(self) -> bool:
+        """Steps land on a sampling grid: the periodic-sampling baseline or PETC."""
+        return self.sampling_period is not None or self.trigger == "petc"
 
     def iteration_cap(self, horizon, period=None):
         """Loop cap per lane for ``horizon`` and the sampling ``period`` (traced scalars inside
@@ -72,9 +99,9 @@ class EngineConfig(NamedTuple):
         if self.max_iterations is not None:
             return jnp.int32(self.max_iterations)
         steps = jnp.ceil(horizon / self.step)
-        if self.sampling_period is not None:
-            steps = steps + jnp.ceil(horizon / (self.sampling_period if period is None
-                                                else period))
+        if self.sampled:
+            nominal = self.sampling_period if self.trigger != "petc" else self.trigger_period
+            steps = steps + jnp.ceil(horizon / (nominal if period is None else period))
         # A located point costs at most ~3 log2(h / tol) ~ 75 iterations (bisection safeguard;
         # usually 2 trials) plus a restart; steps are doubled for probes.
         return (2 * steps + 80 * self.max_events + 100).astype(jnp.int32)
@@ -184,6 +211,7 @@ class _Lane(NamedTuple):
     n_probes: jnp.ndarray
     jumps: jnp.ndarray
     blocked: jnp.ndarray  # the fast path declined this lane's next step (see _fast_phase)
+    n_samples: jnp.ndarray  # PETC: sampling instants reached (the next is at n_samples * h)
 
 
 class _Write(NamedTuple):

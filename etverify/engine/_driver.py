@@ -56,7 +56,7 @@ from etverify._cache import kernel
 from etverify._config import require_x64
 from etverify.engine._config import DONE, EngineConfig, Rollout, _Lane
 from etverify.engine._lane import _lane_body, _lane_init
-from etverify.engine._model import _make_model
+from etverify.engine._model import _make_model, make_trigger
 from etverify.engine._schedule import (
     _FAST_PATH,
     _FAST_STEPS,
@@ -103,9 +103,9 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
     # The fast path pays where events are sparse (tens of Hz at a 1 kHz step, the adaptive
     # policy). A constant L fires at kHz rates near r: nearly every lane needs the full body
     # nearly every step, so the plain loop below is faster there. The periodic-sampling
-    # baseline and traced runs (a few trajectories, for figures) also take the plain loop.
-    fast = (config.trace_length <= 0 and config.L_policy == "adaptive"
-            and config.sampling_period is None)
+    # baseline, PETC (both land on a sampling grid, which the fast path's plain steps do not
+    # place) and traced runs (a few trajectories, for figures) also take the plain loop.
+    fast = (config.trace_length <= 0 and config.L_policy == "adaptive" and not config.sampled)
     if fast and _FAST_PATH:
         step = jax.vmap(functools.partial(_fast_step, model, problem, config, horizon, period,
                                           cap))
@@ -194,7 +194,8 @@ def _build_compiled(problem: Problem, reference: Reference, config: EngineConfig
     the shardings of the batched inputs and of the (replicated) horizon and sampling period.
     ``config.horizon`` and the value of ``config.sampling_period`` are not used: pass a config
     with canonical values as the cache key (see :func:`_cache_key`)."""
-    model = _make_model(problem, reference, periodic=config.sampling_period is not None)
+    model = _make_model(problem, reference, periodic=config.sampling_period is not None,
+                        trigger=make_trigger(problem, config))
     batched = functools.partial(_rollout_batch, model, problem, reference, config)
     if n_devices > 1:
         mesh = jax.make_mesh((n_devices,), ("batch",), devices=jax.local_devices()[:n_devices])
@@ -272,7 +273,7 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     chunk = max(n_use, (min(chunk, _round_up(batch, n_use)) // n_use) * n_use)
     fn, sharding, replicated = _compiled(problem, reference, _cache_key(config), n_use)
     horizon = jax.device_put(np.float64(config.horizon), replicated)
-    period = jax.device_put(np.float64(config.sampling_period or 0.0), replicated)
+    period = jax.device_put(np.float64(_runtime_period(config)), replicated)
     padded = _round_up(batch, chunk)
     pad = padded - batch
     x0p = np.concatenate([x0s, np.repeat(x0s[-1:], pad, axis=0)])
@@ -290,10 +291,22 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     return Rollout(**merged)
 
 
+def _runtime_period(config: EngineConfig) -> float:
+    """The sampling grid's spacing passed at run time: the baseline's ``sampling_period`` or
+    PETC's ``trigger_period`` (0 when steps land on no grid)."""
+    if config.trigger == "petc":
+        return config.trigger_period
+    return config.sampling_period or 0.0
+
+
 def _cache_key(config: EngineConfig) -> EngineConfig:
-    """The config with its runtime values (horizon, sampling period) made canonical."""
+    """The config with its runtime values (horizon, sampling period) made canonical, and the
+    parameters of rules that do not use them reset to their defaults."""
     period = None if config.sampling_period is None else 1.0
-    return config._replace(horizon=0.0, sampling_period=period)
+    key = config._replace(horizon=0.0, sampling_period=period, trigger_period=1.0)
+    if config.trigger != "dynamic":
+        key = key._replace(eta_rate=1.0, theta=1.0)
+    return key
 
 
 def _round_up(value: int, multiple: int) -> int:

@@ -36,13 +36,13 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         decrease_max=jnp.asarray(-jnp.inf), t_decrease_max=jnp.asarray(jnp.nan),
         overflow=jnp.bool_(False), diverged=jnp.bool_(False), n_steps=jnp.int32(0),
         n_iter=jnp.int32(0), n_probes=jnp.int32(0), jumps=jnp.int32(0),
-        blocked=jnp.bool_(False),
+        blocked=jnp.bool_(False), n_samples=jnp.int32(0),
     )
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
     lane = _record_entry(lane, problem, zero, s0, zero, s0)
     lane, write = _land(model, problem, config, lane, zero, y0, check_switch=False,
-                        force=config.sampling_period is not None)
+                        force=config.sampling_period is not None, sample=model.sampled)
     return lane._replace(status=jnp.int32(RESTART)), write
 
 
@@ -76,18 +76,25 @@ def _record_entry(lane: _Lane, problem: Problem, t_old, s_old, t_new, s_new):
 
 
 def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_new, y_new,
-          check_switch=True, force=False):
+          check_switch=True, force=False, sample=False):
     """At a located point: switch the input if due, then fire an event if the trigger holds.
 
-    Returns the lane at ``(t_new, y_new)`` and its :class:`_Write`.
+    ``force``: an event whatever the trigger (the periodic-sampling baseline's instants);
+    ``sample``: a sampling instant of a rule with a ``period`` (PETC), the only points where
+    that rule is checked (``model.sample_check``). At an event the rule's state becomes
+    ``trigger.at_event(eta)``. Returns the lane at ``(t_new, y_new)`` and its :class:`_Write`.
     """
     mode = lane.mode
     if check_switch and model.has_jumps:
         switch = model.components(y_new, mode, lane.started, lane.xi_hold, lane.L)[2] >= 0.0
         mode = jnp.where(switch, model.next_mode(y_new, mode), mode)
         lane = lane._replace(mode=mode, jumps=lane.jumps + switch.astype(jnp.int32))
-    comp = model.components(y_new, mode, lane.started, lane.xi_hold, lane.L)
-    fire = (jnp.minimum(comp[0], comp[1]) >= 0.0) | force
+    if model.sampled:  # checked at the sampling instants only
+        fire = jnp.asarray(sample) & (
+            model.sample_check(y_new, mode, lane.started, lane.xi_hold, lane.L) >= 0.0)
+    else:
+        comp = model.components(y_new, mode, lane.started, lane.xi_hold, lane.L)
+        fire = (jnp.minimum(comp[0], comp[1]) >= 0.0) | force
 
     xi = model.xi(y_new, mode)
     s = jnp.sqrt(jnp.sum(xi[:problem.n] ** 2))
@@ -98,6 +105,13 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
     better = record & (lane.n_events >= 1) & (gap < lane.min_gap)
     write = _point_write(model, problem, config, lane, t_new, y_new, mode, fire)._replace(
         event=record, event_index=lane.n_events, event_t=t_new)
+    extra = model.loop.layout.extra
+    if extra:  # the rule's state just after an event
+        eta = model.loop.layout.trigger_state(y_new)
+        y_new = jnp.concatenate([y_new[:-extra],
+                                 jnp.where(record, model.loop.trigger.at_event(eta), eta)])
+    if model.sampled:
+        lane = lane._replace(n_samples=lane.n_samples + jnp.asarray(sample).astype(jnp.int32))
     lane = lane._replace(
         t=t_new,
         y=y_new,
@@ -142,10 +156,13 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     mode = lane.mode
 
     def rhs(y):
-        return model.rhs(y, u, mode)
+        return model.rhs(y, u, mode, lane.started, lane.xi_hold, lane.L)
+
+    signs = None if model.kink_signs is None else model.kink_signs(
+        lane.y, mode, lane.started, lane.xi_hold, lane.L)
 
     def comps(y):
-        return model.components(y, mode, lane.started, lane.xi_hold, lane.L)
+        return model.components(y, mode, lane.started, lane.xi_hold, lane.L, signs)
 
     status = lane.status
     # Newton on the partial step size, with the event function's time derivative at the last
@@ -161,9 +178,13 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     guess = jnp.where(newton_ok, newton, jnp.where(bisect | ~jnp.isfinite(falsi), mid, falsi))
     guess = jnp.clip(guess, lane.lo + 0.5 * tol, lane.hi - 0.5 * tol)
     tau_step = jnp.minimum(h, horizon - lane.t)
-    if config.sampling_period is not None:  # land exactly on the next sampling instant
-        next_sample = lane.n_events.astype(jnp.float64) * period
-        reaches_sample = next_sample - lane.t <= tau_step
+    if config.sampled:  # land exactly on the next sampling instant
+        count = lane.n_events if config.sampling_period is not None else lane.n_samples
+        next_sample = count.astype(jnp.float64) * period
+        # PETC: a sample one rounding error beyond a full step (or the horizon) is still
+        # reached, so that no sample (the one at the horizon included) is stepped over.
+        slack = 1e-9 * h if model.sampled else 0.0
+        reaches_sample = next_sample - lane.t <= tau_step + slack
         tau_step = jnp.where(reaches_sample, next_sample - lane.t, tau_step)
     # RESTART integrates a zero step: it evaluates the start values at a new point.
     tau = jnp.where(status == STEP, tau_step, jnp.where(
@@ -237,7 +258,7 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
 
     # Where the lane moves to, if anywhere: a plain accepted step or a located point.
     t_new = lane.t + jnp.where(converged, new_hi, tau_plain)
-    if config.sampling_period is not None:
+    if config.sampled:
         sample_due = step_plain & reaches_sample
         t_new = jnp.where(sample_due, next_sample, t_new)
         converged = converged | sample_due
@@ -250,7 +271,12 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     s_new = _norm_xt(model, y_new)
     moved = _record_entry(lane, problem, lane.t, s_old, t_new, s_new)
     moved = moved._replace(n_steps=moved.n_steps + 1)
-    landed, write_land = _land(model, problem, config, moved, t_new, y_new, force=sample_due)
+    if model.sampled:
+        landed, write_land = _land(model, problem, config, moved, t_new, y_new,
+                                   sample=sample_due)
+    else:
+        landed, write_land = _land(model, problem, config, moved, t_new, y_new,
+                                   force=sample_due)
     plain = moved._replace(t=t_new, y=y_new)
     write_plain = _point_write(model, problem, config, moved, t_new, y_new, moved.mode, False)
     after_move = _select(converged, landed, plain)

@@ -10,54 +10,96 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from etverify.engine._config import _FAR
+from etverify.engine._config import _FAR, EngineConfig
 from etverify.loop import ClosedLoop
+from etverify.loop._trigger import DynamicTrigger, PeriodicTrigger, StaticTrigger
 from etverify.problem._types import Problem, Reference
 
 
 class _Model(NamedTuple):
     """The closed loop's functions, specialised to one problem, reference and config."""
 
-    rhs: Callable  # (y, u, mode) -> y'
+    rhs: Callable  # (y, u, mode, started, xi_hold, L) -> y'
     parts: Callable  # y -> (x, xd, w)
     xi: Callable  # (y, mode) -> xi
-    components: Callable  # (y, mode, started, xi_hold, L) -> (h1, h2, s)
+    components: Callable  # (y, mode, started, xi_hold, L[, signs]) -> (h1, h2, s)
+    sample_check: Callable  # (y, mode, started, xi_hold, L) -> min(h1, h2) of the rule
     decrease: Callable  # (y, y') -> Vdot + (1 - sigma) alpha3
     next_mode: Callable  # (y, mode) -> mode after a switch
     lipschitz: Callable
     has_jumps: bool
     loop: ClosedLoop
+    sampled: bool  # the rule is checked only at t = k h (PETC)
+    kink_signs: Callable | None  # (y, mode, started, xi_hold, L) -> signs (rules with state)
 
 
-def _make_model(problem: Problem, reference: Reference, periodic: bool = False) -> _Model:
-    """The engine's view of :class:`etverify.loop.ClosedLoop` with the static rule.
+def make_trigger(problem: Problem, config: EngineConfig):
+    """The rule of ``config.trigger`` (docs/theory.md section 10). PETC's period here is
+    nominal: the engine reads it as a runtime value (see ``_driver._cache_key``)."""
+    if config.trigger == "dynamic":
+        return DynamicTrigger(problem, config.eta_rate, config.theta)
+    if config.trigger == "petc":
+        return PeriodicTrigger(problem, config.trigger_period)
+    return StaticTrigger(problem)
+
+
+def _make_model(problem: Problem, reference: Reference, periodic: bool = False,
+                trigger=None) -> _Model:
+    """The engine's view of :class:`etverify.loop.ClosedLoop` with ``trigger`` (default: the
+    static rule, eqn:trig_con).
 
     Components: ``h1`` and ``h2`` of the trigger (eqn:trig_con, ``h1 = _FAR`` before ``t_0``)
     and ``s``, the exogenous input's switching function (``-1`` for a smooth input). With
-    ``periodic`` (the sampling baseline) the instants are placed by the step rule, so
-    ``h1 = -1``. A rule with state or sampled checks (:class:`etverify.loop.Trigger`) would
-    also need the held ``xi(t_i)`` and ``L_i`` in ``rhs`` and its own placement of the
-    instants; the engine runs the static rule only.
+    ``periodic`` (the sampling baseline) or a rule with a ``period`` (PETC) the instants are
+    placed by the step rule, so ``h1 = -1`` between them; ``sample_check`` gives the rule's
+    ``min(h1, h2)`` at a sampling instant. A rule with state (the dynamic rule) has ``eta`` as
+    the last entries of ``y``: ``rhs`` integrates it with the held ``xi(t_i)`` and ``L_i``
+    (and holds it before ``t_0``), and ``components`` read it, so its time derivative (the
+    jvp along the flow) includes ``eta'``. Its rate has kinks (``|e_j|`` through 0, ``s`` through
+    ``r``): given the ``signs`` at a step's start (``kink_signs``), ``components`` folds them
+    into ``s`` (:func:`_kinks`), so that the locator lands on them (no event fires there).
     """
-    loop = ClosedLoop(problem, reference)
+    loop = ClosedLoop(problem, reference, trigger)
+    sampled = loop.trigger.period is not None
     n = problem.n
     lyap = problem.lyapunov
     sigma = float(problem.sigma)
     parts = loop.layout.split_state
-    no_state = jnp.zeros((0,), jnp.float64)
+    extra = loop.layout.extra
 
-    def rhs(y, u, mode):
-        return loop.flow_y(y, u, mode)
+    def rhs(y, u, mode, started=None, xi_hold=None, L=None):
+        if extra == 0:
+            return loop.flow_y(y, u, mode)
+        y_dot = loop.flow_y(y, u, mode, xi_hold, L)
+        # eta stays at eta(0) until t_0: no control is held yet.
+        return jnp.concatenate([y_dot[:-extra], jnp.where(started, y_dot[-extra:], 0.0)])
 
-    def components(y, mode, started, xi_hold, L):
+    def sample_check(y, mode, started, xi_hold, L):
         xi = loop.xi_y(y, mode)
-        h1, h2, s = loop.event_parts(xi, started, xi_hold, L, no_state, _FAR)
-        if periodic:  # sampling instants are placed by the step rule, not by the trigger
+        h1, h2, _ = loop.event_parts(xi, started, xi_hold, L, loop.layout.trigger_state(y),
+                                     _FAR)
+        return jnp.minimum(h1, h2)
+
+    def kink_signs(y, mode, started, xi_hold, L):
+        """At a step's start: the signs of the watched ``e_j`` (those with ``L_j > 0``) and of
+        ``||xt|| - r``, 0 (not watched) before ``t_0``."""
+        xi = loop.xi_y(y, mode)
+        e = xi_hold - xi
+        side = jnp.sign(_norm(xi[:n]) - loop.r)
+        return (jnp.where(started & (L > 0), jnp.sign(e), 0.0), jnp.where(started, side, 0.0))
+
+    def components(y, mode, started, xi_hold, L, signs=None):
+        xi = loop.xi_y(y, mode)
+        h1, h2, s = loop.event_parts(xi, started, xi_hold, L, loop.layout.trigger_state(y),
+                                     _FAR)
+        if periodic or sampled:  # sampling instants are placed by the step rule
             h1 = -jnp.ones_like(s)
         if reference.switch is None:
             sw = -jnp.ones_like(s)
         else:
             sw = reference.switch(parts(y)[2], mode)
+        if signs is not None:  # the kinks of eta's rate are located like a switch
+            sw = jnp.maximum(sw, _kinks(signs, xi_hold - xi, h2))
         return jnp.stack([h1, h2, sw])
 
     def decrease(y, y_dot):
@@ -72,5 +114,22 @@ def _make_model(problem: Problem, reference: Reference, periodic: bool = False) 
             return mode
         return reference.next_mode(parts(y)[2], mode)
 
-    return _Model(rhs, parts, loop.xi_y, components, decrease, next_mode, problem.lipschitz,
-                  reference.has_jumps, loop)
+    return _Model(rhs, parts, loop.xi_y, components, sample_check, decrease, next_mode,
+                  problem.lipschitz, reference.has_jumps, loop, sampled,
+                  kink_signs if extra else None)
+
+
+def _norm(v):
+    return jnp.sqrt(jnp.sum(v * v))
+
+
+def _kinks(signs, e, h2):
+    """``>= 0`` once some watched ``e_j`` or ``||xt|| - r`` has changed sign since the step's
+    start (``signs``): the points where the rate of a rule's state (the dynamic rule's
+    ``eta' = -lambda eta + g``, with ``g`` through ``|e|`` and the switch at ``s = r``) has a
+    kink, which RK4 must not step over (its error there is O(h^2) per step). ``-1`` where
+    nothing is watched."""
+    e_sign, side = signs
+    watched = jnp.concatenate([e_sign != 0, (side != 0)[None]])
+    values = jnp.concatenate([-e_sign * e, (-side * h2)[None]])
+    return jnp.max(jnp.where(watched, values, -1.0))

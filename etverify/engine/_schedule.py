@@ -58,10 +58,13 @@ def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     h = float(config.step)
 
     def rhs(y):
-        return model.rhs(y, lane.u_hold, lane.mode)
+        return model.rhs(y, lane.u_hold, lane.mode, lane.started, lane.xi_hold, lane.L)
+
+    signs = None if model.kink_signs is None else model.kink_signs(
+        lane.y, lane.mode, lane.started, lane.xi_hold, lane.L)
 
     def comps(y):
-        return model.components(y, lane.mode, lane.started, lane.xi_hold, lane.L)
+        return model.components(y, lane.mode, lane.started, lane.xi_hold, lane.L, signs)
 
     tau = jnp.minimum(h, horizon - lane.t)
     eligible = (lane.status == STEP) & ~lane.blocked & (lane.n_iter < cap)

@@ -17,7 +17,8 @@ Here ``s = ||xt||``, ``e = xi(t_i) - xi`` (eqn:edef) and ``L = L_i``. A dynamic 
 ``eta' = -lambda eta + g``, ``g = sigma alpha3(s) - beta(s) L^T |e|`` and an event when
 ``eta + theta g <= 0`` is ``state_dim = 1``, ``state_rate = -lambda eta + g`` and
 ``value = -(eta + theta g)``; a periodic event-triggered rule is the static value with
-``period = h``. Only the static rule is implemented.
+``period = h``: :class:`DynamicTrigger` and :class:`PeriodicTrigger` (docs/theory.md
+section 10).
 """
 
 from __future__ import annotations
@@ -83,3 +84,52 @@ class StaticTrigger:
 
     def at_event(self, eta):
         return eta
+
+
+class DynamicTrigger(StaticTrigger):
+    """The dynamic rule (docs/theory.md section 10, after Girard): with
+    ``g = sigma alpha3(s) - beta(s) L_i^T |e|`` (``g <= 0`` is eqn:trig_con), an internal
+    variable ``eta`` with ``eta' = -lambda eta + g`` while ``s >= r`` and ``eta' = -lambda eta``
+    while ``s < r`` (0 before ``t_0``: the engine holds it there), and an event when ``s >= r``
+    and ``eta + theta g <= 0``. ``eta`` is not reset at events.
+
+    ``value = -(eta + theta g)`` (``>= 0`` asks for an event), ``state_dim = 1``.
+    """
+
+    state_dim = 1
+    period = None
+
+    def __init__(self, problem, eta_rate: float, theta: float):
+        super().__init__(problem)
+        self.eta_rate = float(eta_rate)
+        self.theta = float(theta)
+        self.sigma = float(problem.sigma)
+
+    def g(self, s, e, L):
+        """``sigma alpha3(s) - beta(s) L^T |e|``: ``<= 0`` where eqn:trig_con holds."""
+        lyap = self.problem.lyapunov
+        return self.sigma * lyap.alpha3(s) - lyap.beta(s) * self.lhs(e, L)
+
+    def initial_state(self):
+        return jnp.zeros((1,), jnp.float64)
+
+    def state_rate(self, s, e, L, eta):
+        g = jnp.where(s >= self.r, self.g(s, e, L), 0.0)
+        return -self.eta_rate * eta + g
+
+    def value(self, s, e, L, eta):
+        return -(eta[0] + self.theta * self.g(s, e, L))
+
+    def at_event(self, eta):
+        return eta
+
+
+class PeriodicTrigger(StaticTrigger):
+    """The periodic event-triggered rule (PETC, docs/theory.md section 10): the static
+    condition eqn:trig_con checked only at ``t = k h``. The same ``value`` as
+    :class:`StaticTrigger`; ``period = h`` tells the engine to evaluate it at the samples only.
+    """
+
+    def __init__(self, problem, period: float):
+        super().__init__(problem)
+        self.period = float(period)

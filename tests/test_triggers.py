@@ -1,0 +1,203 @@
+"""The dynamic and the periodic event-triggered (PETC) rules (docs/theory.md section 10) in the
+engine, against the independent scipy simulations of ``tests/scipy_triggers.py``: equal event
+counts and event times within 1e-7 s (the first 50, as ``tests/test_engine_vs_scipy.py`` does
+for the static rule), on Case I and Case II of the spring.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from etverify.engine import EngineConfig, simulate
+from etverify.errors import InputError
+from etverify.loop._trigger import DynamicTrigger, PeriodicTrigger
+from etverify.problem import load_problem
+from tests import scipy_reference as ref
+from tests import scipy_triggers as st
+
+TIME_TOL = 1e-7
+N_COMPARE = 50
+HORIZON = 1.5
+MAX_EVENTS = 2000
+
+
+def _offset(case, phase, dx):
+    """A start at a given offset from the reference's state at that phase."""
+    return tuple(ref.reference_state(case, phase) + np.asarray(dx, dtype=float))
+
+
+def _starts(case):
+    """Eight starts, far from the reference and near it.
+
+    No start inside the r-ball (those of test_engine_vs_scipy): there ``||xt||`` soon grazes
+    the r-sphere from inside at an event (the static rule's exit event, e.g. t = 0.1367 s from
+    phase 0.5), and the dynamic reference, whose segment then starts with ``||xt|| - r``
+    already (by ~1e-18) below 0 and so never sees the re-entry, believes it is outside and
+    fires at ``||xt|| < r`` (300 events where the rule, like the static one, gives 11).
+    """
+    return [
+        ((5.0, -1.0), 0.0),
+        ((-3.0, 2.0), 1.3),
+        ((3.0, 2.0), 0.0),
+        ((1.0, -2.5), 0.4),
+        ((-2.0, -3.0), 4.0),
+        (_offset(case, 2.2, [0.04, -0.03]), 2.2),
+        (_offset(case, 0.7, [0.3, -0.2]), 0.7),
+        ((0.5, 0.5), 2.0),
+    ]
+
+
+def _engine(case, config, starts):
+    problem = load_problem("spring")
+    x0s = np.array([s[0] for s in starts], dtype=float)
+    phases = np.array([s[1] for s in starts], dtype=float)
+    return simulate(problem, case, x0s, phases, config)
+
+
+def _compare(res, refs):
+    for i, r in enumerate(refs):
+        assert not (res.overflow[i] or res.diverged[i] or res.truncated[i])
+        assert res.n_events[i] == r["n_events"], (i, res.n_events[i], r["n_events"])
+        got = res.event_times[i, :res.n_events[i]][:N_COMPARE]
+        want = r["event_times"][:N_COMPARE]
+        assert np.max(np.abs(got - want), initial=0.0) <= TIME_TOL, (i, got - want)
+
+
+def _dynamic_case(case, horizon, eta_rate, theta, policy="adaptive"):
+    starts = _starts(case)
+    cfg = EngineConfig(horizon=horizon, trigger="dynamic", eta_rate=eta_rate, theta=theta,
+                       L_policy=policy, max_events=MAX_EVENTS)
+    res = _engine(case, cfg, starts)
+    refs = [st.simulate_dynamic(case, np.array(x0), ph, horizon, eta_rate=eta_rate,
+                                theta=theta, constant_L=(policy == "constant"))
+            for x0, ph in starts]
+    _compare(res, refs)
+
+
+def _petc_case(case, horizon, period):
+    starts = _starts(case)
+    cfg = EngineConfig(horizon=horizon, trigger="petc", trigger_period=period,
+                       max_events=MAX_EVENTS)
+    res = _engine(case, cfg, starts)
+    refs = [st.simulate_petc(case, np.array(x0), ph, horizon, period=period)
+            for x0, ph in starts]
+    _compare(res, refs)
+    # Every event is on the sampling grid.
+    for i in range(len(starts)):
+        et = res.event_times[i, :res.n_events[i]]
+        np.testing.assert_allclose(et / period, np.round(et / period), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_dynamic_matches_scipy(case):
+    _dynamic_case(case, HORIZON, eta_rate=1.0, theta=1.0)
+
+
+def test_dynamic_matches_scipy_other_parameters():
+    _dynamic_case("case1", 1.0, eta_rate=5.0, theta=10.0)
+
+
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_petc_matches_scipy(case):
+    _petc_case(case, HORIZON, 1e-3)
+
+
+def test_petc_matches_scipy_coarse_period():
+    _petc_case("case1", HORIZON, 4e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_dynamic_matches_scipy_10s(case):
+    _dynamic_case(case, 10.0, eta_rate=1.0, theta=1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_petc_matches_scipy_10s(case):
+    _petc_case(case, 10.0, 1e-3)
+
+
+def test_dynamic_fewer_events_than_static_default_start():
+    """docs/theory.md section 10: the dynamic rule fires only where the static condition
+    holds, so from the same start it fires no more often, with gaps no shorter."""
+    problem = load_problem("spring")
+    x0 = np.array([[5.0, -1.0]])
+    static = simulate(problem, "case1", x0, np.zeros(1), EngineConfig(horizon=10.0))
+    dyn = simulate(problem, "case1", x0, np.zeros(1),
+                   EngineConfig(horizon=10.0, trigger="dynamic", eta_rate=1.0, theta=1.0))
+    assert dyn.n_events[0] < static.n_events[0]
+    assert dyn.min_inter_event[0] >= static.min_inter_event[0]
+
+
+def test_trigger_values_closed_form():
+    """The rules' pieces against the spring's quadratic data written out:
+    ``g = sigma a s^2 - 2 ||P B|| s L^T |e|`` (tests/scipy_triggers.py)."""
+    import jax.numpy as jnp
+
+    problem = load_problem("spring")
+    rule = DynamicTrigger(problem, eta_rate=2.0, theta=3.0)
+    s, eta = 0.7, jnp.array([0.25])
+    e = jnp.array([0.1, -0.2, 0.05, 0.0, -0.3])
+    L = jnp.array([1.0, 2.0, 0.5, 0.25, 4.0])
+    lte = 0.1 + 0.4 + 0.025 + 0.0 + 1.2
+    g = ref.SIGMA * ref.A_COEF * s * s - 2.0 * ref.NORM_PB * s * lte
+    assert math.isclose(float(rule.value(s, e, L, eta)), -(0.25 + 3.0 * g), rel_tol=1e-13)
+    assert math.isclose(float(rule.state_rate(s, e, L, eta)[0]), -2.0 * 0.25 + g,
+                        rel_tol=1e-13)
+    inside = 0.5 * ref.R_TRIG  # s < r: pure decay
+    assert float(rule.state_rate(inside, e, L, eta)[0]) == -2.0 * 0.25
+    assert rule.state_dim == 1 and rule.period is None
+    assert float(rule.at_event(eta)[0]) == 0.25  # not reset
+    petc = PeriodicTrigger(problem, 4e-3)
+    assert petc.period == 4e-3 and petc.state_dim == 0
+
+
+@pytest.mark.parametrize("field,changes", [
+    ("trigger", dict(trigger="girard")),
+    ("eta_rate", dict(trigger="dynamic", eta_rate=0.0)),
+    ("theta", dict(trigger="dynamic", theta=-1.0)),
+    ("trigger_period", dict(trigger="petc", trigger_period=0.0)),
+    ("trigger_period", dict(trigger="petc", trigger_period=float("inf"))),
+    ("sampling_period", dict(trigger="dynamic", sampling_period=1e-3)),
+])
+def test_config_rejects(field, changes):
+    with pytest.raises(InputError) as err:
+        EngineConfig(**changes).validated()
+    assert err.value.field == field
+
+
+def _cli(capsys, *argv):
+    from etverify.cli._main import main
+
+    rc = main(list(argv))
+    return rc, capsys.readouterr()
+
+
+def test_cli_simulate_triggers(capsys):
+    rc, out = _cli(capsys, "simulate", "--horizon", "0.3", "--trigger", "petc", "--period",
+                   "4e-3", "--json", "--events")
+    assert rc == 0
+    summary = json.loads(out.out.strip().splitlines()[-1])
+    assert summary["trigger"] == "petc"
+    times = np.array(summary["event_times"])
+    want = st.simulate_petc("case1", ref.DEFAULT_X0, 0.0, 0.3, period=4e-3)["event_times"]
+    np.testing.assert_allclose(times, want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("argv,field", [
+    (("--trigger", "dynamic", "--theta", "0"), "theta"),
+    (("--trigger", "dynamic", "--eta-rate", "-2"), "eta-rate"),
+    (("--trigger", "petc", "--period", "0"), "period"),
+    (("--theta", "2"), "theta"),  # a parameter of another rule
+    (("--trigger", "petc", "--eta-rate", "1"), "eta-rate"),
+])
+def test_cli_simulate_trigger_errors(capsys, argv, field):
+    rc, out = _cli(capsys, "simulate", "--horizon", "0.1", *argv)
+    assert rc == 2
+    lines = [ln for ln in out.err.strip().splitlines() if ln]
+    assert len(lines) == 1 and f"{field}:" in lines[0] and "Traceback" not in out.err
