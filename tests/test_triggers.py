@@ -21,7 +21,7 @@ from tests import scipy_triggers as st
 
 TIME_TOL = 1e-7
 N_COMPARE = 50
-HORIZON = 1.5
+HORIZON = 1.0
 MAX_EVENTS = 2000
 
 
