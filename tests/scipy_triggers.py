@@ -124,6 +124,13 @@ def simulate_dynamic(case: str, x0=DEFAULT_X0, phase: float = 0.0, horizon: floa
         loop.fire(t_, y_, v_)
         eta_at.append(float(y_[4]))
 
+    def heads_out(t_, y_, vfun):
+        gap = s_of(y_) - R_TRIG
+        if abs(gap) > 1e-12 * R_TRIG:
+            return gap > 0
+        d = _plant_rhs(y_, loop.u, vfun(t_))
+        return y_[0] * d[0] + y_[1] * d[1] >= 0.0  # (||xt||^2 / 2)' = xt . xt'
+
     pieces = _pieces(case, phi, T)
     if s_of(y) >= R_TRIG:
         fire(0.0, y, pieces[0][2](0.0))
@@ -170,13 +177,11 @@ def simulate_dynamic(case: str, x0=DEFAULT_X0, phase: float = 0.0, horizon: floa
                 fire(t, y, vfun(t))
             elif not started:  # first reach of the r-sphere: t_0
                 fire(t, y, vfun(t))
-                outside = True
-            elif outside:  # entry into the r-ball: eta decays
-                outside = False
-            else:  # exit: fire at once if the condition already holds
-                outside = True
-                if y[4] + theta * loop.g(y, vfun(t)) <= 0.0:
-                    fire(t, y, vfun(t))
+            elif not outside and y[4] + theta * loop.g(y, vfun(t)) <= 0.0:
+                fire(t, y, vfun(t))  # exit with the condition already holding
+            # the side of the sphere the next segment is on: at the sphere (an entry, an exit,
+            # a graze) the sign of d||xt||/dt decides, with the control now held
+            outside = heads_out(t, y, vfun)
     out = loop.result(T)
     out["eta_at_events"] = np.array(eta_at)
     return out
