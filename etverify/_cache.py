@@ -10,6 +10,7 @@ identity and held by the entry, so that their ids stay unique while it lives; pl
 
 from __future__ import annotations
 
+import inspect
 import weakref
 from collections.abc import Callable
 from typing import Any
@@ -33,12 +34,14 @@ def _key(x, held: list):
 def kernel(kind: str, owner: Any, *depends: Any, build: Callable[[], Any]):
     """The kernel ``kind`` of ``owner`` for the objects or values ``depends``, made by
     ``build()`` the first time it is asked for."""
+    if inspect.ismethod(owner):  # its __dict__ is its function's, shared by every instance
+        owner, depends = owner.__self__, (owner.__func__,) + depends
     held: list = []
     key = (kind,) + tuple(_key(d, held) for d in depends)
-    try:
-        store = vars(owner).setdefault(_STORE, {})
-    except TypeError:  # an owner without __dict__ (a builtin): not cacheable
+    store = getattr(owner, "__dict__", None)
+    if not isinstance(store, dict):  # no instance dict (a builtin, slots, a class): not cached
         return build()
+    store = store.setdefault(_STORE, {})
     if not store:
         _OWNERS.add(owner)
     entry = store.get(key)

@@ -67,6 +67,7 @@ def test_same_event_counts_and_times_as_the_engine(spring):
                                atol=1e-12)
 
 
+@pytest.mark.slow
 def test_case2_same_event_counts_as_the_engine(spring):
     """Case II: the quantized input's jumps are located like events (the switching function
     ``s`` in ``c = max(min(h1, h2), s)``)."""

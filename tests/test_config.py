@@ -106,6 +106,12 @@ def test_kernels_live_with_their_problem_and_clear_caches_drops_them():
     del owner
     gc.collect()
     assert alive() is None
+    # a bound method's __dict__ is its function's, shared by every instance: keyed by instance
+    pendulum = etverify.load_problem("pendulum")
+    mu_s = _cache.kernel("mu", spring.lyapunov.mu, build=lambda: spring.lyapunov.mu(1.0))
+    mu_p = _cache.kernel("mu", pendulum.lyapunov.mu, build=lambda: pendulum.lyapunov.mu(1.0))
+    assert float(mu_s) == float(spring.lyapunov.mu(1.0)) != float(mu_p)
+    assert float(mu_p) == float(pendulum.lyapunov.mu(1.0))
     assert np.isfinite(certified_d(spring.reference("case1")))
     assert "_etverify_kernels" in vars(spring.reference("case1"))
     etverify.clear_caches()

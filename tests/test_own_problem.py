@@ -166,7 +166,8 @@ def test_flexible_joint_matches_an_independent_physical_simulation():
 
 
 @pytest.mark.parametrize("L1,expected", [
-    (3.0, "certified"), pytest.param(1.0, "none", marks=pytest.mark.slow)])
+    pytest.param(3.0, "certified", marks=pytest.mark.slow),
+    pytest.param(1.0, "none", marks=pytest.mark.slow)])
 def test_integrator_premises_closed_form(L1, expected):
     """x' = u, u = -k xt (tests/toy_problems.py): the true Lipschitz constant of f(gamma) in
     xt is k = 2, and dV/dxt G + sigma alpha3 = -2 k xt^2 + sigma xt^2 < 0 (V = xt^2). A claim

@@ -92,16 +92,17 @@ def _petc_case(case, horizon, period):
         np.testing.assert_allclose(et / period, np.round(et / period), rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("case", ["case1", "case2"])
+@pytest.mark.parametrize("case", ["case1", pytest.param("case2", marks=pytest.mark.slow)])
 def test_dynamic_matches_scipy(case):
     _dynamic_case(case, HORIZON, eta_rate=1.0, theta=1.0)
 
 
+@pytest.mark.slow
 def test_dynamic_matches_scipy_other_parameters():
     _dynamic_case("case1", 1.0, eta_rate=5.0, theta=10.0)
 
 
-@pytest.mark.parametrize("case", ["case1", "case2"])
+@pytest.mark.parametrize("case", ["case1", pytest.param("case2", marks=pytest.mark.slow)])
 def test_petc_matches_scipy(case):
     _petc_case(case, HORIZON, 1e-3)
 

@@ -78,10 +78,11 @@ def region_from_args(args, n: int, horizon: float):
     return Region(lo, hi, float(p_lo), float(p_hi), float(horizon)).validated(n)
 
 
-def replay_command(args, x0, phase: float, horizon: float, policy: str) -> str:
+def replay_command(args, reference_name: str, x0, phase: float, horizon: float,
+                   policy: str) -> str:
     """The ``etverify simulate`` command that replays one trajectory (floats written with
     ``repr``, so the replay starts from the same bits)."""
-    parts = ["etverify", "simulate", "--problem", args.problem, "--reference", args.reference]
+    parts = ["etverify", "simulate", "--problem", args.problem, "--reference", reference_name]
     for flag, value in (("--sigma", args.sigma), ("--r", args.r), ("--gain", args.gain)):
         if value is not None:
             parts += [flag, str(value)]
@@ -144,7 +145,8 @@ def result_json(args, problem, reference, region, policy: str, res) -> dict:
         "min_inter_event": det.get("min_inter_event"),
         "x0": [float(v) for v in res.x0], "phase": float(res.phase),
         "event_index": det.get("event_index"), "t_event": det.get("t_event"),
-        "replay": replay_command(args, res.x0, res.phase, region.horizon, policy),
+        "replay": replay_command(args, reference.name, res.x0, res.phase, region.horizon,
+                                 policy),
         "evaluations": res.evaluations, "seconds": round(res.seconds, 3),
         "value": res.value, "threshold": res.threshold,
         "exceeds_threshold": (None if res.threshold is None else bool(res.value > res.threshold)),
