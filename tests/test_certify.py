@@ -109,7 +109,7 @@ def test_picard_enclosure_contains_the_held_flow():
             assert np.all(pts >= zl - 1e-12) and np.all(pts <= zu + 1e-12)
 
 
-@pytest.mark.parametrize("policy", ["adaptive", "constant"])
+@pytest.mark.parametrize("policy", ["adaptive", pytest.param("constant", marks=pytest.mark.slow)])
 def test_integrator_closed_form(policy):
     """x' = u, u = -k xt held: every trigger gap is tau* = c / (k (L1 + c)), c = sigma / 2
     (L is constant here, so both policies give the same events)."""
@@ -123,7 +123,7 @@ def test_integrator_closed_form(policy):
     assert res.T_certified >= 0.9 * tau_star
 
 
-@pytest.mark.parametrize("name", ["case1", "case2"])
+@pytest.mark.parametrize("name", ["case1", pytest.param("case2", marks=pytest.mark.slow)])
 def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
     """A corner of the built-in region (where the shortest gaps are): T_certified below every
     simulated inter-event time (for Case II jump instants included), and within 3x of the
@@ -142,6 +142,7 @@ def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
     assert observed / res.T_certified <= 3.0
 
 
+@pytest.mark.slow
 def test_cli_certify_with_sweep(tmp_path, capsys):
     from etverify.sweep import config_from_dict, run_sweep
 

@@ -107,6 +107,7 @@ def test_reproduce_writes_json(tmp_path, capsys):
     assert (tmp_path / "reproduce.json").stat().st_mode & 0o044  # readable by others
 
 
+@pytest.mark.slow
 def test_simulate_certified_L_policy(capsys):
     """--L certified: L(R) from the certified table, far below the paper's claim, so fewer
     updates, and the decrease of eqn:Vdot_neg still holds at every step point."""

@@ -225,7 +225,8 @@ print(json.dumps(bad))
 """
 
 
-@pytest.mark.parametrize("xla_flags", ["", "--xla_cpu_use_fusion_emitters=false"])
+@pytest.mark.parametrize("xla_flags", [
+    "", pytest.param("--xla_cpu_use_fusion_emitters=false", marks=pytest.mark.slow)])
 def test_a_trajectory_does_not_depend_on_its_place_in_the_batch(xla_flags):
     """Bit for bit, wherever a trajectory sits in a batch (a vectorised loop body or its
     remainder, either device), under both of XLA:CPU's code generators. A sum that XLA
@@ -315,6 +316,7 @@ def test_hermite_root_of_the_event_function():
     assert comps(always, cubic(0.45), never) == pytest.approx(0.45, abs=1e-14)
 
 
+@pytest.mark.slow
 def test_the_event_locator_needs_about_two_trials_per_event():
     """Each event costs the hit, the locator's trials and a restart: started at the root of
     the step's Hermite cubic, two trials close the 1e-10 s bracket for nearly every event."""

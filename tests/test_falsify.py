@@ -111,6 +111,7 @@ def _cli_json(argv):
     return rc, json.loads(buf.getvalue().strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_cli_falsify_json_and_certify_bracket(tmp_path, capsys):
     box, phases = "--x0-box=-5,3:-4,5", "2:3"
     rc, o = _cli_json(["falsify", box, "--phases", phases, "--horizon", "0.5", "--budget", "1",
