@@ -127,7 +127,8 @@ def test_integrator_closed_form(policy):
 def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
     """A corner of the built-in region (where the shortest gaps are): T_certified below every
     simulated inter-event time (for Case II jump instants included), and within 3x of the
-    observed minimum."""
+    observed minimum; both premises (L(R), the decrease of V) proved, so the bound is
+    certified, not conditional."""
     region = C.Region(np.array([-5.0, 3.0]), np.array([-3.0, 5.0]), 2.0, 3.0, 1.0)
     res = C.certify(SPRING, name, region, budget_s=1e4, max_rounds=40, rtol=0.05)
     rng = np.random.default_rng(11)
@@ -140,6 +141,8 @@ def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
     assert res.T_certified > 0
     assert res.T_certified <= observed
     assert observed / res.T_certified <= 3.0
+    assert res.guarantee == "certified", [(p.check, p.status, p.bracket)
+                                          for p in res.premise_verdicts]
 
 
 @pytest.mark.slow

@@ -4,6 +4,7 @@ and the claim's verdict.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax.numpy as jnp
@@ -78,19 +79,33 @@ def lipschitz_claim_verdict(problem, reference, R_lo: float, R_hi: float, *,
 def decide_radii(problem, reference, radii, *, reference_set="trajectory",
                  budget_s: float = DEFAULT_BUDGET_S, seed: int = 0, n_samples: int = 500,
                  rtol: float = 1e-2, top_samples: int = 2000):
-    """The claim decided at each radius (largest first, ``top_samples`` points there, the
-    budget shared); returns ``(combined verdict, [per-radius verdicts in radii's order])``.
+    """The claim decided at each radius (largest first, ``top_samples`` points there);
+    returns ``(combined verdict, [per-radius verdicts in radii's order])``.
     ``rtol``: the first branch and bound's tolerance (the bracket reported where the claim
-    is far from it); refinement past it only where the claim needs it."""
+    is far from it); refinement past it only where the claim needs it.
+
+    ``S(R) = {V(xt) <= alpha2(R)} x W`` grows with ``R`` (the same ``W``), so a certified sup
+    over a larger ``S(R')`` bounds the sup over ``S(R)`` too: each radius starts from the
+    component-wise least certified bound of the larger radii done before it (a claim that is
+    constant in ``R``, e.g. exact in a component that does not depend on ``R``, is then
+    refined once, at the largest radius). The budget is shared fairly: each radius may use
+    the time left divided by the radii left."""
     require_x64()
     deadline = time.perf_counter() + float(budget_s)
     order = sorted(range(len(radii)), key=lambda i: -float(radii[i]))
     parts: list = [None] * len(radii)
+    larger = None  # least certified bound over the larger S(R) so far
     for rank, i in enumerate(order):
         br = lipschitz_bracket(problem, reference, float(radii[i]), reference_set=reference_set,
                                rtol=rtol, n_samples=top_samples if rank == 0 else n_samples,
                                seed=seed)
-        parts[i] = lipschitz_verdict(problem, reference, br, deadline=deadline)
+        if larger is not None:
+            br = dataclasses.replace(br, certified=np.minimum(br.certified, larger))
+        now = time.perf_counter()
+        share = now + max(0.0, deadline - now) / (len(order) - rank)
+        parts[i] = lipschitz_verdict(problem, reference, br, deadline=share)
+        cert = np.asarray(parts[i].evidence["L_certified"], np.float64)
+        larger = cert if larger is None else np.minimum(larger, cert)
     return combine(problem, parts), parts
 
 

@@ -15,9 +15,10 @@ A certificate is only as good as these two:
   (``D_sigma <= D_1``) with the margin ``(1 - sigma) alpha3 > 0``: it is strict where (A1)
   holds with equality (the spring: ``D_1 = 0``) and can in principle be proved by intervals;
   a point with ``D_sigma > 0`` breaks (A1) too. (For the spring the margin at the r-sphere,
-  ``(1 - sigma) alpha3(r) = 1.2e-5``, is below what the affine enclosure of the cancelling
-  cubic terms reaches within the budget: the verdict there is UNKNOWN, docs/certify.md.)
-  :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's own boxes of event states
+  ``(1 - sigma) alpha3(r) = 1.2e-5``, is small against the affine enclosure's remainder of
+  the cancelling cubic terms, ``~ ||xt|| w^2`` for boxes of width ``w``: the quick region's
+  2100 boxes needed 13 rounds of halving, 1.3 million box evaluations, about 15 s.)
+  :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's first cover of the event states
   (which cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's orbit: where the trajectory
   is while ``||xt|| >= r``). (:func:`etverify.bounds.decrease_check`, (A1) over ``S(R0_max)``,
   is not called: it cannot prove (A1) where it holds with equality, and its compilation alone
@@ -150,33 +151,16 @@ def _decrease_box_kernel(problem, reference):
     return build
 
 
-_BOX_KERNELS: dict = {}
-
-
 def decrease_kernel(problem, reference, n_mode: int = 1):
     """The jitted kernel of :func:`decrease_on_boxes`, built once per problem and reference."""
-    key = (problem, reference)
-    if key not in _BOX_KERNELS:
-        _BOX_KERNELS[key] = _decrease_box_kernel(problem, reference)(n_mode)
-    return _BOX_KERNELS[key]
+    from etverify._cache import kernel
 
-
-def warm_up(problem, reference, rate, mode_I) -> None:
-    """Compile :func:`decrease_on_boxes`' kernel (one padded chunk of a dummy box), so that it
-    can be done beside the branch and bound."""
-    from etverify.certify._region import _CHUNK
-
-    n = problem.n
-    kern = decrease_kernel(problem, reference)
-    z = jnp.zeros((_CHUNK, n))
-    t = jnp.zeros(_CHUNK)
-    lo = jnp.atleast_1d(jnp.asarray(mode_I.lower, jnp.float64))
-    hi = jnp.atleast_1d(jnp.asarray(mode_I.upper, jnp.float64))
-    jax.block_until_ready(kern(z, z + 1.0, t, t, jnp.asarray(rate, jnp.float64), lo, hi))
+    return kernel("decrease_boxes", problem, reference, int(n_mode),
+                  build=lambda: _decrease_box_kernel(problem, reference)(int(n_mode)))
 
 
 def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
-                      max_boxes: int = 30_000, max_rounds: int = 2) -> Verdict:
+                      max_boxes: int = 4_000_000, max_rounds: int = 64) -> Verdict:
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
     reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
@@ -254,7 +238,7 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     cert = max(retired_ub, float(ub.max()) if len(ub) else -np.inf)
     evidence = {"V_bar": float(V_bar), "sigma": float(problem.sigma), "sup_sampled": sampled,
                 "sup_certified": cert, "boxes": int(total), "rounds": rounds,
-                "set": "certify's boxes of {V(xt) <= V_bar, ||xt|| >= r} x reference cells"}
+                "set": "certify's first cover of {V(xt) <= V_bar, ||xt|| >= r} x reference cells"}
     if cert <= 0:
         return Verdict(VERIFIED, DECREASE, evidence, (sampled, cert))
     if sampled > 1e-9 * scale:
@@ -264,42 +248,16 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
 
 
 class _Background(NamedTuple):
-    warm: threading.Event  # set when the decrease kernel is compiled (or its compile failed)
-    warm_error: list  # the exception of the compilation, if any
+    decrease: Future  # the decrease verdict
     lip: Future  # the L(R) verdict
+    thread: threading.Thread
 
 
 def _set_name(reference_set):
     return reference_set if isinstance(reference_set, str) else reference_set.to_dict()
 
 
-def start(problem, reference, R0_max: float, rate, mode_I, reference_set="box") -> _Background:
-    """Begin the premise checks that do not need certify's boxes in a background thread (the
-    compilation of the decrease kernel, then the L(R) premise over ``reference_set``, the W
-    part of ``S(R)``), as the sweep runs its bound module beside the batch."""
-    r = float(problem.r)
-    R_max = max(float(R0_max), r)
-    bg = _Background(threading.Event(), [], Future())
-
-    def work():
-        try:
-            warm_up(problem, reference, rate, mode_I)
-        except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
-            bg.warm_error.append(exc)
-        finally:
-            bg.warm.set()
-        try:
-            bg.lip.set_result(lipschitz_premise(problem, reference, r, R_max,
-                                                reference_set=reference_set))
-        except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
-            bg.lip.set_exception(exc)
-
-    # A daemon thread: a caller that stops waiting (a FALSIFIED decrease) can exit at once.
-    threading.Thread(target=work, name="etverify-premises", daemon=True).start()
-    return bg
-
-
-def _failed(name: str, exc: Exception) -> Verdict:
+def _failed(name: str, exc: BaseException) -> Verdict:
     """An expected failure (a primitive the interval rules lack, bad input) is UNKNOWN with
     its reason; anything else is a bug and propagates."""
     if not isinstance(exc, EXPECTED_FAILURES):
@@ -307,25 +265,55 @@ def _failed(name: str, exc: Exception) -> Verdict:
     return Verdict(UNKNOWN, name, {"error": f"{type(exc).__name__}: {exc}"})
 
 
-def finish(problem, reference, bg: _Background, boxes, V_bar: float, rate, mode_I) -> list:
-    """Both premises: the decrease over certify's ``boxes`` (:func:`decrease_on_boxes`) and
-    the L(R) verdict from :func:`start`. A check that fails in an expected way (a primitive
-    the interval rules lack, bad input) is UNKNOWN with the error as its evidence; any other
-    exception propagates."""
-    bg.warm.wait()
-    if bg.warm_error:
-        dec = _failed(DECREASE, bg.warm_error[0])
-    else:
+def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
+          reference_set="box") -> _Background:
+    """Begin both premise checks in a background thread, beside certify's branch and bound
+    (which leaves one of two cores mostly idle): first the decrease over ``boxes``, certify's
+    first cover of the event states (:func:`decrease_on_boxes`; any cover of the set will do,
+    the branch and bound only refines it), then the L(R) premise over ``reference_set``, the
+    W part of ``S(R)``; not that one when the decrease is FALSIFIED (no guarantee either
+    way)."""
+    r = float(problem.r)
+    R_max = max(float(R0_max), r)
+    decrease, lip = Future(), Future()
+
+    def work():
         try:
             dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I)
-        except EXPECTED_FAILURES as exc:
-            dec = _failed(DECREASE, exc)
-    if dec.status == FALSIFIED and not bg.lip.done():  # no guarantee either way
-        return [Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not waited for: the decrease "
-                                             "premise is FALSIFIED"}), dec]
+            decrease.set_result(dec)
+        except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
+            decrease.set_exception(exc)
+            dec = None
+        if dec is not None and dec.status == FALSIFIED:
+            lip.set_result(Verdict(UNKNOWN, LIPSCHITZ, {
+                "skipped": "not checked: the decrease premise is FALSIFIED"}))
+            return
+        try:
+            lip.set_result(lipschitz_premise(problem, reference, r, R_max,
+                                             reference_set=reference_set))
+        except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
+            lip.set_exception(exc)
+
+    # Daemon: an exception in the caller does not wait for it. finish() joins it, so that
+    # the process never exits with the thread inside a JAX computation.
+    thread = threading.Thread(target=work, name="etverify-premises", daemon=True)
+    thread.start()
+    return _Background(decrease, lip, thread)
+
+
+def finish(bg: _Background) -> list:
+    """Both premises from :func:`start`: ``[L(R) verdict, decrease verdict]``. A check that
+    failed in an expected way (a primitive the interval rules lack, bad input) is UNKNOWN
+    with the error as its evidence; any other exception propagates. When the decrease is
+    FALSIFIED the L(R) check is skipped (there is no guarantee either way)."""
+    bg.thread.join()
+    try:
+        dec = bg.decrease.result()
+    except BaseException as exc:
+        dec = _failed(DECREASE, exc)
     try:
         lip = bg.lip.result()
-    except EXPECTED_FAILURES as exc:
+    except BaseException as exc:
         lip = _failed(LIPSCHITZ, exc)
     return [lip, dec]
 

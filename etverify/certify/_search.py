@@ -177,9 +177,6 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     # the premises over the same W as the event states: the reference at its own times
     w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
                          horizon=region.horizon)
-    premise_jobs = _premises.start(problem, reference, R0_max, rate, mode_I,
-                                   reference_set=w_set) if check_premises else None
-
     xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
     xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
     edges = _cell_edges(th_lo, th_hi, max(1, int(math.ceil((th_hi - th_lo) / theta_cell))))
@@ -187,6 +184,9 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     X_hi = np.repeat(xhi, len(edges) - 1, axis=0)
     T_lo = np.tile(edges[:-1], len(xlo))
     T_hi = np.tile(edges[1:], len(xlo))
+    premise_jobs = _premises.start(problem, reference, (X_lo, X_hi, T_lo, T_hi), V_bar,
+                                   R0_max, rate, mode_I, reference_set=w_set) \
+        if check_premises and len(X_lo) else None
     params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
                        threshold_table(problem, 4.0 * rho))
     keep = _keep_fn(problem, reference, V_bar)
@@ -257,8 +257,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     guarantee = "conditional"
     if check_premises:
         say("checking the premises: L(R) over [r, R0_max], the decrease of V")
-        premise_verdicts = tuple(_premises.finish(problem, reference, premise_jobs,
-                                                  (X_lo, X_hi, T_lo, T_hi), V_bar, rate, mode_I))
+        premise_verdicts = tuple(_premises.finish(premise_jobs))
         guarantee = _premises.guarantee(premise_verdicts)
     i = int(np.argmin(Ts))
     notes = []
