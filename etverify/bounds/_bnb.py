@@ -145,7 +145,9 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
             converged = False
             break
         scale = np.maximum(np.abs(low), atol)
-        scale = np.where(np.isfinite(scale), scale, 1.0)
+        # a component whose sampled sup is 0 (e.g. a coordinate g does not depend on) with
+        # atol = 0 would give 0/0 in the priorities below
+        scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
         excess = np.max(np.where(active, (ub - np.where(np.isfinite(low), low, 0.0)) / scale,
                                  -np.inf), axis=1)
         order = np.argsort(-excess)
