@@ -101,6 +101,7 @@ def write(tmp_path, text, name="c.toml"):
     (lambda t: t.replace('sampling = "grid"', 'sampling = "spiral"'), "phases.sampling"),
     (lambda t: t.replace("seed = 3", "seed = 3\nbogus = 1"), "sweep.bogus"),
     (lambda t: t + "\n[initial_states\n", "CONFIG"),  # malformed TOML
+    (lambda t: t + '\n[bounds]\nreference_set = "disc"\n', "reference_set"),
 ])
 def test_bad_config_one_line_exit_2_nothing_written(tmp_path, capsys, edit, key):
     out = tmp_path / "never"
@@ -652,3 +653,15 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path, launch):
                                                          "inter_event.npz") as b:
         assert tables_equal(dict(a), dict(b))
     assert (out / "report.md").exists() and (out / "trajectories.csv").exists()
+
+
+def test_reference_set_default_is_the_trajectory_set(tmp_path):
+    """verify's L(R) check runs on the set the reference visits unless told otherwise; the
+    paper's ball and the box stay as options."""
+    from etverify.sweep import load_config
+
+    assert load_config(write(tmp_path, BASE_TOML)).reference_set == "trajectory"
+    for kind in ("trajectory", "ball", "box"):
+        path = write(tmp_path, BASE_TOML + f'\n[bounds]\nreference_set = "{kind}"\n',
+                     f"{kind}.toml")
+        assert load_config(path).reference_set == kind

@@ -118,8 +118,12 @@ def _run(args, with_bounds: bool) -> int:
         def bounds(problem, reference, R):
             from etverify.cli._bounds import compute_bounds
 
+            # the trajectory set over the sweep's own phases and horizon (every premise
+            # check of a run on the same W as the trajectories)
+            w = {"phases": (cfg.phase_lo, cfg.phase_hi), "horizon": cfg.horizon} \
+                if cfg.reference_set == "trajectory" else {}
             return compute_bounds(problem, reference, R, reference_set=cfg.reference_set,
-                                  rtol=cfg.bounds_rtol)
+                                  rtol=cfg.bounds_rtol, **w)
     try:
         result = run_sweep(cfg, quiet=args.quiet, max_chunks=args.max_chunks, bounds=bounds,
                            cluster=cluster)

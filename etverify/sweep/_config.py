@@ -52,7 +52,9 @@ class SweepConfig:
     - ``theorem_T``: compute the theorem's T (the bound module; some seconds); ``bounds_rtol``:
       its branch-and-bound tolerance; ``T_grid``: radii at which T is computed (each
       trajectory uses the grid point at or above its own ``||xt(t_0)||``).
-    - ``reference_set``: ``verify``'s set for the L(R) check (``"ball"`` or ``"box"``).
+    - ``reference_set``: ``verify``'s set W for the L(R) check: ``"trajectory"`` (default:
+      the reference along its own trajectory over the sweep's phases and horizon, the states
+      it really visits), ``"ball"`` (the paper's ``||[xd; v]|| <= d``) or ``"box"``.
     """
 
     problem: str = "spring"
@@ -82,7 +84,7 @@ class SweepConfig:
     theorem_T: bool = True
     bounds_rtol: float = 0.1
     T_grid: int = 32
-    reference_set: str = "ball"
+    reference_set: str = "trajectory"
 
     def to_dict(self) -> dict:
         return jsonable(dataclasses.asdict(self))
@@ -219,8 +221,8 @@ def validate(cfg: SweepConfig) -> SweepConfig:
          cfg.periodic_rel_tol)
     need(cfg.bounds_rtol > 0, "bounds_rtol", "a number > 0", cfg.bounds_rtol)
     need(cfg.T_grid >= 2, "T_grid", "an integer >= 2", cfg.T_grid)
-    need(cfg.reference_set in ("ball", "box"), "reference_set", "'ball' or 'box'",
-         cfg.reference_set)
+    need(cfg.reference_set in ("trajectory", "ball", "box"), "reference_set",
+         "'trajectory', 'ball' or 'box'", cfg.reference_set)
     return cfg
 
 

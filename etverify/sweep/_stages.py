@@ -354,5 +354,7 @@ def run_checks(inp: SweepInputs, main: dict, Tt: TheoremT, bounds_out: dict | No
             {"R": bounds_out.get("R"), "error": bounds_out.get("error"),
              "L_certified": bounds_out.get("L_certified"),
              "L_claimed": bounds_out.get("L_claimed"),
+             "reference_set": bounds_out.get("reference_set"),
+             "undecided": bounds_out.get("undecided"),
              "counterexample": bounds_out.get("counterexample")})
     return Checks(sweep, claims)
