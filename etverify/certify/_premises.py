@@ -16,8 +16,8 @@ A certificate is only as good as these two:
   holds with equality (the spring: ``D_1 = 0``) and can in principle be proved by intervals;
   a point with ``D_sigma > 0`` breaks (A1) too. (For the spring the margin at the r-sphere,
   ``(1 - sigma) alpha3(r) = 1.2e-5``, is small against the affine enclosure's remainder of
-  the cancelling cubic terms, ``~ ||xt|| w^2`` for boxes of width ``w``: the quick region's
-  2100 boxes needed 13 rounds of halving, 1.3 million box evaluations, about 15 s.)
+  the cancelling cubic terms, ``~ ||xt|| w^2`` for boxes of width ``w``: on the quick region
+  it takes 13 rounds of halving, 1.3 million box evaluations, 10-25 s on 2 cores.)
   :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's first cover of the event states
   (which cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's orbit: where the trajectory
   is while ``||xt|| >= r``). (:func:`etverify.bounds.decrease_check`, (A1) over ``S(R0_max)``,
