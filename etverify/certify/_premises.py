@@ -17,7 +17,7 @@ A certificate is only as good as these two:
   a point with ``D_sigma > 0`` breaks (A1) too. (For the spring the margin at the r-sphere,
   ``(1 - sigma) alpha3(r) = 1.2e-5``, is small against the affine enclosure's remainder of
   the cancelling cubic terms, ``~ ||xt|| w^2`` for boxes of width ``w``: on the quick region
-  it takes 13 rounds of halving, 1.3 million box evaluations, 10-25 s on 2 cores.)
+  it takes 11 rounds of halving, 347k box evaluations, about 5 s on 2 cores.)
   :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's first cover of the event states
   (which cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's orbit: where the trajectory
   is while ``||xt|| >= r``). (:func:`etverify.bounds.decrease_check`, (A1) over ``S(R0_max)``,
@@ -164,8 +164,9 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
     reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
-    their widest coordinate (the reference time scaled by the reference's rate) for up to
-    ``max_rounds`` rounds; boxes that provably miss the set are dropped. VERIFIED when every
+    the coordinate whose split bounds lowest (ties: the widest, the reference time scaled by
+    the reference's rate) for up to ``max_rounds`` rounds or ``max_boxes`` box evaluations;
+    boxes that provably miss the set are dropped. VERIFIED when every
     box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
     (that point breaks (A1) too); else UNKNOWN with the bracket."""
     from etverify.bounds._bnb import _run_chunked
@@ -215,26 +216,32 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
         if not len(xl) or sampled > 1e-9 * scale or rounds >= max_rounds or total >= max_boxes:
             break
         rounds += 1
+        # Each box is halved along every axis (tracking error, reference time) and the split
+        # whose worse half bounds lowest is kept: on the spring's quick region 3.8x fewer box
+        # evaluations than always halving the widest axis (347k against 1.31M).
         lo = np.concatenate([xl, tl[:, None]], 1)
         hi = np.concatenate([xh, th[:, None]], 1)
+        k = len(lo)
         w = (hi - lo) / np.concatenate([np.ones(n), [1.0 / max(float(np.max(rate)), 1e-12)]])
-        axis = np.argmax(w, 1)
-        kids_lo, kids_hi = [], []
-        for a in range(n + 1):
-            sel = axis == a
-            if np.any(sel):
-                for half in _halves(lo[sel], hi[sel], a):
-                    kids_lo.append(half[0])
-                    kids_hi.append(half[1])
-        lo, hi = np.concatenate(kids_lo), np.concatenate(kids_hi)
-        alive = np.asarray(keep_k(jnp.asarray(lo[:, :n]), jnp.asarray(hi[:, :n]), vb), bool)
-        lo, hi = lo[alive], hi[alive]
-        xl, xh, tl, th = lo[:, :n], hi[:, :n], lo[:, n], hi[:, n]
-        total += len(xl)
+        halves = [h for a in range(n + 1) for h in _halves(lo, hi, a)]
+        kl = np.concatenate([h[0] for h in halves])
+        kh = np.concatenate([h[1] for h in halves])
+        alive = np.asarray(keep_k(jnp.asarray(kl[:, :n]), jnp.asarray(kh[:, :n]), vb), bool)
+        ubs = np.full(len(kl), -np.inf)  # (axis, half, box) flattened
+        if np.any(alive):
+            args = (kl[alive, :n], kh[alive, :n], kl[alive, n], kh[alive, n])
+            u, c = evaluate(*args)
+            ubs[alive] = u
+            sampled = absorb(*args, c, sampled)
+            total += int(alive.sum())
+        score = ubs.reshape(n + 1, 2, k).max(axis=1)  # the worse half of each split
+        tie = score <= score.min(axis=0, keepdims=True)
+        axis = np.argmax(np.where(tie, w.T, -1.0), axis=0)  # among the best, the widest
+        sel = ((axis[None, :] * 2 + np.arange(2)[:, None]) * k + np.arange(k)[None, :]).ravel()
+        sel = sel[alive[sel]]
+        xl, xh, tl, th, ub = kl[sel, :n], kh[sel, :n], kl[sel, n], kh[sel, n], ubs[sel]
         if not len(xl):
             break
-        ub, ce = evaluate(xl, xh, tl, th)
-        sampled = absorb(xl, xh, tl, th, ce, sampled)
     cert = max(retired_ub, float(ub.max()) if len(ub) else -np.inf)
     evidence = {"V_bar": float(V_bar), "sigma": float(problem.sigma), "sup_sampled": sampled,
                 "sup_certified": cert, "boxes": int(total), "rounds": rounds,
