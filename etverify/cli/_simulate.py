@@ -7,6 +7,7 @@ import json
 import numpy as np
 
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
 
 
 def register(subparsers):
@@ -33,16 +34,7 @@ def register(subparsers):
     p.add_argument("--max-events", type=int, default=None,
                    help="event buffer size; the run stops (flagged overflow) beyond it "
                    "(default: 4096, or 6000 per simulated second for constant L)")
-    p.add_argument("--trigger", default="static", choices=("static", "dynamic", "petc"),
-                   help="triggering rule (docs/theory.md section 10): static (eqn:trig_con, "
-                   "default), dynamic (internal eta: eta' = -LAMBDA eta + g, an event when "
-                   "eta + THETA g <= 0) or petc (eqn:trig_con checked only at t = k H)")
-    p.add_argument("--eta-rate", type=float, default=None, metavar="LAMBDA",
-                   help="dynamic rule: decay rate lambda > 0 of eta (default 1)")
-    p.add_argument("--theta", type=float, default=None, metavar="THETA",
-                   help="dynamic rule: weight theta > 0 of g in the condition (default 1)")
-    p.add_argument("--period", type=float, default=None, metavar="H",
-                   help="petc: sampling period h > 0 in seconds (default 1e-3)")
+    add_trigger_arguments(p)
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (the last line of stdout)")
     p.add_argument("--events", action="store_true", help="include the event times")
@@ -71,30 +63,9 @@ def engine_config(args, horizon: float):
 
 
 def _with_trigger(config, args):
-    """The rule of ``--trigger`` and its parameters (a parameter of another rule is an
-    error: it would be silently ignored)."""
-    from etverify.errors import InputError
-
-    rule = getattr(args, "trigger", "static") or "static"
-    given = {"eta-rate": getattr(args, "eta_rate", None), "theta": getattr(args, "theta", None),
-             "period": getattr(args, "period", None)}
-    uses = {"static": (), "dynamic": ("eta-rate", "theta"), "petc": ("period",)}[rule]
-    for name, value in given.items():
-        if value is not None and name not in uses:
-            raise InputError(name, f"only with --trigger "
-                             f"{'dynamic' if name != 'period' else 'petc'}", value)
-    for name in uses:
-        value = given[name]
-        if value is not None and not (np.isfinite(value) and value > 0):
-            raise InputError(name, "a finite number > 0", value)
-    config = config._replace(trigger=rule)
-    if given["eta-rate"] is not None:
-        config = config._replace(eta_rate=float(given["eta-rate"]))
-    if given["theta"] is not None:
-        config = config._replace(theta=float(given["theta"]))
-    if given["period"] is not None:
-        config = config._replace(trigger_period=float(given["period"]))
-    return config
+    """The rule of ``--trigger`` and its parameters (:func:`etverify.sweep._trigger.trigger_spec`:
+    a parameter of another rule is an error, it would be silently ignored)."""
+    return spec_from_args(args).engine(config)
 
 
 def run(args) -> int:

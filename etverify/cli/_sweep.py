@@ -12,6 +12,7 @@ import sys
 
 from etverify._config import configure
 from etverify.errors import InputError
+from etverify.sweep._trigger import add_trigger_arguments, parse_rules, trigger_spec
 
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
 
@@ -60,6 +61,7 @@ def register(subparsers):
                        help="trajectories for the certified-L rates (0: off)")
         p.add_argument("--periodic-sample", type=int, default=None,
                        help="trajectories for the periodic-sampling baseline (0: off)")
+        add_trigger_arguments(p, compare=True)
         p.add_argument("--no-T", dest="no_T", action="store_true",
                        help="skip the theorem's T (check (a) is then UNKNOWN)")
         p.add_argument("--max-chunks", type=int, default=None,
@@ -91,6 +93,17 @@ def _overrides(args) -> dict:
                                        "periodic_sample")}
     if args.no_T:
         o["theorem_T"] = False
+    # the [trigger] table's flags (their ranges checked here, with the flags' names; which
+    # rule reads which parameter, against the file, in the config's validation)
+    for flag, fname in (("eta-rate", "eta_rate"), ("theta", "theta"), ("period", "period")):
+        value = getattr(args, fname, None)
+        if value is not None:
+            trigger_spec("dynamic" if fname != "period" else "petc",
+                         **{fname: value}, names={fname: flag})
+    o.update(trigger=args.trigger, eta_rate=args.eta_rate, theta=args.theta,
+             trigger_period=args.period,
+             compare_triggers=None if args.compare_triggers is None
+             else parse_rules(args.compare_triggers, "compare-triggers"))
     return o
 
 

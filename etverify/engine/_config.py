@@ -120,7 +120,8 @@ class Rollout(NamedTuple):
     - ``xt_final``: ``||xt(t_end)||``; ``xt_max_after_entry``: max of ``||xt||`` over step and
       event points after the first entry (NaN if never entered); ``xt_at_t0``: ``||xt(t_0)||``.
     - ``decrease_margin_max``: max over step points with ``||xt|| >= r`` after ``t_0`` of
-      ``Vdot + (1 - sigma) alpha3(||xt||)`` (eqn:Vdot_neg holds where it is <= 0);
+      ``Vdot + (1 - sigma) alpha3(||xt||)`` (eqn:Vdot_neg holds where it is <= 0; with the
+      dynamic rule that of ``V + eta``: ``Vdot + eta' + (1 - sigma) alpha3``, section 10);
       ``t_decrease_margin_max`` and ``t_xt_max_after_entry``: where the maxima occur.
     - ``overflow``, ``diverged``, ``truncated``: the lane stopped early for that reason.
     - ``t_end``: where the lane stopped (the horizon unless flagged); ``n_steps``: accepted

@@ -24,7 +24,7 @@ class _Model(NamedTuple):
     xi: Callable  # (y, mode) -> xi
     components: Callable  # (y, mode, started, xi_hold, L[, signs]) -> (h1, h2, s)
     sample_check: Callable  # (y, mode, started, xi_hold, L) -> min(h1, h2) of the rule
-    decrease: Callable  # (y, y') -> Vdot + (1 - sigma) alpha3
+    decrease: Callable  # (y, y') -> Vdot (+ eta' for a rule with state) + (1 - sigma) alpha3
     next_mode: Callable  # (y, mode) -> mode after a switch
     lipschitz: Callable
     has_jumps: bool
@@ -107,7 +107,10 @@ def _make_model(problem: Problem, reference: Reference, periodic: bool = False,
         xt = x - xd
         xt_dot = y_dot[:n] - y_dot[n:2 * n]
         s = jnp.sqrt(jnp.sum(xt * xt))
-        return jax.grad(lyap.V)(xt) @ xt_dot + (1.0 - sigma) * lyap.alpha3(s)
+        margin = jax.grad(lyap.V)(xt) @ xt_dot + (1.0 - sigma) * lyap.alpha3(s)
+        if extra:  # a rule with state: the decrease of V + eta (docs/theory.md section 10)
+            margin = margin + jnp.sum(y_dot[-extra:])
+        return margin
 
     def next_mode(y, mode):
         if reference.next_mode is None:

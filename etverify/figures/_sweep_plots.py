@@ -260,3 +260,55 @@ def plot_periodic_vs_event(event_counts: np.ndarray, periodic_updates: float | N
 def _finite(x) -> bool:
     return x is not None and isinstance(x, (int, float, np.floating, np.integer)) \
         and math.isfinite(float(x))
+
+
+_RULE_COLORS = ("#1f3b99", "#e07b00", "#1e8449", "#7d3c98", "#c0392b")
+
+
+def plot_trigger_comparison(edges: np.ndarray, counts_by_rule: Mapping[str, np.ndarray],
+                            updates_by_rule: Mapping[str, np.ndarray],
+                            title: str = "Triggering rules on the same initial states and "
+                            "phases") -> Figure:
+    """Two panels, one colour per rule (docs/theory.md section 10): the inter-event time
+    distributions (log-spaced bins, log x; one outline per rule, gid ``hist_<k>``) and the
+    updates per trajectory (box plots with the points, gid ``updates_<k>``).
+
+    **Arguments:** ``edges`` (K+1, s); ``counts_by_rule``: ``{label: counts (K)}``;
+    ``updates_by_rule``: ``{label: events per trajectory}``, in the same order.
+    """
+    edges = np.asarray(edges, dtype=np.float64)
+    fig = new_figure((10.0, 4.2))
+    ax, bx = fig.subplots(1, 2, width_ratios=(3, 2))
+    filled = np.zeros(len(edges) - 1, bool)
+    for k, (label, counts) in enumerate(counts_by_rule.items()):
+        counts = np.asarray(counts)
+        filled |= counts > 0
+        ax.stairs(counts, edges, lw=1.6, color=_RULE_COLORS[k % len(_RULE_COLORS)],
+                  label=f"{label}: {int(counts.sum())} intervals", gid=f"hist_{k}")
+    if filled.any():
+        idx = np.flatnonzero(filled)
+        ax.set_xlim(float(edges[idx[0]]) / 2, float(edges[idx[-1] + 1]) * 2)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_ylim(0.7, None)
+    ax.set_xlabel("inter-event time $t_{i+1} - t_i$ [s], log scale")
+    ax.set_ylabel("number of inter-event intervals, log scale")
+    ax.grid(True, which="major", alpha=0.3)
+    fig.legend(loc="outside lower center", ncols=len(counts_by_rule), fontsize=8,
+               frameon=False)
+    names = list(updates_by_rule)
+    for k, label in enumerate(names):
+        v = np.asarray(updates_by_rule[label], dtype=np.float64)
+        color = _RULE_COLORS[k % len(_RULE_COLORS)]
+        parts = bx.boxplot([v], positions=[k + 1], widths=0.5, patch_artist=True,
+                           showfliers=False, medianprops={"color": "black", "lw": 1.5})
+        parts["boxes"][0].set_facecolor(color)
+        parts["boxes"][0].set_alpha(0.35)
+        jitter = np.linspace(-0.15, 0.15, v.size) if v.size > 1 else np.zeros(v.size)
+        bx.plot(k + 1 + jitter, v, ls="none", marker="o", ms=2, alpha=0.5, color=color,
+                gid=f"updates_{k}")
+    bx.set_xticks(np.arange(1, len(names) + 1), [n.split(" (")[0] for n in names])
+    bx.set_ylabel("control updates per trajectory")
+    bx.grid(True, which="major", axis="y", alpha=0.3)
+    fig.suptitle(title)
+    return fig

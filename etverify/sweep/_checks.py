@@ -21,8 +21,9 @@ CHECK_NAMES = ("a_inter_event_T", "b_ultimate_bound", "c_decrease", "d_no_accumu
 
 
 def replay_command(cfg: SweepConfig, x0, phase, constant_L: bool = False,
-                   max_events: int | None = None) -> str:
-    """The ``etverify simulate`` command that replays one trajectory of the sweep."""
+                   max_events: int | None = None, trigger: str | None = None) -> str:
+    """The ``etverify simulate`` command that replays one trajectory of the sweep (with the
+    checked rule, or ``trigger``, one of the compared rules)."""
     parts = ["etverify simulate", f"--problem {cfg.problem}", f"--reference {cfg.reference}"]
     if cfg.sigma is not None:
         parts.append(f"--sigma {cfg.sigma!r}")
@@ -34,6 +35,7 @@ def replay_command(cfg: SweepConfig, x0, phase, constant_L: bool = False,
     parts.append(f"--phase {float(phase)!r}")
     if constant_L or cfg.L_policy == "constant":
         parts.append("--constant-L")
+    parts += cfg.trigger_spec(trigger).flags()
     if cfg.horizon != 10.0:
         parts.append(f"--horizon {cfg.horizon!r}")
     if cfg.step != 1e-3:
@@ -58,12 +60,50 @@ def _scope(cfg, N) -> str:
             "enclosure")
 
 
+# What the theory says of each check for the rules other than the static one (docs/theory.md
+# section 10), in the check's evidence.
+_RULE_NOTES = {
+    ("a", "dynamic"): "the static rule's T bounds the dynamic rule's inter-event times too: "
+                      "from the same event state it fires no earlier (docs/theory.md section 10)",
+    ("b", "dynamic"): "not implied by the theory for the dynamic rule: V + eta, not V, "
+                      "decreases, and V may exceed alpha2(r) by eta after leaving the r-ball; "
+                      "an observation",
+    ("b", "petc"): "not implied by the theory for PETC (eqn:Vdot_neg is not guaranteed between "
+                   "samples); an observation",
+    ("c", "dynamic"): "the dynamic rule's decrease is that of V + eta: (V + eta)' + (1 - sigma) "
+                      "alpha3 <= 0 (docs/theory.md section 10); V alone need not decrease",
+    ("c", "petc"): "PETC checks eqn:trig_con only at the samples t = k h: eqn:Vdot_neg between "
+                   "them is not guaranteed and may rightly fail for a long period",
+}
+
+
+def _rule(cfg) -> str:
+    return getattr(cfg, "trigger", "static")
+
+
+def _noted(ev: dict, check: str, cfg) -> dict:
+    note = _RULE_NOTES.get((check, _rule(cfg)))
+    if note:
+        ev["rule_note"] = note
+    ev["trigger"] = cfg.trigger_spec().label()
+    return ev
+
+
 def check_inter_event(cfg, res: dict, Tt: TheoremT, x0s, phases, event_tol: float) -> Verdict:
-    """(a) every observed inter-event time >= the theorem's T for that trajectory."""
+    """(a) every observed inter-event time >= the theorem's T for that trajectory.
+
+    The dynamic rule is checked against the same T (its inter-event times are at least the
+    static rule's from the same event state, docs/theory.md section 10); PETC against its
+    period (:func:`check_inter_event_period`): the theorem's T does not bound it."""
+    if _rule(cfg) == "petc":
+        return check_inter_event_period(cfg, res, x0s, phases, event_tol)
     name = "(a) inter-event times >= T (eqn:T_case1 / eqn:T_case3)"
+    if _rule(cfg) == "dynamic":
+        name += ", dynamic rule (section 10)"
     if Tt.status != "ok":
-        return Verdict(UNKNOWN, name, {"reason": Tt.reason or Tt.status, "theorem": Tt.theorem,
-                                       "detail": Tt.evidence})
+        return Verdict(UNKNOWN, name, _noted({"reason": Tt.reason or Tt.status,
+                                              "theorem": Tt.theorem, "detail": Tt.evidence},
+                                             "a", cfg))
     gap = res["min_inter_event"]
     T = Tt.T
     has_gap = np.isfinite(gap)
@@ -77,6 +117,7 @@ def check_inter_event(cfg, res: dict, Tt: TheoremT, x0s, phases, event_tol: floa
           "T_max": float(np.nanmax(T)) if np.any(np.isfinite(T)) else None,
           "observed_min_gap": float(np.min(gap[has_gap])) if np.any(has_gap) else None,
           "T_method": Tt.evidence.get("method")}
+    _noted(ev, "a", cfg)
     finite_ratio = ratio[np.isfinite(ratio)]
     bracket = (float(np.min(finite_ratio)) if finite_ratio.size else None, None)
     if np.any(fail):
@@ -99,6 +140,36 @@ def check_inter_event(cfg, res: dict, Tt: TheoremT, x0s, phases, event_tol: floa
     return Verdict(VERIFIED, name, ev, bracket)
 
 
+def check_inter_event_period(cfg, res: dict, x0s, phases, event_tol: float) -> Verdict:
+    """(a) for PETC: every inter-event time >= the period ``h`` (events lie on the sample grid
+    ``t = k h``; a check of the engine, true by construction). The theorem's T is no bound
+    here: between samples eqn:Vdot_neg is not guaranteed, so the event states may leave the
+    set the theorem's T is computed on."""
+    h = float(cfg.trigger_spec().period)
+    name = f"(a) inter-event times >= the period h = {h:g} s (PETC: events on the sample grid)"
+    gap = res["min_inter_event"]
+    has_gap = np.isfinite(gap)
+    tol = 4 * event_tol
+    fail = has_gap & (gap < h - tol)
+    ev = {"scope": _scope(cfg, len(gap)), "period": h,
+          "trajectories_with_gaps": int(np.sum(has_gap)),
+          "observed_min_gap": float(np.min(gap[has_gap])) if np.any(has_gap) else None,
+          "theorem_T": "not a bound for PETC: eqn:Vdot_neg is not guaranteed between samples, "
+                       "so event states may leave the set the theorem's T is computed on",
+          "trigger": cfg.trigger_spec().label()}
+    bracket = (ev["observed_min_gap"], h)
+    if np.any(fail):
+        i = int(np.argmin(np.where(fail, gap, np.inf)))
+        ev.update(violations=int(np.sum(fail)), counterexample=_trajectory_evidence(
+            cfg, x0s, phases, i, event_index=int(res["min_inter_event_index"][i]),
+            event_time=float(res["min_inter_event_time"][i]), gap=float(gap[i]), period=h))
+        return Verdict(FALSIFIED, name, ev, bracket)
+    if not np.any(has_gap):
+        ev["reason"] = "no trajectory has two events"
+        return Verdict(UNKNOWN, name, ev, bracket)
+    return Verdict(VERIFIED, name, ev, bracket)
+
+
 def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdict:
     """(b) ||xt(t)|| <= r1 for all t after the first entry into the r-ball (Lemma lem:bounded)."""
     name = "(b) ultimate bound ||xt|| <= r1 after entry (Lemma lem:bounded)"
@@ -109,8 +180,10 @@ def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdi
     close = entered & ~fail & (xt_max > r1)
     N = len(entered)
     mx = float(np.nanmax(xt_max)) if np.any(entered) else None
-    ev = {"scope": _scope(cfg, N), "r1": r1, "entered": int(np.sum(entered)),
-          "never_entered": int(N - np.sum(entered)), "xt_max_after_entry": mx}
+    if _rule(cfg) != "static":
+        name += f", {_rule(cfg)} rule: an observation"
+    ev = _noted({"scope": _scope(cfg, N), "r1": r1, "entered": int(np.sum(entered)),
+                 "never_entered": int(N - np.sum(entered)), "xt_max_after_entry": mx}, "b", cfg)
     bracket = (mx, r1)
     if np.any(fail):
         i = int(np.argmax(np.where(fail, xt_max, -np.inf)))
@@ -135,10 +208,18 @@ def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdi
 
 
 def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
-    """(c) Vdot <= -(1 - sigma) alpha3(||xt||) wherever ||xt|| >= r, at every step point.
+    """(c) Vdot <= -(1 - sigma) alpha3(||xt||) wherever ||xt|| >= r, at every step point
+    (eqn:Vdot_neg); for the dynamic rule ``(V + eta)' <= -(1 - sigma) alpha3`` (the engine's
+    margin is then that of ``V + eta``, docs/theory.md section 10); for PETC eqn:Vdot_neg at
+    every step point between the samples, which a long period may rightly falsify.
 
     ``locate(i, tol)`` (optional) replays trajectory ``i`` to bracket the first violation."""
     name = "(c) decrease Vdot <= -(1-sigma) alpha3(||xt||) where ||xt|| >= r (eqn:Vdot_neg)"
+    if _rule(cfg) == "dynamic":
+        name = ("(c) decrease (V + eta)' <= -(1-sigma) alpha3(||xt||) where ||xt|| >= r "
+                "(dynamic rule, docs/theory.md section 10)")
+    elif _rule(cfg) == "petc":
+        name += f", PETC (h = {cfg.trigger_spec().period:g} s) at every step point between samples"
     margin = res["decrease_margin_max"]
     import jax.numpy as jnp
 
@@ -150,6 +231,7 @@ def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
     ev = {"scope": _scope(cfg, len(margin)), "max_margin": float(np.max(margin[seen]))
           if np.any(seen) else None, "tolerance": tol,
           "trajectories_checked": int(np.sum(seen))}
+    _noted(ev, "c", cfg)
     bracket = (ev["max_margin"], 0.0)
     if np.any(fail):
         i = int(np.argmax(np.where(fail, margin, -np.inf)))

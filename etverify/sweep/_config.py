@@ -53,6 +53,11 @@ class SweepConfig:
       its branch-and-bound tolerance; ``T_grid``: radii at which T is computed (each
       trajectory uses the grid point at or above its own ``||xt(t_0)||``).
     - ``reference_set``: ``verify``'s set for the L(R) check (``"ball"`` or ``"box"``).
+    - ``trigger``: the checked batch's triggering rule (``"static"``, eqn:trig_con;
+      ``"dynamic"`` with ``eta_rate``, ``theta``; ``"petc"`` with ``trigger_period``;
+      docs/theory.md section 10); a parameter the rules do not read is None.
+      ``compare_triggers``: rules run on the same sample besides it, for the comparison in
+      the report (None: none).
     """
 
     problem: str = "spring"
@@ -83,6 +88,20 @@ class SweepConfig:
     bounds_rtol: float = 0.1
     T_grid: int = 32
     reference_set: str = "ball"
+    trigger: str = "static"
+    eta_rate: float | None = None
+    theta: float | None = None
+    trigger_period: float | None = None
+    compare_triggers: tuple | None = None
+
+    def trigger_spec(self, rule: str | None = None):
+        """The :class:`~etverify.sweep._trigger.TriggerSpec` of the checked rule, or of
+        ``rule`` (one of the compared rules) with the config's parameters."""
+        from etverify.sweep._trigger import trigger_spec
+
+        rule = self.trigger if rule is None else rule
+        return trigger_spec(rule, self.eta_rate, self.theta, self.trigger_period,
+                            rules_using=(self.trigger,) + (self.compare_triggers or ()))
 
     def to_dict(self) -> dict:
         return jsonable(dataclasses.asdict(self))
@@ -114,7 +133,12 @@ _TOML = {
                   "periodic_rel_tol": ("periodic_rel_tol", "float")},
     "bounds": {"theorem_T": ("theorem_T", "bool"), "rtol": ("bounds_rtol", "float"),
                "T_grid": ("T_grid", "int"), "reference_set": ("reference_set", "str")},
+    "trigger": {"rule": ("trigger", "str"), "eta_rate": ("eta_rate", "float"),
+                "theta": ("theta", "float"), "period": ("trigger_period", "float"),
+                "compare": ("compare_triggers", "rules")},
 }
+# The [trigger] parameters (SweepConfig field -> TriggerSpec name).
+_TRIGGER_PARAMS = {"eta_rate": "eta_rate", "theta": "theta", "trigger_period": "period"}
 # Keys a config file must give (the rest default).
 REQUIRED = (("problem", "name"), ("problem", "reference"), ("initial_states", "sampling"),
             ("phases", "sampling"), ("sweep", "n"), ("sweep", "seed"))
@@ -146,6 +170,12 @@ def _convert(key: str, kind: str, value: Any):
         if not isinstance(value, (list, tuple)) or not value:
             bad("a list of numbers")
         return tuple(_convert(key, "float", v) for v in value)
+    if kind == "rules":
+        from etverify.sweep._trigger import parse_rules
+
+        if isinstance(value, str):
+            bad("a list of rule names, e.g. [\"static\", \"dynamic\"]")
+        return parse_rules(value, key)
     if kind == "points":
         if not isinstance(value, (list, tuple)) or not value:
             bad("a list of points (lists of numbers)")
@@ -173,9 +203,19 @@ def config_from_dict(data: dict, overrides: dict | None = None) -> SweepConfig:
     for table, key in REQUIRED:
         if key not in data.get(table, {}):
             raise InputError(f"{table}.{key}", "a value (the key is missing)")
-    for fname, v in (overrides or {}).items():
-        if v is not None:
-            values[fname] = v
+    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
+    if "trigger" in overrides and overrides["trigger"] != values.get("trigger", "static"):
+        # --trigger names another rule than the file's [trigger] table: the table's
+        # parameters of rules no longer run are dropped (the flags' own are checked).
+        from etverify.sweep._trigger import USES
+
+        rules = (overrides["trigger"],) + tuple(overrides.get(
+            "compare_triggers", values.get("compare_triggers")) or ())
+        used = {p for r in rules for p in USES[r]}
+        for fname, pname in _TRIGGER_PARAMS.items():
+            if pname not in used:
+                values.pop(fname, None)
+    values.update(overrides)
     return validate(SweepConfig(**values))
 
 
@@ -221,7 +261,29 @@ def validate(cfg: SweepConfig) -> SweepConfig:
     need(cfg.T_grid >= 2, "T_grid", "an integer >= 2", cfg.T_grid)
     need(cfg.reference_set in ("ball", "box"), "reference_set", "'ball' or 'box'",
          cfg.reference_set)
-    return cfg
+    return _validated_trigger(cfg)
+
+
+def _validated_trigger(cfg: SweepConfig) -> SweepConfig:
+    """The [trigger] table checked (trigger_spec, field names as the TOML spells them) and
+    made canonical: the parameters the rules read get their defaults, the others None (so
+    that equal rules give equal fingerprints)."""
+    from etverify.sweep._trigger import USES, trigger_spec
+
+    names = {"rule": "trigger.rule", "eta_rate": "trigger.eta_rate", "theta": "trigger.theta",
+             "period": "trigger.period",
+             "only": "only with trigger.rule = '{rule}' or '{rule}' in trigger.compare"}
+    compare = cfg.compare_triggers
+    rules = (cfg.trigger,) + tuple(compare or ())
+    spec = trigger_spec(cfg.trigger, cfg.eta_rate, cfg.theta, cfg.trigger_period, names=names,
+                        rules_using=rules if cfg.trigger in USES else None)
+    used = {p for r in rules for p in USES[r]}
+    canon = {f: (getattr(spec, p) if p in used else None) for f, p in _TRIGGER_PARAMS.items()}
+    if compare is not None:
+        compare = tuple(compare)
+        if cfg.trigger not in compare:  # the checked rule is always one of those compared
+            compare = (cfg.trigger,) + compare
+    return dataclasses.replace(cfg, **canon, compare_triggers=compare)
 
 
 def load_config(path: str | os.PathLike, overrides: dict | None = None) -> SweepConfig:

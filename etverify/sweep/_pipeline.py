@@ -23,7 +23,10 @@ override the file) and run by :func:`run_sweep`, which writes the output folder 
    ``r1``, the inter-event time histogram), update rates with adaptive and constant ``L``
    (and a certified ``L`` table, when asked), and the periodic-sampling baseline: the longest
    fixed sampling period, found by bisection on a sample of the batch, that still keeps
-   ``||xt|| <= r1`` after entry.
+   ``||xt|| <= r1`` after entry;
+6. with ``trigger.compare``, the same initial states and phases under each compared rule
+   (docs/theory.md section 10): updates per trajectory and inter-event times per rule in the
+   report and ``figures/trigger_comparison.png``.
 
 This module orders the stages (:func:`run_sweep`), which :mod:`etverify.sweep._stages` defines
 with the records they pass (:class:`SweepInputs`, :class:`Baselines`, :class:`Checks`); their
@@ -61,6 +64,7 @@ from etverify.sweep._stages import (
     Timings,
     certified_L,
     certified_L_table,
+    compare_triggers,
     constant_L,
     main_batch,
     open_chunks,
@@ -131,6 +135,9 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
         main, baselines, bounds_out = _overlapped(inp, runner, session, progress, timings)
     else:  # (also the order in which --max-chunks counts chunks)
         main, baselines, bounds_out = _sequential(inp, runner, session, progress, timings)
+    # the compared rules on the same sample (after the batch: in a multi-process sweep,
+    # process 0 runs them alone)
+    comparison = timings.timed("compare_triggers", compare_triggers, inp, runner, main)
     pb = baselines.periodic
     if pb is not None and pb.get("T_s_max") is not None:
         baselines = baselines._replace(periodic={
@@ -142,8 +149,8 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     Tt = timings.timed("theorem_T", theorem_T_stage, inp, trajectory_R0(inp, main))
     mark = time.perf_counter()
     checks = run_checks(inp, main, Tt, bounds_out)
-    table = trajectory_table(inp, main, Tt, baselines)
-    summary = build_summary(inp, main, table, Tt, checks, baselines, bounds_out)
+    table = trajectory_table(inp, main, Tt, baselines, comparison)
+    summary = build_summary(inp, main, table, Tt, checks, baselines, bounds_out, comparison)
     timings.add("checks", time.perf_counter() - mark)
     if problem_tag:
         summary["problem"]["tag"] = problem_tag
@@ -153,7 +160,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     summary["stage_seconds"] = timings.seconds
     summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     summary["created"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    write_outputs(inp.out, table, summary, main, baselines.constant, Tt)
+    write_outputs(inp.out, table, summary, main, baselines.constant, Tt, comparison)
     if session is not None:
         session.barrier("done")
     return SweepResult(summary, table, True, inp.out)

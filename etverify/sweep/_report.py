@@ -42,8 +42,10 @@ def _rate_summary(res, idx=None, main=None) -> dict:
     return out
 
 
-def trajectory_table(inp: SweepInputs, main: dict, Tt: TheoremT, baselines: Baselines) -> dict:
-    """The per-trajectory table (``trajectories.npz`` / ``.csv``, see docs/sweep_format.md)."""
+def trajectory_table(inp: SweepInputs, main: dict, Tt: TheoremT, baselines: Baselines,
+                     comparison: dict | None = None) -> dict:
+    """The per-trajectory table (``trajectories.npz`` / ``.csv``, see docs/sweep_format.md);
+    with a comparison of rules, ``n_events_<rule>`` and ``min_inter_event_<rule>`` too."""
     problem, x0s, phases = inp.problem, inp.x0s, inp.phases
     r1 = float(problem.r1)
     const, cert = baselines.constant, baselines.certified
@@ -97,7 +99,12 @@ def trajectory_table(inp: SweepInputs, main: dict, Tt: TheoremT, baselines: Base
     t["jumps"] = main["jumps"].astype(np.int64)
     # per-trajectory check codes: 1 pass, 0 fail, -1 undecided
     gap, T = main["min_inter_event"], Tt.T
-    a = np.where(~np.isfinite(T) | ~np.isfinite(gap), -1, np.where(gap >= T, 1, 0))
+    if inp.engine_cfg.trigger == "petc":  # (a) against the period (see check_inter_event)
+        h = inp.engine_cfg.trigger_period
+        a = np.where(~np.isfinite(gap), -1,
+                     np.where(gap >= h - 4 * inp.engine_cfg.event_tol, 1, 0))
+    else:
+        a = np.where(~np.isfinite(T) | ~np.isfinite(gap), -1, np.where(gap >= T, 1, 0))
     entered = np.isfinite(main["t_first_entry"])
     b = np.where(~entered, -1, np.where(main["xt_max_after_entry"] <= r1, 1, 0))
     m = main["decrease_margin_max"]
@@ -106,11 +113,39 @@ def trajectory_table(inp: SweepInputs, main: dict, Tt: TheoremT, baselines: Base
     e = np.where(main["diverged"].astype(bool), 0, 1)
     for name, code in zip("abcde", (a, b, c, d, e)):
         t[f"check_{name}"] = code.astype(np.int8)
+    for rule, res in (comparison or {}).items():
+        t[f"n_events_{rule}"] = res["n_events"].astype(np.int64)
+        t[f"min_inter_event_{rule}"] = res["min_inter_event"]
     return t
 
 
+def trigger_comparison(cfg, comparison: dict | None) -> dict | None:
+    """Per compared rule: updates per trajectory (mean, median, max), the smallest inter-event
+    time over the batch, the median over trajectories of each trajectory's median gap, and
+    the run flags (``summary.json``'s ``trigger_comparison``)."""
+    if not comparison:
+        return None
+    out = {}
+    for rule, res in comparison.items():
+        n = np.asarray(res["n_events"], np.float64)
+        gaps, med = res["min_inter_event"], res["median_inter_event"]
+        out[rule] = {
+            "label": cfg.trigger_spec(rule).label(), "trajectories": int(n.size),
+            "updates_per_trajectory": {"mean": float(np.mean(n)),
+                                       "median": float(np.median(n)), "max": int(np.max(n))},
+            "min_inter_event_s": float(np.min(gaps[np.isfinite(gaps)]))
+            if np.any(np.isfinite(gaps)) else None,
+            "median_inter_event_s": float(np.median(med[np.isfinite(med)]))
+            if np.any(np.isfinite(med)) else None,
+            "events_total": int(np.sum(res["n_events"])),
+            "overflow": int(np.sum(res["overflow"])), "diverged": int(np.sum(res["diverged"])),
+            "truncated": int(np.sum(res["truncated"]))}
+    return out
+
+
 def build_summary(inp: SweepInputs, main: dict, table: dict, Tt: TheoremT, checks: Checks,
-                  baselines: Baselines, bounds_out: dict | None) -> dict:
+                  baselines: Baselines, bounds_out: dict | None,
+                  comparison: dict | None = None) -> dict:
     """``summary.json`` less its run-time fields (see docs/sweep_format.md)."""
     cfg, problem, reference = inp.cfg, inp.problem, inp.reference
     r1 = float(problem.r1)
@@ -136,6 +171,7 @@ def build_summary(inp: SweepInputs, main: dict, table: dict, Tt: TheoremT, check
         "problem": {"name": problem.name, "reference": reference.name, "r": float(problem.r),
                     "r1": r1, "sigma": float(problem.sigma), "n": problem.n},
         "n_trajectories": N,
+        "trigger": _trigger_summary(cfg),
         "flags": flags(main),
         "checks": {k: v.to_dict() for k, v in checks.items()},
         "overall": worst(v.status for v in all_verdicts.values()),
@@ -155,6 +191,8 @@ def build_summary(inp: SweepInputs, main: dict, table: dict, Tt: TheoremT, check
         "replay": {k: v.evidence["counterexample"]["replay"] for k, v in checks.items()
                    if v.status == FALSIFIED and "counterexample" in v.evidence},
     }
+    if comparison:
+        s["trigger_comparison"] = trigger_comparison(cfg, comparison)
     if baselines.certified_note:
         s["rates_hz"]["certified_note"] = baselines.certified_note
     if const is not None:
@@ -168,6 +206,12 @@ def build_summary(inp: SweepInputs, main: dict, table: dict, Tt: TheoremT, check
                                                        "reference_set", "rounding_rtol",
                                                        "counterexample", "error")}
     return jsonable(s)
+
+
+def _trigger_summary(cfg) -> dict:
+    """The checked rule and its parameters (docs/theory.md section 10)."""
+    spec = cfg.trigger_spec()
+    return {"rule": spec.rule, **spec.params(), "label": spec.label()}
 
 
 def _csv_cell(a: np.ndarray, v) -> str:
@@ -190,15 +234,28 @@ def _csv_lines(table: dict):
 
 
 def write_outputs(out: Path, table: dict, summary: dict, main: dict, const: dict | None,
-                  Tt: TheoremT) -> None:
-    """Every output file of the folder ``out``, each written atomically."""
+                  Tt: TheoremT, comparison: dict | None = None) -> None:
+    """Every output file of the folder ``out``, each written atomically (with a comparison
+    of rules also ``figures/trigger_comparison.png`` and its histograms in
+    ``inter_event.npz``)."""
     atomic_write_bytes(out / "trajectories.npz", npz_bytes(table))
     atomic_write_lines(out / "trajectories.csv", _csv_lines(table))
     hist = {"edges": HIST_EDGES, "counts": main["hist"],
             "counts_constant": const["hist"] if const is not None
             else np.zeros(len(HIST_EDGES) - 1, np.int64),
             "T_min": np.float64(np.nanmin(Tt.T)) if np.any(np.isfinite(Tt.T)) else np.nan}
+    for rule, res in (comparison or {}).items():
+        hist[f"counts_{rule}"] = res["hist"]
     atomic_write_bytes(out / "inter_event.npz", npz_bytes(hist))
+    if comparison:
+        from etverify.figures._canvas import save_figure
+        from etverify.figures._sweep_plots import plot_trigger_comparison
+
+        labels = {r: v["label"] for r, v in summary["trigger_comparison"].items()}
+        fig = plot_trigger_comparison(
+            HIST_EDGES, {labels[r]: res["hist"] for r, res in comparison.items()},
+            {labels[r]: res["n_events"] for r, res in comparison.items()})
+        save_figure(fig, out / "figures", "trigger_comparison", formats=("png",))
     atomic_write_json(out / "summary.json", summary)
     atomic_write_text(out / "report.md", report_markdown(summary))
 
@@ -216,6 +273,9 @@ def _cell(text: str) -> str:
 
 
 def _brief_evidence(key: str, ev: dict, bracket) -> str:
+    if key == "a_inter_event_T" and "period" in ev:
+        return (f"observed min gap {_fmt(ev.get('observed_min_gap'))} s >= h = "
+                f"{_fmt(ev.get('period'))} s; the theorem's T does not apply to PETC")
     if key == "a_inter_event_T":
         lo = bracket[0] if bracket else None
         return (f"observed min gap {_fmt(ev.get('observed_min_gap'))} s; T in "
@@ -265,7 +325,8 @@ def report_markdown(s: dict) -> str:
              f"{s['n_trajectories']} trajectories, x(0) {c['x0_sampling']} "
              f"in {c['x0_lo']}..{c['x0_hi']}, phases {c['phase_sampling']} on "
              f"[{c['phase_lo']:.4g}, {c['phase_hi']:.4g}), seed {c['seed']}, horizon "
-             f"{c['horizon']:g} s, step {c['step']:g} s, L {c['L_policy']}.",
+             f"{c['horizon']:g} s, step {c['step']:g} s, L {c['L_policy']}, trigger "
+             f"{(s.get('trigger') or {}).get('label', 'static')}.",
              f"r = {p['r']:g}, r1 = {p['r1']:.6g}, sigma = {p['sigma']:g}.", "",
              f"**Overall: {s['overall']}**", "", "| check | verdict | evidence |",
              "| --- | --- | --- |"]
@@ -316,6 +377,21 @@ def report_markdown(s: dict) -> str:
                   f"{_fmt(pb.get('T_s_fail'))} s); {_fmt(pb.get('updates_per_trajectory'))} "
                   f"updates per trajectory against "
                   f"{_fmt(pb.get('event_triggered_updates_per_trajectory'))} event-triggered."]
+    comp = s.get("trigger_comparison")
+    if comp:
+        lines += ["", "## Triggering rules compared (same initial states and phases)", "",
+                  "| rule | updates per trajectory: mean | median | max | min inter-event "
+                  "time (s) | median inter-event time (s) | flags |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for v in comp.values():
+            u = v["updates_per_trajectory"]
+            flag = ", ".join(f"{k} {v[k]}" for k in ("overflow", "diverged", "truncated")
+                             if v[k]) or "none"
+            lines.append(f"| {_cell(v['label'])} | {_fmt(u['mean'])} | {_fmt(u['median'])} | "
+                         f"{u['max']} | {_fmt(v['min_inter_event_s'])} | "
+                         f"{_fmt(v['median_inter_event_s'])} | {flag} |")
+        lines += ["", "Median inter-event time: the median over trajectories of each "
+                  "trajectory's median gap. Distributions: `figures/trigger_comparison.png`."]
     f = s["flags"]
     lines += ["", f"Flags: overflow {f['overflow']}, diverged {f['diverged']}, truncated "
               f"{f['truncated']}.", "",

@@ -12,6 +12,7 @@ import io
 import json
 import sys
 import time
+import warnings
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -167,7 +168,8 @@ class Runner:
 
 def reduce_rollout(rollout) -> dict:
     """The per-trajectory scalars of a :class:`~etverify.engine.Rollout` (the event-time buffer
-    reduced to the time of the smallest gap and a histogram of all gaps)."""
+    reduced to the time of the smallest gap, each trajectory's median gap and a histogram of
+    all gaps)."""
     out = {k: np.asarray(getattr(rollout, k)) for k in _SCALAR_FIELDS}
     times = np.asarray(rollout.event_times)
     idx = np.asarray(rollout.min_inter_event_index)
@@ -176,6 +178,10 @@ def reduce_rollout(rollout) -> dict:
     out["min_inter_event_time"] = np.where(ok, times[rows, np.clip(idx, 0, times.shape[1] - 1)],
                                            np.nan)
     gaps = np.diff(times, axis=1)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # (a row of NaN: fewer than 2 events)
+        out["median_inter_event"] = np.nanmedian(gaps, axis=1) if gaps.shape[1] else \
+            np.full(len(idx), np.nan)
     gaps = gaps[np.isfinite(gaps)]
     gaps = np.clip(gaps, HIST_EDGES[0], HIST_EDGES[-1])
     out["hist"] = np.histogram(gaps, bins=HIST_EDGES)[0].astype(np.int64)

@@ -81,6 +81,7 @@ class SweepInputs:
     idx_c: np.ndarray  # constant-L sample
     idx_z: np.ndarray  # certified-L sample
     idx_p: np.ndarray  # periodic-sampling sample
+    compare: tuple  # ((rule, engine config), ...) of the compared rules besides the checked one
     fingerprint: str  # of the chunks: config, sample, engine sources, problem file, tag
     problem_files: tuple  # the user's problem file, hashed into both fingerprints
     bounds: Callable | None  # verify's bound stage ``(problem, reference, R) -> dict``
@@ -164,8 +165,9 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
     elif reference is None:
         reference = problem.reference(cfg.reference)
     check_dims(cfg, problem)
-    engine_cfg = EngineConfig(horizon=cfg.horizon, step=cfg.step, L_policy=cfg.L_policy,
-                              max_events=cfg.max_events).validated()
+    engine_cfg = cfg.trigger_spec().engine(EngineConfig(
+        horizon=cfg.horizon, step=cfg.step, L_policy=cfg.L_policy,
+        max_events=cfg.max_events)).validated()
     x0s, phases = sample_initial_states(cfg, problem.n)
     N = len(x0s)
     files = problem_files(cfg)
@@ -182,6 +184,8 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
         idx_c=sample_indices(N, cfg.constant_L_sample),
         idx_z=sample_indices(N, cfg.certified_L_sample),
         idx_p=sample_indices(N, cfg.periodic_sample),
+        compare=tuple((rule, cfg.trigger_spec(rule).engine(engine_cfg).validated())
+                      for rule in (cfg.compare_triggers or ()) if rule != cfg.trigger),
         fingerprint=fingerprint, problem_files=files, bounds=bounds,
         localize_iterations=localize_iterations)
 
@@ -280,8 +284,23 @@ def periodic(inp: SweepInputs, runner: Runner, progress: Progress) -> dict | Non
     """The periodic-sampling baseline on its sample (:func:`periodic_baseline`)."""
     if not inp.idx_p.size:
         return None
-    return periodic_baseline(runner, inp.cfg, inp.problem, inp.reference, inp.engine_cfg,
+    # (the baseline replaces the trigger: an update at every sample, whatever the rule)
+    static = inp.engine_cfg._replace(trigger="static")
+    return periodic_baseline(runner, inp.cfg, inp.problem, inp.reference, static,
                              inp.x0s, inp.phases, inp.idx_p, None, progress)
+
+
+def compare_triggers(inp: SweepInputs, runner: Runner, main: dict) -> dict | None:
+    """``{rule: reduced results}`` of every compared rule on the batch's own initial states and
+    phases (the checked rule's are ``main``; the others' chunks are ``compare_<rule>_*``);
+    None when no comparison is asked (``trigger.compare``)."""
+    if not inp.cfg.compare_triggers:
+        return None
+    out = {inp.cfg.trigger: main}
+    for rule, config in inp.compare:
+        out[rule] = runner.run(f"compare_{rule}", inp.problem, inp.reference, config, inp.x0s,
+                               inp.phases)
+    return {rule: out[rule] for rule in inp.cfg.compare_triggers}
 
 
 # ============================================================================ bound module

@@ -1,0 +1,247 @@
+"""The triggering rules (docs/theory.md section 10) in ``sweep`` / ``verify``: the ``[trigger]``
+table and its flags, the saved sweep's identity, the checks per rule, the comparison.
+
+The per-trajectory event counts are checked against :func:`etverify.engine.simulate` called
+directly with the rule (not through the sweep's chunks, config or stages).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from etverify.engine import EngineConfig, simulate
+from etverify.errors import InputError
+from etverify.problem import load_problem
+from etverify.sweep import ChunkLimitReached, config_from_dict, run_sweep
+from etverify.sweep._config import sample_initial_states
+from etverify.sweep._trigger import TriggerSpec, trigger_spec
+from etverify.verdicts import FALSIFIED, VERIFIED
+
+BASE = {"problem": {"name": "spring", "reference": "case1"},
+        "initial_states": {"sampling": "uniform", "lo": [-5.0, -5.0], "hi": [5.0, 5.0]},
+        "phases": {"sampling": "grid"},
+        "sweep": {"n": 6, "seed": 5, "horizon": 1.0, "chunk": 6},
+        "baselines": {"constant_L_sample": 0, "periodic_sample": 0},
+        "bounds": {"theorem_T": False}}
+
+
+def _doc(trigger=None, **sweep):
+    d = copy.deepcopy(BASE)
+    d["sweep"].update(sweep)
+    if trigger is not None:
+        d["trigger"] = trigger
+    return d
+
+
+# ============================================================================ parsing
+
+
+def test_trigger_table_parsed_and_canonical():
+    assert config_from_dict(_doc()).trigger == "static"
+    c = config_from_dict(_doc({"rule": "dynamic", "theta": 10}))
+    assert (c.trigger, c.eta_rate, c.theta, c.trigger_period) == ("dynamic", 1.0, 10.0, None)
+    assert c.trigger_spec() == TriggerSpec("dynamic", 1.0, 10.0, 1e-3)
+    p = config_from_dict(_doc({"rule": "petc", "period": 4e-3}))
+    assert (p.trigger, p.eta_rate, p.theta, p.trigger_period) == ("petc", None, None, 4e-3)
+    # the compared rules' parameters are allowed; the checked rule is always compared
+    m = config_from_dict(_doc({"rule": "petc", "period": 4e-3, "compare": ["dynamic"],
+                               "theta": 2}))
+    assert m.compare_triggers == ("petc", "dynamic")
+    assert m.trigger_spec("dynamic") == TriggerSpec("dynamic", 1.0, 2.0, 4e-3)
+
+
+def test_trigger_identity_in_fingerprint():
+    fps = {config_from_dict(_doc(t)).fingerprint() for t in (
+        None, {"rule": "dynamic"}, {"rule": "dynamic", "theta": 2}, {"rule": "petc"},
+        {"rule": "petc", "period": 2e-3}, {"compare": ["static", "petc"]})}
+    assert len(fps) == 6
+    # the default values written out are the same rule
+    assert (config_from_dict(_doc({"rule": "dynamic"})).fingerprint()
+            == config_from_dict(_doc({"rule": "dynamic", "eta_rate": 1.0})).fingerprint())
+
+
+@pytest.mark.parametrize("table, field", [
+    ({"rule": "girard"}, "trigger.rule"),
+    ({"rule": "dynamic", "theta": 0}, "trigger.theta"),
+    ({"rule": "dynamic", "eta_rate": -1}, "trigger.eta_rate"),
+    ({"rule": "petc", "period": float("inf")}, "trigger.period"),
+    ({"rule": "static", "theta": 2}, "trigger.theta"),  # a parameter no rule reads
+    ({"rule": "dynamic", "period": 1e-3}, "trigger.period"),
+    ({"rule": "petc", "period": "1e-3"}, "trigger.period"),
+    ({"compare": "static"}, "trigger.compare"),
+    ({"compare": ["static", "periodic"]}, "trigger.compare"),
+    ({"compare": ["petc", "petc"]}, "trigger.compare"),
+    ({"lambda": 1}, "trigger.lambda"),
+])
+def test_trigger_table_errors(table, field):
+    with pytest.raises(InputError) as exc:
+        config_from_dict(_doc(table))
+    assert exc.value.field == field
+
+
+def test_flag_override_drops_the_tables_other_rule():
+    # --trigger petc over a [trigger] table of the dynamic rule: its theta is not an error
+    c = config_from_dict(_doc({"rule": "dynamic", "theta": 3}), {"trigger": "petc"})
+    assert (c.trigger, c.theta, c.trigger_period) == ("petc", None, 1e-3)
+    with pytest.raises(InputError) as exc:  # a flag's parameter for another rule is
+        config_from_dict(_doc(), {"trigger": "static", "theta": 2.0})
+    assert exc.value.field == "trigger.theta"
+
+
+def test_trigger_spec_flags_names():
+    with pytest.raises(InputError) as exc:
+        trigger_spec("static", theta=2.0)
+    assert exc.value.field == "theta" and "--trigger dynamic" in exc.value.accepted
+    assert trigger_spec("petc", period=2e-3).flags() == ["--trigger petc", "--period 0.002"]
+
+
+def _cli(*argv):
+    from etverify.cli._main import main
+
+    return main(list(argv))
+
+
+@pytest.mark.parametrize("argv, field", [
+    (("--trigger", "dynamic", "--theta", "-1"), "theta"),
+    (("--trigger", "petc", "--period", "0"), "period"),
+    (("--eta-rate", "nan", "--trigger", "dynamic"), "eta-rate"),
+    (("--period", "1e-3"), "trigger.period"),  # the file's rule is static
+    (("--compare-triggers", "static,pet"), "compare-triggers"),
+])
+@pytest.mark.parametrize("command", ["sweep", "verify"])
+def test_sweep_flags_errors_exit_2(tmp_path, capsys, command, argv, field):
+    toml = tmp_path / "c.toml"
+    toml.write_text(_toml(BASE))
+    rc = _cli(command, str(toml), "--out", str(tmp_path / "out"), *argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and f"error: {field}: expected" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def _toml(d: dict) -> str:
+    lines = []
+    for table, values in d.items():
+        lines.append(f"[{table}]")
+        for k, v in values.items():
+            lines.append(f"{k} = {json.dumps(v)}")
+    return "\n".join(lines) + "\n"
+
+
+# ====================================================================== sweeps per rule
+
+# (one compilation per rule for the whole file: the same chunk shape, dynamic's lambda and
+# theta; a period and a horizon are run-time values)
+RULES = {"static": {"rule": "static"}, "dynamic": {"rule": "dynamic", "eta_rate": 1.0},
+         "petc": {"rule": "petc", "period": 4e-3}}
+
+
+@pytest.mark.parametrize("rule", sorted(RULES))
+def test_sweep_event_counts_equal_the_engine(tmp_path, rule):
+    cfg = config_from_dict(_doc(RULES[rule], out=str(tmp_path / rule)))
+    res = run_sweep(cfg)
+    assert res.summary["trigger"]["rule"] == rule
+    # independent path: the sample drawn here and the engine called with the rule directly
+    problem = load_problem("spring")
+    x0s, phases = sample_initial_states(cfg, 2)
+    engine_cfg = EngineConfig(horizon=1.0, trigger=rule, trigger_period=4e-3)
+    ro = simulate(problem, "case1", x0s, phases, engine_cfg)
+    np.testing.assert_array_equal(res.table["n_events"], ro.n_events)
+    np.testing.assert_array_equal(res.table["min_inter_event"], ro.min_inter_event)
+    assert np.all(ro.n_events >= 2)
+    assert f"trigger {cfg.trigger_spec().label()}" in (tmp_path / rule / "report.md").read_text()
+
+
+def test_resume_refuses_chunks_of_another_rule(tmp_path):
+    out = str(tmp_path / "out")
+    first = run_sweep(config_from_dict(_doc(out=out, n=12)))
+    # the same rule: every chunk is reused (no new chunk allowed, none needed)
+    again = run_sweep(config_from_dict(_doc(out=out, n=12)), max_chunks=0)
+    np.testing.assert_array_equal(first.table["n_events"], again.table["n_events"])
+    for table in ({"rule": "dynamic"}, {"rule": "petc", "period": 2e-3}):
+        with pytest.raises(ChunkLimitReached):  # another rule: nothing to reuse
+            run_sweep(config_from_dict(_doc(table, out=out, n=12)), max_chunks=0)
+    other = run_sweep(config_from_dict(_doc({"rule": "dynamic"}, out=out, n=12)))
+    assert not np.array_equal(first.table["n_events"], other.table["n_events"])
+
+
+def test_dynamic_decrease_is_that_of_V_plus_eta(tmp_path):
+    """Case I: V + eta decreases with margin (docs/theory.md section 10; V alone does not:
+    the V-only margin of the dynamic rule from x0 = (5, -1) is +0.071, where the check on
+    V + eta would pass a V-only engine margin only by mistake)."""
+    cfg = config_from_dict(_doc({"rule": "dynamic"}, out=str(tmp_path / "d"), horizon=4.0))
+    c = run_sweep(cfg).summary["checks"]["c_decrease"]
+    assert c["status"] != FALSIFIED
+    assert c["evidence"]["max_margin"] <= c["evidence"]["tolerance"]
+    assert "V + eta" in c["check"] and "rule_note" in c["evidence"]
+
+
+def test_petc_checks_the_period_not_T(tmp_path):
+    cfg = config_from_dict(_doc({"rule": "petc", "period": 4e-3}, out=str(tmp_path / "p")))
+    a = run_sweep(cfg).summary["checks"]["a_inter_event_T"]
+    assert a["status"] == VERIFIED and a["evidence"]["period"] == 4e-3
+    assert a["evidence"]["observed_min_gap"] >= 4e-3 - 4e-10
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("period, falsified", [(0.05, True), (1e-3, False)])
+def test_petc_decrease_long_and_short_period(tmp_path, period, falsified):
+    """eqn:Vdot_neg between samples: FALSIFIED at h = 50 ms on Case I (10 s, near the
+    r-ball), not at h = 1 ms (what the engine shows; docs/theory.md section 10)."""
+    cfg = config_from_dict(_doc({"rule": "petc", "period": period}, out=str(tmp_path / "p"),
+                                horizon=10.0))
+    c = run_sweep(cfg).summary["checks"]["c_decrease"]
+    assert (c["status"] == FALSIFIED) == falsified, c["evidence"]
+    if falsified:
+        assert "--trigger petc" in c["evidence"]["counterexample"]["replay"]
+
+
+# ========================================================================= comparison
+
+
+def test_comparison_same_sample_each_rule_as_the_engine(tmp_path):
+    out = tmp_path / "cmp"
+    cfg = config_from_dict(_doc({"rule": "dynamic", "compare": ["static", "petc"],
+                                 "period": 4e-3}, out=str(out)))
+    res = run_sweep(cfg)
+    problem = load_problem("spring")
+    x0s, phases = sample_initial_states(cfg, 2)
+    comp = res.summary["trigger_comparison"]
+    assert list(comp) == ["dynamic", "static", "petc"]
+    for rule in ("static", "dynamic", "petc"):
+        ro = simulate(problem, "case1", x0s, phases,
+                      EngineConfig(horizon=1.0, trigger=rule, trigger_period=4e-3))
+        np.testing.assert_array_equal(res.table[f"n_events_{rule}"], ro.n_events)
+        n = ro.n_events.astype(float)
+        u = comp[rule]["updates_per_trajectory"]
+        assert (u["mean"], u["median"], u["max"]) == (np.mean(n), np.median(n), np.max(n))
+        assert comp[rule]["min_inter_event_s"] == np.min(ro.min_inter_event)
+        gaps = np.diff(ro.event_times, axis=1)
+        per_traj = [np.median(g[np.isfinite(g)]) for g in gaps]
+        assert comp[rule]["median_inter_event_s"] == np.median(per_traj)
+    # the checked rule is the batch itself
+    np.testing.assert_array_equal(res.table["n_events_dynamic"], res.table["n_events"])
+    report = (out / "report.md").read_text()
+    assert "## Triggering rules compared" in report
+    assert "| petc (h 0.004 s) |" in report and "| dynamic (lambda 1, theta 1) |" in report
+    png = (out / "figures" / "trigger_comparison.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    with np.load(out / "inter_event.npz") as z:
+        assert int(z["counts_petc"].sum()) == int(np.sum(np.maximum(ro.n_events - 1, 0)))
+    # resumed: every chunk of every rule reused
+    again = run_sweep(cfg, max_chunks=0)
+    assert again.summary["trigger_comparison"] == comp
+
+
+def test_compare_flag(tmp_path):
+    from etverify.cli._main import build_parser
+    from etverify.cli._sweep import _overrides
+
+    args = build_parser().parse_args(["sweep", "x.toml", "--compare-triggers", "petc,dynamic",
+                                      "--period", "2e-3"])
+    cfg = config_from_dict(_doc(), _overrides(args))
+    assert cfg.compare_triggers == ("static", "petc", "dynamic")
+    assert cfg.trigger_spec("petc").period == 2e-3
