@@ -245,3 +245,99 @@ def test_compare_flag(tmp_path):
     cfg = config_from_dict(_doc(), _overrides(args))
     assert cfg.compare_triggers == ("static", "petc", "dynamic")
     assert cfg.trigger_spec("petc").period == 2e-3
+
+
+# ============================================================================ certify
+
+
+class _StubResult:
+    """What ``certify`` returns, for the command's mapping of the rules (the branch and bound
+    itself is tested in tests/test_certify.py)."""
+
+    T_certified, guarantee, premise_verdicts, premises = 1.25e-3, "certified", (), ["p"]
+    T_centres, boxes, rounds, converged, seconds = 2e-3, 10, 1, True, 0.5
+    box = {"xt_lo": [0.0, 0.0], "xt_hi": [1.0, 1.0], "reference_time_lo": 0.0,
+           "reference_time_hi": 0.1}
+    V_bar, R0_max, L0_cap, covers, notes = 17.0, 5.6, np.ones(5), "all", ()
+
+
+def _certify_json(capsys, monkeypatch, *argv):
+    import etverify.certify._search as search
+
+    calls = []
+    monkeypatch.setattr(search, "certify", lambda *a, **k: calls.append(k) or _StubResult())
+    region = () if "--sweep" in argv else ("--x0-box=4.5,4.5:5,5", "--phases", "0:0.1",
+                                           "--horizon", "1")
+    rc = _cli("certify", *region, "--quiet", *argv)
+    out = capsys.readouterr().out.strip().splitlines()
+    return rc, json.loads(out[-1]), "\n".join(out[:-1]), calls
+
+
+def test_certify_dynamic_reports_the_static_bound_with_its_basis(capsys, monkeypatch):
+    rc_s, static, _, _ = _certify_json(capsys, monkeypatch)
+    rc_d, dyn, text, calls = _certify_json(capsys, monkeypatch, "--trigger", "dynamic",
+                                           "--theta", "10")
+    assert rc_s == rc_d == 0 and len(calls) == 1
+    assert static["trigger"]["rule"] == "static" and "dynamic_basis" not in static
+    assert dyn["trigger"] == {"rule": "dynamic", "eta_rate": 1.0, "theta": 10.0,
+                              "label": "dynamic (lambda 1, theta 10)"}
+    assert dyn["T_certified"] == dyn["T_certified_static"] == static["T_certified"]
+    assert dyn["dynamic_at_least_static"] is True and "V <= V + eta" in dyn["dynamic_basis"]
+    # the event-state argument stops at a re-exit from the r-ball: said, not hidden
+    assert dyn["guarantee"] == "conditional" and dyn["guarantee_static"] == "certified"
+    assert "r-ball" in dyn["dynamic_condition"]
+    assert "certified dynamic bound >= certified static bound" in text
+
+
+def test_certify_petc_is_the_period_not_certified(capsys, monkeypatch):
+    rc, out, text, calls = _certify_json(capsys, monkeypatch, "--trigger", "petc",
+                                         "--period", "4e-3")
+    assert rc == 0 and not calls  # no branch and bound: the static bound does not apply
+    assert out["T_certified"] == 4e-3 and out["guarantee"] == "by construction"
+    assert out["period_certified"] is None and "not certified" in out["period_note"]
+    assert "not certified" in text
+
+
+@pytest.mark.parametrize("argv, field", [
+    (("--trigger", "petc", "--theta", "2"), "theta"),
+    (("--trigger", "dynamic", "--falsify-budget", "5"), "falsify-budget"),
+])
+def test_certify_trigger_errors(capsys, argv, field):
+    rc = _cli("certify", "--quiet", *argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and f"error: {field}: expected" in err[0], err
+
+
+def test_certify_sweep_rule_is_the_default_and_must_agree(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "p"
+    run_sweep(config_from_dict(_doc({"rule": "petc", "period": 4e-3}, out=str(out))))
+    rc, res, _, _ = _certify_json(capsys, monkeypatch, "--sweep", str(out))
+    assert rc == 0 and res["trigger"]["rule"] == "petc" and res["T_certified"] == 4e-3
+    assert res["observed_min"] >= 4e-3 - 4e-10 and res["sound_on_sweep"] is True
+    rc = _cli("certify", "--sweep", str(out), "--trigger", "dynamic", "--quiet")
+    assert rc == 2 and "error: trigger: expected the sweep's rule 'petc'" in \
+        capsys.readouterr().err
+
+
+# ============================================================================ figures
+
+
+@pytest.mark.slow  # (12 s: a traced compilation and PNG + PDF)
+def test_figures_trace_uses_the_rule(tmp_path, monkeypatch):
+    """The traced run is PETC's: every event on the sample grid k h."""
+    import etverify.figures._problem as fp
+
+    traces = []
+    real = fp.plot_tracking
+    monkeypatch.setattr(fp, "plot_tracking", lambda trace, *a, **k: traces.append(trace)
+                        or real(trace, *a, **k))
+    h = 4e-3
+    paths = fp.problem_figures(load_problem("spring"), "case1", tmp_path, horizon=1.0,
+                               trigger=trigger_spec("petc", period=h))
+    assert sorted(p.name for p in paths) == sorted(
+        f"spring_case1_{k}_petc.{e}" for k in ("trace", "gap_vs_xt") for e in ("png", "pdf"))
+    ev = traces[0].event_t
+    assert len(ev) > 10
+    np.testing.assert_allclose(ev / h, np.round(ev / h), rtol=0, atol=1e-9)
+    # (the static rule's would not all be: its minimum gap from this x0 is 4.91 ms,
+    # docs/theory.md section 10)

@@ -30,6 +30,7 @@ import numpy as np
 from etverify.cli import _bracket
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
 from etverify.errors import InputError
+from etverify.sweep._trigger import add_trigger_arguments, spec_from_args, trigger_spec
 
 DEFAULT_BOX = (-5.0, 5.0)  # the built-in sweep region, experiments/case1.toml and case2.toml
 DEFAULT_PHASES = (0.0, 2 * math.pi)
@@ -65,6 +66,7 @@ def register(subparsers):
     p.add_argument("--sweep", default=None, metavar="OUT",
                    help="a sweep output folder over the same region: report the observed "
                    "minimum inter-event time and the ratio to the bound")
+    add_trigger_arguments(p)
     _bracket.add_bracket_arguments(p)
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -142,6 +144,12 @@ def run(args) -> int:
         if args.L_policy is not None and args.L_policy != used_policy:
             raise InputError("L", f"the sweep's L policy {used_policy!r}", args.L_policy)
         args.L_policy = used_policy
+        _sweep_trigger(args, sweep_cfg)
+    spec = spec_from_args(args)
+    if spec.rule != "static" and (args.witness is not None or args.falsify_budget is not None):
+        raise InputError("witness" if args.witness is not None else "falsify-budget",
+                         "only with --trigger static (the falsifying search runs the static "
+                         "rule)", args.witness or args.falsify_budget)
     args.problem = args.problem or "spring"
     problem, reference = problem_from_args(args)
     n = problem.n
@@ -163,6 +171,8 @@ def run(args) -> int:
                          "certified region", f"sweep x0 in {s_lo.tolist()}..{s_hi.tolist()}, "
                          f"phases [{p_lo}, {p_hi}], horizon {hz}")
     policy = args.L_policy or "adaptive"
+    if spec.rule == "petc":
+        return _petc(args, spec, problem, reference, region, policy, table)
     witness = _bracket.witness_from_args(args, problem, reference, region, policy)
     show = not (args.quiet or args.json) and sys.stderr.isatty()
     t0 = time.perf_counter()
@@ -192,20 +202,13 @@ def run(args) -> int:
         "L0_cap": res.L0_cap.tolist(), "covers": res.covers, "notes": list(res.notes),
     }
     status = 1 if res.guarantee == "none" else 0
+    out["trigger"] = {"rule": spec.rule, **spec.params(), "label": spec.label()}
+    if spec.rule == "dynamic":
+        out.update(_dynamic_fields(spec, out))
     if table is not None:
-        gaps = table["min_inter_event"]
-        finite = np.isfinite(gaps)
-        observed = float(np.min(gaps[finite])) if np.any(finite) else math.inf
-        out.update(sweep=str(args.sweep), sweep_trajectories=int(len(gaps)),
-                   observed_min=observed if math.isfinite(observed) else None,
-                   ratio=(observed / res.T_certified
-                          if res.T_certified > 0 and math.isfinite(observed) else None),
-                   sound_on_sweep=bool(observed >= res.T_certified and bound is not None))
+        out.update(_sweep_fields(args, table, res.T_certified, bound))
+        observed = out["observed_min"] if out["observed_min"] is not None else math.inf
         if observed < res.T_certified:
-            i = int(np.argmin(np.where(finite, gaps, np.inf)))
-            out["counterexample"] = {
-                "trajectory": i, "x0": table["x0"][i].tolist(), "phase": float(table["phase"][i]),
-                "event_index": int(table["min_inter_event_index"][i]), "gap": float(gaps[i])}
             status = 1
     out.update(_bracket.bracket_fields(args, problem, reference, region, policy,
                                        res.T_certified, witness, progress))
@@ -213,6 +216,115 @@ def run(args) -> int:
         status = 1
     if not args.json:
         print(_report(out))
+    from etverify.verdicts import _jsonable
+
+    print(json.dumps(_jsonable(out)))
+    return status
+
+
+def _sweep_trigger(args, sweep_cfg: dict) -> None:
+    """The sweep's triggering rule is the default; an explicit ``--trigger`` must agree."""
+    used = trigger_spec(sweep_cfg.get("trigger", "static"), sweep_cfg.get("eta_rate"),
+                        sweep_cfg.get("theta"), sweep_cfg.get("trigger_period"),
+                        rules_using=(sweep_cfg.get("trigger", "static"),
+                                     *(sweep_cfg.get("compare_triggers") or ())))
+    given = spec_from_args(args) if args.trigger is not None else None
+    if given is not None and given.rule != used.rule:
+        raise InputError("trigger", f"the sweep's rule {used.rule!r}", given.rule)
+    if given is None:
+        args.trigger = used.rule
+    for name, value in used.params().items():
+        flag = {"eta_rate": "eta_rate", "theta": "theta", "period": "period"}[name]
+        mine = getattr(args, flag)
+        if mine is not None and float(mine) != float(value):
+            raise InputError(flag.replace("_", "-"), f"the sweep's {name} {value!r}", mine)
+        setattr(args, flag, value)
+
+
+def _sweep_fields(args, table: dict, T: float, bound, tol: float = 0.0) -> dict:
+    """The sweep's observed minimum gap against the bound ``T`` (``bound``: None when no
+    bound is given), and the trajectory that breaks it (by more than ``tol`` s)."""
+    gaps = table["min_inter_event"]
+    finite = np.isfinite(gaps)
+    observed = float(np.min(gaps[finite])) if np.any(finite) else math.inf
+    out = {"sweep": str(args.sweep), "sweep_trajectories": int(len(gaps)),
+           "observed_min": observed if math.isfinite(observed) else None,
+           "ratio": observed / T if T > 0 and math.isfinite(observed) else None,
+           "sound_on_sweep": bool(observed >= T - tol and bound is not None)}
+    if observed < T - tol:
+        i = int(np.argmin(np.where(finite, gaps, np.inf)))
+        out["counterexample"] = {
+            "trajectory": i, "x0": table["x0"][i].tolist(), "phase": float(table["phase"][i]),
+            "event_index": int(table["min_inter_event_index"][i]), "gap": float(gaps[i])}
+    return out
+
+
+# Why the static certificate bounds the dynamic rule (docs/theory.md section 10), and where
+# the argument stops.
+DYNAMIC_BASIS = (
+    "dynamic bound = the static certified bound, by construction: from the same event state "
+    "(and the same L_i) the two rules hold the same control, and the dynamic rule fires only "
+    "where g <= -eta/theta <= 0, i.e. where the static condition eqn:trig_con holds, so no "
+    "earlier than the static rule; and its event states lie in the static certificate's set "
+    "V(xt) <= V_bar, since eta >= 0 and V + eta does not increase where ||xt|| >= r: "
+    "V <= V + eta <= V(xt(t_0)) <= V_bar (docs/theory.md section 10)")
+DYNAMIC_GAP = (
+    "the event-state argument covers every event until the trajectory first leaves the r-ball "
+    "again after entering it; after such an exit V + eta <= alpha2(r) + eta(exit), which this "
+    "certificate does not bound by V_bar (a bound on eta would be needed): for those events "
+    "the dynamic bound rests on V <= V_bar there, not proved")
+
+
+def _dynamic_fields(spec, out: dict) -> dict:
+    """The dynamic rule's bound: the static certificate's (see :data:`DYNAMIC_BASIS`)."""
+    static_guarantee = out["guarantee"]
+    guarantee = "none" if static_guarantee == "none" else "conditional"
+    return {"T_certified_static": out["T_certified"], "guarantee_static": static_guarantee,
+            "T_certified": out["T_certified"], "guarantee": guarantee,
+            "dynamic_at_least_static": True, "dynamic_basis": DYNAMIC_BASIS,
+            "dynamic_condition": DYNAMIC_GAP}
+
+
+def _petc(args, spec, problem, reference, region, policy: str, table) -> int:
+    """PETC: events lie on the sample grid, so every inter-event time is at least the period
+    ``h`` (by construction); the largest period keeping eqn:Vdot_neg between samples is not
+    certified here, and the static certificate does not bound PETC (its event states may
+    leave ``V <= V_bar``)."""
+    from etverify.engine._config import EngineConfig
+
+    h = spec.period
+    out = {
+        "problem": problem.name, "reference": reference.name, "L_policy": policy,
+        "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
+                   "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
+                   "horizon": region.horizon},
+        "trigger": {"rule": "petc", "period": h, "label": spec.label()},
+        "T_certified": h, "guarantee": "by construction",
+        "T_basis": "PETC evaluates eqn:trig_con only at t = k h, so events lie on that grid "
+                   "and t_{i+1} - t_i >= h; nothing else is certified",
+        "period_certified": None,
+        "period_note": "not certified: the largest period h for which checking eqn:trig_con "
+                       "(with a stricter sigma_check < sigma) at the samples keeps eqn:Vdot_neg "
+                       "between them is not computed; the static rule's certified bound does "
+                       "not apply to PETC (between samples V may increase, so event states may "
+                       "leave V <= V_bar)",
+    }
+    status = 0
+    if table is not None:
+        # the grid's instants are k h in floating point: gaps may fall short of h by rounding
+        out.update(_sweep_fields(args, table, h, h, tol=4 * EngineConfig().event_tol))
+        if not out["sound_on_sweep"]:
+            status = 1
+    if not args.json:
+        lines = [f"certify {out['problem']}/{out['reference']} (L {policy}), trigger "
+                 f"{spec.label()}",
+                 f"  T_certified = h = {h:g} s (by construction: {out['T_basis']})",
+                 f"  certified period: not certified ({out['period_note']})"]
+        if "observed_min" in out:
+            obs = "n/a" if out["observed_min"] is None else f"{out['observed_min']:.6g} s"
+            lines.append(f"  sweep {out['sweep']}: observed minimum inter-event time {obs} over "
+                         f"{out['sweep_trajectories']} trajectories")
+        print("\n".join(lines))
     from etverify.verdicts import _jsonable
 
     print(json.dumps(_jsonable(out)))
@@ -229,6 +341,7 @@ def _report(o: dict) -> str:
         f"phases [{reg['phase_lo']:g}, {reg['phase_hi']:g}], events in [0, {reg['horizon']:g}] s",
         f"  event states: V(xt) <= {o['V_bar']:.6g}, ||xt(t_0)|| <= {o['R0_max']:.6g}",
         _bound_line(o, xt, b),
+        *_dynamic_lines(o),
         f"  bound at box centres {o['T_centres']:.6g} s; "
         f"{'converged' if o['converged'] else 'stopped by the budget'} after {o['rounds']} "
         f"rounds, {o['boxes']} boxes, {o['seconds']:.1f} s",
@@ -252,14 +365,30 @@ def _report(o: dict) -> str:
     return "\n".join(lines)
 
 
+def _dynamic_lines(o: dict) -> list[str]:
+    if "dynamic_basis" not in o:
+        return []
+    return [f"  trigger {o['trigger']['label']}: certified dynamic bound >= certified static "
+            f"bound ({o['T_certified_static']:.6g} s, {o['guarantee_static']}) holds by "
+            f"construction; guarantee {o['guarantee']}",
+            f"    why: {o['dynamic_basis']}",
+            f"    condition: {o['dynamic_condition']}"]
+
+
 def _bound_line(o: dict, xt: str, b: dict) -> str:
     where = (f"(attained on xt in {xt}, reference time [{b['reference_time_lo']:.4g}, "
              f"{b['reference_time_hi']:.4g}])")
     if o["guarantee"] == "none":
         return (f"  NO GUARANTEE: a premise is FALSIFIED (below); the search's bound "
                 f"{o['T_search']:.6g} s {where} rests on it and is not a certificate")
-    label = "T_certified" if o["guarantee"] == "certified" else \
-        "T_certified (CONDITIONAL on the UNKNOWN premise below)"
+    if "dynamic_basis" in o:
+        label = ("T_certified (dynamic rule; CONDITIONAL on the condition below"
+                 + (" and the UNKNOWN premise" if o["guarantee_static"] != "certified" else "")
+                 + ")")
+    elif o["guarantee"] == "certified":
+        label = "T_certified"
+    else:
+        label = "T_certified (CONDITIONAL on the UNKNOWN premise below)"
     return f"  {label} = {o['T_certified']:.6g} s   {where}"
 
 

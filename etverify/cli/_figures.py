@@ -1,5 +1,7 @@
 """``etverify figures``: the paper's Figure 1 regenerated, the same plots for any problem
-(``--problem P [--reference R] [--x0=...] [--phase PHI]``), or the plots of a sweep folder."""
+(``--problem P [--reference R] [--x0=...] [--phase PHI]``), or the plots of a sweep folder.
+``--trigger dynamic|petc`` (with ``--eta-rate``/``--theta`` or ``--period``) simulates the
+traces with that rule instead of the paper's (file stems ``..._<rule>``)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,8 @@ import time
 from pathlib import Path
 
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.errors import InputError
+from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
 
 
 def register(subparsers):
@@ -36,6 +40,7 @@ def register(subparsers):
     p.add_argument("--no-resimulate", action="store_true",
                    help="with --sweep: skip the inter-event time vs ||xt|| plot, which "
                    "re-simulates a few of the sweep's trajectories")
+    add_trigger_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
 
@@ -44,6 +49,10 @@ def run(args) -> int:
     from etverify import figures
 
     start = time.perf_counter()
+    trigger = spec_from_args(args)  # the rule of the simulated traces (docs/theory.md sec. 10)
+    if args.sweep is not None and args.trigger is not None:
+        raise InputError("trigger", "no --trigger with --sweep (the sweep's own rule is used)",
+                         args.trigger)
     if args.sweep is not None:
         out = Path(args.out) if args.out is not None else Path(args.sweep) / "figures"
         paths = figures.sweep_figures(args.sweep, out, resimulate=not args.no_resimulate)
@@ -56,10 +65,10 @@ def run(args) -> int:
         x0 = None if args.x0 is None else parse_vector(args.x0, problem.n, "x0")
         out = Path(args.out) if args.out is not None else Path("figures")
         paths = figures.problem_figures(problem, reference, out, x0=x0, phase=args.phase,
-                                        horizon=args.horizon)
+                                        horizon=args.horizon, trigger=trigger)
     else:
         out = Path(args.out) if args.out is not None else Path("figures")
-        paths = figures.builtin_figures(out, horizon=args.horizon)
+        paths = figures.builtin_figures(out, horizon=args.horizon, trigger=trigger)
     for path in paths:
         print(path)
     if not args.quiet:

@@ -162,10 +162,13 @@ def plot_tracking(trace: TrackingTrace, r: float, r1: float, title: str,
     return fig
 
 
-def simulate_figure1(problem, horizon: float = 10.0, trace_length: int | None = None) -> dict:
+def simulate_figure1(problem, horizon: float = 10.0, trace_length: int | None = None,
+                     trigger=None) -> dict:
     """The two traced rollouts of Figure 1: ``{"case1": Rollout, "case2": Rollout}``.
 
-    Adaptive L (Remark rem:Li), the problem's own ``x0``, phase 0, ``horizon`` seconds.
+    Adaptive L (Remark rem:Li), the problem's own ``x0``, phase 0, ``horizon`` seconds;
+    ``trigger``: a :class:`~etverify.sweep._trigger.TriggerSpec` (None: the paper's static
+    rule, eqn:trig_con).
     """
     from etverify.engine._config import EngineConfig
     from etverify.engine._driver import simulate, trace_length_for
@@ -174,17 +177,22 @@ def simulate_figure1(problem, horizon: float = 10.0, trace_length: int | None = 
         trace_length = trace_length_for(horizon, EngineConfig().step)
     config = EngineConfig(horizon=float(horizon), L_policy="adaptive", max_events=4096,
                           trace_length=trace_length)
+    if trigger is not None:
+        config = trigger.engine(config)
     return {case: simulate(problem, case, np.asarray(problem.x0)[None, :], np.zeros(1), config)
             for case in ("case1", "case2")}
 
 
-def figure1_panels(problem, rollouts: Mapping[str, object]) -> dict[str, Figure]:
+def figure1_panels(problem, rollouts: Mapping[str, object],
+                   rule_label: str | None = None) -> dict[str, Figure]:
     """Figure 1 (a) Case I, (b) Case II, (c) Case I zoomed, from :func:`simulate_figure1`.
 
     The zoom (c) shows Case I from 1 s before the first entry into the r-ball to the end,
     with the y axis cut to the neighbourhood of ``r`` and ``r1`` (taller ``W_i^T|e|`` spikes
-    leave the top of the axes).
+    leave the top of the axes). ``rule_label``: a triggering rule other than the paper's,
+    named in the titles.
     """
+    tag = f" [{rule_label}]" if rule_label else ""
     scale = problem.trigger_weight_scale
     r, r1 = float(problem.r), float(problem.r1)
     figs = {}
@@ -192,7 +200,7 @@ def figure1_panels(problem, rollouts: Mapping[str, object]) -> dict[str, Figure]
         rollout = rollouts[key]
         _check_trace_complete(rollout, key)
         trace = trace_from_rollout(rollout, 0, scale)
-        figs[key] = plot_tracking(trace, r, r1, f"Figure 1{label} {_CASE_TITLES[key]}",
+        figs[key] = plot_tracking(trace, r, r1, f"Figure 1{label} {_CASE_TITLES[key]}{tag}",
                                   t_entry=float(rollout.t_first_entry[0]))
     rollout = rollouts["case1"]
     trace = trace_from_rollout(rollout, 0, scale)
@@ -202,7 +210,7 @@ def figure1_panels(problem, rollouts: Mapping[str, object]) -> dict[str, Figure]
     window = trace.t >= t_lo
     xt_min = float(np.min(trace.xt[window]))
     figs["case1_zoom"] = plot_tracking(
-        trace, r, r1, "Figure 1(c) Case I, zoom: the error stays inside the $r_1$-ball",
+        trace, r, r1, "Figure 1(c) Case I, zoom: the error stays inside the $r_1$-ball" + tag,
         t_range=(t_lo, t_end), y_range=(xt_min / 6.0, 2.0 * r1), t_entry=t_entry)
     return figs
 
@@ -231,26 +239,37 @@ def paper_figure_1(out_dir: str | Path, horizon: float = 10.0, problem=None) -> 
     return write_figure1(problem, simulate_figure1(problem, horizon), out_dir)
 
 
-def builtin_figures(out_dir: str | Path, horizon: float = 10.0, problem=None) -> list[Path]:
+def builtin_figures(out_dir: str | Path, horizon: float = 10.0, problem=None,
+                    trigger=None) -> list[Path]:
     """``etverify figures`` without ``--sweep``: Figure 1 and the Case I L-policy comparison.
 
     Writes what :func:`paper_figure_1` writes, then ``case1_gap_vs_xt`` (:func:`plot_gap_vs_xt`
     for the paper's Case I trajectory, adaptive against constant L; one more simulation).
-    **Returns:** the written paths (PNG before PDF per figure).
+    ``trigger``: a :class:`~etverify.sweep._trigger.TriggerSpec`; another rule than the static
+    one is simulated instead, named in the titles, and each file stem gets ``_<rule>``
+    (the paper's files are not overwritten). **Returns:** the written paths (PNG before PDF
+    per figure).
     """
     problem = _default_problem(problem)
-    rollouts = simulate_figure1(problem, horizon)
-    paths = write_figure1(problem, rollouts, out_dir)
-    fig = case1_policy_figure(problem, rollouts["case1"], simulate_case1_constant(problem, horizon))
-    return paths + save_figure(fig, out_dir, EXTRA_STEMS["case1_gap_vs_xt"])
+    other = trigger is not None and trigger.rule != "static"
+    suffix = f"_{trigger.rule}" if other else ""
+    rollouts = simulate_figure1(problem, horizon, trigger=trigger)
+    paths = write_figure1(problem, rollouts, out_dir, suffix=suffix,
+                          rule_label=trigger.label() if other else None)
+    fig = case1_policy_figure(problem, rollouts["case1"],
+                              simulate_case1_constant(problem, horizon, trigger))
+    return paths + save_figure(fig, out_dir, EXTRA_STEMS["case1_gap_vs_xt"] + suffix)
 
 
-def simulate_case1_constant(problem, horizon: float = 10.0):
-    """The paper's Case I trajectory with constant ``L_i = L_0``, traced."""
+def simulate_case1_constant(problem, horizon: float = 10.0, trigger=None):
+    """The paper's Case I trajectory with constant ``L_i = L_0``, traced (with ``trigger``,
+    a :class:`~etverify.sweep._trigger.TriggerSpec`, or the static rule)."""
     from etverify.engine._driver import simulate
 
-    return simulate(problem, "case1", np.asarray(problem.x0)[None, :], np.zeros(1),
-                     traced_config(horizon, "constant"))
+    config = traced_config(horizon, "constant")
+    if trigger is not None:
+        config = trigger.engine(config)
+    return simulate(problem, "case1", np.asarray(problem.x0)[None, :], np.zeros(1), config)
 
 
 def case1_policy_figure(problem, adaptive_rollout, constant_rollout) -> Figure:
@@ -274,12 +293,14 @@ def _default_problem(problem):
     return problem
 
 
-def write_figure1(problem, rollouts, out_dir) -> list[Path]:
-    """Figure 1 (a), (b), (c) from traced rollouts ``{"case1": ..., "case2": ...}``."""
-    figs = figure1_panels(problem, rollouts)
+def write_figure1(problem, rollouts, out_dir, suffix: str = "",
+                  rule_label: str | None = None) -> list[Path]:
+    """Figure 1 (a), (b), (c) from traced rollouts ``{"case1": ..., "case2": ...}`` (file
+    stems with ``suffix``, titles naming ``rule_label``)."""
+    figs = figure1_panels(problem, rollouts, rule_label)
     paths: list[Path] = []
     for key, stem in FIGURE1_STEMS.items():
-        paths += save_figure(figs[key], out_dir, stem)
+        paths += save_figure(figs[key], out_dir, stem + suffix)
     return paths
 
 

@@ -26,23 +26,27 @@ from etverify.figures._paper import gaps_from_trace, plot_tracking, trace_from_r
 from etverify.figures._sweep_plots import plot_gap_vs_xt
 
 
-def _config(horizon: float, policy: str, max_events: int, step: float | None):
+def _config(horizon: float, policy: str, max_events: int, step: float | None, trigger=None):
     from etverify.engine._config import EngineConfig
 
     step = EngineConfig().step if step is None else float(step)
-    return EngineConfig(horizon=float(horizon), step=step, L_policy=policy,
-                        max_events=int(max_events),
-                        trace_length=math.ceil(horizon / step) + int(max_events) + 64).validated()
+    config = EngineConfig(horizon=float(horizon), step=step, L_policy=policy,
+                          max_events=int(max_events),
+                          trace_length=math.ceil(horizon / step) + int(max_events) + 64)
+    if trigger is not None:
+        config = trigger.engine(config)
+    return config.validated()
 
 
 def _traced(problem, reference, x0, phase: float, horizon: float, policy: str,
-            step: float | None, max_events: int):
+            step: float | None, max_events: int, trigger=None):
     """One traced rollout; the event buffer doubles (up to 16x) until the run fits in it."""
     from etverify.engine._driver import simulate
 
     for _ in range(5):
         ro = simulate(problem, reference, np.asarray(x0, np.float64)[None, :],
-                      np.array([float(phase)]), _config(horizon, policy, max_events, step))
+                      np.array([float(phase)]),
+                      _config(horizon, policy, max_events, step, trigger))
         if float(ro.t_end[0]) >= horizon - 1e-9 and int(ro.n_events[0]) < max_events:
             return ro
         max_events *= 2
@@ -56,13 +60,15 @@ def _stem(text: str) -> str:
 
 def problem_figures(problem, reference, out_dir: str | Path, *, x0=None, phase: float = 0.0,
                     horizon: float = 10.0, step: float | None = None,
-                    max_events: int = 4096) -> list[Path]:
+                    max_events: int = 4096, trigger=None) -> list[Path]:
     """The trace and the adaptive-vs-constant gap plot of one trajectory (module docstring).
 
     **Arguments:** ``reference``: a name or a :class:`Reference` of ``problem``; ``x0``: the
     plant's initial state (default ``problem.x0``); ``phase``: the reference's phase (s);
     ``horizon``, ``step``: simulated time and RK4 step (s); ``max_events``: the first event
-    buffer (doubled while a run overflows it).
+    buffer (doubled while a run overflows it); ``trigger``: a
+    :class:`~etverify.sweep._trigger.TriggerSpec` (None: the static rule, eqn:trig_con); another
+    rule is named in the titles and its stems end in ``_<rule>``.
 
     **Returns:** the written paths, PNG before PDF, trace first.
     """
@@ -71,17 +77,23 @@ def problem_figures(problem, reference, out_dir: str | Path, *, x0=None, phase: 
     x0 = np.asarray(problem.x0 if x0 is None else x0, np.float64).reshape(-1)
     if x0.shape != (problem.n,) or not np.all(np.isfinite(x0)):
         raise InputError("x0", f"{problem.n} finite numbers", x0.tolist())
-    adaptive = _traced(problem, reference, x0, phase, horizon, "adaptive", step, max_events)
-    constant = _traced(problem, reference, x0, phase, horizon, "constant", step, max_events)
+    adaptive = _traced(problem, reference, x0, phase, horizon, "adaptive", step, max_events,
+                       trigger)
+    constant = _traced(problem, reference, x0, phase, horizon, "constant", step, max_events,
+                       trigger)
+    other = trigger is not None and trigger.rule != "static"
+    tag, suffix = (f" [{trigger.label()}]", f"_{trigger.rule}") if other else ("", "")
     r, r1 = float(problem.r), float(problem.r1)
     where = f"x0 = {np.array2string(x0, precision=3, separator=', ')}, phase {phase:g}"
     trace = trace_from_rollout(adaptive, 0, problem.trigger_weight_scale)
-    fig = plot_tracking(trace, r, r1, f"{problem.name} / {reference.name}: {where}",
+    fig = plot_tracking(trace, r, r1, f"{problem.name} / {reference.name}: {where}{tag}",
                         t_entry=float(adaptive.t_first_entry[0]))
     stem = f"{_stem(problem.name)}_{_stem(reference.name)}"
-    paths = save_figure(fig, out_dir, f"{stem}_trace")
+    trace_stem, gap_stem = f"{stem}_trace{suffix}", f"{stem}_gap_vs_xt{suffix}"
+    paths = save_figure(fig, out_dir, trace_stem)
     series = {"adaptive": gaps_from_trace(trace_from_rollout(adaptive, 0)),
               "constant": gaps_from_trace(trace_from_rollout(constant, 0))}
     fig = plot_gap_vs_xt(series, r, title=f"{problem.name} / {reference.name}: inter-event "
-                         "time vs $\\|\\tilde{x}\\|$ at the event, adaptive vs constant $L_i$")
-    return paths + save_figure(fig, out_dir, f"{stem}_gap_vs_xt")
+                         "time vs $\\|\\tilde{x}\\|$ at the event, adaptive vs constant $L_i$"
+                         + tag)
+    return paths + save_figure(fig, out_dir, gap_stem)

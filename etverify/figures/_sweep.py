@@ -114,9 +114,10 @@ def _resimulate_gaps(summary: dict, table: dict, k: int = 6) -> tuple[dict, int]
     order = np.argsort(np.where(np.isfinite(key), key, np.inf), kind="stable")
     pick = np.unique(order[np.linspace(0, len(order) - 1, min(k, len(order))).astype(int)])
     out = {}
+    spec = _sweep_trigger(summary)
     for policy in ("adaptive", "constant"):
         ro = simulate(problem, reference, x0[pick], phase[pick],
-                      traced_config(horizon, policy, step))
+                      spec.engine(traced_config(horizon, policy, step)))
         xs, gs = [], []
         for b in range(len(pick)):
             xt, gap = gaps_from_trace(trace_from_rollout(ro, b))
@@ -124,6 +125,15 @@ def _resimulate_gaps(summary: dict, table: dict, k: int = 6) -> tuple[dict, int]
             gs.append(gap)
         out[policy] = (np.concatenate(xs), np.concatenate(gs))
     return out, len(pick)
+
+
+def _sweep_trigger(summary: dict):
+    """The sweep's checked triggering rule (static for a folder written before rules)."""
+    from etverify.sweep._trigger import trigger_spec
+
+    t = summary.get("trigger") or {}
+    return trigger_spec(t.get("rule", "static"), t.get("eta_rate"), t.get("theta"),
+                        t.get("period"))
 
 
 def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,
@@ -141,6 +151,8 @@ def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,
     horizon = s.get("config", {}).get("horizon")
     label = f"{prob.get('name', '?')} / {prob.get('reference', '?')}, " \
             f"{s.get('n_trajectories', len(tab.get('index', [])))} trajectories"
+    if (s.get("trigger") or {}).get("rule", "static") != "static":
+        label += f", {s['trigger']['label']}"
     figs: dict[str, Figure] = {}
 
     min_gap = _column(tab, "min_inter_event")
