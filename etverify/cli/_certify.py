@@ -15,6 +15,14 @@ Method and soundness: docs/certify.md.
 
 ``--witness FILE`` or ``--falsify-budget S`` add the bracket ``[T_certified, witness]``
 (etverify/cli/_bracket.py, docs/falsify.md).
+
+``--trigger dynamic [--eta-rate L --theta TH]``: the static certificate is computed and reported
+as the dynamic rule's bound (dynamic >= static by construction, docs/theory.md section 10),
+with ``guarantee`` ``"conditional"`` on the events after a re-exit from the r-ball (where the
+event-state argument stops; ``dynamic_basis``, ``dynamic_condition``). ``--trigger petc
+--period H``: ``T_certified = H`` by construction (events on the grid ``k H``), no branch and
+bound, and ``period_certified`` null ("not certified"). With ``--sweep`` the sweep's rule is
+the default, and an explicit one must agree.
 """
 
 from __future__ import annotations
