@@ -234,6 +234,11 @@ def test_comparison_same_sample_each_rule_as_the_engine(tmp_path):
     # resumed: every chunk of every rule reused
     again = run_sweep(cfg, max_chunks=0)
     assert again.summary["trigger_comparison"] == comp
+    # etverify figures --sweep draws it again (PNG + PDF), one outline per rule
+    from etverify.figures import sweep_figures
+
+    paths = sweep_figures(out, tmp_path / "figs", resimulate=False)
+    assert {"trigger_comparison.png", "trigger_comparison.pdf"} <= {p.name for p in paths}
 
 
 def test_compare_flag(tmp_path):

@@ -34,6 +34,7 @@ from etverify.figures._sweep_plots import (
     plot_inter_event_distribution,
     plot_periodic_vs_event,
     plot_T_vs_min_gap,
+    plot_trigger_comparison,
     plot_update_rates,
 )
 
@@ -60,6 +61,7 @@ __all__ = [
     "plot_inter_event_distribution",
     "plot_periodic_vs_event",
     "plot_tracking",
+    "plot_trigger_comparison",
     "plot_update_rates",
     "problem_figures",
     "save_figure",

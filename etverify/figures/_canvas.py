@@ -32,6 +32,7 @@ SWEEP_STEMS = {
     "entry": "sweep_entry_time",
     "gap_vs_xt": "sweep_gap_vs_xt",
     "periodic": "sweep_periodic_vs_event",
+    "triggers": "trigger_comparison",  # a sweep with trigger.compare (also the sweep's own)
 }
 
 _COLORS = {

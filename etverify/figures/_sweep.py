@@ -19,6 +19,7 @@ from etverify.figures._sweep_plots import (
     plot_inter_event_distribution,
     plot_periodic_vs_event,
     plot_T_vs_min_gap,
+    plot_trigger_comparison,
     plot_update_rates,
 )
 
@@ -189,6 +190,14 @@ def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,
             figs["gap_vs_xt"] = plot_gap_vs_xt(
                 series, r, title="Inter-event time vs $\\|\\tilde{x}\\|$ at the event "
                 f"({k} trajectories of the sweep, re-run)")
+    comp = s.get("trigger_comparison") or {}
+    if comp and data.inter_event is not None and all(
+            f"counts_{r}" in data.inter_event and f"n_events_{r}" in tab for r in comp):
+        figs["triggers"] = plot_trigger_comparison(
+            data.inter_event["edges"],
+            {v["label"]: data.inter_event[f"counts_{r}"] for r, v in comp.items()},
+            {v["label"]: tab[f"n_events_{r}"] for r, v in comp.items()},
+            title=f"Triggering rules on the same initial states and phases ({label})")
     pb = s.get("periodic_baseline")
     if "n_events" in tab:
         pb = pb or {}

@@ -64,7 +64,9 @@ def _scope(cfg, N) -> str:
 # section 10), in the check's evidence.
 _RULE_NOTES = {
     ("a", "dynamic"): "the static rule's T bounds the dynamic rule's inter-event times too: "
-                      "from the same event state it fires no earlier (docs/theory.md section 10)",
+                      "from the same event state it fires no earlier; proved for the events up "
+                      "to the first exit from the r-ball after an entry, where V may leave the "
+                      "set T is computed on (docs/theory.md section 10)",
     ("b", "dynamic"): "not implied by the theory for the dynamic rule: V + eta, not V, "
                       "decreases, and V may exceed alpha2(r) by eta after leaving the r-ball; "
                       "an observation",
