@@ -211,7 +211,7 @@ def config_from_dict(data: dict, overrides: dict | None = None) -> SweepConfig:
 
         rules = (overrides["trigger"],) + tuple(overrides.get(
             "compare_triggers", values.get("compare_triggers")) or ())
-        used = {p for r in rules for p in USES[r]}
+        used = {p for r in rules for p in USES.get(r, ())}  # (a bad rule: validate says so)
         for fname, pname in _TRIGGER_PARAMS.items():
             if pname not in used:
                 values.pop(fname, None)
