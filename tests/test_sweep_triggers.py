@@ -169,9 +169,9 @@ def test_resume_refuses_chunks_of_another_rule(tmp_path):
 
 
 def test_dynamic_decrease_is_that_of_V_plus_eta(tmp_path):
-    """Case I: V + eta decreases with margin (docs/theory.md section 10; V alone does not:
-    the V-only margin of the dynamic rule from x0 = (5, -1) is +0.071, where the check on
-    V + eta would pass a V-only engine margin only by mistake)."""
+    """Case I: V + eta decreases with margin (docs/theory.md section 10). V alone does not:
+    measured before the engine's margin included eta', the dynamic rule's V-only margin from
+    x0 = (5, -1) was +0.071, so this test fails on a V-only margin."""
     cfg = config_from_dict(_doc({"rule": "dynamic"}, out=str(tmp_path / "d"), horizon=4.0))
     c = run_sweep(cfg).summary["checks"]["c_decrease"]
     assert c["status"] != FALSIFIED
