@@ -19,6 +19,7 @@ from etverify.figures._sweep_plots import (
     plot_inter_event_distribution,
     plot_periodic_vs_event,
     plot_T_vs_min_gap,
+    plot_trigger_comparison,
     plot_update_rates,
 )
 
@@ -114,9 +115,10 @@ def _resimulate_gaps(summary: dict, table: dict, k: int = 6) -> tuple[dict, int]
     order = np.argsort(np.where(np.isfinite(key), key, np.inf), kind="stable")
     pick = np.unique(order[np.linspace(0, len(order) - 1, min(k, len(order))).astype(int)])
     out = {}
+    spec = _sweep_trigger(summary)
     for policy in ("adaptive", "constant"):
         ro = simulate(problem, reference, x0[pick], phase[pick],
-                      traced_config(horizon, policy, step))
+                      spec.engine(traced_config(horizon, policy, step)))
         xs, gs = [], []
         for b in range(len(pick)):
             xt, gap = gaps_from_trace(trace_from_rollout(ro, b))
@@ -124,6 +126,15 @@ def _resimulate_gaps(summary: dict, table: dict, k: int = 6) -> tuple[dict, int]
             gs.append(gap)
         out[policy] = (np.concatenate(xs), np.concatenate(gs))
     return out, len(pick)
+
+
+def _sweep_trigger(summary: dict):
+    """The sweep's checked triggering rule (static for a folder written before rules)."""
+    from etverify.sweep._trigger import trigger_spec
+
+    t = summary.get("trigger") or {}
+    return trigger_spec(t.get("rule", "static"), t.get("eta_rate"), t.get("theta"),
+                        t.get("period"))
 
 
 def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,
@@ -141,6 +152,8 @@ def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,
     horizon = s.get("config", {}).get("horizon")
     label = f"{prob.get('name', '?')} / {prob.get('reference', '?')}, " \
             f"{s.get('n_trajectories', len(tab.get('index', [])))} trajectories"
+    if (s.get("trigger") or {}).get("rule", "static") != "static":
+        label += f", {s['trigger']['label']}"
     figs: dict[str, Figure] = {}
 
     min_gap = _column(tab, "min_inter_event")
@@ -177,6 +190,14 @@ def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,
             figs["gap_vs_xt"] = plot_gap_vs_xt(
                 series, r, title="Inter-event time vs $\\|\\tilde{x}\\|$ at the event "
                 f"({k} trajectories of the sweep, re-run)")
+    comp = s.get("trigger_comparison") or {}
+    if comp and data.inter_event is not None and all(
+            f"counts_{r}" in data.inter_event and f"n_events_{r}" in tab for r in comp):
+        figs["triggers"] = plot_trigger_comparison(
+            data.inter_event["edges"],
+            {v["label"]: data.inter_event[f"counts_{r}"] for r, v in comp.items()},
+            {v["label"]: tab[f"n_events_{r}"] for r, v in comp.items()},
+            title=f"Triggering rules on the same initial states and phases ({label})")
     pb = s.get("periodic_baseline")
     if "n_events" in tab:
         pb = pb or {}
