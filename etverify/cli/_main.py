@@ -18,6 +18,7 @@ COMMANDS = (
     "etverify.cli._figures",
     "etverify.cli._certify",
     "etverify.cli._falsify",
+    "etverify.cli._timing_map",
 )
 
 

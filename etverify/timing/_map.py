@@ -43,7 +43,13 @@ from etverify.certify._search import _keep_fn, initial_set_bounds
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
 from etverify.timing._partition import Cells, cells_meeting, partition
-from etverify.timing._upper import UpperGrid, UpperOut, upper_grid, upper_kernel
+from etverify.timing._upper import (
+    UpperGrid,
+    UpperOut,
+    threshold_upper_table,
+    upper_grid,
+    upper_kernel,
+)
 
 _TIME_PAD = 1e-12  # relative pad of the next event's reference-time range (float sums)
 
@@ -161,8 +167,9 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
         fn = upper_kernel(problem, reference, grid)
         t = jnp.asarray(grid.t)
         rate_j = jnp.asarray(rate)
+        table = threshold_upper_table(problem, 4.0 * rho)
         up = UpperOut(*_chunks(
-            lambda *a: fn(*a, t, rate_j, mode_I.lower, mode_I.upper),
+            lambda *a: fn(*a, t, rate_j, mode_I.lower, mode_I.upper, table),
             (C.xt_lo, C.xt_hi, C.time_lo, C.time_hi, L_lo, T_lower), 1024))
     T_upper = np.minimum(up.T_event, up.T_ball)
     say(f"T_upper: {np.isfinite(T_upper).mean():.1%} of the cells bounded")
@@ -222,7 +229,8 @@ def map_json(m: TimingMap, problem, reference) -> dict:
         "guarantee": m.guarantee, "premises": premise_summary(m.premise_verdicts),
         "V_bar": m.V_bar, "R0_max": m.R0_max, "rho": m.rho, "r": float(problem.r),
         "T_upper_cap": m.cap,
-        "grid": {"xt_edges": C.x_edges.tolist(), "reference_time_edges": C.t_edges.tolist()},
+        "grid": {"xt_edges": C.x_edges.tolist(), "reference_time_range": list(C.t_range),
+                 "box_first": C.box_first.tolist(), "box_time_cells": C.box_m.tolist()},
         "seconds": round(m.seconds, 3), "notes": list(m.notes), "cells": cells,
     }
 

@@ -48,9 +48,12 @@ import numpy as np
 
 from etverify._cache import kernel
 from etverify.bounds import interval as iv
+from etverify.bounds._affine_rules import affine_inclusion
+from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
-from etverify.certify._box import _kernels, _picard
+from etverify.certify._box import _kernels
 from etverify.certify._event_set import _reference_cells
+from etverify.loop import StaticTrigger
 
 
 class UpperGrid(NamedTuple):
@@ -84,45 +87,137 @@ class UpperOut(NamedTuple):
     win_any: np.ndarray
 
 
-def _upper_kernel(problem, reference, grid_len: int, group: int):
-    """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, L_lo, T_low, t, rate, mode_lo, mode_hi) ->
+class UpperTable(NamedTuple):
+    """Prefix maxima of upper bounds of the threshold over geometric cells of ``[r, s_max]``."""
+
+    edges: jnp.ndarray
+    prefix: jnp.ndarray
+    s_max: jnp.ndarray
+
+
+def threshold_upper_table(problem, s_max: float, cells: int = 4096) -> UpperTable:
+    """The table read by :func:`threshold_upper`: the natural inclusion of
+    ``sigma alpha3(s) / beta(s)`` over a wide interval loses the correlation of ``alpha3`` and
+    ``beta`` (for a quadratic ``V``, ``s_hi^2 / s_lo``), so the upper bound is read from
+    natural inclusions over cells of ratio ``~1.002`` and their prefix maxima (the mirror of
+    :func:`etverify.certify._box.threshold_table`)."""
+    r = float(problem.r)
+    s_max = max(float(s_max), 2.0 * r)
+    edges = np.geomspace(r, s_max, cells + 1)
+    edges[0], edges[-1] = r, s_max
+    g_I = natural_inclusion(StaticTrigger(problem).threshold)  # eqn:trig_con's right side
+    up = np.asarray(jax.jit(lambda a, b: g_I(Interval(a, b)).upper)(
+        jnp.asarray(edges[:-1]), jnp.asarray(edges[1:])))
+    up = np.where(np.isnan(up), np.inf, up)
+    return UpperTable(jnp.asarray(edges), jnp.asarray(np.maximum.accumulate(up)),
+                      jnp.float64(s_max))
+
+
+def threshold_upper(g_I, table: UpperTable, s_lo, s_hi):
+    """An upper bound of the threshold over ``[s_lo, s_hi]`` (``r <= s_lo``): the prefix
+    maximum at the cell containing ``s_hi`` (a bound over ``[r, s_hi]``); beyond ``s_max`` the
+    natural inclusion ``g_I`` over ``[max(s_lo, s_max), s_hi]`` as well."""
+    cells = table.prefix.shape[0]
+    k = jnp.clip(jnp.searchsorted(table.edges, s_hi, side="left") - 1, 0, cells - 1)
+    up = table.prefix[k]
+    tail = g_I(Interval(jnp.maximum(table.s_max, s_lo), jnp.maximum(table.s_max, s_hi))).upper
+    return jnp.where(s_hi > table.s_max, jnp.maximum(up, tail), up)
+
+
+def _displacement_maps(problem, reference):
+    """Affine inclusions (:func:`etverify.bounds._affine_rules.affine_inclusion`) of
+    ``G(z0, d) = F(z0 + d, gamma(xi(z0)))`` (the held-control flow at ``z = z0 + d``) and
+    ``e(z0, d) = xi(z0) - xi(z0 + d)`` (eqn:edef), each of one box ``[z0; d; mode]``: the
+    control and the state share ``z0``'s noise symbols, so the cancellation in ``gamma``
+    (for the spring, ``x1^3``) is kept to first order instead of doubling the width."""
+    loop = _kernels(problem, reference).model.loop
+    nz = 2 * problem.n + len(reference.exo_bounds[0])
+
+    def split(v):
+        return v[:nz], v[nz:2 * nz], v[2 * nz]
+
+    def G(v):
+        z0, d, mode = split(v)
+        return loop.flow_z(z0 + d, loop.control_z(z0, mode), mode)
+
+    def e(v):
+        z0, d, mode = split(v)
+        return loop.xi_z(z0, mode) - loop.xi_z(z0 + d, mode)
+
+    return nz, affine_inclusion(G, intersect=False), affine_inclusion(e, intersect=False)
+
+
+def _picard_d(G_I, B0: Interval, mode: Interval, Ds: Interval, h, iterations: int):
+    """A box ``D`` containing ``z(t) - z0`` over one step of length ``<= h`` from ``Ds`` (every
+    ``z0`` in ``B0``): ``Ds + [0, h] G(B0, D) subset D`` (a priori test), and whether it
+    passed."""
+    span = Interval(jnp.zeros_like(h), h)
+
+    def step(D):
+        box = Interval(jnp.concatenate([B0.lower, D.lower, mode.lower[None]]),
+                       jnp.concatenate([B0.upper, D.upper, mode.upper[None]]))
+        return iv.add(Ds, iv.mul(span, G_I(box)))
+
+    D = step(Ds)
+    grow = 0.1 * D.width() + 1e-12 * (1.0 + D.magnitude())
+    D = Interval(D.lower - grow, D.upper + grow)
+
+    def body(_, carry):
+        dl, du, ok = carry
+        Dn = step(Interval(dl, du))
+        ok_now = ok | jnp.all((Dn.lower >= dl) & (Dn.upper <= du))
+        g = 0.1 * Dn.width() + 1e-12 * (1.0 + Dn.magnitude())
+        wl = jnp.minimum(dl, Dn.lower - g)
+        wu = jnp.maximum(du, Dn.upper + g)
+        return (jnp.where(ok_now, Dn.lower, wl), jnp.where(ok_now, Dn.upper, wu), ok_now)
+
+    dl, du, ok = jax.lax.fori_loop(0, iterations, body, (D.lower, D.upper, jnp.array(False)))
+    return Interval(dl, du), ok
+
+
+def _upper_kernel(problem, reference, grid_len: int, group: int, iterations: int = 4):
+    """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, L_lo, T_low, t, rate, mode_lo, mode_hi, table) ->
     (T_event, T_ball, win_lo, win_hi, win_t0, win_t1, win_any)`` for a batch of cells."""
     model = _kernels(problem, reference).model
     n, r = problem.n, float(problem.r)
+    nz, G_I, e_I = _displacement_maps(problem, reference)
     K = grid_len - 1
     W = K // group
 
-    def one(xlo, xhi, rlo, rhi, L_lo, T_low, t, mode):
+    def one(xlo, xhi, rlo, rhi, L_lo, T_low, t, mode, table):
         B0 = Interval(jnp.concatenate([xlo, rlo]), jnp.concatenate([xhi, rhi]))
-        U = model.control(B0, mode)
         dim = L_lo.shape[0]
-        zero = jnp.zeros(dim)
+        zero = jnp.zeros(nz)
+
+        def box(D):
+            return Interval(jnp.concatenate([B0.lower, D.lower, mode.lower[None]]),
+                            jnp.concatenate([B0.upper, D.upper, mode.upper[None]]))
 
         def step(carry, k):
-            bl, bu, el, eu, valid, T_ev, T_ball = carry
+            dl, du, valid, T_ev, T_ball = carry
             t0, t1 = t[k], t[k + 1]
             h = Interval(iv.round_down(t1 - t0), iv.round_up(t1 - t0))
-            B = Interval(bl, bu)
-            Z, ok = _picard(model, B, U, mode, h.upper)
+            Ds = Interval(dl, du)
+            D, ok = _picard_d(G_I, B0, mode, Ds, h.upper, iterations)
             valid = valid & ok
-            Bn = iv.intersect(iv.add(B, iv.mul(h, model.zdot(Z, U, mode))), Z)
-            En = iv.sub(Interval(el, eu), iv.mul(h, model.xi_dot(Z, U, mode)))
-            s = iv.norm2(Bn[:n])
+            Dn = iv.intersect(iv.add(Ds, iv.mul(h, G_I(box(D)))), D)
+            e = e_I(box(Dn))
+            s = iv.norm2(iv.add(B0[:n], Dn[:n]))
             # Lower bound of L_lo^T |e| in round-to-nearest: all terms >= 0, the products and
             # the sum lose at most a relative (dim + 2) u + O(u^2) < 2 (dim + 4) u (u = 2^-53).
-            lhs = iv.round_down(jnp.sum(L_lo * En.mignitude()) * (1.0 - (dim + 4) * iv.EPS))
-            thr = model.threshold(Interval(jnp.maximum(s.lower, r), jnp.maximum(s.upper, r)))
-            fires = valid & (s.lower >= r) & (lhs > thr.upper)
+            lhs = iv.round_down(jnp.sum(L_lo * e.mignitude()) * (1.0 - (dim + 4) * iv.EPS))
+            thr = threshold_upper(model.threshold, table, jnp.maximum(s.lower, r),
+                                  jnp.maximum(s.upper, r))
+            fires = valid & (s.lower >= r) & (lhs > thr)
             inside = valid & (s.upper < r)
             counts = valid & (t1 >= T_low) & jnp.isinf(T_ev)  # before this step's success
             T_ev = jnp.where(jnp.isinf(T_ev) & fires, t1, T_ev)
             T_ball = jnp.where(jnp.isinf(T_ball) & inside, t1, T_ball)
-            carry = (Bn.lower, Bn.upper, En.lower, En.upper, valid, T_ev, T_ball)
-            return carry, (Z.lower[:n], Z.upper[:n], counts)
+            Zx = iv.add(B0[:n], D[:n])
+            return (Dn.lower, Dn.upper, valid, T_ev, T_ball), (Zx.lower, Zx.upper, counts)
 
-        init = (B0.lower, B0.upper, zero, zero, jnp.array(True), jnp.inf, jnp.inf)
-        (_, _, _, _, _, T_ev, T_ball), (zl, zu, counts) = jax.lax.scan(
-            step, init, jnp.arange(K))
+        init = (zero, zero, jnp.array(True), jnp.inf, jnp.inf)
+        (_, _, _, T_ev, T_ball), (zl, zu, counts) = jax.lax.scan(step, init, jnp.arange(K))
         c = counts[:, None]
         zl = jnp.where(c, zl, jnp.inf).reshape(W, group, n).min(1)
         zu = jnp.where(c, zu, -jnp.inf).reshape(W, group, n).max(1)
@@ -132,11 +227,12 @@ def _upper_kernel(problem, reference, grid_len: int, group: int):
         return T_ev, T_ball, zl, zu, t0, t1, cw.any(1)
 
     @jax.jit
-    def batch(xlo, xhi, th_lo, th_hi, L_lo, T_low, t, rate, mode_lo, mode_hi):
+    def batch(xlo, xhi, th_lo, th_hi, L_lo, T_low, t, rate, mode_lo, mode_hi,
+              table: UpperTable):
         rlo, rhi = _reference_cells(reference, n, rate, th_lo, th_hi)
         mode = Interval(mode_lo, mode_hi)
-        return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, None, None))(
-            xlo, xhi, rlo, rhi, L_lo, T_low, t, mode)
+        return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, None, None, None))(
+            xlo, xhi, rlo, rhi, L_lo, T_low, t, mode, table)
 
     return batch
 

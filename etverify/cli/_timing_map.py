@@ -1,0 +1,193 @@
+"""``etverify timing-map``: a certified timing map of a region (a traffic model for tracking).
+
+``etverify timing-map [--problem P] [--reference R] [--x0-box=LO:HI] [--phases LO:HI]
+[--horizon T] [--L adaptive|constant] [--cells N] [--simulate K] --out DIR [--json]``
+partitions the event-state set (tracking error x reference time) into at least ``N`` cells,
+each with a certified ``T_lower`` and ``T_upper`` on the time to the next event and the cells
+the next event state can lie in, and writes ``DIR/timing_map.json`` and
+``DIR/timing_map.png`` (``T_lower``, ``T_upper`` over ``||xt||`` and reference time with
+``K`` simulated trajectories' events, checked against the map). The last line of stdout is
+one JSON object (``cells``, ``T_upper_bounded_fraction``, ``median_upper_over_lower``,
+``guarantee``, ``check``, ``files``, ...). Exit status 0; 1 when a premise is FALSIFIED or a
+simulated event contradicts the map; 2 for bad input (nothing written). Method and format:
+docs/timing_map.md.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from etverify.cli._certify import DEFAULT_BOX, DEFAULT_PHASES, _parse_range
+from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.errors import InputError
+
+MAX_CELLS = 1_000_000
+
+
+def _cells(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"cells: expected an integer in [1, {MAX_CELLS}] (got {text!r})") from None
+    if not 1 <= value <= MAX_CELLS:
+        raise argparse.ArgumentTypeError(
+            f"cells: expected an integer in [1, {MAX_CELLS}] (got {text!r})")
+    return value
+
+
+def _count(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65536:
+        raise argparse.ArgumentTypeError(
+            f"simulate: expected an integer in [0, 65536] (got {text!r})")
+    return value
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        "timing-map", help="certified timing map: per cell of event states, bounds on the "
+        "next inter-event time and the cells the next event can reach",
+        description="Partition the event-state set (tracking error x reference time) of a "
+        "region into cells; per cell a certified T_lower (no event before it from any state "
+        "in the cell), a certified T_upper (an event, or entry into the r-ball, certainly "
+        "happens by then; null: not bounded) and the cells the next event state can lie in "
+        "(next): a traffic model for tracking (docs/timing_map.md). Writes "
+        "DIR/timing_map.json and DIR/timing_map.png. Default region: x(0) in [-5, 5]^n, "
+        "phases [0, 2 pi], horizon 10 s (certify's).")
+    add_problem_arguments(p)
+    p.add_argument("--x0-box", default=None, metavar="LO:HI",
+                   help="box of plant initial states, e.g. --x0-box=4.5,-1.5:5.5,-0.5 (write "
+                   "it with '=' for a leading minus; default [-5, 5]^n)")
+    p.add_argument("--phases", default=None, metavar="LO:HI",
+                   help="range of reference phases in radians (default 0:2pi)")
+    p.add_argument("--horizon", type=positive_float("horizon"), default=10.0,
+                   help="events t_i in [0, horizon] are covered (default 10 s)")
+    p.add_argument("--L", dest="L_policy", default="adaptive", choices=("adaptive", "constant"),
+                   help="L_i policy of the trigger (default adaptive)")
+    p.add_argument("--cells", type=_cells, default=1024,
+                   help=f"at least this many cells, an integer in [1, {MAX_CELLS}] "
+                   "(default 1024)")
+    p.add_argument("--simulate", type=_count, default=64, metavar="K",
+                   help="trajectories simulated for the figure and checked against the map "
+                   "(default 64; 0: none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated initial states")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder (timing_map.json, timing_map.png)")
+    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run)
+
+
+def _region(args, n: int):
+    from etverify.certify._region import Region
+
+    if args.x0_box is None:
+        lo, hi = np.full(n, DEFAULT_BOX[0]), np.full(n, DEFAULT_BOX[1])
+    else:
+        lo, hi = _parse_range(args.x0_box, "x0-box", n)
+    p_lo, p_hi = DEFAULT_PHASES
+    if args.phases is not None:
+        (p_lo,), (p_hi,) = _parse_range(args.phases, "phases", 1)
+    return Region(np.asarray(lo, np.float64), np.asarray(hi, np.float64), float(p_lo),
+                  float(p_hi), float(args.horizon)).validated(n)
+
+
+def run(args) -> int:
+    from etverify._fileio import atomic_write_json
+    from etverify.timing import map_json, summary, timing_map
+
+    problem, reference = problem_from_args(args)
+    region = _region(args, problem.n)
+    if args.seed < 0:
+        raise InputError("seed", "an integer >= 0", args.seed)
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError("out", "a folder (or a path where one can be made)", str(out_dir))
+    show = not (args.quiet or args.json) and sys.stderr.isatty()
+    t0 = time.perf_counter()
+
+    def progress(msg):
+        if show:
+            print(f"\r[{time.perf_counter() - t0:6.1f} s] {msg}\033[K", end="", file=sys.stderr,
+                  flush=True)
+
+    m = timing_map(problem, reference, region, policy=args.L_policy, cells=args.cells,
+                   progress=progress)
+    check = None
+    if args.simulate and not reference.has_jumps:
+        from etverify.timing._simulated import check_map
+
+        progress(f"simulating {args.simulate} trajectories")
+        rng = np.random.default_rng(args.seed)
+        x0 = rng.uniform(region.x0_lo, region.x0_hi, (args.simulate, problem.n))
+        ph = rng.uniform(region.phase_lo, region.phase_hi, args.simulate)
+        check = check_map(m, problem, reference, x0, ph)
+    if show:
+        print(file=sys.stderr)
+    doc = map_json(m, problem, reference)
+    stats = summary(m)
+    if check is not None:
+        doc["check"] = _check_dict(check)
+    from etverify.figures._canvas import figure_bytes
+    from etverify.figures._timing_map import timing_map_figure
+    from etverify.verdicts import _jsonable
+
+    png = figure_bytes(timing_map_figure(m, problem, reference, check), "png")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    from etverify._fileio import atomic_write_bytes
+
+    files = [str(atomic_write_json(out_dir / "timing_map.json", _jsonable(doc))),
+             str(atomic_write_bytes(out_dir / "timing_map.png", png))]
+    result = {"problem": problem.name, "reference": reference.name, "L_policy": m.policy,
+              "region": doc["region"], "guarantee": m.guarantee, "premises": doc["premises"],
+              **stats, "check": doc.get("check"), "notes": list(m.notes), "files": files}
+    status = 1 if m.guarantee == "none" or (check is not None and check.violations) else 0
+    if not args.json:
+        print(_report(result))
+    print(json.dumps(_jsonable(result)))
+    return status
+
+
+def _check_dict(check) -> dict:
+    d = {k: v for k, v in check._asdict().items() if k != "gaps"}
+    d["violations"] = check.violations
+    return d
+
+
+def _report(o: dict) -> str:
+    reg = o["region"]
+    box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(reg["x0_lo"], reg["x0_hi"]))
+    ratio = o["median_upper_over_lower"]
+    lines = [
+        f"timing-map {o['problem']}/{o['reference']} (L {o['L_policy']}): x(0) in {box}, "
+        f"phases [{reg['phase_lo']:g}, {reg['phase_hi']:g}], events in [0, {reg['horizon']:g}] s",
+        f"  {o['cells']} cells in {o['seconds']:.1f} s; T_lower >= {o['T_lower_min']:.4g} s; "
+        f"T_upper bounded on {o['T_upper_bounded_fraction']:.1%} of the cells, median "
+        f"T_upper / T_lower {'n/a' if ratio is None else f'{ratio:.3g}'}; guarantee "
+        f"{o['guarantee']}",
+    ]
+    for p in o["premises"]:
+        lines.append(f"  premise {p['verdict']}: {p['name']}")
+    c = o.get("check")
+    if c is not None:
+        verdict = "consistent" if c["violations"] == 0 else "CONTRADICTED"
+        lines.append(f"  simulated: {c['events']} events of {c['trajectories']} trajectories "
+                     f"checked, {c['next_checked']} transitions; {c['violations']} violations "
+                     f"({verdict})")
+    for note in o["notes"]:
+        lines.append(f"  note: {note}")
+    lines.append(f"  wrote {', '.join(o['files'])}")
+    return "\n".join(lines)
