@@ -60,6 +60,7 @@ def test_partition_lookup_matches_brute_force():
         assert c in _brute_meeting(C, p, p, t, t)
 
 
+@pytest.mark.slow
 def test_integrator_closed_form():
     """x' = u, u = -k xt held: every gap is tau* = c / (k (L1 + c)), c = sigma / 2, and the next
     event state is xt (1 - k tau*). Each cell: T_lower <= tau* <= T_event (within the grid's
@@ -96,6 +97,7 @@ def test_integrator_closed_form():
     assert checked > 100
 
 
+@pytest.mark.slow
 def test_upper_kernel_against_scipy():
     """One spring cell: from sampled states, the held-control flow (scipy) meets the trigger
     with L = L_lo (the latest it can fire: L_i >= L_lo) no later than T_event."""
@@ -159,6 +161,7 @@ def test_spring_map_sound_on_simulated_trajectories():
     assert check.violations == 0, check._replace(gaps=None)
 
 
+@pytest.mark.slow
 def test_cli_timing_map(tmp_path, capsys):
     out = tmp_path / "tm"
     assert main(["timing-map", "--x0-box=4.9,-1.1:5.1,-0.9", "--phases", "0:0.1",

@@ -14,7 +14,8 @@ from the region and every event ``t_i`` in ``[0, horizon]`` with event state
   not bounded, any cell).
 
 The premises are certify's (the claimed ``L(R)`` on ``[r, R0_max]``, the decrease of ``V``
-where ``||xt|| >= r``), checked over the same cells; ``guarantee`` as in certify.
+where ``||xt|| >= r``), checked over certify's boxes of the same event-state set;
+``guarantee`` as in certify.
 """
 
 from __future__ import annotations
@@ -37,9 +38,14 @@ from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet
 from etverify.certify import _premises
 from etverify.certify._box import BoxParams, _box_T, _kernels, threshold_table
-from etverify.certify._event_set import _reference_rate_bound, mode_hull
+from etverify.certify._event_set import _cell_edges, _reference_rate_bound, mode_hull
 from etverify.certify._region import _CHUNK, Region
-from etverify.certify._search import _keep_fn, initial_set_bounds
+from etverify.certify._search import (
+    _event_domain,
+    _keep_fn,
+    _refine_near_ball,
+    initial_set_bounds,
+)
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
 from etverify.timing._partition import Cells, cells_meeting, partition
@@ -179,12 +185,27 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
     if check_premises:
         say("checking the premises: L(R) over [r, R0_max], the decrease of V")
         premise_verdicts = tuple(_premises.finish(
-            problem, reference, jobs, (C.xt_lo, C.xt_hi, C.time_lo, C.time_hi), V_bar, rate,
-            mode_I))
+            problem, reference, jobs, _premise_boxes(problem, reference, V_bar, th_lo, th_hi),
+            V_bar, rate, mode_I))
         guarantee = _premises.guarantee(premise_verdicts)
     return TimingMap(C, T_lower, T_upper, up.T_event, up.T_ball, nxt, V_bar, R0_max, rho,
                      policy, region, float(grid.t[-1]), guarantee, premise_verdicts,
                      time.perf_counter() - t_start, tuple(notes))
+
+
+def _premise_boxes(problem, reference, V_bar: float, th_lo: float, th_hi: float,
+                   theta_cell: float = 0.25):
+    """Certify's first boxes of ``E`` (its grid, refined near the r-ball, x reference cells of
+    ``theta_cell``) for the decrease premise: the premise is about ``E``, not the map's cells,
+    and the map's cells (coarse where ``N`` is small) would leave it UNKNOWN."""
+    n = problem.n
+    per_axis = 32 if n <= 2 else max(4, int(round(1024 ** (1.0 / n))))
+    xlo, xhi, _ = _event_domain(problem, reference, V_bar, per_axis)
+    xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
+    edges = _cell_edges(th_lo, th_hi, max(1, int(math.ceil((th_hi - th_lo) / theta_cell))))
+    k = len(edges) - 1
+    return (np.repeat(xlo, k, axis=0), np.repeat(xhi, k, axis=0), np.tile(edges[:-1], len(xlo)),
+            np.tile(edges[1:], len(xlo)))
 
 
 def _next_cells(C: Cells, up: UpperOut) -> list:
