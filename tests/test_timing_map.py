@@ -212,3 +212,24 @@ def test_cli_timing_map_help(capsys):
         main(["timing-map", "--help"])
     assert exc.value.code == 0
     assert "--cells" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_replay_matches_the_engine_trace():
+    """The replayed ||xt(t_i)|| (own RK4 grid, the engine's event times) against the norms the
+    engine records at its event points (trace)."""
+    from etverify.engine import EngineConfig, simulate
+    from etverify.timing._simulated import replay
+
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(-5, 5, (4, 2))
+    ph = rng.uniform(0, 2 * math.pi, 4)
+    ro = simulate(SPRING, "case1", x0, ph, EngineConfig(horizon=3.0, trace_length=20000))
+    times = ro.event_times[:, :int(ro.n_events.max()) + 1]
+    rep = replay(SPRING, SPRING.reference("case1"), x0, ph, times, 3.0)
+    for b in range(4):
+        k = int(ro.trace_count[b])
+        s_engine = ro.trace_xt[b, :k][ro.trace_event[b, :k] == 1]
+        s_replay = np.linalg.norm(rep.xt[b, :ro.n_events[b]], axis=1)
+        assert len(s_engine) == len(s_replay) == ro.n_events[b]
+        assert np.max(np.abs(s_engine - s_replay)) <= 1e-9

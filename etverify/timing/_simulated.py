@@ -63,13 +63,14 @@ def replay(problem, reference, x0s, phases, event_times, t_end: float, h: float 
             u1 = jnp.where(hit, problem.controller(xi), u)
             ptr1 = jnp.where(hit, ptr + 1, ptr)
             slot = jnp.clip(ptr1, 0, E - 1)
-            xt_buf = jnp.where(hit, xt_buf.at[slot].set(xi[:n]), xt_buf)
+            # a conditional value at one slot (in place), not a select of the whole buffer
+            xt_buf = xt_buf.at[slot].set(jnp.where(hit, xi[:n], xt_buf[slot]))
             y2 = rk4_step(flow(u1), y1, jnp.where(hit, tb - te, 0.0))
             nxt = jnp.where(ptr1 + 1 < E, times[jnp.minimum(ptr1 + 1, E - 1)], jnp.inf)
             crowded = crowded | (hit & (nxt < tb))
             s = jnp.sqrt(jnp.sum((loop.xi_y(y2, mode)[:n]) ** 2))
             first = (ptr1 >= 0) & (s < r) & jnp.isinf(ball[slot])
-            ball = jnp.where(first, ball.at[slot].set(tb), ball)
+            ball = ball.at[slot].set(jnp.where(first, tb, ball[slot]))
             return (y2, ptr1, u1, xt_buf, ball, crowded), None
 
         init = (y0, jnp.int32(-1), jnp.zeros(m), jnp.full((E, n), jnp.nan), jnp.full(E, jnp.inf),
@@ -140,7 +141,7 @@ def check_map(m, problem, reference, x0s, phases, *, h: float = 2e-4,
     t_end = region.horizon + m.cap
     ro = simulate(problem, reference, x0s, phases,
                   EngineConfig(horizon=t_end, L_policy=m.policy))
-    times = ro.event_times
+    times = ro.event_times[:, :max(1, int(ro.n_events.max()) + 1)]
     rep = replay(problem, reference, x0s, phases, times, t_end, h)
     B, E = times.shape
     ti = times
