@@ -79,7 +79,7 @@ def main():
     print(f"  violations {c.violations}: uncovered {c.uncovered}, below T_lower "
           f"{c.below_T_lower}, above T_event {c.above_T_event}, above T_upper "
           f"{c.above_T_upper}, next missed {c.next_missed}; crowded (not replayed) "
-          f"{c.crowded}")
+          f"{c.crowded}; events not checked (the replay parted from the engine) {c.desynced}")
     print(f"  peak RSS {_common.peak_rss_mib():.0f} MiB")
 
 

@@ -157,7 +157,7 @@ def test_spring_map_sound_on_simulated_trajectories():
     ph = rng.uniform(region.phase_lo, region.phase_hi, 16)
     check = check_map(m, SPRING, SPRING.reference("case1"), x0, ph)
     assert check.events > 300
-    assert check.crowded == 0
+    assert check.crowded == 0 and check.desynced == 0
     assert check.violations == 0, check._replace(gaps=None)
 
 

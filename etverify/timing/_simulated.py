@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.engine import EngineConfig, rk4_step, simulate
-from etverify.loop import ClosedLoop
+from etverify.loop import ClosedLoop, event_L
 
 
 class Replay(NamedTuple):
@@ -32,11 +32,22 @@ class Replay(NamedTuple):
     xt: np.ndarray
     ball: np.ndarray
     crowded: np.ndarray
+    synced: np.ndarray  # (B, E): the replay is a trajectory of the loop up to this event
 
 
-def replay(problem, reference, x0s, phases, event_times, t_end: float, h: float = 2e-4) -> Replay:
+def replay(problem, reference, x0s, phases, event_times, t_end: float, h: float = 2e-4,
+           policy: str = "adaptive", tol: float = 1e-7) -> Replay:
     """Event states of trajectories whose event times the engine found (see the module
-    docstring). References with jumps of ``v`` are not replayed (``ValueError``)."""
+    docstring). References with jumps of ``v`` are not replayed (``ValueError``).
+
+    The replay follows the engine's event times, not its own trigger: where the two
+    integrations part (a trajectory that grazes the r-sphere for seconds is sensitive, and
+    the engine's RK4 step is 5x coarser), the replayed state is no longer a trajectory of the
+    loop. So the replay evaluates the event function of eqn:trig_con on its own state
+    (``g = min(h1, h2)``, ``L_i`` by ``policy``): ``synced`` is false from the first event
+    where ``g < -tol (1 + threshold)`` (no event there for the replayed state) or the first
+    grid point between events where ``g > tol (1 + threshold)`` (an event the engine did not
+    have)."""
     if reference.has_jumps:
         raise ValueError("replay: references with jumps of v are not supported")
     loop = ClosedLoop(problem, reference)
@@ -53,14 +64,26 @@ def replay(problem, reference, x0s, phases, event_times, t_end: float, h: float 
         def flow(u):
             return lambda y: loop.flow_y(y, u, mode)
 
+        def g_of(xi, xi_hold, L):
+            sn = jnp.sqrt(jnp.sum(xi[:n] ** 2))
+            h1 = loop.trigger.value(sn, xi_hold - xi, L, jnp.zeros((0,)))
+            thr = loop.trigger.threshold(jnp.maximum(sn, r))
+            return jnp.minimum(h1, sn - r), tol * (1.0 + jnp.abs(thr))
+
         def body(carry, k):
-            y, ptr, u, xt_buf, ball, crowded = carry
+            y, ptr, u, xt_buf, ball, crowded, xi_hold, L, ok, ok_buf = carry
             ta, tb = k * h, (k + 1) * h
             te = jnp.where(ptr + 1 < E, times[jnp.minimum(ptr + 1, E - 1)], jnp.inf)
             hit = (te >= ta) & (te < tb)
             y1 = rk4_step(flow(u), y, jnp.where(hit, te - ta, h))
             xi = loop.xi_y(y1, mode)
             u1 = jnp.where(hit, problem.controller(xi), u)
+            g_ev, tol_ev = g_of(xi, xi_hold, L)
+            ok = ok & ~(hit & (ptr >= 0) & (g_ev < -tol_ev))
+            s_ev = jnp.sqrt(jnp.sum(xi[:n] ** 2))
+            L_here = problem.lipschitz(jnp.maximum(s_ev, r))
+            L1 = jnp.where(hit, event_L(policy, ptr >= 0, L, L_here), L)
+            xi_hold = jnp.where(hit, xi, xi_hold)
             ptr1 = jnp.where(hit, ptr + 1, ptr)
             slot = jnp.clip(ptr1, 0, E - 1)
             # a conditional value at one slot (in place), not a select of the whole buffer
@@ -68,15 +91,23 @@ def replay(problem, reference, x0s, phases, event_times, t_end: float, h: float 
             y2 = rk4_step(flow(u1), y1, jnp.where(hit, tb - te, 0.0))
             nxt = jnp.where(ptr1 + 1 < E, times[jnp.minimum(ptr1 + 1, E - 1)], jnp.inf)
             crowded = crowded | (hit & (nxt < tb))
-            s = jnp.sqrt(jnp.sum((loop.xi_y(y2, mode)[:n]) ** 2))
+            xi2 = loop.xi_y(y2, mode)
+            s = jnp.sqrt(jnp.sum(xi2[:n] ** 2))
             first = (ptr1 >= 0) & (s < r) & jnp.isinf(ball[slot])
             ball = ball.at[slot].set(jnp.where(first, tb, ball[slot]))
-            return (y2, ptr1, u1, xt_buf, ball, crowded), None
+            ok_buf = ok_buf.at[slot].set(jnp.where(hit, ok, ok_buf[slot]))
+            g2, tol2 = g_of(xi2, xi_hold, L1)
+            nxt_t = jnp.where(ptr1 + 1 < E, times[jnp.minimum(ptr1 + 1, E - 1)], jnp.inf)
+            # between events (not at a grid point that is itself an event time)
+            ok = ok & ~((ptr1 >= 0) & (g2 > tol2) & (nxt_t > tb))
+            return (y2, ptr1, u1, xt_buf, ball, crowded, xi_hold, L1, ok, ok_buf), None
 
+        dim = problem.xi_dim
         init = (y0, jnp.int32(-1), jnp.zeros(m), jnp.full((E, n), jnp.nan), jnp.full(E, jnp.inf),
-                jnp.bool_(False))
-        (_, _, _, xt_buf, ball, crowded), _ = jax.lax.scan(body, init, jnp.arange(steps))
-        return xt_buf, ball, crowded
+                jnp.bool_(False), jnp.zeros(dim), jnp.zeros(dim), jnp.bool_(True),
+                jnp.zeros(E, bool))
+        out, _ = jax.lax.scan(body, init, jnp.arange(steps))
+        return out[3], out[4], out[5], out[9]
 
     fn = jax.jit(jax.vmap(lane))
     out = fn(jnp.asarray(x0s, jnp.float64), jnp.asarray(phases, jnp.float64),
@@ -122,6 +153,7 @@ class Check(NamedTuple):
     next_checked: int
     next_missed: int
     crowded: int
+    desynced: int  # events t_i <= horizon not checked: the replay parted from the engine
     gaps: np.ndarray  # per checked event: (||xt||, reference time, gap or nan, cell)
 
     @property
@@ -142,11 +174,13 @@ def check_map(m, problem, reference, x0s, phases, *, h: float = 2e-4,
     ro = simulate(problem, reference, x0s, phases,
                   EngineConfig(horizon=t_end, L_policy=m.policy))
     times = ro.event_times[:, :max(1, int(ro.n_events.max()) + 1)]
-    rep = replay(problem, reference, x0s, phases, times, t_end, h)
+    rep = replay(problem, reference, x0s, phases, times, t_end, h, policy=m.policy)
     B, E = times.shape
     ti = times
     tn = np.concatenate([times[:, 1:], np.full((B, 1), np.nan)], 1)
-    valid = np.isfinite(ti) & (ti <= region.horizon) & ~rep.crowded[:, None]
+    synced_next = np.concatenate([rep.synced[:, 1:], np.ones((B, 1), bool)], 1)
+    considered = np.isfinite(ti) & (ti <= region.horizon)
+    valid = considered & ~rep.crowded[:, None] & rep.synced & synced_next
     valid &= ~(ro.overflow | ro.diverged | ro.truncated)[:, None]
     bi, ei = np.nonzero(valid)
     theta = phases[bi] + ti[bi, ei]
@@ -176,4 +210,5 @@ def check_map(m, problem, reference, x0s, phases, *, h: float = 2e-4,
                  below_T_lower=int(below.sum()), above_T_event=int(above_ev.sum()),
                  above_T_upper=int(above_up.sum()), next_checked=int(nxt_ok.sum()),
                  next_missed=missed, crowded=int(rep.crowded.sum()),
+                 desynced=int((considered & ~valid).sum()),
                  gaps=np.stack([s, theta, np.where(has_next, gap, np.nan), cell], 1))
