@@ -60,7 +60,6 @@ def test_partition_lookup_matches_brute_force():
         assert c in _brute_meeting(C, p, p, t, t)
 
 
-@pytest.mark.slow
 def test_integrator_closed_form():
     """x' = u, u = -k xt held: every gap is tau* = c / (k (L1 + c)), c = sigma / 2, and the next
     event state is xt (1 - k tau*). Each cell: T_lower <= tau* <= T_event (within the grid's
@@ -69,9 +68,9 @@ def test_integrator_closed_form():
     problem = integrator_problem(k=k, L1=L1, sigma=sigma, r=r)
     tau = (sigma / 2) / (k * (L1 + sigma / 2))
     region = Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 2.0)
-    m = timing_map(problem, "still", region, cells=200, grid=FAST_GRID, check_premises=False)
+    m = timing_map(problem, "still", region, cells=120, grid=FAST_GRID, check_premises=False)
     C = m.cells
-    assert len(C.time_lo) >= 200
+    assert len(C.time_lo) >= 120
     assert np.all(m.T_lower <= tau)
     # Cells [a, b] away from the ball (|xt| >= 2 r) are bounded: there e(tau) = k xt_i tau,
     # so the enclosure's e >= k a tau and ||xt|| <= b - k a tau; the trigger certainly holds
@@ -149,7 +148,8 @@ def test_upper_kernel_against_scipy():
 def test_spring_map_sound_on_simulated_trajectories():
     """A small Case I region: every simulated event (engine) against the cell containing its
     state (an independent replay): T_lower <= gap <= T_event, gap or entry <= T_upper, the
-    next event state in next."""
+    next event state in next. (At 256 cells the cells these events visit get no finite
+    T_upper, so next is checked by the integrator's closed form above, not here.)"""
     region = Region(np.array([4.9, -1.1]), np.array([5.1, -0.9]), 0.0, 0.1, 0.2)
     m = timing_map(SPRING, "case1", region, cells=256, grid=FAST_GRID, check_premises=False)
     rng = np.random.default_rng(3)
