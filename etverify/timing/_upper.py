@@ -1,27 +1,28 @@
 """A certified upper bound on the time to the next event from a cell of event states, and an
 enclosure of where that next event can happen (docs/timing_map.md).
 
-After an event at ``t_i`` with ``xi(t_i)`` in a cell ``B`` the control is held at
-``u = gamma(xi(t_i))`` (eqn:xt_trig) and ``e(tau) = xi(t_i) - xi(t_i + tau)`` (eqn:edef). On a
-time grid ``0 = t_0 < t_1 < ... < t_K`` (geometric) the flow is enclosed step by step:
+After an event at ``t_i`` with ``z0 = (xt, xd, w)(t_i)`` in a cell ``B0`` the control is held
+at ``u = gamma(xi(t_i))`` (eqn:xt_trig) and ``e(tau) = xi(t_i) - xi(t_i + tau)`` (eqn:edef).
+On a time grid ``0 = t_0 < t_1 < ... < t_K`` (geometric) the displacement
+``d(tau) = z(t_i + tau) - z0`` is enclosed step by step, with ``d' = G(z0, d) =
+F(z0 + d, gamma(xi(z0)))`` evaluated in affine arithmetic over ``[B0; D; mode]``
+(:func:`_displacement_maps`: the state and the held control share ``z0``'s noise symbols):
 
-- ``Z_k`` (interval Picard, :func:`etverify.certify._box._picard`): every solution from
-  ``B_k`` stays in ``Z_k`` over ``[t_k, t_(k+1)]``;
-- ``B_(k+1) = (B_k + h_k F(Z_k)) & Z_k`` encloses the state at ``t_(k+1)`` (mean value
-  theorem; ``F`` the held-control flow);
-- ``E_(k+1) = E_k - h_k xi'(Z_k)``, ``E_0 = 0``, encloses ``e(t_(k+1))``
-  (``e(t) = -int_0^t xi'``). Starting from the point 0, not from ``B - B``: the width of the
-  cell does not enter ``E``, only the spread of the rates.
+- ``D_k`` with ``D(t_k) + [0, h_k] G(B0, D_k) subset D_k`` (:func:`_picard_d`) contains ``d``
+  over ``[t_k, t_(k+1)]`` for every ``z0`` in ``B0``;
+- ``D(t_(k+1)) = (D(t_k) + h_k G(B0, D_k)) & D_k`` (mean value theorem), ``D(0) = {0}``;
+- ``e(t_(k+1))`` lies in ``e(B0, D(t_(k+1)))``, ``e(z0, d) = xi(z0) - xi(z0 + d)`` (affine),
+  and ``xt(t_(k+1))`` in ``B0_xt + D_xt(t_(k+1))``.
 
 The trigger (eqn:trig_con) **certainly holds** at ``t_(k+1)`` when
-``||xt(t_(k+1))|| >= r`` for all of ``B_(k+1)`` and
-``sum_j L_lo_j mig(E_j) > sup sigma alpha3(s) / beta(s)`` over the norm range ``s`` of
-``B_(k+1)``, with ``L_lo <= L_i`` (below): ``L_i^T |e| >= L_lo^T mig(E)``. Then the next
-event is at ``t_(k+1)`` or earlier (it is the first time the trigger holds with
+``||xt(t_(k+1))|| >= r`` for all of that enclosure and
+``sum_j L_lo_j mig(e_j) > sup sigma alpha3(s) / beta(s)`` over its norm range ``s``
+(:func:`threshold_upper`), with ``L_lo <= L_i`` (below): ``L_i^T |e| >= L_lo^T mig(e)``.
+Then the next event is at ``t_(k+1)`` or earlier (it is the first time the trigger holds with
 ``||xt|| >= r``): ``T_event = t_(k+1)``. The r-ball is **certainly entered** by ``t_(k+1)``
-when ``sup ||xt||`` over ``B_(k+1)`` is below ``r``: ``T_ball = t_(k+1)``. Both are the first
-grid times where the test passes, ``inf`` if none does before ``t_K`` (or an a priori test of
-``Z_k`` fails).
+when ``sup ||xt||`` over the enclosure is below ``r``: ``T_ball = t_(k+1)``. Both are the first
+grid times where the test passes, ``inf`` if none does before ``t_K`` (or an a priori test
+fails).
 
 ``L_lo`` (a lower bound of ``L_i``, both policies): ``L_i`` is ``L(||xt(t_k)||)`` of an earlier
 or the present event (constant: ``k = 0``; adaptive, Remark rem:Li: the componentwise minimum
@@ -30,12 +31,12 @@ always; and if ``V(xt(t_i)) > alpha2(r)`` the trajectory was never in the r-ball
 (once in, ``V <= alpha2(r)`` for ever, Lemma lem:bounded), so ``V`` did not increase over
 ``[t_0, t_i]`` (eqn:Vdot_neg) and ``s_k >= alpha2^{-1}(V(xt(t_k))) >= alpha2^{-1}(V(xt(t_i)))``.
 
-The next event state lies in ``Z_k`` for a step ``k`` with ``t_(k+1) >= T_lower`` and
-``t_k <= T_event``; the steps are grouped into windows and the hulls of their ``Z_k`` (tracking
+The next event state lies in ``B0 + D_k`` for a step ``k`` with ``t_(k+1) >= T_lower`` and
+``t_k <= T_event``; the steps are grouped into windows and the hulls of their ``B0 + D_k`` (tracking
 error) returned with the windows' time ranges, for the map's ``next``.
 
 Exogenous inputs with jumps (Case II) are not handled: a jump can make ``|e_v|`` smaller, so
-``E`` would not enclose ``e``; the caller reports no upper bound there.
+the enclosure of ``e`` would not hold across a jump; the caller reports no upper bound there.
 """
 
 from __future__ import annotations
