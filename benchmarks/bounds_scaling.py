@@ -13,11 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
-import tempfile
-import time
 
 import _common
 
@@ -29,24 +25,13 @@ PROBLEMS = {
 
 
 def run_one(spec: str, budget: float, radii: int) -> dict:
-    """One ``bounds`` run in a child process; its own peak RSS from ``os.wait4``."""
-    env = dict(os.environ, PYTHONPATH=str(_common.ROOT))
+    """One ``bounds`` run in a child process, with its own peak RSS."""
     cmd = [sys.executable, "-m", "etverify.cli", "bounds", "--problem", spec, "--json",
            "--budget", str(budget), "--radii", str(radii)]
-    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True, env=env,
-                                cwd=_common.ROOT)
-        _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        out.seek(0)
-        err.seek(0)
-        lines = out.read().strip().splitlines()
-        tail = err.read().strip()[-300:]
+    wall, rc, peak, lines, tail = _common.run_child(cmd)
     result = json.loads(lines[-1]) if lines else {}
-    return {"wall_s": wall, "rc": proc.returncode, "peak_mib": usage.ru_maxrss / 1024.0,
-            "verdict": result.get("verdict"), "stderr": tail}
+    return {"wall_s": wall, "rc": rc, "peak_mib": peak, "verdict": result.get("verdict"),
+            "stderr": tail}
 
 
 def main():

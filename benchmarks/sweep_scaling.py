@@ -14,31 +14,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
-import time
 
 import _common
 
 
 def run_one(config: str, n: int, out_dir: str) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(_common.ROOT))
+    """One sweep in a child process, with its own peak RSS."""
     cmd = [sys.executable, "-m", "etverify.cli", "sweep", config, "--n", str(n), "--out",
            out_dir, "--quiet", "--json", "--no-T"]
-    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True, env=env,
-                                cwd=_common.ROOT)
-        _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t0
-        out.seek(0)
-        err.seek(0)
-        lines = out.read().strip().splitlines()
-        tail = err.read().strip()[-300:]
+    wall, rc, peak, lines, tail = _common.run_child(cmd)
     summary = json.loads(lines[-1]) if lines else {}
-    return {"wall_s": wall, "rc": os.waitstatus_to_exitcode(status),
-            "peak_mib": usage.ru_maxrss / 1024.0, "stderr": tail,
+    return {"wall_s": wall, "rc": rc, "peak_mib": peak, "stderr": tail,
             "min_gap": summary.get("min_inter_event", summary.get("observed_min"))}
 
 

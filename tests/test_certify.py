@@ -24,7 +24,7 @@ from etverify.problem.spring import SPRING
 from tests.toy_problems import integrator_problem
 
 
-@pytest.mark.parametrize("name", ["case1", "case2"])
+@pytest.mark.parametrize("name", ["case1", pytest.param("case2", marks=pytest.mark.slow)])
 def test_reference_cells_contain_the_reference(name):
     ref = SPRING.reference(name)
     rate = _reference_rate_bound(SPRING, ref)
@@ -123,7 +123,10 @@ def test_integrator_closed_form(policy):
     assert res.T_certified >= 0.9 * tau_star
 
 
-@pytest.mark.parametrize("name", ["case1", pytest.param("case2", marks=pytest.mark.slow)])
+# slow: T_lower of the same kernel is checked against simulated events in the default run
+# by tests/test_timing_map.py::test_spring_map_sound_on_simulated_trajectories
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["case1", "case2"])
 def test_spring_bound_is_sound_and_tight_on_simulated_trajectories(name):
     """A corner of the built-in region (where the shortest gaps are): T_certified below every
     simulated inter-event time (for Case II jump instants included), and within 3x of the

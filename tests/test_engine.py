@@ -170,8 +170,8 @@ def test_batch_matches_single_runs_and_sharding():
 
 @pytest.mark.parametrize("reference, extra", [
     ("case1", {}),
-    ("case2", {}),
-    ("case1", {"interpolant_check": False}),
+    pytest.param("case2", {}, marks=pytest.mark.slow),
+    pytest.param("case1", {"interpolant_check": False}, marks=pytest.mark.slow),
 ])
 def test_fast_path_gives_the_plain_loop_results_bit_for_bit(monkeypatch, reference, extra):
     """The fast path (plain steps for all lanes, the full body for a few) is an optimisation
@@ -225,8 +225,8 @@ print(json.dumps(bad))
 """
 
 
-@pytest.mark.parametrize("xla_flags", [
-    "", pytest.param("--xla_cpu_use_fusion_emitters=false", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("xla_flags", ["", "--xla_cpu_use_fusion_emitters=false"])
 def test_a_trajectory_does_not_depend_on_its_place_in_the_batch(xla_flags):
     """Bit for bit, wherever a trajectory sits in a batch (a vectorised loop body or its
     remainder, either device), under both of XLA:CPU's code generators. A sum that XLA

@@ -125,6 +125,7 @@ def test_case1_policy_figure_draws_both_rollouts(problem, rollouts, constant_rol
     assert constant_rollout.n_events[0] > 10 * rollouts["case1"].n_events[0]
 
 
+@pytest.mark.slow
 def test_figures_command_writes_images(tmp_path, capsys, constant_rollout):
     assert main(["figures", "--out", str(tmp_path), "--quiet"]) == 0
     printed = capsys.readouterr().out.split()

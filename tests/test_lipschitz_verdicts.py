@@ -100,6 +100,7 @@ def test_exact_claim_verified_on_the_trajectory_set(ref):
     assert v.evidence["rounding_rtol"] == ROUNDING_RTOL
 
 
+@pytest.mark.slow
 def test_claim_one_ulp_below_is_verified_within_rounding(ref):
     """A claim one ulp below the supremum (what outward rounding used to fail): VERIFIED
     within rounding, the component listed."""

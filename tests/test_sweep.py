@@ -597,7 +597,7 @@ _JAX_FIRST = ("import sys, jax; a = sys.argv[1:]; "
               "from etverify.cli import main; sys.exit(main(a))")
 
 
-@pytest.mark.parametrize("launch", ["cli", "jax_first"])
+@pytest.mark.parametrize("launch", ["cli", pytest.param("jax_first", marks=pytest.mark.slow)])
 def test_two_process_distributed_sweep_equals_one_process(tmp_path, launch):
     """Two processes on localhost (jax.distributed, claims and barriers as files in the
     output folder) share the chunks of one sweep; process 0's outputs equal those of a

@@ -107,6 +107,7 @@ def test_petc_matches_scipy(case):
     _petc_case(case, HORIZON, 1e-3)
 
 
+@pytest.mark.slow
 def test_petc_matches_scipy_coarse_period():
     _petc_case("case1", HORIZON, 4e-3)
 

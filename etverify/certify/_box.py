@@ -23,16 +23,11 @@ from etverify.loop import StaticTrigger, next_L
 # ================================================================ step 2: T for one box
 
 
-def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iterations: int = 8):
-    """A box ``Z`` containing the flow from ``B`` over ``[0, T]`` (control ``U`` held), and
-    whether the a priori test ``B + [0, T] F(Z) subset Z`` passed (else ``Z`` is not valid)."""
-    span = Interval(jnp.zeros_like(T), T)
-
-    def step(Z):
-        F = model.zdot(Z, U, mode)
-        return iv.add(B, iv.mul(span, F))
-
-    Z = step(B)
+def picard_fixed_point(step: Callable, start: Interval, iterations: int = 8):
+    """A box ``Z`` with ``step(Z) subset Z`` (the a priori test of an interval Picard
+    iteration, ``step(Z) = B + [0, T] F(Z)``), iterated from ``step(start)`` with epsilon
+    inflation, and whether the test passed (else ``Z`` is not valid)."""
+    Z = step(start)
     # Epsilon inflation (the usual 10 % of the width plus a tiny absolute term) so that the
     # contraction test can succeed.
     grow = 0.1 * Z.width() + 1e-12 * (1.0 + Z.magnitude())
@@ -50,6 +45,18 @@ def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iteratio
 
     zl, zu, ok = jax.lax.fori_loop(0, iterations, body, (Z.lower, Z.upper, jnp.array(False)))
     return Interval(zl, zu), ok
+
+
+def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iterations: int = 8):
+    """A box ``Z`` containing the flow from ``B`` over ``[0, T]`` (control ``U`` held), and
+    whether the a priori test ``B + [0, T] F(Z) subset Z`` passed (else ``Z`` is not valid)."""
+    span = Interval(jnp.zeros_like(T), T)
+
+    def step(Z):
+        F = model.zdot(Z, U, mode)
+        return iv.add(B, iv.mul(span, F))
+
+    return picard_fixed_point(step, B, iterations)
 
 
 def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
@@ -91,16 +98,25 @@ def threshold_table(problem, s_max: float, cells: int = 4096) -> ThresholdTable:
     ``s_lo^2 / s_hi``), so the bound is read from a table: natural inclusions over geometric
     cells of ``[r, s_max]`` (a ratio of ``~1.002`` each) and their suffix minima.
     """
+    edges, s_max, low, _ = threshold_cells(problem, s_max, cells)
+    suffix = np.minimum.accumulate(low[::-1])[::-1]
+    return ThresholdTable(jnp.asarray(edges), jnp.asarray(suffix), jnp.float64(s_max))
+
+
+def threshold_cells(problem, s_max: float, cells: int):
+    """``(edges, s_max, lower, upper)``: natural inclusions of the threshold
+    ``sigma alpha3(s) / beta(s)`` (eqn:trig_con's right side) over geometric cells of
+    ``[r, s_max]`` (``s_max`` at least ``2 r``); a NaN end becomes the safe infinity."""
     r = float(problem.r)
     s_max = max(float(s_max), 2.0 * r)
     edges = np.geomspace(r, s_max, cells + 1)
     edges[0], edges[-1] = r, s_max
-    g_I = natural_inclusion(StaticTrigger(problem).threshold)  # eqn:trig_con's right side
-    low = np.asarray(jax.jit(lambda a, b: g_I(Interval(a, b)).lower)(
-        jnp.asarray(edges[:-1]), jnp.asarray(edges[1:])))
-    low = np.where(np.isnan(low), -np.inf, low)
-    suffix = np.minimum.accumulate(low[::-1])[::-1]
-    return ThresholdTable(jnp.asarray(edges), jnp.asarray(suffix), jnp.float64(s_max))
+    g_I = natural_inclusion(StaticTrigger(problem).threshold)
+    out = jax.jit(lambda a, b: g_I(Interval(a, b)))(jnp.asarray(edges[:-1]),
+                                                     jnp.asarray(edges[1:]))
+    low, up = np.asarray(out.lower), np.asarray(out.upper)
+    return (edges, s_max, np.where(np.isnan(low), -np.inf, low),
+            np.where(np.isnan(up), np.inf, up))
 
 
 def threshold_lower(g_I: Callable, table: ThresholdTable, s_lo, s_hi):

@@ -29,14 +29,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from etverify.cli import _bracket
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.cli._progress import progress_printer
 from etverify.errors import InputError
 from etverify.sweep._trigger import add_trigger_arguments, spec_from_args, trigger_spec
 
@@ -182,18 +181,11 @@ def run(args) -> int:
     if spec.rule == "petc":
         return _petc(args, spec, problem, reference, region, policy, table)
     witness = _bracket.witness_from_args(args, problem, reference, region, policy)
-    show = not (args.quiet or args.json) and sys.stderr.isatty()
-    t0 = time.perf_counter()
-
-    def progress(msg):
-        if show:
-            print(f"\r[{time.perf_counter() - t0:6.1f} s] {msg}\033[K", end="", file=sys.stderr,
-                  flush=True)
+    progress, progress_done = progress_printer(args)
 
     res = certify(problem, reference, region, policy=policy, budget_s=args.budget,
                   rtol=args.rtol, progress=progress)
-    if show:
-        print(file=sys.stderr)
+    progress_done()
     from etverify.certify._premises import premise_summary
 
     bound = res.T_certified if res.guarantee != "none" else None

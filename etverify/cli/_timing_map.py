@@ -16,14 +16,13 @@ docs/timing_map.md.
 from __future__ import annotations
 
 import json
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from etverify.cli._certify import DEFAULT_BOX, DEFAULT_PHASES, _parse_range
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.cli._progress import progress_printer
 from etverify.errors import InputError
 
 MAX_CELLS = 1_000_000
@@ -116,13 +115,7 @@ def run(args) -> int:
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError("out", "a folder (or a path where one can be made)", str(out_dir))
-    show = not (args.quiet or args.json) and sys.stderr.isatty()
-    t0 = time.perf_counter()
-
-    def progress(msg):
-        if show:
-            print(f"\r[{time.perf_counter() - t0:6.1f} s] {msg}\033[K", end="", file=sys.stderr,
-                  flush=True)
+    progress, progress_done = progress_printer(args)
 
     m = timing_map(problem, reference, region, policy=args.L_policy, cells=args.cells,
                    progress=progress)
@@ -135,8 +128,7 @@ def run(args) -> int:
         x0 = rng.uniform(region.x0_lo, region.x0_hi, (args.simulate, problem.n))
         ph = rng.uniform(region.phase_lo, region.phase_hi, args.simulate)
         check = check_map(m, problem, reference, x0, ph)
-    if show:
-        print(file=sys.stderr)
+    progress_done()
     doc = map_json(m, problem, reference)
     stats = summary(m)
     if check is not None:

@@ -50,11 +50,9 @@ import numpy as np
 from etverify._cache import kernel
 from etverify.bounds import interval as iv
 from etverify.bounds._affine_rules import affine_inclusion
-from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
-from etverify.certify._box import _kernels
+from etverify.certify._box import _kernels, picard_fixed_point, threshold_cells
 from etverify.certify._event_set import _reference_cells
-from etverify.loop import StaticTrigger
 
 
 class UpperGrid(NamedTuple):
@@ -102,14 +100,7 @@ def threshold_upper_table(problem, s_max: float, cells: int = 4096) -> UpperTabl
     ``beta`` (for a quadratic ``V``, ``s_hi^2 / s_lo``), so the upper bound is read from
     natural inclusions over cells of ratio ``~1.002`` and their prefix maxima (the mirror of
     :func:`etverify.certify._box.threshold_table`)."""
-    r = float(problem.r)
-    s_max = max(float(s_max), 2.0 * r)
-    edges = np.geomspace(r, s_max, cells + 1)
-    edges[0], edges[-1] = r, s_max
-    g_I = natural_inclusion(StaticTrigger(problem).threshold)  # eqn:trig_con's right side
-    up = np.asarray(jax.jit(lambda a, b: g_I(Interval(a, b)).upper)(
-        jnp.asarray(edges[:-1]), jnp.asarray(edges[1:])))
-    up = np.where(np.isnan(up), np.inf, up)
+    edges, s_max, _, up = threshold_cells(problem, s_max, cells)
     return UpperTable(jnp.asarray(edges), jnp.asarray(np.maximum.accumulate(up)),
                       jnp.float64(s_max))
 
@@ -159,21 +150,7 @@ def _picard_d(G_I, B0: Interval, mode: Interval, Ds: Interval, h, iterations: in
                        jnp.concatenate([B0.upper, D.upper, mode.upper[None]]))
         return iv.add(Ds, iv.mul(span, G_I(box)))
 
-    D = step(Ds)
-    grow = 0.1 * D.width() + 1e-12 * (1.0 + D.magnitude())
-    D = Interval(D.lower - grow, D.upper + grow)
-
-    def body(_, carry):
-        dl, du, ok = carry
-        Dn = step(Interval(dl, du))
-        ok_now = ok | jnp.all((Dn.lower >= dl) & (Dn.upper <= du))
-        g = 0.1 * Dn.width() + 1e-12 * (1.0 + Dn.magnitude())
-        wl = jnp.minimum(dl, Dn.lower - g)
-        wu = jnp.maximum(du, Dn.upper + g)
-        return (jnp.where(ok_now, Dn.lower, wl), jnp.where(ok_now, Dn.upper, wu), ok_now)
-
-    dl, du, ok = jax.lax.fori_loop(0, iterations, body, (D.lower, D.upper, jnp.array(False)))
-    return Interval(dl, du), ok
+    return picard_fixed_point(step, Ds, iterations)
 
 
 def _upper_kernel(problem, reference, grid_len: int, group: int, iterations: int = 4):
