@@ -325,6 +325,15 @@ def finish(bg: _Background) -> list:
     return [lip, dec]
 
 
+def conclude(bg: _Background | None) -> tuple[tuple, str]:
+    """``(premise verdicts, guarantee)`` of :func:`start`'s jobs; ``((), "conditional")``
+    when the premises were not checked (``bg`` None)."""
+    if bg is None:
+        return (), "conditional"
+    verdicts = tuple(finish(bg))
+    return verdicts, guarantee(verdicts)
+
+
 def guarantee(premises) -> str:
     """``"certified"`` (every premise VERIFIED), ``"none"`` (one FALSIFIED) or
     ``"conditional"`` (none FALSIFIED, one UNKNOWN)."""

@@ -91,6 +91,29 @@ def _chunked(fn: Callable, chunk: int = 4096) -> Callable:
     return call
 
 
+def default_per_axis(n: int) -> int:
+    """Grid points per tracking-error axis of the first cover: about a thousand boxes, not
+    ``32^n``."""
+    return 32 if n <= 2 else max(4, int(round(1024 ** (1.0 / n))))
+
+
+def first_cover(problem, reference, V_bar: float, th_lo: float, th_hi: float,
+                per_axis: int | None = None, theta_cell: float = 0.25):
+    """Certify's first boxes of the event-state set ``E``: the tracking-error grid
+    (:func:`_event_domain`, ``per_axis`` default: 32 for ``n <= 2``, else
+    ``max(4, round(1024^(1/n)))``, about a thousand boxes), refined near the r-ball, times
+    reference-time cells of about ``theta_cell`` over ``[th_lo, th_hi]``. Returns
+    ``((xt_lo, xt_hi, th_lo, th_hi), rho)``, ``rho`` the radius of the grid."""
+    per_axis = default_per_axis(problem.n) if per_axis is None else per_axis
+    xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
+    xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
+    edges = _cell_edges(th_lo, th_hi, max(1, int(math.ceil((th_hi - th_lo) / theta_cell))))
+    k = len(edges) - 1
+    boxes = (np.repeat(xlo, k, axis=0), np.repeat(xhi, k, axis=0),
+             np.tile(edges[:-1], len(xlo)), np.tile(edges[1:], len(xlo)))
+    return boxes, rho
+
+
 def _keep_fn(problem, reference, V_bar: float) -> Callable:
     """``(lo, hi) -> mask`` of the boxes that may meet ``{V <= V_bar, ||xt|| >= r}``."""
     keep = _kernels(problem, reference).keep
@@ -156,8 +179,6 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
     require_x64()
-    if per_axis is None:
-        per_axis = 32 if problem.n <= 2 else max(4, int(round(1024 ** (1.0 / problem.n))))
     if policy not in L_POLICIES:
         raise InputError("L", f"one of {list(L_POLICIES)}", policy)
     if isinstance(reference, str):
@@ -177,13 +198,9 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     # the premises over the same W as the event states: the reference at its own times
     w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
                          horizon=region.horizon)
-    xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
-    xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
-    edges = _cell_edges(th_lo, th_hi, max(1, int(math.ceil((th_hi - th_lo) / theta_cell))))
-    X_lo = np.repeat(xlo, len(edges) - 1, axis=0)
-    X_hi = np.repeat(xhi, len(edges) - 1, axis=0)
-    T_lo = np.tile(edges[:-1], len(xlo))
-    T_hi = np.tile(edges[1:], len(xlo))
+    per_axis = default_per_axis(n) if per_axis is None else per_axis
+    (X_lo, X_hi, T_lo, T_hi), rho = first_cover(problem, reference, V_bar, th_lo, th_hi,
+                                                per_axis, theta_cell)
     premise_jobs = _premises.start(problem, reference, (X_lo, X_hi, T_lo, T_hi), V_bar,
                                    R0_max, rate, mode_I, reference_set=w_set) \
         if check_premises and len(X_lo) else None
@@ -253,12 +270,9 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             break
         say(f"round {rounds}: {len(Ts)} boxes, certified {float(Ts.min()):.6g} s, "
             f"centre bound {upper:.6g} s")
-    premise_verdicts: tuple = ()
-    guarantee = "conditional"
     if check_premises:
         say("checking the premises: L(R) over [r, R0_max], the decrease of V")
-        premise_verdicts = tuple(_premises.finish(premise_jobs))
-        guarantee = _premises.guarantee(premise_verdicts)
+    premise_verdicts, guarantee = _premises.conclude(premise_jobs)
     i = int(np.argmin(Ts))
     notes = []
     covers = (f"every inter-event time t_(i+1) - t_i with t_i in [0, {region.horizon:g}] s of "

@@ -38,14 +38,9 @@ from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet
 from etverify.certify import _premises
 from etverify.certify._box import BoxParams, _box_T, _kernels, threshold_table
-from etverify.certify._event_set import _cell_edges, _reference_rate_bound, mode_hull
+from etverify.certify._event_set import _reference_rate_bound, mode_hull
 from etverify.certify._region import _CHUNK, Region
-from etverify.certify._search import (
-    _event_domain,
-    _keep_fn,
-    _refine_near_ball,
-    initial_set_bounds,
-)
+from etverify.certify._search import _keep_fn, first_cover, initial_set_bounds
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
 from etverify.timing._partition import Cells, cells_meeting, partition
@@ -147,8 +142,10 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
     say(f"{N} cells; event states V(xt) <= {V_bar:.6g}")
     w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
                          horizon=region.horizon)
+    # the decrease premise over certify's first cover of E, not the map's cells (coarse where
+    # the cells are few: the premise would stay UNKNOWN)
     jobs = _premises.start(problem, reference,
-                           _premise_boxes(problem, reference, V_bar, th_lo, th_hi), V_bar,
+                           first_cover(problem, reference, V_bar, th_lo, th_hi)[0], V_bar,
                            R0_max, rate, mode_I, reference_set=w_set) if check_premises else None
 
     # T_lower: certify's per-box bound on each cell.
@@ -181,30 +178,12 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
     T_upper = np.minimum(up.T_event, up.T_ball)
     say(f"T_upper: {np.isfinite(T_upper).mean():.1%} of the cells bounded")
     nxt = _next_cells(C, up)
-    premise_verdicts: tuple = ()
-    guarantee = "conditional"
     if check_premises:
         say("checking the premises: L(R) over [r, R0_max], the decrease of V")
-        premise_verdicts = tuple(_premises.finish(jobs))
-        guarantee = _premises.guarantee(premise_verdicts)
+    premise_verdicts, guarantee = _premises.conclude(jobs)
     return TimingMap(C, T_lower, T_upper, up.T_event, up.T_ball, nxt, V_bar, R0_max, rho,
                      policy, region, float(grid.t[-1]), guarantee, premise_verdicts,
                      time.perf_counter() - t_start, tuple(notes))
-
-
-def _premise_boxes(problem, reference, V_bar: float, th_lo: float, th_hi: float,
-                   theta_cell: float = 0.25):
-    """Certify's first boxes of ``E`` (its grid, refined near the r-ball, x reference cells of
-    ``theta_cell``) for the decrease premise: the premise is about ``E``, not the map's cells,
-    and the map's cells (coarse where ``N`` is small) would leave it UNKNOWN."""
-    n = problem.n
-    per_axis = 32 if n <= 2 else max(4, int(round(1024 ** (1.0 / n))))
-    xlo, xhi, _ = _event_domain(problem, reference, V_bar, per_axis)
-    xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
-    edges = _cell_edges(th_lo, th_hi, max(1, int(math.ceil((th_hi - th_lo) / theta_cell))))
-    k = len(edges) - 1
-    return (np.repeat(xlo, k, axis=0), np.repeat(xhi, k, axis=0), np.tile(edges[:-1], len(xlo)),
-            np.tile(edges[1:], len(xlo)))
 
 
 def _next_cells(C: Cells, up: UpperOut) -> list:
