@@ -17,7 +17,12 @@ import time
 
 import numpy as np
 
-from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.cli._main import (
+    add_problem_arguments,
+    add_region_arguments,
+    positive_float,
+    problem_from_args,
+)
 from etverify.errors import InputError
 
 _PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal
@@ -38,15 +43,8 @@ def register(subparsers):
         "entry into the r-ball (against r1) or the largest decrease margin Vdot + (1 - sigma) "
         "alpha3 (against 0). Default region: x(0) in [-5, 5]^n, phases [0, 2 pi], 10 s.")
     add_problem_arguments(p)
-    p.add_argument("--x0-box", default=None, metavar="LO:HI",
-                   help="box of plant initial states, e.g. --x0-box=-5,-5:5,5 (write it with "
-                   "'=' for a leading minus; default [-5, 5]^n)")
-    p.add_argument("--phases", default=None, metavar="LO:HI",
-                   help="range of reference phases in radians (default 0:2pi)")
-    p.add_argument("--horizon", type=positive_float("horizon"), default=10.0,
-                   help="simulated time in seconds (default 10)")
-    p.add_argument("--L", dest="L_policy", default="adaptive", choices=("adaptive", "constant"),
-                   help="L_i policy of the trigger (default adaptive)")
+    add_region_arguments(p, example="-5,-5:5,5",
+                         horizon_help="simulated time in seconds (default 10)")
     p.add_argument("--budget", type=positive_float("budget"), default=300.0,
                    help="wall time of the search in seconds (default 300); 40%% goes to the "
                    "initial sample")

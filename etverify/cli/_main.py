@@ -99,6 +99,21 @@ def problem_from_args(args):
     return problem, problem.reference(name)
 
 
+def add_region_arguments(parser: argparse.ArgumentParser, *, example: str, horizon_help: str):
+    """``--x0-box``, ``--phases``, ``--horizon`` (default 10 s) and ``--L``: a region of initial
+    states and reference phases and the L policy, as falsify and timing-map read them."""
+    parser.add_argument("--x0-box", default=None, metavar="LO:HI",
+                        help=f"box of plant initial states, e.g. --x0-box={example} (write it "
+                        "with '=' for a leading minus; default [-5, 5]^n)")
+    parser.add_argument("--phases", default=None, metavar="LO:HI",
+                        help="range of reference phases in radians (default 0:2pi)")
+    parser.add_argument("--horizon", type=positive_float("horizon"), default=10.0,
+                        help=horizon_help)
+    parser.add_argument("--L", dest="L_policy", default="adaptive",
+                        choices=("adaptive", "constant"),
+                        help="L_i policy of the trigger (default adaptive)")
+
+
 def positive_float(name: str):
     """An argparse type for a finite number > 0 that names the option when it is not."""
 

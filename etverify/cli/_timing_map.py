@@ -21,7 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from etverify.cli._certify import DEFAULT_BOX, DEFAULT_PHASES, _parse_range
-from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.cli._main import (
+    add_problem_arguments,
+    add_region_arguments,
+    problem_from_args,
+)
 from etverify.cli._progress import progress_printer
 from etverify.errors import InputError
 
@@ -67,15 +71,8 @@ def register(subparsers):
         "DIR/timing_map.json and DIR/timing_map.png. Default region: x(0) in [-5, 5]^n, "
         "phases [0, 2 pi], horizon 10 s (certify's).")
     add_problem_arguments(p)
-    p.add_argument("--x0-box", default=None, metavar="LO:HI",
-                   help="box of plant initial states, e.g. --x0-box=4.5,-1.5:5.5,-0.5 (write "
-                   "it with '=' for a leading minus; default [-5, 5]^n)")
-    p.add_argument("--phases", default=None, metavar="LO:HI",
-                   help="range of reference phases in radians (default 0:2pi)")
-    p.add_argument("--horizon", type=positive_float("horizon"), default=10.0,
-                   help="events t_i in [0, horizon] are covered (default 10 s)")
-    p.add_argument("--L", dest="L_policy", default="adaptive", choices=("adaptive", "constant"),
-                   help="L_i policy of the trigger (default adaptive)")
+    add_region_arguments(p, example="4.5,-1.5:5.5,-0.5",
+                         horizon_help="events t_i in [0, horizon] are covered (default 10 s)")
     p.add_argument("--cells", type=_cells, default=1024,
                    help=f"at least this many cells, an integer in [1, {MAX_CELLS}] "
                    "(default 1024)")
