@@ -9,14 +9,18 @@ sampling as ``etverify sweep``) to print the observed minimum inter-event time, 
 observed / certified (issue 6 targets <= 10 for Case I, in under 10 minutes on 2 cores), and
 whether every observed gap is above the bound. ``--n 0`` skips the simulation.
 ``--x0-box``, ``--phases``, ``--horizon`` replace the config's region (as in ``etverify
-certify``). ``--premises-side-by-side`` runs certify first without its premise checks, then
-with them, and prints the time ratio (the premises' cost, measured in one run).
+certify``). ``--premises-side-by-side`` runs certify without its premise checks and with them,
+each in a fresh child process (both compile everything: a warm second run would hide the
+first one's compilation), one after the other in one invocation, and prints the time ratio
+(the premises' cost).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import sys
 import time
 
 import _common
@@ -40,7 +44,11 @@ def main():
     ap.add_argument("--phases", default=None, help="LO:HI")
     ap.add_argument("--horizon", type=float, default=None)
     ap.add_argument("--premises-side-by-side", action="store_true")
+    ap.add_argument("--one", choices=("bare", "premises"), default=None,
+                    help=argparse.SUPPRESS)  # a child of --premises-side-by-side
     args = ap.parse_args()
+    if args.premises_side_by_side:
+        return side_by_side(args)
     overrides = {} if args.n in (None, 0) else {"n": args.n}
     cfg = load_config(args.config, overrides)
     problem, reference = resolve_problem(cfg)
@@ -52,20 +60,14 @@ def main():
         p_lo, p_hi = (float(v) for v in args.phases.split(":"))
     horizon = cfg.horizon if args.horizon is None else args.horizon
     region = Region(x_lo, x_hi, p_lo, p_hi, horizon)
-    if args.premises_side_by_side:
-        t0 = time.perf_counter()
-        bare = certify(problem, reference, region, policy=cfg.L_policy, budget_s=args.budget,
-                       rtol=args.rtol, check_premises=False)
-        wall_bare = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = certify(problem, reference, region, policy=cfg.L_policy, budget_s=args.budget,
-                  rtol=args.rtol)
+                  rtol=args.rtol, check_premises=args.one != "bare")
     wall = time.perf_counter() - t0
-    if args.premises_side_by_side:
-        print(f"  without premises: T {bare.T_certified:.16g} s, {wall_bare:.1f} s; with: "
-              f"T {res.T_certified:.16g} s, {wall:.1f} s, guarantee {res.guarantee} "
-              f"({', '.join(f'{p.status}' for p in res.premise_verdicts)}); time ratio "
-              f"{wall / wall_bare:.2f}")
+    if args.one:
+        print(json.dumps({"T": res.T_certified, "wall": wall, "guarantee": res.guarantee,
+                          "premises": [p.status for p in res.premise_verdicts]}))
+        return
     print(f"{problem.name}/{reference.name} L {cfg.L_policy}: x0 in {x_lo.tolist()}.."
           f"{x_hi.tolist()}, phases [{p_lo:g}, {p_hi:g}], {horizon:g} s")
     print(f"  T_certified {res.T_certified:.6g} s (bound at box centres {res.T_centres:.6g} s), "
@@ -88,6 +90,29 @@ def main():
           f"minimum inter-event time {observed:.6g} s, observed / certified "
           f"{observed / res.T_certified if res.T_certified > 0 else math.inf:.3g}, "
           f"gaps below the bound: {below}")
+
+
+def side_by_side(args):
+    """Certify without and with the premise checks, each in a fresh process."""
+    base = [sys.executable, __file__, "--config", args.config, "--n", "0",
+            "--budget", str(args.budget), "--rtol", str(args.rtol)]
+    for flag in ("x0_box", "phases", "horizon"):
+        if getattr(args, flag) is not None:
+            base.append(f"--{flag.replace('_', '-')}={getattr(args, flag)}")
+    runs = {}
+    for mode in ("bare", "premises"):
+        wall, rc, peak, lines, tail = _common.run_child(base + ["--one", mode])
+        if rc != 0 or not lines:
+            raise SystemExit(f"{mode} run failed (exit {rc}): {tail}")
+        runs[mode] = dict(json.loads(lines[-1]), process=wall, peak=peak)
+    b, p = runs["bare"], runs["premises"]
+    print(f"  without premises: T {b['T']:.16g} s, certify {b['wall']:.1f} s (process "
+          f"{b['process']:.1f} s, {b['peak']:.0f} MiB)")
+    print(f"  with premises:    T {p['T']:.16g} s, certify {p['wall']:.1f} s (process "
+          f"{p['process']:.1f} s, {p['peak']:.0f} MiB), guarantee {p['guarantee']} "
+          f"({', '.join(p['premises'])})")
+    print(f"  time ratio with / without: {p['wall'] / b['wall']:.2f} (certify calls), "
+          f"{p['process'] / b['process']:.2f} (processes)")
 
 
 if __name__ == "__main__":

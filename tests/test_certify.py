@@ -190,3 +190,122 @@ def test_cli_certify_bad_input(argv, field, capsys):
     assert main(["certify", *argv]) == 2
     err = capsys.readouterr().err
     assert field in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+# slow for the 4-state arm (its kernel compiles in ~45 s); the spring's variant and the
+# integrator's closed form (test_integrator_closed_form) run the same code in the default run
+@pytest.mark.parametrize("problem_name,ref_name", [
+    ("spring", "case1"), pytest.param("flexible_joint", "sine", marks=pytest.mark.slow)])
+def test_box_bound_sound_on_the_held_flow(problem_name, ref_name):
+    """The per-box T (second-order |e| bound beside the first-order one) against scipy: from
+    points of small event-state boxes near the r-sphere, the held-control flow integrated by
+    DOP853 never meets the trigger (L_i^T |e| >= threshold(||xt||), ||xt|| >= r) before T."""
+    import jax
+
+    from etverify.certify._box import BoxParams, _box_T, threshold_table
+    from etverify.problem import load_problem
+
+    problem = load_problem(problem_name)
+    ref = problem.reference(ref_name)
+    n, r = problem.n, float(problem.r)
+    rng = np.random.default_rng(5)
+    k = 24
+    d = rng.normal(size=(k, n))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    centre = d * r * rng.uniform(1.05, 3.0, (k, 1))
+    half = 0.02 * r
+    th_lo = rng.uniform(0.0, 6.0, k)
+    th_hi = th_lo + 0.01
+    rate = _reference_rate_bound(problem, ref)
+    mode = C.mode_hull(ref, 0.0, 7.0)
+    L0_cap = np.asarray(problem.lipschitz(jnp.float64(4 * r)), np.float64)
+    params = BoxParams(jnp.asarray(L0_cap), mode.lower, mode.upper, jnp.asarray(rate),
+                       threshold_table(problem, 10.0))
+    T = np.asarray(_box_T(problem, ref, "adaptive")(
+        jnp.asarray(centre - half), jnp.asarray(centre + half), jnp.asarray(th_lo),
+        jnp.asarray(th_hi), params))
+    assert np.all(T > 0)
+
+    @jax.jit
+    def rhs(z, u, m):
+        xt, xd, w = z[:n], z[n:2 * n], z[2 * n:]
+        v = ref.exo_output(w, m)
+        xdd = ref.dynamics(xd, v)
+        return jnp.concatenate([problem.plant(xt + xd, u) - xdd, xdd, ref.exo_dynamics(w)])
+
+    @jax.jit
+    def xi_of(z, m):
+        return jnp.concatenate([z[:2 * n], ref.exo_output(z[2 * n:], m)])
+
+    for j in range(k):
+        for _ in range(2):
+            xt0 = rng.uniform(centre[j] - half, centre[j] + half)
+            th = rng.uniform(th_lo[j], th_hi[j])
+            xd0, w0, m = ref.initial(jnp.float64(th))
+            z0 = np.concatenate([xt0, np.asarray(xd0), np.asarray(w0)])
+            xi0 = np.asarray(xi_of(jnp.asarray(z0), m))
+            u = problem.controller(jnp.asarray(xi0))
+            # adaptive L_i = min(L_0, L(||xt(t_i)||)) <= the cap the kernel used
+            L = np.minimum(L0_cap, np.asarray(problem.lipschitz(jnp.float64(
+                np.linalg.norm(xt0)))))
+            sol = solve_ivp(lambda t, z, u=u, m=m: np.asarray(rhs(jnp.asarray(z), u, m)), (0, T[j]),
+                            z0, method="DOP853", rtol=1e-11, atol=1e-13, dense_output=True)
+            for zz in sol.sol(np.linspace(0, T[j], 200)[1:]).T:
+                xi = np.asarray(xi_of(jnp.asarray(zz), m))
+                s = float(np.linalg.norm(zz[:n]))
+                if s >= r:
+                    thr = float(problem.trigger_threshold(jnp.float64(s)))
+                    assert float(L @ np.abs(xi0 - xi)) < thr, (problem_name, j, T[j])
+
+
+def test_first_cover_caps_the_reference_time_cells():
+    """Past ``max_boxes`` the first cover takes fewer, wider reference-time cells, still
+    tiling the whole range for every tracking-error box."""
+    from etverify.certify._search import first_cover
+
+    ref = SPRING.reference("case1")
+    full, _ = first_cover(SPRING, ref, 30.0, 0.0, 4.0)
+    n_x = len(np.unique(full[0], axis=0))
+    assert len(full[0]) == n_x * 16  # 0.25 s cells
+    capped, _ = first_cover(SPRING, ref, 30.0, 0.0, 4.0, max_boxes=3 * n_x)
+    assert len(capped[0]) == 3 * n_x
+    for row in np.unique(capped[0], axis=0)[:5]:
+        mine = np.all(capped[0] == row, axis=1)
+        lo, hi = np.sort(capped[2][mine]), np.sort(capped[3][mine])
+        assert lo[0] == 0.0 and hi[-1] == 4.0 and np.all(lo[1:] == hi[:-1])
+
+
+def test_premises_stop_at_the_deadline_and_when_cancelled():
+    """A spent budget leaves a premise UNKNOWN saying so (never VERIFIED by default); a set
+    cancel flag (the decrease FALSIFIED) skips the L(R) check."""
+    import threading
+
+    from etverify.certify import _premises
+    from etverify.certify._search import first_cover, initial_set_bounds
+
+    ref = SPRING.reference("case1")
+    region = C.Region(np.array([4.5, 4.5]), np.array([5.0, 5.0]), 0.0, 0.1, 1.0)
+    rate = _reference_rate_bound(SPRING, ref)
+    V_bar, R0 = initial_set_bounds(SPRING, ref, region, rate)
+    boxes, _ = first_cover(SPRING, ref, V_bar, 0.0, 1.1)
+    dec = _premises.decrease_on_boxes(SPRING, ref, boxes, V_bar, rate,
+                                      C.mode_hull(ref, 0.0, 1.1), deadline=0.0)
+    assert dec.status == "UNKNOWN" and "budget" in dec.evidence["stopped"]
+    assert dec.evidence["rounds"] == 0
+    cancel = threading.Event()
+    cancel.set()
+    lip = _premises.lipschitz_premise(SPRING, ref, float(SPRING.r), R0, cancel=cancel)
+    assert lip.status == "UNKNOWN" and "skipped" in lip.evidence
+
+
+def test_second_order_bound_only_for_a_smooth_closed_loop():
+    """A plant with a step (Coulomb friction, ``sign``) makes ``xi'`` jump: Taylor's formula
+    does not apply there, so certify keeps to the first-order bound."""
+    ref = SPRING.reference("case1")
+    assert _Model(SPRING, ref).smooth
+    base = SPRING.plant
+
+    def friction(x, u):
+        return base(x, u) - jnp.array([0.0, 0.1]) * jnp.sign(x[1])
+
+    assert not _Model(SPRING.replace(plant=friction), ref).smooth

@@ -60,9 +60,15 @@ def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iteratio
 
 
 def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
-                jump_size: float, dwell_time: float, threshold_low: Callable):
+                jump_size: float, dwell_time: float, threshold_low: Callable,
+                rate_event=None):
     """True where the trigger provably cannot hold at any ``tau`` in ``(0, T]`` after an event
-    with state in ``B`` (coordinates ``z``) and ``L_i <= Lcap``."""
+    with state in ``B`` (coordinates ``z``) and ``L_i <= Lcap``.
+
+    ``|e(tau)| <= tau sup_Z |xi'|`` (first order) and, where ``rate_event >= |xi'(0)|`` over
+    ``B`` is given (inputs without jumps), also ``|e(tau)| <= tau |xi'(0)| + tau^2 / 2
+    sup_Z |xi''|`` (Taylor with the integral remainder, ``xi'' = (d xi'/dz) z'`` along the
+    held-control flow); the smaller of the two, per component."""
     n, r = problem.n, float(problem.r)
     U = model.control(B, mode)
     Z, ok = _picard(model, B, U, mode, T)
@@ -73,6 +79,15 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
     # product (u) lose at most a relative (m + 2) u + O(u^2) < 2 (m + 4) u, the factor applied.
     # The 1e-12 in _picard is epsilon inflation only: Z counts once the contraction test holds.
     e_mag = iv.round_up(T * rate * (1.0 + 4 * iv.EPS))
+    if rate_event is not None:
+        accel = model.xi_accel(Z, U, mode).magnitude()
+        # Each product and the sum rounded to nearest (<= 3 roundings of u on each term),
+        # covered by the factors (1 + 8u) as above; 0.5 T^2 exact up to one rounding.
+        first = iv.round_up(T * rate_event * (1.0 + 4 * iv.EPS))
+        second = iv.round_up((0.5 * T * T) * accel * (1.0 + 6 * iv.EPS))
+        taylor = iv.round_up((first + second) * (1.0 + 4 * iv.EPS))
+        # a NaN or inf enclosure (overflow far out) leaves the first-order bound
+        e_mag = jnp.where(jnp.isfinite(taylor), jnp.minimum(e_mag, taylor), e_mag)
     if jump_size > 0:
         k = jnp.floor(T / dwell_time) + 1.0
         e_mag = e_mag.at[2 * n:].add(iv.round_up(k * jump_size * (1.0 + 4 * iv.EPS)))
@@ -160,8 +175,14 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
         def threshold_low(a, b):
             return threshold_lower(model.threshold, p.table, a, b)
 
+        # |xi'(0)| over B, once per box (the second-order bound; inputs without jumps and a
+        # smooth closed loop only: a jump of v or of xi' in the window breaks the expansion)
+        rate_event = (model.xi_rate_event(B, mode).magnitude()
+                      if jump == 0 and model.smooth else None)
+
         def ok_at(T):
-            return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell, threshold_low)
+            return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell, threshold_low,
+                               rate_event)
 
         lo_l, hi_l = jnp.log(T_min), jnp.log(T_max)
 

@@ -62,7 +62,23 @@ def _reference_cells(reference, n: int, rate: np.ndarray, th_lo, th_hi):
     mid = 0.5 * (ra + rb)
     half = 0.5 * h * jnp.asarray(rate)[None, :]
     pad = 1e-9 * (1.0 + jnp.abs(mid))
-    return mid - half - pad, mid + half + pad
+    # A wide cell's cones reach past the reference's box (A3), which holds every state (the
+    # rates M are bounded over it): intersect.
+    box_lo, box_hi = _state_box(reference, n)
+    # (An empty intersection means a wrong box: keep the cones there.)
+    c_lo, c_hi = mid - half - pad, mid + half + pad
+    lo = jnp.maximum(c_lo, box_lo[None, :])
+    hi = jnp.minimum(c_hi, box_hi[None, :])
+    empty = lo > hi
+    return jnp.where(empty, c_lo, lo), jnp.where(empty, c_hi, hi)
+
+
+def _state_box(reference, n: int):
+    """The box (A3) of ``[xd; w]``: ``reference.bounds`` on ``xd``, ``exo_bounds`` on ``w``."""
+    r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
+    w_lo, w_hi = (np.asarray(b, np.float64) for b in reference.exo_bounds)
+    return (jnp.asarray(np.concatenate([r_lo[:n], w_lo])),
+            jnp.asarray(np.concatenate([r_hi[:n], w_hi])))
 
 
 def _cell_edges(lo: float, hi: float, cells: int) -> np.ndarray:

@@ -17,7 +17,7 @@ A certificate is only as good as these two:
   a point with ``D_sigma > 0`` breaks (A1) too. (For the spring the margin at the r-sphere,
   ``(1 - sigma) alpha3(r) = 1.2e-5``, is small against the affine enclosure's remainder of
   the cancelling cubic terms, ``~ ||xt|| w^2`` for boxes of width ``w``: on the quick region
-  it takes 11 rounds of halving, 347k box evaluations, about 5 s on 2 cores.)
+  it takes 11 rounds of halving, 345k box evaluations, under 2 s warm on 2 cores.)
   :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's first cover of the event states
   (which cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's orbit: where the trajectory
   is while ``||xt|| >= r``). (:func:`etverify.bounds.decrease_check`, (A1) over ``S(R0_max)``,
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from concurrent.futures import Future
 from typing import NamedTuple
 
@@ -49,9 +50,10 @@ DECREASE = ("decrease: dV/dxt G + sigma alpha3 <= 0 where V <= V_bar, ||xt|| >= 
             "((A1), eqn:Vdot_neg)")
 
 
-def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: int = 9,
+def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: int = 12,
                       reference_set="box", rtol_coarse: float = 0.25,
-                      rtol_fine: float = 1e-2) -> Verdict:
+                      rtol_fine: float = 1e-2, cancel: threading.Event | None = None,
+                      deadline: float | None = None) -> Verdict:
     """The claimed ``L(R)`` over the whole interval ``[r, R_max]`` (eqn:lip_gamma).
 
     The bound module (:func:`etverify.bounds.check_lipschitz_claim`) certifies the sup
@@ -63,7 +65,10 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     coarse bracket (``rtol_coarse``) is not below the claim is bracketed again with
     ``rtol_fine``, until every cell is covered or ``max_radii`` radii are used. VERIFIED when
     every cell is covered, FALSIFIED when the bound module finds a counterexample pair at some
-    radius, else UNKNOWN (the cells not covered are named in the evidence).
+    radius, else UNKNOWN (the cells not covered are named in the evidence). ``cancel``: when
+    set (the decrease premise was FALSIFIED), stop before the next bracket, UNKNOWN;
+    ``deadline`` (``time.perf_counter()``): no new bracket after it, UNKNOWN with the cells
+    not covered.
     """
     from etverify.bounds import check_lipschitz_claim
 
@@ -71,6 +76,10 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     done: dict[float, tuple] = {}  # R -> (L_certified, rtol used, verdict)
 
     def bracket(Rs, rtol):
+        if cancel is not None and cancel.is_set():
+            raise _Cancelled
+        if deadline is not None and time.perf_counter() > deadline and done:
+            raise _OutOfTime
         _, parts = check_lipschitz_claim(problem, reference, Rs, reference_set=reference_set,
                                          rtol=rtol)
         for R, part in zip(Rs, parts):
@@ -79,8 +88,27 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     def claim_lo(a, b):
         return np.asarray(claim_I(Interval(float(a), float(b))).lower, np.float64)
 
+    try:
+        return _lipschitz_refined(bracket, done, claim_lo, r, R_max, max_radii, reference_set,
+                                  rtol_coarse, rtol_fine)
+    except _Cancelled:
+        return _SKIPPED
+
+
+class _Cancelled(Exception):
+    """The L(R) premise was stopped (the decrease premise is FALSIFIED)."""
+
+
+class _OutOfTime(Exception):
+    """The L(R) premise's deadline passed before the next bracket."""
+
+
+def _lipschitz_refined(bracket, done, claim_lo, r, R_max, max_radii, reference_set,
+                       rtol_coarse, rtol_fine) -> Verdict:
+    """:func:`lipschitz_premise`'s refinement of the radii (``bracket`` fills ``done``)."""
     Rs = [float(r)] if not R_max > r else [float(r), float(R_max)]
     bracket(Rs, rtol_coarse)
+    out_of_time = False
     while True:
         bad = [p for _, _, p in done.values() if p.status == FALSIFIED]
         if bad:
@@ -93,19 +121,25 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
         if not uncovered or len(done) >= max_radii:
             break
         refine = sorted({b for a, b in uncovered if done[b][1] > rtol_fine})
-        if refine:  # first make the brackets at the cells' upper ends tight
-            bracket(refine, rtol_fine)
-            continue
         mids = [math.sqrt(a * b) for a, b in uncovered if b > a * (1 + 1e-6)]
         mids = mids[:max(0, max_radii - len(done))]
-        if not mids:
+        if not refine and not mids:
             break
-        bracket(mids, rtol_coarse)
+        try:
+            if refine:  # first make the brackets at the cells' upper ends tight
+                bracket(refine, rtol_fine)
+            else:
+                bracket(mids, rtol_coarse)
+        except _OutOfTime:
+            out_of_time = True
+            break
     evidence = {"radii": Rs, "reference_set": _set_name(reference_set),
                 "statuses": [done[R][2].status for R in Rs],
                 "L_certified": [done[R][0].tolist() for R in Rs],
                 "L_claimed": [np.asarray(done[R][2].evidence["L_claimed"]).tolist() for R in Rs],
                 "uncovered_cells": [[float(a), float(b)] for a, b in uncovered]}
+    if out_of_time and uncovered:
+        evidence["stopped"] = "the budget was spent (raise --budget)"
     return Verdict(UNKNOWN if uncovered else VERIFIED, LIPSCHITZ, evidence)
 
 
@@ -160,12 +194,15 @@ def decrease_kernel(problem, reference, n_mode: int = 1):
 
 
 def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
-                      max_boxes: int = 4_000_000, max_rounds: int = 64) -> Verdict:
+                      max_boxes: int = 2_000_000, max_rounds: int = 64,
+                      deadline: float | None = None) -> Verdict:
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
     reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
     the coordinate whose split bounds lowest (ties: the widest, the reference time scaled by
-    the reference's rate) for up to ``max_rounds`` rounds or ``max_boxes`` box evaluations;
+    the reference's rate) for up to ``max_rounds`` rounds or ``max_boxes`` box evaluations (a
+    round that would pass it is not started: time and memory stay bounded) or until
+    ``deadline`` (``time.perf_counter()``);
     boxes that provably miss the set are dropped. VERIFIED when every
     box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
     (that point breaks (A1) too); else UNKNOWN with the bracket."""
@@ -187,8 +224,10 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
                            [xl, xh, tl, th], _CHUNK)
         return out if out is not None else (np.zeros(0), np.zeros(0))
 
+    V_batch = jax.jit(jax.vmap(problem.lyapunov.V))
+
     def in_set(xc):
-        V = np.asarray(jax.vmap(problem.lyapunov.V)(jnp.asarray(xc)))
+        V = _run_chunked(lambda a: (V_batch(a),), [xc], _CHUNK)[0]
         return (V <= V_bar * (1 - 1e-12)) & (np.sum(xc**2, 1) >= r * r * (1 + 1e-12))
 
     xl, xh, tl, th = (np.asarray(a, np.float64) for a in boxes)
@@ -205,6 +244,7 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
         return best
 
     sampled = absorb(xl, xh, tl, th, ce, -np.inf)
+    stopped = None
     retired_ub = -np.inf
     total, rounds = len(xl), 0
     scale = float(natural_inclusion(problem.lyapunov.alpha3)(Interval(r, r)).lower)
@@ -214,6 +254,9 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
             retired_ub = max(retired_ub, float(ub[~bad].max()))
         xl, xh, tl, th, ub = xl[bad], xh[bad], tl[bad], th[bad], ub[bad]
         if not len(xl) or sampled > 1e-9 * scale or rounds >= max_rounds or total >= max_boxes:
+            break
+        if deadline is not None and time.perf_counter() > deadline:
+            stopped = "the budget was spent (raise --budget)"
             break
         rounds += 1
         # Each box is halved along every axis (tracking error, reference time) and the split
@@ -226,7 +269,12 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
         halves = [h for a in range(n + 1) for h in _halves(lo, hi, a)]
         kl = np.concatenate([h[0] for h in halves])
         kh = np.concatenate([h[1] for h in halves])
-        alive = np.asarray(keep_k(jnp.asarray(kl[:, :n]), jnp.asarray(kh[:, :n]), vb), bool)
+        # in fixed-size chunks: one compilation, not one per round's batch size
+        alive = _run_chunked(lambda a, b: (keep_k(a, b, vb),), [kl[:, :n], kh[:, :n]],
+                             _CHUNK)[0].astype(bool)
+        if total + int(alive.sum()) > max_boxes:  # the round does not fit: stop (UNKNOWN)
+            rounds -= 1
+            break
         ubs = np.full(len(kl), -np.inf)  # (axis, half, box) flattened
         if np.any(alive):
             args = (kl[alive, :n], kh[alive, :n], kl[alive, n], kh[alive, n])
@@ -246,6 +294,8 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     evidence = {"V_bar": float(V_bar), "sigma": float(problem.sigma), "sup_sampled": sampled,
                 "sup_certified": cert, "boxes": int(total), "rounds": rounds,
                 "set": "certify's first cover of {V(xt) <= V_bar, ||xt|| >= r} x reference cells"}
+    if stopped:
+        evidence["stopped"] = stopped
     if cert <= 0:
         return Verdict(VERIFIED, DECREASE, evidence, (sampled, cert))
     if sampled > 1e-9 * scale:
@@ -257,7 +307,12 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
 class _Background(NamedTuple):
     decrease: Future  # the decrease verdict
     lip: Future  # the L(R) verdict
-    thread: threading.Thread
+    threads: tuple  # the two workers
+    cancel: threading.Event  # set when the decrease is FALSIFIED: the L(R) check stops
+
+
+_SKIPPED = Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not checked: the decrease premise is "
+                                                   "FALSIFIED"})
 
 
 def _set_name(reference_set):
@@ -273,39 +328,45 @@ def _failed(name: str, exc: BaseException) -> Verdict:
 
 
 def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
-          reference_set="box") -> _Background:
-    """Begin both premise checks in a background thread, beside certify's branch and bound
-    (which leaves one of two cores mostly idle): first the decrease over ``boxes``, certify's
-    first cover of the event states (:func:`decrease_on_boxes`; any cover of the set will do,
-    the branch and bound only refines it), then the L(R) premise over ``reference_set``, the
-    W part of ``S(R)``; not that one when the decrease is FALSIFIED (no guarantee either
-    way)."""
+          reference_set="box", deadline: float | None = None) -> _Background:
+    """Begin both premise checks, each in a background thread, beside certify's branch and
+    bound (their compilations, single-threaded, then overlap on two cores): the decrease over
+    ``boxes``, certify's first cover of the event states (:func:`decrease_on_boxes`; any cover
+    of the set will do, the branch and bound only refines it), and the L(R) premise over
+    ``reference_set``, the W part of ``S(R)``. When the decrease is FALSIFIED (no guarantee
+    either way) the L(R) check stops at its next bracket and is reported as not checked.
+    ``deadline`` (``time.perf_counter()``, certify's budget): neither starts a new round or
+    radius after it (UNKNOWN, "the budget was spent")."""
     r = float(problem.r)
     R_max = max(float(R0_max), r)
     decrease, lip = Future(), Future()
+    cancel = threading.Event()
 
-    def work():
+    def work_decrease():
         try:
-            dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I)
+            dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I,
+                                    deadline=deadline)
+            if dec.status == FALSIFIED:
+                cancel.set()
             decrease.set_result(dec)
         except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
             decrease.set_exception(exc)
-            dec = None
-        if dec is not None and dec.status == FALSIFIED:
-            lip.set_result(Verdict(UNKNOWN, LIPSCHITZ, {
-                "skipped": "not checked: the decrease premise is FALSIFIED"}))
-            return
+
+    def work_lip():
         try:
             lip.set_result(lipschitz_premise(problem, reference, r, R_max,
-                                             reference_set=reference_set))
+                                             reference_set=reference_set, cancel=cancel,
+                                             deadline=deadline))
         except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
             lip.set_exception(exc)
 
-    # Daemon: an exception in the caller does not wait for it. finish() joins it, so that
-    # the process never exits with the thread inside a JAX computation.
-    thread = threading.Thread(target=work, name="etverify-premises", daemon=True)
-    thread.start()
-    return _Background(decrease, lip, thread)
+    # Daemons: an exception in the caller does not wait for them. finish() joins them, so
+    # that the process never exits with a thread inside a JAX computation.
+    threads = tuple(threading.Thread(target=fn, name=f"etverify-premise-{name}", daemon=True)
+                    for name, fn in (("decrease", work_decrease), ("lipschitz", work_lip)))
+    for t in threads:
+        t.start()
+    return _Background(decrease, lip, threads, cancel)
 
 
 def finish(bg: _Background) -> list:
@@ -313,11 +374,14 @@ def finish(bg: _Background) -> list:
     failed in an expected way (a primitive the interval rules lack, bad input) is UNKNOWN
     with the error as its evidence; any other exception propagates. When the decrease is
     FALSIFIED the L(R) check is skipped (there is no guarantee either way)."""
-    bg.thread.join()
+    for t in bg.threads:
+        t.join()
     try:
         dec = bg.decrease.result()
     except BaseException as exc:
         dec = _failed(DECREASE, exc)
+    if dec.status == FALSIFIED:  # the same report whether or not L(R) finished first
+        return [_SKIPPED, dec]
     try:
         lip = bg.lip.result()
     except BaseException as exc:

@@ -91,6 +91,9 @@ def _chunked(fn: Callable, chunk: int = 4096) -> Callable:
     return call
 
 
+FIRST_COVER_MAX = 65536  # boxes in the first cover (the spring's: 456 x 66 = 30096)
+
+
 def default_per_axis(n: int) -> int:
     """Grid points per tracking-error axis of the first cover: about a thousand boxes, not
     ``32^n``."""
@@ -98,16 +101,23 @@ def default_per_axis(n: int) -> int:
 
 
 def first_cover(problem, reference, V_bar: float, th_lo: float, th_hi: float,
-                per_axis: int | None = None, theta_cell: float = 0.25):
+                per_axis: int | None = None, theta_cell: float = 0.25,
+                max_boxes: int = FIRST_COVER_MAX):
     """Certify's first boxes of the event-state set ``E``: the tracking-error grid
     (:func:`_event_domain`, ``per_axis`` default: 32 for ``n <= 2``, else
     ``max(4, round(1024^(1/n)))``, about a thousand boxes), refined near the r-ball, times
-    reference-time cells of about ``theta_cell`` over ``[th_lo, th_hi]``. Returns
-    ``((xt_lo, xt_hi, th_lo, th_hi), rho)``, ``rho`` the radius of the grid."""
+    reference-time cells of about ``theta_cell`` over ``[th_lo, th_hi]``, fewer (wider) cells
+    where that would make more than ``max_boxes`` boxes (the branch and bound splits the
+    reference time where it matters). Returns ``((xt_lo, xt_hi, th_lo, th_hi), rho)``,
+    ``rho`` the radius of the grid."""
     per_axis = default_per_axis(problem.n) if per_axis is None else per_axis
     xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
     xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
-    edges = _cell_edges(th_lo, th_hi, max(1, int(math.ceil((th_hi - th_lo) / theta_cell))))
+    cells = max(1, int(math.ceil((th_hi - th_lo) / theta_cell)))
+    # Near the r-ball a 4-state set needs tens of thousands of tracking-error boxes
+    # (flexible_joint: 33680); times 66 cells that was 2.2M boxes at 230 us each.
+    cells = max(1, min(cells, max_boxes // max(1, len(xlo))))
+    edges = _cell_edges(th_lo, th_hi, cells)
     k = len(edges) - 1
     boxes = (np.repeat(xlo, k, axis=0), np.repeat(xhi, k, axis=0),
              np.tile(edges[:-1], len(xlo)), np.tile(edges[1:], len(xlo)))
@@ -166,7 +176,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     """Certified lower bound on the inter-event times of all trajectories from ``region``.
 
     **Arguments:** ``policy``: the ``L`` update, ``"adaptive"`` (Remark rem:Li) or
-    ``"constant"`` (``L_i = L_0``); ``budget_s``: wall-time budget of the branch and bound;
+    ``"constant"`` (``L_i = L_0``); ``budget_s``: wall-time budget of the branch and bound
+    and of the premise checks beside it (none starts a new round after it);
     ``rtol``: stop when the certified bound is within ``rtol`` of the bound at box centres;
     ``split_batch``: boxes split per round; ``per_axis``, ``theta_cell``: the first grid
     (``per_axis`` default: 32 for ``n <= 2``, else ``max(4, round(1024^(1/n)))``, so that the
@@ -201,8 +212,10 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     per_axis = default_per_axis(n) if per_axis is None else per_axis
     (X_lo, X_hi, T_lo, T_hi), rho = first_cover(problem, reference, V_bar, th_lo, th_hi,
                                                 per_axis, theta_cell)
+    # the premises share the budget: neither starts a new round after it
     premise_jobs = _premises.start(problem, reference, (X_lo, X_hi, T_lo, T_hi), V_bar,
-                                   R0_max, rate, mode_I, reference_set=w_set) \
+                                   R0_max, rate, mode_I, reference_set=w_set,
+                                   deadline=t_start + budget_s) \
         if check_premises and len(X_lo) else None
     params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
                        threshold_table(problem, 4.0 * rho))

@@ -66,7 +66,8 @@ def register(subparsers):
     p.add_argument("--L", dest="L_policy", default=None, choices=("adaptive", "constant"),
                    help="L_i policy of the trigger (default adaptive, or the sweep's)")
     p.add_argument("--budget", type=positive_float("budget"), default=300.0,
-                   help="wall-time budget of the branch and bound in seconds (default 300)")
+                   help="wall-time budget in seconds of the branch and bound and of the "
+                   "premise checks beside it (default 300)")
     p.add_argument("--rtol", type=positive_float("rtol"), default=0.05,
                    help="stop when the bound is within this fraction of the bound at box "
                    "centres (default 0.05)")
@@ -394,11 +395,12 @@ def _bound_line(o: dict, xt: str, b: dict) -> str:
 
 def _premise_detail(p: dict) -> str:
     ev = p["evidence"]
+    stopped = f"; stopped: {ev['stopped']}" if ev.get("stopped") else ""
     if "sup_certified" in ev:
         return (f"; sup in [{ev['sup_sampled']:.4g}, {ev['sup_certified']:.4g}] "
-                f"({ev.get('boxes', 0)} boxes)")
+                f"({ev.get('boxes', 0)} boxes){stopped}")
     if ev.get("uncovered_cells"):
-        return f"; not proved on R in {ev['uncovered_cells']}"
+        return f"; not proved on R in {ev['uncovered_cells']}{stopped}"
     if "counterexample" in ev:
         return f"; counterexample {ev['counterexample']}"
     return ""
