@@ -208,3 +208,38 @@ def test_cli_simulate_trigger_errors(capsys, argv, field):
     assert rc == 2
     lines = [ln for ln in out.err.strip().splitlines() if ln]
     assert len(lines) == 1 and f"{field}:" in lines[0] and "Traceback" not in out.err
+
+
+def test_grazing_pass_through_the_r_sphere_is_suspected():
+    """A rule with state has a kink where ||xt|| crosses r; a pass out of the ball and back
+    within one step leaves both end values of h2 = ||xt|| - r negative. The in-step test must
+    still see it (the slope at the start up, at the end down: the cubic peaks above 0), in
+    the full body (Hermite candidates) and on the fast path (Bernstein bound), and must not
+    flag the same data for the static rule (no side) or a monotone h2."""
+    import jax.numpy as jnp
+
+    from etverify.engine._events import _hermite_suspect
+    from etverify.engine._schedule import _surely_quiet
+
+    tau = 1e-3
+    # components (h1, h2, sw): h1 far below, sw (the kink/switch component) below 0 at both
+    # ends and flat; h2 = -1e-7 at both ends, slope +1e-3 then -1e-3: peak ~ +1.5e-7.
+    c0 = jnp.array([-1.0, -1e-7, -1e-5])
+    c1 = jnp.array([-1.0, -1e-7, -1e-5])
+    d0 = jnp.array([0.0, 1e-3, 0.0])
+    d1 = jnp.array([0.0, -1e-3, 0.0])
+    inside = jnp.float64(-1.0)
+    suspect, theta = _hermite_suspect(c0, d0, c1, d1, tau, inside)
+    assert bool(suspect) and 0.3 < float(theta) < 0.7
+    assert not bool(_hermite_suspect(c0, d0, c1, d1, tau)[0])
+    assert not bool(_surely_quiet(c0, d0, c1, d1, tau, inside))
+    assert bool(_surely_quiet(c0, d0, c1, d1, tau))
+    # a grazing entry from outside: h2 = +1e-7 at both ends, dipping below 0
+    outside = jnp.float64(1.0)
+    cin, din0, din1 = c0.at[1].set(1e-7), d0.at[1].set(-1e-3), d1.at[1].set(1e-3)
+    assert bool(_hermite_suspect(cin, din0, cin, din1, tau, outside)[0])
+    assert not bool(_surely_quiet(cin, din0, cin, din1, tau, outside))
+    # monotone h2 inside the ball: nothing to see
+    d_flat = d0.at[1].set(0.0)
+    assert not bool(_hermite_suspect(c0, d_flat, c1, d_flat, tau, inside)[0])
+    assert bool(_surely_quiet(c0, d_flat, c1, d_flat, tau, inside))

@@ -53,14 +53,17 @@ def _hermite_root(c0, d0, c1, d1, tau):
     return jnp.clip(jnp.minimum(jnp.maximum(crossing[0], crossing[1]), crossing[2]), 0.0, 1.0)
 
 
-def _hermite_suspect(c0, d0, c1, d1, tau):
+def _hermite_suspect(c0, d0, c1, d1, tau, side=None):
     """Where the cubic Hermite interpolants of (h1, h2, s) over a step suggest ``c >= 0``.
 
     ``c0, c1``: component values at the step's ends; ``d0, d1``: their time derivatives.
     Returns ``(suspect, theta)`` with ``theta`` in (0, 1) the candidate point of largest
     interpolated ``c``. Candidates: the interior critical points of each cubic (where a graze
     peaks), the middle of the window between the roots of the ``h1`` and ``h2`` cubics (where
-    one rises through 0 as the other falls) and the midpoint.
+    one rises through 0 as the other falls) and the midpoint. ``side`` (rules with state: the
+    sign of ``||xt|| - r`` at the step's start, 0 if not watched): also where ``h2 = ||xt|| -
+    r`` changes sign and back within the step (a grazing exit from or entry into the r-ball,
+    a kink of the rule's rate that the end values of the kink component cannot show).
     """
     a, b, m0 = _hermite_cubic(c0, d0, c1, d1, tau)
 
@@ -100,5 +103,7 @@ def _hermite_suspect(c0, d0, c1, d1, tau):
 
     vals = jax.vmap(interp)(thetas)  # (n_candidates, 3)
     cval = jnp.maximum(jnp.minimum(vals[:, 0], vals[:, 1]), vals[:, 2])
+    if side is not None:
+        cval = jnp.maximum(cval, jnp.where(side != 0, -side * vals[:, 1], -1.0))
     best = jnp.argmax(cval)
     return cval[best] >= 0.0, thetas[best]

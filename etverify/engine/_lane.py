@@ -203,7 +203,8 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     hit = _computed_once(c_try >= 0.0)
 
     if config.interpolant_check:
-        suspect, theta = _hermite_suspect(comp0, dcomp0, comp1, dcomp1, tau)
+        suspect, theta = _hermite_suspect(comp0, dcomp0, comp1, dcomp1, tau,
+                                          None if signs is None else signs[1])
         suspect = _computed_once(suspect)
     else:
         suspect, theta = jnp.bool_(False), jnp.asarray(0.5)

@@ -26,7 +26,7 @@ _FAST_FIELDS = ("t", "y", "k1", "comp0", "dcomp0", "status", "n_steps", "n_iter"
                 "t_xt_max_after", "decrease_max", "t_decrease_max", "blocked")
 
 
-def _surely_quiet(comp0, dcomp0, comp1, dcomp1, tau):
+def _surely_quiet(comp0, dcomp0, comp1, dcomp1, tau, side=None):
     """True where no candidate point of :func:`_hermite_suspect` can have ``c >= 0``.
 
     On ``[0, 1]`` a cubic lies below its Bernstein control points ``c0, c0 + m0/3, c1 - m1/3,
@@ -34,12 +34,21 @@ def _surely_quiet(comp0, dcomp0, comp1, dcomp1, tau):
     points ``B`` of each component's interpolant means the probe test would find nothing, and
     since ``c1`` is a control point, that the step has no hit either. The slack (1e-12 of the
     coefficients' size, ~100 times their rounding error) keeps this conservative in floating
-    point: a doubtful step is left to the full loop body, which decides as before.
+    point: a doubtful step is left to the full loop body, which decides as before. ``side``
+    (rules with state, :func:`etverify.engine._events._hermite_suspect`): also none where
+    ``-side h2`` can reach 0 (a grazing pass through the r-sphere).
     """
     m0, m1 = tau * dcomp0, tau * dcomp1
+    slack = 1e-12 * (jnp.abs(comp0) + jnp.abs(comp1) + jnp.abs(m0) + jnp.abs(m1))
     top = jnp.maximum(jnp.maximum(comp0, comp1), jnp.maximum(comp0 + m0 / 3.0, comp1 - m1 / 3.0))
-    top = top + 1e-12 * (jnp.abs(comp0) + jnp.abs(comp1) + jnp.abs(m0) + jnp.abs(m1))
-    return jnp.maximum(jnp.minimum(top[0], top[1]), top[2]) < 0.0
+    quiet = jnp.maximum(jnp.minimum(top[0] + slack[0], top[1] + slack[1]),
+                        top[2] + slack[2]) < 0.0
+    if side is not None:
+        low = jnp.minimum(jnp.minimum(comp0[1], comp1[1]),
+                          jnp.minimum(comp0[1] + m0[1] / 3.0, comp1[1] - m1[1] / 3.0))
+        graze = jnp.where(side > 0, -low, jnp.where(side < 0, top[1], -1.0)) + slack[1]
+        quiet = quiet & (graze < 0.0)
+    return quiet
 
 
 def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, period, cap,
@@ -72,7 +81,8 @@ def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     f_try = rhs(y_try)
     comp1, dcomp1 = jax.jvp(comps, (y_try,), (f_try,))
     if config.interpolant_check:
-        quiet = _surely_quiet(lane.comp0, lane.dcomp0, comp1, dcomp1, tau)
+        quiet = _surely_quiet(lane.comp0, lane.dcomp0, comp1, dcomp1, tau,
+                              None if signs is None else signs[1])
     else:
         quiet = _event_value(comp1) < 0.0
     sane = jnp.sqrt(jnp.sum(y_try ** 2)) <= config.divergence_bound  # False for NaN
