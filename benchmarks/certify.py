@@ -39,7 +39,7 @@ def main():
     ap.add_argument("--config", default=str(_common.ROOT / "experiments" / "case1.toml"))
     ap.add_argument("--n", type=int, default=None, help="trajectories (default: the config's)")
     ap.add_argument("--budget", type=float, default=600.0)
-    ap.add_argument("--rtol", type=float, default=0.05)
+    ap.add_argument("--rtol", type=float, default=0.04)
     ap.add_argument("--x0-box", default=None, help="LO:HI, comma-separated vectors")
     ap.add_argument("--phases", default=None, help="LO:HI")
     ap.add_argument("--horizon", type=float, default=None)

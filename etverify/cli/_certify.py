@@ -68,9 +68,9 @@ def register(subparsers):
     p.add_argument("--budget", type=positive_float("budget"), default=300.0,
                    help="wall-time budget in seconds of the branch and bound and of the "
                    "premise checks beside it (default 300)")
-    p.add_argument("--rtol", type=positive_float("rtol"), default=0.05,
+    p.add_argument("--rtol", type=positive_float("rtol"), default=0.04,
                    help="stop when the bound is within this fraction of the bound at box "
-                   "centres (default 0.05)")
+                   "centres (default 0.04)")
     p.add_argument("--sweep", default=None, metavar="OUT",
                    help="a sweep output folder over the same region: report the observed "
                    "minimum inter-event time and the ratio to the bound")
