@@ -243,3 +243,21 @@ def test_grazing_pass_through_the_r_sphere_is_suspected():
     d_flat = d0.at[1].set(0.0)
     assert not bool(_hermite_suspect(c0, d_flat, c1, d_flat, tau, inside)[0])
     assert bool(_surely_quiet(c0, d_flat, c1, d_flat, tau, inside))
+
+
+def test_dynamic_decrease_holds_at_a_graze_exit():
+    """Theory: with eta >= 0 and L_0 valid, (V + eta)' + (1 - sigma) alpha3 <= -lambda eta <= 0
+    wherever ||xt|| >= r. At a graze exit after a stay in the r-ball (L^T|e| ~ 520 there,
+    g ~ -0.57) an RK4 step whose last stage lies past the sphere used to put tau g / 6 into
+    eta (eta -1.7e-5 just after the event at t = 8.7197 s, margin +1.7e-5; the independent
+    scipy model never has eta < 0 there). The engine now keeps the side of the sphere over a
+    step, as the locator stops steps at the sphere."""
+    import jax.numpy as jnp
+
+    problem = load_problem("spring")
+    cfg = EngineConfig(horizon=8.7215, trigger="dynamic", eta_rate=1.0, theta=1.0,
+                       max_events=20000, L_policy="constant")
+    ro = simulate(problem, "case1", np.array([[3.3747142179840477, -4.441280349681288]]),
+                  np.array([0.23623304133438874]), cfg)
+    tol = 1e-9 * float(problem.lyapunov.alpha3(jnp.float64(problem.r)))
+    assert float(ro.decrease_margin_max[0]) <= tol

@@ -155,11 +155,12 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     u = lane.u_hold
     mode = lane.mode
 
-    def rhs(y):
-        return model.rhs(y, u, mode, lane.started, lane.xi_hold, lane.L)
-
     signs = None if model.kink_signs is None else model.kink_signs(
         lane.y, mode, lane.started, lane.xi_hold, lane.L)
+    side = None if signs is None else signs[1]
+
+    def rhs(y):
+        return model.rhs(y, u, mode, lane.started, lane.xi_hold, lane.L, side)
 
     def comps(y):
         return model.components(y, mode, lane.started, lane.xi_hold, lane.L, signs)

@@ -19,7 +19,7 @@ from etverify.problem._types import Problem, Reference
 class _Model(NamedTuple):
     """The closed loop's functions, specialised to one problem, reference and config."""
 
-    rhs: Callable  # (y, u, mode, started, xi_hold, L) -> y'
+    rhs: Callable  # (y, u, mode, started, xi_hold, L[, side]) -> y'
     parts: Callable  # y -> (x, xd, w)
     xi: Callable  # (y, mode) -> xi
     components: Callable  # (y, mode, started, xi_hold, L[, signs]) -> (h1, h2, s)
@@ -67,10 +67,13 @@ def _make_model(problem: Problem, reference: Reference, periodic: bool = False,
     parts = loop.layout.split_state
     extra = loop.layout.extra
 
-    def rhs(y, u, mode, started=None, xi_hold=None, L=None):
+    def rhs(y, u, mode, started=None, xi_hold=None, L=None, side=None):
         if extra == 0:
             return loop.flow_y(y, u, mode)
-        y_dot = loop.flow_y(y, u, mode, xi_hold, L)
+        # side (kink_signs' sign of ||xt|| - r at the step's start): the rule's rate keeps
+        # that side of the r-sphere for the whole step; the locator stops steps at the sphere.
+        outside = None if side is None else side >= 0
+        y_dot = loop.flow_y(y, u, mode, xi_hold, L, outside)
         # eta stays at eta(0) until t_0: no control is held yet.
         return jnp.concatenate([y_dot[:-extra], jnp.where(started, y_dot[-extra:], 0.0)])
 

@@ -66,11 +66,12 @@ def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     """
     h = float(config.step)
 
-    def rhs(y):
-        return model.rhs(y, lane.u_hold, lane.mode, lane.started, lane.xi_hold, lane.L)
-
     signs = None if model.kink_signs is None else model.kink_signs(
         lane.y, lane.mode, lane.started, lane.xi_hold, lane.L)
+    side = None if signs is None else signs[1]
+
+    def rhs(y):
+        return model.rhs(y, lane.u_hold, lane.mode, lane.started, lane.xi_hold, lane.L, side)
 
     def comps(y):
         return model.components(y, lane.mode, lane.started, lane.xi_hold, lane.L, signs)

@@ -3,6 +3,8 @@ and certify integrate and watch."""
 
 from __future__ import annotations
 
+import inspect
+
 import jax.numpy as jnp
 
 from etverify.loop._flow import (
@@ -38,6 +40,9 @@ class ClosedLoop:
         self.reference = reference
         self.trigger = StaticTrigger(problem) if trigger is None else trigger
         self.layout = Layout(problem.n, problem.q, int(self.trigger.state_dim))
+        # a rule of one's own may keep the 4-argument state_rate (no frozen side)
+        self._rate_takes_side = "outside" in inspect.signature(
+            self.trigger.state_rate).parameters
         self.r = float(problem.r)
         self.G = error_dynamics(problem, reference)
         self.xi_y = xi_of_y(reference, self.layout)
@@ -57,16 +62,21 @@ class ClosedLoop:
         eta0 = self.trigger.initial_state() if self.layout.extra else None
         return self.layout.join_state(jnp.asarray(x0, jnp.float64), xd0, w0, eta0)
 
-    def flow_y(self, y, u, mode, xi_hold=None, L=None):
+    def flow_y(self, y, u, mode, xi_hold=None, L=None, outside=None):
         """``y'`` with the control ``u = gamma(xi(t_i))`` held: the plant, the reference, the
         exosystem and (with trigger state) ``eta' = trigger.state_rate``, which needs the held
-        ``xi_hold = xi(t_i)`` and ``L = L_i``."""
+        ``xi_hold = xi(t_i)`` and ``L = L_i`` (``outside``: the side of the r-sphere for the
+        rule's rate, frozen over a step; default ``||xt|| >= r`` at ``y``)."""
         plant = self._plant_flow_y(y, u, mode)
         if self.layout.extra == 0:
             return plant
         xi = self.xi_y(y, mode)
         s = _norm(xi[:self.layout.n])
-        eta_dot = self.trigger.state_rate(s, xi_hold - xi, L, self.layout.trigger_state(y))
+        eta = self.layout.trigger_state(y)
+        if outside is None or not self._rate_takes_side:
+            eta_dot = self.trigger.state_rate(s, xi_hold - xi, L, eta)
+        else:
+            eta_dot = self.trigger.state_rate(s, xi_hold - xi, L, eta, outside=outside)
         return jnp.concatenate([plant, eta_dot])
 
     def event_parts(self, xi, started, xi_hold, L, eta, before):

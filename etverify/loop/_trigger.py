@@ -8,7 +8,9 @@ A rule decides when the control is recomputed. The closed loop asks it for
 - ``period``: ``None`` when its event function is watched continuously (events located to
   the engine's tolerance), or ``h > 0`` when it is only checked at ``t = k h``;
 - ``initial_state()``: ``eta(0)`` (length ``state_dim``);
-- ``state_rate(s, e, L, eta)``: ``eta'`` with the control held;
+- ``state_rate(s, e, L, eta[, outside=None])``: ``eta'`` with the control held (optional
+  ``outside``: the side of the r-sphere to use, frozen by the engine over each step; default
+  ``s >= r``; a rule without the parameter evaluates its own switch);
 - ``value(s, e, L, eta)``: the trigger part ``h1`` of the event function, ``>= 0`` when the
   rule asks for an event (the event itself also needs ``h2 = ||xt|| - r >= 0``);
 - ``at_event(eta)``: ``eta`` just after an event.
@@ -36,7 +38,7 @@ class Trigger(Protocol):
 
     def initial_state(self): ...
 
-    def state_rate(self, s, e, L, eta): ...
+    def state_rate(self, s, e, L, eta, outside=None): ...
 
     def value(self, s, e, L, eta): ...
 
@@ -74,7 +76,7 @@ class StaticTrigger:
     def initial_state(self):
         return jnp.zeros((0,), jnp.float64)
 
-    def state_rate(self, s, e, L, eta):
+    def state_rate(self, s, e, L, eta, outside=None):
         return jnp.zeros((0,), jnp.float64)
 
     def value(self, s, e, L, eta):
@@ -113,8 +115,12 @@ class DynamicTrigger(StaticTrigger):
     def initial_state(self):
         return jnp.zeros((1,), jnp.float64)
 
-    def state_rate(self, s, e, L, eta):
-        g = jnp.where(s >= self.r, self.g(s, e, L), 0.0)
+    def state_rate(self, s, e, L, eta, outside=None):
+        # The switch at s = r makes eta' jump by g; an integrator must not sample both sides
+        # in one step (RK4's last stage past the sphere put a full tau g / 6 into eta: -2.8e-5
+        # at a graze exit with L^T|e| ~ 520), so the engine freezes the side per step.
+        where = s >= self.r if outside is None else outside
+        g = jnp.where(where, self.g(s, e, L), 0.0)
         return -self.eta_rate * eta + g
 
     def value(self, s, e, L, eta):
