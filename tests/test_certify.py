@@ -301,6 +301,8 @@ def test_premises_stop_at_the_deadline_and_when_cancelled():
 def test_second_order_bound_only_for_a_smooth_closed_loop():
     """A plant with a step (Coulomb friction, ``sign``) makes ``xi'`` jump: Taylor's formula
     does not apply there, so certify keeps to the first-order bound."""
+    import jax
+
     ref = SPRING.reference("case1")
     assert _Model(SPRING, ref).smooth
     base = SPRING.plant
@@ -309,3 +311,13 @@ def test_second_order_bound_only_for_a_smooth_closed_loop():
         return base(x, u) - jnp.array([0.0, 0.1]) * jnp.sign(x[1])
 
     assert not _Model(SPRING.replace(plant=friction), ref).smooth
+
+    # a kink inside a rematerialised function (an open jaxpr) or a max-reduction counts too
+    def remat_friction(x, u):
+        return base(x, u) - jax.checkpoint(lambda v: jnp.array([0.0, 0.1]) * jnp.abs(v))(x[1])
+
+    def peak(x, u):
+        return base(x, u) + jnp.array([0.0, 1e-3]) * jnp.max(x)
+
+    assert not _Model(SPRING.replace(plant=remat_friction), ref).smooth
+    assert not _Model(SPRING.replace(plant=peak), ref).smooth

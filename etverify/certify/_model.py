@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.extend import core as jcore
 
 from etverify.bounds._affine_rules import affine_inclusion
 from etverify.bounds._interpreter import natural_inclusion
@@ -54,20 +55,23 @@ def _event_rate(loop):
 # Primitives whose output jumps (or whose derivative does, for the jvp that xi'' takes):
 # with any of them in xi', the second-order bound is not used.
 _STEPS = frozenset({"sign", "floor", "ceil", "round", "select_n", "lt", "gt", "le", "ge",
-                    "eq", "ne", "abs", "max", "min", "clamp", "rem", "argmax", "argmin",
-                    "cond", "while", "sort", "nextafter", "is_finite"})
+                    "eq", "ne", "abs", "max", "min", "reduce_max", "reduce_min", "clamp",
+                    "rem", "argmax", "argmin", "top_k", "cond", "while", "sort", "nextafter",
+                    "is_finite"})
 
 
 def _primitives(jaxpr) -> set:
-    """Every primitive name in ``jaxpr`` and in the jaxprs its equations hold."""
+    """Every primitive name in ``jaxpr`` and in the jaxprs its equations hold (closed, as
+    pjit's and cond's, or open, as remat's)."""
     names = set()
     for eqn in jaxpr.eqns:
         names.add(eqn.primitive.name)
         for p in eqn.params.values():
             for sub in (p if isinstance(p, (list, tuple)) else (p,)):
-                inner = getattr(sub, "jaxpr", None)
-                if inner is not None:
-                    names |= _primitives(getattr(inner, "jaxpr", inner))
+                if isinstance(sub, jcore.ClosedJaxpr):
+                    names |= _primitives(sub.jaxpr)
+                elif isinstance(sub, jcore.Jaxpr):
+                    names |= _primitives(sub)
     return names
 
 
