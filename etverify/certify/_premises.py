@@ -76,10 +76,6 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     done: dict[float, tuple] = {}  # R -> (L_certified, rtol used, verdict)
 
     def bracket(Rs, rtol):
-        if cancel is not None and cancel.is_set():
-            raise _Cancelled
-        if deadline is not None and time.perf_counter() > deadline and done:
-            raise _OutOfTime
         _, parts = check_lipschitz_claim(problem, reference, Rs, reference_set=reference_set,
                                          rtol=rtol)
         for R, part in zip(Rs, parts):
@@ -88,24 +84,11 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     def claim_lo(a, b):
         return np.asarray(claim_I(Interval(float(a), float(b))).lower, np.float64)
 
-    try:
-        return _lipschitz_refined(bracket, done, claim_lo, r, R_max, max_radii, reference_set,
-                                  rtol_coarse, rtol_fine)
-    except _Cancelled:
+    def cancelled():
+        return cancel is not None and cancel.is_set()
+
+    if cancelled():
         return _SKIPPED
-
-
-class _Cancelled(Exception):
-    """The L(R) premise was stopped (the decrease premise is FALSIFIED)."""
-
-
-class _OutOfTime(Exception):
-    """The L(R) premise's deadline passed before the next bracket."""
-
-
-def _lipschitz_refined(bracket, done, claim_lo, r, R_max, max_radii, reference_set,
-                       rtol_coarse, rtol_fine) -> Verdict:
-    """:func:`lipschitz_premise`'s refinement of the radii (``bracket`` fills ``done``)."""
     Rs = [float(r)] if not R_max > r else [float(r), float(R_max)]
     bracket(Rs, rtol_coarse)
     out_of_time = False
@@ -125,20 +108,21 @@ def _lipschitz_refined(bracket, done, claim_lo, r, R_max, max_radii, reference_s
         mids = mids[:max(0, max_radii - len(done))]
         if not refine and not mids:
             break
-        try:
-            if refine:  # first make the brackets at the cells' upper ends tight
-                bracket(refine, rtol_fine)
-            else:
-                bracket(mids, rtol_coarse)
-        except _OutOfTime:
+        if cancelled():
+            return _SKIPPED
+        if deadline is not None and time.perf_counter() > deadline:
             out_of_time = True
             break
+        if refine:  # first make the brackets at the cells' upper ends tight
+            bracket(refine, rtol_fine)
+        else:
+            bracket(mids, rtol_coarse)
     evidence = {"radii": Rs, "reference_set": _set_name(reference_set),
                 "statuses": [done[R][2].status for R in Rs],
                 "L_certified": [done[R][0].tolist() for R in Rs],
                 "L_claimed": [np.asarray(done[R][2].evidence["L_claimed"]).tolist() for R in Rs],
                 "uncovered_cells": [[float(a), float(b)] for a, b in uncovered]}
-    if out_of_time and uncovered:
+    if out_of_time:
         evidence["stopped"] = "the budget was spent (raise --budget)"
     return Verdict(UNKNOWN if uncovered else VERIFIED, LIPSCHITZ, evidence)
 
@@ -207,27 +191,25 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
     (that point breaks (A1) too); else UNKNOWN with the bracket."""
     from etverify.bounds._bnb import _run_chunked
-    from etverify.certify._box import _kernels
     from etverify.certify._region import _CHUNK
-    from etverify.certify._search import _halves
+    from etverify.certify._search import _chunked, _halves, _keep_fn
 
     n, r = problem.n, float(problem.r)
     mode_lo = jnp.atleast_1d(jnp.asarray(mode_I.lower, jnp.float64))
     mode_hi = jnp.atleast_1d(jnp.asarray(mode_I.upper, jnp.float64))
     kern = decrease_kernel(problem, reference, int(mode_lo.shape[0]))
     rate_j = jnp.asarray(rate, jnp.float64)
-    keep_k = _kernels(problem, reference).keep
-    vb = jnp.float64(V_bar)
+    keep = _keep_fn(problem, reference, V_bar)  # chunked: one compilation for every round
 
     def evaluate(xl, xh, tl, th):
         out = _run_chunked(lambda *a: kern(*a, rate_j, mode_lo, mode_hi),
                            [xl, xh, tl, th], _CHUNK)
         return out if out is not None else (np.zeros(0), np.zeros(0))
 
-    V_batch = jax.jit(jax.vmap(problem.lyapunov.V))
+    V_batch = _chunked(jax.jit(jax.vmap(problem.lyapunov.V)), _CHUNK)
 
     def in_set(xc):
-        V = _run_chunked(lambda a: (V_batch(a),), [xc], _CHUNK)[0]
+        V = V_batch(xc)
         return (V <= V_bar * (1 - 1e-12)) & (np.sum(xc**2, 1) >= r * r * (1 + 1e-12))
 
     xl, xh, tl, th = (np.asarray(a, np.float64) for a in boxes)
@@ -269,9 +251,7 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
         halves = [h for a in range(n + 1) for h in _halves(lo, hi, a)]
         kl = np.concatenate([h[0] for h in halves])
         kh = np.concatenate([h[1] for h in halves])
-        # in fixed-size chunks: one compilation, not one per round's batch size
-        alive = _run_chunked(lambda a, b: (keep_k(a, b, vb),), [kl[:, :n], kh[:, :n]],
-                             _CHUNK)[0].astype(bool)
+        alive = keep(kl[:, :n], kh[:, :n])
         if total + int(alive.sum()) > max_boxes:  # the round does not fit: stop (UNKNOWN)
             rounds -= 1
             break
