@@ -17,7 +17,12 @@ written as ``g <= 0``::
   a kink.
 - **petc** (periodic event-triggered): the static condition is evaluated only at ``t = k h``
   (``k = 0, 1, ...``); ``t_0`` is the first sample with ``s >= r``, and then the control is
-  updated at every sample with ``s >= r`` and ``g <= 0``.
+  updated at every sample with ``s >= r`` and ``g <= 0``; with ``sigma_check``, ``g`` at the
+  samples uses it in place of ``sigma``. It also reports the largest ``L_i^T |e| / (sigma
+  alpha3(s) / beta(s))`` at the solver's points with ``s >= r`` (eqn:trig_con's sufficient
+  condition for eqn:Vdot_neg holds where it is below 1) and of the decrease margin
+  ``Vdot + (1 - sigma) alpha3(s)`` there, separately over the sample intervals that start
+  with ``s >= r`` after ``t_0`` and the others.
 
 Everything else as the paper: ``u = 0`` before ``t_0``; ``L_0 = L(||xt(t_0)||)``; adaptive
 ``L_i = min(L_{i-1}, L(||xt(t_i)||))`` componentwise, or constant ``L_i = L_0``. Case II's
@@ -42,6 +47,7 @@ from tests.scipy_reference import (
     RTOL,
     SIGMA,
     W_FACTOR,
+    P,
     _case_name,
     case2_segments,
     gamma,
@@ -189,9 +195,15 @@ def simulate_dynamic(case: str, x0=DEFAULT_X0, phase: float = 0.0, horizon: floa
 
 def simulate_petc(case: str, x0=DEFAULT_X0, phase: float = 0.0, horizon: float = 10.0,
                   period: float = 1e-3, constant_L: bool = False, *, rtol: float = RTOL,
-                  atol: float = ATOL, max_step: float = MAX_STEP) -> dict:
-    """The periodic event-triggered rule on ``[0, horizon]`` with samples at ``k * period``."""
+                  atol: float = ATOL, max_step: float = MAX_STEP,
+                  sigma_check: float | None = None) -> dict:
+    """The periodic event-triggered rule on ``[0, horizon]`` with samples at ``k * period``;
+    the result also has ``ratio_max_covered`` and ``ratio_max_other`` (module docstring)."""
     case, phi, T, h = _case_name(case), float(phase), float(horizon), float(period)
+    w_check = W_FACTOR * SIGMA / (SIGMA if sigma_check is None else float(sigma_check))
+    ratio = {True: 0.0, False: 0.0}  # by "the interval started with s >= r after t_0"
+    margin = {True: -math.inf, False: -math.inf}
+    covered = False
     x0 = np.asarray(x0, float).reshape(2)
     xd0 = reference_state(case, phi)
     y = np.concatenate([x0 - xd0, xd0])
@@ -208,6 +220,16 @@ def simulate_petc(case: str, x0=DEFAULT_X0, phase: float = 0.0, horizon: float =
                             (t, t_next), y, **kw)
             if not sol.success:
                 raise RuntimeError(f"solve_ivp failed at t={t}: {sol.message}")
+            if loop.L is not None:
+                for tt, yy in zip(sol.t[1:], sol.y.T[1:]):
+                    ss = math.hypot(yy[0], yy[1])
+                    if ss >= R_TRIG:
+                        q = W_FACTOR * loop.weighted_error(yy, vfun(tt)) / ss
+                        ratio[covered] = max(ratio[covered], q)
+                        xt_dot = np.asarray(_plant_rhs(yy, loop.u, vfun(tt))[:2])
+                        vdot = 2.0 * float(yy[:2] @ P @ xt_dot)
+                        m = vdot + (1.0 - SIGMA) * A_COEF * ss * ss
+                        margin[covered] = max(margin[covered], m)
             t, y = t_next, sol.y[:, -1].copy()
         k = round(t / h)
         if abs(t - k * h) > 1e-12 or t > T:  # a jump of v or the horizon, not a sample
@@ -215,8 +237,11 @@ def simulate_petc(case: str, x0=DEFAULT_X0, phase: float = 0.0, horizon: float =
         vfun = next(f for a, b, f in pieces if a <= t < b) if t < T else pieces[-1][2]
         v = vfun(t)
         s = math.hypot(y[0], y[1])
+        covered = s >= R_TRIG and loop.L is not None
         if s < R_TRIG:
             continue
-        if loop.L is None or W_FACTOR * loop.weighted_error(y, v) >= s:
+        if loop.L is None or w_check * loop.weighted_error(y, v) >= s:
             loop.fire(t, y, v)
-    return loop.result(T)
+            covered = True
+    return {**loop.result(T), "ratio_max_covered": ratio[True], "ratio_max_other": ratio[False],
+            "margin_max_covered": margin[True], "margin_max_other": margin[False]}

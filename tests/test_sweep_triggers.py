@@ -111,6 +111,8 @@ def _cli(*argv):
     (("--eta-rate", "nan", "--trigger", "dynamic"), "eta-rate"),
     (("--period", "1e-3"), "trigger.period"),  # the file's rule is static
     (("--compare-triggers", "static,pet"), "compare-triggers"),
+    (("--trigger", "petc", "--sigma-check", "0"), "sigma-check"),
+    (("--sigma-check", "0.5"), "trigger.sigma_check"),  # the file's rule is static
 ])
 @pytest.mark.parametrize("command", ["sweep", "verify"])
 def test_sweep_flags_errors_exit_2(tmp_path, capsys, command, argv, field):
@@ -306,6 +308,10 @@ def test_certify_petc_is_the_period_not_certified(capsys, monkeypatch):
 @pytest.mark.parametrize("argv, field", [
     (("--trigger", "petc", "--theta", "2"), "theta"),
     (("--trigger", "dynamic", "--falsify-budget", "5"), "falsify-budget"),
+    (("--trigger", "petc", "--falsify-budget", "5"), "falsify-budget"),  # no --sigma-check
+    (("--trigger", "petc", "--sigma-check", "0.95"), "sigma-check"),  # not below sigma
+    (("--trigger", "petc", "--sigma-check", "1.5"), "sigma-check"),
+    (("--sigma-check", "0.5"), "sigma-check"),  # static
 ])
 def test_certify_trigger_errors(capsys, argv, field):
     rc = _cli("certify", "--quiet", *argv)
@@ -346,3 +352,28 @@ def test_figures_trace_uses_the_rule(tmp_path, monkeypatch):
     np.testing.assert_allclose(ev / h, np.round(ev / h), rtol=0, atol=1e-9)
     # (the static rule's would not all be: its minimum gap from this x0 is 4.91 ms,
     # docs/theory.md section 10)
+
+
+def test_decrease_margins_at_rounding_are_verified_and_counted():
+    """Check (c): a margin in (0, 1e-9 alpha3(r)] is the rounding of an equality the theory
+    allows (the dynamic rule at t_0); VERIFIED with the count said; above it FALSIFIED; for
+    PETC the exit intervals are reported apart and do not decide."""
+    from etverify.sweep._checks import check_decrease
+
+    problem = load_problem("spring")
+    tol = 1e-9 * float(problem.lyapunov.alpha3(problem.r))
+    x0s, phases = np.zeros((3, 2)), np.zeros(3)
+    cfg = config_from_dict(_doc({"rule": "dynamic"}))
+    ok = check_decrease(cfg, {"decrease_margin_max": np.array([-1.0, 0.1 * tol, -2.0])},
+                        problem, x0s, phases)
+    assert ok.status == VERIFIED and ok.evidence["within_rounding"] == 1
+    bad = check_decrease(cfg, {"decrease_margin_max": np.array([-1.0, 2 * tol, -2.0])},
+                         problem, x0s, phases)
+    assert bad.status == FALSIFIED and bad.evidence["violations"] == 1
+    petc = config_from_dict(_doc({"rule": "petc", "period": 4e-3}))
+    res = {"decrease_margin_max": np.array([-1.0, -1.0, -2.0]),
+           "decrease_margin_max_exit": np.array([5.0, -np.inf, -1.0])}
+    v = check_decrease(petc, res, problem, x0s, phases)
+    exits = v.evidence["exit_intervals"]
+    assert v.status == VERIFIED and exits["trajectories_above_tolerance"] == 1
+    assert exits["trajectories_with_points"] == 2 and exits["max_margin"] == 5.0

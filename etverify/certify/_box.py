@@ -19,6 +19,7 @@ from etverify.bounds._interval_ops import Interval
 from etverify.certify._event_set import _reference_cells
 from etverify.certify._model import _Model
 from etverify.loop import StaticTrigger, next_L
+from etverify.loop._trigger import PeriodicTrigger
 
 # ================================================================ step 2: T for one box
 
@@ -61,16 +62,23 @@ def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iteratio
 
 def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
                 jump_size: float, dwell_time: float, threshold_low: Callable,
-                rate_event=None):
+                rate_event=None, carried=None):
     """True where the trigger provably cannot hold at any ``tau`` in ``(0, T]`` after an event
     with state in ``B`` (coordinates ``z``) and ``L_i <= Lcap``.
 
     ``|e(tau)| <= tau sup_Z |xi'|`` (first order) and, where ``rate_event >= |xi'(0)|`` over
     ``B`` is given (inputs without jumps), also ``|e(tau)| <= tau |xi'(0)| + tau^2 / 2
     sup_Z |xi''|`` (Taylor with the integral remainder, ``xi'' = (d xi'/dz) z'`` along the
-    held-control flow); the smaller of the two, per component."""
+    held-control flow); the smaller of the two, per component.
+
+    ``carried`` (PETC, a sample at which no event fired): an upper bound of ``L_i^T |e(0)|``
+    at the start instead of ``e(0) = 0``. Then the held control lies within ``carried`` of
+    ``gamma(xi(0))`` in each component (eqn:lip_gamma: ``|gamma(xi_i) - gamma(xi)| <=
+    L_i^T |e|``) and ``L_i^T |e(tau)| <= carried + L_i^T tau sup_Z |xi'|``."""
     n, r = problem.n, float(problem.r)
     U = model.control(B, mode)
+    if carried is not None:
+        U = iv.add(U, Interval(-carried, carried))
     Z, ok = _picard(model, B, U, mode, T)
     rate = model.xi_dot(Z, U, mode).magnitude()
     # Upper bounds in round-to-nearest (u = 2^-53, all terms >= 0): fl(fl(T rate) (1 + 8u)) >=
@@ -92,6 +100,8 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
         k = jnp.floor(T / dwell_time) + 1.0
         e_mag = e_mag.at[2 * n:].add(iv.round_up(k * jump_size * (1.0 + 4 * iv.EPS)))
     lhs = iv.round_up(jnp.sum(Lcap * e_mag) * (1.0 + (len(Lcap) + 4) * iv.EPS))
+    if carried is not None:
+        lhs = iv.round_up((lhs + carried) * (1.0 + 2 * iv.EPS))
     s = iv.norm2(Z[:n])
     thr = threshold_low(jnp.maximum(s.lower, r), jnp.maximum(s.upper, r))
     return ok & ((lhs < thr) | (s.upper < r))
@@ -118,15 +128,62 @@ def threshold_table(problem, s_max: float, cells: int = 4096) -> ThresholdTable:
     return ThresholdTable(jnp.asarray(edges), jnp.asarray(suffix), jnp.float64(s_max))
 
 
-def threshold_cells(problem, s_max: float, cells: int):
+def _decrease_kept(model: _Model, problem, B: Interval, mode: Interval, T, carried):
+    """True where eqn:Vdot_neg provably holds at every ``tau`` in ``[0, T]`` with ``||xt|| >= r``
+    after a PETC sample with state in ``B`` (PETC's period, :func:`_box_T_kernel`).
+
+    ``carried`` bounds ``L_i^T |e|`` at the sample (``e = 0`` after an event); the held control
+    ``gamma(xi_i)`` then lies within it of ``gamma(xi)`` in each component (eqn:lip_gamma,
+    ``|gamma(xi_i) - gamma(xi)| <= L_i^T |e|``). Over the Picard box ``Z`` of the flow with any
+    control in that set, the affine enclosure of ``Vdot + (1 - sigma) alpha3(||xt||)`` must be
+    ``<= 0`` (or ``Z`` lie inside the r-ball). Jumps of ``v`` are inside the mode hull."""
+    n, r = problem.n, float(problem.r)
+    U = iv.add(model.control(B, mode), Interval(-carried, carried))
+    Z, ok = _picard(model, B, U, mode, T)
+    margin = model.decrease_held(Z, U, mode)
+    return ok & ((margin.upper <= 0.0) | (iv.norm2(Z[:n]).upper < r))
+
+
+class ThresholdCeiling(NamedTuple):
+    """Prefix maxima of upper bounds of PETC's checked threshold over geometric cells of
+    ``[r, s_max]`` (:func:`threshold_upper`)."""
+
+    edges: jnp.ndarray
+    prefix: jnp.ndarray
+    s_max: jnp.ndarray
+
+
+def threshold_ceiling(problem, sigma_check: float, s_max: float,
+                      cells: int = 4096) -> ThresholdCeiling:
+    """The table read by :func:`threshold_upper` for ``sigma_check alpha3(s) / beta(s)``."""
+    threshold = PeriodicTrigger(problem, 1.0, sigma_check).threshold
+    edges, s_max, _, up = threshold_cells(problem, s_max, cells, threshold)
+    return ThresholdCeiling(jnp.asarray(edges), jnp.asarray(np.maximum.accumulate(up)),
+                            jnp.float64(s_max))
+
+
+def threshold_upper(g_I: Callable, table: ThresholdCeiling, s_lo, s_hi):
+    """An upper bound of the checked threshold over ``[s_lo, s_hi]`` (``s_lo >= r``): the
+    prefix maximum at the cell containing ``s_hi``; above ``s_max`` the natural inclusion
+    ``g_I`` over ``[s_max, s_hi]`` as well."""
+    cells = table.prefix.shape[0]
+    k = jnp.clip(jnp.searchsorted(table.edges, jnp.minimum(s_hi, table.s_max), side="right")
+                 - 1, 0, cells - 1)
+    up = table.prefix[k]
+    tail = g_I(Interval(jnp.minimum(table.s_max, s_hi), jnp.maximum(table.s_max, s_hi))).upper
+    return jnp.where(s_hi > table.s_max, jnp.maximum(up, tail), up)
+
+
+def threshold_cells(problem, s_max: float, cells: int, threshold: Callable | None = None):
     """``(edges, s_max, lower, upper)``: natural inclusions of the threshold
-    ``sigma alpha3(s) / beta(s)`` (eqn:trig_con's right side) over geometric cells of
-    ``[r, s_max]`` (``s_max`` at least ``2 r``); a NaN end becomes the safe infinity."""
+    ``sigma alpha3(s) / beta(s)`` (eqn:trig_con's right side; or of ``threshold``) over
+    geometric cells of ``[r, s_max]`` (``s_max`` at least ``2 r``); a NaN end becomes the safe
+    infinity."""
     r = float(problem.r)
     s_max = max(float(s_max), 2.0 * r)
     edges = np.geomspace(r, s_max, cells + 1)
     edges[0], edges[-1] = r, s_max
-    g_I = natural_inclusion(StaticTrigger(problem).threshold)
+    g_I = natural_inclusion(threshold or StaticTrigger(problem).threshold)
     out = jax.jit(lambda a, b: g_I(Interval(a, b)))(jnp.asarray(edges[:-1]),
                                                      jnp.asarray(edges[1:]))
     low, up = np.asarray(out.lower), np.asarray(out.upper)
@@ -154,14 +211,27 @@ class BoxParams(NamedTuple):
     mode_hi: jnp.ndarray
     rate: jnp.ndarray
     table: ThresholdTable
+    ceiling: ThresholdCeiling | None = None  # PETC's checked threshold (the period bound)
+    L_floor: jnp.ndarray | None = None  # PETC: a lower bound of every L_i (of L(r))
 
 
 def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: int = 22,
-                  T_min: float = 1e-9, T_max: float = 10.0):
+                  T_min: float = 1e-9, T_max: float = 10.0, sigma_check: float | None = None):
     """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, params) -> T`` for a batch of boxes: the largest
     ``T`` (bisection in ``log T`` over ``[T_min, T_max]``) certified by :func:`_no_trigger`;
-    0 where even ``T_min`` is not."""
+    0 where even ``T_min`` is not.
+
+    With ``sigma_check`` (PETC checking eqn:trig_con with ``sigma_check`` at the samples,
+    ``params.ceiling`` its table) the boxes hold sample states, and ``T`` is a period for
+    which eqn:Vdot_neg (with the problem's ``sigma``) holds over ``[0, T]`` after the sample
+    (:func:`_decrease_kept`), whether the sample fired or not: a sample without event has
+    ``L_i^T |e| < sigma_check alpha3(s) / beta(s)``; one with an event has ``e = 0``, which
+    that covers. Where the margin's enclosure is too wide (far out, where cubic terms grow),
+    eqn:trig_con's sufficient condition with ``sigma`` (:func:`_no_trigger` with ``carried``,
+    ``L_i`` bounded by :func:`_carried_L`) may prove it instead."""
     n = problem.n
+    check_I = (natural_inclusion(PeriodicTrigger(problem, 1.0, sigma_check).threshold)
+               if sigma_check is not None else None)
     jump = float(reference.jump_size) if reference.has_jumps else 0.0
     dwell = float(reference.dwell_time) if reference.has_jumps else math.inf
 
@@ -179,10 +249,25 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
         # smooth closed loop only: a jump of v or of xi' in the window breaks the expansion)
         rate_event = (model.xi_rate_event(B, mode).magnitude()
                       if jump == 0 and model.smooth else None)
+        if sigma_check is not None:
+            # L_i^T |e| < sigma_check alpha3 / beta at the sample (s >= r there), as the
+            # engine evaluates it in floating point: 1e-12 relative covers that rounding.
+            r = float(problem.r)
+            carried = iv.round_up(threshold_upper(check_I, p.ceiling, jnp.maximum(s.lower, r),
+                                                  jnp.maximum(s.upper, r)) * (1.0 + 1e-12))
 
-        def ok_at(T):
-            return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell, threshold_low,
-                               rate_event)
+            L_carried = _carried_L(model, policy, p, s, carried, n)
+
+            def ok_at(T):
+                # either proves eqn:Vdot_neg over [0, T]: the margin itself, or eqn:trig_con's
+                # sufficient condition (which rests on the decrease premise as well)
+                return (_decrease_kept(model, problem, B, mode, T, carried)
+                        | _no_trigger(model, problem, B, mode, L_carried, T, jump, dwell,
+                                      threshold_low, None, carried))
+        else:
+            def ok_at(T):
+                return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell,
+                                   threshold_low, rate_event)
 
         lo_l, hi_l = jnp.log(T_min), jnp.log(T_max)
 
@@ -202,6 +287,21 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
         return jax.vmap(one, in_axes=(0, 0, 0, 0, None))(xlo, xhi, rlo, rhi, params)
 
     return batch
+
+
+def _carried_L(model: _Model, policy: str, p: BoxParams, s: Interval, carried, n: int):
+    """An upper bound of ``L_i`` at a PETC sample without event, ``L_i`` chosen at an earlier
+    event ``t_i``: ``L_0`` for the constant policy. For the adaptive one also
+    ``L_i <= L(||xt(t_i)||)`` with ``||xt(t_i)|| <= ||xt|| + ||e_xt||`` (``e_xt = xt(t_i) - xt``),
+    and ``|e_j| <= carried / L_floor_j`` since ``L_i^T |e| < carried`` and ``L_i >= L(r)``
+    (every ``L_j`` is an ``L(||xt||)`` with ``||xt|| >= r``, and ``L`` does not decrease).
+    """
+    if policy != "adaptive":
+        return p.L0_cap
+    per = iv.round_up(carried / p.L_floor[:n] * (1.0 + 2 * iv.EPS))
+    reach = iv.round_up(s.upper + iv.round_up(jnp.sqrt(jnp.sum(per * per)) * (1.0 + 8 * iv.EPS)))
+    L_here = model.lipschitz(Interval(reach, reach)).upper
+    return jnp.where(jnp.all(jnp.isfinite(L_here)), next_L(policy, p.L0_cap, L_here), p.L0_cap)
 
 
 class _Kernels(NamedTuple):
@@ -244,7 +344,12 @@ def _build_kernels(problem, reference) -> _Kernels:
     return _Kernels(model, keep, initial_sup)
 
 
-def _box_T(problem, reference, policy: str) -> Callable:
-    """The jitted per-box bound of one L policy, built on first use."""
-    return kernel("certify_box_T", problem, reference, policy, build=lambda: _box_T_kernel(
-        _kernels(problem, reference).model, problem, reference, policy))
+def _box_T(problem, reference, policy: str, sigma_check: float | None = None) -> Callable:
+    """The jitted per-box bound of one L policy (with ``sigma_check``: PETC's period bound,
+    bisected over ``[1e-6, 1]`` s to a relative 1e-3: each step costs two enclosures), built on
+    first use."""
+    petc = {} if sigma_check is None else {"iterations": 14, "T_min": 1e-6, "T_max": 1.0}
+    return kernel("certify_box_T", problem, reference, policy, sigma_check,
+                  build=lambda: _box_T_kernel(_kernels(problem, reference).model, problem,
+                                              reference, policy, sigma_check=sigma_check,
+                                              **petc))

@@ -41,6 +41,27 @@ class _Model:
         self.xi_rate_event = lambda B, mode: affine_rate(Interval(
             jnp.concatenate([B.lower, jnp.atleast_1d(mode.lower)]),
             jnp.concatenate([B.upper, jnp.atleast_1d(mode.upper)])))
+        # eqn:Vdot_neg's margin with a held control (PETC's period): one affine form over
+        # [z; u; mode], so that dV/dxt and xt' keep their correlation within a box.
+        affine_margin = affine_inclusion(_held_decrease_margin(problem, loop))
+        self.decrease_held = lambda Z, U, mode: affine_margin(Interval(
+            jnp.concatenate([Z.lower, U.lower, jnp.atleast_1d(mode.lower)]),
+            jnp.concatenate([Z.upper, U.upper, jnp.atleast_1d(mode.upper)])))
+
+
+def _held_decrease_margin(problem, loop):
+    """``y = [z; u; mode] -> Vdot + (1 - sigma) alpha3(||xt||)`` with the control ``u`` held
+    (eqn:Vdot_neg holds where it is ``<= 0``)."""
+    n, m = problem.n, problem.m
+    lyap, sigma = problem.lyapunov, float(problem.sigma)
+
+    def margin(y):
+        z, u, mode = y[:-1 - m], y[-1 - m:-1], y[-1]
+        xt = z[:n]
+        vdot = jnp.dot(jax.grad(lyap.V)(xt), loop.flow_z(z, u, mode)[:n])
+        return vdot + (1.0 - sigma) * lyap.alpha3(jnp.sqrt(jnp.sum(xt * xt)))
+
+    return margin
 
 
 def _event_rate(loop):

@@ -54,7 +54,13 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet
 from etverify.certify import _premises
-from etverify.certify._box import BoxParams, _box_T, _kernels, threshold_table
+from etverify.certify._box import (
+    BoxParams,
+    _box_T,
+    _kernels,
+    threshold_ceiling,
+    threshold_table,
+)
 from etverify.certify._event_set import (
     _cell_edges,
     _grid_boxes,
@@ -172,7 +178,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             budget_s: float = 300.0, max_rounds: int = 200, rtol: float = 0.02,
             split_batch: int = 2048, per_axis: int | None = None, theta_cell: float = 0.25,
             progress: Callable[[str], None] | None = None,
-            check_premises: bool = True) -> CertifyResult:
+            check_premises: bool = True, sigma_check: float | None = None) -> CertifyResult:
     """Certified lower bound on the inter-event times of all trajectories from ``region``.
 
     **Arguments:** ``policy``: the ``L`` update, ``"adaptive"`` (Remark rem:Li) or
@@ -187,6 +193,13 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     ``guarantee`` is ``"certified"`` only when both are VERIFIED, ``"none"`` when one is
     FALSIFIED, else ``"conditional"`` (also when they are not checked).
 
+    ``sigma_check`` (in ``(0, sigma)``): certify a PETC period instead (docs/certify.md,
+    "PETC"): ``T_certified`` is then a period ``h`` such that PETC checking eqn:trig_con with
+    ``sigma_check`` at ``t = k h`` keeps eqn:Vdot_neg (with ``sigma``) over every sample
+    interval that starts at an event-state box, fired or not; ``guarantee`` is at best
+    ``"conditional"`` (``notes``: an interval in which the trajectory leaves the r-ball is
+    not covered).
+
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
     require_x64()
@@ -195,6 +208,10 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     if isinstance(reference, str):
         reference = problem.reference(reference)
     region = region.validated(problem.n)
+    if sigma_check is not None and not 0.0 < float(sigma_check) < float(problem.sigma):
+        raise InputError("sigma-check", f"a number in the open interval (0, sigma = "
+                         f"{float(problem.sigma):g}) (a stricter check at the samples)",
+                         sigma_check)
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n = problem.n
@@ -217,10 +234,16 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
                                    R0_max, rate, mode_I, reference_set=w_set,
                                    deadline=t_start + budget_s) \
         if check_premises and len(X_lo) else None
+    ceiling = (threshold_ceiling(problem, float(sigma_check), 4.0 * rho)
+               if sigma_check is not None else None)
+    # L_i >= L(r) (nearest-rounded L(||xt||) at ||xt|| >= r: a relative 1e-9 below covers it)
+    L_floor = (jnp.asarray(np.asarray(kernels.model.lipschitz(Interval(r, r)).lower)
+                           * (1.0 - 1e-9)) if sigma_check is not None else None)
     params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
-                       threshold_table(problem, 4.0 * rho))
+                       threshold_table(problem, 4.0 * rho), ceiling, L_floor)
     keep = _keep_fn(problem, reference, V_bar)
-    box_T = _box_T(problem, reference, policy)
+    box_T = _box_T(problem, reference, policy,
+                   None if sigma_check is None else float(sigma_check))
     evaluate = _chunked(lambda *a: box_T(*a, params), _CHUNK)
 
     def centre_T(a, b, c, d):
@@ -290,6 +313,15 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     notes = []
     covers = (f"every inter-event time t_(i+1) - t_i with t_i in [0, {region.horizon:g}] s of "
               f"every trajectory from the region, L_i {policy}")
+    if sigma_check is not None:
+        covers = (f"PETC with eqn:trig_con checked with sigma_check = {float(sigma_check):g} at "
+                  f"t = k h, any h <= T_certified: over every sample interval [k h, (k + 1) h] "
+                  f"with k h in [0, {region.horizon:g}] s that starts with ||xt(k h)|| >= r and "
+                  f"V(xt(k h)) <= V_bar, eqn:Vdot_neg holds with sigma (Vdot <= -(1 - sigma) "
+                  f"alpha3) wherever ||xt|| >= r, L_i {policy}")
+        notes.append(PETC_GAP)
+        if guarantee == "certified":
+            guarantee = "conditional"
     if reference.has_jumps:
         covers += (f"; events at jumps of v included (a jump adds at most J_v = "
                    f"{reference.jump_size:g} to |e_v|; jumps >= T_v = {reference.dwell_time:.4g} "
@@ -307,6 +339,14 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         V_bar=V_bar, R0_max=R0_max, L0_cap=L0_cap, policy=policy, covers=covers,
         premises=premises, notes=tuple(notes), premise_verdicts=premise_verdicts,
         guarantee=guarantee)
+
+
+# What the PETC period does not cover (docs/certify.md, "PETC").
+PETC_GAP = (
+    "not covered: a sample interval that starts inside the r-ball (||xt(k h)|| < r) and in "
+    "which the trajectory leaves it, and the time before t_0: there e is not bounded by the "
+    "rule until the next sample, and after such an interval V may exceed V_bar; the period "
+    "covers every trajectory until its first such exit")
 
 
 def initial_set_bounds(problem, reference, region: Region, rate: np.ndarray,

@@ -20,9 +20,13 @@ Method and soundness: docs/certify.md.
 as the dynamic rule's bound (dynamic >= static by construction, docs/theory.md section 10),
 with ``guarantee`` ``"conditional"`` on the events after a re-exit from the r-ball (where the
 event-state argument stops; ``dynamic_basis``, ``dynamic_condition``). ``--trigger petc
---period H``: ``T_certified = H`` by construction (events on the grid ``k H``), no branch and
-bound, and ``period_certified`` null ("not certified"). With ``--sweep`` the sweep's rule is
-the default, and an explicit one must agree.
+--period H``: ``T_certified = H`` by construction (events on the grid ``k H``); with
+``--sigma-check S`` (below ``sigma``) also ``period_certified``, a certified period for PETC
+checking eqn:trig_con with ``S`` at the samples (docs/certify.md, "PETC: a certified
+period"), and with ``--falsify-budget`` its bracket against the shortest period found to
+break eqn:Vdot_neg; without ``--sigma-check`` no branch and bound and ``period_certified``
+null ("not certified"). With ``--sweep`` the sweep's rule is the default, and an explicit
+one must agree.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from etverify.cli import _bracket
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
 from etverify.cli._progress import progress_printer
 from etverify.errors import InputError
-from etverify.sweep._trigger import add_trigger_arguments, spec_from_args, trigger_spec
+from etverify.sweep._trigger import USES, add_trigger_arguments, spec_from_args, trigger_spec
 
 DEFAULT_BOX = (-5.0, 5.0)  # the built-in sweep region, experiments/case1.toml and case2.toml
 DEFAULT_PHASES = (0.0, 2 * math.pi)
@@ -154,10 +158,14 @@ def run(args) -> int:
         args.L_policy = used_policy
         _sweep_trigger(args, sweep_cfg)
     spec = spec_from_args(args)
-    if spec.rule != "static" and (args.witness is not None or args.falsify_budget is not None):
-        raise InputError("witness" if args.witness is not None else "falsify-budget",
-                         "only with --trigger static (the falsifying search runs the static "
-                         "rule)", args.witness or args.falsify_budget)
+    if spec.rule != "static" and args.witness is not None:
+        raise InputError("witness", "only with --trigger static (a witness of the static "
+                         "rule's shortest gap)", args.witness)
+    if args.falsify_budget is not None and not (
+            spec.rule == "static" or (spec.rule == "petc" and spec.sigma_check is not None)):
+        raise InputError("falsify-budget", "only with --trigger static (the shortest gap) or "
+                         "--trigger petc --sigma-check S (the period bracket)",
+                         args.falsify_budget)
     args.problem = args.problem or "spring"
     problem, reference = problem_from_args(args)
     n = problem.n
@@ -227,6 +235,7 @@ def _sweep_trigger(args, sweep_cfg: dict) -> None:
     """The sweep's triggering rule is the default; an explicit ``--trigger`` must agree."""
     used = trigger_spec(sweep_cfg.get("trigger", "static"), sweep_cfg.get("eta_rate"),
                         sweep_cfg.get("theta"), sweep_cfg.get("trigger_period"),
+                        sweep_cfg.get("trigger_sigma_check"),
                         rules_using=(sweep_cfg.get("trigger", "static"),
                                      *(sweep_cfg.get("compare_triggers") or ())))
     given = spec_from_args(args) if args.trigger is not None else None
@@ -234,12 +243,12 @@ def _sweep_trigger(args, sweep_cfg: dict) -> None:
         raise InputError("trigger", f"the sweep's rule {used.rule!r}", given.rule)
     if given is None:
         args.trigger = used.rule
-    for name, value in used.params().items():
-        flag = {"eta_rate": "eta_rate", "theta": "theta", "period": "period"}[name]
-        mine = getattr(args, flag)
-        if mine is not None and float(mine) != float(value):
-            raise InputError(flag.replace("_", "-"), f"the sweep's {name} {value!r}", mine)
-        setattr(args, flag, value)
+    # the argparse dests of --eta-rate, --theta, --period, --sigma-check are the names
+    for name in USES[used.rule]:
+        value, mine = getattr(used, name), getattr(args, name)
+        if mine is not None and (value is None or float(mine) != float(value)):
+            raise InputError(name.replace("_", "-"), f"the sweep's {name} {value!r}", mine)
+        setattr(args, name, value)
 
 
 def _sweep_fields(args, table: dict, T: float, bound, tol: float = 0.0) -> dict:
@@ -288,9 +297,11 @@ def _dynamic_fields(spec, out: dict) -> dict:
 
 def _petc(args, spec, problem, reference, region, policy: str, table) -> int:
     """PETC: events lie on the sample grid, so every inter-event time is at least the period
-    ``h`` (by construction); the largest period keeping eqn:Vdot_neg between samples is not
-    certified here, and the static certificate does not bound PETC (its event states may
-    leave ``V <= V_bar``)."""
+    ``h`` (by construction). With ``--sigma-check`` below ``sigma`` the period itself is
+    certified (:func:`etverify.certify.certify` with ``sigma_check``): the largest ``h`` found
+    for which checking eqn:trig_con with ``sigma_check`` at the samples keeps eqn:Vdot_neg
+    with ``sigma`` between them; ``--falsify-budget`` adds the bracket against the shortest
+    period found to break it (:func:`etverify.falsify._period.falsify_period`)."""
     from etverify.engine._config import EngineConfig
 
     h = spec.period
@@ -299,37 +310,121 @@ def _petc(args, spec, problem, reference, region, policy: str, table) -> int:
         "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
                    "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
                    "horizon": region.horizon},
-        "trigger": {"rule": "petc", "period": h, "label": spec.label()},
+        "trigger": {"rule": "petc", **spec.params(), "label": spec.label()},
         "T_certified": h, "guarantee": "by construction",
         "T_basis": "PETC evaluates eqn:trig_con only at t = k h, so events lie on that grid "
-                   "and t_{i+1} - t_i >= h; nothing else is certified",
+                   "and t_{i+1} - t_i >= h",
         "period_certified": None,
-        "period_note": "not certified: the largest period h for which checking eqn:trig_con "
-                       "(with a stricter sigma_check < sigma) at the samples keeps eqn:Vdot_neg "
-                       "between them is not computed; the static rule's certified bound does "
-                       "not apply to PETC (between samples V may increase, so event states may "
-                       "leave V <= V_bar)",
     }
     status = 0
+    if spec.sigma_check is None:
+        out["period_note"] = (
+            "not certified: with sigma_check = sigma (the default) eqn:trig_con leaves no room "
+            "for |e| to grow between samples; give --sigma-check below sigma = "
+            f"{float(problem.sigma):g} to certify a period")
+    else:
+        out.update(_petc_period(args, spec, problem, reference, region, policy))
+        if out["period_guarantee"] == "none":
+            status = 1
     if table is not None:
         # the grid's instants are k h in floating point: gaps may fall short of h by rounding
         out.update(_sweep_fields(args, table, h, h, tol=4 * EngineConfig().event_tol))
         if not out["sound_on_sweep"]:
             status = 1
     if not args.json:
-        lines = [f"certify {out['problem']}/{out['reference']} (L {policy}), trigger "
-                 f"{spec.label()}",
-                 f"  T_certified = h = {h:g} s (by construction: {out['T_basis']})",
-                 f"  certified period: not certified ({out['period_note']})"]
-        if "observed_min" in out:
-            obs = "n/a" if out["observed_min"] is None else f"{out['observed_min']:.6g} s"
-            lines.append(f"  sweep {out['sweep']}: observed minimum inter-event time {obs} over "
-                         f"{out['sweep_trajectories']} trajectories")
-        print("\n".join(lines))
+        print(_petc_report(out, spec, policy))
     from etverify.verdicts import _jsonable
 
     print(json.dumps(_jsonable(out)))
     return status
+
+
+def _petc_period(args, spec, problem, reference, region, policy: str) -> dict:
+    """The certified PETC period and, with ``--falsify-budget``, its bracket."""
+    from etverify.certify._premises import premise_summary
+    from etverify.certify._search import certify
+
+    progress, progress_done = progress_printer(args)
+    res = certify(problem, reference, region, policy=policy, budget_s=args.budget,
+                  rtol=args.rtol, progress=progress, sigma_check=spec.sigma_check)
+    progress_done()
+    period = res.T_certified if res.guarantee != "none" else None
+    out = {"period_certified": period, "period_guarantee": res.guarantee,
+           "period_covers": res.covers, "period_condition": list(res.notes),
+           "premises": premise_summary(res.premise_verdicts),
+           "period_search": res.T_certified, "period_centres": res.T_centres, "box": res.box,
+           "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
+           "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
+           "period_within_certified": bool(period is not None and spec.period <= period)}
+    if args.falsify_budget is None or period is None:
+        return out
+    from etverify.cli._bracket import _EngineArgs
+    from etverify.cli._falsify import replay_command
+    from etverify.cli._simulate import engine_config
+    from etverify.falsify._period import falsify_period
+
+    config = spec.engine(engine_config(_EngineArgs(policy), region.horizon))
+    progress, progress_done = progress_printer(args)
+    found = falsify_period(problem, reference, region, config, period, args.falsify_budget,
+                           progress=progress)
+    progress_done()
+    out.update({
+        "period_falsified": found.period_falsified,
+        "period_bracket": [period, found.period_falsified],
+        "period_bracket_ratio": (found.period_falsified / period
+                                 if found.period_falsified is not None else None),
+        "period_passed": found.period_passed,
+        "period_trials": [{"period": h_, "decrease_margin_max": m} for h_, m in found.trials],
+        "decrease_tolerance": found.tolerance, "falsify_seconds": round(found.seconds, 3)})
+    w = found.witness
+    if w is not None:
+        flags = spec._replace(period=found.period_falsified).flags()
+        out["period_witness"] = {
+            "x0": w.x0.tolist(), "phase": w.phase, "decrease_margin": w.value,
+            "t": w.details.get("t_decrease_margin_max"),
+            "replay": " ".join([replay_command(args, reference.name, w.x0, w.phase,
+                                               region.horizon, policy)] + flags)}
+    return out
+
+
+def _petc_report(out: dict, spec, policy: str) -> str:
+    lines = [f"certify {out['problem']}/{out['reference']} (L {policy}), trigger "
+             f"{spec.label()}",
+             f"  T_certified = h = {spec.period:g} s (by construction: {out['T_basis']})"]
+    if out["period_certified"] is None and "period_guarantee" not in out:
+        lines.append(f"  certified period: {out['period_note']}")
+    elif "period_guarantee" in out:
+        per = out["period_certified"]
+        lines.append(f"  certified period: {'none' if per is None else f'{per:.6g} s'} "
+                     f"(guarantee {out['period_guarantee']}; {out['boxes']} boxes, "
+                     f"{out['rounds']} rounds, {out['seconds']:.1f} s, converged "
+                     f"{out['converged']})")
+        lines.append(f"    covers: {out['period_covers']}")
+        for note in out["period_condition"]:
+            lines.append(f"    {note}")
+        for p in out["premises"]:
+            lines.append(f"    premise {p['name']}: {p['verdict']}")
+        if per is not None:
+            ok = "within" if out["period_within_certified"] else "ABOVE"
+            lines.append(f"    the given period h = {spec.period:g} s is {ok} it")
+        if "period_bracket" in out:
+            f = out["period_falsified"]
+            if f is None:
+                lines.append(f"  falsifying search: no violation up to "
+                             f"{out['period_passed']:.6g} s (tried {len(out['period_trials'])} "
+                             "periods)")
+            else:
+                w = out["period_witness"]
+                lines.append(f"  bracket [certified, falsified] = [{per:.6g}, {f:.6g}] s, "
+                             f"ratio {out['period_bracket_ratio']:.3g} (at h = {f:.6g} s "
+                             f"eqn:Vdot_neg fails by {w['decrease_margin']:.3g} at x0 = "
+                             f"{w['x0']}, phase = {w['phase']!r})")
+                lines.append(f"    replay: {w['replay']}")
+    if "observed_min" in out:
+        obs = "n/a" if out["observed_min"] is None else f"{out['observed_min']:.6g} s"
+        lines.append(f"  sweep {out['sweep']}: observed minimum inter-event time {obs} over "
+                     f"{out['sweep_trajectories']} trajectories")
+    return "\n".join(lines)
 
 
 def _report(o: dict) -> str:

@@ -12,7 +12,7 @@ import sys
 
 from etverify._config import configure
 from etverify.errors import InputError
-from etverify.sweep._trigger import add_trigger_arguments, parse_rules, trigger_spec
+from etverify.sweep._trigger import OWNER, add_trigger_arguments, parse_rules, trigger_spec
 
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
 
@@ -95,13 +95,13 @@ def _overrides(args) -> dict:
         o["theorem_T"] = False
     # the [trigger] table's flags (their ranges checked here, with the flags' names; which
     # rule reads which parameter, against the file, in the config's validation)
-    for flag, fname in (("eta-rate", "eta_rate"), ("theta", "theta"), ("period", "period")):
+    for flag, fname in (("eta-rate", "eta_rate"), ("theta", "theta"), ("period", "period"),
+                        ("sigma-check", "sigma_check")):
         value = getattr(args, fname, None)
         if value is not None:
-            trigger_spec("dynamic" if fname != "period" else "petc",
-                         **{fname: value}, names={fname: flag})
+            trigger_spec(OWNER[fname], **{fname: value}, names={fname: flag})
     o.update(trigger=args.trigger, eta_rate=args.eta_rate, theta=args.theta,
-             trigger_period=args.period,
+             trigger_period=args.period, trigger_sigma_check=args.sigma_check,
              compare_triggers=None if args.compare_triggers is None
              else parse_rules(args.compare_triggers, "compare-triggers"))
     return o

@@ -40,7 +40,9 @@ class EngineConfig(NamedTuple):
       and an event when ``eta + theta g <= 0``) or ``"petc"`` (eqn:trig_con checked only at
       ``t = k * trigger_period``).
     - ``eta_rate`` (``lambda > 0``), ``theta`` (``> 0``): the dynamic rule's parameters;
-      ``trigger_period`` (``h > 0``): PETC's sampling period.
+      ``trigger_period`` (``h > 0``): PETC's sampling period; ``trigger_sigma_check``: the
+      ``sigma`` PETC checks eqn:trig_con with at the samples (in ``(0, 1)``; None: the
+      problem's ``sigma``).
     """
 
     horizon: float = 10.0
@@ -57,6 +59,7 @@ class EngineConfig(NamedTuple):
     eta_rate: float = 1.0
     theta: float = 1.0
     trigger_period: float = 1e-3
+    trigger_sigma_check: float | None = None
 
     def validated(self) -> EngineConfig:
         def positive(name, value):
@@ -82,6 +85,10 @@ class EngineConfig(NamedTuple):
             positive("theta", self.theta)
         if self.trigger == "petc":
             positive("trigger_period", self.trigger_period)
+            sc = self.trigger_sigma_check
+            if sc is not None and not (isinstance(sc, (int, float)) and 0.0 < sc < 1.0):
+                raise InputError("trigger_sigma_check", "a number in the open interval (0, 1)",
+                                 sc)
         if self.trigger != "static" and self.sampling_period is not None:
             raise InputError("sampling_period", f"unset with trigger {self.trigger!r} (the "
                              "periodic-sampling baseline replaces the trigger)",
@@ -122,7 +129,12 @@ class Rollout(NamedTuple):
     - ``decrease_margin_max``: max over step points with ``||xt|| >= r`` after ``t_0`` of
       ``Vdot + (1 - sigma) alpha3(||xt||)`` (eqn:Vdot_neg holds where it is <= 0; with the
       dynamic rule that of ``V + eta``: ``Vdot + eta' + (1 - sigma) alpha3``, section 10);
-      ``t_decrease_margin_max`` and ``t_xt_max_after_entry``: where the maxima occur.
+      ``t_decrease_margin_max`` and ``t_xt_max_after_entry``: where the maxima occur. For
+      PETC only the sample intervals that start with ``||xt|| >= r`` (after ``t_0``) count:
+      eqn:Vdot_neg is what a PETC period can guarantee there. ``decrease_margin_max_exit``:
+      PETC, the same max over the other intervals (those that start inside the r-ball, where
+      the held ``e`` is stale when the trajectory leaves it; -inf if none, and for the other
+      rules).
     - ``overflow``, ``diverged``, ``truncated``: the lane stopped early for that reason.
     - ``t_end``: where the lane stopped (the horizon unless flagged); ``n_steps``: accepted
       points; ``n_iterations``: loop iterations (steps + refinements + probes); ``n_probes``.
@@ -154,6 +166,7 @@ class Rollout(NamedTuple):
     n_probes: np.ndarray
     jumps: np.ndarray
     x_final: np.ndarray
+    decrease_margin_max_exit: np.ndarray | None = None
     trace_t: np.ndarray | None = None
     trace_xt: np.ndarray | None = None
     trace_lhs: np.ndarray | None = None
@@ -213,6 +226,8 @@ class _Lane(NamedTuple):
     jumps: jnp.ndarray
     blocked: jnp.ndarray  # the fast path declined this lane's next step (see _fast_phase)
     n_samples: jnp.ndarray  # PETC: sampling instants reached (the next is at n_samples * h)
+    covered: jnp.ndarray  # PETC: the current sample interval started with ||xt|| >= r
+    decrease_max_exit: jnp.ndarray  # PETC: decrease_max over the other intervals
 
 
 class _Write(NamedTuple):

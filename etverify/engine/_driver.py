@@ -173,6 +173,7 @@ def _outputs(model, lane: _Lane, events, traces) -> dict:
         n_probes=lane.n_probes,
         jumps=lane.jumps,
         x_final=jnp.moveaxis(x, 0, -1),
+        decrease_margin_max_exit=lane.decrease_max_exit,
     )
     if traces:
         tt, txt, tlhs, trhs, tev = traces
@@ -306,6 +307,8 @@ def _cache_key(config: EngineConfig) -> EngineConfig:
     key = config._replace(horizon=0.0, sampling_period=period, trigger_period=1.0)
     if config.trigger != "dynamic":
         key = key._replace(eta_rate=1.0, theta=1.0)
+    if config.trigger != "petc":
+        key = key._replace(trigger_sigma_check=None)
     return key
 
 

@@ -36,7 +36,8 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         decrease_max=jnp.asarray(-jnp.inf), t_decrease_max=jnp.asarray(jnp.nan),
         overflow=jnp.bool_(False), diverged=jnp.bool_(False), n_steps=jnp.int32(0),
         n_iter=jnp.int32(0), n_probes=jnp.int32(0), jumps=jnp.int32(0),
-        blocked=jnp.bool_(False), n_samples=jnp.int32(0),
+        blocked=jnp.bool_(False), n_samples=jnp.int32(0), covered=jnp.bool_(False),
+        decrease_max_exit=jnp.asarray(-jnp.inf),
     )
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
@@ -111,7 +112,11 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
         y_new = jnp.concatenate([y_new[:-extra],
                                  jnp.where(record, model.loop.trigger.at_event(eta), eta)])
     if model.sampled:
-        lane = lane._replace(n_samples=lane.n_samples + jnp.asarray(sample).astype(jnp.int32))
+        # The interval from this sample on is one PETC can guarantee iff it starts outside the
+        # r-ball after t_0 (an event here included).
+        covered = record | (lane.started & (s >= float(problem.r)))
+        lane = lane._replace(n_samples=lane.n_samples + jnp.asarray(sample).astype(jnp.int32),
+                             covered=jnp.where(sample, covered, lane.covered))
     lane = lane._replace(
         t=t_new,
         y=y_new,
@@ -296,6 +301,11 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     # control in force from it on (after an event there, the new control).
     margin = model.decrease(y_try, f_try)
     counts = refresh & lane.started & (comp1[1] >= 0.0)  # h2 = ||xt|| - r at y_try
+    if model.sampled:  # PETC: the intervals that start inside the r-ball apart
+        exit_max = _computed_once(counts & ~lane.covered & (margin > lane.decrease_max_exit))
+        lane = lane._replace(decrease_max_exit=jnp.where(exit_max, margin,
+                                                         lane.decrease_max_exit))
+        counts = counts & lane.covered
     new_max = _computed_once(counts & (margin > lane.decrease_max))
     lane = lane._replace(decrease_max=jnp.where(new_max, margin, lane.decrease_max),
                          t_decrease_max=jnp.where(new_max, lane.t, lane.t_decrease_max))

@@ -39,7 +39,7 @@ def make_trigger(problem: Problem, config: EngineConfig):
     if config.trigger == "dynamic":
         return DynamicTrigger(problem, config.eta_rate, config.theta)
     if config.trigger == "petc":
-        return PeriodicTrigger(problem, config.trigger_period)
+        return PeriodicTrigger(problem, config.trigger_period, config.trigger_sigma_check)
     return StaticTrigger(problem)
 
 

@@ -134,7 +134,7 @@ def _sweep_trigger(summary: dict):
 
     t = summary.get("trigger") or {}
     return trigger_spec(t.get("rule", "static"), t.get("eta_rate"), t.get("theta"),
-                        t.get("period"))
+                        t.get("period"), t.get("sigma_check"))
 
 
 def sweep_figures(sweep_dir: str | Path, out_dir: str | Path,

@@ -132,10 +132,21 @@ class DynamicTrigger(StaticTrigger):
 
 class PeriodicTrigger(StaticTrigger):
     """The periodic event-triggered rule (PETC, docs/theory.md section 10): the static
-    condition eqn:trig_con checked only at ``t = k h``. The same ``value`` as
-    :class:`StaticTrigger`; ``period = h`` tells the engine to evaluate it at the samples only.
+    condition eqn:trig_con checked only at ``t = k h``, with ``sigma_check`` in place of the
+    problem's ``sigma`` when given (a stricter ``sigma_check < sigma`` leaves room for ``|e|``
+    to grow between samples: the period that keeps eqn:Vdot_neg with ``sigma`` between them
+    is what ``etverify certify --trigger petc`` certifies). ``period = h`` tells the engine to
+    evaluate ``value`` at the samples only.
     """
 
-    def __init__(self, problem, period: float):
+    def __init__(self, problem, period: float, sigma_check: float | None = None):
         super().__init__(problem)
         self.period = float(period)
+        self.sigma_check = None if sigma_check is None else float(sigma_check)
+
+    def threshold(self, s):
+        """``sigma_check alpha3(s) / beta(s)`` (``sigma`` when ``sigma_check`` is None)."""
+        if self.sigma_check is None:
+            return self.problem.trigger_threshold(s)
+        lyap = self.problem.lyapunov
+        return self.sigma_check * lyap.alpha3(s) / lyap.beta(s)

@@ -56,7 +56,8 @@ class SweepConfig:
       the reference along its own trajectory over the sweep's phases and horizon, the states
       it really visits), ``"ball"`` (the paper's ``||[xd; v]|| <= d``) or ``"box"``.
     - ``trigger``: the checked batch's triggering rule (``"static"``, eqn:trig_con;
-      ``"dynamic"`` with ``eta_rate``, ``theta``; ``"petc"`` with ``trigger_period``;
+      ``"dynamic"`` with ``eta_rate``, ``theta``; ``"petc"`` with ``trigger_period`` and
+      ``trigger_sigma_check`` (None: the problem's ``sigma``);
       docs/theory.md section 10); a parameter the rules do not read is None.
       ``compare_triggers``: rules run on the same sample besides it, for the comparison in
       the report (None: none).
@@ -94,6 +95,7 @@ class SweepConfig:
     eta_rate: float | None = None
     theta: float | None = None
     trigger_period: float | None = None
+    trigger_sigma_check: float | None = None
     compare_triggers: tuple | None = None
 
     def trigger_spec(self, rule: str | None = None):
@@ -103,6 +105,7 @@ class SweepConfig:
 
         rule = self.trigger if rule is None else rule
         return trigger_spec(rule, self.eta_rate, self.theta, self.trigger_period,
+                            self.trigger_sigma_check,
                             rules_using=(self.trigger,) + (self.compare_triggers or ()))
 
     def to_dict(self) -> dict:
@@ -113,6 +116,8 @@ class SweepConfig:
         chunk size is included: chunk files are only reused with the same chunking)."""
         d = self.to_dict()
         d.pop("out")
+        if d["trigger_sigma_check"] is None:  # the field came later: old folders stay valid
+            d.pop("trigger_sigma_check")
         text = json.dumps(d, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -137,10 +142,12 @@ _TOML = {
                "T_grid": ("T_grid", "int"), "reference_set": ("reference_set", "str")},
     "trigger": {"rule": ("trigger", "str"), "eta_rate": ("eta_rate", "float"),
                 "theta": ("theta", "float"), "period": ("trigger_period", "float"),
+                "sigma_check": ("trigger_sigma_check", "float"),
                 "compare": ("compare_triggers", "rules")},
 }
 # The [trigger] parameters (SweepConfig field -> TriggerSpec name).
-_TRIGGER_PARAMS = {"eta_rate": "eta_rate", "theta": "theta", "trigger_period": "period"}
+_TRIGGER_PARAMS = {"eta_rate": "eta_rate", "theta": "theta", "trigger_period": "period",
+                   "trigger_sigma_check": "sigma_check"}
 # Keys a config file must give (the rest default).
 REQUIRED = (("problem", "name"), ("problem", "reference"), ("initial_states", "sampling"),
             ("phases", "sampling"), ("sweep", "n"), ("sweep", "seed"))
@@ -273,11 +280,12 @@ def _validated_trigger(cfg: SweepConfig) -> SweepConfig:
     from etverify.sweep._trigger import USES, trigger_spec
 
     names = {"rule": "trigger.rule", "eta_rate": "trigger.eta_rate", "theta": "trigger.theta",
-             "period": "trigger.period",
+             "period": "trigger.period", "sigma_check": "trigger.sigma_check",
              "only": "only with trigger.rule = '{rule}' or '{rule}' in trigger.compare"}
     compare = cfg.compare_triggers
     rules = (cfg.trigger,) + tuple(compare or ())
-    spec = trigger_spec(cfg.trigger, cfg.eta_rate, cfg.theta, cfg.trigger_period, names=names,
+    spec = trigger_spec(cfg.trigger, cfg.eta_rate, cfg.theta, cfg.trigger_period,
+                        cfg.trigger_sigma_check, names=names,
                         rules_using=rules if cfg.trigger in USES else None)
     used = {p for r in rules for p in USES[r]}
     canon = {f: (getattr(spec, p) if p in used else None) for f, p in _TRIGGER_PARAMS.items()}

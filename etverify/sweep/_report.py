@@ -70,7 +70,7 @@ def trajectory_table(inp: SweepInputs, main: dict, Tt: TheoremT, baselines: Base
     with np.errstate(divide="ignore", invalid="ignore"):
         t["ratio_min_gap_over_T"] = main["min_inter_event"] / Tt.T
     for k in ("t_first_entry", "t_first_entry_r1", "events_before_entry", "xt_max_after_entry",
-              "xt_final", "decrease_margin_max"):
+              "xt_final", "decrease_margin_max", "decrease_margin_max_exit"):
         t[k] = main[k]
     t["events_before_entry"] = t["events_before_entry"].astype(np.int64)
     t["rate_hz"] = whole

@@ -30,7 +30,8 @@ HIST_EDGES = np.geomspace(1e-10, 1e2, 121)
 _SCALAR_FIELDS = ("n_events", "min_inter_event", "min_inter_event_index", "t_first_entry",
                   "t_first_entry_r1", "events_before_entry", "xt_final", "xt_max_after_entry",
                   "xt_at_t0", "decrease_margin_max", "overflow", "diverged", "truncated",
-                  "t_end", "n_steps", "n_iterations", "n_probes", "jumps")
+                  "t_end", "n_steps", "n_iterations", "n_probes", "jumps",
+                  "decrease_margin_max_exit")
 
 
 # ================================================================================ progress
