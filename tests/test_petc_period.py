@@ -158,3 +158,30 @@ def test_certify_rejects_sigma_check_not_below_sigma():
     with pytest.raises(InputError) as exc:
         certify(SPRING, "case1", REGION, sigma_check=0.95, check_premises=False)
     assert exc.value.field == "sigma-check"
+
+
+@pytest.mark.slow  # (about 2 min: certify's PETC kernel and the falsifying search)
+def test_certify_cli_reports_the_period_and_its_bracket(capsys):
+    import json
+
+    from etverify.cli._main import main
+
+    rc = main(["certify", "--trigger", "petc", "--sigma-check", str(SIGMA_CHECK),
+               "--period", "1e-4", "--x0-box=4.5,-1.5:5,-1", "--phases", "0:0.2",
+               "--horizon", "1", "--budget", "60", "--falsify-budget", "40", "--json",
+               "--quiet"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    h = out["period_certified"]
+    assert rc == 0 and out["T_certified"] == 1e-4 and out["period_guarantee"] == "conditional"
+    assert h > 1e-4 and out["period_within_certified"] is True
+    assert [p["verdict"] for p in out["premises"]] == ["VERIFIED", "VERIFIED"]
+    f = out["period_falsified"]
+    assert f is not None and f > h and out["period_bracket"] == [h, f]
+    # the witness breaks eqn:Vdot_neg at that period, as the engine replays it
+    w = out["period_witness"]
+    cfg = EngineConfig(horizon=1.0, trigger="petc", trigger_period=f,
+                       trigger_sigma_check=SIGMA_CHECK)
+    again = simulate(SPRING, "case1", np.array([w["x0"]]), np.array([w["phase"]]), cfg)
+    assert float(again.decrease_margin_max[0]) == pytest.approx(w["decrease_margin"], rel=1e-9)
+    assert w["decrease_margin"] > out["decrease_tolerance"]
+    assert "--sigma-check 0.5" in w["replay"]
