@@ -70,6 +70,9 @@ def trajectory_summary(rollout: Rollout, index: int = 0, events: bool = False) -
         "xt_at_t0": num(rollout.xt_at_t0[i]),
         "decrease_margin_max": num(rollout.decrease_margin_max[i]),
         "t_decrease_margin_max": num(rollout.t_decrease_margin_max[i]),
+        # PETC: over the sample intervals that start inside the r-ball (None: none)
+        "decrease_margin_max_exit": (num(rollout.decrease_margin_max_exit[i])
+                                     if rollout.decrease_margin_max_exit is not None else None),
         "t_xt_max_after_entry": num(rollout.t_xt_max_after_entry[i]),
         "jumps": int(rollout.jumps[i]),
         "t_end": num(rollout.t_end[i]),

@@ -284,7 +284,14 @@ def _brief_evidence(key: str, ev: dict, bracket) -> str:
         return (f"max ||xt|| after entry {_fmt(ev.get('xt_max_after_entry'))} <= r1 = "
                 f"{_fmt(ev.get('r1'))} ({ev.get('entered')} entered)")
     if key == "c_decrease":
-        return f"max margin {_fmt(ev.get('max_margin'))} over {ev.get('trajectories_checked')}"
+        text = f"max margin {_fmt(ev.get('max_margin'))} over {ev.get('trajectories_checked')}"
+        if ev.get("within_rounding"):
+            text += f" ({ev['within_rounding']} within rounding, {_fmt(ev.get('tolerance'))})"
+        ex = ev.get("exit_intervals")
+        if ex and ex.get("trajectories_with_points"):
+            text += (f"; exit intervals (not covered): max margin {_fmt(ex.get('max_margin'))}, "
+                     f"{ex.get('trajectories_above_tolerance')} trajectories above tolerance")
+        return text
     if key == "d_no_accumulation":
         return f"max {ev.get('max_n_events')} events of {ev.get('max_events')}"
     if key == "e_no_divergence":
