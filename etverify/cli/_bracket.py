@@ -28,7 +28,9 @@ def add_bracket_arguments(parser):
                         "region: report the bracket [T_certified, witness] and its ratio")
     parser.add_argument("--falsify-budget", type=positive_float("falsify-budget"), default=None,
                         metavar="SECONDS", help="run `etverify falsify` on the certified "
-                        "region for this long and report the bracket")
+                        "region for this long and report the bracket (with --trigger petc "
+                        "--sigma-check: search for the shortest period that breaks "
+                        "eqn:Vdot_neg)")
 
 
 def read_witness(path: str) -> dict:

@@ -55,7 +55,8 @@ def register(subparsers):
         "in [0, horizon]): interval enclosures of the flow from boxes of possible event "
         "states, refined by branch and bound (docs/certify.md). Default region: the built-in "
         "sweeps' x(0) in [-5, 5]^n, phases in [0, 2 pi], horizon 10 s; with --sweep, the "
-        "sweep's own region.")
+        "sweep's own region. With --trigger petc --sigma-check S: a certified PETC period "
+        "(eqn:Vdot_neg kept between samples; --falsify-budget adds its bracket).")
     add_problem_arguments(p)
     # None = not given: with --sweep the sweep's problem and reference are the defaults.
     p.set_defaults(problem=None, reference=None)
