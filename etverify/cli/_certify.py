@@ -357,7 +357,11 @@ def _petc_period(args, spec, problem, reference, region, policy: str) -> dict:
            "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
            "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
            "period_within_certified": bool(period is not None and spec.period <= period)}
-    if args.falsify_budget is None or period is None:
+    if period == 0.0:
+        out["period_note"] = (f"no positive period certified in {res.rounds} rounds of the "
+                              f"budget {args.budget:g} s (the first boxes are too wide): raise "
+                              "--budget")
+    if args.falsify_budget is None or not period:
         return out
     from etverify.cli._bracket import _EngineArgs
     from etverify.cli._falsify import replay_command
@@ -400,6 +404,8 @@ def _petc_report(out: dict, spec, policy: str) -> str:
                      f"(guarantee {out['period_guarantee']}; {out['boxes']} boxes, "
                      f"{out['rounds']} rounds, {out['seconds']:.1f} s, converged "
                      f"{out['converged']})")
+        if "period_note" in out:
+            lines.append(f"    {out['period_note']}")
         lines.append(f"    covers: {out['period_covers']}")
         for note in out["period_condition"]:
             lines.append(f"    {note}")
