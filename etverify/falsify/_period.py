@@ -5,7 +5,9 @@ samples, searched upwards from a certified period and then narrowed by bisection
 
 A period counts as falsified when some trajectory of the region has a decrease margin
 ``Vdot + (1 - sigma) alpha3(||xt||)`` above the sweep's rounding tolerance (check (c),
-``1e-9 alpha3(r)``) at a step point with ``||xt|| >= r``.
+``1e-9 alpha3(r)``) at a step point with ``||xt|| >= r`` of a sample interval that starts
+outside the r-ball (the engine's ``decrease_margin_max`` for PETC: what a period can
+guarantee; the exit intervals are not counted).
 """
 
 from __future__ import annotations
