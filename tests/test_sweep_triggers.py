@@ -189,14 +189,18 @@ def test_petc_checks_the_period_not_T(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("period, falsified", [(0.05, True), (1e-3, False)])
-def test_petc_decrease_long_and_short_period(tmp_path, period, falsified):
-    """eqn:Vdot_neg between samples: FALSIFIED at h = 50 ms on Case I (10 s, near the
-    r-ball), not at h = 1 ms (what the engine shows; docs/theory.md section 10)."""
+@pytest.mark.parametrize("period, falsified, exits_broken", [
+    (0.1, True, 0), (0.05, False, 6), (1e-3, False, 0)])
+def test_petc_decrease_long_and_short_period(tmp_path, period, falsified, exits_broken):
+    """eqn:Vdot_neg between samples on Case I (6 trajectories, 10 s): FALSIFIED at h = 100 ms
+    in intervals that start outside the r-ball; at 50 ms it holds there but breaks on all 6
+    in the exit intervals (they start inside the ball: e stale at the exit), reported apart;
+    at 1 ms it holds throughout (what the engine shows; docs/theory.md section 10)."""
     cfg = config_from_dict(_doc({"rule": "petc", "period": period}, out=str(tmp_path / "p"),
                                 horizon=10.0))
     c = run_sweep(cfg).summary["checks"]["c_decrease"]
     assert (c["status"] == FALSIFIED) == falsified, c["evidence"]
+    assert c["evidence"]["exit_intervals"]["trajectories_above_tolerance"] == exits_broken
     if falsified:
         assert "--trigger petc" in c["evidence"]["counterexample"]["replay"]
 
