@@ -112,12 +112,8 @@ def test_petc_matches_scipy_coarse_period():
     _petc_case("case1", HORIZON, 4e-3)
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(reason="over 10 s the default start enters the r-ball (t = 7.0 s) and the "
-                   "dynamic reference then fires at ||xt|| < r (the graze of _starts' "
-                   "docstring: 102 of its 284 events on Case I); and the event times drift "
-                   "past 1e-7 s after event 135 (t = 2.9 s), where the gaps are long",
-                   strict=False)
+@pytest.mark.slow  # (was a non-strict xfail, which cannot fail; it passes on both references
+# since the engine keeps the dynamic rule's side of the r-sphere over each step)
 @pytest.mark.parametrize("case", ["case1", "case2"])
 def test_dynamic_matches_scipy_10s(case):
     _dynamic_case(case, 10.0, eta_rate=1.0, theta=1.0)
