@@ -112,8 +112,8 @@ def test_petc_matches_scipy_coarse_period():
     _petc_case("case1", HORIZON, 4e-3)
 
 
-@pytest.mark.slow  # (was a non-strict xfail, which cannot fail; it passes on both references
-# since the engine keeps the dynamic rule's side of the r-sphere over each step)
+@pytest.mark.slow  # (was a non-strict xfail, which cannot fail; it passes on both references,
+# likely since the engine keeps the dynamic rule's side of the r-sphere over each step)
 @pytest.mark.parametrize("case", ["case1", "case2"])
 def test_dynamic_matches_scipy_10s(case):
     _dynamic_case(case, 10.0, eta_rate=1.0, theta=1.0)
