@@ -60,9 +60,20 @@ def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iteratio
     return picard_fixed_point(step, B, iterations)
 
 
+def _held_box(model: _Model, B: Interval, mode: Interval, T, carried=None):
+    """``(U, Z, ok)``: the held control's box (``gamma`` over ``B``, widened by ``carried``
+    in each component when given) and the Picard box of the flow from ``B`` over ``[0, T]``
+    with it, ``ok`` its a priori test (:func:`_picard`)."""
+    U = model.control(B, mode)
+    if carried is not None:
+        U = iv.add(U, Interval(-carried, carried))
+    Z, ok = _picard(model, B, U, mode, T)
+    return U, Z, ok
+
+
 def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
                 jump_size: float, dwell_time: float, threshold_low: Callable,
-                rate_event=None, carried=None):
+                rate_event=None, carried=None, held=None):
     """True where the trigger provably cannot hold at any ``tau`` in ``(0, T]`` after an event
     with state in ``B`` (coordinates ``z``) and ``L_i <= Lcap``.
 
@@ -74,12 +85,10 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
     ``carried`` (PETC, a sample at which no event fired): an upper bound of ``L_i^T |e(0)|``
     at the start instead of ``e(0) = 0``. Then the held control lies within ``carried`` of
     ``gamma(xi(0))`` in each component (eqn:lip_gamma: ``|gamma(xi_i) - gamma(xi)| <=
-    L_i^T |e|``) and ``L_i^T |e(tau)| <= carried + L_i^T tau sup_Z |xi'|``."""
+    L_i^T |e|``) and ``L_i^T |e(tau)| <= carried + L_i^T tau sup_Z |xi'|``. ``held``: the
+    :func:`_held_box` of the same arguments, when the caller has it already."""
     n, r = problem.n, float(problem.r)
-    U = model.control(B, mode)
-    if carried is not None:
-        U = iv.add(U, Interval(-carried, carried))
-    Z, ok = _picard(model, B, U, mode, T)
+    U, Z, ok = _held_box(model, B, mode, T, carried) if held is None else held
     rate = model.xi_dot(Z, U, mode).magnitude()
     # Upper bounds in round-to-nearest (u = 2^-53, all terms >= 0): fl(fl(T rate) (1 + 8u)) >=
     # T rate (1 - u)^2 (1 + 8u) >= T rate, likewise for the jump term; the one unrounded
@@ -128,7 +137,8 @@ def threshold_table(problem, s_max: float, cells: int = 4096) -> ThresholdTable:
     return ThresholdTable(jnp.asarray(edges), jnp.asarray(suffix), jnp.float64(s_max))
 
 
-def _decrease_kept(model: _Model, problem, B: Interval, mode: Interval, T, carried):
+def _decrease_kept(model: _Model, problem, B: Interval, mode: Interval, T, carried,
+                   held=None):
     """True where eqn:Vdot_neg provably holds at every ``tau`` in ``[0, T]`` with ``||xt|| >= r``
     after a PETC sample with state in ``B`` (PETC's period, :func:`_box_T_kernel`).
 
@@ -136,10 +146,10 @@ def _decrease_kept(model: _Model, problem, B: Interval, mode: Interval, T, carri
     ``gamma(xi_i)`` then lies within it of ``gamma(xi)`` in each component (eqn:lip_gamma,
     ``|gamma(xi_i) - gamma(xi)| <= L_i^T |e|``). Over the Picard box ``Z`` of the flow with any
     control in that set, the affine enclosure of ``Vdot + (1 - sigma) alpha3(||xt||)`` must be
-    ``<= 0`` (or ``Z`` lie inside the r-ball). Jumps of ``v`` are inside the mode hull."""
+    ``<= 0`` (or ``Z`` lie inside the r-ball). Jumps of ``v`` are inside the mode hull.
+    ``held``: the :func:`_held_box` of the same arguments, when the caller has it already."""
     n, r = problem.n, float(problem.r)
-    U = iv.add(model.control(B, mode), Interval(-carried, carried))
-    Z, ok = _picard(model, B, U, mode, T)
+    U, Z, ok = _held_box(model, B, mode, T, carried) if held is None else held
     margin = model.decrease_held(Z, U, mode)
     return ok & ((margin.upper <= 0.0) | (iv.norm2(Z[:n]).upper < r))
 
@@ -260,10 +270,12 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
 
             def ok_at(T):
                 # either proves eqn:Vdot_neg over [0, T]: the margin itself, or eqn:trig_con's
-                # sufficient condition (which rests on the decrease premise as well)
-                return (_decrease_kept(model, problem, B, mode, T, carried)
+                # sufficient condition (which rests on the decrease premise as well); both
+                # over one held-control enclosure
+                held = _held_box(model, B, mode, T, carried)
+                return (_decrease_kept(model, problem, B, mode, T, carried, held)
                         | _no_trigger(model, problem, B, mode, L_carried, T, jump, dwell,
-                                      threshold_low, None, carried))
+                                      threshold_low, None, carried, held))
         else:
             def ok_at(T):
                 return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell,
