@@ -17,16 +17,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import jax.numpy as jnp
-
 from etverify.certify._region import Region
 from etverify.engine import EngineConfig
 from etverify.falsify._search import FalsifyResult, falsify
-
-
-def decrease_tolerance(problem) -> float:
-    """Check (c)'s rounding tolerance, ``1e-9 alpha3(r)``."""
-    return 1e-9 * float(problem.lyapunov.alpha3(jnp.asarray(float(problem.r))))
+from etverify.sweep._checks import decrease_tolerance
 
 
 @dataclass(frozen=True)

@@ -213,6 +213,13 @@ def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdi
     return Verdict(VERIFIED, name, ev, bracket)
 
 
+def decrease_tolerance(problem) -> float:
+    """Check (c)'s rounding tolerance on the decrease margin, ``1e-9 alpha3(r)``."""
+    import jax.numpy as jnp
+
+    return 1e-9 * float(problem.lyapunov.alpha3(jnp.asarray(float(problem.r))))
+
+
 def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
     """(c) Vdot <= -(1 - sigma) alpha3(||xt||) wherever ||xt|| >= r, at every step point
     (eqn:Vdot_neg); for the dynamic rule ``(V + eta)' <= -(1 - sigma) alpha3`` (the engine's
@@ -228,10 +235,7 @@ def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
         name += (f", PETC ({cfg.trigger_spec().label()}) at every step point of the sample "
                  "intervals that start outside the r-ball")
     margin = res["decrease_margin_max"]
-    import jax.numpy as jnp
-
-    scale = float(problem.lyapunov.alpha3(jnp.asarray(float(problem.r))))
-    tol = 1e-9 * scale
+    tol = decrease_tolerance(problem)
     seen = np.isfinite(margin)
     fail = seen & (margin > tol)
     close = seen & ~fail & (margin > 0)
