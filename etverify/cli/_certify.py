@@ -410,7 +410,7 @@ def _petc_report(out: dict, spec, policy: str) -> str:
         for note in out["period_condition"]:
             lines.append(f"    {note}")
         for p in out["premises"]:
-            lines.append(f"    premise {p['name']}: {p['verdict']}")
+            lines.append(f"    premise {p['verdict']}: {p['name']}{_premise_detail(p)}")
         if per is not None:
             ok = "within" if out["period_within_certified"] else "ABOVE"
             lines.append(f"    the given period h = {spec.period:g} s is {ok} it")
@@ -428,10 +428,20 @@ def _petc_report(out: dict, spec, policy: str) -> str:
                              f"{w['x0']}, phase = {w['phase']!r})")
                 lines.append(f"    replay: {w['replay']}")
     if "observed_min" in out:
-        obs = "n/a" if out["observed_min"] is None else f"{out['observed_min']:.6g} s"
-        lines.append(f"  sweep {out['sweep']}: observed minimum inter-event time {obs} over "
-                     f"{out['sweep_trajectories']} trajectories")
+        lines.append(_sweep_line(out, ratio=False))
     return "\n".join(lines)
+
+
+def _sweep_line(o: dict, ratio: bool) -> str:
+    """The sweep's observed minimum gap (``_sweep_fields``), and with ``ratio`` its ratio to
+    the certified bound."""
+    obs = "n/a" if o["observed_min"] is None else f"{o['observed_min']:.6g} s"
+    line = (f"  sweep {o['sweep']}: observed minimum inter-event time {obs} over "
+            f"{o['sweep_trajectories']} trajectories")
+    if ratio:
+        line += "; observed / certified = " + ("n/a" if o["ratio"] is None
+                                               else f"{o['ratio']:.3g}")
+    return line
 
 
 def _report(o: dict) -> str:
@@ -453,10 +463,7 @@ def _report(o: dict) -> str:
     for p in o["premises"]:
         lines.append(f"  premise {p['verdict']}: {p['name']}{_premise_detail(p)}")
     if "observed_min" in o:
-        ratio = "n/a" if o["ratio"] is None else f"{o['ratio']:.3g}"
-        obs = "n/a" if o["observed_min"] is None else f"{o['observed_min']:.6g} s"
-        lines.append(f"  sweep {o['sweep']}: observed minimum inter-event time {obs} over "
-                     f"{o['sweep_trajectories']} trajectories; observed / certified = {ratio}")
+        lines.append(_sweep_line(o, ratio=True))
         if not o["sound_on_sweep"] and "counterexample" in o:
             ce = o["counterexample"]
             lines.append(f"  FALSIFIED: trajectory {ce['trajectory']} (x0 = {ce['x0']}, phase = "
