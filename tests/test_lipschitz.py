@@ -172,6 +172,34 @@ def test_claim_checked_over_radii_catches_small_radius_fault(spring):
     assert lhs > rhs
 
 
+@pytest.mark.parametrize("fault", [None, "no_k1"])
+def test_deciding_small_radii_gives_the_full_brackets_verdicts(spring, fault):
+    """``decide_radii(bracket_all=False)`` (what ``etverify bounds`` runs) refines the smaller
+    radii only as far as the claim needs: the same verdicts as bracketing every radius (a
+    planted fault below 0.0127 still FALSIFIED, with a pair that replays independently), the
+    largest radius' bracket unchanged, and elsewhere a certified bound that still lies above
+    the closed-form supremum."""
+    from etverify.bounds._lipschitz_verdict import decide_radii
+
+    problem, L_ref = (spring, None) if fault is None else _fault_no_k1(spring)
+    ref = spring.references["case1"]
+    radii = list(np.geomspace(1e-3 * 4.43, 4.43, 5))
+    full, full_parts = decide_radii(problem, ref, radii, reference_set="box", n_samples=300,
+                                    top_samples=300)
+    fast, fast_parts = decide_radii(problem, ref, radii, reference_set="box", n_samples=300,
+                                    top_samples=300, bracket_all=False)
+    assert [p.status for p in fast_parts] == [p.status for p in full_parts]
+    assert fast.status == full.status == ("VERIFIED" if fault is None else "FALSIFIED")
+    np.testing.assert_array_equal(fast_parts[-1].evidence["L_certified"],
+                                  full_parts[-1].evidence["L_certified"])
+    for R, part in zip(radii, fast_parts):
+        exact = exact_spring_L(ref, R, "box")
+        assert np.all(np.asarray(part.evidence["L_certified"]) >= exact * (1 - 1e-9))
+    if fault is not None:
+        lhs, rhs = _replay_independently(fast.evidence["counterexample"], ref, L_ref)
+        assert lhs > rhs
+
+
 def test_pendulum_claim_verified_and_closed_form():
     """Pendulum: d gamma/d xt1 = k1 + a cos(X), so L1 = |k1| - a cos(X_max) for X_max < pi."""
     p = load_problem("pendulum")

@@ -36,7 +36,7 @@ import numpy as np
 from etverify._cache import problem_kernel
 from etverify._config import require_x64
 from etverify.bounds import interval as iv
-from etverify.bounds._bnb import REFERENCE_SETS, branch_and_bound
+from etverify.bounds._bnb import CHUNK, REFERENCE_SETS, _run_chunked, branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._sets import (
@@ -133,13 +133,18 @@ class LipschitzBracket:
 
 def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
                       rtol: float = 1e-2, n_samples: int = 2000, seed: int = 0,
-                      max_boxes: int = 400_000) -> LipschitzBracket:
+                      max_boxes: int = 400_000, targets=None,
+                      weights=None) -> LipschitzBracket:
     """Sampled lower and certified upper bounds of the minimal ``L(R)`` of eqn:lip_gamma.
 
     **Arguments:** ``R``: the radius (``S(R)`` of eqn:Sdef); ``reference_set``: a
     :class:`~etverify.bounds._refset.ReferenceSet` or ``"trajectory"`` (what the reference
     visits), ``"ball"`` (the paper's ``||[xd; v]|| <= d``), ``"box"`` (the reference's
-    bounds box); ``rtol``: relative tolerance of the branch and bound.
+    bounds box); ``rtol``: relative tolerance of the branch and bound. ``targets``,
+    ``weights``: a claim to decide instead of a bracket to tighten
+    (:func:`~etverify.bounds._bnb.branch_and_bound`): boxes retire once below ``targets``, and
+    only the components with weight 1 drive the refinement (all 0: the samples and one
+    enclosure of the whole set only).
 
     **Returns:** :class:`LipschitzBracket` with vectors of length ``2n + q``.
     """
@@ -165,10 +170,11 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
         # the point kernel reads x from zeta; pad samples with an (unused) x part
         pts = np.concatenate([points, np.zeros((len(points), problem.n))], axis=1)
         return branch_and_bound(box_ub, point_val, lo_all, hi_all, rtol=rtol, atol=1e-12,
-                                max_boxes=budget, extra_points=pts, project=project)
+                                max_boxes=budget, extra_points=pts, project=project,
+                                targets=targets, weights=weights)
 
     res = run(drawn, 1)  # the whole bounding box against the samples
-    if not res.converged:
+    if not res.converged and (weights is None or np.any(np.asarray(weights) > 0)):
         drawn = np.concatenate([drawn, _ascend(problem, cover, drawn, project)])
         res = run(drawn, max_boxes)
     return LipschitzBracket(float(R), cover, res.sampled, res.certified,
@@ -269,7 +275,15 @@ def _projector(problem, cover: CoveredSet):
 
     fn = problem_kernel("projector", problem, cover.kind, build=build)
     params = set_params(cover)
-    return lambda pts: fn(jnp.asarray(pts, jnp.float64), params)
+
+    def project(pts):
+        # fixed-size chunks: one compilation for every batch length, and the trajectory
+        # set's (points x cells) intermediate bounded by the chunk
+        pts = np.asarray(pts, np.float64)
+        out = _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)
+        return pts if out is None else out[0]
+
+    return project
 
 
 def _lip_sides(problem):

@@ -78,11 +78,16 @@ def lipschitz_claim_verdict(problem, reference, R_lo: float, R_hi: float, *,
 
 def decide_radii(problem, reference, radii, *, reference_set="trajectory",
                  budget_s: float = DEFAULT_BUDGET_S, seed: int = 0, n_samples: int = 500,
-                 rtol: float = 1e-2, top_samples: int = 2000):
+                 rtol: float = 1e-2, top_samples: int = 2000, bracket_all: bool = True):
     """The claim decided at each radius (largest first, ``top_samples`` points there);
     returns ``(combined verdict, [per-radius verdicts in radii's order])``.
     ``rtol``: the first branch and bound's tolerance (the bracket reported where the claim
     is far from it); refinement past it only where the claim needs it.
+    ``bracket_all``: bracket every radius to ``rtol``; if false, only the largest, and at the
+    others the branch and bound goes only as far as the claim needs (boxes retire once below
+    it, and components already proved by a larger radius' bound are not refined): the same
+    verdicts, with ``L_certified`` there only as tight as the decision needed (for callers
+    that read the verdicts, not those certified values).
 
     ``S(R) = {V(xt) <= alpha2(R)} x W`` grows with ``R`` (the same ``W``), so a certified sup
     over a larger ``S(R')`` bounds the sup over ``S(R)`` too: each radius starts from the
@@ -96,9 +101,14 @@ def decide_radii(problem, reference, radii, *, reference_set="trajectory",
     parts: list = [None] * len(radii)
     larger = None  # least certified bound over the larger S(R) so far
     for rank, i in enumerate(order):
+        decide = {}
+        if rank > 0 and not bracket_all:
+            thr = np.asarray(problem.lipschitz(jnp.asarray(float(radii[i]), jnp.float64)),
+                             np.float64) * (1 + ROUNDING_RTOL)
+            decide = {"targets": thr, "weights": (larger > thr).astype(float)}
         br = lipschitz_bracket(problem, reference, float(radii[i]), reference_set=reference_set,
                                rtol=rtol, n_samples=top_samples if rank == 0 else n_samples,
-                               seed=seed)
+                               seed=seed, **decide)
         if larger is not None:
             br = dataclasses.replace(br, certified=np.minimum(br.certified, larger))
         now = time.perf_counter()

@@ -15,6 +15,7 @@ import numpy as np
 
 from etverify._cache import kernel, problem_kernel
 from etverify.bounds import interval as iv
+from etverify.bounds._bnb import CHUNK, _run_chunked
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet, as_reference_set
@@ -274,7 +275,15 @@ def inside_fn(problem, cover: CoveredSet) -> Callable:
     fn = problem_kernel("inside", problem, cover.kind, build=lambda: jax.jit(jax.vmap(
         _membership(problem, cover.kind)[1], in_axes=(0, None))))
     params = set_params(cover)
-    return lambda pts: fn(jnp.asarray(pts, jnp.float64).reshape(-1, cover.lo.shape[0]), params)
+
+    def inside(pts):
+        # fixed-size chunks: one compilation for every batch length, and the trajectory
+        # set's (points x cells) intermediate bounded by the chunk
+        pts = np.asarray(pts, np.float64).reshape(-1, cover.lo.shape[0])
+        out = _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)
+        return np.zeros(0, bool) if out is None else out[0]
+
+    return inside
 
 
 # ============================================================================== sampling S(R)

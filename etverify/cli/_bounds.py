@@ -22,6 +22,7 @@ import dataclasses
 import json
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -117,21 +118,30 @@ def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", ra
         raise InputError("--budget", "a finite number of seconds > 0", budget_s)
     radii_list = list(np.geomspace(1e-3 * R, R, max(int(radii), 1))) if radii > 1 else [R]
     radii_list[-1] = R
-    over_radii, parts = decide_radii(problem, reference, radii_list, reference_set=spec,
-                                     budget_s=budget_s, rtol=rtol)
+    jumps = reference.has_jumps
+
+    def constants_and_r_min():
+        k = compute_constants(problem, reference, R, rtol=rtol)
+        return (k, smallest_admissible_r(problem, reference, R, theorem=3) if jumps else None,
+                smallest_admissible_r(problem, reference, R, theorem=2))
+
+    # The constants beside the L(R) verdict: both are mostly XLA compilation, which is
+    # single-threaded, so on two cores they overlap.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        constants = pool.submit(constants_and_r_min)
+        # the verdicts at the smaller radii; only R's certified L is reported
+        over_radii, parts = decide_radii(problem, reference, radii_list, reference_set=spec,
+                                         budget_s=budget_s, rtol=rtol, bracket_all=False)
+        k, rmin, rmin2 = constants.result()
     at_R = parts[-1]
     verdict = over_radii.status
     counterexample = over_radii.evidence.get("counterexample")
     ev_R = at_R.evidence
 
-    k = compute_constants(problem, reference, R, rtol=rtol)
     n = problem.n
-    jumps = reference.has_jumps
     T1 = None if jumps else theorem1_T(k)
     T2 = theorem2_T(k, n)
     T3 = theorem3_T(k, n) if jumps else None
-    rmin = smallest_admissible_r(problem, reference, R, theorem=3) if jumps else None
-    rmin2 = smallest_admissible_r(problem, reference, R, theorem=2)
     claimed = np.asarray(ev_R["L_claimed"])
     certified = np.asarray(ev_R["L_certified"], np.float64)
     ratio = claimed / np.maximum(certified, 1e-300)
