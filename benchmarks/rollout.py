@@ -4,12 +4,14 @@ and with the compiled reference (benchmarks/compiled_reference.c: the engine's a
 plain C loop, OpenMP over the cores) on the largest batch.
 
     python benchmarks/rollout.py [--batches 1 1024 16384] [--reference case1] [--scipy 3]
-                                 [--no-compiled] [--threads N]
+                                 [--no-compiled] [--threads N] [--diffrax 2]
 
 The comparisons are ratios measured in one run (the machine is shared and noisy): scipy's
 time per trajectory over the engine's time per trajectory at the largest batch, and the
 engine's time over the compiled reference's on that same batch, timed right after it (with
-the machine's load average). The compiled reference's time leaves out its build (cc), the
+the machine's load average), and diffrax's time per trajectory (benchmarks/sweep.py's loop:
+Tsit5 + Event, one trajectory at a time; needs the ``bench`` extra, else skipped) over the
+engine's. The compiled reference's time leaves out its build (cc), the
 initial states (the reference's ``initial(phase)``, computed in JAX for both) and the NaN
 padding of its event buffer; the engine's leaves out its compilation.
 """
@@ -48,6 +50,8 @@ def main():
     ap.add_argument("--no-compiled", action="store_true", help="skip the compiled reference")
     ap.add_argument("--threads", type=int, default=0,
                     help="OpenMP threads of the compiled reference (0: all cores)")
+    ap.add_argument("--diffrax", type=int, default=2,
+                    help="diffrax trajectories to time (0: skip; needs the bench extra)")
     args = ap.parse_args()
     problem = load_problem("spring")
     config = EngineConfig(horizon=args.horizon)
@@ -89,6 +93,34 @@ def main():
         scipy_per = float(np.mean(times))
         print(f"ratio scipy per-trajectory / engine per-trajectory (batch {args.batches[-1]}): "
               f"{scipy_per / per_traj:.0f}x")
+    if args.diffrax > 0:
+        diffrax_ratio(problem, args, config, x_all, ph_all, res, per_traj)
+
+
+def diffrax_ratio(problem, args, config, x_all, ph_all, res, engine_per):
+    """diffrax one trajectory at a time (benchmarks/sweep.py's loop, compile excluded) on the
+    first ``args.diffrax`` trajectories of the batch: its time per trajectory over the
+    engine's, and whether the event counts agree."""
+    try:
+        import diffrax  # noqa: F401
+    except ImportError:
+        print("diffrax: skipped (pip install -e .[bench] brings it)")
+        return
+    from sweep import make_diffrax_loop
+
+    run = make_diffrax_loop(problem, args.reference, config.step)
+    run(x_all[0], float(ph_all[0]), 0.05)  # compile the segment solve and the hold update
+    times, agree = [], 0
+    for i in range(args.diffrax):
+        start = time.perf_counter()
+        ev, _steps = run(x_all[i], float(ph_all[i]), args.horizon)
+        times.append(time.perf_counter() - start)
+        agree += int(len(ev) == int(res.n_events[i]))
+        print(f"diffrax (Tsit5, rtol 1e-8, dtmax {config.step} s, Event) trajectory {i}: "
+              f"{times[-1]:.2f} s, {len(ev)} events (engine {int(res.n_events[i])})", flush=True)
+    print(f"ratio diffrax per-trajectory / engine per-trajectory (batch {args.batches[-1]}): "
+          f"{float(np.mean(times)) / engine_per:.0f}x; event counts agree on {agree} of "
+          f"{len(times)}")
 
 
 def compiled_ratio(problem, args, config, x0s, phases, res, engine_wall, engine_cpu):
