@@ -40,6 +40,7 @@ from etverify.bounds._bnb import CHUNK, REFERENCE_SETS, _run_chunked, branch_and
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._sets import (
+    SMALL_BATCH,
     CoveredSet,
     _membership,
     covered_set,
@@ -280,8 +281,9 @@ def _projector(problem, cover: CoveredSet):
         # fixed-size chunks: one compilation for every batch length, and the trajectory
         # set's (points x cells) intermediate bounded by the chunk
         pts = np.asarray(pts, np.float64)
-        out = _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)
-        return pts if out is None else out[0]
+        if len(pts) <= SMALL_BATCH:
+            return np.asarray(fn(jnp.asarray(pts), params))
+        return _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)[0]
 
     return project
 

@@ -270,6 +270,9 @@ def _membership(problem, kind: str):
     return excluded, inside
 
 
+SMALL_BATCH = 256  # batches up to this length are evaluated as they are, larger ones in chunks
+
+
 def inside_fn(problem, cover: CoveredSet) -> Callable:
     """A jitted batched membership test of ``S(R)``: ``points (B, 2n+q) -> bool (B,)``."""
     fn = problem_kernel("inside", problem, cover.kind, build=lambda: jax.jit(jax.vmap(
@@ -280,8 +283,10 @@ def inside_fn(problem, cover: CoveredSet) -> Callable:
         # fixed-size chunks: one compilation for every batch length, and the trajectory
         # set's (points x cells) intermediate bounded by the chunk
         pts = np.asarray(pts, np.float64).reshape(-1, cover.lo.shape[0])
+        if len(pts) <= SMALL_BATCH:  # a few points (a counterexample's): no padding
+            return np.asarray(fn(jnp.asarray(pts), params))
         out = _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)
-        return np.zeros(0, bool) if out is None else out[0]
+        return out[0]
 
     return inside
 
