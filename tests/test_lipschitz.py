@@ -233,3 +233,38 @@ def test_random_pair_search_finds_a_violation_independently(spring):
     assert lhs > rhs
     # and none against the valid claim
     assert pair_search(spring, br, np.asarray(spring.lipschitz(0.0154))) is None
+
+
+def test_x_coordinates_split_only_where_the_jacobian_uses_them(spring):
+    """The branch and bound keeps ``x = xt + xd`` as a box only when ``d/dzeta f(x, gamma)``
+    depends on it (data flow over the jaxpr): the spring's constant input matrix makes it a
+    point; an input gain ``1 + 0.5 sin(x1)`` keeps the box, and the certified bound still lies
+    above the Jacobian column norms at points of S(R) computed here by jax.jacfwd."""
+    from etverify.bounds._lipschitz import _jacobian_uses_x, x_box
+    from etverify.bounds._sets import covered_set, inside_fn
+
+    ref = spring.references["case1"]
+    lo, hi = x_box(spring, covered_set(spring, ref, 1.0, "box"))
+    assert not _jacobian_uses_x(spring) and np.array_equal(lo, hi)
+
+    def plant(x, u):
+        return jnp.array([x[1], -x[1] - x[0] ** 3 + (1.0 + 0.5 * jnp.sin(x[0])) * u[0]])
+
+    gained = spring.replace(plant=plant)
+    cover = covered_set(gained, ref, 1.0, "box")
+    lo, hi = x_box(gained, cover)
+    assert _jacobian_uses_x(gained) and np.all(hi > lo)
+    br = lipschitz_bracket(gained, ref, 1.0, reference_set="box", n_samples=300,
+                           max_boxes=20_000)
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(cover.lo, cover.hi, (20000, len(cover.lo)))
+    pts = pts[np.asarray(inside_fn(gained, cover)(pts))]
+    import jax
+
+    def col_norms(z):
+        x = z[:2] + z[2:4]
+        J = jax.jacfwd(lambda zeta: plant(x, jnp.atleast_1d(spring.controller(zeta))))(z)
+        return jnp.sqrt(jnp.sum(J ** 2, axis=0))
+
+    sampled = np.asarray(jax.vmap(col_norms)(jnp.asarray(pts))).max(axis=0)
+    assert np.all(br.certified >= sampled)

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend import core as jcore
 
 from etverify._cache import problem_kernel
 from etverify._config import require_x64
@@ -110,11 +111,37 @@ def _lip_kernels(problem, kind: str):
             lambda p, params: point_k(p, params, which))
 
 
+def _depends_on(fn, args, argnum: int) -> bool:
+    """Whether an output of ``fn(*args)`` may depend on ``args[argnum]``: forward data flow
+    over its jaxpr, an equation's outputs depending on its inputs whenever one input does
+    (sub-jaxprs included, so conservative: False only where no path exists)."""
+    closed = jax.make_jaxpr(fn)(*args)
+    flat = [len(jax.tree.leaves(a)) for a in args]
+    start = sum(flat[:argnum])
+    dep = set(closed.jaxpr.invars[start:start + flat[argnum]])
+    for eqn in closed.jaxpr.eqns:
+        if any(not isinstance(v, jcore.Literal) and v in dep for v in eqn.invars):
+            dep.update(eqn.outvars)
+    return any(not isinstance(v, jcore.Literal) and v in dep for v in closed.jaxpr.outvars)
+
+
+def _jacobian_uses_x(problem) -> bool:
+    """Whether ``d/dzeta f(x, gamma(zeta))`` depends on ``x`` (False for a plant affine in
+    ``u`` with a constant input matrix: the spring, the flexible joint in its coordinates)."""
+    return problem_kernel("jacobian_uses_x", problem, build=lambda: _depends_on(
+        _controller_jac_fn(problem), (jnp.zeros(problem.n), jnp.zeros(problem.xi_dim)), 0))
+
+
 def x_box(problem, cover: CoveredSet):
-    """A box containing ``X(R) = {xt + xd : xi in S(R)}``."""
+    """A box containing ``X(R) = {xt + xd : xi in S(R)}``; a point (its centre) when the
+    Jacobian does not depend on ``x`` (:func:`_jacobian_uses_x`), so that the branch and bound
+    does not split those coordinates for nothing."""
     n = problem.n
     lo_ = np.nextafter(cover.lo[:n] + cover.lo[n:2 * n], -np.inf)
     hi_ = np.nextafter(cover.hi[:n] + cover.hi[n:2 * n], np.inf)
+    if not _jacobian_uses_x(problem):
+        mid = 0.5 * lo_ + 0.5 * hi_
+        return mid, mid.copy()
     return lo_, hi_
 
 

@@ -22,9 +22,16 @@ def _reference_rate_bound(problem, reference) -> np.ndarray:
     xd_I = Interval(jnp.asarray(r_lo[:n]), jnp.asarray(r_hi[:n]))
     v_I = Interval(jnp.asarray(r_lo[n:]), jnp.asarray(r_hi[n:]))
     w_I = Interval(jnp.asarray(w_lo), jnp.asarray(w_hi))
-    fr = natural_inclusion(lambda xd, v: reference.dynamics(xd, v))(xd_I, v_I)
-    fw = natural_inclusion(lambda w: reference.exo_dynamics(w))(w_I)
-    return np.concatenate([np.asarray(fr.magnitude()), np.asarray(fw.magnitude())])
+
+    # jitted: evaluated eagerly, the interpreter compiles and keeps each of its small ops
+    # (~110 MB for the flexible joint's reference)
+    @jax.jit
+    def rates(xd_I, v_I, w_I):
+        fr = natural_inclusion(lambda xd, v: reference.dynamics(xd, v))(xd_I, v_I)
+        fw = natural_inclusion(lambda w: reference.exo_dynamics(w))(w_I)
+        return jnp.concatenate([fr.magnitude(), fw.magnitude()])
+
+    return np.asarray(rates(xd_I, v_I, w_I))
 
 
 def mode_hull(reference, lo: float, hi: float, spacing: float = 1e-3) -> Interval:
