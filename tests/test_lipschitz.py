@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -259,7 +260,6 @@ def test_x_coordinates_split_only_where_the_jacobian_uses_them(spring):
     rng = np.random.default_rng(0)
     pts = rng.uniform(cover.lo, cover.hi, (20000, len(cover.lo)))
     pts = pts[np.asarray(inside_fn(gained, cover)(pts))]
-    import jax
 
     def col_norms(z):
         x = z[:2] + z[2:4]
