@@ -37,13 +37,13 @@ from jax.extend import core as jcore
 from etverify._cache import problem_kernel
 from etverify._config import require_x64
 from etverify.bounds import interval as iv
-from etverify.bounds._bnb import CHUNK, REFERENCE_SETS, _run_chunked, branch_and_bound
+from etverify.bounds._bnb import REFERENCE_SETS, branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._sets import (
-    SMALL_BATCH,
     CoveredSet,
     _membership,
+    call_batched,
     covered_set,
     inside_fn,
     sample_set,
@@ -303,16 +303,7 @@ def _projector(problem, cover: CoveredSet):
 
     fn = problem_kernel("projector", problem, cover.kind, build=build)
     params = set_params(cover)
-
-    def project(pts):
-        # fixed-size chunks: one compilation for every batch length, and the trajectory
-        # set's (points x cells) intermediate bounded by the chunk
-        pts = np.asarray(pts, np.float64)
-        if len(pts) <= SMALL_BATCH:
-            return np.asarray(fn(jnp.asarray(pts), params))
-        return _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)[0]
-
-    return project
+    return lambda pts: call_batched(fn, np.asarray(pts, np.float64), params)
 
 
 def _lip_sides(problem):

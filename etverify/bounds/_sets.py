@@ -273,22 +273,22 @@ def _membership(problem, kind: str):
 SMALL_BATCH = 256  # batches up to this length are evaluated as they are, larger ones in chunks
 
 
+def call_batched(fn, pts: np.ndarray, params) -> np.ndarray:
+    """``fn(pts, params)`` (jitted, batched over ``pts``) in fixed-size chunks: one compilation
+    for every batch length, and a per-point intermediate (the trajectory set's points x cells)
+    bounded by the chunk; a few points (a counterexample's) as they are, without padding."""
+    if len(pts) <= SMALL_BATCH:
+        return np.asarray(fn(jnp.asarray(pts), params))
+    return _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)[0]
+
+
 def inside_fn(problem, cover: CoveredSet) -> Callable:
     """A jitted batched membership test of ``S(R)``: ``points (B, 2n+q) -> bool (B,)``."""
     fn = problem_kernel("inside", problem, cover.kind, build=lambda: jax.jit(jax.vmap(
         _membership(problem, cover.kind)[1], in_axes=(0, None))))
     params = set_params(cover)
-
-    def inside(pts):
-        # fixed-size chunks: one compilation for every batch length, and the trajectory
-        # set's (points x cells) intermediate bounded by the chunk
-        pts = np.asarray(pts, np.float64).reshape(-1, cover.lo.shape[0])
-        if len(pts) <= SMALL_BATCH:  # a few points (a counterexample's): no padding
-            return np.asarray(fn(jnp.asarray(pts), params))
-        out = _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)
-        return out[0]
-
-    return inside
+    return lambda pts: call_batched(
+        fn, np.asarray(pts, np.float64).reshape(-1, cover.lo.shape[0]), params)
 
 
 # ============================================================================== sampling S(R)

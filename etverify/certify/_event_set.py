@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import kernel
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 
@@ -15,23 +16,30 @@ from etverify.bounds._interval_ops import Interval
 
 
 def _reference_rate_bound(problem, reference) -> np.ndarray:
-    """``M_j >= sup |d/dt [xd; w]_j|`` over the reference box ``[xd; v]`` and the exosystem box."""
+    """``M_j >= sup |d/dt [xd; w]_j|`` over the reference box ``[xd; v]`` and the exosystem box
+    (computed once per reference and state dimension: the kernel cache)."""
     n = problem.n
-    r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
-    w_lo, w_hi = (np.asarray(b, np.float64) for b in reference.exo_bounds)
-    xd_I = Interval(jnp.asarray(r_lo[:n]), jnp.asarray(r_hi[:n]))
-    v_I = Interval(jnp.asarray(r_lo[n:]), jnp.asarray(r_hi[n:]))
-    w_I = Interval(jnp.asarray(w_lo), jnp.asarray(w_hi))
 
-    # jitted: evaluated eagerly, the interpreter compiles and keeps each of its small ops
-    # (~110 MB for the flexible joint's reference)
-    @jax.jit
-    def rates(xd_I, v_I, w_I):
-        fr = natural_inclusion(lambda xd, v: reference.dynamics(xd, v))(xd_I, v_I)
-        fw = natural_inclusion(lambda w: reference.exo_dynamics(w))(w_I)
-        return jnp.concatenate([fr.magnitude(), fw.magnitude()])
+    def build():
+        r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
+        w_lo, w_hi = (np.asarray(b, np.float64) for b in reference.exo_bounds)
+        xd_I = Interval(jnp.asarray(r_lo[:n]), jnp.asarray(r_hi[:n]))
+        v_I = Interval(jnp.asarray(r_lo[n:]), jnp.asarray(r_hi[n:]))
+        w_I = Interval(jnp.asarray(w_lo), jnp.asarray(w_hi))
 
-    return np.asarray(rates(xd_I, v_I, w_I))
+        # jitted: evaluated eagerly, the interpreter compiles and keeps each of its small ops
+        # (~110 MB for the flexible joint's reference)
+        @jax.jit
+        def rates(xd_I, v_I, w_I):
+            fr = natural_inclusion(lambda xd, v: reference.dynamics(xd, v))(xd_I, v_I)
+            fw = natural_inclusion(lambda w: reference.exo_dynamics(w))(w_I)
+            return jnp.concatenate([fr.magnitude(), fw.magnitude()])
+
+        rate = np.asarray(rates(xd_I, v_I, w_I))
+        rate.setflags(write=False)  # shared by every caller
+        return rate
+
+    return kernel("reference_rate_bound", reference, n, build=build)
 
 
 def mode_hull(reference, lo: float, hi: float, spacing: float = 1e-3) -> Interval:
