@@ -156,6 +156,39 @@ def test_binary_containment(name):
     check()
 
 
+_MUL_POINT = jax.jit(lambda xl, xh, c: _ends(iv.mul(Interval(xl, xh), c)))
+_POINT_MUL = jax.jit(lambda xl, xh, c: _ends(iv.mul(c, Interval(xl, xh))))
+
+
+@settings(max_examples=60, deadline=None)
+@given(boxes(), _magnitude_floats())
+def test_mul_by_a_point_factor_contains_every_product(bx, c):
+    """A plain array factor (a constant, a tangent basis) takes two endpoint products, not
+    four: both orders enclose the exact product of every point (mpmath) with the factor."""
+    xl, xh, xs = bx
+    for fn in (_MUL_POINT, _POINT_MUL):
+        el, eh = fn(jnp.float64(xl), jnp.float64(xh), jnp.float64(c))
+        for p in xs:
+            assert _contains(el, eh, _mp(p) * _mp(c)), (xl, xh, c, p, float(el), float(eh))
+        if c != 0 and abs(c) < 2.2250738585072014e-308:
+            continue  # a subnormal factor: [-max|x| TINY, +max|x| TINY], a little wider
+        # and never wider than the general product with the point interval [c, c]
+        gl, gh = _BIN_JIT["mul"](jnp.float64(xl), jnp.float64(xh), jnp.float64(c),
+                                 jnp.float64(c))
+        assert float(el) >= float(gl) and float(eh) <= float(gh)
+
+
+def test_a_subnormal_array_operand_is_not_read_as_zero():
+    """The CPU flushes subnormals to zero in arithmetic: a plain-array operand 1e-310 must
+    still count (1 + 1e-310 > 1), as it does inside an Interval."""
+    tiny = jnp.float64(1e-310)
+    for r in (iv.add(Interval(1.0), tiny), jax.jit(iv.add)(Interval(1.0), tiny)):
+        assert float(r.upper) > 1.0
+        assert _contains(r.lower, r.upper, mpmath.mpf(1) + _mp(1e-310))
+    p = jax.jit(iv.mul)(Interval(1.0, 2.0), tiny)
+    assert float(p.upper) > 0.0 and _contains(p.lower, p.upper, 2 * _mp(1e-310))
+
+
 def test_exact_operations_stay_tight_and_inexact_ones_step_out():
     """Exact results (1 * -20, sqrt(400), 0.25 + 0.5) need no step; 0.1 * 3 does."""
     assert float(iv.mul(Interval(1.0), Interval(-20.0)).upper) == -20.0

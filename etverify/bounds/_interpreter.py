@@ -97,7 +97,14 @@ def eval_jaxpr_interval(jaxpr, consts, *args):
         invals = [read(v) for v in eqn.invars]
         name = eqn.primitive.name
         if not any(is_interval(x) for x in invals) and name not in _ALWAYS_INTERPRET:
-            outvals = _bind(eqn.primitive, invals, eqn.params)
+            if eqn.effects or any(isinstance(x, jax.core.Tracer) for x in invals):
+                outvals = _bind(eqn.primitive, invals, eqn.params)
+            else:
+                # constants (iota, the basis of jacfwd, ops on literals) are folded now, not
+                # staged into an outer trace: the traced kernel is smaller, and the interval
+                # rules see concrete point operands (no run-time subnormal test for them)
+                with jax.ensure_compile_time_eval():
+                    outvals = _bind(eqn.primitive, invals, eqn.params)
         else:
             rule = INCLUSION_RULES.get(name)
             if rule is None:

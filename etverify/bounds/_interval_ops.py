@@ -29,11 +29,14 @@ The functions are pure and traceable by ``jax.jit`` and ``jax.vmap``.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from etverify.bounds._rounding import (
+    TINY,
     Array,
     _clean_lower,
     _clean_upper,
@@ -188,12 +191,30 @@ def as_interval(x) -> Interval:
     return Interval(x, x)
 
 
+def _has_subnormal(x) -> bool:
+    """Whether an array may hold a subnormal: a traced one may; a concrete one is looked at
+    (constants, the common case, then cost no traced operations)."""
+    if isinstance(x, jax.core.Tracer):
+        return True
+    v = np.asarray(x)
+    if not np.issubdtype(v.dtype, np.floating):
+        return False
+    return bool(np.any((v != 0) & (np.abs(v) < np.finfo(v.dtype).tiny)))
+
+
 def lo(x):
-    return x.lower if isinstance(x, Interval) else jnp.asarray(x)
+    """The lower end; a plain array is read as the point interval ``Interval(x)`` would make
+    of it (a subnormal, which the CPU flushes to zero in arithmetic, widened to a normal
+    bound), so that mixed interval/array operations see the same operand."""
+    if isinstance(x, Interval):
+        return x.lower
+    return _flush_subnormal_lower(jnp.asarray(x)) if _has_subnormal(x) else jnp.asarray(x)
 
 
 def hi(x):
-    return x.upper if isinstance(x, Interval) else jnp.asarray(x)
+    if isinstance(x, Interval):
+        return x.upper
+    return _flush_subnormal_upper(jnp.asarray(x)) if _has_subnormal(x) else jnp.asarray(x)
 
 
 def hull(a, b) -> Interval:
@@ -240,15 +261,32 @@ def mul(a, b) -> Interval:
         return Interval._raw(jnp.minimum(jnp.minimum(ps[0], ps[1]), jnp.minimum(ps[2], ps[3])),
                              jnp.maximum(jnp.maximum(ps[0], ps[1]), jnp.maximum(ps[2], ps[3])))
     al, ah, bl, bh = (jnp.asarray(v, jnp.float64) for v in (al, ah, bl, bh))
+    # a point factor (an array, not an Interval: a constant, a tangent basis) has lo = hi, so
+    # two of the four products repeat: the same ends from half the operations. lo < hi only
+    # for a subnormal point (read as [0, TINY] or [-TINY, 0]): |product| <= max|x| TINY.
+    point = None
+    if not isinstance(b, Interval):
+        pairs = ((al, bl), (ah, bl))
+        point = (al, ah, bl, bh) if _has_subnormal(b) else None
+    elif not isinstance(a, Interval):
+        pairs = ((al, bl), (al, bh))
+        point = (bl, bh, al, ah) if _has_subnormal(a) else None
+    else:
+        pairs = ((al, bl), (al, bh), (ah, bl), (ah, bh))
     lows, highs = [], []
-    for x, y in ((al, bl), (al, bh), (ah, bl), (ah, bh)):
+    for x, y in pairs:
         l_, h_ = _mul_ends(x, y)
         # 0 * inf is NaN; a product of an interval containing 0 with an unbounded one
         # contains 0 and is bounded by the other products, so NaN counts as 0 there.
         lows.append(jnp.where(jnp.isnan(l_), 0.0, l_))
         highs.append(jnp.where(jnp.isnan(h_), 0.0, h_))
-    lower = jnp.minimum(jnp.minimum(lows[0], lows[1]), jnp.minimum(lows[2], lows[3]))
-    upper = jnp.maximum(jnp.maximum(highs[0], highs[1]), jnp.maximum(highs[2], highs[3]))
+    lower = functools.reduce(jnp.minimum, lows)
+    upper = functools.reduce(jnp.maximum, highs)
+    if point is not None:
+        xl, xh, cl, ch = point
+        tiny_bound = mul_up(jnp.maximum(jnp.abs(xl), jnp.abs(xh)), TINY)
+        lower = jnp.where(cl < ch, -tiny_bound, lower)
+        upper = jnp.where(cl < ch, tiny_bound, upper)
     return Interval._raw(lower, upper)
 
 

@@ -176,14 +176,31 @@ def _directed(r, err, valid):
     return jnp.where(good, low, step_lo), jnp.where(good, high, step_hi)
 
 
+def _directed_down(r, err, valid):
+    """The lower end of :func:`_directed` alone (the other end is not traced)."""
+    step = round_down(r)
+    if not exact_rounding():
+        return step
+    keep = valid & jnp.isfinite(r) & jnp.isfinite(err) & ~(err < 0)
+    return jnp.where(keep, r, step)
+
+
+def _directed_up(r, err, valid):
+    step = round_up(r)
+    if not exact_rounding():
+        return step
+    keep = valid & jnp.isfinite(r) & jnp.isfinite(err) & ~(err > 0)
+    return jnp.where(keep, r, step)
+
+
 def add_down(a, b):
     s, e = two_sum(a, b)
-    return _directed(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))[0]
+    return _directed_down(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))
 
 
 def add_up(a, b):
     s, e = two_sum(a, b)
-    return _directed(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))[1]
+    return _directed_up(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))
 
 
 def _mul_valid(a, b, p):
@@ -193,12 +210,12 @@ def _mul_valid(a, b, p):
 
 def mul_down(a, b):
     p, e = two_prod(a, b)
-    return _directed(p, e, _mul_valid(a, b, p))[0]
+    return _directed_down(p, e, _mul_valid(a, b, p))
 
 
 def mul_up(a, b):
     p, e = two_prod(a, b)
-    return _directed(p, e, _mul_valid(a, b, p))[1]
+    return _directed_up(p, e, _mul_valid(a, b, p))
 
 
 def _mul_ends(a, b):
