@@ -10,12 +10,37 @@ run, so only :func:`configure` sets it.
 
 from __future__ import annotations
 
+import functools
 import os
 
 import jax
 
 CACHE_MAX_BYTES = 1 << 30  # the persistent compilation cache's size (LRU with filelock)
 _MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not the tiny ops
+
+
+# XLA:CPU's elemental emitter compiles the bound module's interval and affine kernels (ten
+# thousand elementwise operations and more, run on a few thousand boxes a call) 12-27 % faster
+# than its fusion emitters, with bit-identical results (benchmarks/bounds_scaling.py); the
+# engine and certify keep XLA's defaults.
+_INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def interval_compiler_options() -> dict:
+    """The XLA options for the bound kernels; ``{}`` where this backend does not take them
+    (another jaxlib, a GPU): checked once, on first use, by compiling a trivial function."""
+    try:
+        jax.jit(lambda x: x + 1.0, compiler_options=_INTERVAL_KERNEL_OPTIONS).lower(
+            1.0).compile()
+    except Exception:  # noqa: BLE001 - any refusal: XLA's defaults
+        return {}
+    return dict(_INTERVAL_KERNEL_OPTIONS)
+
+
+def interval_jit(fn, **kw):
+    """``jax.jit`` with :func:`interval_compiler_options`."""
+    return jax.jit(fn, compiler_options=interval_compiler_options(), **kw)
 
 
 def _cores() -> int:

@@ -372,3 +372,28 @@ def test_affine_cancels_feedback_linearization_to_second_order():
     assert float(aff.lower) <= -20.0 <= float(aff.upper)
     assert float(aff.upper) - float(aff.lower) <= 2 * 3 * rad**2 * (1 + 1e-9) + 1e-12
     assert float(nat.upper) - float(nat.lower) >= 10 * (float(aff.upper) - float(aff.lower))
+
+
+def test_bound_kernels_compiled_with_their_xla_options_give_the_same_numbers():
+    """interval_jit (XLA:CPU's elemental emitter, chosen for compile time) must not change
+    a single bit of an enclosure against XLA's default compilation."""
+    from etverify._config import interval_compiler_options, interval_jit
+    from etverify.problem import load_problem
+
+    assert isinstance(interval_compiler_options(), dict)
+    problem = load_problem("spring")
+    F = natural_inclusion(jax.jacfwd(lambda z: problem.plant(z[:2] + z[2:4],
+                                                               problem.controller(z))))
+
+    def ends(lo_, hi_):
+        J = F(Interval(lo_, hi_))
+        return J.lower, J.upper
+
+    rng = np.random.default_rng(7)
+    c = rng.uniform(-5, 5, (512, problem.xi_dim))
+    w = rng.uniform(0, 1, (512, problem.xi_dim)) * 10.0 ** rng.integers(-9, 1, (512, 1))
+    lo_, hi_ = c - w, c + w
+    default = jax.jit(jax.vmap(ends))(lo_, hi_)
+    chosen = interval_jit(jax.vmap(ends))(lo_, hi_)
+    for a, b in zip(default, chosen):
+        assert np.array_equal(np.asarray(a), np.asarray(b))

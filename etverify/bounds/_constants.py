@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel, problem_kernel
-from etverify._config import require_x64
+from etverify._config import interval_jit, require_x64
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
@@ -246,7 +246,7 @@ def _build_closed_loop_kernels(problem, reference):
         val = jnp.stack([jnp.linalg.norm(Jx[:, :n], ord=2), jnp.linalg.norm(Jx[:, n:], ord=2)])
         return val, inside(x, params)
 
-    return (jax.jit(jax.vmap(box_k, in_axes=(0, 0, None))),
+    return (interval_jit(jax.vmap(box_k, in_axes=(0, 0, None))),
             jax.jit(jax.vmap(point_k, in_axes=(0, None))))
 
 
@@ -255,7 +255,7 @@ def _G0_upper(problem, reference) -> float:
     evaluated eagerly the interval interpreter compiles each of its many small ops)."""
     def build():
         G = natural_inclusion(closed_loop_error(problem, reference))
-        return jax.jit(lambda box: iv.norm2(G(box)).upper)
+        return interval_jit(lambda box: iv.norm2(G(box)).upper)
 
     fn = problem_kernel("G0", problem, reference.dynamics, build=build)
     return float(fn(Interval(jnp.zeros(problem.xi_dim, jnp.float64))))

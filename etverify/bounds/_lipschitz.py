@@ -35,7 +35,7 @@ import numpy as np
 from jax.extend import core as jcore
 
 from etverify._cache import problem_kernel
-from etverify._config import require_x64
+from etverify._config import interval_jit, require_x64
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import REFERENCE_SETS, branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
@@ -102,7 +102,7 @@ def _lip_kernels(problem, kind: str):
             ok = jnp.stack([t(zeta, params) for t in points])
             return jnp.sqrt(jnp.sum(J**2, axis=0)), ok[which]
 
-        return (jax.jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
+        return (interval_jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
                 jax.jit(jax.vmap(point_val, in_axes=(0, None, None))))
 
     box_k, point_k = problem_kernel("lipschitz", problem, build=build)
