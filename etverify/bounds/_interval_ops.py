@@ -12,7 +12,9 @@ How containment survives floating point:
   the float result: the lower end is stepped down and the upper end up with ``nextafter``.
 - XLA on CPU flushes subnormal results and inputs to zero. ``nextafter`` from (or to) zero
   lands on a subnormal, which would be flushed back to zero, so near zero the step is taken to
-  the smallest *normal* number instead (``round_down(0) = -2.2e-308``).
+  the smallest *normal* number instead (``round_down(0) = -2.2e-308``). A subnormal input
+  is read as the normal-ended interval around it, in an :class:`Interval` and in a plain-array
+  operand alike (:func:`lo`, :func:`hi`).
 - Transcendentals (``exp``, ``log``, ``sin``, ``cos``, ``tanh`` ...) are not correctly rounded:
   their endpoint values are padded by ``PAD_ULPS`` ulp (relative, plus an absolute term for
   ``sin``/``cos`` whose error near a zero grows with the argument) and clamped to the range of
