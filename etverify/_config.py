@@ -19,10 +19,11 @@ CACHE_MAX_BYTES = 1 << 30  # the persistent compilation cache's size (LRU with f
 _MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not the tiny ops
 
 
-# XLA:CPU's elemental emitter compiles the bound module's interval and affine kernels (ten
-# thousand elementwise operations and more, run on a few thousand boxes a call) 12-27 % faster
-# than its fusion emitters, with bit-identical results (benchmarks/bounds_scaling.py); the
-# engine and certify keep XLA's defaults.
+# XLA:CPU's elemental emitter compiles the bound module's big interval and affine kernels
+# (ten thousand elementwise operations and more, run on a few thousand boxes a call) 12-27 %
+# faster than its fusion emitters (the flexible joint's L(R) box kernel 18.6 -> 15.7 s, its
+# closed-loop kernel 15.4 -> 13.6 s, G(0) 5.2 -> 3.8 s), with bit-identical results
+# (tests/test_interval.py); the engine and certify keep XLA's defaults.
 _INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
