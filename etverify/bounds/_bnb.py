@@ -51,7 +51,7 @@ def _run_chunked(fn, arrays, chunk):
 
 def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: float = 1e-12,
                      max_boxes: int = 400_000, chunk: int = CHUNK, extra_points=None,
-                     max_active: int = 20_000, weights=None, project=None, targets=None,
+                     max_active: int = 5_000, weights=None, project=None, targets=None,
                      deadline: float | None = None) -> BnBResult:
     """Certified supremum of a vector function over a set covered by boxes.
 
