@@ -10,9 +10,10 @@ ingredient of the certified ``L(R)`` of eqn:lip_gamma and of ``P1``, ``P2`` in t
 Theorem thm:vdot_bound.
 
 Equations whose inputs are all concrete (constants, iota, the basis of ``jacfwd``) are
-evaluated normally, at trace time (folded, not staged into an enclosing ``jit``). Nested ``jit``, ``custom_jvp_call``/``custom_vjp_call`` (their primal
-function), ``closed_call``, ``remat`` and ``cond`` are interpreted recursively. A primitive
-with no rule raises :class:`UnsupportedPrimitiveError` naming it.
+evaluated normally, at trace time (folded, not staged into an enclosing ``jit``). Nested
+``jit``, ``custom_jvp_call``/``custom_vjp_call`` (their primal function), ``closed_call``,
+``remat`` and ``cond`` are interpreted recursively. A primitive with no rule raises
+:class:`UnsupportedPrimitiveError` naming it.
 
 The interpreter is itself jax-traceable: wrap the returned function in ``jax.jit`` /
 ``jax.vmap`` to evaluate many boxes at once.

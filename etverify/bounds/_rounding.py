@@ -165,42 +165,40 @@ def exact_rounding() -> bool:
     return _eft_self_test()
 
 
+def _exact_where(r, err, valid):
+    """Where the error-free transformation's ``err`` is trustworthy (finite, ``valid``)."""
+    return valid & jnp.isfinite(r) & jnp.isfinite(err)
+
+
+def _directed_end(r, err, trusted, side: int):
+    """One tight end (``side`` -1: lower, +1: upper) from a rounded result ``r`` and the sign
+    of its exact error ``err``: ``r`` itself where ``trusted`` (:func:`_exact_where`) and the
+    error lies inside, else one outward step. Only that end is traced."""
+    step = round_down(r) if side < 0 else round_up(r)
+    if not exact_rounding():
+        return step
+    outward = err < 0 if side < 0 else err > 0
+    return jnp.where(trusted & ~outward, r, step)
+
+
 def _directed(r, err, valid):
-    """Tight ends from a rounded result ``r`` and the sign of its exact error ``err``."""
-    step_lo, step_hi = round_down(r), round_up(r)
-    if not exact_rounding():
-        return step_lo, step_hi
-    good = valid & jnp.isfinite(r) & jnp.isfinite(err)
-    low = jnp.where(err < 0, step_lo, r)
-    high = jnp.where(err > 0, step_hi, r)
-    return jnp.where(good, low, step_lo), jnp.where(good, high, step_hi)
+    """Both tight ends (:func:`_directed_end`)."""
+    trusted = _exact_where(r, err, valid)
+    return _directed_end(r, err, trusted, -1), _directed_end(r, err, trusted, 1)
 
 
-def _directed_down(r, err, valid):
-    """The lower end of :func:`_directed` alone (the other end is not traced)."""
-    step = round_down(r)
-    if not exact_rounding():
-        return step
-    keep = valid & jnp.isfinite(r) & jnp.isfinite(err) & ~(err < 0)
-    return jnp.where(keep, r, step)
-
-
-def _directed_up(r, err, valid):
-    step = round_up(r)
-    if not exact_rounding():
-        return step
-    keep = valid & jnp.isfinite(r) & jnp.isfinite(err) & ~(err > 0)
-    return jnp.where(keep, r, step)
+def _add_valid(a, b, s):
+    return _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b))
 
 
 def add_down(a, b):
     s, e = two_sum(a, b)
-    return _directed_down(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))
+    return _directed_end(s, e, _exact_where(s, e, _add_valid(a, b, s)), -1)
 
 
 def add_up(a, b):
     s, e = two_sum(a, b)
-    return _directed_up(s, e, _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b)))
+    return _directed_end(s, e, _exact_where(s, e, _add_valid(a, b, s)), 1)
 
 
 def _mul_valid(a, b, p):
@@ -210,12 +208,12 @@ def _mul_valid(a, b, p):
 
 def mul_down(a, b):
     p, e = two_prod(a, b)
-    return _directed_down(p, e, _mul_valid(a, b, p))
+    return _directed_end(p, e, _exact_where(p, e, _mul_valid(a, b, p)), -1)
 
 
 def mul_up(a, b):
     p, e = two_prod(a, b)
-    return _directed_up(p, e, _mul_valid(a, b, p))
+    return _directed_end(p, e, _exact_where(p, e, _mul_valid(a, b, p)), 1)
 
 
 def _mul_ends(a, b):
