@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 
 CHUNK = 4096
+SLAB = 4 * CHUNK  # trial halves evaluated per batch (bounds the round's transient arrays)
+STALL_WORK = 4.0  # the stall rule's rate is measured over a fourfold increase of evaluations
 REFERENCE_SETS = ("trajectory", "ball", "box")  # the W-part of S(R): bounds/_refset.py
 
 
@@ -49,10 +51,74 @@ def _run_chunked(fn, arrays, chunk):
     return [np.concatenate([o[i] for o in outs]) for i in range(len(outs[0]))]
 
 
+def _halves(lo, hi, mid, dims):
+    """The two halves of each box ``b`` split at ``mid[b]`` along ``dims[b]``: corner arrays of
+    shape ``(boxes, 2, D)``, the lower half first."""
+    idx = np.arange(len(lo))
+    c_lo = np.repeat(lo[:, None, :], 2, axis=1)
+    c_hi = np.repeat(hi[:, None, :], 2, axis=1)
+    c_hi[idx, 0, dims] = mid[idx, dims]
+    c_lo[idx, 1, dims] = mid[idx, dims]
+    return c_lo, c_hi
+
+
+def _trial_bounds(upper_fn, lo, hi, mid, trial, chunk):
+    """``upper_fn`` on both halves of every box split along every coordinate in ``trial``:
+    ``(ub, excluded)`` of shapes ``(boxes, len(trial), 2, m)`` and ``(boxes, len(trial), 2)``.
+    The halves are made and evaluated ``SLAB`` at a time (coordinate, then box, then half),
+    so that the trial corners of a large round never exist all at once."""
+    n_a, n_d = len(lo), len(trial)
+    total = 2 * n_a * n_d
+    ubs, exs = [], []
+    for start in range(0, total, SLAB):
+        rows = np.arange(start, min(start + SLAB, total))
+        box = (rows // 2) % n_a
+        upper_half = (rows % 2).astype(bool)
+        d = trial[rows // (2 * n_a)]
+        c_lo, c_hi = lo[box], hi[box]
+        r = np.arange(len(rows))
+        at_mid = mid[box, d]
+        c_hi[r[~upper_half], d[~upper_half]] = at_mid[~upper_half]
+        c_lo[r[upper_half], d[upper_half]] = at_mid[upper_half]
+        ub, ex = _run_chunked(upper_fn, [c_lo, c_hi], chunk)
+        ubs.append(ub)
+        exs.append(ex)
+    ub = np.concatenate(ubs).reshape(n_d, n_a, 2, -1).transpose(1, 0, 2, 3)
+    return ub, np.concatenate(exs).reshape(n_d, n_a, 2).transpose(1, 0, 2)
+
+
+def _stalled(history, goal, max_boxes: int) -> bool:
+    """Whether no component still above its tolerance would reach it within ``max_boxes``
+    evaluations at the rate its relative gap has been closing.
+
+    ``history``: ``(evaluations, gap)`` per round, ``gap[j]`` the certified bound's excess over
+    the sampled value relative to it (0 for components already within tolerance); ``goal``: the
+    tolerance on the same scale. The rate is the power law through the latest round and the
+    last one with at most a quarter of its evaluations, ``gap ~ evaluations^-p``; a gap that did
+    not shrink has rate 0. Judged only after ``max_boxes / 8`` evaluations, so that the rate
+    comes from the cover's fine scale rather than its first, fast splits (a first-order
+    enclosure in ``D`` split coordinates closes about as ``evaluations^(-1/D)``: nine
+    coordinates need ~10^9 times the work for a tenfold tighter gap).
+    """
+    work, gap = history[-1]
+    if work < max_boxes / 8 or not np.any(gap > 0):
+        return False
+    earlier = [h for h in history if h[0] * STALL_WORK <= work]
+    if not earlier:
+        return False
+    work0, gap0 = earlier[-1]
+    open_ = gap > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.log(gap0[open_] / gap[open_]) / np.log(work / work0)
+        need = np.where(rate > 0, np.log(work) + np.log(gap[open_] / goal[open_]) / rate,
+                        np.inf)
+    return bool(np.all(need > np.log(max_boxes)))
+
+
 def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: float = 1e-12,
                      max_boxes: int = 400_000, chunk: int = CHUNK, extra_points=None,
                      max_active: int = 5_000, weights=None, project=None, targets=None,
-                     deadline: float | None = None) -> BnBResult:
+                     deadline: float | None = None, stop_stalled: bool = False) -> BnBResult:
     """Certified supremum of a vector function over a set covered by boxes.
 
     **Arguments:**
@@ -75,6 +141,8 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
       threshold needs.
     - ``deadline``: a ``time.perf_counter()`` value; the refinement stops (``converged``
       false) at the first round that starts after it.
+    - ``stop_stalled``: also stop (``converged`` false) once the cover cannot reach the
+      tolerance within ``max_boxes`` at the rate it has been closing: see :func:`_stalled`.
 
     Boxes are split in two along the coordinate that lowers the larger half's bound most
     (all coordinates are tried); a box is retired once all its bounds are within the
@@ -125,6 +193,7 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
     # that were chosen for at least 1% of the splits of the last full round
     useful = np.ones(len(split_dims), bool)
     it = 0
+    history = []  # (evaluations, relative gap per component) at the start of each round
     while len(lo):
         absorb_centres(0.5 * lo + 0.5 * hi)
         low = np.where(np.isfinite(sampled), sampled, -np.inf) if sampled is not None \
@@ -140,14 +209,20 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         lo, hi, ub = lo[~done], hi[~done], ub[~done]
         if not len(lo):
             break
-        if evaluated >= max_boxes or len(split_dims) == 0 or (
-                deadline is not None and time.perf_counter() > deadline):
-            converged = False
-            break
         scale = np.maximum(np.abs(low), atol)
         # a component whose sampled sup is 0 (e.g. a coordinate g does not depend on) with
         # atol = 0 would give 0/0 in the priorities below
         scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+        if stop_stalled:
+            cert = np.maximum(retired, ub.max(axis=0))
+            lowv0 = np.where(np.isfinite(low), low, -np.inf)
+            gap = np.where(active & (cert > target), (cert - lowv0) / scale, 0.0)
+            history.append((evaluated, gap))
+        if evaluated >= max_boxes or len(split_dims) == 0 or (
+                deadline is not None and time.perf_counter() > deadline) or (
+                stop_stalled and _stalled(history, (target - low) / scale, max_boxes)):
+            converged = False
+            break
         excess = np.max(np.where(active, (ub - np.where(np.isfinite(low), low, 0.0)) / scale,
                                  -np.inf), axis=1)
         order = np.argsort(-excess)
@@ -159,16 +234,9 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         it += 1
         n_a, n_d = len(a_lo), len(trial)
         mid = 0.5 * a_lo + 0.5 * a_hi
-        c_lo = np.repeat(a_lo[:, None, None, :], 2, axis=2).repeat(n_d, axis=1)
-        c_hi = np.repeat(a_hi[:, None, None, :], 2, axis=2).repeat(n_d, axis=1)
-        for k, d in enumerate(trial):
-            c_hi[:, k, 0, d] = mid[:, d]
-            c_lo[:, k, 1, d] = mid[:, d]
-        flat_lo = c_lo.reshape(-1, dim)
-        flat_hi = c_hi.reshape(-1, dim)
-        c_ub, c_ex = _run_chunked(upper_fn, [flat_lo, flat_hi], chunk)
-        evaluated += len(flat_lo)
-        c_ub = np.where(c_ex[:, None], -np.inf, c_ub).reshape(n_a, n_d, 2, m)
+        c_ub, c_ex = _trial_bounds(upper_fn, a_lo, a_hi, mid, trial, chunk)
+        evaluated += 2 * n_a * n_d
+        c_ub = np.where(c_ex[..., None], -np.inf, c_ub)
         lowv = np.where(np.isfinite(low), low, 0.0)
         score = np.max(np.where(active, (c_ub - lowv) / scale, -np.inf), axis=(2, 3))
         parent = np.max(np.where(active, (a_ub - lowv) / scale, -np.inf), axis=1)
@@ -183,10 +251,10 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
             if not np.any(useful):
                 useful[np.argmax(counts)] = True
         idx = np.arange(n_a)
-        new_lo = c_lo[idx, choice].reshape(-1, dim)
-        new_hi = c_hi[idx, choice].reshape(-1, dim)
+        new_lo, new_hi = _halves(a_lo, a_hi, mid, trial[choice])
+        new_lo, new_hi = new_lo.reshape(-1, dim), new_hi.reshape(-1, dim)
         new_ub = c_ub[idx, choice].reshape(-1, m)
-        new_ex = c_ex.reshape(n_a, n_d, 2)[idx, choice].reshape(-1)
+        new_ex = c_ex[idx, choice].reshape(-1)
         lo = np.concatenate([lo[rest], new_lo[~new_ex]])
         hi = np.concatenate([hi[rest], new_hi[~new_ex]])
         ub = np.concatenate([ub[rest], new_ub[~new_ex]])

@@ -172,7 +172,9 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
     ``weights``: a claim to decide instead of a bracket to tighten
     (:func:`~etverify.bounds._bnb.branch_and_bound`): boxes retire once below ``targets``, and
     only the components with weight 1 drive the refinement (all 0: the samples and one
-    enclosure of the whole set only).
+    enclosure of the whole set only). A bracket (no ``targets``) stops early, not converged,
+    once the rate at which it closes says ``rtol`` is out of reach within ``max_boxes``
+    (:func:`~etverify.bounds._bnb._stalled`).
 
     **Returns:** :class:`LipschitzBracket` with vectors of length ``2n + q``.
     """
@@ -199,7 +201,8 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
         pts = np.concatenate([points, np.zeros((len(points), problem.n))], axis=1)
         return branch_and_bound(box_ub, point_val, lo_all, hi_all, rtol=rtol, atol=1e-12,
                                 max_boxes=budget, extra_points=pts, project=project,
-                                targets=targets, weights=weights)
+                                targets=targets, weights=weights,
+                                stop_stalled=targets is None)
 
     res = run(drawn, 1)  # the whole bounding box against the samples
     if not res.converged and (weights is None or np.any(np.asarray(weights) > 0)):

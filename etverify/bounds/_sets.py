@@ -274,12 +274,13 @@ SMALL_BATCH = 256  # batches up to this length are evaluated as they are, larger
 
 
 def call_batched(fn, pts: np.ndarray, params) -> np.ndarray:
-    """``fn(pts, params)`` (jitted, batched over ``pts``) in fixed-size chunks: one compilation
-    for every batch length, and a per-point intermediate (the trajectory set's points x cells)
-    bounded by the chunk; a few points (a counterexample's) as they are, without padding."""
-    if len(pts) <= SMALL_BATCH:
+    """``fn(pts, params)`` (jitted, batched over ``pts``) in fixed-size chunks: two
+    compilations (``SMALL_BATCH`` and ``CHUNK`` points) for every batch length, and a
+    per-point intermediate (the trajectory set's points x cells) bounded by the chunk."""
+    if len(pts) == 0:
         return np.asarray(fn(jnp.asarray(pts), params))
-    return _run_chunked(lambda a: (fn(a, params),), [pts], CHUNK)[0]
+    return _run_chunked(lambda a: (fn(a, params),), [pts],
+                        SMALL_BATCH if len(pts) <= SMALL_BATCH else CHUNK)[0]
 
 
 def inside_fn(problem, cover: CoveredSet) -> Callable:
