@@ -50,12 +50,30 @@ def kernel(kind: str, owner: Any, *depends: Any, build: Callable[[], Any]):
     return entry[1]
 
 
+def forget(kind: str, owner: Any, *depends: Any) -> None:
+    """Drop the kernel ``kind`` of ``owner`` for ``depends`` (as :func:`kernel` keys it), so
+    that its compiled code and traces can be freed; the next request builds it again."""
+    if inspect.ismethod(owner):
+        owner, depends = owner.__self__, (owner.__func__,) + depends
+    store = getattr(owner, "__dict__", None)
+    if isinstance(store, dict):
+        store.get(_STORE, {}).pop((kind,) + tuple(_key(d, []) for d in depends), None)
+
+
+def _problem_depends(problem: Any, depends: tuple) -> tuple:
+    return (problem.plant, problem.lyapunov, problem.n, problem.q) + tuple(depends)
+
+
 def problem_kernel(kind: str, problem: Any, *depends: Any, build: Callable[[], Any]):
     """A kernel of the functions a problem's kernels trace (plant, controller, Lyapunov data),
     not of the problem object, so that a copy with another claimed ``L``, ``sigma`` or ``r``
     (``problem.replace(...)``) reuses it; owned by the controller."""
-    return kernel(kind, problem.controller, problem.plant, problem.lyapunov, problem.n,
-                  problem.q, *depends, build=build)
+    return kernel(kind, problem.controller, *_problem_depends(problem, depends), build=build)
+
+
+def forget_problem_kernel(kind: str, problem: Any, *depends: Any) -> None:
+    """:func:`forget` for a :func:`problem_kernel`."""
+    forget(kind, problem.controller, *_problem_depends(problem, depends))
 
 
 def clear_caches() -> None:

@@ -40,8 +40,39 @@ def interval_compiler_options() -> dict:
 
 
 def interval_jit(fn, **kw):
-    """``jax.jit`` with :func:`interval_compiler_options`."""
-    return jax.jit(fn, compiler_options=interval_compiler_options(), **kw)
+    """``jax.jit`` with :func:`interval_compiler_options`; after a call that compiled, the
+    memory the compiler freed is handed back (:func:`release_freed_memory`)."""
+    jitted = jax.jit(fn, compiler_options=interval_compiler_options(), **kw)
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        compiled = jitted._cache_size()
+        out = jitted(*args, **kwargs)
+        if jitted._cache_size() != compiled:
+            release_freed_memory()
+        return out
+
+    return call
+
+
+@functools.cache
+def _malloc_trim():
+    try:
+        import ctypes
+
+        return getattr(ctypes.CDLL(None), "malloc_trim", None)
+    except (OSError, AttributeError):  # pragma: no cover - no C library to ask
+        return None
+
+
+def release_freed_memory() -> None:
+    """Return the C heap's free pages to the system (glibc's ``malloc_trim``; nothing
+    elsewhere). Compiling one of the bound module's big kernels frees some hundred MB that
+    glibc would otherwise keep (the flexible joint's L(R) kernel: 740 -> 600 MB resident), and
+    the next compile, on another thread, would add its own on top."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def _cores() -> int:

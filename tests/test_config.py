@@ -118,3 +118,43 @@ def test_kernels_live_with_their_problem_and_clear_caches_drops_them():
     assert "_etverify_kernels" not in vars(spring.reference("case1"))
     assert "_etverify_kernels" not in vars(spring.controller)
     assert _cache.problem_kernel("probe", spring, 3, build=build) is not a
+
+
+def test_forget_drops_one_kernel_and_the_next_request_builds_it_again():
+    import etverify
+    from etverify import _cache
+
+    spring = etverify.load_problem("spring")
+    built = []
+
+    def build():
+        built.append(1)
+        return object()
+
+    a = _cache.problem_kernel("probe_forget", spring, 3, build=build)
+    other = _cache.problem_kernel("probe_forget", spring, 4, build=build)
+    _cache.forget_problem_kernel("probe_forget", spring, 3)
+    _cache.forget_problem_kernel("probe_forget", spring, 5)  # never built: nothing to drop
+    again = _cache.problem_kernel("probe_forget", spring, 3, build=build)
+    assert again is not a and len(built) == 3
+    assert _cache.problem_kernel("probe_forget", spring, 4, build=build) is other
+    # a method's kernel is keyed by its instance (as kernel() keys it)
+    mu = spring.lyapunov.mu
+    first = _cache.kernel("probe_mu", mu, build=build)
+    _cache.forget("probe_mu", mu)
+    assert _cache.kernel("probe_mu", mu, build=build) is not first
+
+
+def test_interval_jit_hands_memory_back_after_each_compile_only(monkeypatch):
+    import jax.numpy as jnp
+
+    from etverify import _config
+
+    calls = []
+    monkeypatch.setattr(_config, "release_freed_memory", lambda: calls.append(1))
+    f = _config.interval_jit(lambda x: x * 2.0)
+    assert float(f(jnp.float64(1.5))) == 3.0
+    f(jnp.float64(2.0))  # the same shape: no compile
+    assert len(calls) == 1
+    assert f(jnp.ones(3)).shape == (3,)  # a new shape compiles again
+    assert len(calls) == 2

@@ -31,8 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from etverify._cache import kernel, problem_kernel
-from etverify._config import interval_jit, require_x64
+from etverify._cache import forget_problem_kernel, kernel, problem_kernel
+from etverify._config import interval_jit, release_freed_memory, require_x64
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
@@ -338,11 +338,19 @@ class Constants:
         }
 
 
+def _done_with(kind: str, problem, reference, keep: bool) -> None:
+    if not keep:  # before the next compile, so that the two do not add up
+        forget_problem_kernel(kind, problem, reference.dynamics)
+        release_freed_memory()
+
+
 def compute_constants(problem, reference, R0: float | None = None, *, L=None,
-                      rtol: float = 1e-2) -> Constants:
+                      rtol: float = 1e-2, keep_kernels: bool = True) -> Constants:
     """All constants of Theorems 1-3 at ``R0`` (default: the problem's initial state).
 
     ``L``: the ``L(R)`` the trigger uses (default: the problem's claimed ``lipschitz``).
+    ``keep_kernels``: False drops the closed-loop Jacobian and ``G(0)`` kernels once used (a
+    one-off call: some 100 and 50 MB for the flexible joint; another call compiles them again).
     """
     require_x64()
     R0 = initial_radius(problem, reference) if R0 is None else max(float(R0), problem.r)
@@ -357,8 +365,10 @@ def compute_constants(problem, reference, R0: float | None = None, *, L=None,
     # P2 enters P0 as P2 d: resolve it to 1% of P1 mu0
     atol2 = max(1e-2 * P1.sampled * mu0 / max(d, 1e-12), 1e-9)
     P2 = jacobian_norm_bound(problem, reference, R0, "w", rtol=rtol, atol=atol2)
+    _done_with("closed_loop", problem, reference, keep_kernels)
     P3d = reference_rate_bound(reference, n)
     g0 = _G0_upper(problem, reference)
+    _done_with("G0", problem, reference, keep_kernels)
     Delta = delta_min(problem, problem.r, max(mu0, problem.r))
     Lfun = problem.lipschitz if L is None else L
     L0 = np.asarray(Lfun(jnp.asarray(R0, jnp.float64)), np.float64)

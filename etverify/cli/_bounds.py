@@ -121,7 +121,7 @@ def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", ra
     jumps = reference.has_jumps
 
     def constants_and_r_min():
-        k = compute_constants(problem, reference, R, rtol=rtol)
+        k = compute_constants(problem, reference, R, rtol=rtol, keep_kernels=False)
         return (k, smallest_admissible_r(problem, reference, R, theorem=3) if jumps else None,
                 smallest_admissible_r(problem, reference, R, theorem=2))
 
