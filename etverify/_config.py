@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 
 import jax
 
@@ -25,6 +26,7 @@ _MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not t
 # closed-loop kernel 15.4 -> 13.6 s, G(0) 5.2 -> 3.8 s), with bit-identical results
 # (tests/test_interval.py); the engine and certify keep XLA's defaults.
 _INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_ONE_COMPILE_AT_A_TIME = threading.Lock()  # interval_jit's first compilations
 
 
 @functools.cache
@@ -40,12 +42,31 @@ def interval_compiler_options() -> dict:
 
 
 def interval_jit(fn, **kw):
-    """``jax.jit`` with :func:`interval_compiler_options`; after a call that compiled, the
+    """``jax.jit`` with :func:`interval_compiler_options`, for the bound module's big kernels.
+
+    The first call's compilation waits for any other interval kernel's to finish (tracing is
+    done before the wait): ``bounds`` builds the L(R) and the closed-loop kernels on two
+    threads, and compiling both at once cost more peak memory (some 400 and 300 MB of
+    compiler working set on the flexible joint) than it saved time. After a compilation the
     memory the compiler freed is handed back (:func:`release_freed_memory`)."""
     jitted = jax.jit(fn, compiler_options=interval_compiler_options(), **kw)
+    first: dict = {}  # the first call's argument types and its executable
+
+    def signature(args, kwargs):  # never traced: compiler_options need a top-level jit
+        leaves, tree = jax.tree.flatten((args, kwargs))
+        return tree, tuple(jax.typeof(v) for v in leaves)
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
+        sig = signature(args, kwargs)
+        if not first:
+            lowered = jitted.lower(*args, **kwargs)
+            with _ONE_COMPILE_AT_A_TIME:
+                first["exe"] = lowered.compile()
+            first["sig"] = sig
+            release_freed_memory()
+        if sig == first["sig"]:
+            return first["exe"](*args, **kwargs)
         compiled = jitted._cache_size()
         out = jitted(*args, **kwargs)
         if jitted._cache_size() != compiled:

@@ -158,3 +158,5 @@ def test_interval_jit_hands_memory_back_after_each_compile_only(monkeypatch):
     assert len(calls) == 1
     assert f(jnp.ones(3)).shape == (3,)  # a new shape compiles again
     assert len(calls) == 2
+    assert float(f(1.5)) == 3.0  # a Python float (weakly typed): plain jit, its own compile
+    assert len(calls) == 3
