@@ -10,6 +10,7 @@ run, so only :func:`configure` sets it.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import threading
@@ -26,7 +27,11 @@ _MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not t
 # closed-loop kernel 15.4 -> 13.6 s, G(0) 5.2 -> 3.8 s), with bit-identical results
 # (tests/test_interval.py); the engine and certify keep XLA's defaults.
 _INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-_ONE_COMPILE_AT_A_TIME = threading.Lock()  # interval_jit's first compilations
+# A kernel traced to more equations than this compiles alone (interval_jit): the flexible
+# joint's L(R) and closed-loop kernels (16k equations each) need ~400 and ~300 MB of compiler
+# working set; the spring's (6-8k) compile side by side, where the overlap saves ~3 s.
+EXCLUSIVE_COMPILE_EQNS = 10_000
+_ONE_COMPILE_AT_A_TIME = threading.Lock()  # held by one such compilation at a time
 
 
 @functools.cache
@@ -44,11 +49,12 @@ def interval_compiler_options() -> dict:
 def interval_jit(fn, **kw):
     """``jax.jit`` with :func:`interval_compiler_options`, for the bound module's big kernels.
 
-    The first call's compilation waits for any other interval kernel's to finish (tracing is
-    done before the wait): ``bounds`` builds the L(R) and the closed-loop kernels on two
-    threads, and compiling both at once cost more peak memory (some 400 and 300 MB of
-    compiler working set on the flexible joint) than it saved time. After a compilation the
-    memory the compiler freed is handed back (:func:`release_freed_memory`)."""
+    The first call's compilation, for a kernel of more than ``EXCLUSIVE_COMPILE_EQNS``
+    equations, waits for any other such compilation to finish (tracing is done before the
+    wait): ``bounds`` builds the L(R) and the closed-loop kernels on two threads, and on the
+    flexible joint compiling both at once cost more peak memory (some 400 and 300 MB of
+    compiler working set) than it saved time. After a compilation the memory the compiler
+    freed is handed back (:func:`release_freed_memory`)."""
     jitted = jax.jit(fn, compiler_options=interval_compiler_options(), **kw)
     first: dict = {}  # the first call's argument types and its executable
 
@@ -60,8 +66,10 @@ def interval_jit(fn, **kw):
     def call(*args, **kwargs):
         sig = signature(args, kwargs)
         if not first:
-            lowered = jitted.lower(*args, **kwargs)
-            with _ONE_COMPILE_AT_A_TIME:
+            traced = jitted.trace(*args, **kwargs)
+            lowered = traced.lower()
+            alone = len(traced.jaxpr.eqns) > EXCLUSIVE_COMPILE_EQNS
+            with _ONE_COMPILE_AT_A_TIME if alone else contextlib.nullcontext():
                 first["exe"] = lowered.compile()
             first["sig"] = sig
             release_freed_memory()
