@@ -56,7 +56,7 @@ def interval_jit(fn, **kw):
     compiler working set) than it saved time. After a compilation the memory the compiler
     freed is handed back (:func:`release_freed_memory`)."""
     jitted = jax.jit(fn, compiler_options=interval_compiler_options(), **kw)
-    first: dict = {}  # the first call's argument types and its executable
+    first: list = []  # (argument types, executable) of the first call
 
     def signature(args, kwargs):  # never traced: compiler_options need a top-level jit
         leaves, tree = jax.tree.flatten((args, kwargs))
@@ -70,11 +70,10 @@ def interval_jit(fn, **kw):
             lowered = traced.lower()
             alone = len(traced.jaxpr.eqns) > EXCLUSIVE_COMPILE_EQNS
             with _ONE_COMPILE_AT_A_TIME if alone else contextlib.nullcontext():
-                first["exe"] = lowered.compile()
-            first["sig"] = sig
+                first.append((sig, lowered.compile()))  # one append: no half-set state
             release_freed_memory()
-        if sig == first["sig"]:
-            return first["exe"](*args, **kwargs)
+        if sig == first[0][0]:
+            return first[0][1](*args, **kwargs)
         compiled = jitted._cache_size()
         out = jitted(*args, **kwargs)
         if jitted._cache_size() != compiled:

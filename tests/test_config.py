@@ -77,6 +77,17 @@ def test_a_library_entry_point_turns_on_float64():
     assert _run(code) == {"x64": True, "dtype": "float64"}
 
 
+def _counting_build():
+    """A kernel builder that makes a fresh object and counts its calls."""
+    built = []
+
+    def build():
+        built.append(1)
+        return object()
+
+    return built, build
+
+
 def test_kernels_live_with_their_problem_and_clear_caches_drops_them():
     import gc
     import weakref
@@ -89,11 +100,7 @@ def test_kernels_live_with_their_problem_and_clear_caches_drops_them():
 
     spring = etverify.load_problem("spring")
     copy = spring.replace(sigma=0.5)  # same functions: the same kernels
-    built = []
-
-    def build():
-        built.append(1)
-        return object()
+    built, build = _counting_build()
 
     a = _cache.problem_kernel("probe", spring, 3, build=build)
     b = _cache.problem_kernel("probe", copy, 3, build=build)
@@ -125,12 +132,7 @@ def test_forget_drops_one_kernel_and_the_next_request_builds_it_again():
     from etverify import _cache
 
     spring = etverify.load_problem("spring")
-    built = []
-
-    def build():
-        built.append(1)
-        return object()
-
+    built, build = _counting_build()
     a = _cache.problem_kernel("probe_forget", spring, 3, build=build)
     other = _cache.problem_kernel("probe_forget", spring, 4, build=build)
     _cache.forget_problem_kernel("probe_forget", spring, 3)

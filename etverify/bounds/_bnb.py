@@ -96,9 +96,10 @@ def _stalled(history, goal, max_boxes: int) -> bool:
     tolerance on the same scale. The rate is the power law through the latest round and the
     last one with at most a quarter of its evaluations, ``gap ~ evaluations^-p``; a gap that did
     not shrink has rate 0. Judged only after ``max_boxes / 8`` evaluations, so that the rate
-    comes from the cover's fine scale rather than its first, fast splits (a first-order
-    enclosure in ``D`` split coordinates closes about as ``evaluations^(-1/D)``: nine
-    coordinates need ~10^9 times the work for a tenfold tighter gap).
+    comes from the cover's fine scale rather than its first, fast splits. (Why covers stall:
+    a first-order enclosure in ``D`` split coordinates closes about as
+    ``evaluations^(-1/D)``, so nine coordinates need ~10^9 times the work for a tenfold
+    tighter gap.)
     """
     work, gap = history[-1]
     if work < max_boxes / 8 or not np.any(gap > 0):

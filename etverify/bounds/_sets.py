@@ -274,8 +274,8 @@ SMALL_BATCH = 256  # batches up to this length are evaluated as they are, larger
 
 
 def call_batched(fn, pts: np.ndarray, params) -> np.ndarray:
-    """``fn(pts, params)`` (jitted, batched over ``pts``) in fixed-size chunks: two
-    compilations (``SMALL_BATCH`` and ``CHUNK`` points) for every batch length, and a
+    """``fn(pts, params)`` (jitted, batched over ``pts``) in fixed-size chunks: at most two
+    compilations (``SMALL_BATCH`` and ``CHUNK`` points) whatever the batch lengths, and a
     per-point intermediate (the trajectory set's points x cells) bounded by the chunk."""
     if len(pts) == 0:
         return np.asarray(fn(jnp.asarray(pts), params))
