@@ -223,3 +223,14 @@ def test_bounds_cli_json_case2_and_planted_fault(tmp_path, capsys):
     mu = math.sqrt(LAM[1] / LAM[0]) * ce["R"]
     Lb = np.array([2 * (mu + 2.5) ** 2 + 20, 20, 2 * (mu + 2.5) ** 2, 1, 1])
     assert abs(g(xi2) - g(xi)) > Lb @ np.abs(xi2 - xi)
+
+
+def test_constants_drop_their_big_kernels_only_when_asked(spring, consts):
+    ref = spring.references["case1"]
+    compute_constants(spring, ref)  # the default keeps them (cached or built again)
+    kinds = {key[0] for key in vars(spring.controller)["_etverify_kernels"]}
+    assert {"closed_loop", "G0"} <= kinds
+    again = compute_constants(spring, ref, keep_kernels=False)
+    kinds = {key[0] for key in vars(spring.controller)["_etverify_kernels"]}
+    assert not {"closed_loop", "G0"} & kinds
+    assert again.to_dict() == consts["case1"].to_dict()

@@ -106,9 +106,11 @@ def reference_set_from(reference_set="trajectory", d=None, phases=None,
 
 def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", radii=12,
                    rtol=1e-2, decrease=False, d=None, phases=None, horizon=None,
-                   budget_s=DEFAULT_BUDGET_S) -> dict:
+                   budget_s=DEFAULT_BUDGET_S, keep_kernels=True) -> dict:
     """Everything ``bounds`` reports, as a JSON-ready dict. ``reference_set``: a
-    :class:`ReferenceSet` or a kind name, with ``d``, ``phases``, ``horizon`` for it."""
+    :class:`ReferenceSet` or a kind name, with ``d``, ``phases``, ``horizon`` for it.
+    ``keep_kernels``: False for a one-off call (the command): the constants' big kernels are
+    dropped once used (``compute_constants``); a sweep keeps them for its theorem stage."""
     t0 = time.perf_counter()
     spec = reference_set_from(reference_set, d, phases, horizon)
     R = initial_radius(problem, reference) if R is None else float(R)
@@ -121,7 +123,7 @@ def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", ra
     jumps = reference.has_jumps
 
     def constants_and_r_min():
-        k = compute_constants(problem, reference, R, rtol=rtol, keep_kernels=False)
+        k = compute_constants(problem, reference, R, rtol=rtol, keep_kernels=keep_kernels)
         return (k, smallest_admissible_r(problem, reference, R, theorem=3) if jumps else None,
                 smallest_admissible_r(problem, reference, R, theorem=2))
 
@@ -268,7 +270,8 @@ def run_bounds(args) -> int:
     spec = reference_set_from(kind, d, getattr(args, "phases", None), horizon)
     out = compute_bounds(problem, reference, args.R, reference_set=spec,
                          radii=getattr(args, "radii", 12), rtol=getattr(args, "rtol", 1e-2),
-                         decrease=getattr(args, "decrease", False), budget_s=budget)
+                         decrease=getattr(args, "decrease", False), budget_s=budget,
+                         keep_kernels=False)
     if not args.json:
         print(_report(out))
     print(json.dumps(out))
