@@ -31,13 +31,19 @@ def _key(x, held: list):
     return ("id", id(x))
 
 
+def _owner_and_key(kind: str, owner: Any, depends: tuple, held: list):
+    """Where a kernel is stored and its key (objects the key names by identity go to
+    ``held``)."""
+    if inspect.ismethod(owner):  # its __dict__ is its function's, shared by every instance
+        owner, depends = owner.__self__, (owner.__func__,) + depends
+    return owner, (kind,) + tuple(_key(d, held) for d in depends)
+
+
 def kernel(kind: str, owner: Any, *depends: Any, build: Callable[[], Any]):
     """The kernel ``kind`` of ``owner`` for the objects or values ``depends``, made by
     ``build()`` the first time it is asked for."""
-    if inspect.ismethod(owner):  # its __dict__ is its function's, shared by every instance
-        owner, depends = owner.__self__, (owner.__func__,) + depends
     held: list = []
-    key = (kind,) + tuple(_key(d, held) for d in depends)
+    owner, key = _owner_and_key(kind, owner, depends, held)
     store = getattr(owner, "__dict__", None)
     if not isinstance(store, dict):  # no instance dict (a builtin, slots, a class): not cached
         return build()
@@ -53,11 +59,10 @@ def kernel(kind: str, owner: Any, *depends: Any, build: Callable[[], Any]):
 def forget(kind: str, owner: Any, *depends: Any) -> None:
     """Drop the kernel ``kind`` of ``owner`` for ``depends`` (as :func:`kernel` keys it), so
     that its compiled code and traces can be freed; the next request builds it again."""
-    if inspect.ismethod(owner):
-        owner, depends = owner.__self__, (owner.__func__,) + depends
+    owner, key = _owner_and_key(kind, owner, depends, [])
     store = getattr(owner, "__dict__", None)
     if isinstance(store, dict):
-        store.get(_STORE, {}).pop((kind,) + tuple(_key(d, []) for d in depends), None)
+        store.get(_STORE, {}).pop(key, None)
 
 
 def _problem_depends(problem: Any, depends: tuple) -> tuple:

@@ -65,22 +65,16 @@ def _halves(lo, hi, mid, dims):
 def _trial_bounds(upper_fn, lo, hi, mid, trial, chunk):
     """``upper_fn`` on both halves of every box split along every coordinate in ``trial``:
     ``(ub, excluded)`` of shapes ``(boxes, len(trial), 2, m)`` and ``(boxes, len(trial), 2)``.
-    The halves are made and evaluated ``SLAB`` at a time (coordinate, then box, then half),
-    so that the trial corners of a large round never exist all at once."""
-    n_a, n_d = len(lo), len(trial)
-    total = 2 * n_a * n_d
+    The halves (:func:`_halves`, coordinate then box) are made and evaluated ``SLAB`` at a
+    time, so that the trial corners of a large round never exist all at once."""
+    n_a, n_d, dim = len(lo), len(trial), lo.shape[1]
+    splits = n_a * n_d
     ubs, exs = [], []
-    for start in range(0, total, SLAB):
-        rows = np.arange(start, min(start + SLAB, total))
-        box = (rows // 2) % n_a
-        upper_half = (rows % 2).astype(bool)
-        d = trial[rows // (2 * n_a)]
-        c_lo, c_hi = lo[box], hi[box]
-        r = np.arange(len(rows))
-        at_mid = mid[box, d]
-        c_hi[r[~upper_half], d[~upper_half]] = at_mid[~upper_half]
-        c_lo[r[upper_half], d[upper_half]] = at_mid[upper_half]
-        ub, ex = _run_chunked(upper_fn, [c_lo, c_hi], chunk)
+    for start in range(0, splits, SLAB // 2):
+        k = np.arange(start, min(start + SLAB // 2, splits))
+        box = k % n_a
+        c_lo, c_hi = _halves(lo[box], hi[box], mid[box], trial[k // n_a])
+        ub, ex = _run_chunked(upper_fn, [c_lo.reshape(-1, dim), c_hi.reshape(-1, dim)], chunk)
         ubs.append(ub)
         exs.append(ex)
     ub = np.concatenate(ubs).reshape(n_d, n_a, 2, -1).transpose(1, 0, 2, 3)
@@ -216,8 +210,7 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
         if stop_stalled:
             cert = np.maximum(retired, ub.max(axis=0))
-            lowv0 = np.where(np.isfinite(low), low, -np.inf)
-            gap = np.where(active & (cert > target), (cert - lowv0) / scale, 0.0)
+            gap = np.where(active & (cert > target), (cert - low) / scale, 0.0)
             history.append((evaluated, gap))
         if evaluated >= max_boxes or len(split_dims) == 0 or (
                 deadline is not None and time.perf_counter() > deadline) or (
