@@ -20,6 +20,7 @@ from etverify.certify._event_set import _reference_cells, _reference_rate_bound
 from etverify.certify._model import _Model
 from etverify.cli import main
 from etverify.engine import EngineConfig, simulate
+from etverify.errors import InputError
 from etverify.problem.spring import SPRING
 from tests.toy_problems import integrator_problem
 
@@ -121,6 +122,24 @@ def test_integrator_closed_form(policy):
                     rtol=0.02, per_axis=16)
     assert res.T_certified <= tau_star
     assert res.T_certified >= 0.9 * tau_star
+
+
+def test_point_bounds_match_the_closed_form_gap():
+    """At single states the per-box check gives the integrator's gap tau* (every gap is tau*,
+    whatever the state), from below and tightly; a length mismatch is an input error."""
+    k, L1, sigma = 2.0, 3.0, 0.5
+    problem = integrator_problem(k=k, L1=L1, sigma=sigma)
+    tau_star = (sigma / 2) / (k * (L1 + sigma / 2))
+    region = C.Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 5.0)
+    xt = np.array([[0.06], [0.3], [0.75], [-1.0]])
+    T = C.point_bounds(problem, "still", region, xt, np.zeros(4))
+    assert T.shape == (4,)
+    assert np.all(T <= tau_star)
+    # tight to the threshold table's cells (geometric, a ratio of about 1.001 here) and the
+    # Picard box's norm range: measured 0.9983-0.9989 of tau*
+    assert np.all(T >= tau_star * (1 - 5e-3)), T / tau_star
+    with pytest.raises(InputError, match="theta"):
+        C.point_bounds(problem, "still", region, xt, np.zeros(3))
 
 
 # slow: T_lower of the same kernel is checked against simulated events in the default run

@@ -79,11 +79,16 @@ def _event_domain(problem, reference, V_bar: float, per_axis: int):
     """Boxes covering ``{V(xt) <= V_bar, ||xt|| >= r}`` (inside the ball
     ``||xt|| <= alpha1^{-1}(V_bar)``); boxes that provably miss it are dropped."""
     n = problem.n
-    rho = float(natural_inclusion(problem.lyapunov.alpha1_inv)(Interval(V_bar, V_bar)).upper)
-    rho = iv.up(rho * (1 + 1e-12))
+    rho = _sublevel_radius(problem, V_bar)
     lo, hi = _grid_boxes(-rho * np.ones(n), rho * np.ones(n), [per_axis] * n)
     keep = _keep_fn(problem, reference, V_bar)(lo, hi)
     return lo[keep], hi[keep], rho
+
+
+def _sublevel_radius(problem, V_bar: float) -> float:
+    """A radius of a ball holding ``{V(xt) <= V_bar}``: ``alpha1^{-1}(V_bar)``, rounded up."""
+    rho = float(natural_inclusion(problem.lyapunov.alpha1_inv)(Interval(V_bar, V_bar)).upper)
+    return iv.up(rho * (1 + 1e-12))
 
 
 def _chunked(fn: Callable, chunk: int = 4096) -> Callable:
@@ -174,6 +179,48 @@ def _refine_near_ball(problem, reference, lo: np.ndarray, hi: np.ndarray, V_bar:
     return np.concatenate(done_lo), np.concatenate(done_hi)
 
 
+def _event_set_data(problem, reference, region: Region):
+    """``(kernels, mode hull, reference rate bound M, V_bar, R0_max, L0_cap)`` of step 1 for
+    a validated region: the modes over ``[phi_lo, phi_hi + horizon]``, the sublevel bound and
+    the largest ``||xt(t_0)||`` (:func:`initial_set_bounds`), ``L_0 <= L([r, R0_max])``."""
+    kernels = _kernels(problem, reference)
+    mode_I = mode_hull(reference, region.phase_lo, region.phase_hi + region.horizon)
+    rate = _reference_rate_bound(problem, reference)
+    V_bar, R0_max = initial_set_bounds(problem, reference, region, rate)
+    L0_cap = np.asarray(kernels.model.lipschitz(Interval(float(problem.r), R0_max)).upper,
+                        np.float64)
+    return kernels, mode_I, rate, V_bar, R0_max, L0_cap
+
+
+def point_bounds(problem, reference, region: Region, xt, theta, *,
+                 policy: str = "adaptive") -> np.ndarray:
+    """Step 2's bound at single event states: for each tracking error ``xt[k]`` and reference
+    time ``theta[k]``, the ``T`` that certify's check proves for the point box, with the
+    ``L_i`` bound of the region (as :func:`certify` bounds it: ``L_0 <= L(R0_max)``, and
+    ``L(||xt||)`` for the adaptive policy).
+
+    No refinement of certify's boxes certifies more than the minimum of this over the
+    event-state set they cover (its ``T_centres``). Evaluated at the states that simulated
+    trajectories reach, it tells how much of a certificate's slack lies in the set of event
+    states rather than in the per-box check (benchmarks/certify_slack.py). A point outside the
+    event-state set gets a number too (the check does not test membership)."""
+    require_x64()
+    if policy not in L_POLICIES:
+        raise InputError("L", f"one of {list(L_POLICIES)}", policy)
+    if isinstance(reference, str):
+        reference = problem.reference(reference)
+    region = region.validated(problem.n)
+    xt = np.asarray(xt, np.float64).reshape(-1, problem.n)
+    theta = np.asarray(theta, np.float64).reshape(-1)
+    if len(theta) != len(xt):
+        raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
+    _, mode_I, rate, V_bar, _, L0_cap = _event_set_data(problem, reference, region)
+    params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
+                       threshold_table(problem, 4.0 * _sublevel_radius(problem, V_bar)))
+    box_T = _box_T(problem, reference, policy)
+    return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
+
+
 def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             budget_s: float = 300.0, max_rounds: int = 200, rtol: float = 0.02,
             split_batch: int = 2048, per_axis: int | None = None, theta_cell: float = 0.25,
@@ -215,13 +262,9 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n = problem.n
-    kernels = _kernels(problem, reference)
+    kernels, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
-    mode_I = mode_hull(reference, th_lo, th_hi)
-    rate = _reference_rate_bound(problem, reference)
-    V_bar, R0_max = initial_set_bounds(problem, reference, region, rate)
     r = float(problem.r)
-    L0_cap = np.asarray(kernels.model.lipschitz(Interval(r, R0_max)).upper, np.float64)
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
     # the premises over the same W as the event states: the reference at its own times
     w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
