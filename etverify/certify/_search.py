@@ -179,6 +179,17 @@ def _refine_near_ball(problem, reference, lo: np.ndarray, hi: np.ndarray, V_bar:
     return np.concatenate(done_lo), np.concatenate(done_hi)
 
 
+def _checked(problem, reference, region: Region, policy: str):
+    """``(reference, region)``: the reference by name or as given, the region validated;
+    float64 on; :class:`InputError` for an unknown ``L`` policy or a bad region."""
+    require_x64()
+    if policy not in L_POLICIES:
+        raise InputError("L", f"one of {list(L_POLICIES)}", policy)
+    if isinstance(reference, str):
+        reference = problem.reference(reference)
+    return reference, region.validated(problem.n)
+
+
 def _event_set_data(problem, reference, region: Region):
     """``(kernels, mode hull, reference rate bound M, V_bar, R0_max, L0_cap)`` of step 1 for
     a validated region: the modes over ``[phi_lo, phi_hi + horizon]``, the sublevel bound and
@@ -204,12 +215,7 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     trajectories reach, it tells how much of a certificate's slack lies in the set of event
     states rather than in the per-box check (benchmarks/certify_slack.py). A point outside the
     event-state set gets a number too (the check does not test membership)."""
-    require_x64()
-    if policy not in L_POLICIES:
-        raise InputError("L", f"one of {list(L_POLICIES)}", policy)
-    if isinstance(reference, str):
-        reference = problem.reference(reference)
-    region = region.validated(problem.n)
+    reference, region = _checked(problem, reference, region, policy)
     xt = np.asarray(xt, np.float64).reshape(-1, problem.n)
     theta = np.asarray(theta, np.float64).reshape(-1)
     if len(theta) != len(xt):
@@ -249,12 +255,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
 
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
-    require_x64()
-    if policy not in L_POLICIES:
-        raise InputError("L", f"one of {list(L_POLICIES)}", policy)
-    if isinstance(reference, str):
-        reference = problem.reference(reference)
-    region = region.validated(problem.n)
+    reference, region = _checked(problem, reference, region, policy)
     if sigma_check is not None and not 0.0 < float(sigma_check) < float(problem.sigma):
         raise InputError("sigma-check", f"a number in the open interval (0, sigma = "
                          f"{float(problem.sigma):g}) (a stricter check at the samples)",
