@@ -30,11 +30,12 @@ import math
 import time
 
 import _common  # noqa: F401  (puts the repository on sys.path)
+import jax
 import numpy as np
 
 import etverify
 from etverify.certify import Region, point_bounds
-from etverify.certify._search import _sublevel_radius
+from etverify.certify._search import _event_set_data, _sublevel_radius
 from etverify.engine import EngineConfig, simulate
 from etverify.problem._loader import load_problem
 from etverify.timing._simulated import replay
@@ -105,12 +106,8 @@ def main():
         print("event states not replayed (an input with jumps, or --n 0)")
 
     # random points of the event-state set {V <= V_bar, ||xt|| >= r} x reference times
-    from etverify.certify._search import _event_set_data
-
     _, _, _, V_bar, R0_max, _ = _event_set_data(problem, ref, region)
     rho = _sublevel_radius(problem, V_bar)
-    import jax
-
     V = jax.jit(jax.vmap(problem.lyapunov.V))
     pts, need = [], args.set_samples
     while need > 0:
