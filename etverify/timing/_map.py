@@ -31,16 +31,19 @@ import numpy as np
 
 from etverify._cache import kernel
 from etverify._config import require_x64
-from etverify.bounds import interval as iv
 from etverify.bounds._bnb import _run_chunked
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet
 from etverify.certify import _premises
-from etverify.certify._box import BoxParams, _box_T, _kernels, threshold_table
-from etverify.certify._event_set import _reference_rate_bound, mode_hull
+from etverify.certify._box import BoxParams, _box_T, threshold_table
 from etverify.certify._region import _CHUNK, Region
-from etverify.certify._search import _keep_fn, first_cover, initial_set_bounds
+from etverify.certify._search import (
+    _event_set_data,
+    _keep_fn,
+    _sublevel_radius,
+    first_cover,
+)
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
 from etverify.timing._partition import Cells, cells_meeting, partition
@@ -126,13 +129,9 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n, r = problem.n, float(problem.r)
-    kernels = _kernels(problem, reference)
+    _, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
-    mode_I = mode_hull(reference, th_lo, th_hi)
-    rate = _reference_rate_bound(problem, reference)
-    V_bar, R0_max = initial_set_bounds(problem, reference, region, rate)
-    rho = float(natural_inclusion(problem.lyapunov.alpha1_inv)(Interval(V_bar, V_bar)).upper)
-    rho = iv.up(rho * (1 + 1e-12))
+    rho = _sublevel_radius(problem, V_bar)
     keep = _keep_fn(problem, reference, V_bar)
     C = partition(keep, n, rho, th_lo, th_hi, cells, r, spread)
     N = len(C.time_lo)
@@ -149,7 +148,6 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
                            R0_max, rate, mode_I, reference_set=w_set) if check_premises else None
 
     # T_lower: certify's per-box bound on each cell.
-    L0_cap = np.asarray(kernels.model.lipschitz(Interval(r, R0_max)).upper, np.float64)
     params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
                        threshold_table(problem, 4.0 * rho))
     box_T = _box_T(problem, reference, policy)
