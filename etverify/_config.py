@@ -28,8 +28,9 @@ _MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not t
 # (tests/test_interval.py); the engine and certify keep XLA's defaults.
 _INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 # A kernel traced to more equations than this compiles alone (interval_jit): the flexible
-# joint's L(R) and closed-loop kernels (16k equations each) need ~400 and ~300 MB of compiler
-# working set; the spring's (6-8k) compile side by side, where the overlap saves ~3 s.
+# joint's L(R) and closed-loop kernels (11.0k and 11.6k equations) compile one after the other
+# (side by side they saved 0.5-1 s of its ~20 s and added ~25 MiB to its peak of ~770 MiB);
+# the spring's (under 8k) compile side by side, where the overlap saves ~3 s.
 EXCLUSIVE_COMPILE_EQNS = 10_000
 _ONE_COMPILE_AT_A_TIME = threading.Lock()  # held by one such compilation at a time
 

@@ -190,16 +190,88 @@ def test_a_subnormal_array_operand_is_not_read_as_zero():
 
 
 def test_exact_operations_stay_tight_and_inexact_ones_step_out():
-    """Exact results (1 * -20, sqrt(400), 0.25 + 0.5) need no step; 0.1 * 3 does."""
-    assert float(iv.mul(Interval(1.0), Interval(-20.0)).upper) == -20.0
+    """Exact results that the cheap tests recognise (a factor 0 or 1, two short factors, a zero
+    addend, sqrt(400)) need no step; 0.1 * 3 does, and so does 0.25 + 0.5 (exact, but a sum
+    is tested for exactness only by its zero or opposite addends): one ulp each way."""
+    for a, b, product in [(1.0, -20.0, -20.0), (-20.0, -20.0, 400.0), (0.0, 0.1, 0.0),
+                          (1.0, 0.1, 0.1), (0.25, 12.0, 3.0), (-1.0, 1e300, -1e300)]:
+        for f in (iv.mul, jax.jit(iv.mul)):
+            p = f(Interval(a), Interval(b))
+            assert float(p.lower) == product == float(p.upper), (a, b)
     s = iv.sqrt(Interval(400.0))
     assert float(s.lower) == 20.0 == float(s.upper)
+    for a, b in [(400.0, 0.0), (0.0, -0.1), (0.1, -0.1)]:
+        t = iv.add(Interval(a), Interval(b))
+        assert float(t.lower) == a + b == float(t.upper), (a, b)
     t = iv.add(Interval(0.25), Interval(0.5))
-    assert float(t.lower) == 0.75 == float(t.upper)
+    assert float(t.lower) == math.nextafter(0.75, -math.inf)
+    assert float(t.upper) == math.nextafter(0.75, math.inf)
     p = iv.mul(Interval(0.1), Interval(3.0))
     exact = mpmath.mpf(0.1) * 3
     assert float(p.lower) < float(p.upper)
     assert _contains(p.lower, p.upper, exact)
+    # a short product that overflows or underflows is not exact
+    big = iv.mul(Interval(2.0**600), Interval(2.0**600))
+    assert float(big.lower) == float(np.finfo(np.float64).max) and math.isinf(float(big.upper))
+    small = iv.mul(Interval(2.0**-600), Interval(2.0**-600))
+    assert float(small.lower) < 0.0 < float(small.upper)
+
+
+_POINT_ADD = jax.jit(lambda a, b: _ends(iv.add(Interval(a), Interval(b))))
+_POINT_MUL2 = jax.jit(lambda a, b: _ends(iv.mul(Interval(a), Interval(b))))
+
+
+def _normal_floats():
+    """Normal floats of many magnitudes, also short ones (few significant bits)."""
+    mantissa = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)
+    exponent = st.integers(min_value=-150, max_value=150)
+    scaled = st.builds(lambda m, e: float(m * 10.0**e), mantissa, exponent)
+    short = st.builds(lambda k, e: math.ldexp(k, e), st.integers(-2**20, 2**20),
+                      st.integers(-60, 60))
+    return st.one_of(scaled, short, st.floats(min_value=-50.0, max_value=50.0)).filter(
+        lambda x: x == 0 or 1e-280 < abs(x) < 1e280)
+
+
+def _significant_bits(x: float) -> int:
+    num = abs(x.as_integer_ratio()[0])
+    return (num // (num & -num)).bit_length() if num else 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(_normal_floats(), _normal_floats())
+def test_sums_and_products_of_points_are_within_one_step_of_the_rounded_value(a, b):
+    """Each end of ``[a] + [b]`` and ``[a] * [b]`` is the rounded-to-nearest result ``r`` or
+    the float next to it outward (never further), the exact value (mpmath) lies inside, and
+    ``r`` itself is kept where the result is exact by the cheap tests."""
+    for fn, exact, kept in [
+            (_POINT_ADD, _mp(a) + _mp(b), a == 0 or b == 0 or a == -b),
+            (_POINT_MUL2, _mp(a) * _mp(b), a == 0 or b == 0 or abs(a) == 1 or abs(b) == 1
+             or (_significant_bits(a) <= 26 and _significant_bits(b) <= 26))]:
+        el, eh = (float(v) for v in fn(jnp.float64(a), jnp.float64(b)))
+        r = float(exact)  # mpmath rounds to nearest
+        assert _contains(el, eh, exact), (a, b, el, eh)
+        if abs(r) >= 4 * 2.2250738585072014e-308:  # away from the steps past subnormals
+            assert el >= math.nextafter(r, -math.inf) and eh <= math.nextafter(r, math.inf)
+        if kept:
+            assert el == r == eh, (a, b, el, eh)
+
+
+_UP_NONNEG = jax.jit(lambda x: (iv.round_up_nonneg(x), iv.round_up(x)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(_magnitude_floats())
+def test_round_up_nonneg_bounds_from_above_and_reaches_a_normal_number(x):
+    """The affine kernels' step for error terms: above ``x`` by at least one ulp and at least
+    TINY (never a flushed subnormal), never above round_up for ``x >= 0``; for a negative
+    ``x`` still an upper bound."""
+    up, general = (float(v) for v in _UP_NONNEG(jnp.float64(x)))
+    tiny = 2.2250738585072014e-308
+    assert up >= tiny and _mp(up) >= _mp(x)
+    if math.isfinite(x) and x >= tiny:
+        assert up == math.nextafter(x, math.inf)
+    if x >= 0:
+        assert up <= general
 
 
 def test_zero_steps_past_flushed_subnormals():

@@ -69,7 +69,7 @@ class Affine:
 
 def _up_sum(s_abs, err, K):
     """``s_abs + err`` rounded up, with the summation error of ``s_abs`` (K terms)."""
-    return iv.round_up(s_abs * (1.0 + (K + 2) * EPS) + err + K * TINY)
+    return iv.round_up_nonneg(s_abs * (1.0 + (K + 2) * EPS) + err + K * TINY)
 
 
 def _rounding(c, h, K):
@@ -85,7 +85,7 @@ def _const(x, K):
 def from_interval(x: Interval, K: int) -> Affine:
     """An interval as an affine form with no shared symbols (``c`` = midpoint)."""
     c = x.midpoint()
-    rad = iv.round_up(jnp.maximum(x.upper - c, c - x.lower))
+    rad = iv.round_up_nonneg(jnp.maximum(x.upper - c, c - x.lower))
     rad = jnp.where(jnp.isfinite(rad), rad, jnp.inf)
     return Affine(c, jnp.zeros(c.shape + (K,)), rad)
 
@@ -93,7 +93,7 @@ def from_interval(x: Interval, K: int) -> Affine:
 def from_box(box: Interval) -> Affine:
     """The input box as affine forms, one symbol per coordinate (flattened)."""
     c = box.midpoint()
-    rad = iv.round_up(jnp.maximum(box.upper - c, c - box.lower))
+    rad = iv.round_up_nonneg(jnp.maximum(box.upper - c, c - box.lower))
     K = int(np.prod(c.shape)) if c.ndim else 1
     h = jnp.diag(jnp.reshape(rad, (-1,))).reshape(c.shape + (K,))
     return Affine(c, h, jnp.zeros(c.shape))

@@ -64,7 +64,7 @@ def _add(x, y, **_):
     x, y = _as_aff(x, K), _as_aff(y, K)
     c = x.c + y.c
     h = x.h + y.h
-    err = iv.round_up(x.err + y.err + _rounding(c, h, K))
+    err = iv.round_up_nonneg(x.err + y.err + _rounding(c, h, K))
     return Affine(c, h, err)
 
 
@@ -85,23 +85,24 @@ def _mul_aff(x: Affine, y: Affine) -> Affine:
     c = x.c * y.c
     h = x.c[..., None] * y.h + y.c[..., None] * x.h
     rx, ry = x.radius(), y.radius()
-    nonlin = iv.round_up(iv.round_up(rx * ry) + iv.round_up(jnp.abs(x.c) * y.err)
-                         + iv.round_up(jnp.abs(y.c) * x.err))
+    up = iv.round_up_nonneg  # every error term here is >= 0
+    nonlin = up(up(rx * ry) + up(jnp.abs(x.c) * y.err) + up(jnp.abs(y.c) * x.err))
     rnd = ROUND * (jnp.abs(c) + jnp.sum(jnp.abs(x.c[..., None] * y.h)
                                         + jnp.abs(y.c[..., None] * x.h), axis=-1)) \
         + (K + 1) * 4.0 * TINY
-    return Affine(c, h, iv.round_up(nonlin + rnd))
+    return Affine(c, h, up(nonlin + rnd))
 
 
 def _square_aff(x: Affine) -> Affine:
     """``x^2 = c^2 + 2 c h eps + (h eps + delta)^2 + 2 c delta``, the square in ``[0, rad^2]``."""
     K = x.K
     rad = x.radius()
-    rad2 = iv.round_up(rad * rad)
+    up = iv.round_up_nonneg
+    rad2 = up(rad * rad)
     half = 0.5 * rad2
     c = x.c * x.c + half
     h = 2.0 * x.c[..., None] * x.h
-    err = iv.round_up(iv.round_up(2.0 * jnp.abs(x.c) * x.err) + half + _rounding(c, h, K)
+    err = up(up(2.0 * jnp.abs(x.c) * x.err) + half + _rounding(c, h, K)
                       + ROUND * half)
     return Affine(c, h, err)
 
@@ -132,12 +133,13 @@ def _unary_mv(x: Affine, g_I, dg_I) -> Affine:
     dG = dg_I(X)
     m = dG.midpoint()
     m = jnp.where(jnp.isfinite(m), m, 0.0)
-    w = iv.round_up(jnp.maximum(dG.upper - m, m - dG.lower))
+    up = iv.round_up_nonneg
+    w = up(jnp.maximum(dG.upper - m, m - dG.lower))
     gc = Gc.midpoint()
-    gc_rad = iv.round_up(jnp.maximum(Gc.upper - gc, gc - Gc.lower))
+    gc_rad = up(jnp.maximum(Gc.upper - gc, gc - Gc.lower))
     h = m[..., None] * x.h
     rad = x.radius()
-    err = iv.round_up(iv.round_up(jnp.abs(m) * x.err) + iv.round_up(w * rad) + gc_rad
+    err = up(up(jnp.abs(m) * x.err) + up(w * rad) + gc_rad
                       + _rounding(gc, h, K))
     bad = ~(jnp.isfinite(err) & jnp.isfinite(gc))
     err = jnp.where(bad, jnp.inf, err)
@@ -201,7 +203,7 @@ def _reduce_sum(x, *, axes, **_):
     c = jnp.sum(x.c, axis=axes)
     h = jnp.sum(x.h, axis=axes)
     sum_abs = jnp.sum(jnp.abs(x.c), axis=axes) + jnp.sum(jnp.abs(x.h), axis=axes + ()).sum(-1)
-    err = iv.round_up(jnp.sum(x.err, axis=axes) * (1 + (n + 2) * EPS)
+    err = iv.round_up_nonneg(jnp.sum(x.err, axis=axes) * (1 + (n + 2) * EPS)
                       + (n + 2) * EPS * sum_abs + _rounding(c, h, x.K) + n * 4 * TINY)
     return Affine(c, h, err)
 

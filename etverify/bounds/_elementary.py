@@ -215,7 +215,8 @@ def _sum_sequential(a: Interval, axes) -> Interval:
 
 def dot(a, b) -> Interval:
     """Inner product over the last axis of ``a`` and ``b``."""
-    return reduce_sum(mul(a, b), (jnp.ndim(lo(mul(a, b))) - 1,))
+    products = mul(a, b)
+    return reduce_sum(products, (products.ndim - 1,))
 
 
 def norm2_squared(a, axis=-1) -> Interval:

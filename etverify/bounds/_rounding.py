@@ -52,6 +52,8 @@ def round_down(x: Array) -> Array:
     x = jnp.asarray(x)
     if not _is_float(x):
         return x
+    # jnp, not bare lax calls: written with lax.select / lax.min, these steps made the flexible
+    # joint's L(R) kernel compile twice as long (12-15 s against 5-7 s), for fewer equations.
     stepped = jnp.nextafter(x, jnp.asarray(-jnp.inf, x.dtype))
     near_zero = jnp.abs(x) < 2.0 * TINY
     return jnp.where(near_zero, jnp.minimum(x, 0.0) - TINY, stepped)
@@ -63,6 +65,17 @@ def round_up(x: Array) -> Array:
     if not _is_float(x):
         return x
     return -round_down(-x)
+
+
+def round_up_nonneg(x: Array) -> Array:
+    """:func:`round_up` for a value known to be ``>= 0`` (an error term, a radius): one ulp up,
+    and at least ``TINY`` (the step from 0 must not land on a flushed subnormal). A quarter of
+    round_up's operations, for the affine kernels' many error terms. For a negative ``x`` it
+    is still above ``x`` (it is ``TINY``), only not tight."""
+    x = jnp.asarray(x)
+    if not _is_float(x):
+        return x
+    return jnp.maximum(jnp.nextafter(x, jnp.asarray(jnp.inf, x.dtype)), TINY)
 
 
 def pad_down(y: Array, ulps: float = PAD_ULPS, absolute: Array | float = 0.0) -> Array:
@@ -87,16 +100,21 @@ def _clean_upper(x):
     return jnp.where(jnp.isnan(x), jnp.inf, x)
 
 
-# ------------------------------------------------------- error-free transformations
+# ------------------------------------------------------- exact results, error-free transformations
 #
-# A correctly rounded result that happens to be exact (e.g. 1 * -20, 400 + 0, sqrt(400))
-# needs no outward step; stepping anyway would make an exactly tight claim (the spring's
-# |k2| = 20) impossible to certify. TwoSum (Knuth) and TwoProduct (Dekker, no FMA) give the
-# exact rounding error from + - * alone, so the step is taken only on the side where the
-# exact value lies, and not at all when the error is 0. They are exact in round-to-nearest
-# unless something underflows or overflows: the results are used only where all magnitudes
-# lie in [SAFE_MIN, SAFE_MAX] (or are 0), and a self-test (run once, on first use: nothing
-# runs at import) turns them off if the compiler reassociates or contracts the operations.
+# A correctly rounded result that happens to be exact (e.g. 1 * -20, 20 * 20, 400 + 0,
+# sqrt(400)) needs no outward step; stepping anyway would put an exactly tight value (the
+# spring's |k2| = 20, a norm sqrt(0^2 + 20^2)) one ulp above itself. Sums and products, the
+# bulk of every interval kernel, are stepped one ulp outward on both sides unless a cheap test
+# shows them exact (:func:`_add_exact`, :func:`_mul_exact`): these tests cost a few operations
+# where the error-free transformations with their range guards cost some sixty per product,
+# which was half of the large kernels' operations and of their compile time. An inexact end
+# is then at most two ulps (rather than one) from the exact value. Quotients and square roots
+# keep TwoProduct (Dekker, no FMA): exact when ``q * b == a`` or ``s * s == x`` exactly. The
+# error-free transformations are exact in round-to-nearest unless something underflows or
+# overflows: they are used only where all magnitudes lie in [SAFE_MIN, SAFE_MAX] (or are 0),
+# and a self-test (run once, on first use: nothing runs at import) turns them, and the split
+# test of :func:`_short`, off if the compiler reassociates or contracts the operations.
 
 SAFE_MIN = 2.0**-900
 SAFE_MAX = 2.0**995
@@ -165,60 +183,59 @@ def exact_rounding() -> bool:
     return _eft_self_test()
 
 
-def _exact_where(r, err, valid):
-    """Where the error-free transformation's ``err`` is trustworthy (finite, ``valid``)."""
-    return valid & jnp.isfinite(r) & jnp.isfinite(err)
+def _short(x):
+    """Whether ``x`` has at most 26 significant bits (its Veltkamp split has no low part), so
+    that a product of two such numbers is exact unless it under- or overflows. A magnitude
+    beyond ~2^996 overflows the split and reads as not short."""
+    return _split(x)[0] == x
 
 
-def _directed_end(r, err, trusted, side: int):
-    """One tight end (``side`` -1: lower, +1: upper) from a rounded result ``r`` and the sign
-    of its exact error ``err``: ``r`` itself where ``trusted`` (:func:`_exact_where`) and the
-    error lies inside, else one outward step. Only that end is traced."""
-    step = round_down(r) if side < 0 else round_up(r)
+def _stepped(r, exact, side: int):
+    """``r`` where ``exact``, else one outward step (``side`` -1: down, +1: up)."""
+    return jnp.where(exact, r, round_down(r) if side < 0 else round_up(r))
+
+
+def _add_exact(a, b):
+    # exact by IEEE arithmetic alone: a zero addend, or opposite addends (their sum is +0)
+    return (a == 0) | (b == 0) | (a == -b)
+
+
+def _mul_exact(a, b, p):
+    """A product known exact without its rounding error: a factor 0 or +-1, or two short
+    factors (:func:`_short`: e.g. integers below 2^26, 0.25, 20) with a normal, finite
+    product. The short test relies on the split being evaluated as written, which the
+    self-test checks."""
+    trivial = (a == 0) | (b == 0) | (jnp.abs(a) == 1) | (jnp.abs(b) == 1)
     if not exact_rounding():
-        return step
-    outward = err < 0 if side < 0 else err > 0
-    return jnp.where(trusted & ~outward, r, step)
-
-
-def _directed(r, err, valid):
-    """Both tight ends (:func:`_directed_end`)."""
-    trusted = _exact_where(r, err, valid)
-    return _directed_end(r, err, trusted, -1), _directed_end(r, err, trusted, 1)
-
-
-def _add_valid(a, b, s):
-    return _ok_mag(a) & _ok_mag(b) & (_in_range(s) | (a == -b))
+        return trivial
+    ap = jnp.abs(p)
+    return trivial | (_short(a) & _short(b) & (ap >= TINY) & (ap <= HUGE))
 
 
 def add_down(a, b):
-    s, e = two_sum(a, b)
-    return _directed_end(s, e, _exact_where(s, e, _add_valid(a, b, s)), -1)
+    s = a + b
+    return _stepped(s, _add_exact(a, b), -1)
 
 
 def add_up(a, b):
-    s, e = two_sum(a, b)
-    return _directed_end(s, e, _exact_where(s, e, _add_valid(a, b, s)), 1)
-
-
-def _mul_valid(a, b, p):
-    # a zero product is exact only when a factor is zero (else it underflowed)
-    return _ok_mag(a) & _ok_mag(b) & (_in_range(p) | (a == 0) | (b == 0))
+    s = a + b
+    return _stepped(s, _add_exact(a, b), 1)
 
 
 def mul_down(a, b):
-    p, e = two_prod(a, b)
-    return _directed_end(p, e, _exact_where(p, e, _mul_valid(a, b, p)), -1)
+    p = a * b
+    return _stepped(p, _mul_exact(a, b, p), -1)
 
 
 def mul_up(a, b):
-    p, e = two_prod(a, b)
-    return _directed_end(p, e, _exact_where(p, e, _mul_valid(a, b, p)), 1)
+    p = a * b
+    return _stepped(p, _mul_exact(a, b, p), 1)
 
 
 def _mul_ends(a, b):
-    p, e = two_prod(a, b)
-    return _directed(p, e, _mul_valid(a, b, p))
+    p = a * b
+    exact = _mul_exact(a, b, p)
+    return _stepped(p, exact, -1), _stepped(p, exact, 1)
 
 
 def _div_ends(a, b):

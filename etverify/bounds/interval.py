@@ -82,6 +82,7 @@ from etverify.bounds._rounding import (
     pad_up,
     round_down,
     round_up,
+    round_up_nonneg,
     two_prod,
     two_sum,
 )
@@ -151,6 +152,7 @@ __all__ = [
     "reduce_sum",
     "round_down",
     "round_up",
+    "round_up_nonneg",
     "sin",
     "sqrt",
     "square",
