@@ -2,17 +2,22 @@
 suite's three-state problem, tests/three_state_problem.py), 4 (the built-in flexible-joint arm).
 
     python benchmarks/bounds_scaling.py [--budget 120] [--radii 12] [--only spring,...]
+                                        [--repeat K]
 
 Each problem runs ``etverify bounds --json`` (default reference set: the reference's own
 trajectory) in its own process, one after the other in this run, so that each peak RSS is its
 own and the times are side by side on the same machine; the table gives wall time, peak RSS,
-the verdict, and the time as a ratio of the spring's.
+the verdict, and the time as a ratio of the spring's. With ``--repeat K`` the problems run
+in K rounds (each round all of them, in order): the table gives each problem's median time
+and largest peak, and each round's ratio to that round's spring, so that a slow spell of the
+shared machine shows as one round's outlier rather than as the result.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 
 import _common
@@ -39,23 +44,42 @@ def main():
     ap.add_argument("--budget", type=float, default=120.0)
     ap.add_argument("--radii", type=int, default=12)
     ap.add_argument("--only", default=",".join(PROBLEMS))
+    ap.add_argument("--repeat", type=int, default=1, help="rounds of all problems (median)")
     args = ap.parse_args()
-    rows = []
-    for name in args.only.split(","):
-        spec, n = PROBLEMS[name]
-        row = run_one(spec, args.budget, args.radii)
-        rows.append((name, n, row))
-        print(f"{name:15s} n={n}: {row['wall_s']:7.1f} s, peak RSS {row['peak_mib']:6.0f} MiB, "
-              f"verdict {row['verdict']} (exit {row['rc']})", flush=True)
-        if row["rc"] not in (0, 1):
-            print("   ", row["stderr"])
-    base = next((r["wall_s"] for name, _, r in rows if name == "spring"), None)
-    print("\n| problem | n | wall s | peak RSS MiB | verdict | time / spring |")
+    names = args.only.split(",")
+    unknown = [n for n in names if n not in PROBLEMS]
+    if unknown or args.repeat < 1:
+        print(f"error: --only takes names from {', '.join(PROBLEMS)}; --repeat an integer >= 1",
+              file=sys.stderr)
+        sys.exit(2)
+    runs = {name: [] for name in names}
+    for k in range(args.repeat):
+        for name in names:
+            spec, n = PROBLEMS[name]
+            row = run_one(spec, args.budget, args.radii)
+            runs[name].append(row)
+            print(f"round {k + 1}: {name:15s} n={n}: {row['wall_s']:7.1f} s, peak RSS "
+                  f"{row['peak_mib']:6.0f} MiB, verdict {row['verdict']} (exit {row['rc']})",
+                  flush=True)
+            if row["rc"] not in (0, 1):
+                print("   ", row["stderr"])
+    base = runs.get("spring")
+    print("\n| problem | n | wall s (median) | peak RSS MiB (largest) | verdict | time / spring "
+          "(each round) |")
     print("|---|---|---|---|---|---|")
-    for name, n, r in rows:
-        ratio = f"{r['wall_s'] / base:.2f}" if base else "-"
-        print(f"| {name} | {n} | {r['wall_s']:.1f} | {r['peak_mib']:.0f} | {r['verdict']} | "
-              f"{ratio} |")
+    for name in names:
+        rs = runs[name]
+        wall = statistics.median(r["wall_s"] for r in rs)
+        peak = max(r["peak_mib"] for r in rs)
+        verdicts = "/".join(sorted({str(r["verdict"]) for r in rs}))
+        ratios = "-"
+        if base:
+            each = [r["wall_s"] / b["wall_s"] for r, b in zip(rs, base)]
+            ratios = ", ".join(f"{x:.2f}" for x in each)
+            if len(each) > 1:
+                ratios += f" (median {statistics.median(each):.2f})"
+        print(f"| {name} | {PROBLEMS[name][1]} | {wall:.1f} | {peak:.0f} | {verdicts} | "
+              f"{ratios} |")
 
 
 if __name__ == "__main__":
