@@ -199,7 +199,7 @@ def reduce_sum(a, axes) -> Interval:
 
 
 def _sum_sequential(a: Interval, axes) -> Interval:
-    """Short sums term by term with directed additions (exact sums stay exact)."""
+    """Short sums term by term with outward-stepped additions (a zero term adds exactly)."""
     nd = a.ndim
     keep = [ax for ax in range(nd) if ax not in axes]
     perm = keep + list(axes)

@@ -1,5 +1,5 @@
-"""Directed rounding of float64 results: error-free transformations (two_sum, two_prod) and padding
-by ulps.
+"""Outward rounding of float64 results: one-ulp steps (left off where a cheap test shows a sum or
+product exact), error-free transformations for quotients and square roots, padding by ulps.
 """
 
 from __future__ import annotations
