@@ -102,8 +102,7 @@ def _square_aff(x: Affine) -> Affine:
     half = 0.5 * rad2
     c = x.c * x.c + half
     h = 2.0 * x.c[..., None] * x.h
-    err = up(up(2.0 * jnp.abs(x.c) * x.err) + half + _rounding(c, h, K)
-                      + ROUND * half)
+    err = up(up(2.0 * jnp.abs(x.c) * x.err) + half + _rounding(c, h, K) + ROUND * half)
     return Affine(c, h, err)
 
 
@@ -139,8 +138,7 @@ def _unary_mv(x: Affine, g_I, dg_I) -> Affine:
     gc_rad = up(jnp.maximum(Gc.upper - gc, gc - Gc.lower))
     h = m[..., None] * x.h
     rad = x.radius()
-    err = up(up(jnp.abs(m) * x.err) + up(w * rad) + gc_rad
-                      + _rounding(gc, h, K))
+    err = up(up(jnp.abs(m) * x.err) + up(w * rad) + gc_rad + _rounding(gc, h, K))
     bad = ~(jnp.isfinite(err) & jnp.isfinite(gc))
     err = jnp.where(bad, jnp.inf, err)
     gc = jnp.where(bad, 0.0, gc)
@@ -204,7 +202,7 @@ def _reduce_sum(x, *, axes, **_):
     h = jnp.sum(x.h, axis=axes)
     sum_abs = jnp.sum(jnp.abs(x.c), axis=axes) + jnp.sum(jnp.abs(x.h), axis=axes + ()).sum(-1)
     err = iv.round_up_nonneg(jnp.sum(x.err, axis=axes) * (1 + (n + 2) * EPS)
-                      + (n + 2) * EPS * sum_abs + _rounding(c, h, x.K) + n * 4 * TINY)
+                             + (n + 2) * EPS * sum_abs + _rounding(c, h, x.K) + n * 4 * TINY)
     return Affine(c, h, err)
 
 
