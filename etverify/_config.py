@@ -27,11 +27,13 @@ _MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not t
 # closed-loop kernel 15.4 -> 13.6 s, G(0) 5.2 -> 3.8 s), with bit-identical results
 # (tests/test_interval.py); the engine and certify keep XLA's defaults.
 _INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-# A kernel traced to more equations than this compiles alone (interval_jit): the flexible
-# joint's L(R) and closed-loop kernels (11.0k and 11.6k equations) compile one after the other
-# (side by side they saved 0.5-1 s of its ~20 s and added ~25 MiB to its peak of ~770 MiB);
-# the spring's (under 8k) compile side by side, where the overlap saves ~3 s.
-EXCLUSIVE_COMPILE_EQNS = 10_000
+# A kernel traced to more equations than this compiles alone (interval_jit). The flexible
+# joint's L(R) and closed-loop kernels (9.4k and 11.1k equations) compile side by side: its
+# `bounds` ~10 % faster on the loaded 2-core machine (flexible joint / spring 1.85, 1.88
+# against 2.06, 2.09 one after the other) for ~80 MiB more peak (~855 against ~775 MiB); the
+# spring's (under 8k) likewise, where the overlap saves ~3 s. Larger kernels, whose compiler
+# working set grows with them, wait for one another.
+EXCLUSIVE_COMPILE_EQNS = 12_000
 _ONE_COMPILE_AT_A_TIME = threading.Lock()  # held by one such compilation at a time
 
 

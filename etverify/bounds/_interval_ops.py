@@ -43,6 +43,7 @@ from etverify.bounds._rounding import (
     _clean_lower,
     _clean_upper,
     _div_ends,
+    _factor_flags,
     _flush_subnormal_lower,
     _flush_subnormal_upper,
     _is_float,
@@ -275,9 +276,12 @@ def mul(a, b) -> Interval:
         point = (bl, bh, al, ah) if _has_subnormal(a) else None
     else:
         pairs = ((al, bl), (al, bh), (ah, bl), (ah, bh))
+    flags = {}  # each end's exactness flags, once (the four products share them)
+    for v in {id(v): v for pair in pairs for v in pair}.values():
+        flags[id(v)] = _factor_flags(v)
     lows, highs = [], []
     for x, y in pairs:
-        l_, h_ = _mul_ends(x, y)
+        l_, h_ = _mul_ends(x, y, flags[id(x)], flags[id(y)])
         # 0 * inf is NaN; a product of an interval containing 0 with an unbounded one
         # contains 0 and is bounded by the other products, so NaN counts as 0 there.
         lows.append(jnp.where(jnp.isnan(l_), 0.0, l_))

@@ -200,16 +200,26 @@ def _add_exact(a, b):
     return (a == 0) | (b == 0) | (a == -b)
 
 
-def _mul_exact(a, b, p):
+def _factor_flags(x):
+    """``(trivial, short)`` of a factor for :func:`_mul_exact`: ``x`` is 0 or +-1; ``x`` is
+    short (:func:`_short`; None where the self-test failed). Computed once per interval end,
+    so that the four endpoint products of an interval product share them."""
+    trivial = (x == 0) | (jnp.abs(x) == 1)
+    return trivial, (_short(x) if exact_rounding() else None)
+
+
+def _mul_exact(a, b, p, flags_a=None, flags_b=None):
     """A product known exact without its rounding error: a factor 0 or +-1, or two short
     factors (:func:`_short`: e.g. integers below 2^26, 0.25, 20) with a normal, finite
     product. The short test relies on the split being evaluated as written, which the
     self-test checks."""
-    trivial = (a == 0) | (b == 0) | (jnp.abs(a) == 1) | (jnp.abs(b) == 1)
-    if not exact_rounding():
-        return trivial
+    trivial_a, short_a = _factor_flags(a) if flags_a is None else flags_a
+    trivial_b, short_b = _factor_flags(b) if flags_b is None else flags_b
+    exact = trivial_a | trivial_b
+    if short_a is None or short_b is None:
+        return exact
     ap = jnp.abs(p)
-    return trivial | (_short(a) & _short(b) & (ap >= TINY) & (ap <= HUGE))
+    return exact | (short_a & short_b & (ap >= TINY) & (ap <= HUGE))
 
 
 def add_down(a, b):
@@ -232,9 +242,10 @@ def mul_up(a, b):
     return _stepped(p, _mul_exact(a, b, p), 1)
 
 
-def _mul_ends(a, b):
+def _mul_ends(a, b, flags_a=None, flags_b=None):
+    """Both ends of ``a * b`` (``flags_*``: :func:`_factor_flags`, when already computed)."""
     p = a * b
-    exact = _mul_exact(a, b, p)
+    exact = _mul_exact(a, b, p, flags_a, flags_b)
     return _stepped(p, exact, -1), _stepped(p, exact, 1)
 
 
