@@ -26,7 +26,7 @@ def random_batch(n: int, seed: int = 0, box: float = 5.0):
 def run_child(cmd, env=None):
     """Run ``cmd`` (a list) in a child process from the repository root with the package on
     ``PYTHONPATH``: ``(wall seconds, exit code, its own peak RSS in MiB (os.wait4), stdout
-    lines, the last 300 characters of stderr)``."""
+    lines, the last 300 characters of stderr, its CPU seconds (user + system))``."""
     import os
     import subprocess
     import tempfile
@@ -42,4 +42,5 @@ def run_child(cmd, env=None):
         err.seek(0)
         lines = out.read().strip().splitlines()
         tail = err.read().strip()[-300:]
-    return wall, os.waitstatus_to_exitcode(status), usage.ru_maxrss / 1024.0, lines, tail
+    return (wall, os.waitstatus_to_exitcode(status), usage.ru_maxrss / 1024.0, lines, tail,
+            usage.ru_utime + usage.ru_stime)

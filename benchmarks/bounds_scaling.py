@@ -7,7 +7,9 @@ suite's three-state problem, tests/three_state_problem.py), 4 (the built-in flex
 Each problem runs ``etverify bounds --json`` (default reference set: the reference's own
 trajectory) in its own process, one after the other in this run, so that each peak RSS is its
 own and the times are side by side on the same machine; the table gives wall time, peak RSS,
-the verdict, and the time as a ratio of the spring's. With ``--repeat K`` the problems run
+the verdict, and the wall and CPU (user + system) times as ratios of the spring's: on a loaded
+machine a problem whose threads overlap (the L(R) verdict beside the constants) loses that
+overlap, and its wall ratio moves toward its CPU ratio. With ``--repeat K`` the problems run
 in K rounds (each round all of them, in order): the table gives each problem's median time
 and largest peak, and each round's ratio to that round's spring, so that a slow spell of the
 shared machine shows as one round's outlier rather than as the result.
@@ -33,10 +35,19 @@ def run_one(spec: str, budget: float, radii: int) -> dict:
     """One ``bounds`` run in a child process, with its own peak RSS."""
     cmd = [sys.executable, "-m", "etverify.cli", "bounds", "--problem", spec, "--json",
            "--budget", str(budget), "--radii", str(radii)]
-    wall, rc, peak, lines, tail = _common.run_child(cmd)
+    wall, rc, peak, lines, tail, cpu = _common.run_child(cmd)
     result = json.loads(lines[-1]) if lines else {}
-    return {"wall_s": wall, "rc": rc, "peak_mib": peak, "verdict": result.get("verdict"),
-            "stderr": tail}
+    return {"wall_s": wall, "cpu_s": cpu, "rc": rc, "peak_mib": peak,
+            "verdict": result.get("verdict"), "stderr": tail}
+
+
+def _ratios(rows, base, key) -> str:
+    """Each round's ``key`` as a ratio of that round's spring run, and their median."""
+    if not base:
+        return "-"
+    each = [r[key] / b[key] for r, b in zip(rows, base)]
+    text = ", ".join(f"{x:.2f}" for x in each)
+    return text + (f" (median {statistics.median(each):.2f})" if len(each) > 1 else "")
 
 
 def main():
@@ -58,28 +69,22 @@ def main():
             spec, n = PROBLEMS[name]
             row = run_one(spec, args.budget, args.radii)
             runs[name].append(row)
-            print(f"round {k + 1}: {name:15s} n={n}: {row['wall_s']:7.1f} s, peak RSS "
-                  f"{row['peak_mib']:6.0f} MiB, verdict {row['verdict']} (exit {row['rc']})",
-                  flush=True)
+            print(f"round {k + 1}: {name:15s} n={n}: {row['wall_s']:7.1f} s (CPU "
+                  f"{row['cpu_s']:6.1f} s), peak RSS {row['peak_mib']:6.0f} MiB, verdict "
+                  f"{row['verdict']} (exit {row['rc']})", flush=True)
             if row["rc"] not in (0, 1):
                 print("   ", row["stderr"])
     base = runs.get("spring")
     print("\n| problem | n | wall s (median) | peak RSS MiB (largest) | verdict | time / spring "
-          "(each round) |")
-    print("|---|---|---|---|---|---|")
+          "(each round) | CPU s / spring (each round) |")
+    print("|---|---|---|---|---|---|---|")
     for name in names:
         rs = runs[name]
         wall = statistics.median(r["wall_s"] for r in rs)
         peak = max(r["peak_mib"] for r in rs)
         verdicts = "/".join(sorted({str(r["verdict"]) for r in rs}))
-        ratios = "-"
-        if base:
-            each = [r["wall_s"] / b["wall_s"] for r, b in zip(rs, base)]
-            ratios = ", ".join(f"{x:.2f}" for x in each)
-            if len(each) > 1:
-                ratios += f" (median {statistics.median(each):.2f})"
         print(f"| {name} | {PROBLEMS[name][1]} | {wall:.1f} | {peak:.0f} | {verdicts} | "
-              f"{ratios} |")
+              f"{_ratios(rs, base, 'wall_s')} | {_ratios(rs, base, 'cpu_s')} |")
 
 
 if __name__ == "__main__":

@@ -101,7 +101,7 @@ def side_by_side(args):
             base.append(f"--{flag.replace('_', '-')}={getattr(args, flag)}")
     runs = {}
     for mode in ("bare", "premises"):
-        wall, rc, peak, lines, tail = _common.run_child(base + ["--one", mode])
+        wall, rc, peak, lines, tail, _ = _common.run_child(base + ["--one", mode])
         if rc != 0 or not lines:
             raise SystemExit(f"{mode} run failed (exit {rc}): {tail}")
         runs[mode] = dict(json.loads(lines[-1]), process=wall, peak=peak)

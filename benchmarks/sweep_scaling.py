@@ -24,7 +24,7 @@ def run_one(config: str, n: int, out_dir: str) -> dict:
     """One sweep in a child process, with its own peak RSS."""
     cmd = [sys.executable, "-m", "etverify.cli", "sweep", config, "--n", str(n), "--out",
            out_dir, "--quiet", "--json", "--no-T"]
-    wall, rc, peak, lines, tail = _common.run_child(cmd)
+    wall, rc, peak, lines, tail, _ = _common.run_child(cmd)
     summary = json.loads(lines[-1]) if lines else {}
     return {"wall_s": wall, "rc": rc, "peak_mib": peak, "stderr": tail,
             "min_gap": summary.get("min_inter_event", summary.get("observed_min"))}
