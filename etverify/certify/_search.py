@@ -203,6 +203,14 @@ def _event_set_data(problem, reference, region: Region):
     return kernels, mode_I, rate, V_bar, R0_max, L0_cap
 
 
+def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
+                L_floor=None) -> BoxParams:
+    """Step 2's runtime data from step 1's (:func:`_event_set_data`): the threshold table up
+    to ``4 rho`` (``rho``: :func:`_sublevel_radius`), PETC's ``ceiling`` and ``L_floor``."""
+    return BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
+                     threshold_table(problem, 4.0 * rho), ceiling, L_floor)
+
+
 def point_bounds(problem, reference, region: Region, xt, theta, *,
                  policy: str = "adaptive") -> np.ndarray:
     """Step 2's bound at single event states: for each tracking error ``xt[k]`` and reference
@@ -221,8 +229,7 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     if len(theta) != len(xt):
         raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
     _, mode_I, rate, V_bar, _, L0_cap = _event_set_data(problem, reference, region)
-    params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
-                       threshold_table(problem, 4.0 * _sublevel_radius(problem, V_bar)))
+    params = _box_params(problem, mode_I, rate, L0_cap, _sublevel_radius(problem, V_bar))
     box_T = _box_T(problem, reference, policy)
     return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
 
@@ -283,8 +290,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     # L_i >= L(r) (nearest-rounded L(||xt||) at ||xt|| >= r: a relative 1e-9 below covers it)
     L_floor = (jnp.asarray(np.asarray(kernels.model.lipschitz(Interval(r, r)).lower)
                            * (1.0 - 1e-9)) if sigma_check is not None else None)
-    params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
-                       threshold_table(problem, 4.0 * rho), ceiling, L_floor)
+    params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor)
     keep = _keep_fn(problem, reference, V_bar)
     box_T = _box_T(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))

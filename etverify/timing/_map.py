@@ -36,9 +36,10 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet
 from etverify.certify import _premises
-from etverify.certify._box import BoxParams, _box_T, threshold_table
+from etverify.certify._box import _box_T
 from etverify.certify._region import _CHUNK, Region
 from etverify.certify._search import (
+    _box_params,
     _event_set_data,
     _keep_fn,
     _sublevel_radius,
@@ -148,8 +149,7 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
                            R0_max, rate, mode_I, reference_set=w_set) if check_premises else None
 
     # T_lower: certify's per-box bound on each cell.
-    params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
-                       threshold_table(problem, 4.0 * rho))
+    params = _box_params(problem, mode_I, rate, L0_cap, rho)
     box_T = _box_T(problem, reference, policy)
     (T_lower,) = _chunks(lambda *a: (box_T(*a, params),), (C.xt_lo, C.xt_hi, C.time_lo,
                                                            C.time_hi))
