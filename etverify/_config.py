@@ -26,7 +26,12 @@ _MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not t
 # faster than its fusion emitters (the flexible joint's L(R) box kernel 18.6 -> 15.7 s, its
 # closed-loop kernel 15.4 -> 13.6 s, G(0) 5.2 -> 3.8 s), with bit-identical results
 # (tests/test_interval.py); the engine and certify keep XLA's defaults.
-_INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+# Reductions left to XLA's own loop emitter rather than YNNPACK fusions: the kernels' many
+# short reductions (sums over an affine form's ~10 noise symbols, the norms) ran 2.2 times
+# slower as YNN calls (the flexible joint's closed-loop kernel: 33 against 75 ms per 4096
+# boxes), compile time unchanged.
+_INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
+                            "xla_cpu_experimental_ynn_fusion_type": ""}
 # A kernel traced to more equations than this compiles alone (interval_jit). The flexible
 # joint's L(R) and closed-loop kernels (9.4k and 11.1k equations) compile side by side: its
 # `bounds` ~10 % faster on the loaded 2-core machine (flexible joint / spring 1.85, 1.88
