@@ -431,6 +431,42 @@ def test_affine_jacobian_of_composite_contains_exact_values(x0, wx, y0, wy):
         assert _contains(jl[0], jh[0], dx) and _contains(jl[1], jh[1], dy)
 
 
+_AFF_TRIG = jax.jit(lambda lo_, hi_: _ends(affine_inclusion(
+    lambda v: jnp.stack([jnp.sin(v[0] + 0.5 * v[1]), jnp.cos(v[0] - v[1])]),
+    intersect=False)(Interval(lo_, hi_))))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.sampled_from([1e-9, 1e-3, 0.3, 4.0, 1e3]), st.floats(-1, 1),
+       st.floats(0, 1), st.floats(0, 1), st.floats(0, 1))
+def test_affine_sin_cos_enclose_exact_values(scale, centre, wx, wy, t):
+    """The second-order Taylor form of sin / cos (``_trig_taylor``): containment against
+    mpmath on boxes from 1e-9 wide to wider than a period, centres up to 1e3."""
+    x0, y0 = centre * scale * 1e3 if scale >= 1 else centre * 3, -centre
+    lo_ = jnp.array([x0, y0])
+    hi_ = jnp.array([x0 + wx * scale, y0 + wy * scale])
+    el, eh = _AFF_TRIG(lo_, hi_)
+    for s_, u_ in ((0, 0), (1, 1), (0, 1), (1, 0), (t, 1 - t)):
+        px, py = _mp(x0 + s_ * wx * scale), _mp(y0 + u_ * wy * scale)
+        px, py = min(px, _mp(hi_[0])), min(py, _mp(hi_[1]))
+        assert _contains(el[0], eh[0], mpmath.sin(px + py / 2))
+        assert _contains(el[1], eh[1], mpmath.cos(px - py))
+
+
+def test_affine_sin_is_second_order_tight_and_never_wider_than_its_range():
+    """Width of the affine sin over a box of radius rad about c: within
+    2 (|cos c| rad + (|sin c| + rad) rad^2 / 2) (+ rounding), and at most [-1, 1]-ish wide."""
+    f = jax.jit(lambda lo_, hi_: _ends(affine_inclusion(lambda v: jnp.sin(v[0]),
+                                                        intersect=False)(Interval(lo_, hi_))))
+    for c, rad in ((0.3, 1e-3), (1.2, 0.05), (-2.0, 0.2)):
+        lo_, hi_ = f(jnp.array([c - rad]), jnp.array([c + rad]))
+        width = float(hi_) - float(lo_)
+        assert width <= 2 * (abs(math.cos(c)) * rad + (abs(math.sin(c)) + rad) * rad**2 / 2) \
+            * (1 + 1e-9) + 1e-14
+    lo_, hi_ = f(jnp.array([-50.0]), jnp.array([70.0]))
+    assert float(lo_) >= -2.0 - 1e-12 and float(hi_) <= 2.0 + 1e-12
+
+
 def test_affine_cancels_feedback_linearization_to_second_order():
     """-3 (a + b)^2 + 3 (a + b)^2 + k: natural intervals give k +- 6|X| w, affine k +- 3 rad^2."""
     def entry(v):

@@ -29,7 +29,7 @@ from etverify.bounds._interpreter import (
     is_interval,
 )
 from etverify.bounds._interval_ops import Interval
-from etverify.bounds._rounding import EPS, TINY
+from etverify.bounds._rounding import EPS, PAD_ULPS, TINY, TRIG_MAX_ARG
 from etverify.bounds._rules_arith import primitives
 
 # ------------------------------------------------------------------------------ rules
@@ -186,8 +186,62 @@ def _mv_rule(g, dg):
 
 
 AFFINE_RULES["exp"] = _mv_rule(iv.exp, iv.exp)
-AFFINE_RULES["sin"] = _mv_rule(iv.sin, iv.cos)
-AFFINE_RULES["cos"] = _mv_rule(iv.cos, lambda a: iv.neg(iv.sin(a)))
+
+
+def _trig_taylor(x: Affine, cosine: bool) -> Affine:
+    """``sin`` / ``cos`` of an affine form by a second-order Taylor form at the centre ``c``:
+    ``g(x) = g(c) + g'(c) t + R`` with ``t = x - c``, ``|t| <= rad`` and
+    ``|R| <= sup |g''| rad^2 / 2 <= min(1, |g(c)| + rad) rad^2 / 2`` (``g'' = -g``, ``|g'| <= 1``).
+
+    Only ``sin(c)`` and ``cos(c)`` are evaluated, as floats ``s, k``: under the accuracy model
+    of the interval rules (:func:`etverify.bounds.sin`: error at most ``PAD_ULPS`` ulp of the
+    value plus ``PAD_ULPS eps (1 + |c|)``, for ``|c| <= TRIG_MAX_ARG``) both are within
+    ``a = PAD_ULPS eps (1 + |c| + max(|s|, |k|))`` of the exact values, so
+    ``g(x) = g~ + m t + [g(c) - g~] + [g'(c) - m] t + R`` with ``g~, m`` the two floats is
+    enclosed by centre ``g~``, coefficients ``m h`` and error
+    ``|m| err + a + a rad + min(1, |g~| + a + rad) rad^2 / 2`` plus the rounding of ``m h``;
+    where ``|g(x) - g(c)| <= rad`` (no coefficients) is narrower, that, and where either is
+    at least as wide as ``[-1, 1]``, that range.
+    Cheaper than the mean value form (no interval ``sin``/``cos`` over the range) and no wider:
+    that form's remainder is the width of ``g'`` over the range times ``rad``, some
+    ``|g(c)| rad^2``. Beyond ``TRIG_MAX_ARG`` (or non-finite), ``[-1, 1]``."""
+    K = x.K
+    rad = x.radius()
+    # computed once: XLA would otherwise copy the two into each fusion that reads them
+    s, k = jax.lax.optimization_barrier((jnp.sin(x.c), jnp.cos(x.c)))
+    value, slope = (k, -s) if cosine else (s, k)
+    h = slope[..., None] * x.h
+    # Every term below is >= 0 and a few round-to-nearest operations from its exact value:
+    # one relative factor, an absolute term for underflow and a single upward step cover them
+    # (one step, not one per operation: each step is a dozen operations XLA copies into every
+    # fusion that reads it).
+    a = PAD_ULPS * EPS * (1.0 + jnp.abs(x.c) + jnp.maximum(jnp.abs(s), jnp.abs(k)))
+    curv = jnp.minimum(1.0, jnp.abs(value) + a + rad)
+    taylor_err = iv.round_up_nonneg(
+        (jnp.abs(slope) * x.err + a + a * rad + 0.5 * curv * (rad * rad)) * (1.0 + 32.0 * EPS)
+        + _rounding(value, h, K) + 16.0 * TINY)
+    # on a wide range the Lipschitz form |g(x) - g(c)| <= rad (no coefficients) is narrower,
+    # and on a wider one the range [-1, 1]
+    flat_err = iv.round_up_nonneg((a + rad) * (1.0 + 8.0 * EPS) + 4.0 * TINY)
+    taylor = (taylor_err + jnp.sum(jnp.abs(h), axis=-1)) <= flat_err
+    err = jnp.where(taylor, taylor_err, flat_err)
+    whole = ~(jnp.isfinite(err) & (jnp.abs(x.c) + rad <= TRIG_MAX_ARG)) | (
+        jnp.where(taylor, taylor_err + jnp.sum(jnp.abs(h), axis=-1), flat_err) >= 1.0)
+    return Affine(jnp.where(whole, 0.0, value), jnp.where((~whole & taylor)[..., None], h, 0.0),
+                  jnp.where(whole, 1.0, err))
+
+
+def _trig_rule(cosine: bool):
+    g = iv.cos if cosine else iv.sin
+
+    def rule(x, **_):
+        return _trig_taylor(x, cosine) if isinstance(x, Affine) else g(x)
+
+    return rule
+
+
+AFFINE_RULES["sin"] = _trig_rule(cosine=False)
+AFFINE_RULES["cos"] = _trig_rule(cosine=True)
 AFFINE_RULES["tanh"] = _mv_rule(iv.tanh, lambda a: iv.sub(Interval(1.0),
                                                           iv.integer_pow(iv.tanh(a), 2)))
 AFFINE_RULES["log"] = _mv_rule(iv.log, lambda a: iv.integer_pow(a, -1))
