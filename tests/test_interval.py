@@ -286,6 +286,21 @@ def test_zero_steps_past_flushed_subnormals():
     assert mpmath.mpf(float(prod)) >= mpmath.mpf(1e-200) * mpmath.mpf(1e-120)
 
 
+def test_subnormal_ends_moved_outward_alike_eagerly_and_traced():
+    """Interval() of a concrete array (numpy path) and of a traced one (bits in XLA) move the
+    same subnormal ends to the same normal numbers and leave every other end alone."""
+    ends = np.array([1e-310, -1e-310, 5e-324, -5e-324, 0.0, -0.0, 1.0, -2.5e-308,
+                     2.2250738585072014e-308, np.inf, -np.inf, np.nan])
+    eager = Interval(jnp.asarray(ends), jnp.asarray(ends))
+    traced = jax.jit(lambda a: _ends(Interval(a, a)))(jnp.asarray(ends))
+    for got, want in ((eager.lower, traced[0]), (eager.upper, traced[1])):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    lo_, hi_ = np.asarray(eager.lower), np.asarray(eager.upper)
+    assert lo_[0] == 0.0 and hi_[0] == 2.2250738585072014e-308
+    assert lo_[1] == -2.2250738585072014e-308 and hi_[1] == 0.0
+    np.testing.assert_array_equal(lo_[4:11], ends[4:11])
+
+
 def _composite(x, y):
     return x * y + jnp.sin(x) ** 2 - jnp.exp(y / (1.0 + x**2)) + jnp.tanh(x - y) * jnp.cos(y)
 

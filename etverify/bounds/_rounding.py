@@ -282,10 +282,23 @@ def _subnormal_sign(x):
     return jnp.where(sub, jnp.where(bits < 0, -1, 1), 0)
 
 
+def _subnormal_sign_concrete(x) -> np.ndarray:
+    """:func:`_subnormal_sign` of a concrete array, in numpy: done eagerly in JAX, each of its
+    operations would compile an executable of its own (some 1.5 s in a ``bounds`` run)."""
+    bits = np.asarray(x, np.float64).view(np.int64)
+    sub = ((bits >> 52) & 0x7FF == 0) & (bits & ((1 << 52) - 1) != 0)
+    return np.where(sub, np.where(bits < 0, -1, 1), 0)
+
+
 def _flush_subnormal_lower(x):
     """A subnormal lower end is replaced by a normal one below it (0 or -TINY)."""
     if not _is_float(x):
         return x
+    if not isinstance(x, jax.core.Tracer):
+        s = _subnormal_sign_concrete(x)
+        if not s.any():
+            return x
+        return jnp.asarray(np.where(s > 0, 0.0, np.where(s < 0, -TINY, np.asarray(x))))
     s = _subnormal_sign(x)
     return jnp.where(s > 0, 0.0, jnp.where(s < 0, -TINY, x))
 
@@ -293,5 +306,10 @@ def _flush_subnormal_lower(x):
 def _flush_subnormal_upper(x):
     if not _is_float(x):
         return x
+    if not isinstance(x, jax.core.Tracer):
+        s = _subnormal_sign_concrete(x)
+        if not s.any():
+            return x
+        return jnp.asarray(np.where(s < 0, 0.0, np.where(s > 0, TINY, np.asarray(x))))
     s = _subnormal_sign(x)
     return jnp.where(s < 0, 0.0, jnp.where(s > 0, TINY, x))
