@@ -47,8 +47,9 @@ from etverify.bounds._rounding import (
     _flush_subnormal_lower,
     _flush_subnormal_upper,
     _is_float,
-    _mul_ends,
+    _mul_exact,
     _sqrt_ends,
+    _stepped,
     add_down,
     add_up,
     mul_down,
@@ -279,15 +280,26 @@ def mul(a, b) -> Interval:
     flags = {}  # each end's exactness flags, once (the four products share them)
     for v in {id(v): v for pair in pairs for v in pair}.values():
         flags[id(v)] = _factor_flags(v)
-    lows, highs = [], []
+    # The least and the greatest of the rounded products, then one outward step each, not
+    # one per product: rounding is monotone, so a product rounded above the least is exactly
+    # at or above it, and only where every product rounded to the least is exact may the
+    # lower end stay (likewise the upper). Half the operations of stepping all four.
+    prods, exact = [], []
     for x, y in pairs:
-        l_, h_ = _mul_ends(x, y, flags[id(x)], flags[id(y)])
+        p = x * y
+        e = _mul_exact(x, y, p, flags[id(x)], flags[id(y)])
         # 0 * inf is NaN; a product of an interval containing 0 with an unbounded one
         # contains 0 and is bounded by the other products, so NaN counts as 0 there.
-        lows.append(jnp.where(jnp.isnan(l_), 0.0, l_))
-        highs.append(jnp.where(jnp.isnan(h_), 0.0, h_))
-    lower = functools.reduce(jnp.minimum, lows)
-    upper = functools.reduce(jnp.maximum, highs)
+        nan = jnp.isnan(p)
+        prods.append(jnp.where(nan, 0.0, p))
+        exact.append(e | nan)
+    least = functools.reduce(jnp.minimum, prods)
+    greatest = functools.reduce(jnp.maximum, prods)
+    stays_lo = functools.reduce(jnp.logical_and, [e | (p != least) for p, e in zip(prods, exact)])
+    stays_hi = functools.reduce(jnp.logical_and,
+                                [e | (p != greatest) for p, e in zip(prods, exact)])
+    lower = _stepped(least, stays_lo, -1)
+    upper = _stepped(greatest, stays_hi, 1)
     if point is not None:
         xl, xh, cl, ch = point
         tiny_bound = mul_up(jnp.maximum(jnp.abs(xl), jnp.abs(xh)), TINY)
