@@ -456,7 +456,7 @@ _AFF_TRIG = jax.jit(lambda lo_, hi_: _ends(affine_inclusion(
        st.floats(0, 1), st.floats(0, 1), st.floats(0, 1))
 def test_affine_sin_cos_enclose_exact_values(scale, centre, wx, wy, t):
     """The second-order Taylor form of sin / cos (``_trig_taylor``): containment against
-    mpmath on boxes from 1e-9 wide to wider than a period, centres up to 1e3."""
+    mpmath on boxes from 1e-9 wide to wider than a period, centres up to 1e6."""
     x0, y0 = centre * scale * 1e3 if scale >= 1 else centre * 3, -centre
     lo_ = jnp.array([x0, y0])
     hi_ = jnp.array([x0 + wx * scale, y0 + wy * scale])
@@ -470,7 +470,7 @@ def test_affine_sin_cos_enclose_exact_values(scale, centre, wx, wy, t):
 
 def test_affine_sin_is_second_order_tight_and_never_wider_than_its_range():
     """Width of the affine sin over a box of radius rad about c: within
-    2 (|cos c| rad + (|sin c| + rad) rad^2 / 2) (+ rounding), and at most [-1, 1]-ish wide."""
+    2 (|cos c| rad + (|sin c| + rad) rad^2 / 2) (+ rounding); over a wide box, [-1, 1]."""
     f = jax.jit(lambda lo_, hi_: _ends(affine_inclusion(lambda v: jnp.sin(v[0]),
                                                         intersect=False)(Interval(lo_, hi_))))
     for c, rad in ((0.3, 1e-3), (1.2, 0.05), (-2.0, 0.2)):
@@ -479,7 +479,7 @@ def test_affine_sin_is_second_order_tight_and_never_wider_than_its_range():
         assert width <= 2 * (abs(math.cos(c)) * rad + (abs(math.sin(c)) + rad) * rad**2 / 2) \
             * (1 + 1e-9) + 1e-14
     lo_, hi_ = f(jnp.array([-50.0]), jnp.array([70.0]))
-    assert float(lo_) >= -2.0 - 1e-12 and float(hi_) <= 2.0 + 1e-12
+    assert -1.0 - 1e-12 <= float(lo_) <= -1.0 and 1.0 <= float(hi_) <= 1.0 + 1e-12
 
 
 def test_affine_cancels_feedback_linearization_to_second_order():

@@ -202,19 +202,17 @@ def _trig_taylor(x: Affine, cosine: bool) -> Affine:
     ``|m| err + a + a rad + min(1, |g~| + a + rad) rad^2 / 2`` plus the rounding of ``m h``;
     where ``|g(x) - g(c)| <= rad`` (no coefficients) is narrower, that, and where either is
     at least as wide as ``[-1, 1]``, that range.
-    Cheaper than the mean value form (no interval ``sin``/``cos`` over the range) and no wider:
-    that form's remainder is the width of ``g'`` over the range times ``rad``, some
-    ``|g(c)| rad^2``. Beyond ``TRIG_MAX_ARG`` (or non-finite), ``[-1, 1]``."""
+    Cheaper than the mean value form (no interval ``sin``/``cos`` over the range), with about
+    half its remainder (that form's is the width of ``g'`` over the range times ``rad``, some
+    ``|g(c)| rad^2``). Beyond ``TRIG_MAX_ARG`` (or non-finite), ``[-1, 1]``."""
     K = x.K
     rad = x.radius()
-    # computed once: XLA would otherwise copy the two into each fusion that reads them
-    s, k = jax.lax.optimization_barrier((jnp.sin(x.c), jnp.cos(x.c)))
+    s, k = jnp.sin(x.c), jnp.cos(x.c)
     value, slope = (k, -s) if cosine else (s, k)
     h = slope[..., None] * x.h
     # Every term below is >= 0 and a few round-to-nearest operations from its exact value:
     # one relative factor, an absolute term for underflow and a single upward step cover them
-    # (one step, not one per operation: each step is a dozen operations XLA copies into every
-    # fusion that reads it).
+    # (one step, not one per operation: fewer operations to trace and compile).
     a = PAD_ULPS * EPS * (1.0 + jnp.abs(x.c) + jnp.maximum(jnp.abs(s), jnp.abs(k)))
     curv = jnp.minimum(1.0, jnp.abs(value) + a + rad)
     taylor_err = iv.round_up_nonneg(
