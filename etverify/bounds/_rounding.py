@@ -242,13 +242,6 @@ def mul_up(a, b):
     return _stepped(p, _mul_exact(a, b, p), 1)
 
 
-def _mul_ends(a, b, flags_a=None, flags_b=None):
-    """Both ends of ``a * b`` (``flags_*``: :func:`_factor_flags`, when already computed)."""
-    p = a * b
-    exact = _mul_exact(a, b, p, flags_a, flags_b)
-    return _stepped(p, exact, -1), _stepped(p, exact, 1)
-
-
 def _div_ends(a, b):
     """Ends for ``a / b``: exact when ``q * b == a`` exactly, else one step each way."""
     q = a / b
