@@ -142,13 +142,34 @@ def test_cli_falsify_json_and_certify_bracket(tmp_path, capsys):
     assert err.startswith("etverify certify: error: witness:") and len(err.splitlines()) == 1
 
 
+def test_cli_falsify_other_trigger_replays_and_is_no_static_witness(tmp_path, capsys):
+    """``--trigger dynamic``: the rule is in the JSON and in the replay command, which
+    reproduces the witness; certify (the static rule's bound) refuses it as a witness."""
+    box, phases = "--x0-box=-5,3:-4,5", "2:3"
+    rc, o = _cli_json(["falsify", box, "--phases", phases, "--horizon", "0.5", "--budget", "1",
+                       "--batch", "32", "--trigger", "dynamic", "--theta", "2", "--json",
+                       "--quiet"])
+    assert rc == 0 and o["trigger"] == "dynamic" and o["trigger_params"]["theta"] == 2.0
+    replay = o["replay"].split()
+    assert "--trigger" in replay and replay[replay.index("--trigger") + 1] == "dynamic"
+    rc, s = _cli_json(replay[1:])
+    assert rc == 0 and s["trigger"] == "dynamic"
+    assert abs(s["min_inter_event"] - o["min_inter_event"]) <= 1e-8
+    path = tmp_path / "witness.json"
+    path.write_text(json.dumps(o) + "\n")
+    capsys.readouterr()
+    assert main(["certify", box, "--phases", phases, "--witness", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "witness" in err and "trigger" in err and len(err.strip().splitlines()) == 1
+
+
 def test_cli_falsify_help(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["falsify", "--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
     for option in ("--x0-box", "--phases", "--horizon", "--budget", "--objective", "--seed",
-                   "--json", "max-decrease"):
+                   "--json", "max-decrease", "--trigger"):
         assert option in out
 
 
@@ -164,6 +185,9 @@ def test_cli_falsify_help(capsys):
     (["--horizon", "0"], "horizon"),
     (["--reference", "case9"], "reference"),
     (["--sigma", "1.5"], "sigma"),
+    (["--trigger", "petc", "--objective", "max-decrease"], "objective"),
+    (["--eta-rate", "2"], "eta-rate"),
+    (["--trigger", "nope"], "trigger"),
 ])
 def test_cli_falsify_bad_input(argv, field, capsys):
     try:

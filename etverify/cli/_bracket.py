@@ -62,7 +62,7 @@ def _check_witness(w: dict, problem, reference, region, policy: str, path: str):
         raise InputError("witness", "a JSON object with x0 and phase (etverify falsify --json)",
                          path) from None
     for key, used in (("problem", problem.name), ("reference", reference.name),
-                      ("L_policy", policy), ("objective", "min-gap")):
+                      ("L_policy", policy), ("objective", "min-gap"), ("trigger", "static")):
         if key in w and w[key] != used:
             raise InputError("witness", f"a witness with {key} {used!r}",
                              f"{path}: {key} {w[key]!r}")

@@ -2,7 +2,8 @@
 (or the largest violation of the sweep's other checks) and print the command that replays it.
 
 ``etverify falsify [--problem P] [--reference R] [--x0-box=LO:HI] [--phases LO:HI]
-[--horizon T] [--L adaptive|constant] [--budget SECONDS] [--objective OBJ] [--seed S] [--json]``.
+[--horizon T] [--L adaptive|constant] [--trigger RULE ...] [--budget SECONDS] [--objective OBJ]
+[--seed S] [--json]``.
 The last line of stdout is one JSON object (``min_inter_event``, ``x0``, ``phase``,
 ``event_index``, ``t_event``, ``replay``, ``evaluations``, ``seconds``, ...). Progress goes to
 stderr unless ``--quiet``. Exit status 0; 2 for bad input. Method: docs/falsify.md.
@@ -24,6 +25,7 @@ from etverify.cli._main import (
     problem_from_args,
 )
 from etverify.errors import InputError
+from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
 
 _PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal
 _ELITES = 8
@@ -52,6 +54,7 @@ def register(subparsers):
                    help="min-gap: shortest inter-event time (default); max-xt-after-entry: "
                    "largest ||xt|| after the first entry into the r-ball; max-decrease: "
                    "largest Vdot + (1 - sigma) alpha3 at step points with ||xt|| >= r")
+    add_trigger_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="random seed, an integer >= 0 "
                    "(default 0)")
     p.add_argument("--batch", type=int, default=512,
@@ -84,6 +87,8 @@ def replay_command(args, reference_name: str, x0, phase: float, horizon: float,
     for flag, value in (("--sigma", args.sigma), ("--r", args.r), ("--gain", args.gain)):
         if value is not None:
             parts += [flag, str(value)]
+    for flag in spec_from_args(args).flags():  # the triggering rule, if not the static one
+        parts += flag.split(" ", 1)
     parts += ["--x0=" + ",".join(repr(float(v)) for v in x0), "--phase", repr(float(phase)),
               "--horizon", repr(float(horizon)), "--L", policy, "--json"]
     return " ".join(shlex.quote(p) for p in parts)
@@ -115,6 +120,10 @@ def run(args) -> int:
         raise InputError("seed", "an integer >= 0", args.seed)
     if args.batch < _ELITES or args.batch % _ELITES:
         raise InputError("batch", f"a multiple of {_ELITES} >= {_ELITES}", args.batch)
+    spec = spec_from_args(args)
+    if spec.rule != "static" and args.objective != "min-gap":
+        # the other objectives' thresholds (r1, a zero decrease margin) are the static rule's
+        raise InputError("objective", f"min-gap with --trigger {spec.rule}", args.objective)
     problem, reference = problem_from_args(args)
     region = region_from_args(args, problem.n, args.horizon)
     config = engine_config(args, region.horizon)
@@ -136,6 +145,7 @@ def result_json(args, problem, reference, region, policy: str, res) -> dict:
     det = res.details
     out = {
         "problem": problem.name, "reference": reference.name, "L_policy": policy,
+        "trigger": spec_from_args(args).rule, "trigger_params": spec_from_args(args).params(),
         "objective": res.objective,
         "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
                    "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
@@ -164,8 +174,9 @@ def format_result(o: dict) -> str:
     gap = "n/a" if o["min_inter_event"] is None else f"{o['min_inter_event']:.9g} s"
     t_ev = "n/a" if o["t_event"] is None else f"{o['t_event']:.9g} s"
     lines = [
-        f"falsify {o['problem']}/{o['reference']} (L {o['L_policy']}, objective "
-        f"{o['objective']}): x(0) in {box}, phases [{reg['phase_lo']:g}, "
+        f"falsify {o['problem']}/{o['reference']} (L {o['L_policy']}, "
+        + (f"trigger {o['trigger']}, " if o.get("trigger", "static") != "static" else "")
+        + f"objective {o['objective']}): x(0) in {box}, phases [{reg['phase_lo']:g}, "
         f"{reg['phase_hi']:g}], horizon {reg['horizon']:g} s",
         f"  {o['evaluations']} trajectories in {o['seconds']:.1f} s ({o['initial_evaluations']} "
         f"sampled, {o['generations']} refinement generations)",
