@@ -154,6 +154,7 @@ def test_decrease_check_falsifies_a_controller_without_cancellation(spring):
     ref = spring.references["case1"]
     v = decrease_check(bad, ref, 1.0, max_boxes=20_000, affine=False)
     assert v.status == "FALSIFIED"
+    assert v.evidence["counterexample"]["D_lower"] > 0  # proven at the point, not sampled
     xi = np.asarray(v.evidence["counterexample"]["xi"])
     xt, xd, vv = xi[:2], xi[2:4], xi[4]
     x = xt + xd
@@ -170,6 +171,23 @@ def test_decrease_check_spring_is_bracketed(spring):
     assert v.status in ("UNKNOWN", "VERIFIED")
     assert abs(v.evidence["sup_sampled"]) <= 1e-9
     assert v.evidence["sup_certified"] >= v.evidence["sup_sampled"]
+
+
+def test_decrease_check_does_not_falsify_on_rounding_alone(spring):
+    """H = diag(1e-10, 1): D = -(1 - 1e-10) xt2^2 <= 0, zero along xt2 = 0, where its float
+    value is rounding noise (~1e-18) above the old margin 1e-9 alpha3(R) (1e-19): the
+    enclosure at the best point contains 0, so the verdict is UNKNOWN, not FALSIFIED."""
+    from etverify.problem._lyapunov import quadratic_lyapunov
+    from etverify.problem.spring import A, B
+
+    lyap = quadratic_lyapunov(A + np.outer(B, [-20.0, -20.0]), np.diag([1e-10, 1.0]), B,
+                              field_name="K")
+    tiny = spring.replace(name="tiny_H", lyapunov=lyap)
+    v = decrease_check(tiny, tiny.references["case1"], 1.0, max_boxes=20_000, affine=False)
+    assert v.status == "UNKNOWN"
+    ce = v.evidence.get("counterexample")
+    if ce is not None:  # a positive float D was found: reported, marked unproven
+        assert ce["D"] > 0 and ce["D_lower"] <= 0 and ce["proven"] is False
 
 
 @pytest.mark.slow

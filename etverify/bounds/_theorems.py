@@ -20,6 +20,7 @@ from etverify.bounds._constants import (
     initial_radius,
 )
 from etverify.bounds._interpreter import natural_inclusion
+from etverify.bounds._interval_ops import Interval
 from etverify.bounds._sets import (
     _membership,
     covered_set,
@@ -151,10 +152,12 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
     """(A1): ``dV/dxt . G(xi) <= -alpha3(||xt||)`` over ``S(R)``, as the sup of
     ``D(xi) = dV/dxt . G(xi) + alpha3(||xt||)`` (must be ``<= 0``).
 
-    VERIFIED if the certified sup is ``<= 0``; FALSIFIED with a point where ``D`` exceeds
-    its float rounding by a clear margin; else UNKNOWN with the bracket. Where (A1) holds with
-    equality (the spring with ``H = I``: ``D = 0`` identically) no enclosure can prove
-    ``<= 0`` and the verdict is UNKNOWN with an upper end that shrinks with the boxes.
+    VERIFIED if the certified sup is ``<= 0``; FALSIFIED with a point of ``S(R)`` where the
+    interval enclosure of ``D`` lies above 0; else UNKNOWN with the bracket (and the best
+    point, ``proven: False``, where its float ``D`` is positive but its enclosure is not).
+    Where (A1) holds with equality (the spring with ``H = I``: ``D = 0`` identically) no
+    enclosure can prove ``<= 0`` and the verdict is UNKNOWN with an upper end that shrinks
+    with the boxes.
     ``affine``: enclose ``D`` in affine arithmetic (intersected with intervals; tighter where
     ``gamma`` cancels plant terms, slower to compile) rather than natural intervals.
     """
@@ -186,9 +189,15 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
                 "sup_certified": cert, "boxes": res.boxes, "scale_alpha3_R": scale}
     if cert <= 0:
         return Verdict(VERIFIED, "(A1) decrease", evidence, (samp, cert))
-    tol = 1e-9 * scale
-    if samp > tol:
-        j = 0
-        evidence["counterexample"] = {"xi": res.argmax[j].tolist(), "D": samp}
-        return Verdict(FALSIFIED, "(A1) decrease", evidence, (samp, cert))
+    if samp > 0:
+        # the float value at the best point is only evidence: FALSIFIED when the interval
+        # enclosure of D at that point lies above 0 (a rounding-error-sized excess of a D
+        # that is 0 in exact arithmetic, or of a tiny alpha3, stays UNKNOWN)
+        xi = np.asarray(res.argmax[0], np.float64)
+        point = jax.jit(lambda z: natural_inclusion(D)(Interval(z)).lower)
+        D_lower = float(point(jnp.asarray(xi)))
+        evidence["counterexample"] = {"xi": xi.tolist(), "D": samp, "D_lower": D_lower}
+        if D_lower > 0:
+            return Verdict(FALSIFIED, "(A1) decrease", evidence, (samp, cert))
+        evidence["counterexample"]["proven"] = False
     return Verdict(UNKNOWN, "(A1) decrease", evidence, (samp, cert))
