@@ -317,6 +317,33 @@ def test_premises_stop_at_the_deadline_and_when_cancelled():
     assert lip.status == "UNKNOWN" and "skipped" in lip.evidence
 
 
+def test_decrease_premise_falsified_only_with_its_enclosure(monkeypatch):
+    """The decrease premise of a controller that does not match its Lyapunov data: FALSIFIED
+    with the point's enclosure above 0; with that enclosure made to reach 0 (as for a float
+    excess of rounding size) the same point is UNKNOWN, reported with proven False."""
+    from pathlib import Path
+
+    from etverify.certify import _premises
+    from etverify.certify._search import first_cover, initial_set_bounds
+    from etverify.problem import load_problem
+
+    bad = load_problem(f"{Path(__file__).parent / 'user_problems' / 'mismatched.py'}:MISMATCHED")
+    ref = bad.reference("case1")
+    region = C.Region(np.array([0.5, 0.5]), np.array([0.6, 0.6]), 0.0, 0.1, 0.5)
+    rate = _reference_rate_bound(bad, ref)
+    V_bar, _ = initial_set_bounds(bad, ref, region, rate)
+    boxes, _ = first_cover(bad, ref, V_bar, 0.0, 0.6)
+    modes = C.mode_hull(ref, 0.0, 0.6)
+    dec = _premises.decrease_on_boxes(bad, ref, boxes, V_bar, rate, modes)
+    ce = dec.evidence["counterexample"]
+    assert dec.status == "FALSIFIED" and 0 < ce["D_sigma_lower"] <= ce["D_sigma"]
+    monkeypatch.setattr(_premises, "_decrease_point_lower",
+                        lambda problem, reference: lambda *a: jnp.float64(-1e-30))
+    dec = _premises.decrease_on_boxes(bad, ref, boxes, V_bar, rate, modes)
+    ce = dec.evidence["counterexample"]
+    assert dec.status == "UNKNOWN" and ce["proven"] is False and ce["D_sigma"] > 0
+
+
 def test_second_order_bound_only_for_a_smooth_closed_loop():
     """A plant with a step (Coulomb friction, ``sign``) makes ``xi'`` jump: Taylor's formula
     does not apply there, so certify keeps to the first-order bound."""

@@ -72,6 +72,8 @@ def test_certify_refuses_a_guarantee_when_a_premise_is_false(capsys):
         ref.dynamics(xi[2:4], xi[4:]))
     D = 2 * xt @ P.lyapunov.P @ G + P.sigma * float(np.sum(xt**2))  # H = I: alpha3 = s^2
     assert D > 0 and D == pytest.approx(ce["D_sigma"], rel=1e-9)
+    # proven by the enclosure at that point, not by the float value alone
+    assert 0 < ce["D_sigma_lower"] <= ce["D_sigma"] and "proven" not in ce
 
 
 def _one_line_error(capsys, argv, *needles):

@@ -127,6 +127,45 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     return Verdict(UNKNOWN if uncovered else VERIFIED, LIPSCHITZ, evidence)
 
 
+def _decrease_fn(problem, reference):
+    """``D_sigma(y)``, ``y = [xt, xd, w, mode]`` (module docstring)."""
+    n = problem.n
+    sigma = float(problem.sigma)
+    lyap = problem.lyapunov
+
+    def D(y):
+        xt, xd = y[:n], y[n:2 * n]
+        w, mode = y[2 * n:-1], y[-1]
+        v = reference.exo_output(w, mode)
+        xi = jnp.concatenate([xt, xd, v])
+        G = problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
+        return jnp.dot(jax.grad(lyap.V)(xt), G) + sigma * lyap.alpha3(jnp.sqrt(jnp.sum(xt**2)))
+
+    return D
+
+
+def _decrease_point_lower(problem, reference):
+    """Jitted ``(xt, theta, rate, mode_lo, mode_hi) -> lower end of D_sigma``: the tracking
+    error ``xt`` with the reference enclosed at time ``theta`` (certify's cells, of width 0)
+    and its mode over ``[mode_lo, mode_hi]``; the proof that a sampled point breaks the
+    decrease (``> 0``) rather than its float value alone."""
+    from etverify.bounds._affine_rules import affine_inclusion
+    from etverify.certify._event_set import _reference_cells
+
+    D_I = affine_inclusion(_decrease_fn(problem, reference), intersect=True)
+    n = problem.n
+
+    @jax.jit
+    def lower(xt, theta, rate, mode_lo, mode_hi):
+        t = jnp.reshape(theta, (1,))
+        rlo, rhi = _reference_cells(reference, n, rate, t, t)
+        lo = jnp.concatenate([xt, rlo[0], mode_lo])
+        hi = jnp.concatenate([xt, rhi[0], mode_hi])
+        return D_I(Interval(lo, hi)).lower
+
+    return lower
+
+
 def _decrease_box_kernel(problem, reference):
     """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, rate, mode_lo, mode_hi) -> (upper, centre)``:
     an affine-arithmetic upper bound of ``D_sigma`` over each box of event states (tracking
@@ -136,17 +175,7 @@ def _decrease_box_kernel(problem, reference):
     from etverify.certify._event_set import _reference_cells
 
     n = problem.n
-    sigma = float(problem.sigma)
-    lyap = problem.lyapunov
-
-    def D(y):  # y = [xt, xd, w, mode]
-        xt, xd = y[:n], y[n:2 * n]
-        w, mode = y[2 * n:-1], y[-1]
-        v = reference.exo_output(w, mode)
-        xi = jnp.concatenate([xt, xd, v])
-        G = problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
-        return jnp.dot(jax.grad(lyap.V)(xt), G) + sigma * lyap.alpha3(jnp.sqrt(jnp.sum(xt**2)))
-
+    D = _decrease_fn(problem, reference)
     D_I = affine_inclusion(D, intersect=True)
 
     def build(m):
@@ -189,7 +218,9 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     ``deadline`` (``time.perf_counter()``);
     boxes that provably miss the set are dropped. VERIFIED when every
     box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
-    (that point breaks (A1) too); else UNKNOWN with the bracket."""
+    and its enclosure there (:func:`_decrease_point_lower`) is ``> 0`` too (that point breaks
+    (A1) too); else UNKNOWN with the bracket (a point whose float value alone is positive is
+    reported with ``proven: False``)."""
     from etverify.bounds._bnb import _run_chunked
     from etverify.certify._region import _CHUNK
     from etverify.certify._search import _chunked, _halves, _keep_fn
@@ -279,8 +310,16 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     if cert <= 0:
         return Verdict(VERIFIED, DECREASE, evidence, (sampled, cert))
     if sampled > 1e-9 * scale:
-        evidence["counterexample"] = point  # xt and the reference at its state at that time
-        return Verdict(FALSIFIED, DECREASE, evidence, (sampled, cert))
+        # xt and the reference at its state at that time; FALSIFIED once the enclosure of
+        # D_sigma there is above 0, not on its float value alone
+        lower = _decrease_point_lower(problem, reference)(
+            jnp.asarray(point["xt"], jnp.float64), jnp.float64(point["reference_time"]),
+            rate_j, mode_lo, mode_hi)
+        point["D_sigma_lower"] = float(lower)
+        evidence["counterexample"] = point
+        if point["D_sigma_lower"] > 0:
+            return Verdict(FALSIFIED, DECREASE, evidence, (sampled, cert))
+        point["proven"] = False
     return Verdict(UNKNOWN, DECREASE, evidence, (sampled, cert))
 
 
