@@ -283,26 +283,24 @@ def _subnormal_sign_concrete(x) -> np.ndarray:
     return np.where(sub, np.where(bits < 0, -1, 1), 0)
 
 
-def _flush_subnormal_lower(x):
-    """A subnormal lower end is replaced by a normal one below it (0 or -TINY)."""
+def _replace_subnormals(x, positive, negative):
+    """``x`` with its positive subnormals replaced by ``positive`` and its negative ones by
+    ``negative`` (numpy for a concrete array, XLA for a traced one); non-float ``x`` as is."""
     if not _is_float(x):
         return x
     if not isinstance(x, jax.core.Tracer):
         s = _subnormal_sign_concrete(x)
         if not s.any():
             return x
-        return jnp.asarray(np.where(s > 0, 0.0, np.where(s < 0, -TINY, np.asarray(x))))
+        return jnp.asarray(np.where(s > 0, positive, np.where(s < 0, negative, np.asarray(x))))
     s = _subnormal_sign(x)
-    return jnp.where(s > 0, 0.0, jnp.where(s < 0, -TINY, x))
+    return jnp.where(s > 0, positive, jnp.where(s < 0, negative, x))
+
+
+def _flush_subnormal_lower(x):
+    """A subnormal lower end is replaced by a normal one below it (0 or -TINY)."""
+    return _replace_subnormals(x, 0.0, -TINY)
 
 
 def _flush_subnormal_upper(x):
-    if not _is_float(x):
-        return x
-    if not isinstance(x, jax.core.Tracer):
-        s = _subnormal_sign_concrete(x)
-        if not s.any():
-            return x
-        return jnp.asarray(np.where(s < 0, 0.0, np.where(s > 0, TINY, np.asarray(x))))
-    s = _subnormal_sign(x)
-    return jnp.where(s < 0, 0.0, jnp.where(s > 0, TINY, x))
+    return _replace_subnormals(x, TINY, 0.0)
