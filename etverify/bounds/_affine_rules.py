@@ -221,10 +221,11 @@ def _trig_taylor(x: Affine, cosine: bool) -> Affine:
     # on a wide range the Lipschitz form |g(x) - g(c)| <= rad (no coefficients) is narrower,
     # and on a wider one the range [-1, 1]
     flat_err = iv.round_up_nonneg((a + rad) * (1.0 + 8.0 * EPS) + 4.0 * TINY)
-    taylor = (taylor_err + jnp.sum(jnp.abs(h), axis=-1)) <= flat_err
+    taylor_rad = taylor_err + jnp.sum(jnp.abs(h), axis=-1)
+    taylor = taylor_rad <= flat_err
     err = jnp.where(taylor, taylor_err, flat_err)
     whole = ~(jnp.isfinite(err) & (jnp.abs(x.c) + rad <= TRIG_MAX_ARG)) | (
-        jnp.where(taylor, taylor_err + jnp.sum(jnp.abs(h), axis=-1), flat_err) >= 1.0)
+        jnp.where(taylor, taylor_rad, flat_err) >= 1.0)  # the chosen form's radius
     return Affine(jnp.where(whole, 0.0, value), jnp.where((~whole & taylor)[..., None], h, 0.0),
                   jnp.where(whole, 1.0, err))
 
