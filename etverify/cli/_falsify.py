@@ -143,9 +143,10 @@ def run(args) -> int:
 def result_json(args, problem, reference, region, policy: str, res) -> dict:
     """The JSON object of ``falsify --json`` (also read back by ``certify --witness``)."""
     det = res.details
+    spec = spec_from_args(args)
     out = {
         "problem": problem.name, "reference": reference.name, "L_policy": policy,
-        "trigger": spec_from_args(args).rule, "trigger_params": spec_from_args(args).params(),
+        "trigger": spec.rule, "trigger_params": spec.params(),
         "objective": res.objective,
         "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
                    "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
