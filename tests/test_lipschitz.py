@@ -236,6 +236,35 @@ def test_random_pair_search_finds_a_violation_independently(spring):
     assert pair_search(spring, br, np.asarray(spring.lipschitz(0.0154))) is None
 
 
+def test_ascent_climbs_from_random_points_to_the_closed_form_supremum(spring):
+    """The local ascent (forward differences of the point kernel) from random points of
+    S(R) climbs to near the corner where ``|d gamma / d xd1| = 3 X^2`` is largest (the closed
+    form above), and stays in S(R)."""
+    from etverify.bounds._lipschitz import _ascend, _projector
+    from etverify.bounds._sets import covered_set, inside_fn
+
+    ref = spring.references["case1"]
+    R, n = 0.3, spring.n
+    cover = covered_set(spring, ref, R, "box")
+    inside = inside_fn(spring, cover)
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(cover.lo, cover.hi, (4000, len(cover.lo)))
+    pts = pts[np.asarray(inside(pts))][:300]
+    climbed = _ascend(spring, cover, pts, _projector(spring, cover), n_start=6,
+                      iterations=200)
+    assert np.all(np.asarray(inside(climbed)))
+    col3 = lambda z: 3.0 * (z[:, 0] + z[:, n]) ** 2  # noqa: E731
+    exact = exact_spring_L(ref, R, "box")[2]
+    start_best = col3(pts).max()
+    assert start_best < exact * (1 - 1e-3)  # random points miss the corner
+    best = col3(climbed).max()
+    assert best <= exact * (1 + 1e-12)
+    # within 0.5 % (it stops at 16.552 of 16.582 here: the corner lies on the curved
+    # boundary V = alpha2(R), where the projected steps shrink), well above the start
+    assert best >= exact * (1 - 5e-3), (best, exact)
+    assert exact - best < 0.1 * (exact - start_best), (best, start_best, exact)
+
+
 def test_x_coordinates_split_only_where_the_jacobian_uses_them(spring):
     """The branch and bound keeps ``x = xt + xd`` as a box only when ``d/dzeta f(x, gamma)``
     depends on it (data flow over the jaxpr): the spring's constant input matrix makes it a

@@ -37,7 +37,7 @@ from jax.extend import core as jcore
 from etverify._cache import problem_kernel
 from etverify._config import interval_jit, require_x64
 from etverify.bounds import interval as iv
-from etverify.bounds._bnb import REFERENCE_SETS, branch_and_bound
+from etverify.bounds._bnb import CHUNK, REFERENCE_SETS, _run_chunked, branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._sets import (
@@ -214,29 +214,29 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
 
 def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: int = 6,
             iterations: int = 60) -> np.ndarray:
-    """Projected gradient ascent of each column norm ``||d_j F_x(xi)||`` (``x`` coupled to
-    ``xi``) from the best sampled points: better sampled lower bounds where the maximizer is
-    a corner of ``S(R)`` that random points miss. Returns the final points (all in ``S(R)``
-    by the membership test; points that leave it are not moved)."""
+    """Projected ascent of each column norm ``||d_j F_x(xi)||`` (``x`` coupled to ``xi``) from
+    the best sampled points: better sampled lower bounds where the maximizer is a corner of
+    ``S(R)`` that random points miss. Returns the final points (all in ``S(R)`` by the
+    membership test; points that leave it are not moved).
+
+    The direction is a forward-difference gradient from the branch and bound's own point
+    kernel (values and membership, :func:`_lip_kernels`, already compiled at its chunk
+    size): the points found are only lower bounds, and a kernel of second derivatives took
+    longer to trace and compile (some 5 s for the flexible joint) than the ascent runs."""
     n = problem.n
     dxi = problem.xi_dim
     if len(points) == 0:
         return np.zeros((0, dxi))
-    def build():
-        jac = _controller_jac_fn(problem)
+    _, point_k = _lip_kernels(problem, cover.kind)
+    params = set_params(cover)
 
-        def colnorms(z):
-            x = z[:n] + z[n:2 * n]
-            return jnp.sqrt(jnp.sum(jac(x, z) ** 2, axis=0) + 1e-300)
+    def evaluate(pts):
+        """Column norms and membership at points ``(B, dxi)`` (chunks of ``CHUNK``)."""
+        padded = np.concatenate([pts, np.zeros((len(pts), n))], axis=1)
+        vals, ok = _run_chunked(lambda a: point_k(a, params), [padded], CHUNK)
+        return vals, ok & np.all(np.isfinite(vals), axis=1)
 
-        def weighted(z, w):
-            return jnp.sum(w * colnorms(z))
-
-        return jax.jit(jax.vmap(colnorms)), jax.jit(jax.vmap(jax.grad(weighted)))
-
-    val_fn, grad_fn = problem_kernel("ascent", problem, build=build)
-    inside = inside_fn(problem, cover)
-    vals = np.asarray(val_fn(jnp.asarray(points)))
+    vals, _ = evaluate(np.asarray(points, np.float64))
     m = vals.shape[1]
     starts, weights = [], []
     for j in range(m):
@@ -247,19 +247,22 @@ def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: in
         weights.append(w)
     P = np.concatenate(starts)
     W = np.concatenate(weights)
-    cur = np.sum(np.asarray(val_fn(jnp.asarray(P))) * W, axis=1)
+    cur = np.sum(np.nan_to_num(evaluate(P)[0]) * W, axis=1)
     scale = np.maximum(cover.hi - cover.lo, 1e-12)
+    h = 1e-7 * scale  # forward-difference steps, relative to the set's extent
     step = 0.05
     pad = np.zeros((len(P), n))
     for _ in range(iterations):
-        g = np.asarray(grad_fn(jnp.asarray(P), jnp.asarray(W)))
-        g = g * scale
+        shifted = P[:, None, :] + np.diag(h)[None, :, :]
+        fd = np.sum(evaluate(shifted.reshape(-1, dxi))[0].reshape(len(P), dxi, m)
+                    * W[:, None, :], axis=2)
+        g = np.nan_to_num((fd - cur[:, None]) / h) * scale
         norm = np.linalg.norm(g, axis=1, keepdims=True)
         d = np.where(norm > 0, g / np.maximum(norm, 1e-300), 0.0) * scale
         cand = P + step * d
         cand = np.asarray(project(np.concatenate([cand, pad], axis=1)))[:, :dxi]
-        ok = np.asarray(inside(cand)) & np.all(np.isfinite(cand), axis=1)
-        new = np.sum(np.asarray(val_fn(jnp.asarray(cand))) * W, axis=1)
+        vals_c, ok = evaluate(cand)
+        new = np.sum(np.nan_to_num(vals_c) * W, axis=1)
         better = ok & (new > cur)
         P = np.where(better[:, None], cand, P)
         cur = np.where(better, new, cur)
