@@ -198,6 +198,33 @@ def test_cli_certify_with_sweep(tmp_path, capsys):
         assert capsys.readouterr().err.startswith(f"etverify certify: error: {field}:")
 
 
+def _sweep_folder(path, phases=(0.0, 0.5), horizon=1.0):
+    """A minimal sweep output folder (docs/sweep_format.md: summary.json's config and
+    trajectories.npz's columns), written by hand: only its region is read before the bound."""
+    path.mkdir()
+    cfg = {"problem": "spring", "reference": "case1", "x0_lo": [0.5, 0.5], "x0_hi": [1.0, 1.0],
+           "phase_lo": phases[0], "phase_hi": phases[1], "horizon": horizon,
+           "L_policy": "adaptive"}
+    (path / "summary.json").write_text(json.dumps({"config": cfg}))
+    np.savez(path / "trajectories.npz", min_inter_event=np.array([2e-3]),
+             phase=np.array([phases[1]]), min_inter_event_index=np.array([3]),
+             x0_0=np.array([0.75]), x0_1=np.array([0.75]))
+    return path
+
+
+@pytest.mark.parametrize("extra", [["--phases", "0:0.25"], ["--phases", "0.1:0.5"],
+                                   ["--horizon", "0.5"], ["--x0-box=0.6,0.5:1,1"]])
+def test_cli_certify_refuses_a_sweep_outside_the_region(tmp_path, capsys, extra):
+    """The sweep's own phases (not the region's) are compared with the region: a sweep over
+    phases the bound does not cover would report a gap below it as unsound."""
+    out = _sweep_folder(tmp_path / "sw")
+    assert main(["certify", "--sweep", str(out), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("etverify certify: error: sweep:"), err
+    assert "phases [0.0, 0.5]" in err and "horizon 1.0" in err
+    assert len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("argv,field", [
     (["--x0-box=1,1:0,0"], "x0-box"),
     (["--x0-box=1,2,3:4,5,6"], "x0-box"),

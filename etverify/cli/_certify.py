@@ -170,23 +170,23 @@ def run(args) -> int:
     args.problem = args.problem or "spring"
     problem, reference = problem_from_args(args)
     n = problem.n
-    if sweep_cfg is not None:
-        s_lo, s_hi, p_lo, p_hi, hz = _sweep_region(sweep_cfg)
+    if sweep_cfg is not None:  # the sweep's region: the defaults, and checked below
+        s_lo, s_hi, s_p_lo, s_p_hi, hz = _sweep_region(sweep_cfg)
     else:
         s_lo, s_hi = np.full(n, DEFAULT_BOX[0]), np.full(n, DEFAULT_BOX[1])
-        (p_lo, p_hi), hz = DEFAULT_PHASES, 10.0
+        (s_p_lo, s_p_hi), hz = DEFAULT_PHASES, 10.0
     x_lo, x_hi = (s_lo, s_hi) if args.x0_box is None else _parse_range(args.x0_box, "x0-box", n)
-    if args.phases is not None:
-        (p_lo,), (p_hi,) = _parse_range(args.phases, "phases", 1)
+    (p_lo,), (p_hi,) = ((s_p_lo,), (s_p_hi,)) if args.phases is None else _parse_range(
+        args.phases, "phases", 1)
     horizon = hz if args.horizon is None else float(args.horizon)
     region = Region(np.asarray(x_lo, np.float64), np.asarray(x_hi, np.float64), float(p_lo),
                     float(p_hi), float(horizon)).validated(n)
     if sweep_cfg is not None and not (np.all(region.x0_lo <= s_lo) and np.all(s_hi <= region.x0_hi)
-                                      and region.phase_lo <= p_lo and p_hi <= region.phase_hi
+                                      and region.phase_lo <= s_p_lo and s_p_hi <= region.phase_hi
                                       and hz <= region.horizon):
         raise InputError("sweep", "a sweep whose x0 box, phases and horizon lie inside the "
                          "certified region", f"sweep x0 in {s_lo.tolist()}..{s_hi.tolist()}, "
-                         f"phases [{p_lo}, {p_hi}], horizon {hz}")
+                         f"phases [{s_p_lo}, {s_p_hi}], horizon {hz}")
     policy = args.L_policy or "adaptive"
     if spec.rule == "petc":
         return _petc(args, spec, problem, reference, region, policy, table)
