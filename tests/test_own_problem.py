@@ -108,6 +108,58 @@ def test_loader_broken_file_is_one_line(tmp_path, capsys):
                     "ZeroDivisionError")
 
 
+_SHAPE_FAULTS = {  # a spring variant with one function of the wrong shape -> field, got
+    "lipschitz=lambda R: jnp.ones(3) * R": ("lipschitz", "(3,)"),
+    "controller=lambda xi: xi[0] + xi[1]": ("controller", "()"),
+    "plant=lambda x, u: x[:1] + u[0]": ("plant", "(1,)"),
+    "m=2": ("controller", "(1,)"),
+    "controller=lambda xi: xi[:1] if xi[0] > 0 else -xi[:1]": ("controller",
+                                                                "TracerBoolConversionError"),
+    "controller=lambda xi: xi[:1] * jnp.ones(4)": ("controller", "(4,)"),
+    "controller=lambda xi: xi[:1] @ jnp.ones((3, 1))": ("controller", "TypeError"),
+    "lyapunov=dataclasses.replace(SPRING.lyapunov, V=lambda xt: xt ** 2)": ("lyapunov.V",
+                                                                             "(2,)"),
+    "references={'c': dataclasses.replace(CASE1, initial=lambda p: CASE1.initial(p)[:2])}":
+        ("references['c'].initial", "tuple"),
+    "references={'c': dataclasses.replace(CASE1, dynamics=lambda xd, v: xd[:1])}":
+        ("references['c'].dynamics", "(1,)"),
+    "references={'c': dataclasses.replace(CASE1, exo_output=lambda w, m: w)}":
+        ("references['c'].exo_output", "(2,)"),
+}
+
+
+@pytest.mark.parametrize("change", sorted(_SHAPE_FAULTS))
+def test_a_function_of_the_wrong_shape_is_named_before_anything_runs(tmp_path, capsys, change):
+    """Each function of a user's problem is traced abstractly at load time: a wrong output
+    shape (one the engine would broadcast silently, e.g. a scalar control for two inputs) or
+    a Python branch on a value is a one-line error naming the field, exit 2."""
+    path = tmp_path / "faulty.py"
+    path.write_text("import dataclasses\nimport jax.numpy as jnp\n"
+                    "from etverify.problem.spring import SPRING, CASE1\n"
+                    f"P = dataclasses.replace(SPRING, {change})\n")
+    field, got = _SHAPE_FAULTS[change]
+    err = _one_line_error(capsys, ["simulate", "--problem", f"{path}:P"], f"{field}:")
+    assert got in err, err
+    if "Tracer" in err or "TypeError" in err:
+        assert f"{path}:4" in err  # the user's line
+
+
+def test_bounds_report_of_a_controller_that_is_nan_everywhere(tmp_path, capsys):
+    """Right shapes, no finite value: the brackets are [-inf, inf] (UNKNOWN, exit 0) and the
+    text report prints them (it raised on the JSON's "inf" strings)."""
+    path = tmp_path / "nan_u.py"
+    path.write_text("import dataclasses\nimport jax.numpy as jnp\n"
+                    "from tests.toy_problems import integrator_problem\n"
+                    "P = dataclasses.replace(integrator_problem(), "
+                    "controller=lambda xi: jnp.nan * xi[:1])\n")
+    assert main(["bounds", "--problem", f"{path}:P", "--radii", "1", "--budget", "5"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    row = next(line.split() for line in out if line.strip().startswith("L1 "))
+    assert row[1:3] == ["-inf", "inf"], out
+    o = json.loads(out[-1])
+    assert o["verdict"] == UNKNOWN and o["L_certified"][0] == "inf"
+
+
 def test_toml_lo_of_the_wrong_length_names_lo(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text('[problem]\nname = "spring"\nreference = "case1"\n'

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from etverify.errors import InputError
+from etverify.problem._check import check_problem_functions
 from etverify.problem._types import Problem
 
 
@@ -50,9 +51,11 @@ def load_problem(spec: str, gain=None, sigma=None, r=None) -> Problem:
     """A built-in problem by name, or ``path/to/file.py:NAME`` (NAME a Problem or a factory).
 
     ``gain`` (the controller gain K of a built-in problem), ``sigma`` and ``r`` override the
-    problem's own values; the result is validated (an :class:`InputError` names a bad field).
+    problem's own values; the result is validated (an :class:`InputError` names a bad field),
+    its functions' shapes too (:func:`~etverify.problem._check.check_problem_functions`).
     """
     problem = _load(spec, gain)
+    check_problem_functions(problem)  # shapes and traceability, before any kernel is built
     changes = {k: v for k, v in (("sigma", sigma), ("r", r)) if v is not None}
     return problem.replace(**changes) if changes else problem
 

@@ -1,0 +1,120 @@
+"""The shapes of a problem's functions, checked once by abstract evaluation (``jax.eval_shape``).
+
+A problem file can be wrong in ways its dataclass cannot see: a controller that returns a
+scalar where the plant has two inputs (broadcast silently into both), a claimed ``L(R)`` of the
+wrong length, a plant that returns ``n - 1`` derivatives, a Python ``if`` on an array value.
+Each surfaced later as a traceback from deep inside the engine or the bound module, or not at
+all. Here every function is traced once on abstract float64 arguments of the documented
+shapes (nothing is computed) and a mismatch is an :class:`~etverify.errors.InputError` naming
+the field, the shapes expected and what came back, or the user's line that failed.
+"""
+
+from __future__ import annotations
+
+import traceback
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from etverify._cache import kernel
+from etverify.errors import InputError
+
+_OWN_DIRS = (Path(jax.__file__).resolve().parent, Path(__file__).resolve().parents[1])
+_TRACE_ERRORS = (jax.errors.TracerBoolConversionError, jax.errors.ConcretizationTypeError,
+                 jax.errors.TracerIntegerConversionError, jax.errors.TracerArrayConversionError)
+
+
+def _arg(*shape):
+    return jax.ShapeDtypeStruct(shape, jnp.float64)
+
+
+def _where(exc: BaseException) -> str:
+    """``file:line`` of the innermost frame outside JAX and etverify (the user's code)."""
+    frames = [f for f in traceback.extract_tb(exc.__traceback__)
+              if not any(Path(f.filename).resolve().is_relative_to(d) for d in _OWN_DIRS)]
+    return f"{frames[-1].filename}:{frames[-1].lineno}: " if frames else ""
+
+
+def _abstract(field: str, signature: str, fn, *args):
+    """``jax.eval_shape(fn, *args)``, or an InputError naming ``field`` and the failure."""
+    try:
+        return jax.eval_shape(fn, *args)
+    except _TRACE_ERRORS as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise InputError(field, f"a JAX-traceable function {signature} (no Python if, while, "
+                         "float() or int() on array values: use jnp.where)",
+                         f"{_where(exc)}{type(exc).__name__}: {first}") from None
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any failure inside the user's function
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise InputError(field, f"a function {signature}",
+                         f"{_where(exc)}{type(exc).__name__}: {first}") from None
+
+
+def _one_array(field: str, signature: str, out, shape: tuple):
+    """``out`` must be one floating array of ``shape`` (a scalar: ``()``)."""
+    leaves = jax.tree.leaves(out)
+    got = [f"{tuple(v.shape)} {v.dtype}" for v in leaves]
+    if len(leaves) != 1 or tuple(leaves[0].shape) != shape or not jnp.issubdtype(
+            leaves[0].dtype, jnp.floating):
+        raise InputError(field, f"a function {signature} (a float array of that shape)",
+                         got[0] if len(got) == 1 else got)
+
+
+def _check(problem) -> bool:
+    n, m, q = problem.n, problem.m, problem.q
+    dxi = 2 * n + q
+    for name, value in (("n", n), ("m", m), ("q", q)):
+        if not (isinstance(value, (int, np.integer)) and value >= (0 if name == "q" else 1)):
+            raise InputError(name, "an integer >= " + ("0" if name == "q" else "1"), value)
+
+    def expect(field, signature, shape, fn, *args):
+        _one_array(field, signature, _abstract(field, signature, fn, *args), shape)
+
+    expect("plant", f"f(x: ({n},), u: ({m},)) -> ({n},)", (n,), problem.plant, _arg(n), _arg(m))
+    expect("controller", f"gamma(xi: (2n + q = {dxi},)) -> u: ({m},)", (m,),
+           problem.controller, _arg(dxi))
+    expect("lipschitz", f"L(R: ()) -> (2n + q = {dxi},)", (dxi,),
+           problem.lipschitz, _arg())
+    lyap = problem.lyapunov
+    expect("lyapunov.V", f"V(xt: ({n},)) -> ()", (), lyap.V, _arg(n))
+    for part in ("alpha1", "alpha2", "alpha3", "beta", "alpha1_inv", "alpha2_inv"):
+        expect(f"lyapunov.{part}", f"{part}(s: ()) -> ()", (), getattr(lyap, part), _arg())
+    for ref_name, ref in problem.references.items():
+        field = f"references[{ref_name!r}]"
+        w_lo, w_hi = (np.asarray(b, np.float64) for b in ref.exo_bounds)
+        if w_lo.ndim != 1 or w_hi.shape != w_lo.shape or np.any(w_lo > w_hi):
+            raise InputError(f"{field}.exo_bounds", "a box (lo, hi) of the exosystem state w",
+                             (w_lo.tolist(), w_hi.tolist()))
+        nw = w_lo.shape[0]
+        expect(f"{field}.dynamics", f"f_r(xd: ({n},), v: ({q},)) -> ({n},)", (n,),
+               ref.dynamics, _arg(n), _arg(q))
+        expect(f"{field}.exo_dynamics", f"s(w: ({nw},)) -> ({nw},) (w as in exo_bounds)",
+               (nw,), ref.exo_dynamics, _arg(nw))
+        expect(f"{field}.exo_output", f"v(w: ({nw},), mode: ()) -> ({q},)", (q,),
+               ref.exo_output, _arg(nw), _arg())
+        signature = f"initial(phase: ()) -> (xd0: ({n},), w0: ({nw},), mode0: ())"
+        out = _abstract(f"{field}.initial", signature, ref.initial, _arg())
+        if not (isinstance(out, (tuple, list)) and len(out) == 3):
+            raise InputError(f"{field}.initial", f"a function {signature}",
+                             type(out).__name__)
+        for part, shape in zip(out, ((n,), (nw,), ())):
+            _one_array(f"{field}.initial", signature, part, shape)
+        for part in ("switch", "next_mode"):
+            fn = getattr(ref, part)
+            if fn is not None:
+                expect(f"{field}.{part}", f"{part}(w: ({nw},), mode: ()) -> ()", (), fn,
+                       _arg(nw), _arg())
+    return True
+
+
+def check_problem_functions(problem) -> None:
+    """Raise :class:`InputError` where a function of ``problem`` does not trace to the
+    documented shapes (docs/own-problem.md, section 1); checked once per problem object."""
+    from etverify._config import require_x64
+
+    require_x64()
+    kernel("checked_shapes", problem, build=lambda: _check(problem))
