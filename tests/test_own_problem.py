@@ -144,6 +144,35 @@ def test_a_function_of_the_wrong_shape_is_named_before_anything_runs(tmp_path, c
         assert f"{path}:4" in err  # the user's line
 
 
+_SHRUNK = ("import dataclasses\nimport numpy as np\n"
+           "from etverify.problem.spring import SPRING, CASE1\n"
+           "lo, hi = (np.asarray(b) for b in CASE1.{box})\n"
+           "ref = dataclasses.replace(CASE1, {box}=(lo + np.r_[{raise_lo}], "
+           "hi - np.r_[{cut_hi}]))\n"
+           "P = dataclasses.replace(SPRING, references={{'c': ref}})\n")
+
+
+@pytest.mark.parametrize("box,raise_lo,cut_hi,label", [
+    ("bounds", "0, 0, 0", "0, 0.5, 0", "[xd; v][1]"),
+    ("exo_bounds", "0, 0.01", "0, 0", "w[1]")])
+@pytest.mark.parametrize("command", [
+    ["bounds", "--radii", "1"],
+    ["certify", "--x0-box=0.5,0.5:1,1", "--phases", "0:0.1", "--horizon", "1"]])
+def test_a_reference_leaving_its_box_is_named_with_the_time(tmp_path, capsys, box, raise_lo,
+                                                            cut_hi, label, command):
+    """(A3) is a claim the bounds and certify build on: the spring's Case I box with
+    ``xd2 = cos t`` capped at 0.5 (or its exosystem's ``w2 = -cos t`` kept above -0.99) is
+    refused with the state, the component and a time where it is outside, before any
+    kernel is built."""
+    path = tmp_path / "shrunk.py"
+    path.write_text(_SHRUNK.format(box=box, raise_lo=raise_lo, cut_hi=cut_hi))
+    err = _one_line_error(capsys, [command[0], "--problem", f"{path}:P", *command[1:]],
+                          f"references['c'].{box}:", label, "at t = ")
+    t = float(err.split("at t = ")[1].split(",")[0])
+    # the closed form at that time: xd2 = cos t, w2 = -cos t (etverify/problem/spring.py)
+    assert (np.cos(t) > 0.5) if box == "bounds" else (-np.cos(t) < -0.99), t
+
+
 def test_bounds_report_of_a_controller_that_is_nan_everywhere(tmp_path, capsys):
     """Right shapes, no finite value: the brackets are [-inf, inf] (UNKNOWN, exit 0) and the
     text report prints them (it raised on the JSON's "inf" strings)."""

@@ -118,3 +118,60 @@ def check_problem_functions(problem) -> None:
 
     require_x64()
     kernel("checked_shapes", problem, build=lambda: _check(problem))
+
+
+def _first_outside(values: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """``(sample, component)`` of the first value outside ``[lo, hi]`` beyond a pad of
+    ``1e-9 (1 + |value|)`` (the float evaluation's rounding), or None."""
+    pad = 1e-9 * (1.0 + np.abs(values))
+    bad = (values < lo - pad) | (values > hi + pad)
+    if not np.any(bad):
+        return None
+    i, j = np.argwhere(bad)[0]
+    return int(i), int(j)
+
+
+def check_reference_box(problem, reference, t_lo: float, t_hi: float,
+                        max_samples: int = 1 << 15) -> None:
+    """Raise :class:`InputError` if the reference leaves its box (A3) at a sampled time.
+
+    ``Reference.bounds`` (``[xd; v]``) and ``exo_bounds`` (``w``) are claims the bound module
+    and ``certify`` build on (the rate bound, the cells' enclosures are intersected with
+    them): a box that the reference leaves makes their results unsound without a sign. The
+    states ``initial(t)`` at times ``t`` in ``[t_lo, t_hi]`` (every 10 ms, or a quarter of
+    the dwell time, at most ``max_samples`` times) must lie in the boxes: a sample outside
+    is a counterexample to the claim, named with its time. Sampling cannot prove the claim;
+    checked once per reference and time range."""
+    from etverify._config import require_x64
+
+    require_x64()
+    t_lo, t_hi = float(t_lo), float(t_hi)
+
+    def build():
+        spacing = min(1e-2, 0.25 * float(reference.dwell_time))
+        count = int(min(max_samples, max(2, np.ceil((t_hi - t_lo) / spacing) + 1)))
+        t = np.linspace(t_lo, t_hi, count)
+
+        def states(theta):
+            xd, w, mode = reference.initial(theta)
+            return jnp.concatenate([xd, reference.exo_output(w, mode)]), w
+
+        xv, w = (np.asarray(a) for a in jax.jit(jax.vmap(states))(jnp.asarray(t)))
+        name = next((k for k, v in problem.references.items() if v is reference),
+                    reference.name)
+        for values, box, field, label in (
+                (xv, reference.bounds, "bounds", "[xd; v]"),
+                (w, reference.exo_bounds, "exo_bounds", "w")):
+            lo, hi = (np.asarray(b, np.float64) for b in box)
+            hit = _first_outside(values, lo, hi)
+            if hit is not None:
+                i, j = hit
+                raise InputError(
+                    f"references[{name!r}].{field}",
+                    f"a box holding {label} at every reference time (A3; sampled in "
+                    f"[{t_lo:g}, {t_hi:g}])",
+                    f"{label}[{j}] = {values[i, j]:.9g} at t = {t[i]:.9g}, outside "
+                    f"[{lo[j]:.9g}, {hi[j]:.9g}]")
+        return True
+
+    kernel("reference_box_checked", reference, problem.n, t_lo, t_hi, build=build)
