@@ -173,6 +173,19 @@ def test_a_reference_leaving_its_box_is_named_with_the_time(tmp_path, capsys, bo
     assert (np.cos(t) > 0.5) if box == "bounds" else (-np.cos(t) < -0.99), t
 
 
+def test_verify_past_the_case2_box_is_refused_before_anything_is_written(tmp_path, capsys):
+    """The spring's Case II box holds for reference times up to 2 pi + 20 s (its xd1
+    drifts): a 30 s verify is refused at once, not after simulating its chunks."""
+    out = tmp_path / "out"
+    cfg = tmp_path / "c2.toml"
+    cfg.write_text(f"""[problem]\nname = "spring"\nreference = "case2"\n
+[initial_states]\nsampling = "uniform"\nlo = [4.0, -1.0]\nhi = [5.0, 0.0]\n
+[phases]\nsampling = "grid"\nlo = 0.0\nhi = 6.283185307179586\n
+[sweep]\nn = 16\nseed = 1\nhorizon = 30.0\nchunk = 16\nout = "{out}"\n""")
+    _one_line_error(capsys, ["verify", str(cfg)], "references['case2'].bounds:", "at t = ")
+    assert not out.exists()
+
+
 def test_bounds_report_of_a_controller_that_is_nan_everywhere(tmp_path, capsys):
     """Right shapes, no finite value: the brackets are [-inf, inf] (UNKNOWN, exit 0) and the
     text report prints them (it raised on the JSON's "inf" strings)."""

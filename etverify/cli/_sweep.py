@@ -124,17 +124,25 @@ def _run(args, with_bounds: bool) -> int:
     if (args.distributed or args.coordinator is not None or args.num_processes is not None
             or args.process_id is not None):
         cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id)
-    resolve_problem(cfg)  # every input error before anything is written
+    problem, reference = resolve_problem(cfg)  # every input error before anything is written
     compile_cache_dir()
     bounds = None
+    # the trajectory set over the sweep's own phases and horizon (every premise check of a
+    # run on the same W as the trajectories)
+    w = {"phases": (cfg.phase_lo, cfg.phase_hi), "horizon": cfg.horizon} \
+        if cfg.reference_set == "trajectory" else {}
     if with_bounds:
+        from etverify.cli._bounds import reference_set_from
+        from etverify.problem._check import check_reference_box
+
+        spec = reference_set_from(cfg.reference_set, **w)
+        # (A3) at the bound stage's reference times, before any chunk is simulated
+        check_reference_box(problem, reference, float(spec.phases[0]),
+                            float(spec.phases[1]) + float(spec.horizon))
+
         def bounds(problem, reference, R):
             from etverify.cli._bounds import compute_bounds
 
-            # the trajectory set over the sweep's own phases and horizon (every premise
-            # check of a run on the same W as the trajectories)
-            w = {"phases": (cfg.phase_lo, cfg.phase_hi), "horizon": cfg.horizon} \
-                if cfg.reference_set == "trajectory" else {}
             return compute_bounds(problem, reference, R, reference_set=cfg.reference_set,
                                   rtol=cfg.bounds_rtol, **w)
     try:
