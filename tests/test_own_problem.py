@@ -198,8 +198,10 @@ def test_bounds_report_of_a_controller_that_is_nan_everywhere(tmp_path, capsys):
     out = capsys.readouterr().out.splitlines()
     row = next(line.split() for line in out if line.strip().startswith("L1 "))
     assert row[1:3] == ["-inf", "inf"], out
+    assert any("no finite value at any sampled point" in line for line in out), out
     o = json.loads(out[-1])
     assert o["verdict"] == UNKNOWN and o["L_certified"][0] == "inf"
+    assert o["undecided"][0]["reason"].startswith("no finite value")
 
 
 def test_toml_lo_of_the_wrong_length_names_lo(tmp_path, capsys):

@@ -58,9 +58,9 @@ def lipschitz_claim_verdict(problem, reference, R_lo: float, R_hi: float, *,
     ``L_claimed (1 + ROUNDING_RTOL) >= L_certified`` component-wise, else UNKNOWN.
     ``evidence``: ``radii``, ``statuses``, ``reference_set`` (its description),
     ``rounding_rtol``, ``per_radius`` (``L_sampled``, ``L_certified``, ``L_claimed``) and
-    ``undecided`` (``R``, ``component``, ``sampled``, ``certified``, ``claimed`` of each
-    component left open); ``bracket``: ``(L_sampled, L_certified)`` at the deciding radius
-    (the first falsified, else the first undecided, else ``R_hi``).
+    ``undecided`` (``R``, ``component``, ``sampled``, ``certified``, ``claimed`` and
+    ``reason`` of each component left open); ``bracket``: ``(L_sampled, L_certified)`` at
+    the deciding radius (the first falsified, else the first undecided, else ``R_hi``).
     """
     R_lo, R_hi = float(R_lo), float(R_hi)
     if not (np.isfinite(R_lo) and np.isfinite(R_hi) and 0 < R_lo <= R_hi):
@@ -265,7 +265,10 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
     undecided = [] if pair is not None else [
         {"R": bracket.R, "component": j + 1, "coordinate": names[j],
          "sampled": float(bracket.sampled[j]), "certified": float(bracket.certified[j]),
-         "claimed": float(claimed[j])} for j in np.nonzero(~ok)[0]]
+         "claimed": float(claimed[j]),
+         "reason": "undecided within the budget" if np.isfinite(bracket.sampled[j]) else
+         "no finite value at any sampled point of S(R): the problem's functions are NaN or "
+         "infinite there"} for j in np.nonzero(~ok)[0]]
     evidence = {"R": bracket.R, "set": bracket.cover.to_dict(),
                 "reference_set": bracket.cover.describe_w(),
                 "L_sampled": bracket.sampled, "L_certified": bracket.certified,

@@ -217,10 +217,12 @@ def _report(out: dict) -> str:
                  f"{st.count(VERIFIED)} of {len(st)} radii verified in "
                  f"[{out['verdict_over_radii']['radii'][0]:.4g}, {out['R']:.4g}])")
     for u in out.get("undecided", []):
+        reason = u.get("reason", "undecided within the budget")
+        if reason.startswith("undecided"):
+            reason += f" of {out['budget_s']:g} s"
         lines.append(f"  UNKNOWN at R = {u['R']:.6g}, component L{u['component']} "
                      f"({u['coordinate']}): bracket [sampled {u['sampled']:.15g}, certified "
-                     f"{u['certified']:.15g}] against claim {u['claimed']:.15g} (undecided "
-                     f"within the budget of {out['budget_s']:g} s)")
+                     f"{u['certified']:.15g}] against claim {u['claimed']:.15g} ({reason})")
     if out.get("counterexample"):
         ce = out["counterexample"]
         comp = "pair" if ce.get("component") is None else \
