@@ -186,6 +186,7 @@ def test_verify_past_the_case2_box_is_refused_before_anything_is_written(tmp_pat
     assert not out.exists()
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # nor numpy warnings on the way
 def test_bounds_report_of_a_controller_that_is_nan_everywhere(tmp_path, capsys):
     """Right shapes, no finite value: the brackets are [-inf, inf] (UNKNOWN, exit 0) and the
     text report prints them (it raised on the JSON's "inf" strings)."""

@@ -110,6 +110,10 @@ def _stalled(history, goal, max_boxes: int) -> bool:
     return bool(np.all(need > np.log(max_boxes)))
 
 
+# The bookkeeping handles infinite bounds and samples with np.where (a problem that is NaN or
+# infinite somewhere gives -inf samples and inf enclosures); both branches are computed, so
+# inf - inf is evaluated where it is then discarded: not worth a warning.
+@np.errstate(invalid="ignore")
 def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: float = 1e-12,
                      max_boxes: int = 400_000, chunk: int = CHUNK, extra_points=None,
                      max_active: int = 5_000, weights=None, project=None, targets=None,
