@@ -173,6 +173,18 @@ def test_a_reference_leaving_its_box_is_named_with_the_time(tmp_path, capsys, bo
     assert (np.cos(t) > 0.5) if box == "bounds" else (-np.cos(t) < -0.99), t
 
 
+def test_a_reference_that_turns_nan_is_not_in_its_box(tmp_path, capsys):
+    path = tmp_path / "nanref.py"
+    path.write_text("import dataclasses\nimport jax.numpy as jnp\n"
+                    "from etverify.problem.spring import SPRING, CASE1\n"
+                    "def initial(p):\n    xd, w, m = CASE1.initial(p)\n"
+                    "    return xd * jnp.where(p > 0.5, jnp.nan, 1.0), w, m\n"
+                    "ref = dataclasses.replace(CASE1, initial=initial)\n"
+                    "P = dataclasses.replace(SPRING, references={'c': ref})\n")
+    _one_line_error(capsys, ["bounds", "--problem", f"{path}:P", "--radii", "1"],
+                    "references['c'].bounds:", "= nan at t = ")
+
+
 def test_verify_past_the_case2_box_is_refused_before_anything_is_written(tmp_path, capsys):
     """The spring's Case II box holds for reference times up to 2 pi + 20 s (its xd1
     drifts): a 30 s verify is refused at once, not after simulating its chunks."""

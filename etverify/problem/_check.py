@@ -122,9 +122,9 @@ def check_problem_functions(problem) -> None:
 
 def _first_outside(values: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     """``(sample, component)`` of the first value outside ``[lo, hi]`` beyond a pad of
-    ``1e-9 (1 + |value|)`` (the float evaluation's rounding), or None."""
+    ``1e-9 (1 + |value|)`` (the float evaluation's rounding), or not finite; or None."""
     pad = 1e-9 * (1.0 + np.abs(values))
-    bad = (values < lo - pad) | (values > hi + pad)
+    bad = ~np.isfinite(values) | (values < lo - pad) | (values > hi + pad)
     if not np.any(bad):
         return None
     i, j = np.argwhere(bad)[0]
