@@ -140,6 +140,45 @@ def test_builtin_configs_parse():
         assert np.all((phases >= 0) & (phases < 2 * np.pi))
 
 
+def test_a_problem_file_beside_the_config_is_found_from_another_folder(tmp_path,
+                                                                       monkeypatch):
+    """``name = "mine.py:P"`` is read relative to the working directory, and, where no such
+    file is there, relative to the config's folder (the path is rewritten to one that
+    exists, for the summary and the replay commands)."""
+    from etverify.sweep import resolve_problem
+
+    sub = tmp_path / "exp"
+    sub.mkdir()
+    (sub / "mine.py").write_text("from etverify.problem.spring import make_spring\n"
+                                 "P = make_spring(r=0.02, name='mine')\n")
+    (sub / "c.toml").write_text(textwrap.dedent("""\
+        [problem]
+        name = "mine.py:P"
+        reference = "case1"
+        [initial_states]
+        sampling = "uniform"
+        lo = [4.0, -1.0]
+        hi = [5.0, 0.0]
+        [phases]
+        sampling = "grid"
+        lo = 0.0
+        hi = 1.0
+        [sweep]
+        n = 4
+        seed = 1
+        horizon = 1.0
+        """))
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config("exp/c.toml")
+    assert Path(cfg.problem.rsplit(":", 1)[0]).resolve() == (sub / "mine.py").resolve()
+    problem, _ = resolve_problem(cfg)
+    assert problem.name == "mine" and problem.r == 0.02
+    # a file of that name in the working directory wins
+    (tmp_path / "mine.py").write_text("from etverify.problem.spring import make_spring\n"
+                                      "P = make_spring(r=0.03, name='here')\n")
+    assert load_config("exp/c.toml").problem == "mine.py:P"
+
+
 def test_sampling_rules():
     grid = config_from_dict({"problem": {"name": "spring", "reference": "case1"},
                              "initial_states": {"sampling": "grid", "lo": [0.0, 1.0],

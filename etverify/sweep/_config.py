@@ -14,6 +14,7 @@ import math
 import os
 import tomllib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -307,7 +308,23 @@ def load_config(path: str | os.PathLike, overrides: dict | None = None) -> Sweep
         raise InputError("CONFIG", "a readable TOML file", f"{path}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError("CONFIG", "a well-formed TOML file", f"{path}: {exc}") from None
+    _problem_file_beside(data, Path(path).parent)
     return config_from_dict(data, overrides)
+
+
+def _problem_file_beside(data: dict, folder: Path) -> None:
+    """A ``problem.name = "file.py:NAME"`` that names no file from the working directory but
+    one beside the config is read as that one (the path is rewritten, so that replay
+    commands and the summary name a file that exists); the working directory wins where
+    both exist."""
+    name = data.get("problem", {}).get("name") if isinstance(data.get("problem"), dict) \
+        else None
+    if not isinstance(name, str) or ":" not in name:
+        return
+    file_part, attr = name.rsplit(":", 1)
+    if file_part.endswith(".py") and not Path(file_part).is_file() \
+            and (folder / file_part).is_file():
+        data["problem"]["name"] = f"{folder / file_part}:{attr}"
 
 
 def resolve_problem(cfg: SweepConfig):
