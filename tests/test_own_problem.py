@@ -125,6 +125,9 @@ _SHAPE_FAULTS = {  # a spring variant with one function of the wrong shape -> fi
         ("references['c'].dynamics", "(1,)"),
     "references={'c': dataclasses.replace(CASE1, exo_output=lambda w, m: w)}":
         ("references['c'].exo_output", "(2,)"),
+    "references={}": ("references", "at least one Reference"),
+    "references={'c': 'case1'}": ("references['c']", "str"),
+    "lipschitz=lambda R: -jnp.ones(5) * (1 + R)": ("lipschitz", "finite values >= 0"),
 }
 
 
@@ -132,7 +135,8 @@ _SHAPE_FAULTS = {  # a spring variant with one function of the wrong shape -> fi
 def test_a_function_of_the_wrong_shape_is_named_before_anything_runs(tmp_path, capsys, change):
     """Each function of a user's problem is traced abstractly at load time: a wrong output
     shape (one the engine would broadcast silently, e.g. a scalar control for two inputs) or
-    a Python branch on a value is a one-line error naming the field, exit 2."""
+    a Python branch on a value is a one-line error naming the field, exit 2; so are a
+    problem without references or with a non-Reference, and a negative claimed L(r)."""
     path = tmp_path / "faulty.py"
     path.write_text("import dataclasses\nimport jax.numpy as jnp\n"
                     "from etverify.problem.spring import SPRING, CASE1\n"

@@ -71,7 +71,7 @@ from etverify.engine._schedule import (
     _slow_phase,
 )
 from etverify.errors import InputError
-from etverify.problem._check import check_problem_functions
+from etverify.problem._check import check_claim_values, check_problem_functions
 from etverify.problem._types import Problem, Reference
 
 
@@ -249,6 +249,7 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     """
     require_x64()
     check_problem_functions(problem)  # a problem built in code, not loaded: the same check
+    check_claim_values(problem)
     config = (EngineConfig() if config is None else config).validated()
     if isinstance(reference, str):
         reference = problem.reference(reference)

@@ -175,3 +175,19 @@ def check_reference_box(problem, reference, t_lo: float, t_hi: float,
         return True
 
     kernel("reference_box_checked", reference, problem.n, t_lo, t_hi, build=build)
+
+
+def check_claim_values(problem) -> None:
+    """Raise :class:`InputError` unless the claimed ``L(R)`` is finite and ``>= 0`` at
+    ``R = r`` (eqn:lip_gamma: a negative component would make the trigger's weighted error
+    negative, so that it never fires). Evaluated, so called where JAX runs anyway (the
+    engine), not at load; once per problem object."""
+    def build():
+        with jax.ensure_compile_time_eval():
+            L = np.asarray(problem.lipschitz(jnp.float64(problem.r)), np.float64)
+        if not (np.all(np.isfinite(L)) and np.all(L >= 0)):
+            raise InputError("lipschitz", "finite values >= 0 (eqn:lip_gamma)",
+                             f"L(r = {problem.r:g}) = {L.tolist()}")
+        return True
+
+    kernel("checked_claim", problem, build=build)

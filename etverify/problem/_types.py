@@ -172,7 +172,12 @@ def validate_problem(problem: Problem) -> None:
     x0 = np.asarray(problem.x0, dtype=np.float64)
     if x0.shape != (problem.n,):
         raise InputError("x0", f"{problem.n} numbers", x0.tolist())
+    if not problem.references:
+        raise InputError("references", "at least one Reference (name -> Reference)", {})
     for name, ref in problem.references.items():
+        if not isinstance(ref, Reference):
+            raise InputError(f"references[{name!r}]", "an etverify.Reference",
+                             type(ref).__name__)
         lo, hi = (np.asarray(b, dtype=np.float64) for b in ref.bounds)
         if lo.shape != (problem.n + problem.q,) or hi.shape != lo.shape or np.any(lo > hi):
             raise InputError(f"references[{name!r}].bounds",
