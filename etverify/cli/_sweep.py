@@ -146,7 +146,9 @@ def _run(args, with_bounds: bool) -> int:
             return compute_bounds(problem, reference, R, reference_set=cfg.reference_set,
                                   rtol=cfg.bounds_rtol, **w)
     try:
-        result = run_sweep(cfg, quiet=args.quiet, max_chunks=args.max_chunks, bounds=bounds,
+        # the problem loaded above (a user's file is not executed, nor checked, a second time)
+        result = run_sweep(cfg, problem=problem, reference=reference, quiet=args.quiet,
+                           max_chunks=args.max_chunks, bounds=bounds,
                            cluster=cluster)
     except ChunkLimitReached:
         print(f"etverify {args.command}: stopped after {args.max_chunks} new chunks; re-run "

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
+from etverify._config import require_x64
 from etverify.errors import InputError
 
 _OWN_DIRS = (Path(jax.__file__).resolve().parent, Path(__file__).resolve().parents[1])
@@ -41,17 +42,16 @@ def _abstract(field: str, signature: str, fn, *args):
     """``jax.eval_shape(fn, *args)``, or an InputError naming ``field`` and the failure."""
     try:
         return jax.eval_shape(fn, *args)
-    except _TRACE_ERRORS as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise InputError(field, f"a JAX-traceable function {signature} (no Python if, while, "
-                         "float() or int() on array values: use jnp.where)",
-                         f"{_where(exc)}{type(exc).__name__}: {first}") from None
     except InputError:
         raise
     except Exception as exc:  # noqa: BLE001 - any failure inside the user's function
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise InputError(field, f"a function {signature}",
-                         f"{_where(exc)}{type(exc).__name__}: {first}") from None
+        lines = str(exc).strip().splitlines()
+        got = f"{_where(exc)}{type(exc).__name__}: {lines[0] if lines else ''}"
+        if isinstance(exc, _TRACE_ERRORS):
+            raise InputError(field, f"a JAX-traceable function {signature} (no Python if, "
+                             "while, float() or int() on array values: use jnp.where)",
+                             got) from None
+        raise InputError(field, f"a function {signature}", got) from None
 
 
 def _one_array(field: str, signature: str, out, shape: tuple):
@@ -67,9 +67,9 @@ def _one_array(field: str, signature: str, out, shape: tuple):
 def _check(problem) -> bool:
     n, m, q = problem.n, problem.m, problem.q
     dxi = 2 * n + q
-    for name, value in (("n", n), ("m", m), ("q", q)):
-        if not (isinstance(value, (int, np.integer)) and value >= (0 if name == "q" else 1)):
-            raise InputError(name, "an integer >= " + ("0" if name == "q" else "1"), value)
+    for name, value, least in (("n", n, 1), ("m", m, 1), ("q", q, 0)):
+        if not (isinstance(value, (int, np.integer)) and value >= least):
+            raise InputError(name, f"an integer >= {least}", value)
 
     def expect(field, signature, shape, fn, *args):
         _one_array(field, signature, _abstract(field, signature, fn, *args), shape)
@@ -114,8 +114,6 @@ def _check(problem) -> bool:
 def check_problem_functions(problem) -> None:
     """Raise :class:`InputError` where a function of ``problem`` does not trace to the
     documented shapes (docs/own-problem.md, section 1); checked once per problem object."""
-    from etverify._config import require_x64
-
     require_x64()
     kernel("checked_shapes", problem, build=lambda: _check(problem))
 
@@ -142,8 +140,6 @@ def check_reference_box(problem, reference, t_lo: float, t_hi: float,
     the dwell time, at most ``max_samples`` times) must lie in the boxes: a sample outside
     is a counterexample to the claim, named with its time. Sampling cannot prove the claim;
     checked once per reference and time range."""
-    from etverify._config import require_x64
-
     require_x64()
     t_lo, t_hi = float(t_lo), float(t_hi)
 
