@@ -394,3 +394,47 @@ def test_second_order_bound_only_for_a_smooth_closed_loop():
 
     assert not _Model(SPRING.replace(plant=remat_friction), ref).smooth
     assert not _Model(SPRING.replace(plant=peak), ref).smooth
+
+
+def test_lipschitz_premise_decides_within_rounding_as_bounds_does():
+    """An exact claim (``|d/dxt (-2 xt - sin x)| <= 3``, attained at ``cos x = 1``) is certified a
+    few ulps above itself. ``bounds`` calls that VERIFIED within ROUNDING_RTOL at every radius;
+    certify's premise used to leave every cell of ``[r, R0_max]`` uncovered (UNKNOWN) and now
+    decides the same way, with the decrease checked for sigma that much larger."""
+    import dataclasses
+
+    from etverify.bounds import ROUNDING_RTOL
+    from etverify.certify import _premises
+
+    base = integrator_problem()
+    exact = dataclasses.replace(
+        base, controller=lambda xi: -2.0 * xi[:1] - jnp.sin(xi[:1] + xi[1:2]),
+        lipschitz=lambda R: jnp.stack([3.0 + 0.0 * R, 1.0 + 0.0 * R, 0.0 * R]))
+    ref = exact.reference("still")
+    lip = _premises.lipschitz_premise(exact, ref, float(exact.r), 1.0)
+    top = lip.evidence["L_certified"][-1][0]
+    assert 3.0 < top <= 3.0 * (1 + ROUNDING_RTOL)  # the case: above the claim, within rounding
+    assert lip.status == "VERIFIED" and lip.evidence["uncovered_cells"] == []
+    # a claim below the sup by more than rounding is still not covered
+    low = dataclasses.replace(exact, lipschitz=lambda R: jnp.stack(
+        [3.0 * (1 - 1e-9) + 0.0 * R, 1.0 + 0.0 * R, 0.0 * R]))
+    assert _premises.lipschitz_premise(low, ref, float(low.r), 1.0).status != "VERIFIED"
+
+
+def test_zero_bound_with_jumps_says_a_jump_fires_the_trigger():
+    """For the one-state triangle-wave file, ``L_v J_v = 1`` reaches the threshold ``2 s`` below
+    ``||xt|| = 0.5``: a certify box there gets the note that explains ``T = 0``; a box of larger
+    errors (threshold 2 s >= 1.8 > 1) does not."""
+    from pathlib import Path
+
+    from etverify.certify._search import _jump_fires_note
+    from etverify.problem import load_problem
+
+    p = load_problem(f"{Path(__file__).parent / 'user_problems' / 'scalar_jump.py'}:SCALAR")
+    ref = p.reference("triangle")
+    cap = np.asarray(p.lipschitz(jnp.float64(1.0)))
+    note = _jump_fires_note(p, ref, cap, np.array([-0.525]), np.array([-0.46]))
+    assert note is not None and "0.46" in note and "L_v^T J_v = 1" in note
+    assert _jump_fires_note(p, ref, cap, np.array([0.9]), np.array([1.0])) is None
+    # a box straddling 0: its smallest norm is r, where the threshold is 2 r
+    assert "0.01" in _jump_fires_note(p, ref, cap, np.array([-0.1]), np.array([0.1]))

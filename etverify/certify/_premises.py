@@ -6,7 +6,10 @@ A certificate is only as good as these two:
 - **L(R).** The trigger eqn:trig_con uses ``L_i = L(||xt(t_i)||)`` with ``||xt(t_i)||`` in
   ``[r, R0_max]``; eqn:Vdot needs ``L(R)`` to satisfy eqn:lip_gamma on ``S(R)`` for every such
   ``R``. :func:`lipschitz_premise` is the ONE place that calls the bound module's verdict
-  (:func:`etverify.bounds.check_lipschitz_claim`) for it.
+  (:func:`etverify.bounds.check_lipschitz_claim`) for it. It decides as ``bounds`` does:
+  a claim within ``ROUNDING_RTOL`` (relative) of the certified sup is VERIFIED (an exact
+  claim is certified a few ulps above itself); the decrease below is then checked with
+  ``sigma (1 + ROUNDING_RTOL)``, which covers an ``L`` that much larger.
 - **Decrease.** With the trigger holding ``beta L_i^T |e| <= sigma alpha3`` between events,
   eqn:Vdot_asymp gives ``Vdot <= dV/dxt G(xi) + sigma alpha3(||xt||)``. So ``V`` does not increase
   while ``||xt|| >= r`` (the step of Lemma lem:bounded that bounds the event states by
@@ -43,6 +46,7 @@ import numpy as np
 
 from etverify.bounds._interpreter import EXPECTED_FAILURES, natural_inclusion
 from etverify.bounds._interval_ops import Interval
+from etverify.bounds._lipschitz_verdict import ROUNDING_RTOL
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, worst
 
 LIPSCHITZ = "L(R) eqn:lip_gamma on S(R), R in [r, R0_max]"
@@ -82,7 +86,10 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
             done[float(R)] = (np.asarray(part.evidence["L_certified"], np.float64), rtol, part)
 
     def claim_lo(a, b):
-        return np.asarray(claim_I(Interval(float(a), float(b))).lower, np.float64)
+        # within rounding, as `bounds` decides (ROUNDING_RTOL): the decrease premise is
+        # checked with sigma (1 + ROUNDING_RTOL), which covers an L that large (_decrease_fn)
+        lo_ = np.asarray(claim_I(Interval(float(a), float(b))).lower, np.float64)
+        return lo_ * (1 + ROUNDING_RTOL)
 
     def cancelled():
         return cancel is not None and cancel.is_set()
@@ -121,7 +128,8 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
                 "statuses": [done[R][2].status for R in Rs],
                 "L_certified": [done[R][0].tolist() for R in Rs],
                 "L_claimed": [np.asarray(done[R][2].evidence["L_claimed"]).tolist() for R in Rs],
-                "uncovered_cells": [[float(a), float(b)] for a, b in uncovered]}
+                "uncovered_cells": [[float(a), float(b)] for a, b in uncovered],
+                "rounding_rtol": ROUNDING_RTOL}
     if out_of_time:
         evidence["stopped"] = "the budget was spent (raise --budget)"
     return Verdict(UNKNOWN if uncovered else VERIFIED, LIPSCHITZ, evidence)
@@ -130,7 +138,9 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
 def _decrease_fn(problem, reference):
     """``D_sigma(y)``, ``y = [xt, xd, w, mode]`` (module docstring)."""
     n = problem.n
-    sigma = float(problem.sigma)
+    # A claimed L VERIFIED within rounding may be below the true Lipschitz vector by the
+    # factor 1 + ROUNDING_RTOL; the trigger's margin then covers sigma that much larger.
+    sigma = float(problem.sigma) * (1 + ROUNDING_RTOL)
     lyap = problem.lyapunov
 
     def D(y):

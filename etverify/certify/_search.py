@@ -379,6 +379,10 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         covers += (f"; events at jumps of v included (a jump adds at most J_v = "
                    f"{reference.jump_size:g} to |e_v|; jumps >= T_v = {reference.dwell_time:.4g} "
                    f"s apart)")
+    if reference.has_jumps and float(Ts[i]) == 0.0:
+        jump_note = _jump_fires_note(problem, reference, L0_cap, X_lo[i], X_hi[i])
+        if jump_note:
+            notes.append(jump_note)
     premises = ("the claimed L(R) satisfies eqn:lip_gamma on S(R) for R <= R0_max "
                 "(etverify bounds checks it)",
                 "V, alpha1..alpha3, beta satisfy (A1) and eqn:beta for the continuous loop",
@@ -392,6 +396,28 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         V_bar=V_bar, R0_max=R0_max, L0_cap=L0_cap, policy=policy, covers=covers,
         premises=premises, notes=tuple(notes), premise_verdicts=premise_verdicts,
         guarantee=guarantee)
+
+
+def _jump_fires_note(problem, reference, L0_cap, xt_lo, xt_hi) -> str | None:
+    """Why a bound is 0 with jumps, where that is the reason: on the deciding box a single jump
+    of ``v`` (``L_v^T J_v``, ``L_v`` capped by ``L_0``) reaches the trigger's threshold
+    ``sigma alpha3(s) / beta(s)`` at an end of the box's norm range (events need ``s >= r``),
+    so an event at a jump may follow the previous event at once (float evaluation: an
+    explanation, not a bound)."""
+    xt_lo, xt_hi = np.asarray(xt_lo, np.float64), np.asarray(xt_hi, np.float64)
+    nearest = np.where((xt_lo <= 0) & (xt_hi >= 0), 0.0, np.minimum(abs(xt_lo), abs(xt_hi)))
+    ends = (max(float(np.linalg.norm(nearest)), float(problem.r)),
+            float(np.linalg.norm(np.maximum(abs(xt_lo), abs(xt_hi)))))
+    lyap = problem.lyapunov
+    s, threshold = min(((e, float(problem.sigma * lyap.alpha3(e) / lyap.beta(e))) for e in ends),
+                       key=lambda p: p[1])
+    jump = float(np.sum(np.asarray(L0_cap, np.float64)[2 * problem.n:])) * reference.jump_size
+    if not jump >= threshold:
+        return None
+    return (f"T = 0: at ||xt|| = {s:.4g} a single jump of v (L_v^T J_v = {jump:.4g}) "
+            f"reaches the trigger's threshold sigma alpha3 / beta ({threshold:.4g} there), so "
+            f"an event fired at a jump can follow the previous event at once; a smaller jump "
+            f"J_v or a larger r (etverify bounds: r_min of Theorem 3) keeps every gap > 0")
 
 
 # What the PETC period does not cover (docs/certify.md, "PETC").
