@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -200,6 +201,53 @@ def test_verify_past_the_case2_box_is_refused_before_anything_is_written(tmp_pat
 [sweep]\nn = 16\nseed = 1\nhorizon = 30.0\nchunk = 16\nout = "{out}"\n""")
     _one_line_error(capsys, ["verify", str(cfg)], "references['case2'].bounds:", "at t = ")
     assert not out.exists()
+
+
+_SCALAR_JUMP = Path(__file__).parent / "user_problems" / "scalar_jump.py"
+
+
+@pytest.mark.parametrize("old,new,field,got", [
+    ("    jump_size=1.0,\n", "", "jump_size", "v jumps by 1 at t in"),  # J_v = 0 by default
+    ("jump_size=1.0", "jump_size=0.9", "jump_size", "v jumps by 1 at t in"),
+    ("    dwell_time=math.pi,\n", "", "dwell_time", "inf, but v jumps at t in"),
+    ("dwell_time=math.pi", "dwell_time=4.0", "dwell_time", "4, but v jumps at t in")])
+def test_jump_claims_are_sampled_where_certify_builds_on_them(tmp_path, capsys, old, new,
+                                                              field, got):
+    """(A5)'s ``jump_size`` and ``dwell_time`` are claims certify's bound adds up (``J_v`` per
+    jump, ``floor(T / T_v) + 1`` jumps): a triangle-wave reference whose ``v = +-0.5`` jumps
+    by 1 every pi s, with ``jump_size`` left out (0: certify then gave 0.0109 s, where a jump
+    can fire the trigger at once) or too small, or ``dwell_time`` left out (inf) or too long,
+    is refused naming the field and the sampled jump."""
+    text = _SCALAR_JUMP.read_text()
+    assert old in text
+    path = tmp_path / "jumps.py"
+    path.write_text(text.replace(old, new))
+    err = _one_line_error(capsys, ["certify", "--problem", f"{path}:SCALAR", "--x0-box=-1:1",
+                                   "--phases", "0:0.1", "--horizon", "8"],
+                          f"references['triangle'].{field}:", got)
+    t = float(err.split("at t in [")[1].split(",")[0])
+    assert abs(t / math.pi - round(t / math.pi)) * math.pi <= 0.011  # a switch: t = k pi
+
+
+def test_jump_claims_that_hold_pass_the_sample():
+    from etverify.problem import load_problem
+    from etverify.problem._check import check_reference_box
+    from etverify.problem.spring import SPRING
+
+    check_reference_box(SPRING, SPRING.reference("case2"), 0.0, 2 * math.pi + 20.0)
+    scalar = load_problem(f"{_SCALAR_JUMP}:SCALAR")
+    check_reference_box(scalar, scalar.reference("triangle"), 0.0, 20.0)
+
+
+@pytest.mark.parametrize("change,field", [
+    ("next_mode=None", "next_mode"), ("switch=None", "switch"), ("jump_size=-0.1", "jump_size"),
+    ("jump_size=float('nan')", "jump_size"), ("dwell_time=0.0", "dwell_time")])
+def test_jump_data_out_of_range_is_named(tmp_path, capsys, change, field):
+    path = tmp_path / "badjump.py"
+    path.write_text("import dataclasses\nfrom etverify.problem.spring import SPRING, CASE2\n"
+                    f"P = dataclasses.replace(SPRING, references={{'c': dataclasses.replace("
+                    f"CASE2, {change})}})\n")
+    _one_line_error(capsys, ["simulate", "--problem", f"{path}:P"], f"references['c'].{field}:")
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")  # nor numpy warnings on the way

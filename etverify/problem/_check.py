@@ -150,11 +150,13 @@ def check_reference_box(problem, reference, t_lo: float, t_hi: float,
 
         def states(theta):
             xd, w, mode = reference.initial(theta)
-            return jnp.concatenate([xd, reference.exo_output(w, mode)]), w
+            return jnp.concatenate([xd, reference.exo_output(w, mode)]), w, mode
 
-        xv, w = (np.asarray(a) for a in jax.jit(jax.vmap(states))(jnp.asarray(t)))
+        xv, w, mode = (np.asarray(a) for a in jax.jit(jax.vmap(states))(jnp.asarray(t)))
         name = next((k for k, v in problem.references.items() if v is reference),
                     reference.name)
+        if reference.has_jumps:
+            _check_jumps(reference, f"references[{name!r}]", t, w, mode)
         for values, box, field, label in (
                 (xv, reference.bounds, "bounds", "[xd; v]"),
                 (w, reference.exo_bounds, "exo_bounds", "w")):
@@ -171,6 +173,43 @@ def check_reference_box(problem, reference, t_lo: float, t_hi: float,
         return True
 
     kernel("reference_box_checked", reference, problem.n, t_lo, t_hi, build=build)
+
+
+def _check_jumps(reference, field: str, t: np.ndarray, w: np.ndarray, mode: np.ndarray):
+    """(A5)'s claims against the sampled modes: each switch seen between two samples changes
+    ``v`` by at most ``jump_size`` in every component (``exo_output`` at the later sample's
+    ``w`` with the two modes: ``w`` is continuous), and two switches are no closer than
+    ``dwell_time`` (their sample intervals, ``t[a] .. t[b + 1]``, bound the gap from above).
+    ``certify`` adds ``J_v`` to ``|e_v|`` per jump and counts ``floor(T / T_v) + 1`` jumps
+    in a window of length ``T``: smaller claims would make its bound unsound."""
+    switches = np.nonzero(mode[1:] != mode[:-1])[0]
+    if not switches.size:
+        return
+    out = jax.jit(jax.vmap(reference.exo_output))
+    k = switches + 1
+    after = np.asarray(out(jnp.asarray(w[k]), jnp.asarray(mode[k])))
+    before = np.asarray(out(jnp.asarray(w[k]), jnp.asarray(mode[switches])))
+    jump = np.abs(after - before).max(axis=1)
+    claim = float(reference.jump_size)
+    worst = int(np.argmax(jump))
+    if not jump[worst] <= claim * (1 + 1e-9) + 1e-12:
+        raise InputError(
+            f"{field}.jump_size",
+            f"at least every jump of v (J_v of (A5), each component; sampled in "
+            f"[{t[0]:g}, {t[-1]:g}])",
+            f"{claim:g}, but v jumps by {jump[worst]:.9g} at t in "
+            f"[{t[switches[worst]]:.9g}, {t[k[worst]]:.9g}]")
+    if switches.size > 1:
+        gap_upper = t[switches[1:] + 1] - t[switches[:-1]]
+        i = int(np.argmin(gap_upper))
+        if gap_upper[i] < float(reference.dwell_time) * (1 - 1e-9):
+            raise InputError(
+                f"{field}.dwell_time",
+                f"at most the time between two jumps of v (T_v of (A5); sampled in "
+                f"[{t[0]:g}, {t[-1]:g}])",
+                f"{float(reference.dwell_time):g}, but v jumps at t in "
+                f"[{t[switches[i]]:.9g}, {t[switches[i] + 1]:.9g}] and in "
+                f"[{t[switches[i + 1]]:.9g}, {t[switches[i + 1] + 1]:.9g}]")
 
 
 def check_claim_values(problem) -> None:

@@ -24,6 +24,7 @@ new value (the input is right-continuous).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -182,6 +183,21 @@ def validate_problem(problem: Problem) -> None:
         if lo.shape != (problem.n + problem.q,) or hi.shape != lo.shape or np.any(lo > hi):
             raise InputError(f"references[{name!r}].bounds",
                              f"a box (lo, hi) of length n + q = {problem.n + problem.q}")
+        _validate_jumps(f"references[{name!r}]", ref)
+
+
+def _validate_jumps(field: str, ref: Reference) -> None:
+    """(A5)'s data: ``switch`` and ``next_mode`` together, ``jump_size >= 0`` finite,
+    ``dwell_time > 0`` (``inf`` for at most one jump)."""
+    if (ref.switch is None) != (ref.next_mode is None):
+        raise InputError(f"{field}.next_mode" if ref.next_mode is None else f"{field}.switch",
+                         "switch and next_mode both given (an input with jumps) or neither",
+                         "only one of them")
+    J, T = ref.jump_size, ref.dwell_time
+    if not (isinstance(J, (int, float)) and math.isfinite(J) and J >= 0):
+        raise InputError(f"{field}.jump_size", "a finite number >= 0 (J_v of (A5))", J)
+    if not (isinstance(T, (int, float)) and T > 0 and not math.isnan(T)):
+        raise InputError(f"{field}.dwell_time", "a number > 0 (T_v of (A5); inf: no repeat)", T)
 
 
 def parse_vector(text: str, length: int, field_name: str) -> np.ndarray:
