@@ -704,3 +704,27 @@ def test_reference_set_default_is_the_trajectory_set(tmp_path):
         path = write(tmp_path, BASE_TOML + f'\n[bounds]\nreference_set = "{kind}"\n',
                      f"{kind}.toml")
         assert load_config(path).reference_set == kind
+
+
+def test_ultimate_bound_exit_at_r1_is_within_the_locator_resolution(tmp_path):
+    """For a one-state problem ``r1 = r``: an exit from the r-ball (here after a jump of ``v``)
+    fires on the r1-sphere, and the located event, the state at its bracket's right end, reads
+    ~3e-11 past it (rate ~1 times event_tol 1e-10). That is within the locator's resolution:
+    UNKNOWN, not FALSIFIED. The same file without the feed-forward ``v`` in its controller
+    leaves the r-ball by the offset ``0.5 / k = 0.125``: FALSIFIED, with the trajectory."""
+    import dataclasses
+
+    path = Path(__file__).parent / "user_problems" / "scalar_jump.py"
+    problem = load_problem(f"{path}:SCALAR")
+    cfg = small(tmp_path, problem=f"{path}:SCALAR", reference="triangle", n=1, chunk=1,
+                x0_sampling="points", x0_lo=(), x0_hi=(), x0_points=((0.9040585374523695,),),
+                phase_lo=5.424156065963627, phase_hi=5.424156065963627, horizon=1.5)
+    b = run_sweep(cfg, problem=problem).summary["checks"]["b_ultimate_bound"]
+    ev = b["evidence"]
+    assert 0 < ev["xt_max_after_entry"] - ev["r1"] < ev["example"]["locator_resolution"]
+    assert b["status"] == UNKNOWN and "resolution" in ev["reason"]
+    no_feed_forward = dataclasses.replace(
+        problem, controller=lambda xi: problem.controller(xi) - xi[2:3])
+    b = run_sweep(dataclasses.replace(cfg, out=str(tmp_path / "offset")),
+                  problem=no_feed_forward).summary["checks"]["b_ultimate_bound"]
+    assert b["status"] == FALSIFIED and b["evidence"]["xt_max_after_entry"] > 0.1

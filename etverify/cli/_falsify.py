@@ -185,9 +185,13 @@ def format_result(o: dict) -> str:
         f"  shortest inter-event time {gap} (event {o['event_index']} at t = {t_ev})",
     ]
     if o["objective"] != "min-gap":
-        verdict = "EXCEEDS" if o["exceeds_threshold"] else "within"
-        lines.append(f"  {o['objective']}: {o['value']:.9g} ({verdict} the threshold "
-                     f"{o['threshold']:.9g}); best of the initial sample {o['initial_value']:.9g}")
+        # the excess too: a located event reads past r1 by up to event_tol times the rate of
+        # ||xt|| (where r1 = r an exit from the r-ball does), which simulation cannot resolve
+        verdict = (f"EXCEEDS the threshold {o['threshold']:.9g} by "
+                   f"{o['value'] - o['threshold']:.3g}" if o["exceeds_threshold"]
+                   else f"within the threshold {o['threshold']:.9g}")
+        lines.append(f"  {o['objective']}: {o['value']:.9g} ({verdict}); best of the initial "
+                     f"sample {o['initial_value']:.9g}")
     else:
         lines.append(f"  best of the initial sample {o['initial_value']:.9g} s")
     if o["flags"]:

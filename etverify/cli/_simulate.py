@@ -9,6 +9,13 @@ import numpy as np
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
 from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
 
+# What each early stop means and what to change (the engine's flags, EngineConfig).
+STOP_REASONS = {
+    "overflow": "the event buffer filled (raise --max-events)",
+    "diverged": "the state left the divergence bound 1e8 or became NaN/inf (the design or the "
+                "claimed L may be wrong)",
+    "truncated": "the loop's iteration cap was reached (events packed closer than the step)",
+}
 
 def register(subparsers):
     p = subparsers.add_parser(
@@ -120,7 +127,8 @@ def format_summary(s: dict) -> str:
         lines.append(f"  input jumps              {s['jumps']}")
     flags = [k for k in ("overflow", "diverged", "truncated") if s.get(k)]
     if flags:
-        lines.append(f"  WARNING: run stopped early ({', '.join(flags)}) at t = {s['t_end']:.6g} s")
+        lines.append(f"  WARNING: run stopped early ({', '.join(flags)}) at t = "
+                     f"{s['t_end']:.6g} s: " + "; ".join(STOP_REASONS[k] for k in flags))
     if "event_times" in s:
         lines.append("  event times: " + " ".join(f"{t:.9f}" for t in s["event_times"]))
     return "\n".join(lines)

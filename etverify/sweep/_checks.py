@@ -197,6 +197,16 @@ def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdi
                  "t_first_entry": float(res["t_first_entry"][i])}
         if locate is not None:
             extra.update(locate(i, r1))
+        if extra.pop("within_locator_resolution", False):
+            # the largest excess is an event point within the locator's resolution: every
+            # excess is at most that large, so none is resolved by the simulation
+            ev.update(within_tolerance=int(np.sum(fail | close)),
+                      reason=f"||xt|| exceeds r1 by at most {float(xt_max[i]) - r1:.3g}, at "
+                             f"located events, within the event locator's resolution "
+                             f"({extra['locator_resolution']:.3g}: the rate of ||xt|| times "
+                             f"event_tol)",
+                      example=_trajectory_evidence(cfg, x0s, phases, i, **extra))
+            return Verdict(UNKNOWN, name, ev, bracket)
         ev.update(violations=int(np.sum(fail)),
                   counterexample=_trajectory_evidence(cfg, x0s, phases, i, **extra))
         return Verdict(FALSIFIED, name, ev, bracket)
@@ -342,8 +352,19 @@ def locators(cfg, problem, reference, engine_cfg, x0s, phases):
         bad = np.nonzero((t > t_entry) & (xt > r1 * (1 + 1e-9)))[0]
         if not bad.size:
             return {"note": "the replay did not show the excursion at its trace points"}
+        # A located event is the state at the right end of its bracket (width event_tol),
+        # still under the old control: it reads past the true crossing by up to the rate of
+        # ||xt|| times event_tol. An exit from the r-ball fires at ||xt|| = r, and r = r1
+        # where alpha1 = alpha2 (V = c ||xt||^2, any V for n = 1): such an exit reads as an
+        # excess of that size, which the simulation cannot resolve.
+        prev = np.maximum(bad - 1, 0)
+        rate = np.abs(xt[bad] - xt[prev]) / np.maximum(t[bad] - t[prev], 1e-300)
+        resolution = 1e-9 * r1 + 2.0 * engine_cfg.event_tol * rate
+        unresolved = bool(np.all(is_ev[bad] & (xt[bad] - r1 <= resolution)))
         j = int(bad[0])
-        return {"violation_time": float(t[j]), "xt_at_violation": float(xt[j]),
+        return {"within_locator_resolution": unresolved,
+                "locator_resolution": float(np.max(resolution)),
+                "violation_time": float(t[j]), "xt_at_violation": float(xt[j]),
                 "event_index": int(np.sum(is_ev[:j + 1])) - 1,
                 "event_time": float(t[np.nonzero(is_ev[:j + 1])[0][-1]])
                 if np.any(is_ev[:j + 1]) else None}
