@@ -250,6 +250,36 @@ def test_jump_data_out_of_range_is_named(tmp_path, capsys, change, field):
     _one_line_error(capsys, ["simulate", "--problem", f"{path}:P"], f"references['c'].{field}:")
 
 
+@pytest.mark.parametrize("change,field,got", [
+    ("alpha1=lambda s: 2.0 * L.alpha1(s)", "alpha1", "> V(xt)"),  # above V on the minor axis
+    ("alpha2=lambda s: 0.5 * L.alpha2(s)", "alpha2", "> alpha2(||xt||)"),
+    ("alpha2_inv=lambda y: jnp.sqrt(y)", "alpha2_inv", "alpha2_inv(alpha2(s))")])
+@pytest.mark.parametrize("command", [
+    ["bounds", "--radii", "1"],
+    ["certify", "--x0-box=0.5,0.5:1,1", "--phases", "0:0.1", "--horizon", "1"]])
+def test_lyapunov_data_that_contradict_themselves_are_refused(tmp_path, capsys, change, field,
+                                                              got, command):
+    """The alphas are claims too: certify fills the ball alpha1^{-1}(V_bar) with its cover and
+    bounds builds the box of S(R) from mu(R) = alpha1^{-1}(alpha2(R)). The spring's data with
+    alpha1 doubled (then above V where P's small eigenvalue lies), alpha2 halved or a wrong
+    inverse are refused with the sampled xt, before any kernel."""
+    path = tmp_path / "alphas.py"
+    path.write_text("import dataclasses\nimport jax.numpy as jnp\n"
+                    "from etverify.problem.spring import SPRING\nL = SPRING.lyapunov\n"
+                    f"P = SPRING.replace(lyapunov=dataclasses.replace(L, {change}))\n")
+    err = _one_line_error(capsys, [command[0], "--problem", f"{path}:P", *command[1:]],
+                          f"lyapunov.{field}:", got, "at xt = [")
+    xt = np.array([float(v) for v in err.split("at xt = [")[1].split("]")[0].split(",")])
+    from etverify.problem.spring import SPRING
+
+    L = SPRING.lyapunov
+    s, V = np.linalg.norm(xt), float(xt @ L.P @ xt)
+    if field == "alpha1":  # the closed form: 2 lambda_min s^2 > xt^T P xt there
+        assert 2 * float(L.alpha1(s)) > V
+    elif field == "alpha2":
+        assert V > 0.5 * float(L.alpha2(s))
+
+
 @pytest.mark.filterwarnings("error::RuntimeWarning")  # nor numpy warnings on the way
 def test_bounds_report_of_a_controller_that_is_nan_everywhere(tmp_path, capsys):
     """Right shapes, no finite value: the brackets are [-inf, inf] (UNKNOWN, exit 0) and the

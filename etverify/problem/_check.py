@@ -212,6 +212,59 @@ def _check_jumps(reference, field: str, t: np.ndarray, w: np.ndarray, mode: np.n
                 f"[{t[switches[i + 1]]:.9g}, {t[switches[i + 1] + 1]:.9g}]")
 
 
+def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
+    """Raise :class:`InputError` where the Lyapunov data contradict themselves at a sampled
+    tracking error: ``alpha1(||xt||) <= V(xt) <= alpha2(||xt||)`` (A1) fails, or
+    ``alpha1_inv``, ``alpha2_inv`` do not invert ``alpha1``, ``alpha2`` (to 1e-6 relative).
+    ``bounds`` and ``certify`` build on them (the box of ``S(R)`` from ``mu(R)``, the ball
+    ``alpha1^{-1}(V_bar)`` that certify's cover of the event states fills): an ``alpha1``
+    above ``V`` shrinks that ball below the states it must hold. The norms are log-uniform in
+    ``[r / 100, R_max]``, the directions uniform, plus the axes and the diagonal at ``R_max``
+    (fixed seed). Sampling can only refute the data; checked once per problem and radius."""
+    require_x64()
+    R_max = float(R_max)
+
+    def build():
+        n, lyap = problem.n, problem.lyapunov
+        rng = np.random.default_rng(0)
+        lo = max(float(problem.r) * 1e-2, 1e-300)
+        hi = max(R_max, lo)
+        norms = np.exp(rng.uniform(np.log(lo), np.log(hi), samples))
+        dirs = rng.standard_normal((samples, n))
+        extra = np.concatenate([np.eye(n), -np.eye(n), np.ones((1, n)) / np.sqrt(n)])
+        dirs = np.concatenate([dirs / np.linalg.norm(dirs, axis=1, keepdims=True), extra])
+        norms = np.concatenate([norms, np.full(len(extra), hi)])
+        xt = dirs * norms[:, None]
+
+        def values(x):
+            s = jnp.sqrt(jnp.sum(x * x))
+            a1, a2 = lyap.alpha1(s), lyap.alpha2(s)
+            return (s, lyap.V(x), a1, a2, lyap.alpha1_inv(a1), lyap.alpha2_inv(a2))
+
+        s_, V, a1, a2, i1, i2 = (np.asarray(v, np.float64)
+                                 for v in jax.jit(jax.vmap(values))(jnp.asarray(xt)))
+        slack = 1e-9 * (np.abs(V) + 1e-300)
+        for field, bad, text in (
+                ("alpha1", ~(a1 <= V + slack), "alpha1(||xt||) = {a1:.9g} > V(xt) = {V:.9g}"),
+                ("alpha2", ~(V <= a2 + slack), "V(xt) = {V:.9g} > alpha2(||xt||) = {a2:.9g}"),
+                ("alpha1_inv", ~(np.abs(i1 - s_) <= 1e-6 * s_),
+                 "alpha1_inv(alpha1(s)) = {i1:.9g}, s = {s:.9g}"),
+                ("alpha2_inv", ~(np.abs(i2 - s_) <= 1e-6 * s_),
+                 "alpha2_inv(alpha2(s)) = {i2:.9g}, s = {s:.9g}")):
+            if np.any(bad):
+                k = int(np.argmax(bad))
+                got = text.format(a1=a1[k], a2=a2[k], V=V[k], i1=i1[k], i2=i2[k], s=s_[k])
+                raise InputError(
+                    f"lyapunov.{field}",
+                    "Lyapunov data with alpha1(||xt||) <= V(xt) <= alpha2(||xt||) and "
+                    f"alpha1_inv, alpha2_inv their inverses (A1; sampled for ||xt|| in "
+                    f"[{lo:.3g}, {hi:.3g}])",
+                    f"{got} at xt = [{', '.join(f'{v:.6g}' for v in xt[k])}]")
+        return True
+
+    kernel("lyapunov_sandwich_checked", problem, R_max, build=build)
+
+
 def check_claim_values(problem) -> None:
     """Raise :class:`InputError` unless the claimed ``L(R)`` is finite and ``>= 0`` at
     ``R = r`` (eqn:lip_gamma: a negative component would make the trigger's weighted error
