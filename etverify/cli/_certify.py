@@ -72,7 +72,9 @@ def register(subparsers):
                    help="L_i policy of the trigger (default adaptive, or the sweep's)")
     p.add_argument("--budget", type=positive_float("budget"), default=300.0,
                    help="wall-time budget in seconds of the branch and bound and of the "
-                   "premise checks beside it (default 300)")
+                   "premise checks beside it (default 300); every box of the first cover is "
+                   "evaluated once and a round in progress finishes, so a large cover (a "
+                   "region of many states, n >= 5) can take longer")
     p.add_argument("--rtol", type=positive_float("rtol"), default=0.04,
                    help="stop when the bound is within this fraction of the bound at box "
                    "centres (default 0.04)")
@@ -210,6 +212,7 @@ def run(args) -> int:
         "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
         "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
         "L0_cap": res.L0_cap.tolist(), "covers": res.covers, "notes": list(res.notes),
+        "budget": float(args.budget),
     }
     status = 1 if res.guarantee == "none" else 0
     out["trigger"] = {"rule": spec.rule, **spec.params(), "label": spec.label()}
@@ -460,6 +463,11 @@ def _report(o: dict) -> str:
         f"rounds, {o['boxes']} boxes, {o['seconds']:.1f} s",
         f"  covers: {o['covers']}",
     ]
+    if (o.get("budget") and o["seconds"] > 1.1 * o["budget"] and o["rounds"] == 0
+            and not o["converged"]):
+        lines.append(f"  (past the budget of {o['budget']:g} s: the first cover's boxes are each "
+                     "evaluated once, since the bound needs all of them; a smaller region "
+                     "gives a smaller cover)")
     for p in o["premises"]:
         lines.append(f"  premise {p['verdict']}: {p['name']}{_premise_detail(p)}")
     if "observed_min" in o:
