@@ -7,6 +7,7 @@ import io
 import json
 import math
 from contextlib import redirect_stdout
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -21,6 +22,7 @@ from etverify.certify._model import _Model
 from etverify.cli import main
 from etverify.engine import EngineConfig, simulate
 from etverify.errors import InputError
+from etverify.problem import load_problem
 from etverify.problem.spring import SPRING
 from tests.toy_problems import integrator_problem
 
@@ -438,3 +440,46 @@ def test_zero_bound_with_jumps_says_a_jump_fires_the_trigger():
     assert _jump_fires_note(p, ref, cap, np.array([0.9]), np.array([1.0])) is None
     # a box straddling 0: its smallest norm is r, where the threshold is 2 r
     assert "0.01" in _jump_fires_note(p, ref, cap, np.array([-0.1]), np.array([0.1]))
+
+
+_SCALAR_JUMP = Path(__file__).parent / "user_problems" / "scalar_jump.py"
+
+
+def _gaps_from(problem, region, N=128, seed=5):
+    """Simulated inter-event times ``t_{i+1} - t_i`` with ``t_i`` in ``[0, horizon]``."""
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(region.x0_lo, region.x0_hi, (N, problem.n))
+    ph = rng.uniform(region.phase_lo, region.phase_hi, N)
+    ro = simulate(problem, "triangle", x0, ph, EngineConfig(horizon=region.horizon + 0.5))
+    t = ro.event_times
+    gaps = np.diff(t, axis=1)
+    return gaps[np.isfinite(gaps) & (t[:, :-1] <= region.horizon)]
+
+
+def test_jumps_counted_only_in_windows_that_reach_a_switch():
+    """A jump adds ``J_v`` to ``|e_v|`` only in an inter-event window whose reference times can
+    hold a switch (the sampled switch brackets): the triangle wave's region of reference times
+    [0, 1.1] has none, so its bound is positive (it was 0: every box counted a jump, and
+    ``L_v J_v = 1`` fires the trigger below ``||xt|| = 0.5``), and below every simulated gap;
+    a region whose times hold the switch at pi keeps 0."""
+    p = load_problem(f"{_SCALAR_JUMP}:SCALAR")
+    quiet = C.Region(np.array([-1.0]), np.array([1.0]), 0.0, 0.1, 1.0)
+    res = C.certify(p, "triangle", quiet, budget_s=60, check_premises=False)
+    gaps = _gaps_from(p, quiet)
+    assert 0 < res.T_certified <= gaps.min(), (res.T_certified, gaps.min())
+    across = C.Region(np.array([-1.0]), np.array([1.0]), 2.9, 3.0, 0.5)
+    assert C.certify(p, "triangle", across, budget_s=60, check_premises=False).T_certified == 0
+
+
+@pytest.mark.slow
+def test_small_jumps_across_a_switch_sound_on_simulated_trajectories(tmp_path):
+    """Jumps of 0.008 (``L_v J_v`` below the threshold ``2 s >= 2 r = 0.02`` at every event
+    state) over reference times that hold a switch: a positive bound, below every simulated
+    gap (events at the jump included)."""
+    path = tmp_path / "small_jumps.py"
+    path.write_text(_SCALAR_JUMP.read_text().replace("AMP = 0.5", "AMP = 0.004"))
+    p = load_problem(f"{path}:SCALAR")
+    region = C.Region(np.array([0.2]), np.array([1.0]), 2.9, 3.0, 0.5)
+    res = C.certify(p, "triangle", region, budget_s=120, check_premises=False)
+    gaps = _gaps_from(p, region, N=512)
+    assert 0 < res.T_certified <= gaps.min(), (res.T_certified, gaps.min())

@@ -207,8 +207,8 @@ _SCALAR_JUMP = Path(__file__).parent / "user_problems" / "scalar_jump.py"
 
 
 @pytest.mark.parametrize("old,new,field,got", [
-    ("    jump_size=1.0,\n", "", "jump_size", "v jumps by 1 at t in"),  # J_v = 0 by default
-    ("jump_size=1.0", "jump_size=0.9", "jump_size", "v jumps by 1 at t in"),
+    ("    jump_size=2 * AMP,\n", "", "jump_size", "v jumps by 1 at t in"),  # J_v = 0: default
+    ("jump_size=2 * AMP", "jump_size=0.9", "jump_size", "v jumps by 1 at t in"),
     ("    dwell_time=math.pi,\n", "", "dwell_time", "inf, but v jumps at t in"),
     ("dwell_time=math.pi", "dwell_time=4.0", "dwell_time", "4, but v jumps at t in")])
 def test_jump_claims_are_sampled_where_certify_builds_on_them(tmp_path, capsys, old, new,

@@ -16,7 +16,7 @@ from etverify._cache import kernel
 from etverify.bounds import interval as iv
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
-from etverify.certify._event_set import _reference_cells
+from etverify.certify._event_set import _reference_cells, switches_in
 from etverify.certify._model import _Model
 from etverify.loop import StaticTrigger, next_L
 from etverify.loop._trigger import PeriodicTrigger
@@ -73,7 +73,7 @@ def _held_box(model: _Model, B: Interval, mode: Interval, T, carried=None):
 
 def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
                 jump_size: float, dwell_time: float, threshold_low: Callable,
-                rate_event=None, carried=None, held=None):
+                rate_event=None, carried=None, held=None, switches=None):
     """True where the trigger provably cannot hold at any ``tau`` in ``(0, T]`` after an event
     with state in ``B`` (coordinates ``z``) and ``L_i <= Lcap``.
 
@@ -86,7 +86,10 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
     at the start instead of ``e(0) = 0``. Then the held control lies within ``carried`` of
     ``gamma(xi(0))`` in each component (eqn:lip_gamma: ``|gamma(xi_i) - gamma(xi)| <=
     L_i^T |e|``) and ``L_i^T |e(tau)| <= carried + L_i^T tau sup_Z |xi'|``. ``held``: the
-    :func:`_held_box` of the same arguments, when the caller has it already."""
+    :func:`_held_box` of the same arguments, when the caller has it already. ``switches``:
+    an upper bound of the switches of the input in the window's reference times
+    (:func:`etverify.certify._event_set.switches_in`); at most ``floor(T / T_v) + 1`` jumps
+    are counted either way."""
     n, r = problem.n, float(problem.r)
     U, Z, ok = _held_box(model, B, mode, T, carried) if held is None else held
     rate = model.xi_dot(Z, U, mode).magnitude()
@@ -107,6 +110,8 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
         e_mag = jnp.where(jnp.isfinite(taylor), jnp.minimum(e_mag, taylor), e_mag)
     if jump_size > 0:
         k = jnp.floor(T / dwell_time) + 1.0
+        if switches is not None:  # no switch in the window's reference times: no jump
+            k = jnp.minimum(k, switches)
         e_mag = e_mag.at[2 * n:].add(iv.round_up(k * jump_size * (1.0 + 4 * iv.EPS)))
     lhs = iv.round_up(jnp.sum(Lcap * e_mag) * (1.0 + (len(Lcap) + 4) * iv.EPS))
     if carried is not None:
@@ -223,10 +228,14 @@ class BoxParams(NamedTuple):
     table: ThresholdTable
     ceiling: ThresholdCeiling | None = None  # PETC's checked threshold (the period bound)
     L_floor: jnp.ndarray | None = None  # PETC: a lower bound of every L_i (of L(r))
+    switches: tuple | None = None  # the input's switch brackets (_event_set.switch_brackets)
+
+
+T_MAX = 10.0  # the longest T the per-box bisection tries (seconds)
 
 
 def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: int = 22,
-                  T_min: float = 1e-9, T_max: float = 10.0, sigma_check: float | None = None):
+                  T_min: float = 1e-9, T_max: float = T_MAX, sigma_check: float | None = None):
     """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, params) -> T`` for a batch of boxes: the largest
     ``T`` (bisection in ``log T`` over ``[T_min, T_max]``) certified by :func:`_no_trigger`;
     0 where even ``T_min`` is not.
@@ -245,7 +254,7 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
     jump = float(reference.jump_size) if reference.has_jumps else 0.0
     dwell = float(reference.dwell_time) if reference.has_jumps else math.inf
 
-    def one(xlo, xhi, rlo, rhi, p: BoxParams):
+    def one(xlo, xhi, rlo, rhi, tlo, thi, p: BoxParams):
         B = Interval(jnp.concatenate([xlo, rlo]), jnp.concatenate([xhi, rhi]))
         mode = Interval(p.mode_lo, p.mode_hi)
         s = iv.norm2(Interval(xlo, xhi))
@@ -278,8 +287,10 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
                                       threshold_low, None, carried, held))
         else:
             def ok_at(T):
+                # an event at reference time theta in [tlo, thi]: its window [theta, theta + T]
+                k = None if p.switches is None else switches_in(p.switches, tlo, thi + T)
                 return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell,
-                                   threshold_low, rate_event)
+                                   threshold_low, rate_event, switches=k)
 
         lo_l, hi_l = jnp.log(T_min), jnp.log(T_max)
 
@@ -296,7 +307,8 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
     @jax.jit
     def batch(xlo, xhi, th_lo, th_hi, params: BoxParams):
         rlo, rhi = _reference_cells(reference, n, params.rate, th_lo, th_hi)
-        return jax.vmap(one, in_axes=(0, 0, 0, 0, None))(xlo, xhi, rlo, rhi, params)
+        return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, None))(xlo, xhi, rlo, rhi, th_lo, th_hi,
+                                                              params)
 
     return batch
 

@@ -54,6 +54,36 @@ def mode_hull(reference, lo: float, hi: float, spacing: float = 1e-3) -> Interva
     return Interval(jnp.float64(modes.min()), jnp.float64(modes.max()))
 
 
+def switch_brackets(reference, lo: float, hi: float, spacing: float = 1e-3):
+    """Sample intervals ``[t_k, t_{k+1}]`` in which the exosystem's mode changes, over the
+    reference times ``[lo, hi]``, padded with ``+inf`` to a power of two (one compilation for
+    many regions); None for an input without jumps. Sampled as :func:`mode_hull` is, at most
+    a quarter of the dwell time apart, so no two switches share an interval and every switch
+    in ``[lo, hi]`` lies in one of them ((A5)'s dwell time is sampled too:
+    etverify.problem._check)."""
+    if not reference.has_jumps:
+        return None
+    spacing = min(spacing, 0.25 * reference.dwell_time)
+    t = np.linspace(lo, hi, int(np.ceil((hi - lo) / spacing)) + 2)
+    modes = np.asarray(jax.jit(jax.vmap(lambda p: reference.initial(p)[2]))(jnp.asarray(t)))
+    k = np.nonzero(modes[1:] != modes[:-1])[0]
+    size = max(8, 1 << int(np.ceil(np.log2(max(len(k), 1)))))
+    b_lo = np.full(size, np.inf)
+    b_hi = np.full(size, np.inf)
+    b_lo[:len(k)], b_hi[:len(k)] = t[k], t[k + 1]
+    return jnp.asarray(b_lo), jnp.asarray(b_hi), jnp.float64(t[-1])
+
+
+def switches_in(brackets, a, b):
+    """An upper bound of the number of switches at reference times in ``[a, b]``: the sample
+    intervals of :func:`switch_brackets` that meet it (sorted, disjoint), or ``inf`` past the
+    sampled range."""
+    b_lo, b_hi, end = brackets
+    count = (jnp.searchsorted(b_lo, b, side="right")
+             - jnp.searchsorted(b_hi, a, side="left")).astype(jnp.float64)
+    return jnp.where(b <= end, jnp.maximum(count, 0.0), jnp.inf)
+
+
 def _reference_cells(reference, n: int, rate: np.ndarray, th_lo, th_hi):
     """Enclosure of ``[xd; w]`` at reference times in ``[th_lo, th_hi]`` (per cell).
 

@@ -19,7 +19,8 @@ every inter-event time ``t_{i+1} - t_i`` with ``t_i`` in ``[0, horizon]`` is at 
    control held at ``gamma(xi(t_i))`` (``xi(t_i)`` in ``B``) is enclosed over ``[0, T]`` by an
    interval Picard iteration (a box ``Z`` with ``B + [0, T] F(Z) subset Z`` contains every
    solution). Then ``|e_j(tau)| <= tau sup_Z |xi_j'|`` (mean value theorem; plus ``k J_v`` on
-   the input's components for the at most ``k = floor(T / T_v) + 1`` jumps in the window) and
+   the input's components for the at most ``k = floor(T / T_v) + 1`` jumps in the window, and
+   none where the window's reference times meet no sampled switch) and
    ``||xt(tau)||`` lies in the norm range of ``Z``. If ``sup L^T |e| < inf sigma alpha3 / beta``
    over that range (or ``||xt|| < r`` throughout), the trigger cannot hold in ``(0, T]``: the
    next event is at least ``T`` later. The largest such ``T`` is found by bisection.
@@ -55,6 +56,7 @@ from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet
 from etverify.certify import _premises
 from etverify.certify._box import (
+    T_MAX,
     BoxParams,
     _box_T,
     _kernels,
@@ -67,6 +69,7 @@ from etverify.certify._event_set import (
     _reference_cells,
     _reference_rate_bound,
     mode_hull,
+    switch_brackets,
 )
 from etverify.certify._region import _CHUNK, CertifyResult, Region
 from etverify.errors import InputError
@@ -208,12 +211,19 @@ def _event_set_data(problem, reference, region: Region):
     return kernels, mode_I, rate, V_bar, R0_max, L0_cap
 
 
+def _switches(reference, region: Region):
+    """The input's switch brackets over the reference times an inter-event window of a
+    region's event can reach: ``[phi_lo, phi_hi + horizon + T_MAX]`` (None without jumps)."""
+    return switch_brackets(reference, region.phase_lo,
+                           region.phase_hi + region.horizon + T_MAX)
+
+
 def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
-                L_floor=None) -> BoxParams:
+                L_floor=None, switches=None) -> BoxParams:
     """Step 2's runtime data from step 1's (:func:`_event_set_data`): the threshold table up
     to ``4 rho`` (``rho``: :func:`_sublevel_radius`), PETC's ``ceiling`` and ``L_floor``."""
     return BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
-                     threshold_table(problem, 4.0 * rho), ceiling, L_floor)
+                     threshold_table(problem, 4.0 * rho), ceiling, L_floor, switches)
 
 
 def point_bounds(problem, reference, region: Region, xt, theta, *,
@@ -234,7 +244,8 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     if len(theta) != len(xt):
         raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
     _, mode_I, rate, V_bar, _, L0_cap = _event_set_data(problem, reference, region)
-    params = _box_params(problem, mode_I, rate, L0_cap, _sublevel_radius(problem, V_bar))
+    params = _box_params(problem, mode_I, rate, L0_cap, _sublevel_radius(problem, V_bar),
+                         switches=_switches(reference, region))
     box_T = _box_T(problem, reference, policy)
     return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
 
@@ -295,7 +306,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     # L_i >= L(r) (nearest-rounded L(||xt||) at ||xt|| >= r: a relative 1e-9 below covers it)
     L_floor = (jnp.asarray(np.asarray(kernels.model.lipschitz(Interval(r, r)).lower)
                            * (1.0 - 1e-9)) if sigma_check is not None else None)
-    params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor)
+    params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
+                         _switches(reference, region))
     keep = _keep_fn(problem, reference, V_bar)
     box_T = _box_T(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))

@@ -43,6 +43,7 @@ from etverify.certify._search import (
     _event_set_data,
     _keep_fn,
     _sublevel_radius,
+    _switches,
     first_cover,
 )
 from etverify.errors import InputError
@@ -149,7 +150,7 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
                            R0_max, rate, mode_I, reference_set=w_set) if check_premises else None
 
     # T_lower: certify's per-box bound on each cell.
-    params = _box_params(problem, mode_I, rate, L0_cap, rho)
+    params = _box_params(problem, mode_I, rate, L0_cap, rho, switches=_switches(reference, region))
     box_T = _box_T(problem, reference, policy)
     (T_lower,) = _chunks(lambda *a: (box_T(*a, params),), (C.xt_lo, C.xt_hi, C.time_lo,
                                                            C.time_hi))

@@ -14,6 +14,7 @@ from etverify.problem import Problem, Reference
 from etverify.problem._lyapunov import quadratic_lyapunov
 
 a, k = 0.5, 4.0
+AMP = 0.5  # v = +-AMP: jumps of 2 AMP (tests make them smaller)
 
 
 def plant(x, u):
@@ -35,7 +36,7 @@ def initial(phase):
     phase = jnp.asarray(phase, jnp.float64)
     period = 2 * math.pi
     rem = phase - jnp.floor(phase / period) * period
-    xd = jnp.where(rem <= math.pi, 0.5 * rem, 0.5 * (period - rem))
+    xd = jnp.where(rem <= math.pi, AMP * rem, AMP * (period - rem))
     w0 = jnp.stack([jnp.sin(phase), jnp.cos(phase)])
     mode = jnp.where(rem < math.pi, 1.0, -1.0)
     return jnp.reshape(xd, (1,)), w0, mode
@@ -43,16 +44,16 @@ def initial(phase):
 
 REF = Reference(
     name="triangle",
-    description="xd' = 0.5 sign(sin t)",
+    description="xd' = AMP sign(sin t)",
     dynamics=lambda xd, v: v,
     exo_dynamics=lambda w: jnp.stack([w[1], -w[0]]),
-    exo_output=lambda w, mode: jnp.reshape(0.5 * mode, (1,)),
+    exo_output=lambda w, mode: jnp.reshape(AMP * mode, (1,)),
     initial=initial,
-    bounds=(np.array([0.0, -0.5]), np.array([math.pi / 2, 0.5])),
+    bounds=(np.array([0.0, -AMP]), np.array([AMP * math.pi, AMP])),
     exo_bounds=(np.array([-1.0, -1.0]), np.array([1.0, 1.0])),
     switch=lambda w, mode: -mode * w[0],
     next_mode=lambda w, mode: -mode,
-    jump_size=1.0,
+    jump_size=2 * AMP,
     dwell_time=math.pi,
 )
 
