@@ -197,3 +197,25 @@ def test_cli_falsify_bad_input(argv, field, capsys):
     assert code == 2
     err = capsys.readouterr().err
     assert field in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_falsify_excess_of_r1_within_the_locator_resolution(tmp_path):
+    """The one-state triangle wave has ``r1 = r``: its exits from the r-ball read ~5e-11 past r1
+    at located events, below the locator's resolution, so ``max-xt-after-entry`` does not call
+    them an excess (as sweep check (b) does not); without the feed-forward ``v`` the offset
+    0.125 EXCEEDS."""
+    from pathlib import Path
+
+    path = Path(__file__).parent / "user_problems" / "scalar_jump.py"
+    argv = ["falsify", "--x0-box=-1:1", "--phases", "2:6", "--horizon", "3", "--budget", "1",
+            "--batch", "32", "--objective", "max-xt-after-entry", "--json", "--quiet"]
+    rc, o = _cli_json(argv + ["--problem", f"{path}:SCALAR"])
+    assert rc == 0 and o["value"] > o["threshold"]  # the located exit reads past r1 = r
+    assert o["within_locator_resolution"] and o["exceeds_threshold"] is False
+    assert o["value"] - o["threshold"] <= o["locator_resolution"]
+    offset = tmp_path / "offset.py"
+    offset.write_text(path.read_text().replace("    return -k * xt + v - a * x - jnp.sin(x)",
+                                               "    return -k * xt - a * x - jnp.sin(x)"))
+    rc, o = _cli_json(argv + ["--problem", f"{offset}:SCALAR"])
+    assert o["exceeds_threshold"] is True and o["value"] > 0.1
+    assert o["within_locator_resolution"] is False

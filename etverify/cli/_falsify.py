@@ -134,10 +134,30 @@ def run(args) -> int:
     if show is not None and sys.stderr.isatty():
         print(file=sys.stderr)
     out = result_json(args, problem, reference, region, config.L_policy, res)
+    if out["exceeds_threshold"] and args.objective == "max-xt-after-entry":
+        out.update(_excess_resolution(problem, reference, config, region, res))
     if not args.json:
         print(format_result(out))
     print(json.dumps(out))
     return 0
+
+
+def _excess_resolution(problem, reference, config, region, res) -> dict:
+    """Whether the witness's excess over ``r1`` is resolved by the simulation (sweep check
+    (b)'s rule, etverify.sweep._checks.locators): an excess only at located events and within
+    twice ``event_tol`` times the rate of ``||xt||`` there is not (``r1 = r`` makes every exit
+    from the r-ball read so)."""
+    from etverify.sweep._checks import locators
+
+    locate_bound, _ = locators(None, problem, reference,
+                               config._replace(horizon=float(region.horizon)),
+                               np.asarray([res.x0], np.float64),
+                               np.asarray([res.phase], np.float64))
+    found = locate_bound(0, float(problem.r1))
+    unresolved = bool(found.get("within_locator_resolution", False))
+    return {"exceeds_threshold": not unresolved,
+            "within_locator_resolution": unresolved,
+            "locator_resolution": found.get("locator_resolution")}
 
 
 def result_json(args, problem, reference, region, policy: str, res) -> dict:
@@ -185,11 +205,16 @@ def format_result(o: dict) -> str:
         f"  shortest inter-event time {gap} (event {o['event_index']} at t = {t_ev})",
     ]
     if o["objective"] != "min-gap":
-        # the excess too: a located event reads past r1 by up to event_tol times the rate of
-        # ||xt|| (where r1 = r an exit from the r-ball does), which simulation cannot resolve
-        verdict = (f"EXCEEDS the threshold {o['threshold']:.9g} by "
-                   f"{o['value'] - o['threshold']:.3g}" if o["exceeds_threshold"]
-                   else f"within the threshold {o['threshold']:.9g}")
+        # the excess too, and whether the simulation resolves it (_excess_resolution)
+        if o.get("within_locator_resolution"):
+            verdict = (f"above the threshold {o['threshold']:.9g} by "
+                       f"{o['value'] - o['threshold']:.3g}, within the event locator's "
+                       f"resolution {o['locator_resolution']:.3g}: not resolved")
+        elif o["exceeds_threshold"]:
+            verdict = (f"EXCEEDS the threshold {o['threshold']:.9g} by "
+                       f"{o['value'] - o['threshold']:.3g}")
+        else:
+            verdict = f"within the threshold {o['threshold']:.9g}"
         lines.append(f"  {o['objective']}: {o['value']:.9g} ({verdict}); best of the initial "
                      f"sample {o['initial_value']:.9g}")
     else:
