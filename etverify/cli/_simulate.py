@@ -17,6 +17,7 @@ STOP_REASONS = {
     "truncated": "the loop's iteration cap was reached (events packed closer than the step)",
 }
 
+
 def register(subparsers):
     p = subparsers.add_parser(
         "simulate", help="simulate one trajectory and print its event statistics",
