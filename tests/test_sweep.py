@@ -728,3 +728,33 @@ def test_ultimate_bound_exit_at_r1_is_within_the_locator_resolution(tmp_path):
     b = run_sweep(dataclasses.replace(cfg, out=str(tmp_path / "offset")),
                   problem=no_feed_forward).summary["checks"]["b_ultimate_bound"]
     assert b["status"] == FALSIFIED and b["evidence"]["xt_max_after_entry"] > 0.1
+
+
+def test_config_without_a_reference_takes_the_problems_first(tmp_path, capsys):
+    """As every command does: a config with no ``[problem] reference`` sweeps the problem's first
+    reference (the one-state file's ``triangle``, which ``case1``, the field's old default,
+    is not), and the summary and the replay commands name it."""
+    path = Path(__file__).parent / "user_problems" / "scalar_jump.py"
+    cfg = write(tmp_path, f"""
+        [problem]
+        name = "{path}:SCALAR"
+        [initial_states]
+        sampling = "uniform"
+        lo = [-1.0]
+        hi = [1.0]
+        [phases]
+        sampling = "grid"
+        lo = 0.0
+        hi = 1.0
+        [sweep]
+        n = 2
+        seed = 1
+        horizon = 0.5
+        """)
+    out = tmp_path / "out"
+    code, _, err = run_cli(capsys, "sweep", cfg, "--out", out, "--quiet", "--no-T", "--json")
+    assert code in (0, 1), err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["reference"] == "triangle"
+    assert summary["problem"]["reference"] == "triangle"
+    assert "--reference triangle" in json.dumps(summary["checks"])

@@ -111,7 +111,7 @@ def _run(args, with_bounds: bool) -> int:
     import json
 
     from etverify.sweep._cluster import connect_cluster
-    from etverify.sweep._config import load_config, resolve_problem
+    from etverify.sweep._config import load_config, resolve_problem, with_default_reference
     from etverify.sweep._pipeline import run_sweep
     from etverify.sweep._runner import ChunkLimitReached
     from etverify.verdicts import FALSIFIED
@@ -125,6 +125,7 @@ def _run(args, with_bounds: bool) -> int:
             or args.process_id is not None):
         cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id)
     problem, reference = resolve_problem(cfg)  # every input error before anything is written
+    cfg = with_default_reference(cfg, problem)
     compile_cache_dir()
     bounds = None
     # the trajectory set over the sweep's own phases and horizon (every premise check of a

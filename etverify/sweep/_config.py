@@ -35,8 +35,9 @@ class SweepConfig:
     """A resolved sweep (see ``experiments/case1.toml`` for the TOML layout).
 
     **Arguments:**
-    - ``problem``, ``reference``; ``sigma``, ``r``, ``gain``: design overrides (None: the
-      problem's own values).
+    - ``problem``, ``reference`` (a TOML file without ``[problem] reference``: the problem's
+      first, filled in once the problem is loaded); ``sigma``, ``r``, ``gain``: design
+      overrides (None: the problem's own values).
     - ``n``: trajectories; ``seed``: the sampling seed.
     - ``x0_sampling``: ``"uniform"`` (iid in the box ``x0_lo..x0_hi``), ``"grid"`` (the tensor
       grid with ``k`` points per axis, ``k**n == N``, endpoints included) or ``"list"`` (rows
@@ -150,8 +151,11 @@ _TOML = {
 _TRIGGER_PARAMS = {"eta_rate": "eta_rate", "theta": "theta", "trigger_period": "period",
                    "trigger_sigma_check": "sigma_check"}
 # Keys a config file must give (the rest default).
-REQUIRED = (("problem", "name"), ("problem", "reference"), ("initial_states", "sampling"),
+REQUIRED = (("problem", "name"), ("initial_states", "sampling"),
             ("phases", "sampling"), ("sweep", "n"), ("sweep", "seed"))
+# A config without [problem] reference takes the problem's first, as every command does; it is
+# written into the config once the problem is loaded (with_default_reference).
+FIRST_REFERENCE = ""
 
 
 def _convert(key: str, kind: str, value: Any):
@@ -213,6 +217,7 @@ def config_from_dict(data: dict, overrides: dict | None = None) -> SweepConfig:
     for table, key in REQUIRED:
         if key not in data.get(table, {}):
             raise InputError(f"{table}.{key}", "a value (the key is missing)")
+    values.setdefault("reference", FIRST_REFERENCE)
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     if "trigger" in overrides and overrides["trigger"] != values.get("trigger", "static"):
         # --trigger names another rule than the file's [trigger] table: the table's
@@ -339,11 +344,18 @@ def resolve_problem(cfg: SweepConfig):
             exc.field, "problem.name" if exc.field in ("problem", "spec") else exc.field)
         raise InputError(field_, exc.accepted, exc.got) from None
     try:
-        reference = problem.reference(cfg.reference)
+        reference = problem.reference(with_default_reference(cfg, problem).reference)
     except InputError as exc:
         raise InputError("problem.reference", exc.accepted, exc.got) from None
     check_dims(cfg, problem)
     return problem, reference
+
+
+def with_default_reference(cfg: SweepConfig, problem) -> SweepConfig:
+    """``cfg`` with the problem's first reference where the config names none."""
+    if cfg.reference != FIRST_REFERENCE:
+        return cfg
+    return dataclasses.replace(cfg, reference=next(iter(problem.references)))
 
 
 def check_dims(cfg: SweepConfig, problem) -> None:

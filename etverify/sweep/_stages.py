@@ -47,6 +47,7 @@ from etverify.sweep._config import (
     resolve_problem,
     sample_indices,
     sample_initial_states,
+    with_default_reference,
 )
 from etverify.sweep._report import FORMAT
 from etverify.sweep._runner import (
@@ -162,7 +163,8 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
     if problem is None:
         problem, ref_named = resolve_problem(cfg)
         reference = reference or ref_named
-    elif reference is None:
+    cfg = with_default_reference(cfg, problem)  # the summary and replays name it
+    if reference is None:
         reference = problem.reference(cfg.reference)
     check_dims(cfg, problem)
     engine_cfg = cfg.trigger_spec().engine(EngineConfig(
