@@ -91,3 +91,14 @@ def combine(verdicts: Iterable[Verdict], check: str = "") -> Verdict:
 def jsonable(x: Any) -> Any:
     """Public alias of the JSON conversion used by :meth:`Verdict.to_dict`."""
     return _jsonable(x)
+
+
+def from_jsonable(x: Any) -> Any:
+    """``x`` with the strings that :func:`jsonable` writes for non-finite floats read back, so
+    that a report can format them (a controller NaN on ``S(R)`` gives inf brackets; a sampled
+    sup over an empty sample is ``-inf``)."""
+    if isinstance(x, dict):
+        return {k: from_jsonable(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [from_jsonable(v) for v in x]
+    return float(x) if x in ("inf", "-inf", "nan") else x

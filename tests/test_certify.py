@@ -483,3 +483,13 @@ def test_small_jumps_across_a_switch_sound_on_simulated_trajectories(tmp_path):
     res = C.certify(p, "triangle", region, budget_s=120, check_premises=False)
     gaps = _gaps_from(p, region, N=512)
     assert 0 < res.T_certified <= gaps.min(), (res.T_certified, gaps.min())
+
+
+def test_premise_detail_formats_an_empty_sample():
+    """The decrease premise's sampled sup over an empty sample is -inf, written "-inf" in the
+    JSON (r = 10 makes {V <= V_bar, ||xt|| >= r} the sphere, which random points miss); the
+    text report raised ValueError formatting it."""
+    from etverify.cli._certify import _premise_detail
+
+    p = {"evidence": {"sup_sampled": "-inf", "sup_certified": -0.003, "boxes": 7}}
+    assert _premise_detail(p) == "; sup in [-inf, -0.003] (7 boxes)"

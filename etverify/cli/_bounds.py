@@ -39,7 +39,7 @@ from etverify.bounds._theorems import (
 )
 from etverify.errors import InputError
 from etverify.problem._loader import load_problem
-from etverify.verdicts import FALSIFIED, VERIFIED, jsonable
+from etverify.verdicts import FALSIFIED, VERIFIED, from_jsonable, jsonable
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -189,18 +189,8 @@ def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", ra
     return jsonable(out)
 
 
-def _as_numbers(x):
-    """``x`` with the strings that :func:`jsonable` writes for non-finite floats read back, so
-    that the report formats them (a controller that is NaN on ``S(R)`` gives inf brackets)."""
-    if isinstance(x, dict):
-        return {k: _as_numbers(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_as_numbers(v) for v in x]
-    return float(x) if x in ("inf", "-inf", "nan") else x
-
-
 def _report(out: dict) -> str:
-    out = _as_numbers(out)
+    out = from_jsonable(out)
     names = [f"L{j + 1}" for j in range(len(out["L_claimed"]))]
     lines = [f"bounds: problem {out['problem']}, reference {out['reference']}, R = {out['R']:.6g}",
              f"  reference set W: {out['reference_set']['description']}",

@@ -42,6 +42,7 @@ from etverify.cli._main import add_problem_arguments, positive_float, problem_fr
 from etverify.cli._progress import progress_printer
 from etverify.errors import InputError
 from etverify.sweep._trigger import USES, add_trigger_arguments, spec_from_args, trigger_spec
+from etverify.verdicts import from_jsonable
 
 DEFAULT_BOX = (-5.0, 5.0)  # the built-in sweep region, experiments/case1.toml and case2.toml
 DEFAULT_PHASES = (0.0, 2 * math.pi)
@@ -465,9 +466,9 @@ def _report(o: dict) -> str:
     ]
     if (o.get("budget") and o["seconds"] > 1.1 * o["budget"] and o["rounds"] == 0
             and not o["converged"]):
-        lines.append(f"  (past the budget of {o['budget']:g} s: the first cover's boxes are each "
-                     "evaluated once, since the bound needs all of them; a smaller region "
-                     "gives a smaller cover)")
+        lines.append(f"  (past the budget of {o['budget']:g} s: compiling the kernels and "
+                     f"evaluating each of the first cover's {o['boxes']} boxes once come "
+                     "first, since the bound needs all of them)")
     for p in o["premises"]:
         lines.append(f"  premise {p['verdict']}: {p['name']}{_premise_detail(p)}")
     if "observed_min" in o:
@@ -511,7 +512,7 @@ def _bound_line(o: dict, xt: str, b: dict) -> str:
 
 
 def _premise_detail(p: dict) -> str:
-    ev = p["evidence"]
+    ev = from_jsonable(p["evidence"])  # "-inf": no sampled point in the set
     stopped = f"; stopped: {ev['stopped']}" if ev.get("stopped") else ""
     if "sup_certified" in ev:
         return (f"; sup in [{ev['sup_sampled']:.4g}, {ev['sup_certified']:.4g}] "
