@@ -186,3 +186,20 @@ def test_report_cell_names_the_set_and_the_undecided_bracket():
     assert "ball d = 2" in cell and "L2 (xt2)" in cell and "[28.1, 28.3] vs claim 28.2" in cell
     b = {"verdict": "VERIFIED", "R": 1.5, "rounding_rtol": 1e-12, "reference_set": None}
     assert "within rounding 1e-12" in _lclaim_evidence(b)
+
+
+def test_cli_bounds_takes_the_design_overrides(capsys):
+    """``bounds`` takes ``--sigma``, ``--r`` and ``--gain`` as every command does (the theorems'
+    constants depend on them): the report's constants are those of the overridden design, and
+    values out of range are one-line errors."""
+    import json
+
+    from etverify.cli._main import main
+
+    assert main(["bounds", "--r", "0.03", "--sigma", "0.9", "--radii", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["constants"]["r"] == 0.03
+    for argv, field in ((["--r", "0"], "r:"), (["--sigma", "1.5"], "sigma:"),
+                        (["--gain", "1,1"], "gain:")):
+        assert main(["bounds", *argv]) == 2
+        assert field in capsys.readouterr().err

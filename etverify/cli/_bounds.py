@@ -37,8 +37,8 @@ from etverify.bounds._theorems import (
     theorem2_T,
     theorem3_T,
 )
+from etverify.cli._main import add_problem_arguments, problem_from_args
 from etverify.errors import InputError
-from etverify.problem._loader import load_problem
 from etverify.verdicts import FALSIFIED, VERIFIED, from_jsonable, jsonable
 
 
@@ -50,8 +50,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         description="Certified L(R) of eqn:lip_gamma with its verdict, the constants of the "
         "proofs of Theorems 1-3 and their inter-execution time bounds.",
     )
-    p.add_argument("--problem", default="spring", help="built-in name or path/to/file.py:NAME")
-    p.add_argument("--reference", default=None, help="reference name (default: the first)")
+    add_problem_arguments(p)  # --problem, --reference and the design overrides --sigma, --r,
+    # --gain, as in every command (the theorems' constants depend on r and sigma)
     p.add_argument("--R", type=float, default=None,
                    help="radius of S(R) (default: ||xt(0)|| of the problem's initial state)")
     p.add_argument("--reference-set", default="trajectory", choices=REFERENCE_SETS,
@@ -249,9 +249,7 @@ def _report(out: dict) -> str:
 def run_bounds(args) -> int:
     """Run ``bounds`` for parsed arguments; prints the report and the JSON line; returns 1
     when the verdict is FALSIFIED, else 0."""
-    problem = load_problem(args.problem)
-    ref_name = args.reference if args.reference is not None else next(iter(problem.references))
-    reference = problem.reference(ref_name)
+    problem, reference = problem_from_args(args)
     if args.R is not None and not (np.isfinite(args.R) and args.R > 0):
         raise InputError("--R", "a finite number > 0", args.R)
     if getattr(args, "rtol", 1e-2) is not None and not (0 < args.rtol < 1):
