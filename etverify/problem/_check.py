@@ -11,6 +11,7 @@ the field, the shapes expected and what came back, or the user's line that faile
 
 from __future__ import annotations
 
+import math
 import traceback
 from pathlib import Path
 
@@ -220,12 +221,16 @@ def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
     ``alpha1^{-1}(V_bar)`` that certify's cover of the event states fills): an ``alpha1``
     above ``V`` shrinks that ball below the states it must hold. The norms are log-uniform in
     ``[r / 100, R_max]``, the directions uniform, plus the axes and the diagonal at ``R_max``
-    (fixed seed). Sampling can only refute the data; checked once per problem and radius."""
+    (fixed seed). Sampling can only refute the data. ``R_max`` is rounded up to a power of two
+    (the alphas are global claims, so a wider range checks more) and the evaluation is jitted
+    once per problem: ``bounds`` asks at a dozen radii, which then cost a few ms each."""
     require_x64()
     R_max = float(R_max)
+    if R_max > 0 and math.isfinite(R_max):
+        R_max = 2.0 ** math.ceil(math.log2(R_max))
 
     def build():
-        n, lyap = problem.n, problem.lyapunov
+        n = problem.n
         rng = np.random.default_rng(0)
         lo = max(float(problem.r) * 1e-2, 1e-300)
         hi = max(R_max, lo)
@@ -235,14 +240,8 @@ def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
         dirs = np.concatenate([dirs / np.linalg.norm(dirs, axis=1, keepdims=True), extra])
         norms = np.concatenate([norms, np.full(len(extra), hi)])
         xt = dirs * norms[:, None]
-
-        def values(x):
-            s = jnp.sqrt(jnp.sum(x * x))
-            a1, a2 = lyap.alpha1(s), lyap.alpha2(s)
-            return (s, lyap.V(x), a1, a2, lyap.alpha1_inv(a1), lyap.alpha2_inv(a2))
-
         s_, V, a1, a2, i1, i2 = (np.asarray(v, np.float64)
-                                 for v in jax.jit(jax.vmap(values))(jnp.asarray(xt)))
+                                 for v in _lyapunov_values(problem)(jnp.asarray(xt)))
         slack = 1e-9 * (np.abs(V) + 1e-300)
         for field, bad, text in (
                 ("alpha1", ~(a1 <= V + slack), "alpha1(||xt||) = {a1:.9g} > V(xt) = {V:.9g}"),
@@ -263,6 +262,19 @@ def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
         return True
 
     kernel("lyapunov_sandwich_checked", problem, R_max, build=build)
+
+
+def _lyapunov_values(problem):
+    """Jitted ``xt (batch, n) -> (||xt||, V, alpha1, alpha2, alpha1_inv(alpha1),
+    alpha2_inv(alpha2))``, built once per problem (every sample has the same shape)."""
+    lyap = problem.lyapunov
+
+    def values(x):
+        s = jnp.sqrt(jnp.sum(x * x))
+        a1, a2 = lyap.alpha1(s), lyap.alpha2(s)
+        return (s, lyap.V(x), a1, a2, lyap.alpha1_inv(a1), lyap.alpha2_inv(a2))
+
+    return kernel("lyapunov_values", problem, build=lambda: jax.jit(jax.vmap(values)))
 
 
 def check_claim_values(problem) -> None:
