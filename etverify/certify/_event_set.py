@@ -48,10 +48,19 @@ def mode_hull(reference, lo: float, hi: float, spacing: float = 1e-3) -> Interva
     if not reference.has_jumps:
         m = float(np.asarray(reference.initial(jnp.float64(lo))[2]))
         return Interval(jnp.float64(m), jnp.float64(m))
+    _, modes = _sampled_modes(reference, lo, hi, spacing)
+    return Interval(jnp.float64(modes.min()), jnp.float64(modes.max()))
+
+
+def _sampled_modes(reference, lo: float, hi: float, spacing: float):
+    """``(t, mode(t))`` at times from ``lo`` to at least ``hi``, at most ``spacing`` and a
+    quarter of the dwell time apart (the one sampling :func:`mode_hull` and
+    :func:`switch_brackets` share; the jitted evaluation is built once per reference)."""
     spacing = min(spacing, 0.25 * reference.dwell_time)
     t = np.arange(lo, hi + spacing, spacing)
-    modes = np.asarray(jax.jit(jax.vmap(lambda p: reference.initial(p)[2]))(jnp.asarray(t)))
-    return Interval(jnp.float64(modes.min()), jnp.float64(modes.max()))
+    modes_of = kernel("reference_modes", reference,
+                      build=lambda: jax.jit(jax.vmap(lambda p: reference.initial(p)[2])))
+    return t, np.asarray(modes_of(jnp.asarray(t)))
 
 
 def switch_brackets(reference, lo: float, hi: float, spacing: float = 1e-3):
@@ -63,9 +72,7 @@ def switch_brackets(reference, lo: float, hi: float, spacing: float = 1e-3):
     etverify.problem._check)."""
     if not reference.has_jumps:
         return None
-    spacing = min(spacing, 0.25 * reference.dwell_time)
-    t = np.linspace(lo, hi, int(np.ceil((hi - lo) / spacing)) + 2)
-    modes = np.asarray(jax.jit(jax.vmap(lambda p: reference.initial(p)[2]))(jnp.asarray(t)))
+    t, modes = _sampled_modes(reference, lo, hi, spacing)
     k = np.nonzero(modes[1:] != modes[:-1])[0]
     size = max(8, 1 << int(np.ceil(np.log2(max(len(k), 1)))))
     b_lo = np.full(size, np.inf)
