@@ -149,8 +149,7 @@ def _excess_resolution(problem, reference, config, region, res) -> dict:
     from the r-ball read so)."""
     from etverify.sweep._checks import locators
 
-    locate_bound, _ = locators(None, problem, reference,
-                               config._replace(horizon=float(region.horizon)),
+    locate_bound, _ = locators(problem, reference, config._replace(horizon=float(region.horizon)),
                                np.asarray([res.x0], np.float64),
                                np.asarray([res.phase], np.float64))
     found = locate_bound(0, float(problem.r1))

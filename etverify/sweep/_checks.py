@@ -332,8 +332,9 @@ def check_divergence(cfg, res, x0s, phases) -> Verdict:
 # ============================================================================ localization
 
 
-def locators(cfg, problem, reference, engine_cfg, x0s, phases):
-    """Functions that replay one trajectory to find where (b) or (c) fails: time and event."""
+def locators(problem, reference, engine_cfg, x0s, phases):
+    """Functions that replay one trajectory (of ``x0s``, ``phases``, with ``engine_cfg``) to
+    find where (b) or (c) fails: time and event."""
     from etverify.engine._driver import simulate
 
     def replay(i, horizon=None, trace=0):
@@ -371,7 +372,7 @@ def locators(cfg, problem, reference, engine_cfg, x0s, phases):
 
     def locate_decrease(i, iterations=12, tol=0.0):
         # decrease_margin_max over [0, H] is non-decreasing in H: bisection on the horizon.
-        lo, hi = 0.0, cfg.horizon
+        lo, hi = 0.0, engine_cfg.horizon
         for _ in range(iterations):
             mid = 0.5 * (lo + hi)
             if float(replay(i, horizon=mid).decrease_margin_max[0]) > tol:

@@ -355,8 +355,8 @@ def run_checks(inp: SweepInputs, main: dict, Tt: TheoremT, bounds_out: dict | No
     """Checks (a)-(e) on the batch, and verify's L(R) claim from ``bounds_out``."""
     cfg, problem = inp.cfg, inp.problem
     x0s, phases = inp.x0s, inp.phases
-    locate_bound, locate_decrease = locators(cfg, problem, inp.reference, inp.engine_cfg,
-                                             x0s, phases)
+    locate_bound, locate_decrease = locators(problem, inp.reference, inp.engine_cfg, x0s,
+                                             phases)
     sweep = {
         "a_inter_event_T": check_inter_event(cfg, main, Tt, x0s, phases,
                                              inp.engine_cfg.event_tol),
