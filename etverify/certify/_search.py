@@ -422,8 +422,7 @@ def _jump_fires_note(problem, reference, L0_cap, xt_lo, xt_hi) -> str | None:
     nearest = np.where((xt_lo <= 0) & (xt_hi >= 0), 0.0, np.minimum(abs(xt_lo), abs(xt_hi)))
     ends = (max(float(np.linalg.norm(nearest)), float(problem.r)),
             float(np.linalg.norm(np.maximum(abs(xt_lo), abs(xt_hi)))))
-    lyap = problem.lyapunov
-    s, threshold = min(((e, float(problem.sigma * lyap.alpha3(e) / lyap.beta(e))) for e in ends),
+    s, threshold = min(((e, float(problem.trigger_threshold(e))) for e in ends),
                        key=lambda p: p[1])
     jump = float(np.sum(np.asarray(L0_cap, np.float64)[2 * problem.n:])) * reference.jump_size
     if not jump >= threshold:
