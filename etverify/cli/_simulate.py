@@ -7,13 +7,15 @@ import json
 import numpy as np
 
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
+from etverify.engine._config import EngineConfig
 from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
 
 # What each early stop means and what to change (the engine's flags, EngineConfig).
 STOP_REASONS = {
     "overflow": "the event buffer filled (raise --max-events)",
-    "diverged": "the state left the divergence bound 1e8 or became NaN/inf (the design or the "
-                "claimed L may be wrong)",
+    "diverged": f"the state left the divergence bound "
+                f"{EngineConfig._field_defaults['divergence_bound']:g} or became NaN/inf (the "
+                f"design or the claimed L may be wrong)",
     "truncated": "the loop's iteration cap was reached (events packed closer than the step)",
 }
 
