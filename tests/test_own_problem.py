@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -253,22 +254,32 @@ def test_jump_data_out_of_range_is_named(tmp_path, capsys, change, field):
 @pytest.mark.parametrize("change,field,got", [
     ("alpha1=lambda s: 2.0 * L.alpha1(s)", "alpha1", "> V(xt)"),  # above V on the minor axis
     ("alpha2=lambda s: 0.5 * L.alpha2(s)", "alpha2", "> alpha2(||xt||)"),
-    ("alpha2_inv=lambda y: jnp.sqrt(y)", "alpha2_inv", "alpha2_inv(alpha2(s))")])
+    ("alpha2_inv=lambda y: jnp.sqrt(y)", "alpha2_inv", "alpha2_inv(alpha2(s))"),
+    # s^2 / (1 + s^3) falls beyond s = 2^(1/3): not class K
+    ("alpha3=lambda s: L.alpha3(s) / (1 + s**3)", "alpha3", "non-decreasing"),
+    ("beta=lambda s: 0.5 * L.beta(s)", "beta", "|dV/dxt . Df| / ||Df|| =")])
 @pytest.mark.parametrize("command", [
     ["bounds", "--radii", "1"],
     ["certify", "--x0-box=0.5,0.5:1,1", "--phases", "0:0.1", "--horizon", "1"]])
 def test_lyapunov_data_that_contradict_themselves_are_refused(tmp_path, capsys, change, field,
                                                               got, command):
-    """The alphas are claims too: certify fills the ball alpha1^{-1}(V_bar) with its cover and
-    bounds builds the box of S(R) from mu(R) = alpha1^{-1}(alpha2(R)). The spring's data with
-    alpha1 doubled (then above V where P's small eigenvalue lies), alpha2 halved or a wrong
-    inverse are refused with the sampled xt, before any kernel."""
+    """The alphas and beta are claims too: certify fills the ball alpha1^{-1}(V_bar) with its
+    cover, bounds builds the box of S(R) from mu(R) = alpha1^{-1}(alpha2(R)), and both divide
+    by beta in the threshold. The spring's data with alpha1 doubled (then above V where P's
+    small eigenvalue lies), alpha2 halved, a wrong inverse, an alpha3 that falls or beta
+    halved are refused with the sampled state, before any kernel."""
     path = tmp_path / "alphas.py"
     path.write_text("import dataclasses\nimport jax.numpy as jnp\n"
                     "from etverify.problem.spring import SPRING\nL = SPRING.lyapunov\n"
                     f"P = SPRING.replace(lyapunov=dataclasses.replace(L, {change}))\n")
     err = _one_line_error(capsys, [command[0], "--problem", f"{path}:P", *command[1:]],
-                          f"lyapunov.{field}:", got, "at xt = [")
+                          f"lyapunov.{field}:", got)
+    if field == "alpha3":  # the two reported values, against the closed form
+        s1, s2 = (float(v) for v in re.findall(r"alpha3\(([-0-9.e+]+)\)", err)[-2:])
+        assert s1 > s2 and s1 > 2 ** (1 / 3)
+        assert s1**2 / (1 + s1**3) < s2**2 / (1 + s2**3)
+        return
+    assert "at xt = [" in err, err
     xt = np.array([float(v) for v in err.split("at xt = [")[1].split("]")[0].split(",")])
     from etverify.problem.spring import SPRING
 
@@ -278,6 +289,10 @@ def test_lyapunov_data_that_contradict_themselves_are_refused(tmp_path, capsys, 
         assert 2 * float(L.alpha1(s)) > V
     elif field == "alpha2":
         assert V > 0.5 * float(L.alpha2(s))
+    elif field == "beta":  # closed form: the rate moves along B only, |dV/dxt . B| = 2|B'P xt|
+        need = float(err.split("||Df|| = ")[1].split()[0])
+        assert need == pytest.approx(2 * abs(B @ L.P @ xt), rel=1e-5)  # xt printed to 6 digits
+        assert need > 0.5 * float(L.beta(s)) * (1 + 1e-7)
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")  # nor numpy warnings on the way
@@ -376,3 +391,43 @@ def test_integrator_premises_closed_form(L1, expected):
     assert res.guarantee == expected
     assert statuses["decrease:"] == VERIFIED
     assert statuses["L(R)"] == (VERIFIED if L1 >= 2.0 else FALSIFIED)
+
+
+@pytest.mark.parametrize("B_in", [np.array([0.0, 0.5]), np.array([0.0, 3.0]),
+                                  np.array([[1.0, 1.0], [0.0, 2.0]]), np.array([[2.0], [1.0]])])
+def test_quadratic_beta_is_the_gradient_along_the_input_range(B_in):
+    """beta(s) = sup over ||xt|| = s of the part of dV/dxt = 2 P xt in range(B) (what the
+    trigger divides by, with L bounding ||B du||), brute force over the circle: it does not
+    scale with B's length (2 ||P B|| s would be half of it for B = [0; 0.5], an unsound
+    threshold) and is ||dV/dxt|| itself for a B of full rank."""
+    Acl = np.array([[0.0, 1.0], [-20.0, -21.0]])
+    lyap = quadratic_lyapunov(Acl, np.eye(2), B_in)
+    Bm = B_in.reshape(2, -1)
+    Q, _ = np.linalg.qr(Bm)
+    Q = Q[:, :np.linalg.matrix_rank(Bm)]
+    angles = np.linspace(0, 2 * np.pi, 200001)
+    xt = np.stack([np.cos(angles), np.sin(angles)])
+    along = np.linalg.norm(Q.T @ (2 * lyap.P @ xt), axis=0).max()
+    assert float(lyap.beta(1.0)) == pytest.approx(along, rel=1e-9)
+    if np.linalg.matrix_rank(Bm) == 2:
+        assert float(lyap.beta(1.0)) == pytest.approx(2 * np.linalg.eigvalsh(lyap.P)[-1])
+
+
+def test_beta_check_on_a_short_input_matrix():
+    """A plant whose input matrix is [0; 0.5]: the data from quadratic_lyapunov pass the
+    sampled beta check; the former 2 ||P B|| s (half of it) is refused with the state."""
+    from etverify._config import configure
+    from etverify.errors import InputError
+    from etverify.problem._check import check_beta
+    from etverify.problem.spring import CASE1, SPRING
+
+    configure()
+    short = SPRING.replace(plant=lambda x, u: SPRING.plant(x, 0.5 * u))
+    Acl = A + np.outer(B, [-20.0, -20.0])
+    lyap = quadratic_lyapunov(Acl, np.eye(2), 0.5 * B)
+    check_beta(short.replace(lyapunov=lyap), CASE1, 8.0)
+    old = 2 * np.linalg.norm(lyap.P @ (0.5 * B))
+    import dataclasses
+    wrong = short.replace(lyapunov=dataclasses.replace(lyap, beta=lambda s: old * s))
+    with pytest.raises(InputError, match=r"lyapunov\.beta.*at xt = \["):
+        check_beta(wrong, CASE1, 8.0)

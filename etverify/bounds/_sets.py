@@ -20,7 +20,7 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet, as_reference_set
 from etverify.errors import InputError
-from etverify.problem._check import check_lyapunov_sandwich, check_reference_box
+from etverify.problem._check import check_beta, check_lyapunov_sandwich, check_reference_box
 
 # ==================================================================================== the set
 
@@ -195,7 +195,10 @@ def covered_set(problem, reference, R: float, reference_set="ball") -> CoveredSe
     lyap = problem.lyapunov
     a2 = float(_interval_scalar_fn(lyap.alpha2, R).upper)
     # the box of S(R) is built from mu(R) = alpha1^{-1}(alpha2(R)): the alphas as claims
-    check_lyapunov_sandwich(problem, float(_interval_scalar_fn(lyap.mu, R).upper))
+    mu_R = float(_interval_scalar_fn(lyap.mu, R).upper)
+    check_lyapunov_sandwich(problem, mu_R)
+    # and beta, which the threshold sigma alpha3 / beta (Theorems 1-3, r_min) divides by
+    check_beta(problem, reference, mu_R)
     hw = xt_half_widths(lyap, R)
     hw = np.broadcast_to(hw, (n,)).astype(np.float64)
     d = certified_d(reference) if spec.d is None else float(spec.d)

@@ -74,7 +74,7 @@ from etverify.certify._event_set import (
 from etverify.certify._region import _CHUNK, CertifyResult, Region
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
-from etverify.problem._check import check_lyapunov_sandwich, check_reference_box
+from etverify.problem._check import check_beta, check_lyapunov_sandwich, check_reference_box
 
 # ================================================================ step 3: branch and bound
 
@@ -205,7 +205,10 @@ def _event_set_data(problem, reference, region: Region):
     rate = _reference_rate_bound(problem, reference)
     V_bar, R0_max = initial_set_bounds(problem, reference, region, rate)
     # the ball alpha1^{-1}(V_bar) that the cover fills is only as good as the alphas
-    check_lyapunov_sandwich(problem, max(R0_max, _sublevel_radius(problem, V_bar)))
+    radius = max(R0_max, _sublevel_radius(problem, V_bar))
+    check_lyapunov_sandwich(problem, radius)
+    # beta: the decrease premise's D_sigma and the threshold rest on it (eqn:beta)
+    check_beta(problem, reference, radius)
     L0_cap = np.asarray(kernels.model.lipschitz(Interval(float(problem.r), R0_max)).upper,
                         np.float64)
     return kernels, mode_I, rate, V_bar, R0_max, L0_cap

@@ -215,8 +215,9 @@ def _check_jumps(reference, field: str, t: np.ndarray, w: np.ndarray, mode: np.n
 
 def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
     """Raise :class:`InputError` where the Lyapunov data contradict themselves at a sampled
-    tracking error: ``alpha1(||xt||) <= V(xt) <= alpha2(||xt||)`` (A1) fails, or
-    ``alpha1_inv``, ``alpha2_inv`` do not invert ``alpha1``, ``alpha2`` (to 1e-6 relative).
+    tracking error: ``alpha1(||xt||) <= V(xt) <= alpha2(||xt||)`` (A1) fails,
+    ``alpha1_inv``, ``alpha2_inv`` do not invert ``alpha1``, ``alpha2`` (to 1e-6 relative), or
+    an alpha is not class K at the sampled norms (:func:`_check_class_k`).
     ``bounds`` and ``certify`` build on them (the box of ``S(R)`` from ``mu(R)``, the ball
     ``alpha1^{-1}(V_bar)`` that certify's cover of the event states fills): an ``alpha1``
     above ``V`` shrinks that ball below the states it must hold. The norms are log-uniform in
@@ -240,8 +241,8 @@ def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
         dirs = np.concatenate([dirs / np.linalg.norm(dirs, axis=1, keepdims=True), extra])
         norms = np.concatenate([norms, np.full(len(extra), hi)])
         xt = dirs * norms[:, None]
-        s_, V, a1, a2, i1, i2 = (np.asarray(v, np.float64)
-                                 for v in _lyapunov_values(problem)(jnp.asarray(xt)))
+        s_, V, a1, a2, a3, i1, i2 = (np.asarray(v, np.float64)
+                                     for v in _lyapunov_values(problem)(jnp.asarray(xt)))
         slack = 1e-9 * (np.abs(V) + 1e-300)
         for field, bad, text in (
                 ("alpha1", ~(a1 <= V + slack), "alpha1(||xt||) = {a1:.9g} > V(xt) = {V:.9g}"),
@@ -259,20 +260,177 @@ def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
                     f"alpha1_inv, alpha2_inv their inverses (A1; sampled for ||xt|| in "
                     f"[{lo:.3g}, {hi:.3g}])",
                     f"{got} at xt = [{', '.join(f'{v:.6g}' for v in xt[k])}]")
+        _check_class_k(s_, {"alpha1": a1, "alpha2": a2, "alpha3": a3}, lo, hi)
         return True
 
     kernel("lyapunov_sandwich_checked", problem, R_max, build=build)
 
 
+def _check_class_k(s: np.ndarray, values: dict, lo: float, hi: float) -> None:
+    """The alphas are class K (A1): ``> 0`` for ``s > 0`` and non-decreasing, at the sampled
+    norms (sorted; a drop beyond ``1e-9`` relative, the evaluation's rounding, refutes it).
+    ``alpha3 <= 0`` would make the trigger's threshold ``<= 0`` (it fires at once) and a
+    decreasing ``alpha1`` would make ``alpha1^{-1}(V_bar)`` miss states of the sublevel set."""
+    order = np.argsort(s, kind="stable")
+    s = s[order]
+    for field, a in values.items():
+        a = a[order]
+        bad = np.flatnonzero(~(a > 0) & (s > 0))
+        if bad.size:
+            k = int(bad[0])
+            raise InputError(f"lyapunov.{field}",
+                             f"a class-K function, > 0 for s > 0 (A1; sampled for s in "
+                             f"[{lo:.3g}, {hi:.3g}])", f"{field}({s[k]:.9g}) = {a[k]:.9g}")
+        drop = np.flatnonzero(a[1:] < a[:-1] * (1 - 1e-9))
+        if drop.size:
+            k = int(drop[0])
+            raise InputError(f"lyapunov.{field}",
+                             f"a class-K function, non-decreasing (A1; sampled for s in "
+                             f"[{lo:.3g}, {hi:.3g}])",
+                             f"{field}({s[k + 1]:.9g}) = {a[k + 1]:.9g} < "
+                             f"{field}({s[k]:.9g}) = {a[k]:.9g}")
+
+
+def check_beta(problem, reference, R_max: float, samples: int = 4096) -> None:
+    """Raise :class:`InputError` where ``beta`` is below what the trigger's derivation needs at
+    a sampled state (eqn:beta as used, docs/theory.md section 2).
+
+    The decrease between events rests on ``|dV/dxt . Df| <= beta(||xt||) ||Df||`` for the
+    changes ``Df = f(x, gamma(xi')) - f(x, gamma(xi))`` that holding the control makes
+    (``L(R)`` bounds ``||Df||``, eqn:lip_gamma). ``beta(s) >= max ||dV/dxt||`` (the paper's
+    eqn:beta) implies it; a plant affine in ``u`` needs only the part of ``dV/dxt`` along the
+    input directions (the spring's ``2 ||P B|| s``). Two kinds of samples, at tracking errors
+    with norms log-uniform in ``[r, R_max]`` (random directions, the axes and the diagonal)
+    and reference states uniform in the reference's box:
+
+    - the infinitesimal changes ``Df = (df/du) w``: the sup over ``w`` of
+      ``|dV/dxt . Df| / ||Df||`` is the norm of ``dV/dxt`` projected on the range of
+      ``df/du`` (from its singular vectors, directions whose singular value is below
+      ``1e-10`` of the largest dropped, which can only lower it);
+    - finite changes: ``xi' = xi + e``, ``e`` random at scales ``1e-3 .. 1`` of the box
+      (the reference part kept in the box), where ``||Df||`` is above ``1e-5`` of ``||f||``
+      (below that the difference is mostly rounding).
+
+    The 64 worst tracking-error directions are then searched around (three rounds of 64
+    perturbations, shrinking). A ratio above ``1 + 1e-7`` is a counterexample; sampling cannot
+    prove the claim. ``R_max`` is rounded up to a power of two; once per problem, reference
+    and radius."""
+    require_x64()
+    R_max = float(R_max)
+    if R_max > 0 and math.isfinite(R_max):
+        R_max = 2.0 ** math.ceil(math.log2(R_max))
+
+    def build():
+        n, q = problem.n, problem.q
+        rng = np.random.default_rng(1)
+        lo = max(float(problem.r), 1e-300)
+        hi = max(R_max, lo)
+        ref_lo, ref_hi = (np.asarray(b, np.float64) for b in reference.bounds)
+        span = np.concatenate([np.full(n, 2.0 * hi), ref_hi - ref_lo])
+
+        def draw(dirs, norms, ref=None):
+            k = len(norms)
+            xt = dirs / np.linalg.norm(dirs, axis=1, keepdims=True) * norms[:, None]
+            if ref is None:
+                ref = ref_lo + rng.uniform(size=(k, n + q)) * (ref_hi - ref_lo)
+            xi = np.concatenate([xt, ref], axis=1)
+            # the event state xi' = xi + e, in S(R): ||xt'|| <= R_max, [xd'; v'] in the box
+            scale = np.exp(rng.uniform(np.log(1e-3), 0.0, (k, 1)))
+            moved = xi + rng.standard_normal((k, 2 * n + q)) * scale * span
+            size = np.linalg.norm(moved[:, :n], axis=1, keepdims=True)
+            moved[:, :n] *= np.minimum(1.0, hi / np.maximum(size, 1e-300))
+            moved[:, n:] = np.clip(moved[:, n:], ref_lo, ref_hi)
+            return xi, moved
+
+        ratios = _beta_ratios(problem)
+
+        def evaluate(xi, moved):
+            return np.stack([np.asarray(v, np.float64)
+                             for v in ratios(jnp.asarray(xi), jnp.asarray(moved))])
+
+        norms = np.exp(rng.uniform(np.log(lo), np.log(hi), samples))
+        dirs = rng.standard_normal((samples, n))
+        extra = np.concatenate([np.eye(n), -np.eye(n), np.ones((1, n))])
+        dirs[:len(extra)], norms[:len(extra)] = extra, hi
+        xi, moved = draw(dirs, norms)
+        ratio, need = evaluate(xi, moved)
+        per = samples // 64
+        for width in (0.1, 0.01, 0.001):  # local search around the worst directions
+            best = np.argsort(ratio)[-64:]
+            base = np.repeat(xi[best], per, axis=0)
+            s_ = np.linalg.norm(base[:, :n], axis=1)
+            step = base[:, :n] + width * s_[:, None] * rng.standard_normal((len(base), n))
+            xi2, moved2 = draw(step, s_, base[:, n:])
+            ratio2, need2 = evaluate(xi2, moved2)
+            xi, moved, ratio, need = (np.concatenate([a, b]) for a, b in
+                                      ((xi, xi2), (moved, moved2), (ratio, ratio2),
+                                       (need, need2)))
+        if np.max(ratio) > 1.0 + 1e-7:
+            k = int(np.argmax(ratio))
+            s = float(np.linalg.norm(xi[k, :n]))
+            with jax.ensure_compile_time_eval():
+                b = float(problem.lyapunov.beta(jnp.float64(s)))
+            raise InputError(
+                "lyapunov.beta",
+                "beta(||xt||) >= |dV/dxt . Df| / ||Df|| for the changes Df = f(x, u') - "
+                "f(x, u) of the plant's rate with the control (eqn:beta; ||dV/dxt|| always "
+                f"suffices; sampled for ||xt|| in [{lo:.3g}, {hi:.3g}])",
+                f"beta({s:.6g}) = {b:.9g}, but |dV/dxt . Df| / ||Df|| = {need[k]:.9g} at xt = "
+                f"[{', '.join(f'{v:.6g}' for v in xi[k, :n])}], [xd; v] = "
+                f"[{', '.join(f'{v:.6g}' for v in xi[k, n:])}]")
+        return True
+
+    kernel("beta_checked", problem, reference, R_max, build=build)
+
+
+def _beta_ratios(problem):
+    """Jitted ``(xi, xi') (batch, 2n+q) -> (ratio, need)`` per sample: ``need`` the larger of
+    the infinitesimal and the finite ``|dV/dxt . Df| / ||Df||`` (see :func:`check_beta`),
+    ``ratio = need / beta(||xt||)``; built once per problem."""
+    n = problem.n
+    lyap = problem.lyapunov
+    grad_V = jax.grad(lyap.V)
+    d_plant_du = jax.jacfwd(problem.plant, argnums=1)
+
+    def ratio(xi, moved):
+        xt = xi[:n]
+        x = xt + xi[n:2 * n]
+        s = jnp.sqrt(jnp.sum(xt * xt))
+        a = grad_V(xt)
+        u = problem.controller(xi)
+        G = jnp.reshape(d_plant_du(x, u), (n, -1))
+        U, sv, _ = jnp.linalg.svd(G, full_matrices=False)
+        keep = sv > 1e-10 * jnp.max(sv)
+        along = jnp.sqrt(jnp.sum(jnp.where(keep, U.T @ a, 0.0) ** 2))
+        f0 = problem.plant(x, u)
+        df = problem.plant(x, problem.controller(moved)) - f0
+        size = jnp.sqrt(jnp.sum(df * df))
+        resolved = size > 1e-5 * (jnp.sqrt(jnp.sum(f0 * f0)) + size) + 1e-300
+        finite = jnp.where(resolved, jnp.abs(jnp.dot(a, df)) / jnp.where(resolved, size, 1.0),
+                           0.0)
+        b = lyap.beta(s)
+        need = jnp.maximum(along, finite)
+        # a NaN from the plant's own Jacobian or rate is not beta's fault: not counted; no
+        # input direction at all (need 0) is nothing to bound; beta <= 0, inf or NaN where
+        # there is something to bound is a contradiction (an infinite ratio)
+        over = jnp.where(jnp.isfinite(b) & (b > 0), need / jnp.where(b > 0, b, 1.0), jnp.inf)
+        counted = jnp.isfinite(need) & (need > 0)
+        return jnp.where(counted, over, 0.0), jnp.where(counted, need, 0.0)
+
+    return kernel("beta_ratios", problem,
+                  build=lambda: jax.jit(jax.vmap(ratio)))
+
+
 def _lyapunov_values(problem):
-    """Jitted ``xt (batch, n) -> (||xt||, V, alpha1, alpha2, alpha1_inv(alpha1),
+    """Jitted ``xt (batch, n) -> (||xt||, V, alpha1, alpha2, alpha3, alpha1_inv(alpha1),
     alpha2_inv(alpha2))``, built once per problem (every sample has the same shape)."""
     lyap = problem.lyapunov
 
     def values(x):
         s = jnp.sqrt(jnp.sum(x * x))
         a1, a2 = lyap.alpha1(s), lyap.alpha2(s)
-        return (s, lyap.V(x), a1, a2, lyap.alpha1_inv(a1), lyap.alpha2_inv(a2))
+        return (s, lyap.V(x), a1, a2, lyap.alpha3(s), lyap.alpha1_inv(a1),
+                lyap.alpha2_inv(a2))
 
     return kernel("lyapunov_values", problem, build=lambda: jax.jit(jax.vmap(values)))
 

@@ -35,9 +35,16 @@ def quadratic_lyapunov(A_tilde, H, B, field_name: str = "gain K") -> Lyapunov:
     """Quadratic Lyapunov data ``V = xt^T P xt`` with ``P A~ + A~^T P = -H`` (section sec:sim).
 
     ``alpha1 = lambda_min(P) s^2``, ``alpha2 = lambda_max(P) s^2``, ``alpha3 = a s^2`` with
-    ``a = lambda_min(H)``, and the paper's ``beta(s) = 2 ||P B|| s`` (B absorbed into beta, so
-    ``L`` bounds the controller's variation). Raises :class:`InputError` when ``A~`` is not
-    Hurwitz, because then ``P`` is not positive definite.
+    ``a = lambda_min(H)``, and ``beta(s) = 2 ||Pi_B P|| s`` for a plant affine in ``u`` with
+    the constant input matrix ``B``, ``Pi_B`` the orthogonal projector on its range: a change
+    of the held control moves the plant's rate along ``range(B)`` only, so eqn:beta as the
+    trigger uses it (``|dV/dxt . Df| <= beta ||Df||``, with ``L`` bounding ``||Df||``) needs
+    only the part of ``dV/dxt = 2 P xt`` in that range. For a ``B`` with orthonormal columns
+    (the spring's ``[0; 1]``) this is the paper's ``2 ||P B|| s``; ``2 ||P B|| s`` itself would
+    be too small for a ``B`` shorter than 1 (``B = [0; 0.5]`` halves it) and larger than
+    needed for a longer one, since ``||Df|| = ||B du||`` carries ``B``'s length. Raises
+    :class:`InputError` when ``A~`` is not Hurwitz, because then ``P`` is not positive
+    definite.
     """
     A_tilde = np.asarray(A_tilde, dtype=np.float64)
     H = np.asarray(H, dtype=np.float64)
@@ -59,7 +66,9 @@ def quadratic_lyapunov(A_tilde, H, B, field_name: str = "gain K") -> Lyapunov:
         raise InputError(field_name, "a Hurwitz closed loop (P positive definite)", eig_P.tolist())
     lam_min, lam_max = float(eig_P[0]), float(eig_P[-1])
     a = float(eig_H[0])
-    pb_norm = float(np.linalg.norm(P @ B, 2))
+    basis, singular, _ = np.linalg.svd(B, full_matrices=False)
+    basis = basis[:, singular > 1e-12 * max(float(singular.max(initial=0.0)), 1e-300)]
+    pb_norm = float(np.linalg.norm(basis.T @ P, 2)) if basis.size else 0.0  # ||Pi_B P||
 
     return Lyapunov(
         V=lambda xt: ordered_sum(ordered_sum(xt[:, None] * P * xt[None, :])),  # P: numpy, no

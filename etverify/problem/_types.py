@@ -42,7 +42,9 @@ class Lyapunov:
     """Lyapunov data of (A1) and eqn:beta, as scalar functions of ``s = ||xt||``.
 
     ``V(xt)`` is the Lyapunov function; ``alpha1(s) <= V <= alpha2(s)``, ``Vdot <= -alpha3(s)``
-    in closed loop; ``beta(s) >= max_{||w||<=s} ||dV/dw||``. ``alpha1_inv`` and ``alpha2_inv``
+    in closed loop; ``beta(s) >= max_{||w||<=s} ||dV/dw||`` (eqn:beta), or in the weaker form the
+    trigger uses, ``|dV/dxt . Df| <= beta(||xt||) ||Df||`` for the changes ``Df`` of the plant's
+    rate with the control (docs/theory.md section 2). ``alpha1_inv`` and ``alpha2_inv``
     are the inverses used for ``mu(R) = alpha1^{-1}(alpha2(R))`` and for ``r`` from ``r1``.
     ``P``, ``H`` and ``a`` are set for quadratic functions (``V = xt^T P xt``,
     ``a = lambda_min(H)``).
