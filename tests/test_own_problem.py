@@ -114,7 +114,7 @@ _SHAPE_FAULTS = {  # a spring variant with one function of the wrong shape -> fi
     "lipschitz=lambda R: jnp.ones(3) * R": ("lipschitz", "(3,)"),
     "controller=lambda xi: xi[0] + xi[1]": ("controller", "()"),
     "plant=lambda x, u: x[:1] + u[0]": ("plant", "(1,)"),
-    "m=2": ("controller", "(1,)"),
+    "m=2": ("controller", "or m = 1 if the design has 1 input "),  # the plant takes u[0]
     "controller=lambda xi: xi[:1] if xi[0] > 0 else -xi[:1]": ("controller",
                                                                 "TracerBoolConversionError"),
     "controller=lambda xi: xi[:1] * jnp.ones(4)": ("controller", "(4,)"),

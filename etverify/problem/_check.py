@@ -76,8 +76,10 @@ def _check(problem) -> bool:
         _one_array(field, signature, _abstract(field, signature, fn, *args), shape)
 
     expect("plant", f"f(x: ({n},), u: ({m},)) -> ({n},)", (n,), problem.plant, _arg(n), _arg(m))
-    expect("controller", f"gamma(xi: (2n + q = {dxi},)) -> u: ({m},)", (m,),
-           problem.controller, _arg(dxi))
+    signature = f"gamma(xi: (2n + q = {dxi},)) -> u: ({m},)"
+    u = _abstract("controller", signature, problem.controller, _arg(dxi))
+    _check_input_count(problem, u, signature)
+    _one_array("controller", signature, u, (m,))
     expect("lipschitz", f"L(R: ()) -> (2n + q = {dxi},)", (dxi,),
            problem.lipschitz, _arg())
     lyap = problem.lyapunov
@@ -110,6 +112,24 @@ def _check(problem) -> bool:
                 expect(f"{field}.{part}", f"{part}(w: ({nw},), mode: ()) -> ()", (), fn,
                        _arg(nw), _arg())
     return True
+
+
+def _check_input_count(problem, u, signature: str) -> None:
+    """A controller returning ``k != m`` inputs to a plant that also takes ``k`` (it traced
+    with ``m`` too, say by indexing ``u[0]``) may as well be a wrong ``m``: say so."""
+    leaves = jax.tree.leaves(u)
+    if len(leaves) != 1 or leaves[0].ndim != 1 or leaves[0].shape[0] in (0, problem.m):
+        return
+    k = int(leaves[0].shape[0])
+    try:
+        out = jax.eval_shape(problem.plant, _arg(problem.n), _arg(k))
+    except Exception:  # noqa: BLE001 - the plant does not take k inputs: the controller is wrong
+        return
+    if tuple(getattr(out, "shape", ())) == (problem.n,):
+        inputs = f"{k} input" + ("s" if k != 1 else "")
+        raise InputError("controller", f"a function {signature}, or m = {k} if the design has "
+                         f"{inputs} (the plant also takes u: ({k},))",
+                         f"({k},) {leaves[0].dtype}")
 
 
 def check_problem_functions(problem) -> None:
