@@ -431,3 +431,28 @@ def test_beta_check_on_a_short_input_matrix():
     wrong = short.replace(lyapunov=dataclasses.replace(lyap, beta=lambda s: old * s))
     with pytest.raises(InputError, match=r"lyapunov\.beta.*at xt = \["):
         check_beta(wrong, CASE1, 8.0)
+
+
+@pytest.mark.parametrize("command", [
+    ["bounds", "--radii", "1"],
+    ["certify", "--x0-box=0.5,0.5:1,1", "--phases", "0:0.1", "--horizon", "1"]])
+def test_a_reference_whose_initial_is_not_its_own_flow_is_refused(tmp_path, capsys, command):
+    """certify and bounds enclose the reference over a cell of times from initial() at its
+    ends, the engine integrates dynamics from initial(phase): Case I with xd2 shifted by 0.01
+    in initial() (xd2' = v still holds, so xd1 drifts by 0.01 per second) is refused, and the
+    reported values are the closed form's: the flow's xd1 exceeds initial()'s by 0.01 D."""
+    path = tmp_path / "shifted.py"
+    path.write_text("import dataclasses\nimport jax.numpy as jnp\n"
+                    "from etverify.problem.spring import SPRING, CASE1\n"
+                    "def initial(p):\n    xd, w, mode = CASE1.initial(p)\n"
+                    "    return xd + jnp.array([0.0, 0.01]), w, mode\n"
+                    "box = (CASE1.bounds[0] - 0.1, CASE1.bounds[1] + 0.1)  # still in it\n"
+                    "P = SPRING.replace(references={'c': dataclasses.replace(CASE1, "
+                    "initial=initial, bounds=box)})\n")
+    err = _one_line_error(capsys, [command[0], "--problem", f"{path}:P", *command[1:]],
+                          "references['c'].initial:", "integrated from t = ")
+    got, want = (float(v) for v in re.findall(r"(?:\] = |gives )([-0-9.e+]+)", err)[-2:])
+    t0, t1 = (float(v) for v in re.findall(r"from t = ([-0-9.e+]+) to ([-0-9.e+]+)", err)[0])
+    assert "xd[0] = " in err, err  # xd2 and w move as they should
+    assert got - want == pytest.approx(0.01 * (t1 - t0), rel=1e-5)
+    assert want == pytest.approx(math.pi / 3 + math.sin(t1), abs=1e-8)

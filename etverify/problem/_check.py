@@ -191,9 +191,83 @@ def check_reference_box(problem, reference, t_lo: float, t_hi: float,
                     f"[{t_lo:g}, {t_hi:g}])",
                     f"{label}[{j}] = {values[i, j]:.9g} at t = {t[i]:.9g}, outside "
                     f"[{lo[j]:.9g}, {hi[j]:.9g}]")
+        # in its box, but does initial() follow the reference's own dynamics?
+        _check_flow(reference, f"references[{name!r}]", t_lo, t_hi)
         return True
 
     kernel("reference_box_checked", reference, problem.n, t_lo, t_hi, build=build)
+
+
+def _check_flow(reference, field: str, t_lo: float, t_hi: float, samples: int = 64,
+                steps: int = 256) -> None:
+    """``initial(t)`` is the reference's state at reference time ``t``: the engine starts
+    from ``initial(phase)`` and integrates ``dynamics`` and ``exo_dynamics``, while certify and
+    the bound module enclose the reference over a cell of times from ``initial`` at its ends,
+    so the two must agree. At ``samples`` times ``t`` in ``[t_lo, t_hi - D]``, RK4 with
+    ``steps`` and ``2 steps`` steps over ``D = min(0.5, t_hi - t_lo, T_v / 2)`` from
+    ``initial(t)`` (the mode read from ``initial`` at each stage) is compared with
+    ``initial(t + D)``: ``w`` always, ``xd`` where the mode does not change in the window (a
+    jump of ``v`` inside a step is not resolved). A difference above ``1e-6 (1 + |value|)``
+    plus ten times the two integrations' difference (their error estimate) refutes it."""
+    delta = min(0.5, t_hi - t_lo, 0.5 * float(reference.dwell_time))
+    if not delta > 0:
+        return
+
+    def build():
+        def flow(phase, delta, count):
+            h = delta / count
+
+            def rate(t, y):
+                xd, w = y
+                mode = reference.initial(phase + t)[2]
+                return (reference.dynamics(xd, reference.exo_output(w, mode)),
+                        reference.exo_dynamics(w))
+
+            def step(k, carry):
+                y, changed, mode0 = carry
+                t = k * h
+                add = lambda a, b, c: jax.tree.map(lambda u, v: u + c * v, a, b)  # noqa: E731
+                k1 = rate(t, y)
+                k2 = rate(t + h / 2, add(y, k1, h / 2))
+                k3 = rate(t + h / 2, add(y, k2, h / 2))
+                k4 = rate(t + h, add(y, k3, h))
+                y = jax.tree.map(lambda u, a, b, c, d: u + h / 6 * (a + 2 * b + 2 * c + d),
+                                 y, k1, k2, k3, k4)
+                mode = reference.initial(phase + t + h)[2]
+                return y, changed | (mode != mode0), mode0
+
+            xd0, w0, mode0 = reference.initial(phase)
+            y, changed, _ = jax.lax.fori_loop(0, count, step,
+                                              ((xd0, w0), jnp.asarray(False), mode0))
+            return y, changed
+
+        def both(phase, delta):
+            coarse, _ = flow(phase, delta, steps)
+            fine, changed = flow(phase, delta, 2 * steps)
+            xd1, w1, _ = reference.initial(phase + delta)
+            return coarse, fine, (xd1, w1), changed
+
+        return jax.jit(jax.vmap(both, in_axes=(0, None)))
+
+    run = kernel("reference_flow", reference, steps, build=build)
+    t = np.linspace(t_lo, t_hi - delta, samples)
+    coarse, fine, target, changed = jax.tree.map(np.asarray, run(jnp.asarray(t), delta))
+    changed = np.asarray(changed, bool)
+    for part, label in ((0, "xd"), (1, "w")):
+        got, want = fine[part], target[part]
+        tol = 1e-6 * (1.0 + np.abs(want)) + 10.0 * np.abs(coarse[part] - fine[part])
+        bad = ~(np.abs(got - want) <= tol)
+        if part == 0:
+            bad &= ~changed[:, None]
+        if np.any(bad):
+            i, j = np.argwhere(bad)[0]
+            raise InputError(
+                f"{field}.initial",
+                "initial(t) the reference's state at time t, as dynamics and exo_dynamics "
+                f"move it (sampled: integrated over {delta:.3g} s from initial(t) for t in "
+                f"[{t_lo:g}, {t_hi - delta:g}])",
+                f"{label}[{j}] = {got[i, j]:.9g} integrated from t = {t[i]:.9g} to "
+                f"{t[i] + delta:.9g}, but initial({t[i] + delta:.9g}) gives {want[i, j]:.9g}")
 
 
 def _check_jumps(reference, field: str, t: np.ndarray, w: np.ndarray, mode: np.ndarray):
