@@ -440,6 +440,13 @@ def test_zero_bound_with_jumps_says_a_jump_fires_the_trigger():
     assert _jump_fires_note(p, ref, cap, np.array([0.9]), np.array([1.0])) is None
     # a box straddling 0: its smallest norm is r, where the threshold is 2 r
     assert "0.01" in _jump_fires_note(p, ref, cap, np.array([-0.1]), np.array([0.1]))
+    # PETC with sigma_check = 0.25 (sigma = 0.5): a jump must fit in the room (sigma -
+    # sigma_check) alpha3 / beta = s, which 1 exceeds on [0.6, 0.7] while 2 s does not
+    assert _jump_fires_note(p, ref, cap, np.array([0.6]), np.array([0.7])) is None
+    note = _jump_fires_note(p, ref, cap, np.array([0.6]), np.array([0.7]), sigma_check=0.25)
+    assert note.startswith("period 0: at ||xt|| = 0.6 ") and "room between them is 0.6" in note
+    assert _jump_fires_note(p, ref, cap, np.array([1.1]), np.array([1.2]),
+                            sigma_check=0.25) is None
 
 
 _SCALAR_JUMP = Path(__file__).parent / "user_problems" / "scalar_jump.py"
@@ -469,6 +476,24 @@ def test_jumps_counted_only_in_windows_that_reach_a_switch():
     assert 0 < res.T_certified <= gaps.min(), (res.T_certified, gaps.min())
     across = C.Region(np.array([-1.0]), np.array([1.0]), 2.9, 3.0, 0.5)
     assert C.certify(p, "triangle", across, budget_s=60, check_premises=False).T_certified == 0
+
+
+def test_petc_counts_a_jump_only_in_sample_intervals_that_reach_a_switch():
+    """PETC's period at single sample states of the triangle wave (sigma_check = 0.25: the room
+    (sigma - sigma_check) alpha3 / beta = s at ||xt|| = s is below L_v J_v = 1 for s < 1, so a
+    jump inside the sample interval breaks eqn:trig_con's sufficient condition). Jumps before
+    the sample are in e(kh) and so in the checked bound; the interval counts only switches it
+    can meet, as an event's window does: at ||xt|| = 0.5 the period was 0 at every reference
+    time (a jump counted in every interval); now it is positive, and where the interval would
+    reach the switch at t = pi (v = +-0.5 flips where w1 = -sin t crosses 0) it stops short of
+    it."""
+    p = load_problem(f"{_SCALAR_JUMP}:SCALAR")
+    region = C.Region(np.array([0.2]), np.array([1.0]), 0.9, 3.3, 0.1)
+    theta = np.array([1.0, 3.0, 3.13, 3.2])
+    xt = np.full((4, 1), -0.5)
+    petc = C.point_bounds(p, "triangle", region, xt, theta, sigma_check=0.25)
+    assert np.all(petc > 0), petc
+    assert petc[2] <= math.pi - 3.13 < petc[[0, 1, 3]].min(), petc
 
 
 @pytest.mark.slow

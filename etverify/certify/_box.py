@@ -280,11 +280,14 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
             def ok_at(T):
                 # either proves eqn:Vdot_neg over [0, T]: the margin itself, or eqn:trig_con's
                 # sufficient condition (which rests on the decrease premise as well); both
-                # over one held-control enclosure
+                # over one held-control enclosure. Jumps of v before the sample are in e(kh),
+                # so in ``carried``: only the switches the sample interval's reference times
+                # [theta, theta + T] meet add J_v, as in an event's window
+                k = None if p.switches is None else switches_in(p.switches, tlo, thi + T)
                 held = _held_box(model, B, mode, T, carried)
                 return (_decrease_kept(model, problem, B, mode, T, carried, held)
                         | _no_trigger(model, problem, B, mode, L_carried, T, jump, dwell,
-                                      threshold_low, None, carried, held))
+                                      threshold_low, None, carried, held, switches=k))
         else:
             def ok_at(T):
                 # an event at reference time theta in [tlo, thi]: its window [theta, theta + T]

@@ -230,7 +230,7 @@ def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
 
 
 def point_bounds(problem, reference, region: Region, xt, theta, *,
-                 policy: str = "adaptive") -> np.ndarray:
+                 policy: str = "adaptive", sigma_check: float | None = None) -> np.ndarray:
     """Step 2's bound at single event states: for each tracking error ``xt[k]`` and reference
     time ``theta[k]``, the ``T`` that certify's check proves for the point box, with the
     ``L_i`` bound of the region (as :func:`certify` bounds it: ``L_0 <= L(R0_max)``, and
@@ -240,17 +240,43 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     event-state set they cover (its ``T_centres``). Evaluated at the states that simulated
     trajectories reach, it tells how much of a certificate's slack lies in the set of event
     states rather than in the per-box check (benchmarks/certify_slack.py). A point outside the
-    event-state set gets a number too (the check does not test membership)."""
+    event-state set gets a number too (the check does not test membership). With
+    ``sigma_check``: PETC's period bound at single sample states, as certify's."""
     reference, region = _checked(problem, reference, region, policy)
+    _check_sigma_check(problem, sigma_check)
     xt = np.asarray(xt, np.float64).reshape(-1, problem.n)
     theta = np.asarray(theta, np.float64).reshape(-1)
     if len(theta) != len(xt):
         raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
-    _, mode_I, rate, V_bar, _, L0_cap = _event_set_data(problem, reference, region)
-    params = _box_params(problem, mode_I, rate, L0_cap, _sublevel_radius(problem, V_bar),
+    kernels, mode_I, rate, V_bar, _, L0_cap = _event_set_data(problem, reference, region)
+    rho = _sublevel_radius(problem, V_bar)
+    ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho)
+    params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
                          switches=_switches(reference, region))
-    box_T = _box_T(problem, reference, policy)
+    box_T = _box_T(problem, reference, policy,
+                   None if sigma_check is None else float(sigma_check))
     return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
+
+
+def _check_sigma_check(problem, sigma_check: float | None) -> None:
+    if sigma_check is not None and not 0.0 < float(sigma_check) < float(problem.sigma):
+        raise InputError("sigma-check", f"a number in the open interval (0, sigma = "
+                         f"{float(problem.sigma):g}) (a stricter check at the samples)",
+                         sigma_check)
+
+
+def _petc_data(problem, kernels, sigma_check: float | None, rho: float):
+    """PETC's ``(ceiling, L_floor)`` for the box kernel (None, None for the static rule): the
+    table of ``sigma_check alpha3 / beta`` upper bounds over ``[r, 4 rho]`` and ``L(r)``'s
+    lower end, a relative 1e-9 below (``L_i >= L(r)``: a nearest-rounded ``L(||xt||)`` at
+    ``||xt|| >= r``)."""
+    if sigma_check is None:
+        return None, None
+    ceiling = threshold_ceiling(problem, float(sigma_check), 4.0 * rho)
+    r = float(problem.r)
+    L_floor = jnp.asarray(np.asarray(kernels.model.lipschitz(Interval(r, r)).lower)
+                          * (1.0 - 1e-9))
+    return ceiling, L_floor
 
 
 def certify(problem, reference, region: Region, *, policy: str = "adaptive",
@@ -282,16 +308,12 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
     reference, region = _checked(problem, reference, region, policy)
-    if sigma_check is not None and not 0.0 < float(sigma_check) < float(problem.sigma):
-        raise InputError("sigma-check", f"a number in the open interval (0, sigma = "
-                         f"{float(problem.sigma):g}) (a stricter check at the samples)",
-                         sigma_check)
+    _check_sigma_check(problem, sigma_check)
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n = problem.n
     kernels, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
-    r = float(problem.r)
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
     # the premises over the same W as the event states: the reference at its own times
     w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
@@ -304,11 +326,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
                                    R0_max, rate, mode_I, reference_set=w_set,
                                    deadline=t_start + budget_s) \
         if check_premises and len(X_lo) else None
-    ceiling = (threshold_ceiling(problem, float(sigma_check), 4.0 * rho)
-               if sigma_check is not None else None)
-    # L_i >= L(r) (nearest-rounded L(||xt||) at ||xt|| >= r: a relative 1e-9 below covers it)
-    L_floor = (jnp.asarray(np.asarray(kernels.model.lipschitz(Interval(r, r)).lower)
-                           * (1.0 - 1e-9)) if sigma_check is not None else None)
+    ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
                          _switches(reference, region))
     keep = _keep_fn(problem, reference, V_bar)
@@ -397,7 +415,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
                    f"{reference.jump_size:g} to |e_v|; jumps >= T_v = {reference.dwell_time:.4g} "
                    f"s apart)")
     if reference.has_jumps and float(Ts[i]) == 0.0:
-        jump_note = _jump_fires_note(problem, reference, L0_cap, X_lo[i], X_hi[i])
+        jump_note = _jump_fires_note(problem, reference, L0_cap, X_lo[i], X_hi[i],
+                                     sigma_check)
         if jump_note:
             notes.append(jump_note)
     premises = ("the claimed L(R) satisfies eqn:lip_gamma on S(R) for R <= R0_max "
@@ -415,21 +434,31 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         guarantee=guarantee)
 
 
-def _jump_fires_note(problem, reference, L0_cap, xt_lo, xt_hi) -> str | None:
+def _jump_fires_note(problem, reference, L0_cap, xt_lo, xt_hi,
+                     sigma_check: float | None = None) -> str | None:
     """Why a bound is 0 with jumps, where that is the reason: on the deciding box a single jump
     of ``v`` (``L_v^T J_v``, ``L_v`` capped by ``L_0``) reaches the trigger's threshold
     ``sigma alpha3(s) / beta(s)`` at an end of the box's norm range (events need ``s >= r``),
     so an event at a jump may follow the previous event at once (float evaluation: an
-    explanation, not a bound)."""
+    explanation, not a bound). With ``sigma_check`` (PETC) the room a jump must fit in is
+    ``(sigma - sigma_check) alpha3 / beta``, what the check at the sample leaves."""
     xt_lo, xt_hi = np.asarray(xt_lo, np.float64), np.asarray(xt_hi, np.float64)
     nearest = np.where((xt_lo <= 0) & (xt_hi >= 0), 0.0, np.minimum(abs(xt_lo), abs(xt_hi)))
     ends = (max(float(np.linalg.norm(nearest)), float(problem.r)),
             float(np.linalg.norm(np.maximum(abs(xt_lo), abs(xt_hi)))))
-    s, threshold = min(((e, float(problem.trigger_threshold(e))) for e in ends),
+    room = 1.0 if sigma_check is None else 1.0 - float(sigma_check) / float(problem.sigma)
+    s, threshold = min(((e, room * float(problem.trigger_threshold(e))) for e in ends),
                        key=lambda p: p[1])
     jump = float(np.sum(np.asarray(L0_cap, np.float64)[2 * problem.n:])) * reference.jump_size
     if not jump >= threshold:
         return None
+    if sigma_check is not None:
+        return (f"period 0: at ||xt|| = {s:.4g} a single jump of v (L_v^T J_v = {jump:.4g}) "
+                f"inside a sample interval takes L_i^T |e| from below the checked "
+                f"sigma_check alpha3 / beta past sigma alpha3 / beta (the room between them is "
+                f"{threshold:.4g} there), so eqn:Vdot_neg may fail before the next sample for "
+                f"any period whose intervals can hold a switch; a smaller sigma_check, a "
+                f"smaller J_v or reference times without a switch leave room")
     return (f"T = 0: at ||xt|| = {s:.4g} a single jump of v (L_v^T J_v = {jump:.4g}) "
             f"reaches the trigger's threshold sigma alpha3 / beta ({threshold:.4g} there), so "
             f"an event fired at a jump can follow the previous event at once; a smaller jump "

@@ -361,10 +361,16 @@ def _petc_period(args, spec, problem, reference, region, policy: str) -> dict:
            "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
            "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
            "period_within_certified": bool(period is not None and spec.period <= period)}
-    if period == 0.0:
+    if period == 0.0 and res.T_centres > 0:
         out["period_note"] = (f"no positive period certified in {res.rounds} rounds of the "
                               f"budget {args.budget:g} s (the first boxes are too wide): raise "
                               "--budget")
+    elif period == 0.0:
+        why = ("; the note below says why" if any(note.startswith("period 0:")
+                                                 for note in res.notes) else "")
+        out["period_note"] = ("no positive period: the bound at the boxes' centres is 0 as "
+                              "well, so no period holds at single sample states of the set "
+                              f"(a larger budget does not help{why})")
     if args.falsify_budget is None or not period:
         return out
     from etverify.cli._bracket import _EngineArgs
