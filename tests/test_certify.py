@@ -496,6 +496,45 @@ def test_petc_counts_a_jump_only_in_sample_intervals_that_reach_a_switch():
     assert petc[2] <= math.pi - 3.13 < petc[[0, 1, 3]].min(), petc
 
 
+def test_petc_L_bounds_hold_for_a_claim_that_decreases(tmp_path):
+    """PETC's adaptive L_i bounds for a claimed L that decreases (valid: the triangle wave's
+    exact L plus 1 / (1 + R)): L_i = L(||xt(t_i)||) for some ||xt(t_i)|| in [r, reach], so its
+    upper bound is the sup over that range, L(r) here (L(reach) alone, the former bound, is
+    below it), and the floor of every L_i is the inf over [r, rho] (L(r), the former floor,
+    is above it); both against the claim sampled densely."""
+    from types import SimpleNamespace
+
+    import jax
+
+    from etverify.bounds._interval_ops import Interval
+    from etverify.certify._box import _carried_L
+    from etverify.certify._model import _Model
+    from etverify.certify._search import _petc_data
+
+    path = tmp_path / "falling_L.py"
+    path.write_text(_SCALAR_JUMP.read_text().replace(
+        "return jnp.stack([(k + a + 1.0) * one, (a + 1.0) * one, one])",
+        "return jnp.stack([(k + a + 1.0) * one, (a + 1.0) * one, one]) + 1.0 / (1.0 + R)"))
+    p = load_problem(f"{path}:SCALAR")
+    ref = p.reference("triangle")
+    model = _Model(p, ref)
+    claim = jax.vmap(p.lipschitz)
+    r, rho = float(p.r), 1.5
+    kernels = SimpleNamespace(model=model)
+    _, floor = _petc_data(p, kernels, 0.25, rho, 1.3)
+    grid = np.linspace(r, rho, 20001)
+    assert np.all(np.asarray(floor) <= np.asarray(claim(jnp.asarray(grid))).min(axis=0))
+    assert np.all(np.asarray(floor) < np.asarray(p.lipschitz(jnp.float64(r))))
+    cap = np.asarray(model.lipschitz(Interval(r, 1.3)).upper)
+    params = SimpleNamespace(L_floor=jnp.asarray(floor), L0_cap=jnp.asarray(cap))
+    s = Interval(jnp.float64(0.5), jnp.float64(0.5))
+    L_i = np.asarray(_carried_L(model, "adaptive", params, s, jnp.float64(0.4), 1, r))
+    reach = 0.5 + 0.4 / float(floor[0])
+    sup = np.asarray(claim(jnp.asarray(np.linspace(r, reach, 20001)))).max(axis=0)
+    assert np.all(L_i >= sup), (L_i, sup)
+    assert np.all(L_i > np.asarray(p.lipschitz(jnp.float64(reach))))
+
+
 @pytest.mark.slow
 def test_small_jumps_across_a_switch_sound_on_simulated_trajectories(tmp_path):
     """Jumps of 0.008 (``L_v J_v`` below the threshold ``2 s >= 2 r = 0.02`` at every event

@@ -227,7 +227,7 @@ class BoxParams(NamedTuple):
     rate: jnp.ndarray
     table: ThresholdTable
     ceiling: ThresholdCeiling | None = None  # PETC's checked threshold (the period bound)
-    L_floor: jnp.ndarray | None = None  # PETC: a lower bound of every L_i (of L(r))
+    L_floor: jnp.ndarray | None = None  # PETC: a lower bound of every L_i (inf L over [r, rho])
     switches: tuple | None = None  # the input's switch brackets (_event_set.switch_brackets)
 
 
@@ -275,7 +275,7 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
             carried = iv.round_up(threshold_upper(check_I, p.ceiling, jnp.maximum(s.lower, r),
                                                   jnp.maximum(s.upper, r)) * (1.0 + 1e-12))
 
-            L_carried = _carried_L(model, policy, p, s, carried, n)
+            L_carried = _carried_L(model, policy, p, s, carried, n, r)
 
             def ok_at(T):
                 # either proves eqn:Vdot_neg over [0, T]: the margin itself, or eqn:trig_con's
@@ -316,18 +316,22 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
     return batch
 
 
-def _carried_L(model: _Model, policy: str, p: BoxParams, s: Interval, carried, n: int):
+def _carried_L(model: _Model, policy: str, p: BoxParams, s: Interval, carried, n: int,
+               r: float):
     """An upper bound of ``L_i`` at a PETC sample without event, ``L_i`` chosen at an earlier
     event ``t_i``: ``L_0`` for the constant policy. For the adaptive one also
-    ``L_i <= L(||xt(t_i)||)`` with ``||xt(t_i)|| <= ||xt|| + ||e_xt||`` (``e_xt = xt(t_i) - xt``),
-    and ``|e_j| <= carried / L_floor_j`` since ``L_i^T |e| < carried`` and ``L_i >= L(r)``
-    (every ``L_j`` is an ``L(||xt||)`` with ``||xt|| >= r``, and ``L`` does not decrease).
+    ``L_i <= L(||xt(t_i)||)`` with ``r <= ||xt(t_i)|| <= ||xt|| + ||e_xt||``
+    (``e_xt = xt(t_i) - xt``), and ``|e_j| <= carried / L_floor_j`` since
+    ``L_i^T |e| < carried`` and every ``L_i >= L_floor`` (each ``L_j`` is an ``L(||xt||)`` at
+    an event state, ``||xt||`` in ``[r, rho]``). ``L`` over ``[r, reach]`` and its floor over
+    ``[r, rho]`` are natural inclusions, so a claimed ``L`` that decreases somewhere is covered
+    (``L(reach)`` alone and ``L(r)`` as the floor assumed it non-decreasing).
     """
     if policy != "adaptive":
         return p.L0_cap
     per = iv.round_up(carried / p.L_floor[:n] * (1.0 + 2 * iv.EPS))
     reach = iv.round_up(s.upper + iv.round_up(jnp.sqrt(jnp.sum(per * per)) * (1.0 + 8 * iv.EPS)))
-    L_here = model.lipschitz(Interval(reach, reach)).upper
+    L_here = model.lipschitz(Interval(jnp.minimum(r, reach), reach)).upper
     return jnp.where(jnp.all(jnp.isfinite(L_here)), next_L(policy, p.L0_cap, L_here), p.L0_cap)
 
 

@@ -248,9 +248,9 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     theta = np.asarray(theta, np.float64).reshape(-1)
     if len(theta) != len(xt):
         raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
-    kernels, mode_I, rate, V_bar, _, L0_cap = _event_set_data(problem, reference, region)
+    kernels, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
     rho = _sublevel_radius(problem, V_bar)
-    ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho)
+    ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
                          switches=_switches(reference, region))
     box_T = _box_T(problem, reference, policy,
@@ -265,17 +265,18 @@ def _check_sigma_check(problem, sigma_check: float | None) -> None:
                          sigma_check)
 
 
-def _petc_data(problem, kernels, sigma_check: float | None, rho: float):
+def _petc_data(problem, kernels, sigma_check: float | None, rho: float, R0_max: float):
     """PETC's ``(ceiling, L_floor)`` for the box kernel (None, None for the static rule): the
-    table of ``sigma_check alpha3 / beta`` upper bounds over ``[r, 4 rho]`` and ``L(r)``'s
-    lower end, a relative 1e-9 below (``L_i >= L(r)``: a nearest-rounded ``L(||xt||)`` at
-    ``||xt|| >= r``)."""
+    table of ``sigma_check alpha3 / beta`` upper bounds over ``[r, 4 rho]`` and the lower end
+    of ``L`` over ``[r, max(rho, R0_max)]``, a relative 1e-9 below (every ``L_i`` is a
+    componentwise minimum of nearest-rounded ``L(||xt(t_k)||)``, ``||xt(t_k)||`` in that range;
+    ``L(r)`` for a non-decreasing ``L``)."""
     if sigma_check is None:
         return None, None
     ceiling = threshold_ceiling(problem, float(sigma_check), 4.0 * rho)
     r = float(problem.r)
-    L_floor = jnp.asarray(np.asarray(kernels.model.lipschitz(Interval(r, r)).lower)
-                          * (1.0 - 1e-9))
+    span = Interval(r, max(r, float(rho), float(R0_max)))
+    L_floor = jnp.asarray(np.asarray(kernels.model.lipschitz(span).lower) * (1.0 - 1e-9))
     return ceiling, L_floor
 
 
@@ -326,7 +327,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
                                    R0_max, rate, mode_I, reference_set=w_set,
                                    deadline=t_start + budget_s) \
         if check_premises and len(X_lo) else None
-    ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho)
+    ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
                          _switches(reference, region))
     keep = _keep_fn(problem, reference, V_bar)
