@@ -191,6 +191,24 @@ def test_a_reference_that_turns_nan_is_not_in_its_box(tmp_path, capsys):
                     "references['c'].bounds:", "= nan at t = ")
 
 
+def test_verify_refuses_a_wrong_beta_before_anything_is_written(tmp_path, capsys):
+    """The bound stage samples the Lyapunov data (beta here, halved) at the sweep's largest
+    ||xt(t_0)||; verify checks them at a radius above it (the initial box minus the
+    reference's) before the first chunk, not after the whole sweep."""
+    path = tmp_path / "halfbeta.py"
+    path.write_text("import dataclasses\nfrom etverify.problem.spring import SPRING\n"
+                    "L = SPRING.lyapunov\nP = SPRING.replace(lyapunov=dataclasses.replace("
+                    "L, beta=lambda s: 0.5 * L.beta(s)))\n")
+    out = tmp_path / "out"
+    cfg = tmp_path / "v.toml"
+    cfg.write_text(f"""[problem]\nname = "{path}:P"\n
+[initial_states]\nsampling = "uniform"\nlo = [4.0, -1.0]\nhi = [5.0, 0.0]\n
+[phases]\nsampling = "grid"\nlo = 0.0\nhi = 1.0\n
+[sweep]\nn = 16\nseed = 1\nhorizon = 1.0\nchunk = 16\nout = "{out}"\n""")
+    _one_line_error(capsys, ["verify", str(cfg)], "lyapunov.beta:", "at xt = [")
+    assert not out.exists()
+
+
 def test_verify_past_the_case2_box_is_refused_before_anything_is_written(tmp_path, capsys):
     """The spring's Case II box holds for reference times up to 2 pi + 20 s (its xd1
     drifts): a 30 s verify is refused at once, not after simulating its chunks."""
