@@ -503,7 +503,7 @@ def _beta_ratios(problem):
         finite = jnp.where(resolved, jnp.abs(jnp.dot(a, df)) / jnp.where(resolved, size, 1.0),
                            0.0)
         b = lyap.beta(s)
-        need = jnp.maximum(along, finite)
+        need = jnp.fmax(along, finite)  # a NaN finite change leaves the infinitesimal one
         # a NaN from the plant's own Jacobian or rate is not beta's fault: not counted; no
         # input direction at all (need 0) is nothing to bound; beta <= 0, inf or NaN where
         # there is something to bound is a contradiction (an infinite ratio)
