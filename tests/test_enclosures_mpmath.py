@@ -471,3 +471,46 @@ def test_host_scalar_bounds(x, v):
     mpmath values from the stated side."""
     assert _mp(iv.log1p_dn_f(x)) <= mpmath.log1p(_mp(x))
     assert mpmath.sqrt(mpmath.fsum(_mp(t) ** 2 for t in v)) <= _mp(iv.norm_up_f(v))
+
+
+def _atan2_boxes(rng, count):
+    """Boxes of (y, x): wide and narrow, at every angle, some across the cut {y = 0, x <= 0}
+    or holding the origin, some with an end at 0 exactly."""
+    centre = rng.standard_normal((count, 2)) * np.exp(rng.uniform(-8, 8, (count, 1)))
+    half = np.abs(centre) * np.exp(rng.uniform(-12, 1, (count, 2)))
+    lo, hi = centre - half, centre + half
+    a, b = count // 8, count // 4
+    hi[:a, 0] = np.abs(hi[:a, 0]) + 1e-3
+    lo[:a, 0] = 0.0  # y from 0 (on the cut where x <= 0)
+    lo[a:b, 1] = -np.abs(lo[a:b, 1]) - 1e-3
+    hi[a:b, 1] = 0.0  # x up to 0
+    return lo, hi
+
+
+def test_atan2_encloses_its_range_on_boxes():
+    """atan2 over boxes of (y, x): every corner and random point's atan2 (mpmath, 50 digits)
+    lies in the enclosure; off the branch cut the ends are the corners' extremes within a few
+    ulps (the range of a function monotone along axis-parallel segments); on it, [-pi, pi]."""
+    rng = np.random.default_rng(11)
+    lo, hi = _atan2_boxes(rng, 256)
+    y = Interval(jnp.asarray(lo[:, 0]), jnp.asarray(hi[:, 0]))
+    x = Interval(jnp.asarray(lo[:, 1]), jnp.asarray(hi[:, 1]))
+    enc = jax.jit(iv.arctan2)(y, x)
+    via_rule = natural_inclusion(jnp.arctan2)(y, x)
+    e_lo, e_hi = np.asarray(enc.lower), np.asarray(enc.upper)
+    assert np.array_equal(e_lo, np.asarray(via_rule.lower))
+    assert np.array_equal(e_hi, np.asarray(via_rule.upper))
+    for k in range(len(lo)):
+        ys = [lo[k, 0], hi[k, 0], *rng.uniform(lo[k, 0], hi[k, 0], 6)]
+        xs = [lo[k, 1], hi[k, 1], *rng.uniform(lo[k, 1], hi[k, 1], 6)]
+        values = [mpmath.atan2(_mp(y), _mp(x)) for y in ys for x in xs]
+        assert all(_mp(e_lo[k]) <= v <= _mp(e_hi[k]) for v in values), (k, lo[k], hi[k])
+        on_cut = lo[k, 1] <= 0 and lo[k, 0] <= 0 <= hi[k, 0]
+        if on_cut:
+            assert e_lo[k] == -iv.PI_HI and e_hi[k] == iv.PI_HI
+        else:
+            corners = [mpmath.atan2(_mp(y), _mp(x)) for y in (lo[k, 0], hi[k, 0])
+                       for x in (lo[k, 1], hi[k, 1])]
+            span = abs(max(corners)) + abs(min(corners)) + mpmath.mpf(1e-300)
+            assert _mp(e_lo[k]) >= min(corners) - 16 * 2.0**-52 * span
+            assert _mp(e_hi[k]) <= max(corners) + 16 * 2.0**-52 * span

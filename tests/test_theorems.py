@@ -252,3 +252,16 @@ def test_constants_drop_their_big_kernels_only_when_asked(spring, consts):
     kinds = {key[0] for key in vars(spring.controller)["_etverify_kernels"]}
     assert not {"closed_loop", "G0"} & kinds
     assert again.to_dict() == consts["case1"].to_dict()
+
+
+def test_theorem_time_is_never_below_zero():
+    """T = log(1 + num / den) / rate rounded down: with an infinite constant (an enclosure
+    that did not close: P0 = inf) the quotient is 0, which rounding down made -4.9e-324 s; a
+    time bound is at least 0. Finite inputs: the closed form, from below within rounding."""
+    from etverify.bounds._theorems import _log1p_ratio_over
+
+    assert _log1p_ratio_over(0.2, math.inf, 4000.0) == 0.0
+    assert _log1p_ratio_over(0.2, 3.0, math.inf) == 0.0
+    exact = math.log1p(0.2 / 3.0) / 4000.0
+    got = _log1p_ratio_over(0.2, 3.0, 4000.0)
+    assert got <= exact and got == pytest.approx(exact, rel=1e-14)

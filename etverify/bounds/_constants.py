@@ -291,8 +291,10 @@ def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float
     res = branch_and_bound(lambda a, b: box_k(a, b, params), lambda x: point_k(x, params),
                            lo_, hi_, rtol=rtol, atol=atol, max_boxes=max_boxes,
                            extra_points=pts, weights=weights)
-    return Bound(float(res.certified[comp]), float(res.sampled[comp]), res.boxes,
-                 res.converged)
+    value = float(res.certified[comp])
+    # a NaN enclosure (0 * inf in a wide box the budget left unsplit) knows nothing: inf
+    return Bound(math.inf if math.isnan(value) else value, float(res.sampled[comp]),
+                 res.boxes, res.converged)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from etverify.bounds._rounding import (
     LN2_HI,
     LN2_LO,
     PAD_ULPS,
+    PI_HI,
     PI_LO,
     TINY,
     TRIG_MAX_ARG,
@@ -100,6 +101,28 @@ def arctan(a) -> Interval:
     """``arctan``, clamped to ``[-HALF_PI_HI, HALF_PI_HI]``, a float range that holds
     ``(-pi/2, pi/2)``."""
     return _monotone_increasing(jnp.arctan, a, low_clamp=-HALF_PI_HI, high_clamp=HALF_PI_HI)
+
+
+def arctan2(y, x) -> Interval:
+    """``atan2(y, x)`` over the box ``y x x``. Where the box avoids the branch cut
+    ``{y = 0, x <= 0}`` (the origin included) the function is continuous there and monotone
+    along every axis-parallel segment (``d/dy = x / (x^2 + y^2)``, ``d/dx = -y / (x^2 + y^2)``,
+    each of one sign on such a segment), so its range is spanned by the four corners (each
+    padded by ``PAD_ULPS``); a box meeting the cut gets ``[-pi, pi]`` (the jump from ``pi`` to
+    ``-pi``). Clamped to ``[-PI_HI, PI_HI]``."""
+    y, x = as_interval(y), as_interval(x)
+    shape = jnp.broadcast_shapes(jnp.shape(y.lower), jnp.shape(x.lower))
+    yl, yh = (jnp.broadcast_to(v, shape) for v in (y.lower, y.upper))
+    xl, xh = (jnp.broadcast_to(v, shape) for v in (x.lower, x.upper))
+    corners = jnp.stack([jnp.arctan2(yl, xl), jnp.arctan2(yl, xh),
+                         jnp.arctan2(yh, xl), jnp.arctan2(yh, xh)])
+    low = pad_down(jnp.min(corners, axis=0))
+    high = pad_up(jnp.max(corners, axis=0))
+    cut = (xl <= 0) & (yl <= 0) & (yh >= 0)
+    bad = jnp.isnan(low) | jnp.isnan(high)  # a NaN end: nothing known but the range
+    low = jnp.where(cut | bad, -PI_HI, jnp.maximum(low, -PI_HI))
+    high = jnp.where(cut | bad, PI_HI, jnp.minimum(high, PI_HI))
+    return Interval._raw(low, high)
 
 
 def logistic(a) -> Interval:

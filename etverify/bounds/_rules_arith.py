@@ -261,6 +261,11 @@ def _atan(x, **params):
     return iv.arctan(x)
 
 
+@register("atan2")
+def _atan2(y, x, **params):
+    return iv.arctan2(y, x)
+
+
 @register("logistic")
 def _logistic(x, **params):
     return iv.logistic(x)

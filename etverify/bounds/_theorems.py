@@ -37,7 +37,8 @@ def _log1p_ratio_over(num: float, den: float, rate: float) -> float:
     """``log(1 + num/den) / rate`` rounded down (``num``: lower bound; ``den``, ``rate``: upper)."""
     if not num > 0:
         return 0.0
-    return iv.div_dn_f(iv.log1p_dn_f(iv.div_dn_f(num, den)), rate)
+    # a time: at least 0 (an infinite den or rate rounds the quotient down past 0)
+    return max(0.0, iv.div_dn_f(iv.log1p_dn_f(iv.div_dn_f(num, den)), rate))
 
 
 def theorem1_T(k: Constants) -> dict:

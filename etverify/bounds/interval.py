@@ -8,6 +8,7 @@ directed rounding (``_rounding``), the type and its correctly rounded operations
 from etverify.bounds._elementary import (
     add_up_f,
     arctan,
+    arctan2,
     cos,
     div_dn_f,
     div_up_f,
@@ -110,6 +111,7 @@ __all__ = [
     "add_up",
     "add_up_f",
     "arctan",
+    "arctan2",
     "as_interval",
     "clamp",
     "cos",

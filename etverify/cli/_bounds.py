@@ -226,8 +226,13 @@ def _report(out: dict) -> str:
                                      "Delta_r_mu0", "norm_L0")))
     if out["T_theorem1"] is not None:
         lines.append(f"  Theorem 1 (eqn:T_case1): T >= {out['T_theorem1']:.6g} s")
-    else:
+    elif "T_theorem3" in out:
         lines.append("  Theorem 1: does not apply (v jumps)")
+    else:
+        wide = [k for k in ("P1", "P2", "P3", "P0", "norm_L0")
+                if not math.isfinite(float(c[k]))]
+        lines.append("  Theorem 1 (eqn:T_case1): no finite bound (not finite: "
+                     f"{', '.join(wide) or 'T'}: an enclosure the branch and bound left open)")
     t2 = out["theorem2"]
     lines.append(f"  Theorem 2 (eqn:T_case2): feasible {t2['feasible']} (margin "
                  f"{t2['margin']:.6g}); T >= {out['T_theorem2']}; smallest r "
