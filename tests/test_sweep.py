@@ -758,3 +758,26 @@ def test_config_without_a_reference_takes_the_problems_first(tmp_path, capsys):
     assert summary["config"]["reference"] == "triangle"
     assert summary["problem"]["reference"] == "triangle"
     assert "--reference triangle" in json.dumps(summary["checks"])
+
+
+def test_verify_text_says_why_a_check_is_unknown():
+    """The terminal summary gives each UNKNOWN check's reason (or the bound stage's error)
+    on the line below it, once per text, cut at 160 characters; report.md has all of it."""
+    from etverify.cli._sweep import _brief
+
+    long = "bound module unavailable: UnsupportedPrimitiveError: " + "x" * 300
+    s = {"problem": {"name": "p", "reference": "r"}, "n_trajectories": 4, "wall_time_s": 1.0,
+         "peak_rss_mb": 1.0, "overall": "UNKNOWN",
+         "checks": {"a": {"status": "UNKNOWN", "check": "(a) gaps", "evidence": {"reason": long}},
+                    "b": {"status": "UNKNOWN", "check": "(b) bound",
+                          "evidence": {"reason": "never entered"}},
+                    "c": {"status": "VERIFIED", "check": "(c) decrease",
+                          "evidence": {"reason": "not shown"}}},
+         "verdicts_bounds": {"L": {"status": "UNKNOWN", "check": "L(R) claim",
+                                   "evidence": {"error": long}}}}
+    lines = _brief(s, "out").splitlines()
+    i = lines.index("  UNKNOWN   (a) gaps")
+    assert lines[i + 1].strip() == long[:157] + "..."
+    assert lines[i + 3].strip() == "never entered"
+    assert "not shown" not in "\n".join(lines)
+    assert lines[-2] == "  UNKNOWN   L(R) claim"  # the same error is not repeated

@@ -207,6 +207,7 @@ def _brief(s: dict, out) -> str:
     lines = [f"sweep {s['problem']['name']}/{s['problem']['reference']}: "
              f"{s['n_trajectories']} trajectories in {s['wall_time_s']:.1f} s "
              f"(peak RSS {s['peak_rss_mb']:.0f} MB) -> {out}"]
+    seen = set()
     for v in list(s["checks"].values()) + list((s.get("verdicts_bounds") or {}).values()):
         lines.append(f"  {v['status']:<9} {v['check']}")
         ce = v["evidence"].get("counterexample") if isinstance(v["evidence"], dict) else None
@@ -216,6 +217,12 @@ def _brief(s: dict, out) -> str:
             lines.append(f"            trajectory {ce['trajectory']}: x0 = {ce['x0']}, "
                          f"phase = {ce['phase']!r}{where}")
             lines.append(f"            replay: {ce['replay']}")
+        ev = v["evidence"] if isinstance(v["evidence"], dict) else {}
+        why = ev.get("reason") or ev.get("error")
+        if v["status"] == "UNKNOWN" and isinstance(why, str) and why and why not in seen:
+            # why it could not decide, once per text (report.md has the whole of it)
+            seen.add(why)
+            lines.append(f"            {why if len(why) <= 160 else why[:157] + '...'}")
     lines.append(f"  overall: {s['overall']}")
     return "\n".join(lines)
 
