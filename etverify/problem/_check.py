@@ -205,40 +205,44 @@ def _check_flow(reference, field: str, t_lo: float, t_hi: float, samples: int = 
     the bound module enclose the reference over a cell of times from ``initial`` at its ends,
     so the two must agree. At ``samples`` times ``t`` in ``[t_lo, t_hi - D]``, RK4 with
     ``steps`` and ``2 steps`` steps over ``D = min(0.5, t_hi - t_lo, T_v / 2)`` from
-    ``initial(t)`` (the mode read from ``initial`` at each stage) is compared with
-    ``initial(t + D)``: ``w`` always, ``xd`` where the mode does not change in the window (a
+    ``initial(t)`` (with jumps, the mode read from ``initial`` at each step's end) is compared
+    with ``initial(t + D)``: ``w`` always, ``xd`` where the mode does not change in the window (a
     jump of ``v`` inside a step is not resolved). A difference above ``1e-6 (1 + |value|)``
     plus ten times the two integrations' difference (their error estimate) refutes it."""
     delta = min(0.5, t_hi - t_lo, 0.5 * float(reference.dwell_time))
     if not delta > 0:
         return
 
+    jumps = reference.has_jumps
+
     def build():
         def flow(phase, delta, count):
             h = delta / count
 
-            def rate(t, y):
+            def rate(y, mode):
                 xd, w = y
-                mode = reference.initial(phase + t)[2]
                 return (reference.dynamics(xd, reference.exo_output(w, mode)),
                         reference.exo_dynamics(w))
 
             def step(k, carry):
-                y, changed, mode0 = carry
-                t = k * h
+                y, changed, mode, mode0 = carry
                 add = lambda a, b, c: jax.tree.map(lambda u, v: u + c * v, a, b)  # noqa: E731
-                k1 = rate(t, y)
-                k2 = rate(t + h / 2, add(y, k1, h / 2))
-                k3 = rate(t + h / 2, add(y, k2, h / 2))
-                k4 = rate(t + h, add(y, k3, h))
+                k1 = rate(y, mode)
+                k2 = rate(add(y, k1, h / 2), mode)
+                k3 = rate(add(y, k2, h / 2), mode)
+                k4 = rate(add(y, k3, h), mode)
                 y = jax.tree.map(lambda u, a, b, c, d: u + h / 6 * (a + 2 * b + 2 * c + d),
                                  y, k1, k2, k3, k4)
-                mode = reference.initial(phase + t + h)[2]
-                return y, changed | (mode != mode0), mode0
+                # the mode (only an input with jumps has more than one) read once per step, at
+                # its end: initial() may be costly (a user's may integrate), and xd is not
+                # compared over a window in which it changes
+                if jumps:
+                    mode = reference.initial(phase + (k + 1) * h)[2]
+                return y, changed | (mode != mode0), mode, mode0
 
             xd0, w0, mode0 = reference.initial(phase)
-            y, changed, _ = jax.lax.fori_loop(0, count, step,
-                                              ((xd0, w0), jnp.asarray(False), mode0))
+            y, changed, _, _ = jax.lax.fori_loop(
+                0, count, step, ((xd0, w0), jnp.asarray(False), mode0, mode0))
             return y, changed
 
         def both(phase, delta):
