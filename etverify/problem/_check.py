@@ -192,14 +192,14 @@ def check_reference_box(problem, reference, t_lo: float, t_hi: float,
                     f"{label}[{j}] = {values[i, j]:.9g} at t = {t[i]:.9g}, outside "
                     f"[{lo[j]:.9g}, {hi[j]:.9g}]")
         # in its box, but does initial() follow the reference's own dynamics?
-        _check_flow(reference, f"references[{name!r}]", t_lo, t_hi)
+        _check_flow(reference, problem.n, f"references[{name!r}]", t_lo, t_hi)
         return True
 
     kernel("reference_box_checked", reference, problem.n, t_lo, t_hi, build=build)
 
 
-def _check_flow(reference, field: str, t_lo: float, t_hi: float, samples: int = 64,
-                steps: int = 256) -> None:
+def _check_flow(reference, n: int, field: str, t_lo: float, t_hi: float,
+                samples: int = 64, steps: int = 256) -> None:
     """``initial(t)`` is the reference's state at reference time ``t``: the engine starts
     from ``initial(phase)`` and integrates ``dynamics`` and ``exo_dynamics``, while certify and
     the bound module enclose the reference over a cell of times from ``initial`` at its ends,
@@ -216,23 +216,17 @@ def _check_flow(reference, field: str, t_lo: float, t_hi: float, samples: int = 
     jumps = reference.has_jumps
 
     def build():
+        # the engine's own RK4 step (lazily: the engine imports the problem layer)
+        from etverify.engine._integrators import rk4_step
+
         def flow(phase, delta, count):
             h = delta / count
 
-            def rate(y, mode):
-                xd, w = y
-                return (reference.dynamics(xd, reference.exo_output(w, mode)),
-                        reference.exo_dynamics(w))
-
             def step(k, carry):
                 y, changed, mode, mode0 = carry
-                add = lambda a, b, c: jax.tree.map(lambda u, v: u + c * v, a, b)  # noqa: E731
-                k1 = rate(y, mode)
-                k2 = rate(add(y, k1, h / 2), mode)
-                k3 = rate(add(y, k2, h / 2), mode)
-                k4 = rate(add(y, k3, h), mode)
-                y = jax.tree.map(lambda u, a, b, c, d: u + h / 6 * (a + 2 * b + 2 * c + d),
-                                 y, k1, k2, k3, k4)
+                y = rk4_step(lambda z: jnp.concatenate([
+                    reference.dynamics(z[:n], reference.exo_output(z[n:], mode)),
+                    reference.exo_dynamics(z[n:])]), y, h)
                 # the mode (only an input with jumps has more than one) read once per step, at
                 # its end: initial() may be costly (a user's may integrate), and xd is not
                 # compared over a window in which it changes
@@ -242,8 +236,8 @@ def _check_flow(reference, field: str, t_lo: float, t_hi: float, samples: int = 
 
             xd0, w0, mode0 = reference.initial(phase)
             y, changed, _, _ = jax.lax.fori_loop(
-                0, count, step, ((xd0, w0), jnp.asarray(False), mode0, mode0))
-            return y, changed
+                0, count, step, (jnp.concatenate([xd0, w0]), jnp.asarray(False), mode0, mode0))
+            return (y[:n], y[n:]), changed
 
         def both(phase, delta):
             coarse, _ = flow(phase, delta, steps)
@@ -253,7 +247,7 @@ def _check_flow(reference, field: str, t_lo: float, t_hi: float, samples: int = 
 
         return jax.jit(jax.vmap(both, in_axes=(0, None)))
 
-    run = kernel("reference_flow", reference, steps, build=build)
+    run = kernel("reference_flow", reference, n, steps, build=build)
     t = np.linspace(t_lo, t_hi - delta, samples)
     coarse, fine, target, changed = jax.tree.map(np.asarray, run(jnp.asarray(t), delta))
     changed = np.asarray(changed, bool)
