@@ -305,6 +305,24 @@ def _check_jumps(reference, field: str, t: np.ndarray, w: np.ndarray, mode: np.n
                 f"[{t[switches[i + 1]]:.9g}, {t[switches[i + 1] + 1]:.9g}]")
 
 
+def _power_of_two_above(R: float) -> float:
+    """``R`` rounded up to a power of two (the sampled checks' radius: the claims are global,
+    so a wider range checks more, and many nearby radii share one sample and its cache)."""
+    R = float(R)
+    return 2.0 ** math.ceil(math.log2(R)) if R > 0 and math.isfinite(R) else R
+
+
+def _tracking_error_sample(rng, n: int, lo: float, hi: float, samples: int):
+    """Unit directions and norms of sampled tracking errors: ``samples`` uniform directions
+    with norms log-uniform in ``[lo, hi]``, then the axes (both signs) and the diagonal at
+    ``hi``."""
+    norms = np.exp(rng.uniform(np.log(lo), np.log(hi), samples))
+    dirs = rng.standard_normal((samples, n))
+    extra = np.concatenate([np.eye(n), -np.eye(n), np.ones((1, n)) / np.sqrt(n)])
+    dirs = np.concatenate([dirs / np.linalg.norm(dirs, axis=1, keepdims=True), extra])
+    return dirs, np.concatenate([norms, np.full(len(extra), hi)])
+
+
 def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
     """Raise :class:`InputError` where the Lyapunov data contradict themselves at a sampled
     tracking error: ``alpha1(||xt||) <= V(xt) <= alpha2(||xt||)`` (A1) fails,
@@ -318,20 +336,14 @@ def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
     (the alphas are global claims, so a wider range checks more) and the evaluation is jitted
     once per problem: ``bounds`` asks at a dozen radii, which then cost a few ms each."""
     require_x64()
-    R_max = float(R_max)
-    if R_max > 0 and math.isfinite(R_max):
-        R_max = 2.0 ** math.ceil(math.log2(R_max))
+    R_max = _power_of_two_above(R_max)
 
     def build():
         n = problem.n
         rng = np.random.default_rng(0)
         lo = max(float(problem.r) * 1e-2, 1e-300)
         hi = max(R_max, lo)
-        norms = np.exp(rng.uniform(np.log(lo), np.log(hi), samples))
-        dirs = rng.standard_normal((samples, n))
-        extra = np.concatenate([np.eye(n), -np.eye(n), np.ones((1, n)) / np.sqrt(n)])
-        dirs = np.concatenate([dirs / np.linalg.norm(dirs, axis=1, keepdims=True), extra])
-        norms = np.concatenate([norms, np.full(len(extra), hi)])
+        dirs, norms = _tracking_error_sample(rng, n, lo, hi, samples)
         xt = dirs * norms[:, None]
         s_, V, a1, a2, a3, i1, i2 = (np.asarray(v, np.float64)
                                      for v in _lyapunov_values(problem)(jnp.asarray(xt)))
@@ -408,9 +420,7 @@ def check_beta(problem, reference, R_max: float, samples: int = 4096) -> None:
     prove the claim. ``R_max`` is rounded up to a power of two; once per problem, reference
     and radius."""
     require_x64()
-    R_max = float(R_max)
-    if R_max > 0 and math.isfinite(R_max):
-        R_max = 2.0 ** math.ceil(math.log2(R_max))
+    R_max = _power_of_two_above(R_max)
 
     def build():
         n, q = problem.n, problem.q
@@ -440,11 +450,7 @@ def check_beta(problem, reference, R_max: float, samples: int = 4096) -> None:
             return np.stack([np.asarray(v, np.float64)
                              for v in ratios(jnp.asarray(xi), jnp.asarray(moved))])
 
-        norms = np.exp(rng.uniform(np.log(lo), np.log(hi), samples))
-        dirs = rng.standard_normal((samples, n))
-        extra = np.concatenate([np.eye(n), -np.eye(n), np.ones((1, n))])
-        dirs[:len(extra)], norms[:len(extra)] = extra, hi
-        xi, moved = draw(dirs, norms)
+        xi, moved = draw(*_tracking_error_sample(rng, n, lo, hi, samples))
         ratio, need = evaluate(xi, moved)
         per = samples // 64
         for width in (0.1, 0.01, 0.001):  # local search around the worst directions
