@@ -31,6 +31,13 @@ from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
 # ==================================================================== counterexamples, verdict
 
 ROUNDING_RTOL = 1e-12  # VERIFIED when L_claimed (1 + ROUNDING_RTOL) >= L_certified
+
+
+def within_rounding(claimed):
+    """The largest certified value that ``claimed`` covers: ``claimed (1 + ROUNDING_RTOL)``
+    (an exact claim is certified a few ulps above itself); one rule for ``bounds``' verdicts
+    and certify's L(R) premise."""
+    return np.asarray(claimed, np.float64) * (1 + ROUNDING_RTOL)
 DEFAULT_BUDGET_S = 120.0
 CHECK = "lipschitz L(R) eqn:lip_gamma"
 
@@ -103,8 +110,7 @@ def decide_radii(problem, reference, radii, *, reference_set="trajectory",
     for rank, i in enumerate(order):
         decide = {}
         if rank > 0 and not bracket_all:
-            thr = np.asarray(problem.lipschitz(jnp.asarray(float(radii[i]), jnp.float64)),
-                             np.float64) * (1 + ROUNDING_RTOL)
+            thr = within_rounding(problem.lipschitz(jnp.asarray(float(radii[i]), jnp.float64)))
             decide = {"targets": thr, "weights": (larger > thr).astype(float)}
         br = lipschitz_bracket(problem, reference, float(radii[i]), reference_set=reference_set,
                                rtol=rtol, n_samples=top_samples if rank == 0 else n_samples,
@@ -242,7 +248,7 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
     whether to try), naming each open component and its bracket.
     """
     claimed = np.asarray(problem.lipschitz(jnp.asarray(bracket.R, jnp.float64)), np.float64)
-    thr = claimed * (1 + ROUNDING_RTOL)
+    thr = within_rounding(claimed)
     t0 = time.perf_counter()
 
     def counterexample(br):

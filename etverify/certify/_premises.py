@@ -46,7 +46,7 @@ import numpy as np
 
 from etverify.bounds._interpreter import EXPECTED_FAILURES, natural_inclusion
 from etverify.bounds._interval_ops import Interval
-from etverify.bounds._lipschitz_verdict import ROUNDING_RTOL
+from etverify.bounds._lipschitz_verdict import ROUNDING_RTOL, within_rounding
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, worst
 
 LIPSCHITZ = "L(R) eqn:lip_gamma on S(R), R in [r, R0_max]"
@@ -88,8 +88,7 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     def claim_lo(a, b):
         # within rounding, as `bounds` decides (ROUNDING_RTOL): the decrease premise is
         # checked with sigma (1 + ROUNDING_RTOL), which covers an L that large (_decrease_fn)
-        lo_ = np.asarray(claim_I(Interval(float(a), float(b))).lower, np.float64)
-        return lo_ * (1 + ROUNDING_RTOL)
+        return within_rounding(claim_I(Interval(float(a), float(b))).lower)
 
     def cancelled():
         return cancel is not None and cancel.is_set()
