@@ -218,6 +218,16 @@ def reference_rate_bound(reference, n: int, rtol: float = 1e-3) -> Bound:
     return Bound(float(res.certified[0]), float(res.sampled[0]), res.boxes, res.converged)
 
 
+def closed_loop_jumps(problem, reference) -> tuple[str, ...]:
+    """Where ``G`` may jump in ``xi`` (:func:`etverify.bounds._jumps.jump_sites`): there
+    ``P1``, ``P2`` (sups of its Jacobian) bound nothing and are infinite."""
+    from etverify.bounds._jumps import jump_sites
+
+    return problem_kernel("closed_loop_jumps", problem, reference.dynamics,
+                          build=lambda: jump_sites(closed_loop_error(problem, reference),
+                                                   (jnp.zeros(problem.xi_dim),), 0))
+
+
 def _closed_loop_kernels(problem, reference):
     """Jitted kernels: box -> upper bounds of ``(||dG/dxt||_2, ||dG/d[xd; v]||_2)`` by affine
     arithmetic (the cancellations of a feedback-linearizing ``gamma`` stay exact to first
@@ -267,6 +277,9 @@ def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float
     ``P2`` (``block="w"``: ``sup ||dG/d[xd; v]||_2`` over ``{xt = 0} x hull(box, 0)``), by
     branch and bound with affine-arithmetic Jacobian enclosures."""
     n = problem.n
+    jumps = closed_loop_jumps(problem, reference)
+    if jumps:  # a Jacobian bounds no jump (the mean value theorem needs G continuous)
+        max_boxes = 1
     box_k, point_k = _closed_loop_kernels(problem, reference)
     cover = covered_set(problem, reference, R, "box")
     lo_, hi_ = cover.lo.copy(), cover.hi.copy()
@@ -291,7 +304,7 @@ def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float
     res = branch_and_bound(lambda a, b: box_k(a, b, params), lambda x: point_k(x, params),
                            lo_, hi_, rtol=rtol, atol=atol, max_boxes=max_boxes,
                            extra_points=pts, weights=weights)
-    value = float(res.certified[comp])
+    value = math.inf if jumps else float(res.certified[comp])
     # a NaN enclosure (0 * inf in a wide box the budget left unsplit) knows nothing: inf
     return Bound(math.inf if math.isnan(value) else value, float(res.sampled[comp]),
                  res.boxes, res.converged)

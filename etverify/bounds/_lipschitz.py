@@ -125,6 +125,19 @@ def _depends_on(fn, args, argnum: int) -> bool:
     return any(not isinstance(v, jcore.Literal) and v in dep for v in closed.jaxpr.outvars)
 
 
+def lipschitz_jumps(problem) -> tuple[str, ...]:
+    """Where ``zeta -> f(x, gamma(zeta))`` may jump (:func:`etverify.bounds._jumps.jump_sites`):
+    where it can, a sup of its Jacobian bounds no difference (eqn:lip_gamma needs the mean
+    value theorem), so the certified ``L`` is infinite there."""
+    from etverify.bounds._jumps import jump_sites
+
+    def F(x, zeta):
+        return problem.plant(x, problem.controller(zeta))
+
+    return problem_kernel("lipschitz_jumps", problem, build=lambda: jump_sites(
+        F, (jnp.zeros(problem.n), jnp.zeros(problem.xi_dim)), 1))
+
+
 def _jacobian_uses_x(problem) -> bool:
     """Whether ``d/dzeta f(x, gamma(zeta))`` depends on ``x`` (False for a plant affine in
     ``u`` with a constant input matrix: the spring, the flexible joint in its coordinates)."""
@@ -205,10 +218,12 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
                                 stop_stalled=targets is None)
 
     res = run(drawn, 1)  # the whole bounding box against the samples
+    jumps = lipschitz_jumps(problem)
     if not res.converged and (weights is None or np.any(np.asarray(weights) > 0)):
         drawn = np.concatenate([drawn, _ascend(problem, cover, drawn, project)])
-        res = run(drawn, max_boxes)
-    return LipschitzBracket(float(R), cover, res.sampled, res.certified,
+        res = run(drawn, 1 if jumps else max_boxes)
+    certified = np.full_like(res.certified, np.inf) if jumps else res.certified
+    return LipschitzBracket(float(R), cover, res.sampled, certified,
                             res.argmax[:, :dxi], res.boxes, res.converged, drawn)
 
 
@@ -409,3 +424,73 @@ def certified_violation(problem, pair) -> bool:
     return bool(lhs_lo > rhs_hi)
 
 
+
+
+def jump_search(problem, bracket: LipschitzBracket, claimed, n_segments: int = 1024,
+                grid: int = 32, levels: int = 9, seed: int = 0) -> dict | None:
+    """A pair of ``S(R)`` breaking eqn:lip_gamma across a jump of ``f(x, gamma(.))``, or None.
+
+    Segments along one coordinate between sampled points are cut into ``grid`` pieces; the
+    piece whose change of ``f(x, gamma(.))`` (``x`` of the segment's start) stands out most
+    from its neighbours' (a jump adds its size to one piece, a smooth function's pieces
+    differ by ~ its curvature times the piece squared) becomes the next segment, ``levels``
+    times. Across a jump the difference quotient then grows without bound; a continuous
+    function's tends to its slope. The best end pair is returned when it beats the claim
+    beyond rounding (:func:`certified_violation`)."""
+    pts = bracket.samples
+    if pts is None or len(pts) < 2:
+        return None
+    n = problem.n
+
+    def build():
+        def values(p0, ts, lo, hi):  # f(x, gamma(lo + t (hi - lo))) at the grid, x of p0
+            x = p0[:n] + p0[n:2 * n]
+            return jax.vmap(lambda t: problem.plant(x, problem.controller(lo + t * (hi - lo))))(ts)
+
+        return jax.jit(jax.vmap(values, in_axes=(0, None, 0, 0)))
+
+    values = problem_kernel("jump_values", problem, build=build)
+    rng = np.random.default_rng(seed)
+    i = rng.integers(0, len(pts), n_segments)
+    k = rng.integers(0, len(pts), n_segments)
+    coord = rng.integers(0, pts.shape[1], n_segments)
+    rows = np.arange(n_segments)
+    lo = pts[i].copy()
+    hi = lo.copy()
+    hi[rows, coord] = pts[k, coord]
+    inside = inside_fn(problem, bracket.cover)
+    keep = (hi[rows, coord] != lo[rows, coord]) & np.asarray(inside(hi))
+    lo, hi, coord = lo[keep], hi[keep], coord[keep]
+    if not len(lo):
+        return None
+    start = lo.copy()
+    ts = jnp.linspace(0.0, 1.0, grid + 1)
+    rows = np.arange(len(lo))
+    for _ in range(levels):
+        F = np.asarray(values(jnp.asarray(start), ts, jnp.asarray(lo), jnp.asarray(hi)))
+        step = np.diff(F, axis=1)  # (segments, grid, n)
+        nb = np.concatenate([step[:, 1:2], 0.5 * (step[:, :-2] + step[:, 2:]),
+                             step[:, -2:-1]], axis=1)
+        dev = np.linalg.norm(step - nb, axis=2)
+        piece = np.argmax(np.where(np.isfinite(dev), dev, -1.0), axis=1)
+        t_lo = np.asarray(ts)[piece][:, None]
+        t_hi = np.asarray(ts)[piece + 1][:, None]
+        lo, hi = lo + t_lo * (hi - lo), lo + t_hi * (hi - lo)
+    width = np.abs(hi[rows, coord] - lo[rows, coord])
+    Fe = np.asarray(values(jnp.asarray(lo), jnp.asarray([0.0, 1.0]), jnp.asarray(lo),
+                           jnp.asarray(hi)))
+    change = np.linalg.norm(Fe[:, 1] - Fe[:, 0], axis=1)
+    quotient = change / np.maximum(np.asarray(claimed, np.float64)[coord] * width, 1e-300)
+    quotient = np.where(np.isfinite(quotient) & (width > 0), quotient, 0.0)
+    for idx in np.argsort(-quotient)[:8]:
+        if not quotient[idx] > 1.0 + 1e-9:
+            break
+        pair = {"R": bracket.cover.R, "reference_set_spec": bracket.cover.spec.to_dict(),
+                "reference_set": bracket.cover.kind, "component": int(coord[idx]),
+                "xi": lo[idx].tolist(), "xi_e": hi[idx].tolist()}
+        lhs, rhs = lipschitz_gap(problem, pair)
+        if lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair) \
+                and bool(np.all(inside(np.stack([lo[idx], hi[idx]])))):
+            pair.update({"lhs": lhs, "rhs": rhs})
+            return pair
+    return None

@@ -19,8 +19,10 @@ from etverify.bounds._lipschitz import (
     _lip_kernels,
     _projector,
     certified_violation,
+    jump_search,
     lipschitz_bracket,
     lipschitz_gap,
+    lipschitz_jumps,
     pair_search,
     x_box,
 )
@@ -258,8 +260,11 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
     pair = None
     if np.any(bracket.sampled > claimed):
         pair = counterexample(bracket)
+    jumps = lipschitz_jumps(problem)
+    if pair is None and jumps:  # no Jacobian bound: a jump itself, found by bisection
+        pair = jump_search(problem, bracket, claimed)
     open_ = (bracket.certified > thr) & ~(bracket.sampled > claimed)
-    if pair is None and refine and np.any(open_) and (
+    if pair is None and refine and not jumps and np.any(open_) and (
             deadline is None or time.perf_counter() < deadline):
         bracket = refine_bracket(problem, bracket, thr, open_, deadline=deadline)
         if np.any(bracket.sampled > claimed):
@@ -272,7 +277,8 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
         {"R": bracket.R, "component": j + 1, "coordinate": names[j],
          "sampled": float(bracket.sampled[j]), "certified": float(bracket.certified[j]),
          "claimed": float(claimed[j]),
-         "reason": "undecided within the budget" if np.isfinite(bracket.sampled[j]) else
+         "reason": _jump_reason(jumps) if jumps else
+         "undecided within the budget" if np.isfinite(bracket.sampled[j]) else
          "no finite value at any sampled point of S(R): the problem's functions are NaN or "
          "infinite there"} for j in np.nonzero(~ok)[0]]
     evidence = {"R": bracket.R, "set": bracket.cover.to_dict(),
@@ -283,6 +289,8 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
                 "within_rounding": [int(j + 1) for j in np.nonzero(
                     ok & (claimed < bracket.certified))[0]],
                 "undecided": undecided, "seconds_refining": time.perf_counter() - t0}
+    if jumps:
+        evidence["jumps"] = list(jumps)
     br = (bracket.sampled, bracket.certified)
     if pair is not None:
         j = pair.get("component")
@@ -293,6 +301,15 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
     if np.all(ok):
         return Verdict(VERIFIED, CHECK, evidence, br)
     return Verdict(UNKNOWN, CHECK, evidence, br)
+
+
+def _jump_reason(jumps) -> str:
+    more = f" and {len(jumps) - 1} more" if len(jumps) > 1 else ""
+    return (f"f(x, gamma(xi)) may jump in xi ({jumps[0]}{more}): a Jacobian bounds no jump, "
+            "so no L is certified (eqn:lip_gamma needs gamma continuous); bisection found no "
+            "jump that breaks the claim. Written with continuous primitives (jnp.maximum, "
+            "jnp.minimum, jnp.clip, jnp.abs instead of jnp.where, sign, rounding) it can be "
+            "certified")
 
 
 def check_lipschitz_claim(problem, reference, R_values, *, reference_set="ball",

@@ -10,7 +10,7 @@ import numpy as np
 
 from etverify._config import require_x64
 from etverify.bounds._constants import initial_radius
-from etverify.bounds._lipschitz import lipschitz_bracket
+from etverify.bounds._lipschitz import lipschitz_bracket, lipschitz_jumps
 from etverify.errors import InputError
 
 # ====================================================================== certified L table
@@ -79,6 +79,11 @@ def certified_lipschitz_table(problem, reference, R_max: float | None = None, *,
     R_min = float(min(R_min, R_max))
     if not (R_min > 0 and np.isfinite(R_max)):
         raise InputError("R_max", "a finite number > 0", R_max)
+    jumps = lipschitz_jumps(problem)
+    if jumps:  # a certified L would be inf: no trigger to run with it
+        raise InputError("controller", "f(x, gamma(xi)) continuous in xi for a certified L "
+                         "(a Jacobian bounds no jump; docs/bounds.md, Continuity)",
+                         f"a step at {jumps[0]}")
     grid = np.geomspace(R_min, R_max, n_grid) if n_grid > 1 else np.array([R_max])
     rows = []
     for R in grid:

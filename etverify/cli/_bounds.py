@@ -27,7 +27,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from etverify.bounds._bnb import REFERENCE_SETS
-from etverify.bounds._constants import compute_constants, initial_radius
+from etverify.bounds._constants import closed_loop_jumps, compute_constants, initial_radius
+from etverify.bounds._lipschitz import lipschitz_jumps
 from etverify.bounds._lipschitz_verdict import DEFAULT_BUDGET_S, ROUNDING_RTOL, decide_radii
 from etverify.bounds._refset import ReferenceSet
 from etverify.bounds._theorems import (
@@ -177,6 +178,10 @@ def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", ra
         "r_min_theorem2": rmin2["r_min"],
         "T_with_L_certified": _finite_or_none(T_cert),
     }
+    steps = {"f(x, gamma(xi)) in xi": list(lipschitz_jumps(problem)),
+             "G(xi) in xi": list(closed_loop_jumps(problem, reference))}
+    if any(steps.values()):  # where the Jacobian bounds (L, P1, P2) are void
+        out["may_jump"] = {k: v for k, v in steps.items() if v}
     if jumps:
         out["T_theorem3"] = _finite_or_none(T3["T"])
         out["theorem3"] = T3
@@ -206,10 +211,14 @@ def _report(out: dict) -> str:
     lines.append(f"  verdict on the claimed L(R): {verdict} (at R: {out['verdict_at_R']}; "
                  f"{st.count(VERIFIED)} of {len(st)} radii verified in "
                  f"[{out['verdict_over_radii']['radii'][0]:.4g}, {out['R']:.4g}])")
+    said: set = set()
     for u in out.get("undecided", []):
         reason = u.get("reason", "undecided within the budget")
         if reason.startswith("undecided"):
             reason += f" of {out['budget_s']:g} s"
+        elif reason in said:  # a long reason shared by components and radii: once
+            reason = "the reason above"
+        said.add(reason)
         lines.append(f"  UNKNOWN at R = {u['R']:.6g}, component L{u['component']} "
                      f"({u['coordinate']}): bracket [sampled {u['sampled']:.15g}, certified "
                      f"{u['certified']:.15g}] against claim {u['claimed']:.15g} ({reason})")
@@ -224,15 +233,17 @@ def _report(out: dict) -> str:
     lines.append("  constants: " + ", ".join(
         f"{k} = {c[k]:.6g}" for k in ("R0", "mu0", "d", "d_v", "c", "P1", "P2", "P3", "P0",
                                      "Delta_r_mu0", "norm_L0")))
-    if out["T_theorem1"] is not None:
+    wide = [k for k in ("P1", "P2", "P3", "P0", "norm_L0") if not math.isfinite(float(c[k]))]
+    g_jumps = out.get("may_jump", {}).get("G(xi) in xi")
+    why = (f"G may jump in xi ({g_jumps[0]}): a Jacobian bounds no jump" if g_jumps else
+           "an enclosure the branch and bound left open")
+    if out["T_theorem1"] is not None and not (wide and out["T_theorem1"] == 0):
         lines.append(f"  Theorem 1 (eqn:T_case1): T >= {out['T_theorem1']:.6g} s")
     elif "T_theorem3" in out:
         lines.append("  Theorem 1: does not apply (v jumps)")
     else:
-        wide = [k for k in ("P1", "P2", "P3", "P0", "norm_L0")
-                if not math.isfinite(float(c[k]))]
         lines.append("  Theorem 1 (eqn:T_case1): no finite bound (not finite: "
-                     f"{', '.join(wide) or 'T'}: an enclosure the branch and bound left open)")
+                     f"{', '.join(wide) or 'T'}: {why})")
     t2 = out["theorem2"]
     lines.append(f"  Theorem 2 (eqn:T_case2): feasible {t2['feasible']} (margin "
                  f"{t2['margin']:.6g}); T >= {out['T_theorem2']}; smallest r "
