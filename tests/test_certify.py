@@ -557,3 +557,30 @@ def test_premise_detail_formats_an_empty_sample():
 
     p = {"evidence": {"sup_sampled": "-inf", "sup_certified": -0.003, "boxes": 7}}
     assert _premise_detail(p) == "; sup in [-inf, -0.003] (7 boxes)"
+
+
+@pytest.mark.slow
+def test_matched_abs_design_gets_an_unconditional_certificate():
+    """``|x1| x1`` cancelled by the controller (tests/user_problems/abs_matched.py): the
+    decrease premise's enclosures do not cancel the two ``|x1| x1`` terms, and needed 2.87M
+    boxes where the cap was 2M (UNKNOWN, "conditional"); with 8M it is VERIFIED. The bound is
+    checked against simulated gaps of the region's corners and a random sample."""
+    from pathlib import Path
+
+    from etverify.certify import Region, certify
+    from etverify.engine import EngineConfig, simulate
+    from etverify.problem import load_problem
+
+    p = load_problem(f"{Path(__file__).parent / 'user_problems' / 'abs_matched.py'}:ABS")
+    ref = p.reference("decay")
+    region = Region(np.array([-1.0, -1.0]), np.array([1.0, 1.0]), 0.0, 0.1, 1.0)
+    res = certify(p, ref, region, budget_s=300)
+    assert res.guarantee == "certified", [(v.check, v.status) for v in res.premise_verdicts]
+    rng = np.random.default_rng(0)
+    x0 = np.concatenate([np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]], float),
+                         rng.uniform(-1, 1, (60, 2))])
+    ph = np.concatenate([np.zeros(4), rng.uniform(0, 0.1, 60)])
+    t = simulate(p, ref, x0, ph, EngineConfig(horizon=1.5)).event_times
+    gaps = np.diff(t, axis=1)
+    gaps = gaps[np.isfinite(gaps) & (t[:, :-1] <= region.horizon)]
+    assert len(gaps) > 1000 and gaps.min() >= res.T_certified > 0

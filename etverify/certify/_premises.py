@@ -216,7 +216,7 @@ def decrease_kernel(problem, reference, n_mode: int = 1):
 
 
 def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
-                      max_boxes: int = 2_000_000, max_rounds: int = 64,
+                      max_boxes: int = 8_000_000, max_rounds: int = 64,
                       deadline: float | None = None) -> Verdict:
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
