@@ -2,10 +2,33 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import tempfile
 from pathlib import Path
+
+
+def output_folder(path: str | os.PathLike, field: str = "out") -> Path:
+    """``path`` as a folder to write into, checked before any work: an :class:`InputError`
+    naming ``field`` if it is a file, or cannot be made (its nearest existing ancestor is not a
+    folder this process can write), so that a long run does not end in a traceback."""
+    from etverify.errors import InputError
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(field, "a folder (or a path where one can be made)", str(p))
+    base = p if p.exists() else p.absolute().parent
+    while not base.exists():
+        base = base.parent
+    try:  # the one test that holds for every user and file system: make a folder there
+        if not base.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, "not a folder", str(base))
+        os.rmdir(tempfile.mkdtemp(dir=base, prefix=".etverify-probe-"))
+    except OSError as exc:
+        raise InputError(field, f"a folder that can be made ({base} is not a folder this "
+                         f"process can write into: {exc.strerror or exc})", str(p)) from None
+    return p
 
 
 def _default_mode() -> int:

@@ -119,3 +119,32 @@ def test_simulate_certified_L_policy(capsys):
     assert certified["L_policy"] == "certified"
     assert certified["n_events"] < claimed["n_events"]
     assert certified["decrease_margin_max"] < 0
+
+
+@pytest.mark.parametrize("command", [
+    ["figures"], ["reproduce", "--no-bounds"], ["timing-map", "--cells", "4", "--simulate", "4"],
+])
+def test_an_output_folder_that_cannot_be_made_is_refused_before_any_work(tmp_path, capsys,
+                                                                         command):
+    """Before: figures, reproduce and timing-map computed everything and then died in a
+    traceback (NotADirectoryError) where --out lay under a file."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    code = main([*command, "--out", str(blocker / "sub")])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "out:" in lines[0] and "not a folder" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]  # nothing written
+
+
+def test_output_folder_accepts_a_new_nested_folder_and_leaves_nothing(tmp_path):
+    from etverify._fileio import output_folder
+    from etverify.errors import InputError
+
+    target = tmp_path / "x" / "y"
+    assert output_folder(target) == target
+    assert list(tmp_path.iterdir()) == []  # checked, not made
+    (tmp_path / "f").write_text("")
+    with pytest.raises(InputError, match="sweep.out"):
+        output_folder(tmp_path / "f", "sweep.out")

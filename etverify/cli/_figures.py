@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from etverify._fileio import output_folder
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
 from etverify.errors import InputError
 from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
@@ -54,7 +55,7 @@ def run(args) -> int:
         raise InputError("trigger", "no --trigger with --sweep (the sweep's own rule is used)",
                          args.trigger)
     if args.sweep is not None:
-        out = Path(args.out) if args.out is not None else Path(args.sweep) / "figures"
+        out = output_folder(args.out if args.out is not None else Path(args.sweep) / "figures")
         paths = figures.sweep_figures(args.sweep, out, resimulate=not args.no_resimulate)
     elif any(getattr(args, k) is not None
              for k in ("problem", "reference", "x0", "sigma", "r", "gain")):
@@ -63,11 +64,11 @@ def run(args) -> int:
         args.problem = args.problem or "spring"
         problem, reference = problem_from_args(args)
         x0 = None if args.x0 is None else parse_vector(args.x0, problem.n, "x0")
-        out = Path(args.out) if args.out is not None else Path("figures")
+        out = output_folder(args.out if args.out is not None else "figures")
         paths = figures.problem_figures(problem, reference, out, x0=x0, phase=args.phase,
                                         horizon=args.horizon, trigger=trigger)
     else:
-        out = Path(args.out) if args.out is not None else Path("figures")
+        out = output_folder(args.out if args.out is not None else "figures")
         paths = figures.builtin_figures(out, horizon=args.horizon, trigger=trigger)
     for path in paths:
         print(path)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 from etverify.cli._main import positive_float
 
@@ -48,7 +47,7 @@ def theorem_bounds(problem, case: str) -> dict:
 def run(args) -> int:
     import json
 
-    from etverify._fileio import atomic_write_json
+    from etverify._fileio import atomic_write_json, output_folder
     from etverify.problem._loader import load_problem
     from etverify.reproduce import format_table, run_reproduction
 
@@ -58,12 +57,12 @@ def run(args) -> int:
         if not args.quiet:
             print(f"[reproduce] {message}", file=sys.stderr, flush=True)
 
+    out = output_folder(args.out)  # before the run: a bad folder is an input error
     problem = load_problem("spring")
     result, rollouts = run_reproduction(problem, horizon=args.horizon,
                                         bounds=None if args.no_bounds else theorem_bounds,
                                         log=log,
                                         trace=not args.no_figures)
-    out = Path(args.out)
     figure_paths = []
     if not args.no_figures:
         from etverify.figures._paper import write_figure1

@@ -146,6 +146,9 @@ def _run(args, with_bounds: bool) -> int:
     if args.max_chunks is not None and args.max_chunks < 0:
         raise InputError("max-chunks", "an integer >= 0", args.max_chunks)
     cfg = load_config(args.config, _overrides(args))  # (reads TOML: no JAX yet)
+    from etverify._fileio import output_folder
+
+    output_folder(cfg.out, "sweep.out")  # a folder that cannot be made: before any work
     # jax.distributed must be joined before any JAX computation (loading the problem runs some)
     cluster = None
     if (args.distributed or args.coordinator is not None or args.num_processes is not None

@@ -16,7 +16,6 @@ docs/timing_map.md.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 
@@ -109,9 +108,9 @@ def run(args) -> int:
     region = _region(args, problem.n)
     if args.seed < 0:
         raise InputError("seed", "an integer >= 0", args.seed)
-    out_dir = Path(args.out)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError("out", "a folder (or a path where one can be made)", str(out_dir))
+    from etverify._fileio import output_folder
+
+    out_dir = output_folder(args.out)
     progress, progress_done = progress_printer(args)
 
     m = timing_map(problem, reference, region, policy=args.L_policy, cells=args.cells,
