@@ -140,3 +140,21 @@ def test_p1_p2_are_infinite_where_the_loop_may_jump():
     for block in ("xt", "w"):
         b = jacobian_norm_bound(p, ref, 1.0, block)
         assert b.value == math.inf
+
+
+def test_an_unbounded_derivative_is_named_as_the_reason():
+    """``0.5 ||xt||`` is continuous (its claim raised by 0.5) but its derivative is unbounded
+    on every box around ``xt = 0``: UNKNOWN, saying so (it said "undecided within the
+    budget" only)."""
+    base, lip = SPRING.controller, SPRING.lipschitz
+
+    def controller(xi):
+        return base(xi) + 0.5 * jnp.sqrt(xi[0] ** 2 + xi[1] ** 2)
+
+    def claim(R):
+        return lip(R) + jnp.asarray([0.5, 0.5, 0, 0, 0])
+
+    p = dataclasses.replace(SPRING, name="spring_norm", controller=controller, lipschitz=claim)
+    v = lipschitz_claim_verdict(p, p.reference("case1"), 0.01, 0.01, budget_s=3)
+    assert v.status == "UNKNOWN"
+    assert any("unbounded near a point" in u["reason"] for u in v.evidence["undecided"])

@@ -278,6 +278,7 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
          "sampled": float(bracket.sampled[j]), "certified": float(bracket.certified[j]),
          "claimed": float(claimed[j]),
          "reason": _jump_reason(jumps) if jumps else
+         _UNBOUNDED if np.isfinite(bracket.sampled[j]) and np.isinf(bracket.certified[j]) else
          "undecided within the budget" if np.isfinite(bracket.sampled[j]) else
          "no finite value at any sampled point of S(R): the problem's functions are NaN or "
          "infinite there"} for j in np.nonzero(~ok)[0]]
@@ -301,6 +302,11 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
     if np.all(ok):
         return Verdict(VERIFIED, CHECK, evidence, br)
     return Verdict(UNKNOWN, CHECK, evidence, br)
+
+
+_UNBOUNDED = ("undecided within the budget: no box's Jacobian enclosure stayed finite there, as "
+              "for a derivative unbounded near a point (of sqrt, a norm or x / |x| at 0, log "
+              "near 0), which is infinite on every box around it however small")
 
 
 def _jump_reason(jumps) -> str:

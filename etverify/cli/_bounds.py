@@ -214,7 +214,7 @@ def _report(out: dict) -> str:
     said: set = set()
     for u in out.get("undecided", []):
         reason = u.get("reason", "undecided within the budget")
-        if reason.startswith("undecided"):
+        if reason == "undecided within the budget":
             reason += f" of {out['budget_s']:g} s"
         elif reason in said:  # a long reason shared by components and radii: once
             reason = "the reason above"
