@@ -207,6 +207,15 @@ def test_verify_refuses_a_wrong_beta_before_anything_is_written(tmp_path, capsys
 [sweep]\nn = 16\nseed = 1\nhorizon = 1.0\nchunk = 16\nout = "{out}"\n""")
     _one_line_error(capsys, ["verify", str(cfg)], "lyapunov.beta:", "at xt = [")
     assert not out.exists()
+    # the library's run_sweep with a bound stage refuses it as early (it was the CLI's check)
+    from etverify.errors import InputError
+    from etverify.problem import load_problem
+    from etverify.sweep import load_config, run_sweep
+
+    with pytest.raises(InputError, match="lyapunov.beta"):
+        run_sweep(load_config(cfg), problem=load_problem(f"{path}:P"), quiet=True,
+                  bounds=lambda problem, reference, R: {})
+    assert not out.exists()
 
 
 def test_verify_past_the_case2_box_is_refused_before_anything_is_written(tmp_path, capsys):

@@ -17,33 +17,6 @@ from etverify.sweep._trigger import OWNER, add_trigger_arguments, parse_rules, t
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
 
 
-def _check_lyapunov_early(cfg, problem, reference) -> None:
-    """The bound stage's sampled checks of the Lyapunov data (problem/_check.py), at
-    ``mu(R)`` for an ``R`` above every ``||xt(t_0)||`` of the sweep: ``||x0 - xd||`` over the
-    initial states' box (or points) and the reference's box, or ``r``."""
-    import math
-
-    import jax
-    import numpy as np
-
-    from etverify.problem._check import check_beta, check_lyapunov_sandwich
-
-    n = problem.n
-    if cfg.x0_sampling == "list" and cfg.x0_points:
-        pts = np.asarray(cfg.x0_points, np.float64)
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-    else:
-        lo, hi = np.asarray(cfg.x0_lo, np.float64), np.asarray(cfg.x0_hi, np.float64)
-    d_lo, d_hi = (np.asarray(b, np.float64)[:n] for b in reference.bounds)
-    far = np.maximum(np.abs(lo - d_hi), np.abs(hi - d_lo))
-    R0 = max(float(np.linalg.norm(far)), float(problem.r))
-    with jax.ensure_compile_time_eval():
-        R = float(problem.lyapunov.mu(R0)) * (1 + 1e-9)
-    if math.isfinite(R) and R > 0:
-        check_lyapunov_sandwich(problem, R)
-        check_beta(problem, reference, R)
-
-
 def compile_cache_dir() -> str | None:
     """Turn on JAX's persistent compilation cache for ``sweep`` / ``verify`` and return its
     folder (None: off).
@@ -170,9 +143,7 @@ def _run(args, with_bounds: bool) -> int:
         # (A3) at the bound stage's reference times, before any chunk is simulated
         check_reference_box(problem, reference, float(spec.phases[0]),
                             float(spec.phases[1]) + float(spec.horizon))
-        # and the Lyapunov data the bound stage samples (alphas, beta), at a radius above any
-        # it will ask: a refusal after the whole sweep would leave its chunks for nothing
-        _check_lyapunov_early(cfg, problem, reference)
+        # (the Lyapunov data the bound stage samples are checked by the sweep's prepare)
 
         def bounds(problem, reference, R):
             from etverify.cli._bounds import compute_bounds

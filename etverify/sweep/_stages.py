@@ -167,6 +167,8 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
     if reference is None:
         reference = problem.reference(cfg.reference)
     check_dims(cfg, problem)
+    if bounds is not None:  # verify: the Lyapunov data its bound stage will sample
+        check_lyapunov_early(cfg, problem, reference)
     engine_cfg = cfg.trigger_spec().engine(EngineConfig(
         horizon=cfg.horizon, step=cfg.step, L_policy=cfg.L_policy,
         max_events=cfg.max_events)).validated()
@@ -190,6 +192,33 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
                       for rule in (cfg.compare_triggers or ()) if rule != cfg.trigger),
         fingerprint=fingerprint, problem_files=files, bounds=bounds,
         localize_iterations=localize_iterations)
+
+
+def check_lyapunov_early(cfg, problem, reference) -> None:
+    """The bound stage's sampled checks of the Lyapunov data (problem/_check.py), at
+    ``mu(R)`` for an ``R`` above every ``||xt(t_0)||`` of the sweep: ``||x0 - xd||`` over the
+    initial states' box (or points) and the reference's box, or ``r``. Run before the first
+    chunk: a refusal after the whole sweep would leave its chunks for nothing."""
+    import math
+
+    import jax
+
+    from etverify.problem._check import check_beta, check_lyapunov_sandwich
+
+    n = problem.n
+    if cfg.x0_sampling == "list" and cfg.x0_points:
+        pts = np.asarray(cfg.x0_points, np.float64)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+    else:
+        lo, hi = np.asarray(cfg.x0_lo, np.float64), np.asarray(cfg.x0_hi, np.float64)
+    d_lo, d_hi = (np.asarray(b, np.float64)[:n] for b in reference.bounds)
+    far = np.maximum(np.abs(lo - d_hi), np.abs(hi - d_lo))
+    R0 = max(float(np.linalg.norm(far)), float(problem.r))
+    with jax.ensure_compile_time_eval():
+        R = float(problem.lyapunov.mu(R0)) * (1 + 1e-9)
+    if math.isfinite(R) and R > 0:
+        check_lyapunov_sandwich(problem, R)
+        check_beta(problem, reference, R)
 
 
 def _initial_xt_norm(reference, x0s, phases) -> np.ndarray:
