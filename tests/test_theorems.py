@@ -244,6 +244,11 @@ def test_bounds_cli_json_case2_and_planted_fault(tmp_path, capsys):
 
 
 def test_constants_drop_their_big_kernels_only_when_asked(spring, consts):
+    from etverify import clear_caches
+
+    # only this test's kernels: another test in the same process may have built the same
+    # kinds for this controller under other keys (another Lyapunov object, another reference)
+    clear_caches()
     ref = spring.references["case1"]
     compute_constants(spring, ref)  # the default keeps them (cached or built again)
     kinds = {key[0] for key in vars(spring.controller)["_etverify_kernels"]}

@@ -30,8 +30,8 @@ MAX_SITES = 8
 
 
 def _source(eqn) -> str:
-    try:  # a private helper: the innermost frame outside jax, "file.py:12 (fn)"
-        from jax._src import source_info_util
+    try:  # the innermost frame outside jax, "file.py:12 (fn)"
+        from jax.extend import source_info_util
 
         return source_info_util.summarize(eqn.source_info)
     except Exception:  # noqa: BLE001 - the caller's place then
