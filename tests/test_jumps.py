@@ -108,29 +108,36 @@ def test_a_jump_in_the_controller_falsifies_the_claim():
     assert abs(g) > 0.49 and abs(g) > 10 * float(L @ np.abs(xi2 - xi))
 
 
+def _relu_claim(R):
+    return SPRING.lipschitz(R) + jnp.asarray([0.3, 0, 0, 0, 0]) * (1 + 1e-9)
+
+
 def test_a_continuous_where_is_not_certified_but_not_falsified():
     """``jnp.where(xt1 > 0, 0.3 xt1, 0)`` is continuous (its claim raised by 0.3): UNKNOWN,
-    the reason naming the line; the same term with ``jnp.maximum`` is VERIFIED."""
-    base, lip = SPRING.controller, SPRING.lipschitz
+    the reason naming the line, and no pair (the search must not call a slope a jump)."""
+    base = SPRING.controller
 
     def by_where(xi):
         return base(xi) + jnp.where(xi[0] > 0, 0.3 * xi[0], 0.0)
 
+    w = dataclasses.replace(SPRING, name="spring_where", controller=by_where,
+                            lipschitz=_relu_claim)
+    v = lipschitz_claim_verdict(w, SPRING.reference("case1"), 0.01, 0.01, budget_s=30)
+    assert v.status == "UNKNOWN" and "counterexample" not in v.evidence
+    reasons = {u["reason"] for u in v.evidence["undecided"]}
+    assert len(reasons) == 1 and "test_jumps.py" in reasons.pop()
+
+
+@pytest.mark.slow
+def test_the_same_term_with_maximum_is_verified():
+    base = SPRING.controller
+
     def by_max(xi):
         return base(xi) + 0.3 * jnp.maximum(xi[0], 0.0)
 
-    def claim(R):
-        return lip(R) + jnp.asarray([0.3, 0, 0, 0, 0]) * (1 + 1e-9)
-
-    ref = SPRING.reference("case1")
-    R = 0.01
-    w = dataclasses.replace(SPRING, name="spring_where", controller=by_where, lipschitz=claim)
-    v = lipschitz_claim_verdict(w, ref, R, R, budget_s=30)
-    assert v.status == "UNKNOWN"
-    reasons = {u["reason"] for u in v.evidence["undecided"]}
-    assert len(reasons) == 1 and "test_jumps.py" in reasons.pop()
-    m = dataclasses.replace(SPRING, name="spring_max", controller=by_max, lipschitz=claim)
-    assert lipschitz_claim_verdict(m, ref, R, R, budget_s=30).status == "VERIFIED"
+    m = dataclasses.replace(SPRING, name="spring_max", controller=by_max, lipschitz=_relu_claim)
+    assert lipschitz_claim_verdict(m, SPRING.reference("case1"), 0.01, 0.01,
+                                   budget_s=30).status == "VERIFIED"
 
 
 def test_p1_p2_are_infinite_where_the_loop_may_jump():
@@ -142,6 +149,7 @@ def test_p1_p2_are_infinite_where_the_loop_may_jump():
         assert b.value == math.inf
 
 
+@pytest.mark.slow
 def test_an_unbounded_derivative_is_named_as_the_reason():
     """``0.5 ||xt||`` is continuous (its claim raised by 0.5) but its derivative is unbounded
     on every box around ``xt = 0``: UNKNOWN, saying so (it said "undecided within the
