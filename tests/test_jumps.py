@@ -25,7 +25,17 @@ from etverify.bounds._lipschitz_verdict import lipschitz_claim_verdict
 from etverify.problem import BUILTIN, load_problem
 from etverify.problem.spring import SPRING
 
+
+@jax.custom_vjp
+def _sign_with_vjp(x):
+    return jnp.sign(x) * (1.0 + x * x)
+
+
+_sign_with_vjp.defvjp(lambda x: (_sign_with_vjp(x), x), lambda x, g: (g,))
+
 STEPS = {
+    "inside custom_vjp": _sign_with_vjp,
+    "inside checkpoint": jax.checkpoint(lambda x: jnp.ceil(x)),
     "sign": jnp.sign,
     "floor": jnp.floor,
     "round": jnp.round,

@@ -105,6 +105,9 @@ def _walk(jaxpr, dep: list[bool], step: list[bool], sites: list[str], where: str
             if sub is not None and len(sub.invars) == len(eqn.invars):
                 od, os_ = _walk(sub, d_in, s_in, sites, at)
                 outs = list(zip(od, os_))
+            elif sub is not None:  # another calling convention: every input may matter
+                k = len(sub.invars)
+                _walk(sub, [any(d_in)] * k, [any(s_in)] * k, sites, at)
         if outs is None:
             d, s = any(d_in), any(s_in)
             float_out = any(_is_float(v) for v in eqn.outvars)

@@ -424,8 +424,6 @@ def certified_violation(problem, pair) -> bool:
     return bool(lhs_lo > rhs_hi)
 
 
-
-
 def jump_search(problem, bracket: LipschitzBracket, claimed, n_segments: int = 1024,
                 grid: int = 32, levels: int = 9, seed: int = 0) -> dict | None:
     """A pair of ``S(R)`` breaking eqn:lip_gamma across a jump of ``f(x, gamma(.))``, or None.

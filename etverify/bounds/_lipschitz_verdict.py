@@ -261,7 +261,7 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
     if np.any(bracket.sampled > claimed):
         pair = counterexample(bracket)
     jumps = lipschitz_jumps(problem)
-    if pair is None and jumps:  # no Jacobian bound: a jump itself, found by bisection
+    if pair is None and jumps:  # no Jacobian bound: look for the jump itself
         pair = jump_search(problem, bracket, claimed)
     open_ = (bracket.certified > thr) & ~(bracket.sampled > claimed)
     if pair is None and refine and not jumps and np.any(open_) and (
@@ -312,8 +312,8 @@ _UNBOUNDED = ("undecided within the budget: no box's Jacobian enclosure stayed f
 def _jump_reason(jumps) -> str:
     more = f" and {len(jumps) - 1} more" if len(jumps) > 1 else ""
     return (f"f(x, gamma(xi)) may jump in xi ({jumps[0]}{more}): a Jacobian bounds no jump, "
-            "so no L is certified (eqn:lip_gamma needs gamma continuous); bisection found no "
-            "jump that breaks the claim. Written with continuous primitives (jnp.maximum, "
+            "so no L is certified (eqn:lip_gamma needs gamma continuous); the search for a jump "
+            "found none that breaks the claim. Written with continuous primitives (jnp.maximum, "
             "jnp.minimum, jnp.clip, jnp.abs instead of jnp.where, sign, rounding) it can be "
             "certified")
 
