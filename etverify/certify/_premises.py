@@ -207,6 +207,9 @@ def _decrease_box_kernel(problem, reference):
     return build
 
 
+DECREASE_MAX_BOXES = 8_000_000  # the built-in Case I / II regions need 4.4M / 4.3M
+
+
 def decrease_kernel(problem, reference, n_mode: int = 1):
     """The jitted kernel of :func:`decrease_on_boxes`, built once per problem and reference."""
     from etverify._cache import kernel
@@ -216,7 +219,7 @@ def decrease_kernel(problem, reference, n_mode: int = 1):
 
 
 def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
-                      max_boxes: int = 8_000_000, max_rounds: int = 64,
+                      max_boxes: int = DECREASE_MAX_BOXES, max_rounds: int = 64,
                       deadline: float | None = None) -> Verdict:
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
@@ -370,10 +373,15 @@ def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
     decrease, lip = Future(), Future()
     cancel = threading.Event()
 
+    # box evaluations of the decrease: a memory cap of 8M, and a small budget bounds them
+    # too (40k per second of it, at least 2M: a quick run spends no more than it used to)
+    left = math.inf if deadline is None else deadline - time.perf_counter()
+    max_boxes = int(min(DECREASE_MAX_BOXES, max(2_000_000, 40_000 * left)))
+
     def work_decrease():
         try:
             dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I,
-                                    deadline=deadline)
+                                    max_boxes=max_boxes, deadline=deadline)
             if dec.status == FALSIFIED:
                 cancel.set()
             decrease.set_result(dec)
