@@ -278,8 +278,6 @@ def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float
     branch and bound with affine-arithmetic Jacobian enclosures."""
     n = problem.n
     jumps = closed_loop_jumps(problem, reference)
-    if jumps:  # a Jacobian bounds no jump (the mean value theorem needs G continuous)
-        max_boxes = 1
     box_k, point_k = _closed_loop_kernels(problem, reference)
     cover = covered_set(problem, reference, R, "box")
     lo_, hi_ = cover.lo.copy(), cover.hi.copy()
@@ -301,10 +299,14 @@ def jacobian_norm_bound(problem, reference, R: float, block: str, *, rtol: float
         comp = 0
     else:
         raise InputError("block", "'xt' or 'w'", block)
+    if jumps:  # a Jacobian bounds no jump (the mean value theorem needs G continuous)
+        vals, ok = (np.asarray(a) for a in point_k(jnp.asarray(pts), params))
+        sampled = vals[ok & np.isfinite(vals[:, comp]), comp]
+        return Bound(math.inf, float(sampled.max()) if len(sampled) else math.nan, 0, False)
     res = branch_and_bound(lambda a, b: box_k(a, b, params), lambda x: point_k(x, params),
                            lo_, hi_, rtol=rtol, atol=atol, max_boxes=max_boxes,
                            extra_points=pts, weights=weights)
-    value = math.inf if jumps else float(res.certified[comp])
+    value = float(res.certified[comp])
     # a NaN enclosure (0 * inf in a wide box the budget left unsplit) knows nothing: inf
     return Bound(math.inf if math.isnan(value) else value, float(res.sampled[comp]),
                  res.boxes, res.converged)

@@ -217,13 +217,19 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
                                 targets=targets, weights=weights,
                                 stop_stalled=targets is None)
 
+    if lipschitz_jumps(problem):  # no Jacobian bound: the samples alone (no box kernel)
+        pts = np.concatenate([drawn, np.zeros((len(drawn), problem.n))], axis=1)
+        vals, ok = (np.asarray(a) for a in point_val(jnp.asarray(pts)))
+        vals = np.where(ok[:, None] & np.isfinite(vals), vals, -np.inf)
+        best = np.argmax(vals, axis=0)
+        sampled = vals[best, np.arange(dxi)]
+        return LipschitzBracket(float(R), cover, sampled, np.full(dxi, np.inf),
+                                drawn[best], 0, False, drawn)
     res = run(drawn, 1)  # the whole bounding box against the samples
-    jumps = lipschitz_jumps(problem)
     if not res.converged and (weights is None or np.any(np.asarray(weights) > 0)):
         drawn = np.concatenate([drawn, _ascend(problem, cover, drawn, project)])
-        res = run(drawn, 1 if jumps else max_boxes)
-    certified = np.full_like(res.certified, np.inf) if jumps else res.certified
-    return LipschitzBracket(float(R), cover, res.sampled, certified,
+        res = run(drawn, max_boxes)
+    return LipschitzBracket(float(R), cover, res.sampled, res.certified,
                             res.argmax[:, :dxi], res.boxes, res.converged, drawn)
 
 
