@@ -28,14 +28,19 @@ from etverify.bounds._interpreter import (
     register,
 )
 from etverify.bounds._interval_ops import Interval
-from etverify.bounds._lipschitz import LipschitzBracket, lipschitz_bracket, pair_search, x_box
+from etverify.bounds._lipschitz import (
+    LipschitzBracket,
+    certified_violation,
+    lipschitz_bracket,
+    lipschitz_gap,
+    pair_search,
+    x_box,
+)
 from etverify.bounds._lipschitz_verdict import (
     ROUNDING_RTOL,
-    certified_violation,
     check_lipschitz_claim,
     find_counterexample,
     lipschitz_claim_verdict,
-    lipschitz_gap,
     lipschitz_verdict,
     replay_counterexample,
 )

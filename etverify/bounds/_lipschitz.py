@@ -379,14 +379,7 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
     k = int(np.argmax(r))
     if not r[k] > 1.0 + 1e-9:
         return None
-    pair = {"R": bracket.cover.R, "reference_set_spec": bracket.cover.spec.to_dict(),
-            "reference_set": bracket.cover.kind, "component": None,
-            "xi": pts[i][k].tolist(), "xi_e": b[k].tolist()}
-    lhs, rhs = lipschitz_gap(problem, pair)
-    if not (lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair)):
-        return None
-    pair.update({"lhs": lhs, "rhs": rhs})
-    return pair
+    return violating_pair(problem, bracket.cover, None, pts[i][k], b[k])
 
 
 def _gap_fn(problem):
@@ -421,6 +414,21 @@ def _gap_eval(problem, pair):
     res = _gap_fn(problem)(jnp.asarray(pair["xi"], jnp.float64),
                            jnp.asarray(pair["xi_e"], jnp.float64), jnp.asarray(L))
     return tuple(float(v) for v in res)
+
+
+def violating_pair(problem, cover: CoveredSet, component, xi, xi_e) -> dict | None:
+    """The counterexample dict of ``(xi, xi_e)`` (``component``: the coordinate they differ
+    in, or None) if it breaks eqn:lip_gamma in float64 (beyond 1e-9 relative) and beyond the
+    rounding of its evaluation (:func:`certified_violation`), else None; one evaluation of
+    the gap kernel for both tests. Membership of ``S(R)`` is the caller's."""
+    pair = {"R": cover.R, "reference_set_spec": cover.spec.to_dict(),
+            "reference_set": cover.kind, "component": component,
+            "xi": np.asarray(xi).tolist(), "xi_e": np.asarray(xi_e).tolist()}
+    lhs, rhs, lhs_lo, rhs_hi = _gap_eval(problem, pair)
+    if not (lhs > rhs * (1 + 1e-9) and lhs_lo > rhs_hi):
+        return None
+    pair.update({"lhs": lhs, "rhs": rhs})
+    return pair
 
 
 def certified_violation(problem, pair) -> bool:
@@ -489,12 +497,9 @@ def jump_search(problem, bracket: LipschitzBracket, claimed, n_segments: int = 1
     for idx in np.argsort(-quotient)[:8]:
         if not quotient[idx] > 1.0 + 1e-9:
             break
-        pair = {"R": bracket.cover.R, "reference_set_spec": bracket.cover.spec.to_dict(),
-                "reference_set": bracket.cover.kind, "component": int(coord[idx]),
-                "xi": lo[idx].tolist(), "xi_e": hi[idx].tolist()}
-        lhs, rhs = lipschitz_gap(problem, pair)
-        if lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair) \
-                and bool(np.all(inside(np.stack([lo[idx], hi[idx]])))):
-            pair.update({"lhs": lhs, "rhs": rhs})
+        if not bool(np.all(inside(np.stack([lo[idx], hi[idx]])))):
+            continue
+        pair = violating_pair(problem, bracket.cover, int(coord[idx]), lo[idx], hi[idx])
+        if pair is not None:
             return pair
     return None

@@ -18,12 +18,11 @@ from etverify.bounds._lipschitz import (
     _gap_eval,
     _lip_kernels,
     _projector,
-    certified_violation,
     jump_search,
     lipschitz_bracket,
-    lipschitz_gap,
     lipschitz_jumps,
     pair_search,
+    violating_pair,
     x_box,
 )
 from etverify.bounds._sets import covered_set, inside_fn, set_params
@@ -225,12 +224,8 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
                 xi2 = xi.copy()
                 xi2[j] += sign * h
                 if bool(inside(xi)[0]) and bool(inside(xi2)[0]):
-                    pair = {"R": cover.R, "reference_set_spec": cover.spec.to_dict(),
-                    "reference_set": cover.kind, "component": int(j),
-                            "xi": xi.tolist(), "xi_e": xi2.tolist()}
-                    lhs, rhs = lipschitz_gap(problem, pair)
-                    if lhs > rhs * (1 + 1e-9) and certified_violation(problem, pair):
-                        pair.update({"lhs": lhs, "rhs": rhs})
+                    pair = violating_pair(problem, cover, int(j), xi, xi2)
+                    if pair is not None:
                         return pair
                 h *= 0.5
     return None
