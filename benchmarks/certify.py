@@ -6,7 +6,7 @@
 Runs ``etverify.certify.certify`` on the config's region (its x(0) box, phases and horizon)
 and, on the same run, simulates the config's own N sampled trajectories (same seed, same
 sampling as ``etverify sweep``) to print the observed minimum inter-event time, the ratio
-observed / certified (issue 6 targets <= 10 for Case I, in under 10 minutes on 2 cores), and
+observed / certified (the target: <= 10 for Case I, in under 10 minutes on 2 cores), and
 whether every observed gap is above the bound. ``--n 0`` skips the simulation.
 ``--x0-box``, ``--phases``, ``--horizon`` replace the config's region (as in ``etverify
 certify``). ``--premises-side-by-side`` runs certify without its premise checks and with them,

@@ -34,8 +34,7 @@ import jax
 import numpy as np
 
 import etverify
-from etverify.certify import Region, point_bounds
-from etverify.certify._search import _event_set_data, _sublevel_radius
+from etverify.certify import Region, event_states, point_bounds
 from etverify.engine import EngineConfig, simulate
 from etverify.problem._loader import load_problem
 from etverify.timing._simulated import replay
@@ -106,8 +105,8 @@ def main():
         print("event states not replayed (an input with jumps, or --n 0)")
 
     # random points of the event-state set {V <= V_bar, ||xt|| >= r} x reference times
-    _, _, _, V_bar, R0_max, _ = _event_set_data(problem, ref, region)
-    rho = _sublevel_radius(problem, V_bar)
+    states = event_states(problem, ref, region)
+    V_bar, R0_max, rho = states.V_bar, states.R0_max, states.rho
     V = jax.jit(jax.vmap(problem.lyapunov.V))
     pts, need = [], args.set_samples
     while need > 0:

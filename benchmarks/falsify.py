@@ -10,7 +10,7 @@ On the built-in sweep region (x(0) in [-5, 5]^2, phases [0, 2 pi), horizon 10 s,
    sweeps draw theirs) and takes their minimum inter-event time;
 3. replays the witness through ``etverify.engine.simulate`` alone (a batch of one) and through
    the independent scipy reference (tests/scipy_reference.py, DOP853, to just past the witness's
-   event), and prints the differences of the shortest gap (issue 13 asks for <= 1e-8 s).
+   event), and prints the differences of the shortest gap (required: <= 1e-8 s).
 
 Prints the load average before and after (the machine may be shared) and one JSON line.
 """

@@ -1,5 +1,5 @@
 """Case I sweep speed: the batched engine at N=4096 against diffrax on a sample of the same
-initial states (issue 4).
+initial states.
 
     python benchmarks/sweep.py [--n 4096] [--sample 6] [--seed 0] [--horizon 10]
 

@@ -4,12 +4,12 @@
                                     [--horizon 10] [--reference case1] [--seed 0]
 
 Builds ``etverify.timing.timing_map`` (spring, Case I by default, certify's default region:
-x(0) in [-5, 5]^2, phases [0, 2 pi], 10 s) and prints the cells, the wall time (issue 13: 1000
+x(0) in [-5, 5]^2, phases [0, 2 pi], 10 s) and prints the cells, the wall time (required: 1000
 cells or more within 10 minutes on 2 cores), the fraction of cells with a finite T_upper and
 the median T_upper / T_lower; then simulates ``--n`` trajectories (uniform in the region) and
 checks every event t_i <= horizon against the cell containing its state
 (etverify.timing._simulated.check_map): events checked, transitions checked, violations
-(issue 13: 0 over 4096 trajectories).
+(required: 0 over 4096 trajectories).
 """
 
 from __future__ import annotations

@@ -22,22 +22,17 @@ _MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not t
 
 
 # XLA:CPU's elemental emitter compiles the bound module's big interval and affine kernels
-# (ten thousand elementwise operations and more, run on a few thousand boxes a call) 12-27 %
-# faster than its fusion emitters (the flexible joint's L(R) box kernel 18.6 -> 15.7 s, its
-# closed-loop kernel 15.4 -> 13.6 s, G(0) 5.2 -> 3.8 s), with bit-identical results
-# (tests/test_interval.py); the engine and certify keep XLA's defaults.
-# Reductions left to XLA's own loop emitter rather than YNNPACK fusions: the kernels' many
-# short reductions (sums over an affine form's ~10 noise symbols, the norms) ran 2.2 times
-# slower as YNN calls (the flexible joint's closed-loop kernel: 33 against 75 ms per 4096
-# boxes), compile time unchanged.
+# (ten thousand elementwise operations and more, run on a few thousand boxes a call) faster
+# than its fusion emitters, with bit-identical results (tests/test_interval.py); the engine
+# and certify keep XLA's defaults. Reductions are left to XLA's own loop emitter rather than
+# YNNPACK fusions: the kernels' many short reductions (sums over an affine form's ~10 noise
+# symbols, the norms) run slower as YNN calls. Measured figures: benchmarks/README.md.
 _INTERVAL_KERNEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
                             "xla_cpu_experimental_ynn_fusion_type": ""}
 # A kernel traced to more equations than this compiles alone (interval_jit). The flexible
-# joint's L(R) and closed-loop kernels (9.4k and 11.1k equations) compile side by side: its
-# `bounds` ~10 % faster on the loaded 2-core machine (flexible joint / spring 1.85, 1.88
-# against 2.06, 2.09 one after the other) for ~80 MiB more peak (~855 against ~775 MiB); the
-# spring's (under 8k) likewise, where the overlap saves ~3 s. Larger kernels, whose compiler
-# working set grows with them, wait for one another.
+# joint's L(R) and closed-loop kernels (9.4k and 11.1k equations) and the spring's (under
+# 8k) compile side by side, for a little more peak memory (benchmarks/README.md). Larger
+# kernels, whose compiler working set grows with them, wait for one another.
 EXCLUSIVE_COMPILE_EQNS = 12_000
 _ONE_COMPILE_AT_A_TIME = threading.Lock()  # held by one such compilation at a time
 

@@ -8,9 +8,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from etverify.engine._config import EngineConfig
-from etverify.engine._driver import constant_L_event_buffer, simulate, trace_length_for
-from etverify.problem._types import Problem
+from etverify.engine import EngineConfig, constant_L_event_buffer, simulate, trace_length_for
+from etverify.problem import Problem
 from etverify.statistics import trajectory_summary
 
 PAPER = {
@@ -31,8 +30,9 @@ PAPER = {
     ("r_min", "case2"): 0.0075,
 }
 
-# Acceptance bands (issue 2): counts and rates within 2 %, constant-L rates within 3 %, the
-# minimum inter-event time inside an absolute range; the bounds within 5 % (issue 3).
+# Acceptance bands of the reproduction: counts and rates within 2 % of the paper's,
+# constant-L rates within 3 %, the minimum inter-event time inside an absolute range; the
+# theorems' bounds within 5 %.
 BANDS = {
     "events": ("rel", 0.02),
     "rate_hz": ("rel", 0.02),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from etverify.engine._config import Rollout
+from etverify.engine import Rollout
 
 
 def rates(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:

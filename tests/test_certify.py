@@ -15,9 +15,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from etverify import certify as C
-from etverify.bounds import Interval
+from etverify.bounds import Interval, mode_hull, reference_rates, reference_state_cells
 from etverify.certify._box import _picard
-from etverify.certify._event_set import _reference_cells, _reference_rate_bound
 from etverify.certify._model import _Model
 from etverify.cli import main
 from etverify.engine import EngineConfig, simulate
@@ -30,9 +29,9 @@ from tests.toy_problems import integrator_problem
 @pytest.mark.parametrize("name", ["case1", pytest.param("case2", marks=pytest.mark.slow)])
 def test_reference_cells_contain_the_reference(name):
     ref = SPRING.reference(name)
-    rate = _reference_rate_bound(SPRING, ref)
+    rate = reference_rates(SPRING, ref)
     edges = np.linspace(0.0, 16.0, 65)
-    lo, hi = (np.asarray(a) for a in _reference_cells(
+    lo, hi = (np.asarray(a) for a in reference_state_cells(
         ref, 2, rate, jnp.asarray(edges[:-1]), jnp.asarray(edges[1:])))
     for k in range(64):
         t = np.linspace(edges[k], edges[k + 1], 41)
@@ -65,7 +64,7 @@ def test_threshold_table_is_a_tight_lower_bound():
 def test_initial_set_bounds_cover_dense_samples():
     ref = SPRING.reference("case1")
     region = C.Region(np.array([-5.0, -5.0]), np.array([5.0, 5.0]), 0.0, 2 * math.pi, 10.0)
-    V_bar, R0 = C.initial_set_bounds(SPRING, ref, region, _reference_rate_bound(SPRING, ref))
+    V_bar, R0 = C.initial_set_bounds(SPRING, ref, region, reference_rates(SPRING, ref))
     rng = np.random.default_rng(3)
     x0 = np.concatenate([rng.uniform(-5, 5, (20000, 2)),
                          np.array([[a, b] for a in (-5, 5) for b in (-5, 5)] * 500)])
@@ -82,7 +81,7 @@ def test_picard_enclosure_contains_the_held_flow():
     """Solutions from points of a box, with the control held at the box's states, stay in Z."""
     ref = SPRING.reference("case1")
     model = _Model(SPRING, ref)
-    mode = C.mode_hull(ref, 0.0, 1.0)
+    mode = mode_hull(ref, 0.0, 1.0)
     rng = np.random.default_rng(0)
     K = np.array([-20.0, -20.0])
     for _ in range(4):
@@ -250,7 +249,7 @@ def test_box_bound_sound_on_the_held_flow(problem_name, ref_name):
     DOP853 never meets the trigger (L_i^T |e| >= threshold(||xt||), ||xt|| >= r) before T."""
     import jax
 
-    from etverify.certify._box import BoxParams, _box_T, threshold_table
+    from etverify.certify._box import BoxParams, box_bound_kernel, threshold_table
     from etverify.problem import load_problem
 
     problem = load_problem(problem_name)
@@ -264,12 +263,12 @@ def test_box_bound_sound_on_the_held_flow(problem_name, ref_name):
     half = 0.02 * r
     th_lo = rng.uniform(0.0, 6.0, k)
     th_hi = th_lo + 0.01
-    rate = _reference_rate_bound(problem, ref)
-    mode = C.mode_hull(ref, 0.0, 7.0)
+    rate = reference_rates(problem, ref)
+    mode = mode_hull(ref, 0.0, 7.0)
     L0_cap = np.asarray(problem.lipschitz(jnp.float64(4 * r)), np.float64)
     params = BoxParams(jnp.asarray(L0_cap), mode.lower, mode.upper, jnp.asarray(rate),
                        threshold_table(problem, 10.0))
-    T = np.asarray(_box_T(problem, ref, "adaptive")(
+    T = np.asarray(box_bound_kernel(problem, ref, "adaptive")(
         jnp.asarray(centre - half), jnp.asarray(centre + half), jnp.asarray(th_lo),
         jnp.asarray(th_hi), params))
     assert np.all(T > 0)
@@ -333,11 +332,11 @@ def test_premises_stop_at_the_deadline_and_when_cancelled():
 
     ref = SPRING.reference("case1")
     region = C.Region(np.array([4.5, 4.5]), np.array([5.0, 5.0]), 0.0, 0.1, 1.0)
-    rate = _reference_rate_bound(SPRING, ref)
+    rate = reference_rates(SPRING, ref)
     V_bar, R0 = initial_set_bounds(SPRING, ref, region, rate)
     boxes, _ = first_cover(SPRING, ref, V_bar, 0.0, 1.1)
     dec = _premises.decrease_on_boxes(SPRING, ref, boxes, V_bar, rate,
-                                      C.mode_hull(ref, 0.0, 1.1), deadline=0.0)
+                                      mode_hull(ref, 0.0, 1.1), deadline=0.0)
     assert dec.status == "UNKNOWN" and "budget" in dec.evidence["stopped"]
     assert dec.evidence["rounds"] == 0
     cancel = threading.Event()
@@ -359,10 +358,10 @@ def test_decrease_premise_falsified_only_with_its_enclosure(monkeypatch):
     bad = load_problem(f"{Path(__file__).parent / 'user_problems' / 'mismatched.py'}:MISMATCHED")
     ref = bad.reference("case1")
     region = C.Region(np.array([0.5, 0.5]), np.array([0.6, 0.6]), 0.0, 0.1, 0.5)
-    rate = _reference_rate_bound(bad, ref)
+    rate = reference_rates(bad, ref)
     V_bar, _ = initial_set_bounds(bad, ref, region, rate)
     boxes, _ = first_cover(bad, ref, V_bar, 0.0, 0.6)
-    modes = C.mode_hull(ref, 0.0, 0.6)
+    modes = mode_hull(ref, 0.0, 0.6)
     dec = _premises.decrease_on_boxes(bad, ref, boxes, V_bar, rate, modes)
     ce = dec.evidence["counterexample"]
     assert dec.status == "FALSIFIED" and 0 < ce["D_sigma_lower"] <= ce["D_sigma"]

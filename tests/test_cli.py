@@ -10,12 +10,7 @@ import textwrap
 import pytest
 
 from etverify.cli import main
-
-
-def run_cli(capsys, *argv):
-    code = main(list(argv))
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
+from tests.helpers import run_cli
 
 
 def test_simulate_json_last_line(capsys):
@@ -139,8 +134,8 @@ def test_an_output_folder_that_cannot_be_made_is_refused_before_any_work(tmp_pat
 
 
 def test_output_folder_accepts_a_new_nested_folder_and_leaves_nothing(tmp_path):
-    from etverify._fileio import output_folder
     from etverify.errors import InputError
+    from etverify.fileio import output_folder
 
     target = tmp_path / "x" / "y"
     assert output_folder(target) == target

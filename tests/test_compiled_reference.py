@@ -1,4 +1,4 @@
-"""The compiled reference (benchmarks/compiled_reference.c) against the engine (Issue 15).
+"""The compiled reference (benchmarks/compiled_reference.c) against the engine.
 
 The C loop is a separate implementation of the engine's algorithm (RK4, the Hermite probe, the
 locator placing each event at its bracket's ``hi``, the r-ball rule, u = 0 before t_0, adaptive

@@ -1,8 +1,8 @@
 """The JAX rollout engine against the independent scipy reference (tests/scipy_reference.py).
 
-Issue 2's acceptance: for several initial states and phases of both cases, identical event
-counts and the first 50 event times within 1e-7 s of a solve_ivp (DOP853, rtol <= 1e-10,
-max_step <= 1e-4) simulation with event functions.
+The engine's accuracy requirement: for several initial states and phases of both cases,
+identical event counts and the first 50 event times within 1e-7 s of a solve_ivp (DOP853,
+rtol <= 1e-10, max_step <= 1e-4) simulation with event functions.
 
 The trajectories cover: the paper's default start (large initial error, trigger events only),
 another start and phase, a small initial error that enters the r-ball within the horizon (events

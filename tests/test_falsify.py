@@ -6,10 +6,8 @@ input behave."""
 
 from __future__ import annotations
 
-import io
 import json
 import math
-from contextlib import redirect_stdout
 
 import numpy as np
 import pytest
@@ -20,6 +18,7 @@ from etverify.engine import EngineConfig, simulate
 from etverify.falsify import design_block, falsify, latin_hypercube, to_region
 from etverify.problem.spring import SPRING
 from tests import scipy_reference as ref
+from tests.helpers import cli_json as _cli_json
 
 # A corner of the built-in region (the shortest gaps sit on its faces), a short horizon.
 REGION = Region(np.array([-5.0, 3.0]), np.array([-4.0, 5.0]), 2.0, 3.0, 0.5)
@@ -102,13 +101,6 @@ def test_other_objectives_report_the_replayed_maximum(objective, field):
     assert float(getattr(one, field)[0]) == pytest.approx(res.value, abs=1e-12)
     assert res.value >= res.initial_value
     assert res.threshold == (SPRING.r1 if objective == "max-xt-after-entry" else 0.0)
-
-
-def _cli_json(argv):
-    buf = io.StringIO()
-    with redirect_stdout(buf):
-        rc = main(argv)
-    return rc, json.loads(buf.getvalue().strip().splitlines()[-1])
 
 
 @pytest.mark.slow

@@ -18,6 +18,7 @@ from etverify import figures
 from etverify.cli import main
 from etverify.engine import simulate
 from etverify.problem import load_problem
+from etverify.sweep import load_sweep
 
 EXPECTED_SHAPE = (round(figures.FIGSIZE[1] * figures.DPI), round(figures.FIGSIZE[0] * figures.DPI))
 
@@ -190,7 +191,7 @@ def sweep_dir(tmp_path_factory, problem):
 
 def test_sweep_plots_draw_the_sweep_arrays(sweep_dir):
     d, table, gaps, _ad = sweep_dir
-    data = figures.load_sweep(d)
+    data = load_sweep(d)
     fig = figures.plot_T_vs_min_gap(data.trajectories["T_theorem"],
                                     data.trajectories["min_inter_event"])
     pts = _line(fig.axes[0], "points")

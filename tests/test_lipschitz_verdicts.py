@@ -154,7 +154,7 @@ def test_named_undecided_component_when_the_budget_is_tiny(ref):
 @pytest.mark.slow
 def test_cli_halved_claim_exits_1(capsys):
     """(iii) Half of L3: FALSIFIED, ``bounds`` exits 1; the set is named in text and JSON."""
-    from etverify.cli._main import main
+    from etverify.cli import main
 
     rc = main(["bounds", "--problem", f"{HERE / 'three_state_problem.py'}:HALVED",
                "--radii", "1", "--budget", "30"])
@@ -168,7 +168,7 @@ def test_cli_halved_claim_exits_1(capsys):
 
 
 def test_cli_bad_budget_exits_2(capsys):
-    from etverify.cli._main import main
+    from etverify.cli import main
 
     assert main(["bounds", "--budget", "-1"]) == 2
     assert main(["bounds", "--reference-set", "box", "--d", "2"]) == 2
@@ -194,7 +194,7 @@ def test_cli_bounds_takes_the_design_overrides(capsys):
     values out of range are one-line errors."""
     import json
 
-    from etverify.cli._main import main
+    from etverify.cli import main
 
     assert main(["bounds", "--r", "0.03", "--sigma", "0.9", "--radii", "1", "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

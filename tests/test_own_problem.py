@@ -1,4 +1,4 @@
-"""A user's own design (issue 11): certify checks its premises, the loader speaks plainly,
+"""A user's own design: certify checks its premises, the loader speaks plainly,
 TOML errors name their key, figures for any problem. Problems in tests/user_problems/."""
 
 from __future__ import annotations
@@ -19,13 +19,10 @@ from etverify.cli import main
 from etverify.problem._lyapunov import quadratic_lyapunov
 from etverify.problem.spring import A, B
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict
+from tests.helpers import last_json as _last_json
 
 HERE = Path(__file__).parent / "user_problems"
 MISMATCHED = f"{HERE / 'mismatched.py'}:MISMATCHED"
-
-
-def _last_json(text: str) -> dict:
-    return json.loads(text.strip().splitlines()[-1])
 
 
 def test_guarantee_from_premise_verdicts():
@@ -354,7 +351,7 @@ def test_toml_lo_of_the_wrong_length_names_lo(tmp_path, capsys):
 def test_default_reference_is_the_problems_first(capsys):
     from types import SimpleNamespace
 
-    from etverify.cli._main import problem_from_args
+    from etverify.cli._common import problem_from_args
 
     args = SimpleNamespace(problem="flexible_joint", reference=None, gain=None, sigma=None,
                            r=None)

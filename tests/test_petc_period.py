@@ -62,14 +62,14 @@ def test_one_sample_box_keeps_the_decrease_as_scipy_sees_it():
     from scipy.integrate import solve_ivp
 
     from etverify.bounds import Interval
+    from etverify.bounds._reference import mode_hull, reference_rates, reference_state_cells
     from etverify.certify._box import _decrease_kept, _kernels
-    from etverify.certify._event_set import _reference_cells, _reference_rate_bound, mode_hull
     from tests.scipy_reference import A_COEF, NORM_PB, SIGMA, P, gamma, reference_state
     from tests.scipy_triggers import _plant_rhs
 
     ref = SPRING.reference("case1")
     xlo, xhi, th = np.array([4.0, -2.02]), np.array([4.02, -2.0]), (0.30, 0.301)
-    rlo, rhi = _reference_cells(ref, 2, _reference_rate_bound(SPRING, ref),
+    rlo, rhi = reference_state_cells(ref, 2, reference_rates(SPRING, ref),
                                 np.array([th[0]]), np.array([th[1]]))
     B = Interval(np.concatenate([xlo, np.asarray(rlo)[0]]),
                  np.concatenate([xhi, np.asarray(rhi)[0]]))
@@ -164,7 +164,7 @@ def test_certify_rejects_sigma_check_not_below_sigma():
 def test_certify_cli_reports_the_period_and_its_bracket(capsys):
     import json
 
-    from etverify.cli._main import main
+    from etverify.cli import main
 
     rc = main(["certify", "--trigger", "petc", "--sigma-check", str(SIGMA_CHECK),
                "--period", "1e-4", "--x0-box=4.5,-1.5:5,-1", "--phases", "0:0.2",

@@ -18,7 +18,6 @@ import jax
 import numpy as np
 import pytest
 
-from etverify.cli import main
 from etverify.problem import load_problem
 from etverify.sweep import (
     ChunkLimitReached,
@@ -29,6 +28,7 @@ from etverify.sweep import (
     sample_initial_states,
 )
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED
+from tests.helpers import run_cli
 
 VOLATILE = ("wall_time_s", "peak_rss_mb", "created", "stage_seconds")
 
@@ -59,12 +59,6 @@ def small(tmp_path, name="out", **changes) -> SweepConfig:
                 theorem_T=False, out=str(tmp_path / name))
     base.update(changes)
     return SweepConfig(**base)
-
-
-def run_cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def tables_equal(a: dict, b: dict) -> bool:
@@ -194,8 +188,9 @@ def test_sampling_rules():
     assert not np.array_equal(other, sample_initial_states(SweepConfig(n=4, seed=2), 2)[0])
 
 
-def test_sweep_reexports_the_names_of_its_stage_modules():
-    """``etverify.sweep`` keeps every public name it had before it was split into modules."""
+def test_sweep_exports_its_jobs_and_not_its_plumbing():
+    """``etverify.sweep`` exports what a user calls (each the object of its stage module), not
+    the stages' plumbing (file formats, hashes, runners)."""
     import etverify.sweep as sweep
     from etverify.sweep import _bounds as sweep_bounds
     from etverify.sweep import _checks as sweep_checks
@@ -203,14 +198,16 @@ def test_sweep_reexports_the_names_of_its_stage_modules():
     from etverify.sweep import _config as sweep_config
     from etverify.sweep import _runner as sweep_runner
 
-    names = ("FORMAT X0_SAMPLINGS PHASE_SAMPLINGS L_POLICIES CHECK_NAMES HIST_EDGES REQUIRED "
-             "SweepConfig config_from_dict validate load_config resolve_problem "
-             "sample_initial_states sample_indices Progress ChunkLimitReached Cluster "
-             "connect_cluster reduce_rollout code_hash TheoremT theorem_T replay_command "
-             "check_inter_event check_ultimate_bound check_decrease check_accumulation "
-             "check_divergence periodic_baseline SweepResult run_sweep report_markdown").split()
+    names = ("X0_SAMPLINGS PHASE_SAMPLINGS L_POLICIES CHECK_NAMES SweepConfig config_from_dict "
+             "load_config resolve_problem sample_initial_states ChunkLimitReached Cluster "
+             "connect_cluster TheoremT theorem_T replay_command check_inter_event "
+             "check_ultimate_bound check_decrease check_accumulation check_divergence "
+             "periodic_baseline SweepResult run_sweep verify load_sweep report_markdown").split()
     assert set(names) <= set(sweep.__all__)
-    assert all(hasattr(sweep, name) for name in names)
+    assert all(hasattr(sweep, name) for name in sweep.__all__)
+    for plumbing in ("npz_bytes", "read_json", "code_hash", "reduce_rollout", "Runner",
+                     "Progress", "prepare", "SweepInputs"):
+        assert plumbing not in sweep.__all__ and not hasattr(sweep, plumbing), plumbing
     assert sweep.SweepConfig is sweep_config.SweepConfig
     assert sweep.ChunkLimitReached is sweep_runner.ChunkLimitReached
     assert sweep.connect_cluster is cluster.connect_cluster
@@ -529,7 +526,7 @@ def test_unavailable_T_makes_check_a_unknown_with_the_reason():
 
 def test_user_problem_file_in_the_chunk_fingerprint(tmp_path, capsys):
     """Saved chunks of a user's problem file are reused only while the file is unchanged."""
-    from etverify.sweep import BOUND_SOURCES, ENGINE_SOURCES, code_hash
+    from etverify.sweep._runner import BOUND_SOURCES, ENGINE_SOURCES, code_hash
 
     problem_file = tmp_path / "mine.py"
     text = textwrap.dedent("""

@@ -15,10 +15,10 @@ import pytest
 
 from etverify.engine import EngineConfig, simulate
 from etverify.errors import InputError
+from etverify.loop import TriggerSpec, trigger_spec
 from etverify.problem import load_problem
 from etverify.sweep import ChunkLimitReached, config_from_dict, run_sweep
 from etverify.sweep._config import sample_initial_states
-from etverify.sweep._trigger import TriggerSpec, trigger_spec
 from etverify.verdicts import FALSIFIED, VERIFIED
 
 BASE = {"problem": {"name": "spring", "reference": "case1"},
@@ -100,7 +100,7 @@ def test_trigger_spec_flags_names():
 
 
 def _cli(*argv):
-    from etverify.cli._main import main
+    from etverify.cli import main
 
     return main(list(argv))
 
@@ -248,7 +248,7 @@ def test_comparison_same_sample_each_rule_as_the_engine(tmp_path):
 
 
 def test_compare_flag(tmp_path):
-    from etverify.cli._main import build_parser
+    from etverify.cli import build_parser
     from etverify.cli._sweep import _overrides
 
     args = build_parser().parse_args(["sweep", "x.toml", "--compare-triggers", "petc,dynamic",

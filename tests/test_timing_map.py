@@ -12,9 +12,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from etverify.bounds import Interval
+from etverify.bounds._reference import mode_hull, reference_rates
 from etverify.certify import Region
 from etverify.certify._box import _kernels
-from etverify.certify._event_set import _reference_rate_bound, mode_hull
 from etverify.cli import main
 from etverify.problem.spring import SPRING
 from etverify.timing import cells_meeting, timing_map, upper_grid
@@ -102,7 +102,7 @@ def test_upper_kernel_against_scipy():
     with L = L_lo (the latest it can fire: L_i >= L_lo) no later than T_event."""
     ref = SPRING.reference("case1")
     model = _kernels(SPRING, ref).model
-    rate = jnp.asarray(_reference_rate_bound(SPRING, ref))
+    rate = jnp.asarray(reference_rates(SPRING, ref))
     mode = mode_hull(ref, 0.0, 2.0)
     L = np.asarray(model.lipschitz(Interval(2.0, 10.0)).lower)
     fn = upper_kernel(SPRING, ref, FAST_GRID)

@@ -175,7 +175,7 @@ def test_config_rejects(field, changes):
 
 
 def _cli(capsys, *argv):
-    from etverify.cli._main import main
+    from etverify.cli import main
 
     rc = main(list(argv))
     return rc, capsys.readouterr()

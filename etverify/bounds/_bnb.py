@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from etverify._chunked import run_chunked as _run_chunked
+
 CHUNK = 4096
 SLAB = 4 * CHUNK  # trial halves evaluated per batch (bounds the round's transient arrays)
 STALL_WORK = 4.0  # the stall rule's rate is measured over a fourfold increase of evaluations
@@ -32,23 +34,6 @@ class BnBResult:
     argmax: np.ndarray
     boxes: int
     converged: bool
-
-
-def _run_chunked(fn, arrays, chunk):
-    """Apply a fixed-size jitted ``fn`` to arrays with a leading batch axis of any length."""
-    n = arrays[0].shape[0]
-    if n == 0:
-        return None
-    outs = []
-    for start in range(0, n, chunk):
-        part = [a[start:start + chunk] for a in arrays]
-        k = part[0].shape[0]
-        if k < chunk:
-            part = [np.concatenate([p, np.repeat(p[-1:], chunk - k, axis=0)]) for p in part]
-        res = fn(*part)
-        res = [np.asarray(r)[:k] for r in res]
-        outs.append(res)
-    return [np.concatenate([o[i] for o in outs]) for i in range(len(outs[0]))]
 
 
 def _halves(lo, hi, mid, dims):

@@ -39,11 +39,11 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._sets import (
     CoveredSet,
-    _interval_scalar_fn,
     _membership,
     certified_d,
     covered_set,
     sample_set,
+    scalar_inclusion,
     set_params,
 )
 from etverify.errors import InputError
@@ -54,7 +54,7 @@ from etverify.loop import StaticTrigger, error_dynamics
 
 def _I(fn, x) -> Interval:
     """Natural inclusion of a scalar function of a scalar, at an interval or a float."""
-    return _interval_scalar_fn(fn, x)
+    return scalar_inclusion(fn, x)
 
 
 def matrix_norm2_upper(J: Interval) -> Array:

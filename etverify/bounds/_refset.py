@@ -4,7 +4,7 @@ Three sets, named in every output:
 
 - ``"trajectory"`` (default): what the reference itself visits over the phases and horizon in
   question, a union of boxes, one per time cell, each an enclosure of ``[xd; v]`` at reference
-  times in the cell (``certify``'s ``_reference_cells``: the cones of the certified rate bound
+  times in the cell (``certify``'s ``reference_state_cells``: the cones of the certified rate bound
   from the cell's two ends, ``v`` by interval evaluation of ``exo_output`` over the modes
   taken). Certified bounds cover the bounding box of the union (pairs of points of the set
   have their segment in its convex hull, eqn:lip_gamma by the mean value theorem); points

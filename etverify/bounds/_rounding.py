@@ -53,7 +53,7 @@ def round_down(x: Array) -> Array:
     if not _is_float(x):
         return x
     # jnp, not bare lax calls: written with lax.select / lax.min, these steps made the flexible
-    # joint's L(R) kernel compile twice as long (12-15 s against 5-7 s), for fewer equations.
+    # joint's L(R) kernel compile about twice as long, for fewer equations.
     stepped = jnp.nextafter(x, jnp.asarray(-jnp.inf, x.dtype))
     near_zero = jnp.abs(x) < 2.0 * TINY
     return jnp.where(near_zero, jnp.minimum(x, 0.0) - TINY, stepped)

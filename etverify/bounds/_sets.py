@@ -20,12 +20,12 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet, as_reference_set
 from etverify.errors import InputError
-from etverify.problem._check import check_beta, check_lyapunov_sandwich, check_reference_box
+from etverify.problem import check_beta, check_lyapunov_sandwich, check_reference_box
 
 # ==================================================================================== the set
 
 
-def _interval_scalar_fn(fn, x) -> Interval:
+def scalar_inclusion(fn, x) -> Interval:
     """Natural inclusion of a scalar function at a float or an interval (jitted, cached)."""
     inc = kernel("interval_scalar", fn, build=lambda: jax.jit(natural_inclusion(
         lambda s: jnp.asarray(fn(s), jnp.float64))))
@@ -78,7 +78,7 @@ def xt_half_widths(lyapunov, R: float) -> np.ndarray:
     (an ill-conditioned ``P``), so the box holds the set whatever the inversion's error.
     Otherwise the ball ``||xt|| <= mu(R)`` of eqn:S0_bound.
     """
-    a2 = float(_interval_scalar_fn(lyapunov.alpha2, R).upper)
+    a2 = float(scalar_inclusion(lyapunov.alpha2, R).upper)
     if lyapunov.P is not None:
         P = np.asarray(lyapunov.P, np.float64)
         Pinv = np.linalg.inv(P)
@@ -89,7 +89,7 @@ def xt_half_widths(lyapunov, R: float) -> np.ndarray:
             elif Fraction(float(hw[j])) ** 2 < Fraction(a2) * inv_jj:
                 hw[j] = _sqrt_up(Fraction(a2) * inv_jj)
         return hw
-    mu = float(_interval_scalar_fn(lyapunov.mu, R).upper)
+    mu = float(scalar_inclusion(lyapunov.mu, R).upper)
     return None if not np.isfinite(mu) else np.full(1, mu * (1 + 1e-9))
 
 
@@ -143,10 +143,10 @@ class CoveredSet:
 
 def reference_cells(problem, reference, spec: ReferenceSet) -> tuple[np.ndarray, np.ndarray]:
     """Boxes ``(cells, n + q)`` enclosing ``[xd; v]`` at reference times in
-    ``[phase_lo, phase_hi + horizon]``, one per time cell (certify's ``_reference_cells`` for
+    ``[phase_lo, phase_hi + horizon]``, one per time cell (certify's ``reference_state_cells`` for
     ``[xd; w]``, then ``v = exo_output(w, mode)`` by natural inclusion over the modes taken),
     each intersected with the reference box (A3: the rate bound is taken over it)."""
-    from etverify.certify._event_set import _reference_cells, _reference_rate_bound, mode_hull
+    from etverify.bounds._reference import mode_hull, reference_rates, reference_state_cells
 
     n = problem.n
     th_lo, th_hi = float(spec.phases[0]), float(spec.phases[1]) + float(spec.horizon)
@@ -154,14 +154,14 @@ def reference_cells(problem, reference, spec: ReferenceSet) -> tuple[np.ndarray,
     def build():
         edges = np.array([th_lo, th_hi]) if th_hi == th_lo else \
             np.linspace(th_lo, th_hi, spec.cells + 1)
-        rate = _reference_rate_bound(problem, reference)
+        rate = reference_rates(problem, reference)
         mode_I = mode_hull(reference, th_lo, th_hi)
         out_I = natural_inclusion(lambda w, m: jnp.asarray(reference.exo_output(w, m),
                                                            jnp.float64))
 
         @jax.jit
         def cells(a, b):
-            lo_, hi_ = _reference_cells(reference, n, rate, a, b)
+            lo_, hi_ = reference_state_cells(reference, n, rate, a, b)
             v_I = jax.vmap(lambda c, d: out_I(Interval(c, d), mode_I))(lo_[:, n:], hi_[:, n:])
             return lo_[:, :n], hi_[:, :n], v_I.lower, v_I.upper
 
@@ -193,9 +193,9 @@ def covered_set(problem, reference, R: float, reference_set="ball") -> CoveredSe
                         float(spec.phases[1]) + float(spec.horizon))
     n, q = problem.n, problem.q
     lyap = problem.lyapunov
-    a2 = float(_interval_scalar_fn(lyap.alpha2, R).upper)
+    a2 = float(scalar_inclusion(lyap.alpha2, R).upper)
     # the box of S(R) is built from mu(R) = alpha1^{-1}(alpha2(R)): the alphas as claims
-    mu_R = float(_interval_scalar_fn(lyap.mu, R).upper)
+    mu_R = float(scalar_inclusion(lyap.mu, R).upper)
     check_lyapunov_sandwich(problem, mu_R)
     # and beta, which the threshold sigma alpha3 / beta (Theorems 1-3, r_min) divides by
     check_beta(problem, reference, mu_R)

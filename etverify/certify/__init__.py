@@ -1,23 +1,81 @@
 """A certified lower bound on every inter-event time over a region of initial states and
-reference phases (interval enclosures of the held-control flow, branch and bound).
+reference phases (interval enclosures of the held-control flow, branch and bound), and the
+certificates of the three triggering rules (static, dynamic, PETC) built on it.
+
+The pieces the timing map builds on are public too: the event-state set of a region
+(:func:`event_states`, :func:`first_cover`, :func:`event_state_filter`), the per-box bound
+(:func:`box_bound_kernel`, :func:`box_params`, :func:`interval_model`) and the premise checks
+(:func:`start_premises`, :func:`conclude_premises`, :func:`premise_summary`).
 """
 
-from etverify.certify._box import BoxParams, ThresholdTable, threshold_lower, threshold_table
-from etverify.certify._event_set import mode_hull
-from etverify.certify._region import CertifyResult, Region
-from etverify.certify._search import certify, initial_set_bounds, point_bounds
-from etverify.loop import L_POLICIES
+from etverify._job import callable_module as _callable_module
+from etverify.loop import L_POLICIES as L_POLICIES
+
+from ._box import BoxParams as BoxParams
+from ._box import ThresholdTable as ThresholdTable
+from ._box import box_bound_kernel as box_bound_kernel
+from ._box import interval_model as interval_model
+from ._box import picard_fixed_point as picard_fixed_point
+from ._box import threshold_cells as threshold_cells
+from ._box import threshold_lower as threshold_lower
+from ._box import threshold_table as threshold_table
+from ._premises import conclude as conclude_premises
+from ._premises import premise_summary as premise_summary
+from ._premises import start as start_premises
+from ._region import CertifyResult as CertifyResult
+from ._region import Region as Region
+from ._rules import DYNAMIC_BASIS as DYNAMIC_BASIS
+from ._rules import DYNAMIC_GAP as DYNAMIC_GAP
+from ._rules import certificate as certificate
+from ._rules import dynamic_fields as dynamic_fields
+from ._rules import period_bracket as period_bracket
+from ._rules import petc_certificate as petc_certificate
+from ._rules import petc_period as petc_period
+from ._rules import region_dict as region_dict
+from ._rules import static_certificate as static_certificate
+from ._rules import sweep_fields as sweep_fields
+from ._search import EventStates as EventStates
+from ._search import box_params as box_params
+from ._search import certify as certify
+from ._search import event_state_filter as event_state_filter
+from ._search import event_states as event_states
+from ._search import first_cover as first_cover
+from ._search import initial_set_bounds as initial_set_bounds
+from ._search import point_bounds as point_bounds
+
+_callable_module(__name__, certify)  # etverify.certify(...) runs certify
 
 __all__ = [
+    "box_bound_kernel",
+    "box_params",
     "BoxParams",
-    "CertifyResult",
-    "L_POLICIES",
-    "Region",
-    "ThresholdTable",
+    "certificate",
     "certify",
+    "CertifyResult",
+    "conclude_premises",
+    "L_POLICIES",
+    "DYNAMIC_BASIS",
+    "dynamic_fields",
+    "DYNAMIC_GAP",
+    "event_state_filter",
+    "event_states",
+    "EventStates",
+    "first_cover",
     "initial_set_bounds",
-    "mode_hull",
+    "interval_model",
+    "period_bracket",
+    "petc_certificate",
+    "petc_period",
+    "picard_fixed_point",
     "point_bounds",
+    "premise_summary",
+    "Region",
+    "region_dict",
+    "static_certificate",
+    "start_premises",
+    "sweep_fields",
+    "threshold_cells",
     "threshold_lower",
     "threshold_table",
+    "ThresholdTable",
 ]

@@ -13,13 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
+from etverify.bounds import Interval, natural_inclusion, reference_state_cells, switches_in
 from etverify.bounds import interval as iv
-from etverify.bounds._interpreter import natural_inclusion
-from etverify.bounds._interval_ops import Interval
-from etverify.certify._event_set import _reference_cells, switches_in
 from etverify.certify._model import _Model
-from etverify.loop import StaticTrigger, next_L
-from etverify.loop._trigger import PeriodicTrigger
+from etverify.loop import PeriodicTrigger, StaticTrigger, next_L
 
 # ================================================================ step 2: T for one box
 
@@ -88,7 +85,7 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
     L_i^T |e|``) and ``L_i^T |e(tau)| <= carried + L_i^T tau sup_Z |xi'|``. ``held``: the
     :func:`_held_box` of the same arguments, when the caller has it already. ``switches``:
     an upper bound of the switches of the input in the window's reference times
-    (:func:`etverify.certify._event_set.switches_in`); at most ``floor(T / T_v) + 1`` jumps
+    (:func:`etverify.bounds._reference.switches_in`); at most ``floor(T / T_v) + 1`` jumps
     are counted either way."""
     n, r = problem.n, float(problem.r)
     U, Z, ok = _held_box(model, B, mode, T, carried) if held is None else held
@@ -309,7 +306,7 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
 
     @jax.jit
     def batch(xlo, xhi, th_lo, th_hi, params: BoxParams):
-        rlo, rhi = _reference_cells(reference, n, params.rate, th_lo, th_hi)
+        rlo, rhi = reference_state_cells(reference, n, params.rate, th_lo, th_hi)
         return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, None))(xlo, xhi, rlo, rhi, th_lo, th_hi,
                                                               params)
 
@@ -347,6 +344,12 @@ def _kernels(problem, reference) -> _Kernels:
     return kernel("certify", problem, reference, build=lambda: _build_kernels(problem, reference))
 
 
+def interval_model(problem, reference) -> _Model:
+    """The interval model of the closed loop of ``problem`` and ``reference`` that the
+    per-box bound uses (built once: the kernel cache)."""
+    return _kernels(problem, reference).model
+
+
 def _build_kernels(problem, reference) -> _Kernels:
     n, r = problem.n, float(problem.r)
     model = _Model(problem, reference)
@@ -375,7 +378,7 @@ def _build_kernels(problem, reference) -> _Kernels:
     return _Kernels(model, keep, initial_sup)
 
 
-def _box_T(problem, reference, policy: str, sigma_check: float | None = None) -> Callable:
+def box_bound_kernel(problem, reference, policy: str, sigma_check: float | None = None) -> Callable:
     """The jitted per-box bound of one L policy (with ``sigma_check``: PETC's period bound,
     bisected over ``[1e-6, 1]`` s to a relative 1e-3: each step costs two enclosures), built on
     first use."""

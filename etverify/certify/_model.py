@@ -6,9 +6,7 @@ import jax
 import jax.numpy as jnp
 from jax.extend import core as jcore
 
-from etverify.bounds._affine_rules import affine_inclusion
-from etverify.bounds._interpreter import natural_inclusion
-from etverify.bounds._interval_ops import Interval
+from etverify.bounds import Interval, affine_inclusion, natural_inclusion
 from etverify.loop import ClosedLoop
 
 # ================================================================ the model in z = (xt, xd, w)

@@ -44,9 +44,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from etverify.bounds._interpreter import EXPECTED_FAILURES, natural_inclusion
-from etverify.bounds._interval_ops import Interval
-from etverify.bounds._lipschitz_verdict import ROUNDING_RTOL, within_rounding
+from etverify.bounds import (
+    EXPECTED_FAILURES,
+    ROUNDING_RTOL,
+    Interval,
+    natural_inclusion,
+    within_rounding,
+)
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, worst
 
 LIPSCHITZ = "L(R) eqn:lip_gamma on S(R), R in [r, R0_max]"
@@ -158,8 +162,7 @@ def _decrease_point_lower(problem, reference):
     error ``xt`` with the reference enclosed at time ``theta`` (certify's cells, of width 0)
     and its mode over ``[mode_lo, mode_hi]``; the proof that a sampled point breaks the
     decrease (``> 0``) rather than its float value alone."""
-    from etverify.bounds._affine_rules import affine_inclusion
-    from etverify.certify._event_set import _reference_cells
+    from etverify.bounds import affine_inclusion, reference_state_cells
 
     D_I = affine_inclusion(_decrease_fn(problem, reference), intersect=True)
     n = problem.n
@@ -167,7 +170,7 @@ def _decrease_point_lower(problem, reference):
     @jax.jit
     def lower(xt, theta, rate, mode_lo, mode_hi):
         t = jnp.reshape(theta, (1,))
-        rlo, rhi = _reference_cells(reference, n, rate, t, t)
+        rlo, rhi = reference_state_cells(reference, n, rate, t, t)
         lo = jnp.concatenate([xt, rlo[0], mode_lo])
         hi = jnp.concatenate([xt, rhi[0], mode_hi])
         return D_I(Interval(lo, hi)).lower
@@ -180,8 +183,7 @@ def _decrease_box_kernel(problem, reference):
     an affine-arithmetic upper bound of ``D_sigma`` over each box of event states (tracking
     error box x reference-time cell, the reference enclosed on its orbit as in certify) and
     ``D_sigma`` at the box's centre (the reference at its state at the centre time)."""
-    from etverify.bounds._affine_rules import affine_inclusion
-    from etverify.certify._event_set import _reference_cells
+    from etverify.bounds import affine_inclusion, reference_state_cells
 
     n = problem.n
     D = _decrease_fn(problem, reference)
@@ -190,7 +192,7 @@ def _decrease_box_kernel(problem, reference):
     def build(m):
         @jax.jit
         def batch(xlo, xhi, th_lo, th_hi, rate, mode_lo, mode_hi):
-            rlo, rhi = _reference_cells(reference, n, rate, th_lo, th_hi)
+            rlo, rhi = reference_state_cells(reference, n, rate, th_lo, th_hi)
             k = xlo.shape[0]
             lo = jnp.concatenate([xlo, rlo, jnp.broadcast_to(mode_lo, (k, m))], 1)
             hi = jnp.concatenate([xhi, rhi, jnp.broadcast_to(mode_hi, (k, m))], 1)
@@ -233,7 +235,7 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     and its enclosure there (:func:`_decrease_point_lower`) is ``> 0`` too (that point breaks
     (A1) too); else UNKNOWN with the bracket (a point whose float value alone is positive is
     reported with ``proven: False``)."""
-    from etverify.bounds._bnb import _run_chunked
+    from etverify._chunked import run_chunked
     from etverify.certify._region import _CHUNK
     from etverify.certify._search import _chunked, _halves, _keep_fn
 
@@ -245,7 +247,7 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     keep = _keep_fn(problem, reference, V_bar)  # chunked: one compilation for every round
 
     def evaluate(xl, xh, tl, th):
-        out = _run_chunked(lambda *a: kern(*a, rate_j, mode_lo, mode_hi),
+        out = run_chunked(lambda *a: kern(*a, rate_j, mode_lo, mode_hi),
                            [xl, xh, tl, th], _CHUNK)
         return out if out is not None else (np.zeros(0), np.zeros(0))
 

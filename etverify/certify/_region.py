@@ -62,3 +62,26 @@ class CertifyResult:
     notes: tuple[str, ...] = ()
     premise_verdicts: tuple = ()  # Verdicts of certify._premises (empty: not checked)
     guarantee: str = "conditional"  # "certified" | "conditional" | "none" (_premises.guarantee)
+
+    @property
+    def verdicts(self) -> dict:
+        """``{premise: status}`` of the premises checked."""
+        return {v.check: v.status for v in self.premise_verdicts}
+
+    def to_dict(self) -> dict:
+        """The result as JSON values (the premises as their verdicts' dicts)."""
+        from etverify.verdicts import jsonable
+
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["premise_verdicts"] = [v.to_dict() for v in self.premise_verdicts]
+        return jsonable(d)
+
+    def to_json(self, **kwargs) -> str:
+        import json
+
+        return json.dumps(self.to_dict(), **kwargs)
+
+    def __repr__(self) -> str:
+        return (f"CertifyResult(T_certified={self.T_certified!r}, guarantee={self.guarantee!r}, "
+                f"T_centres={self.T_centres!r}, boxes={self.boxes}, rounds={self.rounds}, "
+                f"converged={self.converged}, verdicts={self.verdicts!r})")

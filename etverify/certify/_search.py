@@ -44,39 +44,53 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._chunked import run_chunked
 from etverify._config import require_x64
+from etverify.bounds import (
+    Interval,
+    ReferenceSet,
+    mode_hull,
+    natural_inclusion,
+    reference_rates,
+    reference_state_cells,
+    switch_brackets,
+)
 from etverify.bounds import interval as iv
-from etverify.bounds._bnb import _run_chunked
-from etverify.bounds._interpreter import natural_inclusion
-from etverify.bounds._interval_ops import Interval
-from etverify.bounds._refset import ReferenceSet
 from etverify.certify import _premises
 from etverify.certify._box import (
     T_MAX,
     BoxParams,
-    _box_T,
     _kernels,
+    box_bound_kernel,
     threshold_ceiling,
     threshold_table,
-)
-from etverify.certify._event_set import (
-    _cell_edges,
-    _grid_boxes,
-    _reference_cells,
-    _reference_rate_bound,
-    mode_hull,
-    switch_brackets,
 )
 from etverify.certify._region import _CHUNK, CertifyResult, Region
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
-from etverify.problem._check import check_beta, check_lyapunov_sandwich, check_reference_box
+from etverify.problem import check_beta, check_lyapunov_sandwich, check_reference_box
 
 # ================================================================ step 3: branch and bound
+
+
+def _cell_edges(lo: float, hi: float, cells: int) -> np.ndarray:
+    """Edges of ``cells`` equal cells of ``[lo, hi]``; one degenerate cell if ``lo == hi``."""
+    return np.array([lo, lo]) if hi == lo else np.linspace(lo, hi, cells + 1)
+
+
+def _grid_boxes(lo: np.ndarray, hi: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray]:
+    """The boxes of a regular grid over ``[lo, hi]`` with ``counts[j]`` cells along axis ``j``."""
+    edges = [np.linspace(a, b, k + 1) for a, b, k in zip(lo, hi, counts)]
+    idx = np.stack(np.meshgrid(*[np.arange(k) for k in counts], indexing="ij"), -1)
+    idx = idx.reshape(-1, len(counts))
+    blo = np.stack([edges[j][idx[:, j]] for j in range(len(counts))], -1)
+    bhi = np.stack([edges[j][idx[:, j] + 1] for j in range(len(counts))], -1)
+    return blo, bhi
 
 
 def _event_domain(problem, reference, V_bar: float, per_axis: int):
@@ -97,10 +111,10 @@ def _sublevel_radius(problem, V_bar: float) -> float:
 
 def _chunked(fn: Callable, chunk: int = 4096) -> Callable:
     """``fn`` (one output) over batches of any length in fixed-size padded chunks
-    (:func:`etverify.bounds._bnb._run_chunked`), so that a jitted ``fn`` compiles once."""
+    (:func:`etverify._chunked.run_chunked`), so that a jitted ``fn`` compiles once."""
 
     def call(*arrays):
-        out = _run_chunked(lambda *a: (fn(*a),), [np.asarray(x) for x in arrays], chunk)
+        out = run_chunked(lambda *a: (fn(*a),), [np.asarray(x) for x in arrays], chunk)
         return np.zeros(0) if out is None else out[0]
 
     return call
@@ -130,7 +144,7 @@ def first_cover(problem, reference, V_bar: float, th_lo: float, th_hi: float,
     xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
     cells = max(1, int(math.ceil((th_hi - th_lo) / theta_cell)))
     # Near the r-ball a 4-state set needs tens of thousands of tracking-error boxes
-    # (flexible_joint: 33680); times 66 cells that was 2.2M boxes at 230 us each.
+    # (flexible_joint: 33680); times 66 cells that would be 2.2M boxes.
     cells = max(1, min(cells, max_boxes // max(1, len(xlo))))
     edges = _cell_edges(th_lo, th_hi, cells)
     k = len(edges) - 1
@@ -202,7 +216,7 @@ def _event_set_data(problem, reference, region: Region):
     check_reference_box(problem, reference, region.phase_lo, region.phase_hi + region.horizon)
     kernels = _kernels(problem, reference)
     mode_I = mode_hull(reference, region.phase_lo, region.phase_hi + region.horizon)
-    rate = _reference_rate_bound(problem, reference)
+    rate = reference_rates(problem, reference)
     V_bar, R0_max = initial_set_bounds(problem, reference, region, rate)
     # the ball alpha1^{-1}(V_bar) that the cover fills is only as good as the alphas
     radius = max(R0_max, _sublevel_radius(problem, V_bar))
@@ -229,6 +243,46 @@ def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
                      threshold_table(problem, 4.0 * rho), ceiling, L_floor, switches)
 
 
+class EventStates(NamedTuple):
+    """Step 1 for a region (see the module docstring): the exosystem's modes ``mode`` over the
+    reference times ``[theta_lo, theta_hi] = [phi_lo, phi_hi + horizon]``, the reference rate
+    bound ``rate`` (``M``), ``V_bar``, ``R0_max``, the cap ``L0_cap`` of ``L_0``, the radius
+    ``rho`` of a ball holding ``{V(xt) <= V_bar}`` and the input's switch brackets (None
+    without jumps)."""
+
+    mode: Interval
+    rate: np.ndarray
+    V_bar: float
+    R0_max: float
+    L0_cap: np.ndarray
+    rho: float
+    theta_lo: float
+    theta_hi: float
+    switches: tuple | None
+
+
+def event_states(problem, reference, region: Region) -> EventStates:
+    """The :class:`EventStates` of ``region`` as :func:`certify` computes them (the region
+    validated, (A3) and the Lyapunov data checked first: :class:`InputError`)."""
+    reference, region = _checked(problem, reference, region, "adaptive")
+    _, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
+    return EventStates(mode_I, rate, V_bar, R0_max, L0_cap, _sublevel_radius(problem, V_bar),
+                       region.phase_lo, region.phase_hi + region.horizon,
+                       _switches(reference, region))
+
+
+def box_params(problem, states: EventStates) -> BoxParams:
+    """The static rule's runtime data of the per-box bound (:func:`box_bound_kernel`) over
+    the event states ``states``."""
+    return _box_params(problem, states.mode, states.rate, states.L0_cap, states.rho,
+                       switches=states.switches)
+
+
+def event_state_filter(problem, reference, V_bar: float) -> Callable:
+    """``(xt_lo, xt_hi) -> mask`` of the boxes that may meet ``{V <= V_bar, ||xt|| >= r}``."""
+    return _keep_fn(problem, reference, V_bar)
+
+
 def point_bounds(problem, reference, region: Region, xt, theta, *,
                  policy: str = "adaptive", sigma_check: float | None = None) -> np.ndarray:
     """Step 2's bound at single event states: for each tracking error ``xt[k]`` and reference
@@ -253,7 +307,7 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
                          switches=_switches(reference, region))
-    box_T = _box_T(problem, reference, policy,
+    box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
     return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
 
@@ -331,7 +385,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
                          _switches(reference, region))
     keep = _keep_fn(problem, reference, V_bar)
-    box_T = _box_T(problem, reference, policy,
+    box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
     evaluate = _chunked(lambda *a: box_T(*a, params), _CHUNK)
 
@@ -483,7 +537,7 @@ def initial_set_bounds(problem, reference, region: Region, rate: np.ndarray,
     counts = [per_axis if region.x0_hi[j] > region.x0_lo[j] else 1 for j in range(n)]
     xlo, xhi = _grid_boxes(region.x0_lo, region.x0_hi, counts)
     edges = _cell_edges(region.phase_lo, region.phase_hi, phase_cells)
-    rlo, rhi = _reference_cells(reference, n, rate, jnp.asarray(edges[:-1]),
+    rlo, rhi = reference_state_cells(reference, n, rate, jnp.asarray(edges[:-1]),
                                 jnp.asarray(edges[1:]))
     sup_over = _kernels(problem, reference).initial_sup
     V0, R0 = (float(a) for a in sup_over(jnp.asarray(xlo), jnp.asarray(xhi), rlo, rhi))

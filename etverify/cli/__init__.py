@@ -1,19 +1,5 @@
-"""The command line: ``etverify COMMAND``, one module per command."""
+"""The command line: ``etverify COMMAND``, one module per command, each a client of the
+public API (argparse in, text and JSON out)."""
 
-from etverify.cli._main import (
-    COMMANDS,
-    add_problem_arguments,
-    build_parser,
-    main,
-    positive_float,
-    problem_from_args,
-)
-
-__all__ = [
-    "COMMANDS",
-    "add_problem_arguments",
-    "build_parser",
-    "main",
-    "positive_float",
-    "problem_from_args",
-]
+from ._main import build_parser as build_parser
+from ._main import main as main

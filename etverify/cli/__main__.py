@@ -2,6 +2,6 @@
 
 import sys
 
-from etverify.cli._main import main
+from etverify.cli import main
 
 sys.exit(main())

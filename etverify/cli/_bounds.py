@@ -18,29 +18,16 @@ nothing is FALSIFIED, 1 when something is, 2 for bad input
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
-import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from etverify.bounds._bnb import REFERENCE_SETS
-from etverify.bounds._constants import closed_loop_jumps, compute_constants, initial_radius
-from etverify.bounds._lipschitz import lipschitz_jumps
-from etverify.bounds._lipschitz_verdict import DEFAULT_BUDGET_S, ROUNDING_RTOL, decide_radii
-from etverify.bounds._refset import ReferenceSet
-from etverify.bounds._theorems import (
-    decrease_check,
-    smallest_admissible_r,
-    theorem1_T,
-    theorem2_T,
-    theorem3_T,
-)
-from etverify.cli._main import add_problem_arguments, problem_from_args
+from etverify.bounds import DEFAULT_BUDGET_S, REFERENCE_SETS, bounds_report, reference_set_from
 from etverify.errors import InputError
-from etverify.verdicts import FALSIFIED, VERIFIED, from_jsonable, jsonable
+from etverify.verdicts import FALSIFIED, VERIFIED, from_jsonable
+
+from ._common import add_problem_arguments, problem_from_args
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -75,123 +62,6 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print only the JSON line")
     p.set_defaults(func=run_bounds)
     return p
-
-
-def _finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if np.isfinite(x) else None
-
-
-def reference_set_from(reference_set="trajectory", d=None, phases=None,
-                       horizon=None) -> ReferenceSet:
-    """The :class:`ReferenceSet` of the options (``phases``: ``(lo, hi)`` or ``"LO:HI"``)."""
-    if isinstance(reference_set, ReferenceSet):
-        return reference_set.validated()
-    if isinstance(phases, str):
-        parts = phases.split(":")
-        try:
-            phases = tuple(float(x) for x in parts)
-        except ValueError:
-            phases = None
-        if phases is None or len(phases) != 2:
-            raise InputError("--phases", "LO:HI, two numbers with LO <= HI", ":".join(parts))
-    kw = {"kind": reference_set, "d": d}
-    if phases is not None:
-        kw["phases"] = tuple(phases)
-    if horizon is not None:
-        kw["horizon"] = float(horizon)
-    return ReferenceSet(**kw).validated()
-
-
-def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", radii=12,
-                   rtol=1e-2, decrease=False, d=None, phases=None, horizon=None,
-                   budget_s=DEFAULT_BUDGET_S, keep_kernels=True) -> dict:
-    """Everything ``bounds`` reports, as a JSON-ready dict. ``reference_set``: a
-    :class:`ReferenceSet` or a kind name, with ``d``, ``phases``, ``horizon`` for it.
-    ``keep_kernels``: False for a one-off call (the command): the constants' big kernels are
-    dropped once used (``compute_constants``); a sweep keeps them for its theorem stage."""
-    t0 = time.perf_counter()
-    spec = reference_set_from(reference_set, d, phases, horizon)
-    R = initial_radius(problem, reference) if R is None else float(R)
-    if not (np.isfinite(R) and R > 0):
-        raise InputError("R", "a finite number > 0", R)
-    if not (math.isfinite(budget_s) and budget_s > 0):
-        raise InputError("--budget", "a finite number of seconds > 0", budget_s)
-    radii_list = list(np.geomspace(1e-3 * R, R, max(int(radii), 1))) if radii > 1 else [R]
-    radii_list[-1] = R
-    jumps = reference.has_jumps
-
-    def constants_and_r_min():
-        k = compute_constants(problem, reference, R, rtol=rtol, keep_kernels=keep_kernels)
-        return (k, smallest_admissible_r(problem, reference, R, theorem=3) if jumps else None,
-                smallest_admissible_r(problem, reference, R, theorem=2))
-
-    # The constants beside the L(R) verdict: both are mostly XLA compilation, which is
-    # single-threaded, so on two cores they overlap.
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        constants = pool.submit(constants_and_r_min)
-        # the verdicts at the smaller radii; only R's certified L is reported
-        over_radii, parts = decide_radii(problem, reference, radii_list, reference_set=spec,
-                                         budget_s=budget_s, rtol=rtol, bracket_all=False)
-        k, rmin, rmin2 = constants.result()
-    at_R = parts[-1]
-    verdict = over_radii.status
-    counterexample = over_radii.evidence.get("counterexample")
-    ev_R = at_R.evidence
-
-    n = problem.n
-    T1 = None if jumps else theorem1_T(k)
-    T2 = theorem2_T(k, n)
-    T3 = theorem3_T(k, n) if jumps else None
-    claimed = np.asarray(ev_R["L_claimed"])
-    certified = np.asarray(ev_R["L_certified"], np.float64)
-    ratio = claimed / np.maximum(certified, 1e-300)
-    # the same theorems if the trigger used the certified L (L0 = L_certified(R0))
-    k_cert = dataclasses.replace(k, L0=certified)
-    T_cert = (theorem3_T(k_cert, n) if jumps else theorem1_T(k_cert))["T"]
-    out = {
-        "problem": problem.name,
-        "reference": reference.name,
-        "R": R,
-        "reference_set": {**spec.to_dict(), "description": ev_R["reference_set"]},
-        "set_covered": ev_R["set"],
-        "L_sampled": ev_R["L_sampled"],
-        "L_certified": certified,
-        "L_claimed": claimed,
-        "L_claimed_over_certified": ratio,
-        "verdict": verdict,
-        "verdict_at_R": at_R.status,
-        "verdict_over_radii": {"radii": radii_list, "statuses": [p.status for p in parts]},
-        "rounding_rtol": ROUNDING_RTOL,
-        "within_rounding": sorted({j for p in parts for j in p.evidence["within_rounding"]}),
-        "undecided": over_radii.evidence["undecided"],
-        "budget_s": float(budget_s),
-        "counterexample": counterexample,
-        "constants": k.to_dict(),
-        "T_theorem1": None if T1 is None else _finite_or_none(T1["T"]),
-        "theorem1": T1 if T1 is not None else {"applies": False,
-                                               "why": "v jumps: (A4) does not hold"},
-        "T_theorem2": _finite_or_none(T2["T"]),
-        "theorem2": T2,
-        "r_min_theorem2": rmin2["r_min"],
-        "T_with_L_certified": _finite_or_none(T_cert),
-    }
-    steps = {"f(x, gamma(xi)) in xi": list(lipschitz_jumps(problem)),
-             "G(xi) in xi": list(closed_loop_jumps(problem, reference))}
-    if any(steps.values()):  # where the Jacobian bounds (L, P1, P2) are void
-        out["may_jump"] = {k: v for k, v in steps.items() if v}
-    if jumps:
-        out["T_theorem3"] = _finite_or_none(T3["T"])
-        out["theorem3"] = T3
-        out["r_min"] = rmin["r_min"]
-        out["r_min_sampled"] = rmin["r_min_sampled"]
-    if decrease:
-        dec = decrease_check(problem, reference, R, reference_set=spec, max_boxes=100_000)
-        out["decrease_A1"] = dec.to_dict()
-    out["seconds"] = time.perf_counter() - t0
-    return jsonable(out)
 
 
 def _report(out: dict) -> str:
@@ -285,7 +155,7 @@ def run_bounds(args) -> int:
     if horizon is not None and not (math.isfinite(horizon) and horizon >= 0):
         raise InputError("--horizon", "a finite number >= 0", horizon)
     spec = reference_set_from(kind, d, getattr(args, "phases", None), horizon)
-    out = compute_bounds(problem, reference, args.R, reference_set=spec,
+    out = bounds_report(problem, reference, args.R, reference_set=spec,
                          radii=getattr(args, "radii", 12), rtol=getattr(args, "rtol", 1e-2),
                          decrease=getattr(args, "decrease", False), budget_s=budget,
                          keep_kernels=False)

@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from etverify.cli._main import positive_float
 from etverify.errors import InputError
+
+from ._common import engine_config_for, positive_float, replay_command
 
 REPLAY_TOL = 1e-8  # s: a witness file's gap and its replay must agree this well
 
@@ -92,13 +93,11 @@ def bracket_fields(args, problem, reference, region, policy: str, T_certified: f
                    witness: dict | None, progress=None) -> dict:
     """The JSON fields of the bracket (none when neither option is given); ``witness`` from
     :func:`witness_from_args`."""
-    from etverify.cli._falsify import replay_command
-    from etverify.cli._simulate import engine_config
     from etverify.engine import simulate
 
     if witness is None and args.falsify_budget is None:
         return {}
-    config = engine_config(_EngineArgs(policy), region.horizon)
+    config = engine_config_for(region.horizon, policy)
     claimed = None
     if witness is not None:
         x0, phase = witness["x0"], witness["phase"]
@@ -129,13 +128,6 @@ def bracket_fields(args, problem, reference, region, policy: str, T_certified: f
                                     and abs(claimed - gap) <= REPLAY_TOL):
         out["witness"]["claimed_min_inter_event"] = claimed
     return out
-
-
-class _EngineArgs:
-    """The options :func:`etverify.cli._simulate.engine_config` reads, for a replay."""
-
-    def __init__(self, policy):
-        self.L_policy, self.constant_L, self.max_events, self.step = policy, False, None, None
 
 
 def bracket_lines(o: dict) -> list[str]:

@@ -33,19 +33,29 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 
-from etverify.cli import _bracket
-from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
-from etverify.cli._progress import progress_printer
+from etverify.certify import Region, certificate, period_bracket, sweep_fields
 from etverify.errors import InputError
-from etverify.sweep._trigger import USES, add_trigger_arguments, spec_from_args, trigger_spec
-from etverify.verdicts import from_jsonable
+from etverify.loop import USES, trigger_spec
+from etverify.sweep import initial_states, load_sweep, sweep_region
+from etverify.verdicts import from_jsonable, jsonable
 
-DEFAULT_BOX = (-5.0, 5.0)  # the built-in sweep region, experiments/case1.toml and case2.toml
-DEFAULT_PHASES = (0.0, 2 * math.pi)
+from . import _bracket
+from ._common import (
+    DEFAULT_BOX,
+    DEFAULT_PHASES,
+    add_problem_arguments,
+    add_trigger_arguments,
+    engine_config_for,
+    parse_range,
+    positive_float,
+    problem_from_args,
+    progress_printer,
+    replay_command,
+    spec_from_args,
+)
 
 
 def register(subparsers):
@@ -89,52 +99,18 @@ def register(subparsers):
     p.set_defaults(func=run)
 
 
-def _parse_range(text: str, field: str, length: int) -> tuple[np.ndarray, np.ndarray]:
-    """``"a,b:c,d"`` -> ``([a, b], [c, d])``."""
-    from etverify.problem._types import parse_vector
-
-    parts = str(text).split(":")
-    if len(parts) != 2:
-        raise InputError(field, f"LO:HI with {length} comma-separated numbers on each side",
-                         text)
-    lo, hi = (parse_vector(s, length, field) for s in parts)
-    if np.any(lo > hi):
-        raise InputError(field, "lo <= hi in every coordinate", text)
-    return lo, hi
-
-
 def _read_sweep(folder: str) -> tuple[dict, dict]:
-    """The sweep's resolved config and its per-trajectory columns."""
-    path = Path(folder)
-    try:
-        summary = json.loads((path / "summary.json").read_text())
-        with np.load(path / "trajectories.npz") as z:
-            table = {k: np.asarray(z[k]) for k in ("min_inter_event", "phase",
-                                                   "min_inter_event_index") if k in z}
-            table["x0"] = np.stack([np.asarray(z[k]) for k in sorted(
-                (k for k in z.files if k.startswith("x0_")), key=lambda s: int(s[3:]))], 1)
-    except (OSError, ValueError, KeyError) as exc:
-        raise InputError("sweep", "a sweep output folder with summary.json and "
-                         "trajectories.npz (etverify sweep)", f"{folder}: {exc}") from None
-    cfg = summary.get("config")
+    """The sweep's resolved config and its per-trajectory columns (``x0`` stacked)."""
+    data = load_sweep(folder)
+    cfg = data.summary.get("config")
+    table = dict(data.trajectories)
     if not isinstance(cfg, dict) or "min_inter_event" not in table:
         raise InputError("sweep", "a sweep output folder written by etverify sweep", folder)
+    table["x0"] = initial_states(table)
     return cfg, table
 
 
-def _sweep_region(cfg: dict):
-    if cfg.get("x0_sampling") == "list" and cfg.get("x0_points"):
-        pts = np.asarray(cfg["x0_points"], np.float64)
-        lo, hi = pts.min(0), pts.max(0)
-    else:
-        lo, hi = (np.asarray(cfg[k], np.float64) for k in ("x0_lo", "x0_hi"))
-    return lo, hi, float(cfg["phase_lo"]), float(cfg["phase_hi"]), float(cfg["horizon"])
-
-
 def run(args) -> int:
-    from etverify.certify._region import Region
-    from etverify.certify._search import certify
-
     sweep_cfg = table = None
     if args.sweep is not None:
         sweep_cfg, table = _read_sweep(args.sweep)
@@ -174,12 +150,12 @@ def run(args) -> int:
     problem, reference = problem_from_args(args)
     n = problem.n
     if sweep_cfg is not None:  # the sweep's region: the defaults, and checked below
-        s_lo, s_hi, s_p_lo, s_p_hi, hz = _sweep_region(sweep_cfg)
+        s_lo, s_hi, s_p_lo, s_p_hi, hz = sweep_region(sweep_cfg)
     else:
         s_lo, s_hi = np.full(n, DEFAULT_BOX[0]), np.full(n, DEFAULT_BOX[1])
         (s_p_lo, s_p_hi), hz = DEFAULT_PHASES, 10.0
-    x_lo, x_hi = (s_lo, s_hi) if args.x0_box is None else _parse_range(args.x0_box, "x0-box", n)
-    (p_lo,), (p_hi,) = ((s_p_lo,), (s_p_hi,)) if args.phases is None else _parse_range(
+    x_lo, x_hi = (s_lo, s_hi) if args.x0_box is None else parse_range(args.x0_box, "x0-box", n)
+    (p_lo,), (p_hi,) = ((s_p_lo,), (s_p_hi,)) if args.phases is None else parse_range(
         args.phases, "phases", 1)
     horizon = hz if args.horizon is None else float(args.horizon)
     region = Region(np.asarray(x_lo, np.float64), np.asarray(x_hi, np.float64), float(p_lo),
@@ -196,43 +172,23 @@ def run(args) -> int:
     witness = _bracket.witness_from_args(args, problem, reference, region, policy)
     progress, progress_done = progress_printer(args)
 
-    res = certify(problem, reference, region, policy=policy, budget_s=args.budget,
-                  rtol=args.rtol, progress=progress)
+    out = certificate(problem, reference, region, trigger=spec, policy=policy,
+                      budget_s=args.budget, rtol=args.rtol, progress=progress)
     progress_done()
-    from etverify.certify._premises import premise_summary
-
-    bound = res.T_certified if res.guarantee != "none" else None
-    out = {
-        "problem": problem.name, "reference": reference.name, "L_policy": policy,
-        "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
-                   "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
-                   "horizon": region.horizon},
-        "T_certified": bound, "guarantee": res.guarantee,
-        "premises": premise_summary(res.premise_verdicts), "premises_assumed": res.premises,
-        "T_search": res.T_certified, "T_centres": res.T_centres, "box": res.box,
-        "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
-        "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
-        "L0_cap": res.L0_cap.tolist(), "covers": res.covers, "notes": list(res.notes),
-        "budget": float(args.budget),
-    }
-    status = 1 if res.guarantee == "none" else 0
-    out["trigger"] = {"rule": spec.rule, **spec.params(), "label": spec.label()}
-    if spec.rule == "dynamic":
-        out.update(_dynamic_fields(spec, out))
+    T_search = out["T_search"]  # the search's bound, given or not (guarantee "none")
+    status = 1 if out["guarantee"] == "none" else 0
     if table is not None:
-        out.update(_sweep_fields(args, table, res.T_certified, bound))
+        out.update(sweep_fields(args.sweep, table, T_search, out["T_certified"]))
         observed = out["observed_min"] if out["observed_min"] is not None else math.inf
-        if observed < res.T_certified:
+        if observed < T_search:
             status = 1
     out.update(_bracket.bracket_fields(args, problem, reference, region, policy,
-                                       res.T_certified, witness, progress))
+                                       T_search, witness, progress))
     if out.get("sound_on_witness") is False:
         status = 1
     if not args.json:
         print(_report(out))
-    from etverify.verdicts import _jsonable
-
-    print(json.dumps(_jsonable(out)))
+    print(json.dumps(jsonable(out)))
     return status
 
 
@@ -256,149 +212,54 @@ def _sweep_trigger(args, sweep_cfg: dict) -> None:
         setattr(args, name, value)
 
 
-def _sweep_fields(args, table: dict, T: float, bound, tol: float = 0.0) -> dict:
-    """The sweep's observed minimum gap against the bound ``T`` (``bound``: None when no
-    bound is given), and the trajectory that breaks it (by more than ``tol`` s)."""
-    gaps = table["min_inter_event"]
-    finite = np.isfinite(gaps)
-    observed = float(np.min(gaps[finite])) if np.any(finite) else math.inf
-    out = {"sweep": str(args.sweep), "sweep_trajectories": int(len(gaps)),
-           "observed_min": observed if math.isfinite(observed) else None,
-           "ratio": observed / T if T > 0 and math.isfinite(observed) else None,
-           "sound_on_sweep": bool(observed >= T - tol and bound is not None)}
-    if observed < T - tol:
-        i = int(np.argmin(np.where(finite, gaps, np.inf)))
-        out["counterexample"] = {
-            "trajectory": i, "x0": table["x0"][i].tolist(), "phase": float(table["phase"][i]),
-            "event_index": int(table["min_inter_event_index"][i]), "gap": float(gaps[i])}
-    return out
-
-
-# Why the static certificate bounds the dynamic rule (docs/theory.md section 10), and where
-# the argument stops.
-DYNAMIC_BASIS = (
-    "dynamic bound = the static certified bound, by construction: from the same event state "
-    "(and the same L_i) the two rules hold the same control, and the dynamic rule fires only "
-    "where g <= -eta/theta <= 0, i.e. where the static condition eqn:trig_con holds, so no "
-    "earlier than the static rule; and its event states lie in the static certificate's set "
-    "V(xt) <= V_bar, since eta >= 0 and V + eta does not increase where ||xt|| >= r: "
-    "V <= V + eta <= V(xt(t_0)) <= V_bar (docs/theory.md section 10)")
-DYNAMIC_GAP = (
-    "the event-state argument covers every event until the trajectory first leaves the r-ball "
-    "again after entering it; after such an exit V + eta <= alpha2(r) + eta(exit), which this "
-    "certificate does not bound by V_bar (a bound on eta would be needed): for those events "
-    "the dynamic bound rests on V <= V_bar there, not proved")
-
-
-def _dynamic_fields(spec, out: dict) -> dict:
-    """The dynamic rule's bound: the static certificate's (see :data:`DYNAMIC_BASIS`)."""
-    static_guarantee = out["guarantee"]
-    guarantee = "none" if static_guarantee == "none" else "conditional"
-    return {"T_certified_static": out["T_certified"], "guarantee_static": static_guarantee,
-            "T_certified": out["T_certified"], "guarantee": guarantee,
-            "dynamic_at_least_static": True, "dynamic_basis": DYNAMIC_BASIS,
-            "dynamic_condition": DYNAMIC_GAP}
-
-
 def _petc(args, spec, problem, reference, region, policy: str, table) -> int:
-    """PETC: events lie on the sample grid, so every inter-event time is at least the period
-    ``h`` (by construction). With ``--sigma-check`` below ``sigma`` the period itself is
-    certified (:func:`etverify.certify.certify` with ``sigma_check``): the largest ``h`` found
-    for which checking eqn:trig_con with ``sigma_check`` at the samples keeps eqn:Vdot_neg
-    with ``sigma`` between them; ``--falsify-budget`` adds the bracket against the shortest
-    period found to break it (:func:`etverify.falsify._period.falsify_period`)."""
-    from etverify.engine._config import EngineConfig
+    """PETC: ``T_certified = h`` by construction; with ``--sigma-check`` below ``sigma`` the
+    period itself is certified (:func:`etverify.certify.petc_period`), and
+    ``--falsify-budget`` adds the bracket against the shortest period found to break
+    eqn:Vdot_neg (:func:`etverify.falsify.falsify_period`)."""
+    from etverify.engine import EngineConfig
 
     h = spec.period
-    out = {
-        "problem": problem.name, "reference": reference.name, "L_policy": policy,
-        "region": {"x0_lo": region.x0_lo.tolist(), "x0_hi": region.x0_hi.tolist(),
-                   "phase_lo": region.phase_lo, "phase_hi": region.phase_hi,
-                   "horizon": region.horizon},
-        "trigger": {"rule": "petc", **spec.params(), "label": spec.label()},
-        "T_certified": h, "guarantee": "by construction",
-        "T_basis": "PETC evaluates eqn:trig_con only at t = k h, so events lie on that grid "
-                   "and t_{i+1} - t_i >= h",
-        "period_certified": None,
-    }
+    progress, progress_done = progress_printer(args)
+    out = certificate(problem, reference, region, trigger=spec, policy=policy,
+                      budget_s=args.budget, rtol=args.rtol, progress=progress)
+    progress_done()
     status = 0
-    if spec.sigma_check is None:
-        out["period_note"] = (
-            "not certified: with sigma_check = sigma (the default) eqn:trig_con leaves no room "
-            "for |e| to grow between samples; give --sigma-check below sigma = "
-            f"{float(problem.sigma):g} to certify a period")
-    else:
-        out.update(_petc_period(args, spec, problem, reference, region, policy))
+    if spec.sigma_check is not None:
+        out.update(_period_bracket(args, spec, problem, reference, region, policy, out))
         if out["period_guarantee"] == "none":
             status = 1
     if table is not None:
         # the grid's instants are k h in floating point: gaps may fall short of h by rounding
-        out.update(_sweep_fields(args, table, h, h, tol=4 * EngineConfig().event_tol))
+        out.update(sweep_fields(args.sweep, table, h, h, tol=4 * EngineConfig().event_tol))
         if not out["sound_on_sweep"]:
             status = 1
     if not args.json:
         print(_petc_report(out, spec, policy))
-    from etverify.verdicts import _jsonable
-
-    print(json.dumps(_jsonable(out)))
+    print(json.dumps(jsonable(out)))
     return status
 
 
-def _petc_period(args, spec, problem, reference, region, policy: str) -> dict:
-    """The certified PETC period and, with ``--falsify-budget``, its bracket."""
-    from etverify.certify._premises import premise_summary
-    from etverify.certify._search import certify
+def _period_bracket(args, spec, problem, reference, region, policy: str, cert) -> dict:
+    """With ``--falsify-budget``, the bracket of the certified PETC period ``cert``'s
+    ``period_certified`` against the shortest period found to break eqn:Vdot_neg."""
+    from etverify.falsify import falsify_period
 
-    progress, progress_done = progress_printer(args)
-    res = certify(problem, reference, region, policy=policy, budget_s=args.budget,
-                  rtol=args.rtol, progress=progress, sigma_check=spec.sigma_check)
-    progress_done()
-    period = res.T_certified if res.guarantee != "none" else None
-    out = {"period_certified": period, "period_guarantee": res.guarantee,
-           "period_covers": res.covers, "period_condition": list(res.notes),
-           "premises": premise_summary(res.premise_verdicts),
-           "period_search": res.T_certified, "period_centres": res.T_centres, "box": res.box,
-           "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
-           "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
-           "period_within_certified": bool(period is not None and spec.period <= period)}
-    if period == 0.0 and res.T_centres > 0:
-        out["period_note"] = (f"no positive period certified in {res.rounds} rounds of the "
-                              f"budget {args.budget:g} s (the first boxes are too wide): raise "
-                              "--budget")
-    elif period == 0.0:
-        why = ("; the note below says why" if any(note.startswith("period 0:")
-                                                 for note in res.notes) else "")
-        out["period_note"] = ("no positive period: the bound at the boxes' centres is 0 as "
-                              "well, so no period holds at single sample states of the set "
-                              f"(a larger budget does not help{why})")
+    out: dict = {}
+    period = cert["period_certified"]
     if args.falsify_budget is None or not period:
         return out
-    from etverify.cli._bracket import _EngineArgs
-    from etverify.cli._falsify import replay_command
-    from etverify.cli._simulate import engine_config
-    from etverify.falsify._period import falsify_period
-
-    config = spec.engine(engine_config(_EngineArgs(policy), region.horizon))
+    config = spec.engine(engine_config_for(region.horizon, policy))
     progress, progress_done = progress_printer(args)
     found = falsify_period(problem, reference, region, config, period, args.falsify_budget,
                            progress=progress)
     progress_done()
-    out.update({
-        "period_falsified": found.period_falsified,
-        "period_bracket": [period, found.period_falsified],
-        "period_bracket_ratio": (found.period_falsified / period
-                                 if found.period_falsified is not None else None),
-        "period_passed": found.period_passed,
-        "period_trials": [{"period": h_, "decrease_margin_max": m} for h_, m in found.trials],
-        "decrease_tolerance": found.tolerance, "falsify_seconds": round(found.seconds, 3)})
-    w = found.witness
-    if w is not None:
+    out.update(period_bracket(found, period))
+    if "period_witness" in out:
+        w = out["period_witness"]
         flags = spec._replace(period=found.period_falsified).flags()
-        out["period_witness"] = {
-            "x0": w.x0.tolist(), "phase": w.phase, "decrease_margin": w.value,
-            "t": w.details.get("t_decrease_margin_max"),
-            "replay": " ".join([replay_command(args, reference.name, w.x0, w.phase,
-                                               region.horizon, policy)] + flags)}
+        w["replay"] = " ".join([replay_command(args, reference.name, w["x0"], w["phase"],
+                                               region.horizon, policy)] + flags)
     return out
 
 

@@ -12,20 +12,24 @@ stderr unless ``--quiet``. Exit status 0; 2 for bad input. Method: docs/falsify.
 from __future__ import annotations
 
 import json
-import shlex
 import sys
 import time
 
 import numpy as np
 
-from etverify.cli._main import (
+from etverify.errors import InputError
+
+from ._common import (
     add_problem_arguments,
     add_region_arguments,
+    add_trigger_arguments,
+    engine_config,
     positive_float,
     problem_from_args,
+    region_from_args,
+    replay_command,
+    spec_from_args,
 )
-from etverify.errors import InputError
-from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
 
 _PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal
 _ELITES = 8
@@ -65,35 +69,6 @@ def register(subparsers):
     p.set_defaults(func=run, step=None, max_events=None, constant_L=False)
 
 
-def region_from_args(args, n: int, horizon: float):
-    """The :class:`~etverify.certify._region.Region` of ``--x0-box`` and ``--phases``."""
-    from etverify.certify._region import Region
-    from etverify.cli._certify import DEFAULT_BOX, DEFAULT_PHASES, _parse_range
-
-    lo, hi = np.full(n, DEFAULT_BOX[0]), np.full(n, DEFAULT_BOX[1])
-    if args.x0_box is not None:
-        lo, hi = _parse_range(args.x0_box, "x0-box", n)
-    p_lo, p_hi = DEFAULT_PHASES
-    if args.phases is not None:
-        (p_lo,), (p_hi,) = _parse_range(args.phases, "phases", 1)
-    return Region(lo, hi, float(p_lo), float(p_hi), float(horizon)).validated(n)
-
-
-def replay_command(args, reference_name: str, x0, phase: float, horizon: float,
-                   policy: str) -> str:
-    """The ``etverify simulate`` command that replays one trajectory (floats written with
-    ``repr``, so the replay starts from the same bits)."""
-    parts = ["etverify", "simulate", "--problem", args.problem, "--reference", reference_name]
-    for flag, value in (("--sigma", args.sigma), ("--r", args.r), ("--gain", args.gain)):
-        if value is not None:
-            parts += [flag, str(value)]
-    for flag in spec_from_args(args).flags():  # the triggering rule, if not the static one
-        parts += flag.split(" ", 1)
-    parts += ["--x0=" + ",".join(repr(float(v)) for v in x0), "--phase", repr(float(phase)),
-              "--horizon", repr(float(horizon)), "--L", policy, "--json"]
-    return " ".join(shlex.quote(p) for p in parts)
-
-
 def _progress_printer(quiet: bool):
     if quiet:
         return None
@@ -113,7 +88,6 @@ def _progress_printer(quiet: bool):
 
 
 def run(args) -> int:
-    from etverify.cli._simulate import engine_config
     from etverify.falsify import falsify
 
     if args.seed < 0:
@@ -144,10 +118,10 @@ def run(args) -> int:
 
 def _excess_resolution(problem, reference, config, region, res) -> dict:
     """Whether the witness's excess over ``r1`` is resolved by the simulation (sweep check
-    (b)'s rule, etverify.sweep._checks.locators): an excess only at located events and within
+    (b)'s rule, :func:`etverify.sweep.locators`): an excess only at located events and within
     twice ``event_tol`` times the rate of ``||xt||`` there is not (``r1 = r`` makes every exit
     from the r-ball read so)."""
-    from etverify.sweep._checks import locators
+    from etverify.sweep import locators
 
     locate_bound, _ = locators(problem, reference, config._replace(horizon=float(region.horizon)),
                                np.asarray([res.x0], np.float64),

@@ -9,10 +9,16 @@ import sys
 import time
 from pathlib import Path
 
-from etverify._fileio import output_folder
-from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
 from etverify.errors import InputError
-from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
+from etverify.fileio import output_folder
+
+from ._common import (
+    add_problem_arguments,
+    add_trigger_arguments,
+    positive_float,
+    problem_from_args,
+    spec_from_args,
+)
 
 
 def register(subparsers):
@@ -59,7 +65,7 @@ def run(args) -> int:
         paths = figures.sweep_figures(args.sweep, out, resimulate=not args.no_resimulate)
     elif any(getattr(args, k) is not None
              for k in ("problem", "reference", "x0", "sigma", "r", "gain")):
-        from etverify.problem._types import parse_vector
+        from etverify.problem import parse_vector
 
         args.problem = args.problem or "spring"
         problem, reference = problem_from_args(args)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
-from etverify.cli._main import positive_float
+from ._common import positive_float
 
 
 def register(subparsers):
@@ -33,8 +33,12 @@ def theorem_bounds(problem, case: str) -> dict:
     Case I (smooth input): T of eqn:T_case1. Case II (jumping input): T of eqn:T_case3 and the
     smallest r for which Theorem thm:v_jump_dwell's condition holds.
     """
-    from etverify.bounds._constants import compute_constants
-    from etverify.bounds._theorems import smallest_admissible_r, theorem1_T, theorem3_T
+    from etverify.bounds import (
+        compute_constants,
+        smallest_admissible_r,
+        theorem1_T,
+        theorem3_T,
+    )
 
     reference = problem.reference(case)
     constants = compute_constants(problem, reference)
@@ -47,8 +51,8 @@ def theorem_bounds(problem, case: str) -> dict:
 def run(args) -> int:
     import json
 
-    from etverify._fileio import atomic_write_json, output_folder
-    from etverify.problem._loader import load_problem
+    from etverify.fileio import atomic_write_json, output_folder
+    from etverify.problem import load_problem
     from etverify.reproduce import format_table, run_reproduction
 
     start = time.perf_counter()
@@ -65,7 +69,7 @@ def run(args) -> int:
                                         trace=not args.no_figures)
     figure_paths = []
     if not args.no_figures:
-        from etverify.figures._paper import write_figure1
+        from etverify.figures import write_figure1
 
         figure_paths = write_figure1(problem, {case: rollouts[(case, "adaptive")]
                                                for case in ("case1", "case2")}, out)

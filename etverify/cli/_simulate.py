@@ -6,9 +6,15 @@ import json
 
 import numpy as np
 
-from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
-from etverify.engine._config import EngineConfig
-from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
+from etverify.engine import EngineConfig
+
+from ._common import (
+    add_problem_arguments,
+    add_trigger_arguments,
+    engine_config,
+    positive_float,
+    problem_from_args,
+)
 
 # What each early stop means and what to change (the engine's flags, EngineConfig).
 STOP_REASONS = {
@@ -51,44 +57,16 @@ def register(subparsers):
     p.set_defaults(func=run)
 
 
-def engine_config(args, horizon: float):
-    from etverify.engine._config import EngineConfig
-    from etverify.engine._driver import constant_L_event_buffer
-    from etverify.errors import InputError
-
-    policy = args.L_policy or ("constant" if getattr(args, "constant_L", False) else "adaptive")
-    if policy == "certified":  # the table replaces L(R); the engine adapts L_i as usual
-        policy = "adaptive"
-    if getattr(args, "constant_L", False) and args.L_policy not in (None, "constant"):
-        raise InputError("L", "one policy: --constant-L contradicts --L " + args.L_policy)
-    max_events = args.max_events
-    if max_events is None:
-        max_events = 4096 if policy == "adaptive" else max(4096, constant_L_event_buffer(horizon))
-    if max_events < 1:
-        raise InputError("max-events", "an integer >= 1", max_events)
-    config = EngineConfig(horizon=float(horizon), L_policy=policy, max_events=int(max_events))
-    if args.step is not None:
-        config = config._replace(step=float(args.step))
-    return _with_trigger(config, args).validated()
-
-
-def _with_trigger(config, args):
-    """The rule of ``--trigger`` and its parameters (:func:`etverify.sweep._trigger.trigger_spec`:
-    a parameter of another rule is an error, it would be silently ignored)."""
-    return spec_from_args(args).engine(config)
-
-
 def run(args) -> int:
-    from etverify.engine._driver import simulate
-    from etverify.problem._types import parse_vector
+    from etverify.engine import simulate
+    from etverify.problem import parse_vector
     from etverify.statistics import trajectory_summary
 
     problem, reference = problem_from_args(args)
     x0 = problem.x0 if args.x0 is None else parse_vector(args.x0, problem.n, "x0")
     config = engine_config(args, args.horizon)
     if args.L_policy == "certified":
-        from etverify.bounds._constants import initial_radius
-        from etverify.bounds._ltable import certified_lipschitz_table
+        from etverify.bounds import certified_lipschitz_table, initial_radius
 
         R0 = initial_radius(problem, reference, x0, args.phase)
         problem = problem.replace(

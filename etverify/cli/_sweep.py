@@ -9,10 +9,13 @@ L(R) claim, the proofs' constants) and exits 0 when nothing is FALSIFIED, 1 when
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
-from etverify._config import configure
+from etverify import configure
 from etverify.errors import InputError
-from etverify.sweep._trigger import OWNER, add_trigger_arguments, parse_rules, trigger_spec
+from etverify.loop import OWNER, parse_rules, trigger_spec
+
+from ._common import add_trigger_arguments
 
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
 
@@ -83,6 +86,14 @@ def register(subparsers):
         g.add_argument("--process-id", type=int, default=None, help="this process, 0..N-1")
         p.add_argument("--json", action="store_true",
                        help="print the summary as one JSON line (last line of stdout)")
+        if name == "verify":
+            p.add_argument("--junit-xml", default=None, metavar="FILE",
+                           help="write the verdicts as a JUnit XML report: a test case per "
+                           "check and per radius of the L(R) claim, FALSIFIED as a failure "
+                           "with its replay command, UNKNOWN as skipped (docs/ci.md)")
+            p.add_argument("--summary-markdown", default=None, metavar="FILE",
+                           help="write a short Markdown summary of the verdicts (for "
+                           "$GITHUB_STEP_SUMMARY; docs/ci.md)")
         p.set_defaults(func=run_verify if name == "verify" else run_sweep_cmd)
 
 
@@ -110,18 +121,27 @@ def _overrides(args) -> dict:
 def _run(args, with_bounds: bool) -> int:
     import json
 
-    from etverify.sweep._cluster import connect_cluster
-    from etverify.sweep._config import load_config, resolve_problem, with_default_reference
-    from etverify.sweep._pipeline import run_sweep
-    from etverify.sweep._runner import ChunkLimitReached
+    from etverify.fileio import output_folder
+    from etverify.sweep import (
+        ChunkLimitReached,
+        connect_cluster,
+        load_config,
+        resolve_problem,
+        run_sweep,
+        verify,
+        with_default_reference,
+    )
     from etverify.verdicts import FALSIFIED
 
     if args.max_chunks is not None and args.max_chunks < 0:
         raise InputError("max-chunks", "an integer >= 0", args.max_chunks)
     cfg = load_config(args.config, _overrides(args))  # (reads TOML: no JAX yet)
-    from etverify._fileio import output_folder
-
     output_folder(cfg.out, "sweep.out")  # a folder that cannot be made: before any work
+    reports = {flag: getattr(args, flag.replace("-", "_"), None)
+               for flag in ("junit-xml", "summary-markdown")}
+    for flag, path in reports.items():
+        if path is not None:
+            output_folder(Path(path).absolute().parent, flag)
     # jax.distributed must be joined before any JAX computation (loading the problem runs some)
     cluster = None
     if (args.distributed or args.coordinator is not None or args.num_processes is not None
@@ -130,31 +150,11 @@ def _run(args, with_bounds: bool) -> int:
     problem, reference = resolve_problem(cfg)  # every input error before anything is written
     cfg = with_default_reference(cfg, problem)
     compile_cache_dir()
-    bounds = None
-    # the trajectory set over the sweep's own phases and horizon (every premise check of a
-    # run on the same W as the trajectories)
-    w = {"phases": (cfg.phase_lo, cfg.phase_hi), "horizon": cfg.horizon} \
-        if cfg.reference_set == "trajectory" else {}
-    if with_bounds:
-        from etverify.cli._bounds import reference_set_from
-        from etverify.problem._check import check_reference_box
-
-        spec = reference_set_from(cfg.reference_set, **w)
-        # (A3) at the bound stage's reference times, before any chunk is simulated
-        check_reference_box(problem, reference, float(spec.phases[0]),
-                            float(spec.phases[1]) + float(spec.horizon))
-        # (the Lyapunov data the bound stage samples are checked by the sweep's prepare)
-
-        def bounds(problem, reference, R):
-            from etverify.cli._bounds import compute_bounds
-
-            return compute_bounds(problem, reference, R, reference_set=cfg.reference_set,
-                                  rtol=cfg.bounds_rtol, **w)
     try:
         # the problem loaded above (a user's file is not executed, nor checked, a second time)
-        result = run_sweep(cfg, problem=problem, reference=reference, quiet=args.quiet,
-                           max_chunks=args.max_chunks, bounds=bounds,
-                           cluster=cluster)
+        job = verify if with_bounds else run_sweep
+        result = job(cfg, problem=problem, reference=reference, quiet=args.quiet,
+                     max_chunks=args.max_chunks, cluster=cluster)
     except ChunkLimitReached:
         print(f"etverify {args.command}: stopped after {args.max_chunks} new chunks; re-run "
               f"the same command to resume", file=sys.stderr)
@@ -171,10 +171,31 @@ def _run(args, with_bounds: bool) -> int:
     else:
         print(_brief(s, result.out))
     if with_bounds:
+        _write_reports(reports, s, result.out)
         statuses = [v["status"] for v in s["checks"].values()]
         statuses += [v["status"] for v in (s.get("verdicts_bounds") or {}).values()]
         return 1 if FALSIFIED in statuses else 0
     return 0
+
+
+def _write_reports(reports: dict, summary: dict, out) -> None:
+    """``--junit-xml`` and ``--summary-markdown``, with the bound stage's per-radius verdicts
+    (``OUT/chunks/bounds.json``)."""
+    import json
+
+    from etverify.fileio import atomic_write_text
+    from etverify.sweep import junit_xml, summary_markdown
+
+    if not any(reports.values()):
+        return
+    try:
+        bounds = json.loads((Path(out) / "chunks" / "bounds.json").read_text()).get("bounds")
+    except (OSError, ValueError):
+        bounds = None
+    if reports["junit-xml"]:
+        atomic_write_text(reports["junit-xml"], junit_xml(summary, bounds))
+    if reports["summary-markdown"]:
+        atomic_write_text(reports["summary-markdown"], summary_markdown(summary, bounds))
 
 
 def _brief(s: dict, out) -> str:
@@ -210,7 +231,7 @@ def run_verify(args) -> int:
 
 
 def main(argv=None) -> int:  # pragma: no cover - standalone use
-    from etverify.cli._main import main as cli_main
+    from ._main import main as cli_main
 
     return cli_main(["sweep"] + list(argv or sys.argv[1:]))
 

@@ -19,14 +19,17 @@ import json
 
 import numpy as np
 
-from etverify.cli._certify import DEFAULT_BOX, DEFAULT_PHASES, _parse_range
-from etverify.cli._main import (
+from etverify.errors import InputError
+from etverify.fileio import atomic_write_bytes, atomic_write_json, output_folder
+from etverify.verdicts import jsonable
+
+from ._common import (
     add_problem_arguments,
     add_region_arguments,
     problem_from_args,
+    progress_printer,
+    region_from_args,
 )
-from etverify.cli._progress import progress_printer
-from etverify.errors import InputError
 
 MAX_CELLS = 1_000_000
 
@@ -86,30 +89,13 @@ def register(subparsers):
     p.set_defaults(func=run)
 
 
-def _region(args, n: int):
-    from etverify.certify._region import Region
-
-    if args.x0_box is None:
-        lo, hi = np.full(n, DEFAULT_BOX[0]), np.full(n, DEFAULT_BOX[1])
-    else:
-        lo, hi = _parse_range(args.x0_box, "x0-box", n)
-    p_lo, p_hi = DEFAULT_PHASES
-    if args.phases is not None:
-        (p_lo,), (p_hi,) = _parse_range(args.phases, "phases", 1)
-    return Region(np.asarray(lo, np.float64), np.asarray(hi, np.float64), float(p_lo),
-                  float(p_hi), float(args.horizon)).validated(n)
-
-
 def run(args) -> int:
-    from etverify._fileio import atomic_write_json
     from etverify.timing import map_json, summary, timing_map
 
     problem, reference = problem_from_args(args)
-    region = _region(args, problem.n)
+    region = region_from_args(args, problem.n, args.horizon)
     if args.seed < 0:
         raise InputError("seed", "an integer >= 0", args.seed)
-    from etverify._fileio import output_folder
-
     out_dir = output_folder(args.out)
     progress, progress_done = progress_printer(args)
 
@@ -117,7 +103,7 @@ def run(args) -> int:
                    progress=progress)
     check = None
     if args.simulate and not reference.has_jumps:
-        from etverify.timing._simulated import check_map
+        from etverify.timing import check_map
 
         progress(f"simulating {args.simulate} trajectories")
         rng = np.random.default_rng(args.seed)
@@ -129,15 +115,11 @@ def run(args) -> int:
     stats = summary(m)
     if check is not None:
         doc["check"] = _check_dict(check)
-    from etverify.figures._canvas import figure_bytes
-    from etverify.figures._timing_map import timing_map_figure
-    from etverify.verdicts import _jsonable
+    from etverify.figures import figure_bytes, timing_map_figure
 
     png = figure_bytes(timing_map_figure(m, problem, reference, check), "png")
     out_dir.mkdir(parents=True, exist_ok=True)
-    from etverify._fileio import atomic_write_bytes
-
-    files = [str(atomic_write_json(out_dir / "timing_map.json", _jsonable(doc))),
+    files = [str(atomic_write_json(out_dir / "timing_map.json", jsonable(doc))),
              str(atomic_write_bytes(out_dir / "timing_map.png", png))]
     result = {"problem": problem.name, "reference": reference.name, "L_policy": m.policy,
               "region": doc["region"], "guarantee": m.guarantee, "premises": doc["premises"],
@@ -145,7 +127,7 @@ def run(args) -> int:
     status = 1 if m.guarantee == "none" or (check is not None and check.violations) else 0
     if not args.json:
         print(_report(result))
-    print(json.dumps(_jsonable(result)))
+    print(json.dumps(jsonable(result)))
     return status
 
 

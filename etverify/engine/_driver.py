@@ -71,8 +71,7 @@ from etverify.engine._schedule import (
     _slow_phase,
 )
 from etverify.errors import InputError
-from etverify.problem._check import check_claim_values, check_problem_functions
-from etverify.problem._types import Problem, Reference
+from etverify.problem import Problem, Reference, check_claim_values, check_problem_functions
 
 
 def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, period):

@@ -12,7 +12,7 @@ from etverify.engine._events import _event_rate, _event_value, _hermite_root, _h
 from etverify.engine._integrators import rk4_step
 from etverify.engine._model import _Model
 from etverify.loop import event_L
-from etverify.problem._types import Problem, Reference
+from etverify.problem import Problem, Reference
 
 
 def _lane_init(model: _Model, problem: Problem, reference: Reference, config: EngineConfig,

@@ -11,9 +11,8 @@ import jax
 import jax.numpy as jnp
 
 from etverify.engine._config import _FAR, EngineConfig
-from etverify.loop import ClosedLoop
-from etverify.loop._trigger import DynamicTrigger, PeriodicTrigger, StaticTrigger
-from etverify.problem._types import Problem, Reference
+from etverify.loop import ClosedLoop, DynamicTrigger, PeriodicTrigger, StaticTrigger
+from etverify.problem import Problem, Reference
 
 
 class _Model(NamedTuple):

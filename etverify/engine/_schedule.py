@@ -12,7 +12,7 @@ from etverify.engine._events import _event_value
 from etverify.engine._integrators import rk4_step
 from etverify.engine._lane import _computed_once, _norm_xt, _select
 from etverify.engine._model import _Model
-from etverify.problem._types import Problem
+from etverify.problem import Problem
 
 _FAST_PATH = True
 

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from etverify.engine._config import Rollout
+from etverify.engine import Rollout
 
 OBJECTIVES = ("min-gap", "max-xt-after-entry", "max-decrease")
 

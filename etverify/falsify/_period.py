@@ -17,10 +17,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from etverify.certify._region import Region
+from etverify.certify import Region
 from etverify.engine import EngineConfig
 from etverify.falsify._search import FalsifyResult, falsify
-from etverify.sweep._checks import decrease_tolerance
+from etverify.sweep import decrease_tolerance
 
 
 @dataclass(frozen=True)

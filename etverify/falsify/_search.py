@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etverify.certify._region import Region
+from etverify.certify import Region
 from etverify.engine import EngineConfig, simulate
 from etverify.errors import InputError
 from etverify.falsify import _design, _objectives, _refine
@@ -48,6 +48,29 @@ class FalsifyResult:
     restarts: int
     seconds: float
     history: tuple
+
+    def to_dict(self) -> dict:
+        """The result as JSON values."""
+        from etverify.verdicts import jsonable
+
+        return jsonable({k: getattr(self, k) for k in self.__dataclass_fields__})
+
+    def to_json(self, **kwargs) -> str:
+        import json
+
+        return json.dumps(self.to_dict(), **kwargs)
+
+    @property
+    def verdicts(self) -> dict:
+        """``{objective: "FALSIFIED"}`` when the value found breaks its threshold (a
+        witness), else ``{}``: a search proves nothing."""
+        broken = self.threshold is not None and self.value > self.threshold
+        return {self.objective: "FALSIFIED"} if broken else {}
+
+    def __repr__(self) -> str:
+        return (f"FalsifyResult(objective={self.objective!r}, value={self.value!r}, "
+                f"x0={np.asarray(self.x0).tolist()!r}, phase={self.phase!r}, "
+                f"evaluations={self.evaluations}, seconds={self.seconds:.3g})")
 
 
 class _Best:

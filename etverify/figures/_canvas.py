@@ -9,7 +9,7 @@ from pathlib import Path
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from etverify._fileio import atomic_write_bytes
+from etverify.fileio import atomic_write_bytes
 
 #: Size of every figure: inches and dots per inch (a PNG is ``FIGSIZE * DPI`` pixels).
 FIGSIZE = (7.2, 4.6)

@@ -167,11 +167,10 @@ def simulate_figure1(problem, horizon: float = 10.0, trace_length: int | None = 
     """The two traced rollouts of Figure 1: ``{"case1": Rollout, "case2": Rollout}``.
 
     Adaptive L (Remark rem:Li), the problem's own ``x0``, phase 0, ``horizon`` seconds;
-    ``trigger``: a :class:`~etverify.sweep._trigger.TriggerSpec` (None: the paper's static
+    ``trigger``: a :class:`~etverify.loop.TriggerSpec` (None: the paper's static
     rule, eqn:trig_con).
     """
-    from etverify.engine._config import EngineConfig
-    from etverify.engine._driver import simulate, trace_length_for
+    from etverify.engine import EngineConfig, simulate, trace_length_for
 
     if trace_length is None:
         trace_length = trace_length_for(horizon, EngineConfig().step)
@@ -245,7 +244,7 @@ def builtin_figures(out_dir: str | Path, horizon: float = 10.0, problem=None,
 
     Writes what :func:`paper_figure_1` writes, then ``case1_gap_vs_xt`` (:func:`plot_gap_vs_xt`
     for the paper's Case I trajectory, adaptive against constant L; one more simulation).
-    ``trigger``: a :class:`~etverify.sweep._trigger.TriggerSpec`; another rule than the static
+    ``trigger``: a :class:`~etverify.loop.TriggerSpec`; another rule than the static
     one is simulated instead, named in the titles, and each file stem gets ``_<rule>``
     (the paper's files are not overwritten). **Returns:** the written paths (PNG before PDF
     per figure).
@@ -263,8 +262,8 @@ def builtin_figures(out_dir: str | Path, horizon: float = 10.0, problem=None,
 
 def simulate_case1_constant(problem, horizon: float = 10.0, trigger=None):
     """The paper's Case I trajectory with constant ``L_i = L_0``, traced (with ``trigger``,
-    a :class:`~etverify.sweep._trigger.TriggerSpec`, or the static rule)."""
-    from etverify.engine._driver import simulate
+    a :class:`~etverify.loop.TriggerSpec`, or the static rule)."""
+    from etverify.engine import simulate
 
     config = traced_config(horizon, "constant")
     if trigger is not None:
@@ -287,7 +286,7 @@ def case1_policy_figure(problem, adaptive_rollout, constant_rollout) -> Figure:
 
 def _default_problem(problem):
     if problem is None:
-        from etverify.problem._loader import load_problem
+        from etverify.problem import load_problem
 
         problem = load_problem("spring")
     return problem
@@ -310,7 +309,7 @@ def traced_config(horizon: float, policy: str, step: float | None = None):
     Room for 200 events/s (adaptive) or 2500 events/s (constant L, the paper's ~1600 Hz
     before entry with margin) plus one trace row per step.
     """
-    from etverify.engine._config import EngineConfig
+    from etverify.engine import EngineConfig
 
     per_second = 200 if policy == "adaptive" else 2500
     max_events = int(per_second * horizon) + 64

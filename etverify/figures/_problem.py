@@ -27,7 +27,7 @@ from etverify.figures._sweep_plots import plot_gap_vs_xt
 
 
 def _config(horizon: float, policy: str, max_events: int, step: float | None, trigger=None):
-    from etverify.engine._config import EngineConfig
+    from etverify.engine import EngineConfig
 
     step = EngineConfig().step if step is None else float(step)
     config = EngineConfig(horizon=float(horizon), step=step, L_policy=policy,
@@ -41,7 +41,7 @@ def _config(horizon: float, policy: str, max_events: int, step: float | None, tr
 def _traced(problem, reference, x0, phase: float, horizon: float, policy: str,
             step: float | None, max_events: int, trigger=None):
     """One traced rollout; the event buffer doubles (up to 16x) until the run fits in it."""
-    from etverify.engine._driver import simulate
+    from etverify.engine import simulate
 
     for _ in range(5):
         ro = simulate(problem, reference, np.asarray(x0, np.float64)[None, :],
@@ -67,7 +67,7 @@ def problem_figures(problem, reference, out_dir: str | Path, *, x0=None, phase: 
     plant's initial state (default ``problem.x0``); ``phase``: the reference's phase (s);
     ``horizon``, ``step``: simulated time and RK4 step (s); ``max_events``: the first event
     buffer (doubled while a run overflows it); ``trigger``: a
-    :class:`~etverify.sweep._trigger.TriggerSpec` (None: the static rule, eqn:trig_con); another
+    :class:`~etverify.loop.TriggerSpec` (None: the static rule, eqn:trig_con); another
     rule is named in the titles and its stems end in ``_<rule>``.
 
     **Returns:** the written paths, PNG before PDF, trace first.

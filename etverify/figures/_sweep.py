@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -22,39 +20,7 @@ from etverify.figures._sweep_plots import (
     plot_trigger_comparison,
     plot_update_rates,
 )
-
-# ----------------------------------------------------------------------------------------------
-# A sweep's output folder
-
-
-class SweepData(NamedTuple):
-    """What the sweep plots read from a sweep folder (``docs/sweep_format.md``)."""
-
-    summary: dict
-    trajectories: dict  # column name -> 1-D array
-    inter_event: dict | None  # edges, counts, counts_constant, T_min; None if absent
-
-
-def load_sweep(sweep_dir: str | Path) -> SweepData:
-    """Read ``summary.json``, ``trajectories.npz`` and (if present) ``inter_event.npz``."""
-    d = Path(sweep_dir)
-    summary_path, table_path = d / "summary.json", d / "trajectories.npz"
-    for p in (summary_path, table_path):
-        if not p.is_file():
-            raise InputError("sweep", "a sweep output folder with summary.json and "
-                             "trajectories.npz", str(d))
-    try:
-        summary = json.loads(summary_path.read_text())
-        with np.load(table_path) as z:
-            table = {k: z[k] for k in z.files}
-        inter = None
-        if (d / "inter_event.npz").is_file():
-            with np.load(d / "inter_event.npz") as z:
-                inter = {k: z[k] for k in z.files}
-    except (ValueError, OSError) as exc:
-        raise InputError("sweep", "readable summary.json / .npz files",
-                         f"{d}: {type(exc).__name__}: {exc}") from None
-    return SweepData(summary, table, inter)
+from etverify.sweep import load_sweep
 
 
 def _column(table: dict, name: str) -> np.ndarray | None:
@@ -70,7 +36,7 @@ def _sweep_problem(summary: dict):
     ``r``, ``reference``, ``horizon``, ``step``); ``problem`` the resolved design. None if the
     problem cannot be rebuilt or comes out different from what the sweep used (its ``r``).
     """
-    from etverify.problem._loader import load_problem
+    from etverify.problem import load_problem
 
     prob = summary.get("problem") or {}
     config = summary.get("config") or {}
@@ -99,7 +65,7 @@ def _resimulate_gaps(summary: dict, table: dict, k: int = 6) -> tuple[dict, int]
     None if the problem cannot be rebuilt from ``summary.json``. Returns
     ``(series, number of trajectories re-run)``.
     """
-    from etverify.engine._driver import simulate
+    from etverify.engine import simulate
 
     resolved = _sweep_problem(summary)
     if resolved is None:
@@ -130,7 +96,7 @@ def _resimulate_gaps(summary: dict, table: dict, k: int = 6) -> tuple[dict, int]
 
 def _sweep_trigger(summary: dict):
     """The sweep's checked triggering rule (static for a folder written before rules)."""
-    from etverify.sweep._trigger import trigger_spec
+    from etverify.loop import trigger_spec
 
     t = summary.get("trigger") or {}
     return trigger_spec(t.get("rule", "static"), t.get("eta_rate"), t.get("theta"),

@@ -7,7 +7,7 @@ import numpy as np
 from matplotlib.collections import LineCollection
 
 from etverify.figures._canvas import _COLORS, new_figure
-from etverify.timing._partition import norm_range
+from etverify.timing import norm_range
 
 
 def _segments(x0, x1, y):

@@ -217,7 +217,7 @@ def _check_flow(reference, n: int, field: str, t_lo: float, t_hi: float,
 
     def build():
         # the engine's own RK4 step (lazily: the engine imports the problem layer)
-        from etverify.engine._integrators import rk4_step
+        from etverify.engine import rk4_step
 
         def flow(phase, delta, count):
             h = delta / count

@@ -1,104 +1,80 @@
 """Sweeps: a batch of initial states x phases simulated in chunks, the checks of the paper's
-guarantees on them, the baselines, and the output folder.
+guarantees on them, the baselines, and the output folder (written, and read back by
+:func:`load_sweep`).
 """
 
-from etverify.sweep._baselines import periodic_baseline
-from etverify.sweep._bounds import TheoremT, certified_table, theorem_T
-from etverify.sweep._checks import (
-    CHECK_NAMES,
-    check_accumulation,
-    check_decrease,
-    check_divergence,
-    check_inter_event,
-    check_ultimate_bound,
-    locators,
-    replay_command,
-)
-from etverify.sweep._cluster import BarrierTimeout, Cluster, Session, connect_cluster
-from etverify.sweep._config import (
-    L_POLICIES,
-    PHASE_SAMPLINGS,
-    REQUIRED,
-    X0_SAMPLINGS,
-    SweepConfig,
-    check_dims,
-    config_from_dict,
-    load_config,
-    resolve_problem,
-    sample_indices,
-    sample_initial_states,
-    validate,
-)
-from etverify.sweep._pipeline import SweepResult, run_sweep
-from etverify.sweep._report import (
-    FORMAT,
-    build_summary,
-    report_markdown,
-    trajectory_table,
-    write_outputs,
-)
-from etverify.sweep._runner import (
-    BOUND_SOURCES,
-    ENGINE_SOURCES,
-    HIST_EDGES,
-    ChunkLimitReached,
-    Progress,
-    Runner,
-    code_hash,
-    npz_bytes,
-    read_json,
-    reduce_rollout,
-)
-from etverify.sweep._stages import Baselines, Checks, SweepInputs, prepare
+from ._baselines import periodic_baseline as periodic_baseline
+from ._bounds import TheoremT as TheoremT
+from ._bounds import certified_table as certified_table
+from ._bounds import theorem_T as theorem_T
+from ._checks import CHECK_NAMES as CHECK_NAMES
+from ._checks import check_accumulation as check_accumulation
+from ._checks import check_decrease as check_decrease
+from ._checks import check_divergence as check_divergence
+from ._checks import check_inter_event as check_inter_event
+from ._checks import check_ultimate_bound as check_ultimate_bound
+from ._checks import decrease_tolerance as decrease_tolerance
+from ._checks import locators as locators
+from ._checks import replay_command as replay_command
+from ._ci import junit_xml as junit_xml
+from ._ci import summary_markdown as summary_markdown
+from ._cluster import BarrierTimeout as BarrierTimeout
+from ._cluster import Cluster as Cluster
+from ._cluster import connect_cluster as connect_cluster
+from ._config import L_POLICIES as L_POLICIES
+from ._config import PHASE_SAMPLINGS as PHASE_SAMPLINGS
+from ._config import X0_SAMPLINGS as X0_SAMPLINGS
+from ._config import SweepConfig as SweepConfig
+from ._config import config_from_dict as config_from_dict
+from ._config import load_config as load_config
+from ._config import resolve_problem as resolve_problem
+from ._config import sample_initial_states as sample_initial_states
+from ._config import with_default_reference as with_default_reference
+from ._folder import SweepData as SweepData
+from ._folder import initial_states as initial_states
+from ._folder import load_sweep as load_sweep
+from ._folder import sweep_region as sweep_region
+from ._pipeline import SweepResult as SweepResult
+from ._pipeline import run_sweep as run_sweep
+from ._report import report_markdown as report_markdown
+from ._runner import ChunkLimitReached as ChunkLimitReached
+from ._verify import verify as verify
 
 __all__ = [
-    "BOUND_SOURCES",
     "BarrierTimeout",
-    "Baselines",
-    "CHECK_NAMES",
-    "Checks",
-    "ChunkLimitReached",
-    "Cluster",
-    "ENGINE_SOURCES",
-    "FORMAT",
-    "HIST_EDGES",
-    "L_POLICIES",
-    "PHASE_SAMPLINGS",
-    "Progress",
-    "REQUIRED",
-    "Runner",
-    "Session",
-    "SweepConfig",
-    "SweepInputs",
-    "SweepResult",
-    "TheoremT",
-    "X0_SAMPLINGS",
-    "build_summary",
     "certified_table",
     "check_accumulation",
     "check_decrease",
-    "check_dims",
     "check_divergence",
     "check_inter_event",
+    "CHECK_NAMES",
     "check_ultimate_bound",
-    "code_hash",
+    "ChunkLimitReached",
+    "Cluster",
     "config_from_dict",
     "connect_cluster",
+    "decrease_tolerance",
+    "initial_states",
+    "L_POLICIES",
     "load_config",
+    "load_sweep",
     "locators",
-    "npz_bytes",
     "periodic_baseline",
-    "prepare",
-    "read_json",
-    "reduce_rollout",
+    "PHASE_SAMPLINGS",
     "replay_command",
     "report_markdown",
     "resolve_problem",
     "run_sweep",
-    "sample_indices",
     "sample_initial_states",
+    "sweep_region",
+    "SweepConfig",
+    "SweepData",
+    "SweepResult",
     "theorem_T",
-    "trajectory_table",
-    "validate",
-    "write_outputs",
+    "TheoremT",
+    "with_default_reference",
+    "X0_SAMPLINGS",
+    "junit_xml",
+    "summary_markdown",
+    "verify",
 ]

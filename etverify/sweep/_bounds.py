@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from etverify._fileio import atomic_write_json
-from etverify.bounds._interpreter import EXPECTED_FAILURES
+from etverify.bounds import EXPECTED_FAILURES
+from etverify.fileio import atomic_write_json
 from etverify.sweep._runner import BOUND_SOURCES, code_hash, read_json
 from etverify.verdicts import jsonable
 
@@ -104,8 +104,7 @@ def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
     import jax.numpy as jnp
 
     from etverify import bounds as th
-    from etverify.bounds._interval_ops import Interval
-    from etverify.bounds._sets import _interval_scalar_fn
+    from etverify.bounds import Interval, scalar_inclusion
 
     r = float(problem.r)
     n = problem.n
@@ -118,7 +117,7 @@ def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
     grid = np.unique(np.concatenate([np.geomspace(r, R_top, n_grid), [R_top]]))
     # mu at every grid radius in one interval evaluation (upper ends)
     mu = problem.lyapunov.mu
-    mu_up = np.asarray(_interval_scalar_fn(mu, Interval(jnp.asarray(grid))).upper,
+    mu_up = np.asarray(scalar_inclusion(mu, Interval(jnp.asarray(grid))).upper,
                        np.float64)
     L0s = [np.asarray(problem.lipschitz(jnp.asarray(R, jnp.float64)), np.float64) for R in grid]
     # Feasibility first (it needs only Delta, L0 and the input's jump data): the costly
@@ -169,7 +168,7 @@ def _theorem_T_grid(problem, reference, R_top: float, rtol: float, n_grid: int):
 def certified_table(problem, reference, R_start):
     """``(table, None)``: the bound module's certified L(R) table up to the batch's largest
     initial ``||xt||``, or ``(None, why)`` after an expected failure."""
-    from etverify.bounds._ltable import certified_lipschitz_table
+    from etverify.bounds import certified_lipschitz_table
 
     try:
         table = certified_lipschitz_table(problem, reference,

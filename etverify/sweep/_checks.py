@@ -335,7 +335,7 @@ def check_divergence(cfg, res, x0s, phases) -> Verdict:
 def locators(problem, reference, engine_cfg, x0s, phases):
     """Functions that replay one trajectory (of ``x0s``, ``phases``, with ``engine_cfg``) to
     find where (b) or (c) fails: time and event."""
-    from etverify.engine._driver import simulate
+    from etverify.engine import simulate
 
     def replay(i, horizon=None, trace=0):
         c = engine_cfg._replace(trace_length=trace)

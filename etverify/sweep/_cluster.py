@@ -28,8 +28,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from etverify._fileio import atomic_write_text
 from etverify.errors import InputError
+from etverify.fileio import atomic_write_text
 
 JOIN_TIMEOUT_S = 300.0  # the session's rendezvous (jax.distributed's own default is 300 s too)
 BARRIER_TIMEOUT_S = 7 * 24 * 3600.0  # a barrier waits for the slowest process's share

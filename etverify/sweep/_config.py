@@ -101,9 +101,9 @@ class SweepConfig:
     compare_triggers: tuple | None = None
 
     def trigger_spec(self, rule: str | None = None):
-        """The :class:`~etverify.sweep._trigger.TriggerSpec` of the checked rule, or of
+        """The :class:`~etverify.loop.TriggerSpec` of the checked rule, or of
         ``rule`` (one of the compared rules) with the config's parameters."""
-        from etverify.sweep._trigger import trigger_spec
+        from etverify.loop import trigger_spec
 
         rule = self.trigger if rule is None else rule
         return trigger_spec(rule, self.eta_rate, self.theta, self.trigger_period,
@@ -185,7 +185,7 @@ def _convert(key: str, kind: str, value: Any):
             bad("a list of numbers")
         return tuple(_convert(key, "float", v) for v in value)
     if kind == "rules":
-        from etverify.sweep._trigger import parse_rules
+        from etverify.loop import parse_rules
 
         if isinstance(value, str):
             bad("a list of rule names, e.g. [\"static\", \"dynamic\"]")
@@ -222,7 +222,7 @@ def config_from_dict(data: dict, overrides: dict | None = None) -> SweepConfig:
     if "trigger" in overrides and overrides["trigger"] != values.get("trigger", "static"):
         # --trigger names another rule than the file's [trigger] table: the table's
         # parameters of rules no longer run are dropped (the flags' own are checked).
-        from etverify.sweep._trigger import USES
+        from etverify.loop import USES
 
         rules = (overrides["trigger"],) + tuple(overrides.get(
             "compare_triggers", values.get("compare_triggers")) or ())
@@ -283,7 +283,7 @@ def _validated_trigger(cfg: SweepConfig) -> SweepConfig:
     """The [trigger] table checked (trigger_spec, field names as the TOML spells them) and
     made canonical: the parameters the rules read get their defaults, the others None (so
     that equal rules give equal fingerprints)."""
-    from etverify.sweep._trigger import USES, trigger_spec
+    from etverify.loop import USES, trigger_spec
 
     names = {"rule": "trigger.rule", "eta_rate": "trigger.eta_rate", "theta": "trigger.theta",
              "period": "trigger.period", "sigma_check": "trigger.sigma_check",
@@ -334,7 +334,7 @@ def _problem_file_beside(data: dict, folder: Path) -> None:
 
 def resolve_problem(cfg: SweepConfig):
     """The problem and reference a config names (validated against the problem)."""
-    from etverify.problem._loader import load_problem
+    from etverify.problem import load_problem
 
     try:
         problem = load_problem(cfg.problem, gain=None if cfg.gain is None else list(cfg.gain),

@@ -82,10 +82,32 @@ __all__ = ["SweepResult", "run_sweep"]
 
 @dataclass(frozen=True)
 class SweepResult:
+    """``summary`` (``OUT/summary.json``), the per-trajectory ``table``, ``complete`` (False
+    for a worker of a multi-process sweep) and the output folder ``out``."""
+
     summary: dict
     table: dict
     complete: bool
     out: Path
+
+    @property
+    def verdicts(self) -> dict:
+        """``{check: status}`` of the sweep's checks and the bound stage's."""
+        s = self.summary
+        return {k: v["status"] for k, v in {**s.get("checks", {}),
+                                            **(s.get("verdicts_bounds") or {})}.items()}
+
+    def to_dict(self) -> dict:
+        return self.summary
+
+    def to_json(self, **kwargs) -> str:
+        import json
+
+        return json.dumps(self.summary, **kwargs)
+
+    def __repr__(self) -> str:
+        return (f"SweepResult(out={str(self.out)!r}, overall={self.summary.get('overall')!r}, "
+                f"verdicts={self.verdicts!r})")
 
 
 def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = True,

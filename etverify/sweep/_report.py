@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from etverify._fileio import (
+from etverify.fileio import (
     atomic_write_bytes,
     atomic_write_json,
     atomic_write_lines,
@@ -248,8 +248,7 @@ def write_outputs(out: Path, table: dict, summary: dict, main: dict, const: dict
         hist[f"counts_{rule}"] = res["hist"]
     atomic_write_bytes(out / "inter_event.npz", npz_bytes(hist))
     if comparison:
-        from etverify.figures._canvas import save_figure
-        from etverify.figures._sweep_plots import plot_trigger_comparison
+        from etverify.figures import plot_trigger_comparison, save_figure
 
         labels = {r: v["label"] for r, v in summary["trigger_comparison"].items()}
         fig = plot_trigger_comparison(

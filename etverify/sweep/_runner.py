@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from etverify._fileio import atomic_write_bytes
+from etverify.fileio import atomic_write_bytes
 from etverify.sweep._cluster import Session
 
 # Histogram of inter-event times: log-spaced edges from 1e-10 s to 100 s (gaps outside land in
@@ -101,7 +101,7 @@ class Runner:
         return c * self.chunk, min(N, (c + 1) * self.chunk)
 
     def _compute(self, path, problem, reference, config, x0s, phases, lo, hi) -> dict:
-        from etverify.engine._driver import simulate
+        from etverify.engine import simulate
 
         rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
                            chunk=self.chunk)
@@ -215,12 +215,12 @@ def read_json(path: Path | None):
 
 # ============================================================================== code hashes
 
-# Sources whose change invalidates saved chunks (the engine, the problem definitions and the
-# sweep itself) and the saved T grid (the bound modules): resuming never mixes results of two
-# versions. Entries are subpackages (every .py file under them) or single files, relative to
-# the package's folder.
-ENGINE_SOURCES = ("engine", "problem", "sweep", "statistics.py", "verdicts.py")
-BOUND_SOURCES = ("bounds", "problem", "cli/_bounds.py")
+# Sources whose change invalidates saved chunks (the engine, the closed loop and its triggering
+# rules, the problem definitions and the sweep itself) and the saved T grid (the bound modules
+# and the sweep's bound stage): resuming never mixes results of two versions. Entries are
+# subpackages (every .py file under them) or single files, relative to the package's folder.
+ENGINE_SOURCES = ("engine", "loop", "problem", "sweep", "statistics.py", "verdicts.py")
+BOUND_SOURCES = ("bounds", "loop", "problem", "sweep/_verify.py")
 
 
 def _source_files(root: Path, name: str) -> list[Path]:

@@ -22,8 +22,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from etverify._fileio import atomic_write_json
 from etverify.errors import InputError
+from etverify.fileio import atomic_write_json
 from etverify.sweep._baselines import periodic_baseline
 from etverify.sweep._bounds import (
     EXPECTED_FAILURES,
@@ -157,8 +157,7 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
             bounds: Callable | None = None, localize_iterations: int = 12) -> SweepInputs:
     """The :class:`SweepInputs` of a config (``problem`` / ``reference`` replace the names in
     it, see :func:`~etverify.sweep.run_sweep`)."""
-    from etverify.engine._config import EngineConfig
-    from etverify.engine._driver import constant_L_event_buffer
+    from etverify.engine import EngineConfig, constant_L_event_buffer
 
     if problem is None:
         problem, ref_named = resolve_problem(cfg)
@@ -203,7 +202,7 @@ def check_lyapunov_early(cfg, problem, reference) -> None:
 
     import jax
 
-    from etverify.problem._check import check_beta, check_lyapunov_sandwich
+    from etverify.problem import check_beta, check_lyapunov_sandwich
 
     n = problem.n
     if cfg.x0_sampling == "list" and cfg.x0_points:

@@ -30,21 +30,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
+from etverify._chunked import run_chunked
 from etverify._config import require_x64
-from etverify.bounds._bnb import _run_chunked
-from etverify.bounds._interpreter import natural_inclusion
-from etverify.bounds._interval_ops import Interval
-from etverify.bounds._refset import ReferenceSet
-from etverify.certify import _premises
-from etverify.certify._box import _box_T
-from etverify.certify._region import _CHUNK, Region
-from etverify.certify._search import (
-    _box_params,
-    _event_set_data,
-    _keep_fn,
-    _sublevel_radius,
-    _switches,
+from etverify.bounds import Interval, ReferenceSet, natural_inclusion
+from etverify.certify import (
+    Region,
+    box_bound_kernel,
+    box_params,
+    conclude_premises,
+    event_state_filter,
+    event_states,
     first_cover,
+    premise_summary,
+    start_premises,
 )
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
@@ -57,6 +55,7 @@ from etverify.timing._upper import (
     upper_kernel,
 )
 
+_CHUNK = 4096  # boxes per compiled evaluation
 _TIME_PAD = 1e-12  # relative pad of the next event's reference-time range (float sums)
 
 
@@ -83,6 +82,31 @@ class TimingMap(NamedTuple):
     seconds: float
     notes: tuple = ()
 
+    @property
+    def verdicts(self) -> dict:
+        """``{premise: status}`` of the premises checked."""
+        return {v.check: v.status for v in self.premise_verdicts}
+
+    def to_dict(self) -> dict:
+        """The figures of :func:`summary`, the guarantee, the premises and per cell
+        ``T_lower``, ``T_upper`` (JSON values; :func:`map_json` has the cells' boxes too)."""
+        from etverify.verdicts import jsonable
+
+        return jsonable({**summary(self), "guarantee": self.guarantee, "policy": self.policy,
+                         "V_bar": self.V_bar, "R0_max": self.R0_max,
+                         "premises": premise_summary(self.premise_verdicts),
+                         "T_lower": self.T_lower, "T_upper": self.T_upper,
+                         "notes": list(self.notes)})
+
+    def to_json(self, **kwargs) -> str:
+        import json
+
+        return json.dumps(self.to_dict(), **kwargs)
+
+    def __repr__(self) -> str:
+        return (f"TimingMap(cells={len(self.T_lower)}, T_lower_min={float(self.T_lower.min())!r}, "
+                f"guarantee={self.guarantee!r}, verdicts={self.verdicts!r})")
+
 
 def _L_lower_kernel(problem):
     """Jitted ``(xt_lo, xt_hi, R_hi) -> L_lo``: a lower bound of ``L_i`` at an event with
@@ -106,7 +130,7 @@ def _L_lower_kernel(problem):
 
 
 def _chunks(fn: Callable, arrays, chunk: int = _CHUNK) -> list:
-    out = _run_chunked(fn, [np.asarray(a) for a in arrays], chunk)
+    out = run_chunked(fn, [np.asarray(a) for a in arrays], chunk)
     return [] if out is None else out
 
 
@@ -131,10 +155,10 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n, r = problem.n, float(problem.r)
-    _, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
-    th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
-    rho = _sublevel_radius(problem, V_bar)
-    keep = _keep_fn(problem, reference, V_bar)
+    states = event_states(problem, reference, region)
+    mode_I, rate, V_bar, R0_max = states.mode, states.rate, states.V_bar, states.R0_max
+    th_lo, th_hi, rho = states.theta_lo, states.theta_hi, states.rho
+    keep = event_state_filter(problem, reference, V_bar)
     C = partition(keep, n, rho, th_lo, th_hi, cells, r, spread)
     N = len(C.time_lo)
     if N == 0:
@@ -145,13 +169,13 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
                          horizon=region.horizon)
     # the decrease premise over certify's first cover of E, not the map's cells (coarse where
     # the cells are few: the premise would stay UNKNOWN)
-    jobs = _premises.start(problem, reference,
-                           first_cover(problem, reference, V_bar, th_lo, th_hi)[0], V_bar,
-                           R0_max, rate, mode_I, reference_set=w_set) if check_premises else None
+    jobs = start_premises(problem, reference,
+                          first_cover(problem, reference, V_bar, th_lo, th_hi)[0], V_bar,
+                          R0_max, rate, mode_I, reference_set=w_set) if check_premises else None
 
     # T_lower: certify's per-box bound on each cell.
-    params = _box_params(problem, mode_I, rate, L0_cap, rho, switches=_switches(reference, region))
-    box_T = _box_T(problem, reference, policy)
+    params = box_params(problem, states)
+    box_T = box_bound_kernel(problem, reference, policy)
     (T_lower,) = _chunks(lambda *a: (box_T(*a, params),), (C.xt_lo, C.xt_hi, C.time_lo,
                                                            C.time_hi))
     say(f"T_lower: min {T_lower.min():.4g} s")
@@ -179,7 +203,7 @@ def timing_map(problem, reference, region: Region, *, policy: str = "adaptive",
     nxt = _next_cells(C, up)
     if check_premises:
         say("checking the premises: L(R) over [r, R0_max], the decrease of V")
-    premise_verdicts, guarantee = _premises.conclude(jobs)
+    premise_verdicts, guarantee = conclude_premises(jobs)
     return TimingMap(C, T_lower, T_upper, up.T_event, up.T_ball, nxt, V_bar, R0_max, rho,
                      policy, region, float(grid.t[-1]), guarantee, premise_verdicts,
                      time.perf_counter() - t_start, tuple(notes))
@@ -206,8 +230,6 @@ def _next_cells(C: Cells, up: UpperOut) -> list:
 
 def map_json(m: TimingMap, problem, reference) -> dict:
     """The map as the JSON object of ``timing_map.json`` (docs/timing_map.md)."""
-    from etverify.certify._premises import premise_summary
-
     def num(x):
         return float(x) if math.isfinite(x) else None
 

@@ -48,11 +48,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
+from etverify.bounds import Interval, affine_inclusion, reference_state_cells
 from etverify.bounds import interval as iv
-from etverify.bounds._affine_rules import affine_inclusion
-from etverify.bounds._interval_ops import Interval
-from etverify.certify._box import _kernels, picard_fixed_point, threshold_cells
-from etverify.certify._event_set import _reference_cells
+from etverify.certify import interval_model, picard_fixed_point, threshold_cells
 
 
 class UpperGrid(NamedTuple):
@@ -122,7 +120,7 @@ def _displacement_maps(problem, reference):
     ``e(z0, d) = xi(z0) - xi(z0 + d)`` (eqn:edef), each of one box ``[z0; d; mode]``: the
     control and the state share ``z0``'s noise symbols, so the cancellation in ``gamma``
     (for the spring, ``x1^3``) is kept to first order instead of doubling the width."""
-    loop = _kernels(problem, reference).model.loop
+    loop = interval_model(problem, reference).loop
     nz = 2 * problem.n + len(reference.exo_bounds[0])
 
     def split(v):
@@ -156,7 +154,7 @@ def _picard_d(G_I, B0: Interval, mode: Interval, Ds: Interval, h, iterations: in
 def _upper_kernel(problem, reference, grid_len: int, group: int, iterations: int = 4):
     """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, L_lo, T_low, t, rate, mode_lo, mode_hi, table) ->
     (T_event, T_ball, win_lo, win_hi, win_t0, win_t1, win_any)`` for a batch of cells."""
-    model = _kernels(problem, reference).model
+    model = interval_model(problem, reference)
     n, r = problem.n, float(problem.r)
     nz, G_I, e_I = _displacement_maps(problem, reference)
     K = grid_len - 1
@@ -207,7 +205,7 @@ def _upper_kernel(problem, reference, grid_len: int, group: int, iterations: int
     @jax.jit
     def batch(xlo, xhi, th_lo, th_hi, L_lo, T_low, t, rate, mode_lo, mode_hi,
               table: UpperTable):
-        rlo, rhi = _reference_cells(reference, n, rate, th_lo, th_hi)
+        rlo, rhi = reference_state_cells(reference, n, rate, th_lo, th_hi)
         mode = Interval(mode_lo, mode_hi)
         return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, None, None, None))(
             xlo, xhi, rlo, rhi, L_lo, T_low, t, mode, table)

@@ -1,5 +1,6 @@
-"""Step 1 of certify: the set of possible event states (sublevel set of V, the reference at its own
-times).
+"""The reference at its own times: certified rates of ``[xd; w]``, the exosystem's modes and
+switches over a time range, and boxes enclosing ``[xd; w]`` over time cells (the W-part of
+``S(R)``, certify's event-state set and the timing map's cells).
 """
 
 from __future__ import annotations
@@ -12,10 +13,8 @@ from etverify._cache import kernel
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 
-# ================================================================ step 1: the event-state set
 
-
-def _reference_rate_bound(problem, reference) -> np.ndarray:
+def reference_rates(problem, reference) -> np.ndarray:
     """``M_j >= sup |d/dt [xd; w]_j|`` over the reference box ``[xd; v]`` and the exosystem box
     (computed once per reference and state dimension: the kernel cache)."""
     n = problem.n
@@ -28,7 +27,7 @@ def _reference_rate_bound(problem, reference) -> np.ndarray:
         w_I = Interval(jnp.asarray(w_lo), jnp.asarray(w_hi))
 
         # jitted: evaluated eagerly, the interpreter compiles and keeps each of its small ops
-        # (~110 MB for the flexible joint's reference)
+        # (memory: benchmarks/README.md)
         @jax.jit
         def rates(xd_I, v_I, w_I):
             fr = natural_inclusion(lambda xd, v: reference.dynamics(xd, v))(xd_I, v_I)
@@ -69,7 +68,7 @@ def switch_brackets(reference, lo: float, hi: float, spacing: float = 1e-3):
     many regions); None for an input without jumps. Sampled as :func:`mode_hull` is, at most
     a quarter of the dwell time apart, so no two switches share an interval and every switch
     in ``[lo, hi]`` lies in one of them ((A5)'s dwell time is sampled too:
-    etverify.problem._check)."""
+    etverify.problem's checks)."""
     if not reference.has_jumps:
         return None
     t, modes = _sampled_modes(reference, lo, hi, spacing)
@@ -91,7 +90,7 @@ def switches_in(brackets, a, b):
     return jnp.where(b <= end, jnp.maximum(count, 0.0), jnp.inf)
 
 
-def _reference_cells(reference, n: int, rate: np.ndarray, th_lo, th_hi):
+def reference_state_cells(reference, n: int, rate: np.ndarray, th_lo, th_hi):
     """Enclosure of ``[xd; w]`` at reference times in ``[th_lo, th_hi]`` (per cell).
 
     With ``r_a = r(th_lo)``, ``r_b = r(th_hi)`` and ``|r_j'| <= M_j``, every ``r_j(theta)`` in
@@ -131,20 +130,3 @@ def _state_box(reference, n: int):
     w_lo, w_hi = (np.asarray(b, np.float64) for b in reference.exo_bounds)
     return (jnp.asarray(np.concatenate([r_lo[:n], w_lo])),
             jnp.asarray(np.concatenate([r_hi[:n], w_hi])))
-
-
-def _cell_edges(lo: float, hi: float, cells: int) -> np.ndarray:
-    """Edges of ``cells`` equal cells of ``[lo, hi]``; one degenerate cell if ``lo == hi``."""
-    return np.array([lo, lo]) if hi == lo else np.linspace(lo, hi, cells + 1)
-
-
-def _grid_boxes(lo: np.ndarray, hi: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray]:
-    """The boxes of a regular grid over ``[lo, hi]`` with ``counts[j]`` cells along axis ``j``."""
-    edges = [np.linspace(a, b, k + 1) for a, b, k in zip(lo, hi, counts)]
-    idx = np.stack(np.meshgrid(*[np.arange(k) for k in counts], indexing="ij"), -1)
-    idx = idx.reshape(-1, len(counts))
-    blo = np.stack([edges[j][idx[:, j]] for j in range(len(counts))], -1)
-    bhi = np.stack([edges[j][idx[:, j] + 1] for j in range(len(counts))], -1)
-    return blo, bhi
-
-

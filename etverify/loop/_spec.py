@@ -1,5 +1,5 @@
 """The triggering rule of a run as the command line and the sweep's TOML give it: one
-validation for ``simulate``, ``sweep``, ``verify``, ``certify`` and ``figures``.
+validation for every job (``simulate``, ``sweep``, ``verify``, ``certify``, ``figures``).
 
 A :class:`TriggerSpec` names the rule (``"static"``: eqn:trig_con; ``"dynamic"``: an internal
 ``eta`` with ``eta' = -lambda eta + g`` and an event when ``eta + theta g <= 0``; ``"petc"``:
@@ -113,38 +113,6 @@ def trigger_spec(rule=None, eta_rate=None, theta=None, period=None, sigma_check=
         values[key] = check(names[key], value)
     return TriggerSpec(rule, values["eta_rate"], values["theta"], values["period"],
                        values["sigma_check"])
-
-
-def add_trigger_arguments(parser, compare: bool = False) -> None:
-    """``--trigger``, ``--eta-rate``, ``--theta``, ``--period`` (defaults None: not given),
-    and with ``compare`` also ``--compare-triggers``."""
-    parser.add_argument("--trigger", default=None, choices=RULES,
-                        help="triggering rule (docs/theory.md section 10): static "
-                        "(eqn:trig_con, default), dynamic (internal eta: eta' = -LAMBDA eta "
-                        "+ g, an event when eta + THETA g <= 0) or petc (eqn:trig_con checked "
-                        "only at t = k H)")
-    parser.add_argument("--eta-rate", type=float, default=None, metavar="LAMBDA",
-                        help="dynamic rule: decay rate lambda > 0 of eta (default 1)")
-    parser.add_argument("--theta", type=float, default=None, metavar="THETA",
-                        help="dynamic rule: weight theta > 0 of g in the condition (default 1)")
-    parser.add_argument("--period", type=float, default=None, metavar="H",
-                        help="petc: sampling period h > 0 in seconds (default 1e-3)")
-    parser.add_argument("--sigma-check", type=float, default=None, metavar="SIGMA",
-                        help="petc: check eqn:trig_con at the samples with this sigma in "
-                        "(0, 1) (default: the problem's sigma); certify --trigger petc "
-                        "certifies the period for a sigma_check below the problem's sigma")
-    if compare:
-        parser.add_argument("--compare-triggers", default=None, metavar="RULES",
-                            help="comma-separated rules (static,dynamic,petc) to run on the "
-                            "same initial states and phases besides the checked one, compared "
-                            "in report.md and figures/ (overrides trigger.compare)")
-
-
-def spec_from_args(args) -> TriggerSpec:
-    """The :class:`TriggerSpec` of the flags of :func:`add_trigger_arguments`."""
-    return trigger_spec(getattr(args, "trigger", None), getattr(args, "eta_rate", None),
-                        getattr(args, "theta", None), getattr(args, "period", None),
-                        getattr(args, "sigma_check", None))
 
 
 def parse_rules(text, field: str) -> tuple:
