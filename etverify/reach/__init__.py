@@ -1,0 +1,1 @@
+"""Certified reach sets of the event-triggered loop (docs/reach.md)."""
