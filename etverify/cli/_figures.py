@@ -36,6 +36,9 @@ def register(subparsers):
                    help="output folder (default: figures; with --sweep: OUT/figures)")
     p.add_argument("--sweep", default=None, metavar="OUT",
                    help="a sweep output folder (summary.json, trajectories.npz) to plot")
+    p.add_argument("--reach", default=None, metavar="DIR",
+                   help="a folder written by etverify reach: redraw its reach.png (256 "
+                   "trajectories simulated again)")
     p.add_argument("--horizon", type=positive_float("horizon"), default=10.0,
                    help="simulated time for Figure 1 in seconds (default 10, as in the paper)")
     p.add_argument("--no-resimulate", action="store_true",
@@ -54,7 +57,15 @@ def run(args) -> int:
     if args.sweep is not None and args.trigger is not None:
         raise InputError("trigger", "no --trigger with --sweep (the sweep's own rule is used)",
                          args.trigger)
-    if args.sweep is not None:
+    if args.reach is not None:
+        from etverify.figures._reach import reach_folder_figure
+
+        out = output_folder(args.out if args.out is not None else args.reach)
+        problem = reference = None
+        if args.problem is not None:
+            problem, reference = problem_from_args(args)
+        paths = reach_folder_figure(args.reach, out, problem, reference)
+    elif args.sweep is not None:
         out = output_folder(args.out if args.out is not None else Path(args.sweep) / "figures")
         paths = figures.sweep_figures(args.sweep, out, resimulate=not args.no_resimulate)
     elif any(getattr(args, k) is not None

@@ -19,6 +19,7 @@ COMMANDS = (
     "etverify.cli._certify",
     "etverify.cli._falsify",
     "etverify.cli._timing_map",
+    "etverify.cli._reach",
 )
 
 

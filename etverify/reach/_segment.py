@@ -36,7 +36,7 @@ import numpy as np
 
 from etverify._cache import kernel
 from etverify.bounds import interval as iv
-from etverify.bounds._affine import Affine, from_box
+from etverify.bounds._affine import Affine
 from etverify.bounds._affine_rules import AFFINE_RULES, eval_jaxpr_affine
 from etverify.bounds._interpreter import eval_closed_jaxpr_interval
 from etverify.bounds._interval_ops import Interval
@@ -44,36 +44,37 @@ from etverify.loop import ClosedLoop
 
 
 class SegmentConfig(NamedTuple):
-    """Step ``h`` (s), the longest segment ``t_max`` (s), records every ``group`` steps."""
+    """Step ``h`` (s), the longest segment ``t_max`` (s), ``window`` steps per child (a
+    stretch of possible events), at most ``children`` per segment (the last one takes the
+    rest of the stretch), ``events`` symbols for event times (the depth of a chain)."""
 
-    h: float = 2e-4
+    h: float = 5e-4
     t_max: float = 1.0
-    group: int = 5
+    window: int = 4
+    children: int = 8
+    events: int = 24
 
     @property
     def steps(self) -> int:
         return int(np.ceil(self.t_max / self.h))
 
-    @property
-    def records(self) -> int:
-        return -(-self.steps // self.group)
-
 
 class SegmentOut(NamedTuple):
-    """Per cell: ``sup_norm`` (upper bound of ``||xt||`` over the segment), ``done`` (ended
-    before ``t_max``), ``ok`` (every a-priori enclosure held), ``duration``; per record: the
-    box of ``xt`` at possible events and the reference times ``[ph_lo, ph_hi]`` (``fire``
-    false: no event possible in the record)."""
+    """Per segment: ``sup_norm`` (upper bound of ``||xt||`` over it), ``done`` (ended before
+    ``t_max`` with every a-priori enclosure holding), ``duration``; per child (a stretch of
+    possible events, ``valid``): the affine state ``(c, h, err)`` of the event states, their
+    reference times ``[ph_lo, ph_hi]`` and ``s_hi >= ||xt||`` there."""
 
     sup_norm: jnp.ndarray
     done: jnp.ndarray
-    ok: jnp.ndarray
     duration: jnp.ndarray
-    fire: jnp.ndarray
-    xt_lo: jnp.ndarray
-    xt_hi: jnp.ndarray
+    valid: jnp.ndarray
+    c: jnp.ndarray
+    h: jnp.ndarray
+    err: jnp.ndarray
     ph_lo: jnp.ndarray
     ph_hi: jnp.ndarray
+    s_hi: jnp.ndarray
 
 
 # ------------------------------------------------------------------ affine helpers (sound)
@@ -171,8 +172,9 @@ def _mode_window(table, a, b):
     ``(bl, bh, modes)``: sorted brackets ``[bl_k, bh_k]`` each holding one switch (none
     elsewhere), ``modes[j]`` the mode between bracket ``j - 1`` and bracket ``j``."""
     bl, bh, modes = table
-    j_lo = jnp.searchsorted(bh, a, side="left")      # brackets wholly before a
-    j_hi = jnp.searchsorted(bl, b, side="right")     # brackets starting at or before b
+    # each switch lies strictly inside its bracket
+    j_lo = jnp.searchsorted(bh, a, side="right")     # brackets ending at or before a
+    j_hi = jnp.searchsorted(bl, b, side="left")      # brackets starting before b
     last = modes.shape[0] - 1
     picks = jnp.stack([modes[jnp.clip(j_lo + k, 0, last)] for k in range(3)])
     take = (j_lo + jnp.arange(3)) <= j_hi
@@ -183,31 +185,19 @@ def _mode_window(table, a, b):
 
 
 def segment_kernel(problem, reference, cfg: SegmentConfig):
-    """A jitted function of a batch of cells -> :class:`SegmentOut` (see the module
-    docstring). Inputs per cell: ``z_lo, z_hi`` (the starting box, ``z = [xt; xd; w]``),
-    ``a_lo, a_hi`` (an offset of the held control: ``u = gamma(xi(z)) + a``), ``slack``,
-    ``L_lo, L_hi``, ``ph_lo, ph_hi`` (the reference times of the starting states), and the
-    mode table (shared)."""
+    """A jitted function of a batch of segments -> :class:`SegmentOut` (module docstring).
+    Inputs per segment: the starting affine state ``(c, h, err)`` over ``K = N + m +
+    cfg.events`` symbols (``z = [xt; xd; w]``, ``N`` entries), the held control's offset
+    ``(a_c, a_h, a_err)`` (``u = gamma(xi(z)) + a``), ``depth`` (event symbols used),
+    ``slack``, ``L_lo``, ``L_hi``, ``ph_lo``, ``ph_hi`` (the reference times of the starting
+    states), and the mode table (shared)."""
 
     def build():
         fns = functions(problem, reference)
-        n, m = problem.n, problem.m
+        n = problem.n
         r = float(problem.r)
         h = float(cfg.h)
-        steps, group, R = cfg.steps, cfg.group, cfg.records
-
-        def start(z_lo, z_hi, a_lo, a_hi, ph_lo, ph_hi, table):
-            """One cell's starting affine state, held control and ``xi_j``."""
-            N = z_lo.shape[0]
-            box = Interval(jnp.concatenate([z_lo, a_lo]), jnp.concatenate([z_hi, a_hi]))
-            full = from_box(box)  # the state's and the control offset's symbols
-            Y0 = Affine(full.c[:N], full.h[:N], full.err[:N])
-            A0 = Affine(full.c[N:], full.h[N:], full.err[N:])
-            m0_lo, m0_hi = _mode_window(table, ph_lo, ph_hi)
-            M0 = Interval(m0_lo, m0_hi)
-            U = _aff_add(_aff(fns.control, Y0, M0), A0)
-            XJ = _aff(fns.xi, Y0, M0)
-            return Y0, U, XJ
+        steps, W, C = cfg.steps, cfg.window, cfg.children
 
         def trigger_lo_hi(E: Interval, s: Interval, L_lo, L_hi, slack):
             """Enclosure of ``h1 = L^T |e| - thr(s)`` (``s >= r``), widened by ``slack``."""
@@ -222,79 +212,141 @@ def segment_kernel(problem, reference, cfg: SegmentConfig):
             return (iv.round_down(le_lo - slack - th.upper),
                     iv.round_up(le_hi + slack - th.lower))
 
-        def step(slack, L_lo, L_hi, ph_lo, ph_hi, table, U, XJ, Y, t, done, sup_s):
-            """One step of one cell: the new state, whether it ended, the step's box and
-            whether an event may happen in it."""
-            md_lo, md_hi = _mode_window(table, ph_lo + t, ph_hi + t + h)
-            M = Interval(md_lo, md_hi)
-            Ub = U.to_interval()
-            Yb = Y.to_interval()
-            # 1. a-priori box over the step
-            F0 = _int(fns.F, Yb, Ub, M)
-            Zg = _widen(Yb + _hull0(F0 * jnp.float64(h)), 1.0, 1e-12)
-            FZ = _int(fns.F, Zg, Ub, M)
-            Z = Yb + _hull0(FZ * jnp.float64(h))
-            step_ok = _subset(Z, Zg)
-            # 2. the state at the step's end: order 2 where the mode is known
-            Fa = _aff(fns.F, Y, U, M)
-            GZ = _int(fns.G, Z, Ub, M)
-            Y2 = _aff_plus_interval(_aff_add(Y, _aff_scale(Fa, h)),
-                                    GZ * jnp.float64(0.5 * h * h))
-            Y1 = _aff_plus_interval(Y, FZ * jnp.float64(h))
-            certain = md_lo == md_hi
-            Yn = jax.tree_util.tree_map(lambda a, b: jnp.where(certain, a, b), Y2, Y1)
-            # 3. the trigger over the step and at its end
-            Ea = _aff_add(XJ, _aff_scale(_aff(fns.xi, Y, M), -1.0))
-            E_step = Ea.to_interval() - _hull0(_int(fns.xi_rate, Z, Ub, M) * jnp.float64(h))
-            sZ = _norm_interval(Interval(Z.lower[:n], Z.upper[:n]))
-            _, h1_hi = trigger_lo_hi(E_step, sZ, L_lo, L_hi, slack)
-            may_fire = (h1_hi >= 0) & (sZ.upper >= r) & ~done
-            Yn_b = Yn.to_interval()
-            En = _aff_add(XJ, _aff_scale(_aff(fns.xi, Yn, M), -1.0)).to_interval()
-            sN = _norm_interval(Interval(Yn_b.lower[:n], Yn_b.upper[:n]))
-            h1n_lo, _ = trigger_lo_hi(En, sN, L_lo, L_hi, slack)
-            end_now = (h1n_lo >= 0) | (sN.upper < r)
-            sup_s = jnp.where(done, sup_s, jnp.maximum(sup_s, sZ.upper))
-            Y = jax.tree_util.tree_map(lambda a, b: jnp.where(done, b, a), Yn, Y)
-            return (Y, done | end_now | ~step_ok, step_ok | done, sup_s, may_fire,
-                    Z.lower[:n], Z.upper[:n])
+        def child_of(Ya: Affine, Fa: Affine, Gh: Interval, Fh: Interval, second, length,
+                     symbol):
+            """The states ``y(t_a + s)``, ``s`` in ``[0, length]``: ``Ya + s Fa + s^2/2 Gh``
+            (Taylor, the mode known) or ``Ya + s Fh``, with ``s = length/2 (1 + eps)``,
+            ``eps`` the fresh symbol ``symbol``."""
+            half = 0.5 * length
+            onehot = jax.nn.one_hot(symbol, Ya.K, dtype=jnp.float64)
+            rad_F = Fa.radius()
+            # s Fa = half Fa + half eps Fa.c + half eps (Fa - Fa.c); the last within half rad
+            c2 = Ya.c + half * Fa.c
+            h2 = Ya.h + half * Fa.h + (half * Fa.c)[:, None] * onehot[None, :]
+            e2 = Ya.err + half * Fa.err + half * rad_F
+            quad = Interval._raw(jnp.minimum(0.0, Gh.lower), jnp.maximum(0.0, Gh.upper)) \
+                * jnp.float64(0.5) * (length * length)
+            Y2 = _aff_plus_interval(_aff_add(Affine(c2, h2, jnp.zeros_like(e2)),
+                                             Affine(jnp.zeros_like(c2),
+                                                    jnp.zeros_like(h2), e2)), quad)
+            mid = Fh.midpoint()
+            radh = iv.round_up_nonneg(jnp.maximum(Fh.upper - mid, mid - Fh.lower))
+            c1 = Ya.c + half * mid
+            h1 = Ya.h + (half * mid)[:, None] * onehot[None, :]
+            e1 = Ya.err + length * radh
+            Y1 = _aff_add(Affine(c1, h1, jnp.zeros_like(e1)),
+                          Affine(jnp.zeros_like(c1), jnp.zeros_like(h1), e1))
+            return jax.tree_util.tree_map(lambda a, b: jnp.where(second, a, b), Y2, Y1)
 
-
-        def run(z_lo, z_hi, a_lo, a_hi, slack, L_lo, L_hi, ph_lo, ph_hi, table):
-            B = z_lo.shape[0]
-            Y0, U, XJ = jax.vmap(start, in_axes=(0,) * 6 + (None,))(
-                z_lo, z_hi, a_lo, a_hi, ph_lo, ph_hi, table)
-            step_all = jax.vmap(step, in_axes=(0,) * 5 + (None, 0, 0, 0, None, 0, 0))
+        def one(Yc, Yh, Ye, Ac, Ah, Ae, depth, slack, L_lo, L_hi, ph_lo, ph_hi, table):
+            N = Yc.shape[0]
+            Y0 = Affine(Yc, Yh, Ye)
+            m0_lo, m0_hi = _mode_window(table, ph_lo, ph_hi)
+            M0 = Interval(m0_lo, m0_hi)
+            U = _aff_add(_aff(fns.control, Y0, M0), Affine(Ac, Ah, Ae))
+            XJ = _aff(fns.xi, Y0, M0)
+            symbol = N + U.shape[0] + depth
 
             def body(carry):
-                Y, k, done, ok, sup_s, dur, fire, rlo, rhi, plo, phi = carry
-                g = k // group
+                (Y, k, done, ok, sup_s, dur, j, open_, cnt, Ya, Fa_a, Gh, Fh, second,
+                 s_w, t_a, out, U, XJ) = carry
+                Ub = U.to_interval()
                 t = k.astype(jnp.float64) * h
-                Yn, done_n, ok_n, sup_n, may, zlo, zhi = step_all(
-                    slack, L_lo, L_hi, ph_lo, ph_hi, table, U, XJ, Y, t, done, sup_s)
-                dur = jnp.where(done, dur, t + h)
-                fire_g = fire[:, g] | may
-                rlo = rlo.at[:, g].set(jnp.where(may[:, None], jnp.minimum(rlo[:, g], zlo),
-                                                 rlo[:, g]))
-                rhi = rhi.at[:, g].set(jnp.where(may[:, None], jnp.maximum(rhi[:, g], zhi),
-                                                 rhi[:, g]))
-                plo = plo.at[:, g].set(jnp.where(may, jnp.minimum(plo[:, g], ph_lo + t),
-                                                 plo[:, g]))
-                phi = phi.at[:, g].set(jnp.where(may, jnp.maximum(phi[:, g], ph_hi + t + h),
-                                                 phi[:, g]))
-                fire = fire.at[:, g].set(fire_g)
-                return (Yn, k + 1, done_n, ok & ok_n, sup_n, dur, fire, rlo, rhi, plo, phi)
+                md_lo, md_hi = _mode_window(table, ph_lo + t, ph_hi + t + h)
+                M = Interval(md_lo, md_hi)
+                certain = md_lo == md_hi
+                Yb = Y.to_interval()
+                # 1. a-priori box over the step
+                F0 = _int(fns.F, Yb, Ub, M)
+                Zg = _widen(Yb + _hull0(F0 * jnp.float64(h)), 1.0, 1e-12)
+                FZ = _int(fns.F, Zg, Ub, M)
+                Z = Yb + _hull0(FZ * jnp.float64(h))
+                step_ok = _subset(Z, Zg)
+                # 2. the state at the step's end: order 2 where the mode is known
+                Fa = _aff(fns.F, Y, U, M)
+                GZ = _int(fns.G, Z, Ub, M)
+                Y2 = _aff_plus_interval(_aff_add(Y, _aff_scale(Fa, h)),
+                                        GZ * jnp.float64(0.5 * h * h))
+                Y1 = _aff_plus_interval(Y, FZ * jnp.float64(h))
+                Yn = jax.tree_util.tree_map(lambda a, b: jnp.where(certain, a, b), Y2, Y1)
+                # 3. the trigger: over the step (events) and at its start (the end test)
+                Ea = _aff_add(XJ, _aff_scale(_aff(fns.xi, Y, M), -1.0)).to_interval()
+                E_step = Ea - _hull0(_int(fns.xi_rate, Z, Ub, M) * jnp.float64(h))
+                sZ = _norm_interval(Interval(Z.lower[:n], Z.upper[:n]))
+                _, h1_hi = trigger_lo_hi(E_step, sZ, L_lo, L_hi, slack)
+                sY = _norm_interval(Interval(Yb.lower[:n], Yb.upper[:n]))
+                h1y_lo, _ = trigger_lo_hi(Ea, sY, L_lo, L_hi, slack)
+                # every trajectory fired or is in the ball at the step's start
+                ended = (k > 0) & ((h1y_lo >= 0) | (sY.upper < r))
+                done = done | ended
+                live = ~done
+                may = live & (h1_hi >= 0) & (sZ.upper >= r)
+                # 4. stretches of possible events -> children
+                start_w = may & ~open_
+                Ya = jax.tree_util.tree_map(lambda a, b: jnp.where(start_w, a, b), Y, Ya)
+                Fa_a = jax.tree_util.tree_map(lambda a, b: jnp.where(start_w, a, b), Fa, Fa_a)
+                Gh = jax.tree_util.tree_map(
+                    lambda a, b, c: jnp.where(start_w, a, jnp.where(open_ & live, c, b)),
+                    GZ, Gh, iv.hull(Gh, GZ))
+                Fh = jax.tree_util.tree_map(
+                    lambda a, b, c: jnp.where(start_w, a, jnp.where(open_ & live, c, b)),
+                    FZ, Fh, iv.hull(Fh, FZ))
+                second = jnp.where(start_w, certain, second & (certain | ~live))
+                s_w = jnp.where(start_w, sZ.upper, jnp.where(open_ & live,
+                                                              jnp.maximum(s_w, sZ.upper), s_w))
+                t_a = jnp.where(start_w, t, t_a)
+                open_ = open_ | start_w
+                cnt = jnp.where(start_w, 1, jnp.where(open_ & live, cnt + 1, cnt))
+                last_step = (k + 1) >= steps
+                close = open_ & ((done & ~live) | ~live | last_step | ~step_ok
+                                 | ((cnt >= W) & (j < C - 1)))
+                length = cnt.astype(jnp.float64) * h
+                child = child_of(Ya, Fa_a, Gh, Fh, second, length, symbol)
+                o_valid, o_c, o_h, o_e, o_pl, o_ph, o_s = out
+                jj = jnp.minimum(j, C - 1)
+                o_valid = o_valid.at[jj].set(jnp.where(close, True, o_valid[jj]))
+                o_c = o_c.at[jj].set(jnp.where(close, child.c, o_c[jj]))
+                o_h = o_h.at[jj].set(jnp.where(close, child.h, o_h[jj]))
+                o_e = o_e.at[jj].set(jnp.where(close, child.err, o_e[jj]))
+                o_pl = o_pl.at[jj].set(jnp.where(close, ph_lo + t_a, o_pl[jj]))
+                o_ph = o_ph.at[jj].set(jnp.where(close, ph_hi + t_a + length, o_ph[jj]))
+                o_s = o_s.at[jj].set(jnp.where(close, s_w, o_s[jj]))
+                out = (o_valid, o_c, o_h, o_e, o_pl, o_ph, o_s)
+                j = jnp.where(close, j + 1, j)
+                open_ = open_ & ~close
+                cnt = jnp.where(close, 0, cnt)
+                sup_s = jnp.where(live, jnp.maximum(sup_s, sZ.upper), sup_s)
+                ok = ok & (step_ok | ~live)
+                dur = jnp.where(live, t + h, dur)
+                Y = jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), Yn, Y)
+                done = done | ~step_ok
+                return (Y, k + 1, done, ok, sup_s, dur, j, open_, cnt, Ya, Fa_a, Gh, Fh,
+                        second, s_w, t_a, out, U, XJ)
+
+            zI = Interval(jnp.zeros(N), jnp.zeros(N))
+            out0 = (jnp.zeros(C, bool), jnp.zeros((C, N)), jnp.zeros((C,) + Yh.shape),
+                    jnp.zeros((C, N)), jnp.zeros(C), jnp.zeros(C), jnp.zeros(C))
+            init = (Y0, jnp.int32(0), jnp.bool_(False), jnp.bool_(True), jnp.float64(0.0),
+                    jnp.float64(0.0), jnp.int32(0), jnp.bool_(False), jnp.int32(0), Y0, Y0,
+                    zI, zI, jnp.bool_(True), jnp.float64(0.0), jnp.float64(0.0), out0, U, XJ)
+            return init, body
+
+        def run(Yc, Yh, Ye, Ac, Ah, Ae, depth, slack, L_lo, L_hi, ph_lo, ph_hi, table):
+            axes = (0,) * 12 + (None,)
+            args = (Yc, Yh, Ye, Ac, Ah, Ae, depth, slack, L_lo, L_hi, ph_lo, ph_hi, table)
+            init = jax.vmap(lambda *a: one(*a)[0], in_axes=axes)(*args)
+
+            def body(carry):
+                return jax.vmap(lambda *a: one(*a[:13])[1](a[13]),
+                                in_axes=axes + (0,))(*args, carry)
 
             def cond(carry):
-                return (~jnp.all(carry[2])) & (carry[1] < steps)
+                return (~jnp.all(carry[2])) & (carry[1][0] < steps)
 
-            init = (Y0, jnp.int32(0), jnp.zeros(B, bool), jnp.ones(B, bool),
-                    jnp.zeros(B), jnp.zeros(B), jnp.zeros((B, R), bool),
-                    jnp.full((B, R, n), jnp.inf), jnp.full((B, R, n), -jnp.inf),
-                    jnp.full((B, R), jnp.inf), jnp.full((B, R), -jnp.inf))
-            Y, k, done, ok, sup_s, dur, fire, rlo, rhi, plo, phi = jax.lax.while_loop(
-                cond, body, init)
-            return SegmentOut(sup_s, done & ok, ok, dur, fire, rlo, rhi, plo, phi)
+            fin = jax.lax.while_loop(cond, body, init)
+            Y, k, done, ok, sup_s, dur = fin[:6]
+            o_valid, o_c, o_h, o_e, o_pl, o_ph, o_s = fin[16]
+            return SegmentOut(sup_s, done & ok, dur, o_valid, o_c, o_h, o_e, o_pl, o_ph, o_s)
 
         return jax.jit(run)
 

@@ -67,6 +67,12 @@ class UltimateBound(NamedTuple):
     notes: tuple
 
 
+def _padded(a: np.ndarray, size: int):
+    """``a`` with its last row repeated up to ``size`` rows, as a JAX array."""
+    pad = size - len(a)
+    return jnp.asarray(np.concatenate([a, np.repeat(a[-1:], pad, 0)]) if pad else a)
+
+
 def _refined_switches(reference, lo: float, hi: float):
     """Brackets ``[bl_k, bh_k]`` (width <= 1e-9 s) holding every switch of the exosystem's mode
     at reference times in ``[lo, hi]``, and the modes between them (``modes[j]`` between
@@ -186,24 +192,203 @@ def _sphere_cells(n: int, r: float, cell: float) -> np.ndarray:
     return idx[(near <= r) & (far >= r)]
 
 
+def _reference_accel_bound(problem, reference) -> np.ndarray:
+    """``M2_j >= sup |d^2/dt^2 [xd; w]_j|`` between jumps, over the reference box (A3), the
+    exosystem box and the modes (natural inclusion of the flow's derivative along itself)."""
+    n = problem.n
+
+    def build():
+        r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
+        w_lo, w_hi = (np.asarray(b, np.float64) for b in reference.exo_bounds)
+        if reference.has_jumps:
+            from etverify.certify._event_set import mode_hull
+
+            mI = mode_hull(reference, -2 * math.pi, 4 * math.pi + 30.0)
+            m_lo, m_hi = float(mI.lower), float(mI.upper)
+        else:
+            m_lo = m_hi = float(np.asarray(reference.initial(jnp.float64(0.0))[2]))
+
+        def flow(y, mode):
+            xd, w = y[:n], y[n:]
+            v = reference.exo_output(w, mode)
+            return jnp.concatenate([reference.dynamics(xd, v), reference.exo_dynamics(w)])
+
+        def accel(y, mode):
+            return jax.jvp(lambda a: flow(a, mode), (y,), (flow(y, mode),))[1]
+
+        box = Interval(jnp.asarray(np.concatenate([r_lo[:n], w_lo])),
+                       jnp.asarray(np.concatenate([r_hi[:n], w_hi])))
+        out = natural_inclusion(accel)(box, Interval(jnp.float64(m_lo), jnp.float64(m_hi)))
+        acc = np.asarray(out.magnitude(), np.float64)
+        acc.setflags(write=False)
+        return acc
+
+    return kernel("reach_reference_accel", reference, n, build=build)
+
+
+def _reference_affine(problem, reference, edges, box_lo, box_hi):
+    """Per reference-time cell ``[a, b]``: ``[xd; w](theta)`` as ``c + (theta - theta_c)/half
+    * slope + err`` (one symbol): Taylor's formula at the centre with the remainder
+    ``half^2/2 M2`` (between jumps: the cells are aligned to the switches); a cell narrower
+    than 1e-6 s (around a located switch) keeps its cone box (``box_lo``, ``box_hi``)."""
+    a, b = edges[:-1], edges[1:]
+    mid = 0.5 * (a + b)
+    half = 0.5 * (b - a)
+
+    def state_rate(theta):
+        xd, w, mode = reference.initial(theta)
+        v = reference.exo_output(w, mode)
+        z = jnp.concatenate([xd, w])
+        return z, jnp.concatenate([reference.dynamics(xd, v), reference.exo_dynamics(w)])
+
+    z, dz = (np.asarray(x, np.float64) for x in jax.vmap(state_rate)(jnp.asarray(mid)))
+    acc = _reference_accel_bound(problem, reference)
+    # float evaluation of the reference and its rate: a pad as certify's cones use
+    pad = 1e-9 * (1.0 + np.abs(z)) + half[:, None] * 1e-9 * (1.0 + np.abs(dz))
+    err = 0.5 * half[:, None] ** 2 * acc[None, :] * (1 + 1e-12) + pad
+    slope = half[:, None] * dz
+    narrow = half < 5e-7
+    c = np.where(narrow[:, None], 0.5 * (box_lo + box_hi), z)
+    slope = np.where(narrow[:, None], 0.0, slope)
+    err = np.where(narrow[:, None], 0.5 * (box_hi - box_lo) * (1 + 1e-12) + 1e-300, err)
+    return c, slope, err
+
+
+def _sphere_arcs(r: float, count: int):
+    """``count`` arcs of the circle of radius ``r`` as affine forms in one symbol ``s`` in
+    ``[-1, 1]`` (``s = sin(alpha - alpha_c) / sin(delta)``): ``(c, h, err)`` with
+    ``c = r (1 + cos delta)/2 u(alpha_c)``, ``h = r sin(delta) u'(alpha_c)``, ``err`` the
+    radial spread ``r (1 - cos delta)/2 |u|`` (and float padding)."""
+    delta = math.pi / count
+    ac = (np.arange(count) + 0.5) * 2 * delta
+    u = np.stack([np.cos(ac), np.sin(ac)], 1)
+    up = np.stack([-np.sin(ac), np.cos(ac)], 1)
+    c = 0.5 * r * (1 + math.cos(delta)) * u
+    h = r * math.sin(delta) * up
+    err = 0.5 * r * (1 - math.cos(delta)) * np.abs(u) + 1e-15 * r
+    return c, h, err
+
+
+class _EventCells:
+    """Cells of event states ``(xt, reference time)`` with ``||xt|| >= r``: for ``n = 2``
+    polar patches (``angles`` sectors x rings of width ``ring`` from ``r`` out to ``r +
+    ring_max ring``), else boxes of width ``cell``; times: the reference-time cells
+    ``edges``. Key: ``(angle or box index..., ring, time cell)``."""
+
+    def __init__(self, n, r, cell, edges, K, N, ring_max=64, ring=None):
+        self.n, self.r, self.cell, self.edges, self.K, self.N = n, r, cell, edges, K, N
+        self.angles = max(16, int(math.ceil(2 * math.pi * r / cell)))
+        self.dalpha = 2 * math.pi / self.angles
+        self.ring = float(ring if ring is not None else cell / 2.0)
+        self.ring_max = int(ring_max)
+        self.rho_max = r + self.ring_max * self.ring
+
+    def met(self, c, h, err, ph_lo, ph_hi):
+        """The keys of the cells that the children ``(c, h, err)`` (their ``xt`` boxes) and
+        reference times meet, and whether one reaches past the outer radius."""
+        n, r = self.n, self.r
+        if len(c) == 0:
+            return set(), False
+        rad = np.sum(np.abs(h[:, :n, :]), -1) + err[:, :n]
+        lo, hi = c[:, :n] - rad, c[:, :n] + rad
+        near, far = _box_norms(lo, hi)
+        j_lo = np.clip(np.searchsorted(self.edges, ph_lo, side="right") - 1, 0,
+                       len(self.edges) - 2)
+        j_hi = np.clip(np.searchsorted(self.edges, ph_hi, side="left") - 1, 0,
+                       len(self.edges) - 2)
+        keys = set()
+        beyond = bool(np.any(far > self.rho_max))
+        if n == 2:
+            corners = np.stack([np.stack([lo[:, 0], lo[:, 1]], 1),
+                                np.stack([lo[:, 0], hi[:, 1]], 1),
+                                np.stack([hi[:, 0], lo[:, 1]], 1),
+                                np.stack([hi[:, 0], hi[:, 1]], 1)], 1)
+            ang = np.arctan2(corners[..., 1], corners[..., 0])
+            ac = np.arctan2(c[:, 1], c[:, 0])
+            d = (ang - ac[:, None] + math.pi) % (2 * math.pi) - math.pi
+            whole = near <= 0.0  # the box holds the origin: every angle
+            a_lo = np.floor((ac + d.min(1) - 1e-12) / self.dalpha).astype(np.int64)
+            a_hi = np.floor((ac + d.max(1) + 1e-12) / self.dalpha).astype(np.int64)
+            r_lo = np.floor((np.maximum(near, r) - r) / self.ring).astype(np.int64)
+            r_hi = np.floor((np.maximum(far, r) - r) / self.ring).astype(np.int64)
+            for i in range(len(c)):
+                a_range = range(self.angles) if whole[i] else range(a_lo[i], a_hi[i] + 1)
+                for ia in a_range:
+                    for ir in range(max(r_lo[i], 0), min(r_hi[i], self.ring_max - 1) + 1):
+                        for j in range(j_lo[i], j_hi[i] + 1):
+                            keys.add((int(ia % self.angles), int(ir), int(j)))
+        else:
+            i_lo = np.floor(lo / self.cell).astype(np.int64)
+            i_hi = np.floor(hi / self.cell).astype(np.int64)
+            for i in range(len(c)):
+                for off in itertools.product(*[range(a, b + 1)
+                                               for a, b in zip(i_lo[i], i_hi[i])]):
+                    b_lo = np.asarray(off) * self.cell
+                    if _box_norms(b_lo[None], b_lo[None] + self.cell)[1][0] < r:
+                        continue  # an event needs ||xt|| >= r
+                    for j in range(j_lo[i], j_hi[i] + 1):
+                        keys.add(tuple(int(x) for x in off) + (int(j),))
+        return keys, beyond
+
+    def forms(self, keys: np.ndarray, zc, zslope, zerr):
+        """The cells ``keys`` as affine forms of ``z = [xt; xd; w]`` (``xt``: symbols ``0..n-1``,
+        the reference time: symbol ``n``), the upper bound of ``||xt||`` and the reference
+        times of each."""
+        n, K, N = self.n, self.K, self.N
+        B = len(keys)
+        jj = keys[:, -1]
+        hh = np.zeros((B, N, K))
+        if n == 2:
+            delta = 0.5 * self.dalpha
+            ac = (keys[:, 0] + 0.5) * self.dalpha
+            u = np.stack([np.cos(ac), np.sin(ac)], 1)
+            up = np.stack([-np.sin(ac), np.cos(ac)], 1)
+            rho_lo = self.r + keys[:, 1] * self.ring
+            rho_c = rho_lo + 0.5 * self.ring
+            rho_h = 0.5 * self.ring
+            cx = 0.5 * (1 + math.cos(delta)) * rho_c[:, None] * u
+            hh[:, :2, 0] = math.sin(delta) * rho_c[:, None] * up
+            hh[:, :2, 1] = rho_h * u
+            ex = (0.5 * (1 - math.cos(delta)) * rho_c[:, None] * np.abs(u)
+                  + rho_h * ((1 - math.cos(delta)) * np.abs(u) + math.sin(delta) * np.abs(up))
+                  + 1e-15 * rho_c[:, None])
+            far = (rho_lo + self.ring) * (1 + 1e-12)
+        else:
+            lo = keys[:, :n] * self.cell
+            hi = lo + self.cell
+            cx = 0.5 * (lo + hi)
+            hh[:, np.arange(n), np.arange(n)] = 0.5 * self.cell * (1 + 1e-15)
+            ex = np.full((B, n), 1e-300)
+            far = _box_norms(lo, hi)[1]
+        c = np.concatenate([cx, zc[jj]], 1)
+        hh[:, n:, n] = zslope[jj]
+        e = np.concatenate([ex, zerr[jj]], 1)
+        return c, hh, e, far, self.edges[jj], self.edges[jj + 1]
+
+
 def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
                    policy: str = "adaptive", L0_cap=None, cell: float | None = None,
-                   dtheta: float = 0.05, h: float = 2e-4, t_max: float = 1.5,
-                   a_pieces: int = 4, budget_s: float = 300.0, max_cells: int = 2_000_000,
-                   progress=None) -> UltimateBound:
+                   dtheta: float = 0.05, h: float = 5e-4, t_max: float = 1.0,
+                   a_pieces: int = 16, window: int = 4, children: int = 8,
+                   ring: float | None = None, ring_max: int = 64,
+                   budget_s: float = 300.0, progress=None) -> UltimateBound:
     """Certified ``sup ||xt(t)||`` over every time after the first entry into the r-ball, for
     every trajectory whose exits from the ball are at reference times in
-    ``[theta_lo, theta_hi]`` (module docstring). ``cell``: the ``xt`` grid's width (default
-    ``r / 8``); ``dtheta``: the reference-time cells; ``h``: the enclosure's step;
-    ``a_pieces``: pieces of the held offset of branch B per control component; ``L0_cap``:
-    the cap of ``L_0`` (needed for the constant policy).
+    ``[theta_lo, theta_hi]`` (module docstring). ``cell``: the width of the ``xt`` boxes that
+    cover the r-sphere (default ``r / 4``); ``dtheta``: the reference-time cells; ``h``: the
+    enclosure's step; ``a_pieces``: pieces of the held offset of branch B per control
+    component; ``window``: steps per child; ``children``: children per segment; ``events``:
+    the longest chain of events followed; ``L0_cap``: the cap of ``L_0`` (the constant
+    policy needs it).
     """
     start = time.monotonic()
     say = progress or (lambda msg: None)
     n, m = problem.n, problem.m
     r = float(problem.r)
     cell = float(cell if cell is not None else r / 8.0)
-    cfg = SegmentConfig(h=float(h), t_max=float(t_max))
+    # every segment starts from a fresh cell: one symbol for its events' times
+    cfg = SegmentConfig(h=float(h), t_max=float(t_max), window=int(window),
+                        children=int(children), events=1)
     notes: list[str] = []
     if policy == "constant" and L0_cap is None:
         raise ValueError("the constant L policy needs L0_cap")
@@ -220,6 +405,8 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     L_up = _L_upper(problem)
     thr_r = _thr_upper_at_r(problem)
     xi_dim = 2 * n + problem.q
+    N = n + ref_lo.shape[1]
+    K = N + m + cfg.events
     cap = None if L0_cap is None else np.asarray(L0_cap, np.float64)
 
     def L_hi_of(far):
@@ -227,156 +414,160 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
             return np.broadcast_to(cap, (len(far), xi_dim))
         return np.asarray(L_up(jnp.asarray(far)))
 
-    def run(idx, ph, a_lo, a_hi, slack, L_hi):
-        """Segments from cells ``idx`` (xt grid) x ``ph`` (phase cell) in chunks."""
+    def affine_of_boxes(lo, hi):
+        """Boxes (rows) as affine forms with one symbol per coordinate, ``K`` symbols."""
+        c = 0.5 * (lo + hi)
+        rad = np.maximum(hi - c, c - lo) * (1 + 1e-15) + 1e-300
+        B, D = lo.shape
+        hh = np.zeros((B, D, K))
+        hh[:, np.arange(D), np.arange(D)] = rad
+        return c, hh
+
+    def run(Yc, Yh, Ye, Ac, Ah, Ae, depth, slack, L_hi, ph_lo, ph_hi):
+        """Segments in chunks of :data:`CHUNK` (the last padded: one compilation)."""
+        L_lo_all = np.broadcast_to(L_lo, (len(Yc), xi_dim))
+        arrays = (Yc, Yh, Ye, Ac, Ah, Ae, depth, slack, L_lo_all, L_hi, ph_lo, ph_hi)
         outs = []
-        for s in range(0, len(idx), CHUNK):
-            sl = slice(s, s + CHUNK)
-            k = len(idx[sl])
-            pad = CHUNK - k
-
-            def P(a):
-                a = np.asarray(a)
-                return np.concatenate([a, np.repeat(a[-1:], pad, 0)]) if pad else a
-            xt_lo, xt_hi = idx[sl] * cell, (idx[sl] + 1) * cell
-            z_lo = np.concatenate([xt_lo, ref_lo[ph[sl]]], 1)
-            z_hi = np.concatenate([xt_hi, ref_hi[ph[sl]]], 1)
-            out = seg(jnp.asarray(P(z_lo)), jnp.asarray(P(z_hi)), jnp.asarray(P(a_lo[sl])),
-                      jnp.asarray(P(a_hi[sl])), jnp.asarray(P(slack[sl])),
-                      jnp.asarray(P(np.broadcast_to(L_lo, (k, xi_dim)))),
-                      jnp.asarray(P(L_hi[sl])), jnp.asarray(P(edges[ph[sl]])),
-                      jnp.asarray(P(edges[ph[sl] + 1])), table)
-            outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:k], out))
-        return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
-
-    def successors(out):
-        """Event cells met by the records of ``out``: ``(idx, ph)`` arrays."""
-        f = out.fire
-        if not np.any(f):
-            return np.zeros((0, n), np.int64), np.zeros(0, np.int64), 0.0
-        lo, hi = out.xt_lo[f], out.xt_hi[f]
-        plo, phi = out.ph_lo[f], out.ph_hi[f]
-        i_lo = np.floor(lo / cell).astype(np.int64)
-        i_hi = np.floor(hi / cell).astype(np.int64)
-        j_lo = np.clip(np.searchsorted(edges, plo, side="right") - 1, 0, J - 1)
-        j_hi = np.searchsorted(edges, phi, side="left") - 1
-        inside_range = plo <= edges[-1]
-        j_hi = np.clip(j_hi, 0, J - 1)
-        span = np.max(i_hi - i_lo) + 1 if len(i_lo) else 1
-        pspan = int(np.max(j_hi - j_lo)) + 1 if len(j_lo) else 1
-        got_i, got_j = [], []
-        for off in itertools.product(range(span), repeat=n):
-            off = np.asarray(off)
-            ii = i_lo + off
-            ok_i = np.all(ii <= i_hi, 1) & inside_range
-            for dj in range(pspan):
-                jj = j_lo + dj
-                ok = ok_i & (jj <= j_hi)
-                got_i.append(ii[ok])
-                got_j.append(jj[ok])
-        ii = np.concatenate(got_i)
-        jj = np.concatenate(got_j)
-        near, far = _box_norms(ii * cell, (ii + 1) * cell)
-        keep = far >= r  # an event needs ||xt|| >= r
-        largest = float(np.max(_box_norms(lo, hi)[1]))
-        return ii[keep], jj[keep], largest
-
-    visited: set = set()
-
-    def keys(ii, jj):
-        return [tuple(a) + (int(b),) for a, b in zip(ii.tolist(), jj.tolist())]
+        for s0 in range(0, len(Yc), CHUNK):
+            k = min(CHUNK, len(Yc) - s0)
+            chunk = [_padded(np.asarray(a)[s0:s0 + k], CHUNK) for a in arrays]
+            out = seg(*chunk, table)
+            outs.append([np.asarray(x)[:k] for x in out])
+        return type(out)(*[np.concatenate(xs) for xs in zip(*outs)])
 
     # ---------------------------------------------------------------- the exits (A and B)
-    sph = _sphere_cells(n, r, cell)
-    ii = np.repeat(sph, J, 0)
-    jj = np.tile(np.arange(J), len(sph))
-    say(f"ultimate bound: {len(sph)} xt cells on the r-sphere x {J} reference-time cells "
+    # xt on the r-sphere: arcs (n = 2, one symbol) or the boxes of a grid meeting it
+    if n == 2:
+        arcs = max(16, int(math.ceil(2 * math.pi * r / cell)))
+        xc, xh1, xe = _sphere_arcs(r, arcs)
+        xh = np.zeros((arcs, n, K))
+        xh[:, :, 0] = xh1
+        x_lo = xc - np.abs(xh1) - xe
+        x_hi = xc + np.abs(xh1) + xe
+    else:
+        sph = _sphere_cells(n, r, cell)
+        x_lo, x_hi = sph * cell, (sph + 1) * cell
+        xc, xh_box = affine_of_boxes(x_lo, x_hi)
+        xh = xh_box[:, :n, :]
+        xe = np.zeros_like(xc)
+    X = len(xc)
+    zc, zslope, zerr = _reference_affine(problem, reference, edges, ref_lo, ref_hi)
+    say(f"ultimate bound: {X} pieces of the r-sphere x {J} reference-time cells "
         f"(cell {cell:.3g}, dtheta {dtheta:.3g} s, step {h:.2g} s)")
+    ii = np.repeat(np.arange(X), J)
+    jj = np.tile(np.arange(J), X)
+
+    def start_forms(ii, jj):
+        """Affine forms of ``z = [xt; xd; w]`` for (sphere piece, reference cell) pairs."""
+        B = len(ii)
+        c = np.concatenate([xc[ii], zc[jj]], 1)
+        hh = np.zeros((B, N, K))
+        hh[:, :n, :] = xh[ii]
+        hh[:, n:, n] = zslope[jj]  # the reference time's symbol
+        e = np.concatenate([xe[ii], zerr[jj]], 1)
+        return c, hh, e
+
+    edges_a = np.linspace(-thr_r, thr_r, a_pieces + 1)
+    pieces = np.array(list(itertools.product(range(a_pieces), repeat=m)), np.int64)
+    b_ii = np.repeat(ii, len(pieces))
+    b_jj = np.repeat(jj, len(pieces))
+    b_pc = np.tile(pieces, (len(ii), 1))
+    a_lo, a_hi = edges_a[b_pc], edges_a[b_pc + 1]
+    vel = _exit_velocity_kernel(problem, reference)
+    mode_of_cell = np.asarray(jax.vmap(lambda p: reference.initial(p)[2])(
+        jnp.asarray(0.5 * (edges[:-1] + edges[1:]))), np.float64)
+    z_box_lo = zc - np.abs(zslope) - zerr
+    z_box_hi = zc + np.abs(zslope) + zerr
+    vmax = []
+    for s0 in range(0, len(b_ii), CHUNK * 4):
+        sl = slice(s0, s0 + CHUNK * 4)
+        z_lo = np.concatenate([x_lo[b_ii[sl]], z_box_lo[b_jj[sl]], a_lo[sl]], 1)
+        z_hi = np.concatenate([x_hi[b_ii[sl]], z_box_hi[b_jj[sl]], a_hi[sl]], 1)
+        vmax.append(np.asarray(vel(jnp.asarray(z_lo), jnp.asarray(z_hi),
+                                   jnp.asarray(mode_of_cell[b_jj[sl]]))))
+    vmax = np.concatenate(vmax) if vmax else np.zeros(0)
+    leave = vmax >= 0
+    say(f"  branch B (no event at the exit): {int(leave.sum())} of {len(vmax)} "
+        f"(piece, offset) combinations can leave the ball")
+    b_ii, b_jj, a_lo, a_hi = b_ii[leave], b_jj[leave], a_lo[leave], a_hi[leave]
+
+    # generation 0: A (e = 0 at a state on the sphere) and B (held through the exit)
+    cA, hA, eA = start_forms(ii, jj)
+    cB, hB, eB = start_forms(b_ii, b_jj)
+    a_c = 0.5 * (a_lo + a_hi)
+    a_h = np.zeros((len(b_ii), m, K))
+    a_h[:, np.arange(m), N + np.arange(m)] = 0.5 * (a_hi - a_lo) * (1 + 1e-15)
+    count_a = len(ii)
+    farA = np.sqrt(np.sum(np.maximum(np.abs(x_lo), np.abs(x_hi)) ** 2, 1))[ii] * (1 + 1e-12)
+    gen = dict(
+        Yc=np.concatenate([cA, cB]), Yh=np.concatenate([hA, hB]),
+        Ye=np.concatenate([eA, eB]),
+        Ac=np.concatenate([np.zeros((count_a, m)), a_c]),
+        Ah=np.concatenate([np.zeros((count_a, m, K)), a_h]),
+        Ae=np.zeros((count_a + len(b_ii), m)),
+        depth=np.zeros(count_a + len(b_ii), np.int32),
+        slack=np.concatenate([np.zeros(count_a), np.full(len(b_ii), thr_r)]),
+        L_hi=np.concatenate([L_hi_of(farA), np.full((len(b_ii), xi_dim), np.inf)]),
+        ph_lo=edges[np.concatenate([jj, b_jj])], ph_hi=edges[np.concatenate([jj, b_jj]) + 1])
     proven = True
     segments = 0
     longest = 0.0
     largest_event = r
-
-    # branch B: the control held through the exit, offset a in pieces, exit velocity >= 0
-    edges_a = np.linspace(-thr_r, thr_r, a_pieces + 1)
-    pieces = np.array(list(itertools.product(range(a_pieces), repeat=m)), np.int64)
-    b_ii = np.repeat(ii, len(pieces), 0)
-    b_jj = np.repeat(jj, len(pieces))
-    b_pc = np.tile(pieces, (len(ii), 1))
-    a_lo = edges_a[b_pc]
-    a_hi = edges_a[b_pc + 1]
-    vel = _exit_velocity_kernel(problem, reference)
-    mode_of_cell = np.asarray(jax.vmap(lambda p: reference.initial(p)[2])(
-        jnp.asarray(0.5 * (edges[:-1] + edges[1:]))), np.float64)
-    vmax = []
-    for s in range(0, len(b_ii), CHUNK * 4):
-        sl = slice(s, s + CHUNK * 4)
-        z_lo = np.concatenate([b_ii[sl] * cell, ref_lo[b_jj[sl]], a_lo[sl]], 1)
-        z_hi = np.concatenate([(b_ii[sl] + 1) * cell, ref_hi[b_jj[sl]], a_hi[sl]], 1)
-        vmax.append(np.asarray(vel(jnp.asarray(z_lo), jnp.asarray(z_hi),
-                                   jnp.asarray(mode_of_cell[b_jj[sl]]))))
-    vmax = np.concatenate(vmax)
-    exits_b = vmax >= 0
-    say(f"  branch B (no event at the exit): {int(exits_b.sum())} of {len(vmax)} "
-        f"(cell, offset) pieces can leave the ball")
-    b_ii, b_jj, a_lo, a_hi = b_ii[exits_b], b_jj[exits_b], a_lo[exits_b], a_hi[exits_b]
-
-    out_b = run(b_ii, b_jj, a_lo, a_hi, np.full(len(b_ii), thr_r),
-                np.full((len(b_ii), xi_dim), np.inf))
-    segments += len(b_ii)
-    sup_b = float(np.max(out_b.sup_norm)) if len(b_ii) else r
-    if len(b_ii) and not np.all(out_b.done):
-        proven = False
-        notes.append(f"branch B: {int((~out_b.done).sum())} segments did not end within "
-                     f"{t_max} s")
-    longest = max(longest, float(np.max(out_b.duration)) if len(b_ii) else 0.0)
-    nb_i, nb_j, lg = successors(out_b)
-    largest_event = max(largest_event, lg)
-
-    # branch A and every event cell: one worklist
-    todo_i = np.concatenate([ii, nb_i])
-    todo_j = np.concatenate([jj, nb_j])
-    sup_a = r
-    sup_ev = r
-    first = True
-    while len(todo_i):
-        fresh = []
-        for k, key in enumerate(keys(todo_i, todo_j)):
-            if key not in visited:
-                visited.add(key)
-                fresh.append(k)
-        if not fresh:
-            break
-        fi, fj = todo_i[fresh], todo_j[fresh]
-        if len(visited) > max_cells or time.monotonic() - start > budget_s:
+    sup_a = sup_b = sup_ev = r
+    rounds = 0
+    cells = _EventCells(n, r, cell, edges, K, N, ring_max=ring_max, ring=ring)
+    visited: set = set()
+    while len(gen["Yc"]):
+        if time.monotonic() - start > budget_s:
             proven = False
-            notes.append(f"stopped: {len(visited)} cells, "
-                         f"{time.monotonic() - start:.0f} s (budget {budget_s:.0f} s)")
+            notes.append(f"stopped after {rounds} rounds, {len(visited)} event cells: the "
+                         f"budget ({budget_s:.0f} s) was spent")
             break
-        _, far = _box_norms(fi * cell, (fi + 1) * cell)
-        k = len(fi)
-        out = run(fi, fj, np.zeros((k, m)), np.zeros((k, m)), np.zeros(k), L_hi_of(far))
-        segments += k
+        out = run(**gen)
+        segments += len(gen["Yc"])
         if not np.all(out.done):
             proven = False
-            notes.append(f"{int((~out.done).sum())} event-cell segments did not end "
+            notes.append(f"{int((~out.done).sum())} segments of round {rounds} did not end "
                          f"within {t_max} s")
-        sup = float(np.max(out.sup_norm))
-        if first:
-            sup_a = sup
-            first = False
-        sup_ev = max(sup_ev, sup)
+        if rounds == 0:
+            sup_a = float(np.max(out.sup_norm[:count_a], initial=r))
+            sup_b = float(np.max(out.sup_norm[count_a:], initial=r))
+            say(f"  exits: event at the exit (A) sup ||xt|| {sup_a:.6g}; held through it (B) "
+                f"{sup_b:.6g}")
+        else:
+            sup_ev = max(sup_ev, float(np.max(out.sup_norm)))
         longest = max(longest, float(np.max(out.duration)))
-        todo_i, todo_j, lg = successors(out)
-        largest_event = max(largest_event, lg)
-        say(f"  {len(visited)} event cells explored, sup ||xt|| so far "
-            f"{max(sup_ev, sup_b):.6g}, {len(todo_i)} successors to check "
-            f"({time.monotonic() - start:.0f} s)")
+        v = out.valid & (out.ph_lo <= theta_hi)  # later events: past the times covered
+        idx = np.nonzero(v)
+        if len(idx[0]):
+            largest_event = max(largest_event, float(np.max(out.s_hi[idx])))
+        keys, beyond = cells.met(out.c[idx], out.h[idx], out.err[idx], out.ph_lo[idx],
+                                 out.ph_hi[idx])
+        rounds += 1
+        if beyond:
+            proven = False
+            notes.append(f"event states past ||xt|| = {cells.rho_max:.4g} (the cells' outer "
+                         "radius): not followed")
+            break
+        fresh = sorted(keys - visited)
+        visited |= keys
+        say(f"  round {rounds}: {len(gen['Yc'])} segments, sup ||xt|| so far "
+            f"{max(sup_a, sup_b, sup_ev):.6g}, {len(visited)} event cells "
+            f"({len(fresh)} new, {time.monotonic() - start:.0f} s)")
+        if not fresh:
+            break
+        c_new, h_new, e_new, far, pl, ph = cells.forms(np.asarray(fresh, np.int64), zc,
+                                                       zslope, zerr)
+        k = len(c_new)
+        gen = dict(Yc=c_new, Yh=h_new, Ye=e_new, Ac=np.zeros((k, m)),
+                   Ah=np.zeros((k, m, K)), Ae=np.zeros((k, m)),
+                   depth=np.zeros(k, np.int32), slack=np.zeros(k), L_hi=L_hi_of(far),
+                   ph_lo=pl, ph_hi=ph)
     bound = max(r, sup_a, sup_b, sup_ev) if proven else math.inf
     return UltimateBound(
         bound=float(bound), proven=bool(proven), sup_branch_a=float(sup_a),
         sup_branch_b=float(sup_b), sup_after_event=float(sup_ev), cells=len(visited),
-        exit_cells=int(len(ii)), segments=int(segments), longest_segment=float(longest),
+        exit_cells=int(count_a), segments=int(segments), longest_segment=float(longest),
         largest_event_norm=float(largest_event), theta_lo=float(theta_lo),
         theta_hi=float(theta_hi), cell=cell, dtheta=float(dtheta), h=float(h),
         seconds=time.monotonic() - start, notes=tuple(notes))

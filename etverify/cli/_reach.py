@@ -1,0 +1,176 @@
+"""``etverify reach``: certified reach sets of the event-triggered loop.
+
+``etverify reach [--problem P] [--reference R] [--x0-box=LO:HI] [--phases LO:HI]
+[--horizon T] [--L adaptive|constant] [--trigger static] [--budget S] [--simulate K]
+--out DIR [--json]`` computes the certified tube of ``||xt||``, the event states by window,
+the settling time ``T_entry`` and the ultimate bound after the first entry into the r-ball,
+checks the premises as certify does, checks everything against ``K`` simulated
+trajectories, and writes ``DIR/reach.json`` and ``DIR/reach.png``. The last line of stdout
+is one JSON object. Exit status 0; 1 when a premise is FALSIFIED or a simulated trajectory
+leaves the enclosure; 2 for bad input (nothing written). Method and format: docs/reach.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+from etverify.cli._main import add_problem_arguments, add_region_arguments, problem_from_args
+from etverify.cli._progress import progress_printer
+from etverify.errors import InputError
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65536:
+        raise argparse.ArgumentTypeError(
+            f"simulate: expected an integer in [0, 65536] (got {text!r})")
+    return value
+
+
+def _positive(name: str):
+    from etverify.cli._main import positive_float
+
+    return positive_float(name)
+
+
+def register(subparsers):
+    from etverify.sweep._trigger import add_trigger_arguments
+
+    p = subparsers.add_parser(
+        "reach", help="certified reach sets: tube of ||xt||, event states, settling time, "
+        "ultimate bound after the first entry into the r-ball",
+        description="A certified enclosure of what the event-triggered loop reaches from a "
+        "region (docs/reach.md): the tube of ||xt|| by time window and the event states in "
+        "each window, a settling time T_entry (every trajectory has entered the r-ball by "
+        "then) and the ultimate bound (sup ||xt|| after the first entry, over every "
+        "trajectory that enters the ball at the region's reference times, whatever its "
+        "initial state), with the premises checked as certify checks them. Writes "
+        "DIR/reach.json and DIR/reach.png. Default region: x(0) in [-5, 5]^n, phases "
+        "[0, 2 pi], horizon 10 s (certify's).")
+    add_problem_arguments(p)
+    add_region_arguments(p, example="4.5,-1.5:5.5,-0.5",
+                         horizon_help="the enclosure covers t in [0, horizon] (default 10 s)")
+    add_trigger_arguments(p)
+    p.add_argument("--budget", type=_positive("budget"), default=600.0, metavar="S",
+                   help="wall-time budget in seconds (default 600); when it is spent the "
+                   "ultimate bound is reported as not proven")
+    p.add_argument("--cell", type=_positive("cell"), default=None, metavar="W",
+                   help="width of the tracking-error cells of the ultimate bound (default "
+                   "r/8): smaller is tighter and slower")
+    p.add_argument("--dtheta", type=_positive("dtheta"), default=0.05, metavar="S",
+                   help="reference-time cells of the ultimate bound in seconds (default "
+                   "0.05)")
+    p.add_argument("--step", type=_positive("step"), default=5e-4, metavar="H",
+                   help="step of the set-valued integration in seconds (default 5e-4)")
+    p.add_argument("--simulate", type=_count, default=256, metavar="K",
+                   help="trajectories simulated for the figure and checked against the "
+                   "enclosure (default 256; 0: none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated initial states")
+    p.add_argument("--no-premises", action="store_true",
+                   help="do not check the premises (the guarantee is then conditional)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder (reach.json, reach.png)")
+    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from etverify._fileio import atomic_write_bytes, atomic_write_json, output_folder
+    from etverify.cli._timing_map import _region
+    from etverify.reach._check import check_reach
+    from etverify.reach._result import reach, reach_json
+    from etverify.sweep._trigger import spec_from_args
+    from etverify.verdicts import _jsonable
+
+    from etverify.cli._sweep import compile_cache_dir
+
+    problem, reference = problem_from_args(args)
+    region = _region(args, problem.n)
+    spec = spec_from_args(args)
+    if spec.rule != "static":
+        raise InputError("trigger", "static (the reach set rests on eqn:trig_con)", spec.rule)
+    if args.seed < 0:
+        raise InputError("seed", "an integer >= 0", args.seed)
+    if args.cell is not None and args.cell > problem.r:
+        raise InputError("cell", f"a width in (0, r = {problem.r:g}]", args.cell)
+    if args.dtheta > 1.0:
+        raise InputError("dtheta", "a number of seconds in (0, 1]", args.dtheta)
+    if args.step > 0.01:
+        raise InputError("step", "a number of seconds in (0, 0.01]", args.step)
+    out_dir = output_folder(args.out)
+    # the segment kernel compiles for minutes on a loaded 2-core machine: keep it
+    compile_cache_dir()
+    progress, progress_done = progress_printer(args)
+    opts = {"dtheta": args.dtheta, "h": args.step}
+    if args.cell is not None:
+        opts["cell"] = args.cell
+    res = reach(problem, reference, region, trigger=spec.rule, policy=args.L_policy,
+                budget_s=args.budget, check_premises=not args.no_premises,
+                ultimate_options=opts, progress=progress)
+    sims = None
+    check = None
+    if args.simulate:
+        progress(f"simulating {args.simulate} trajectories")
+        check, sims = check_reach(res, problem, reference, args.simulate, seed=args.seed)
+    progress_done()
+    doc = reach_json(res, problem, reference, check)
+    from etverify.figures._canvas import figure_bytes
+    from etverify.figures._reach import reach_figure
+
+    png = figure_bytes(reach_figure(res, problem, reference, sims), "png")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = [str(atomic_write_json(out_dir / "reach.json", _jsonable(doc))),
+             str(atomic_write_bytes(out_dir / "reach.png", png))]
+    ub = doc["ultimate_bound"]
+    result = {"problem": problem.name, "reference": reference.name,
+              "L_policy": res.policy, "region": doc["region"], "guarantee": res.guarantee,
+              "premises": doc["premises"], "r": doc["r"], "r1": doc["r1"],
+              "ultimate_bound": ub["bound"], "ultimate_proven": ub["proven"],
+              "T_entry": doc["settling_time"]["T_entry"],
+              "tube_complete": doc["tube"]["complete"], "check": check,
+              "notes": ub["notes"], "seconds": res.seconds, "files": files}
+    violated = check is not None and check["violations"] > 0
+    status = 1 if res.guarantee == "none" or violated else 0
+    if not args.json:
+        print(_report(result))
+    print(json.dumps(_jsonable(result)))
+    return status
+
+
+def _fmt(x, spec=".5g") -> str:
+    return "not proven" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
+        else format(x, spec)
+
+
+def _report(o: dict) -> str:
+    reg = o["region"]
+    box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(reg["x0_lo"], reg["x0_hi"]))
+    ub = o["ultimate_bound"]
+    lines = [
+        f"reach {o['problem']}/{o['reference']} (L {o['L_policy']}): x(0) in {box}, phases "
+        f"[{reg['phase_lo']:g}, {reg['phase_hi']:g}], t in [0, {reg['horizon']:g}] s",
+        f"  ultimate bound after the first entry: {_fmt(ub)}"
+        + ("" if ub is None else f" ({ub / o['r']:.3g} r; the paper's r1 = {o['r1']:.4g} is "
+                                 f"{o['r1'] / ub:.3g} x it)"),
+        f"  settling time T_entry: {_fmt(o['T_entry'], '.4g')} s; tube "
+        f"{'complete' if o['tube_complete'] else 'INCOMPLETE (not a proof)'}; guarantee "
+        f"{o['guarantee']} ({o['seconds']:.0f} s)",
+    ]
+    for p in o["premises"]:
+        lines.append(f"  premise {p['verdict']}: {p['name']}")
+    c = o.get("check")
+    if c is not None:
+        lines.append(
+            f"  simulated {c['trajectories']}: largest ||xt|| after entry "
+            f"{_fmt(c['max_after_entry'])}, latest entry {_fmt(c['latest_entry'], '.4g')} s; "
+            f"{c['violations']} violations")
+    for note in o["notes"]:
+        lines.append(f"  note: {note}")
+    lines.append(f"  wrote {', '.join(o['files'])}")
+    return "\n".join(lines)

@@ -1,0 +1,69 @@
+"""The reach set against simulated trajectories (the engine's, with dense traces): every
+``||xt||`` in its window's tube, every entry into the r-ball by ``T_entry``, every ``||xt||``
+after the first entry at or below the ultimate bound."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def simulate_region(problem, reference, region, count: int, *, seed: int = 0,
+                    policy: str = "adaptive", trace: bool = True):
+    """``count`` trajectories from ``region`` (uniform initial states and phases, the box's
+    corners and the phase range's ends first), simulated by the engine; with ``trace`` the
+    dense trace of ``||xt||`` (for the figure)."""
+    from etverify.engine import EngineConfig, simulate
+
+    rng = np.random.default_rng(seed)
+    n = problem.n
+    x0 = rng.uniform(region.x0_lo, region.x0_hi, (count, n))
+    corners = np.array(np.meshgrid(*[(a, b) for a, b in zip(region.x0_lo, region.x0_hi)],
+                                   indexing="ij")).reshape(n, -1).T
+    k = min(len(corners), count)
+    x0[:k] = corners[:k]
+    ph = rng.uniform(region.phase_lo, region.phase_hi, count)
+    ph[:min(2, count)] = [region.phase_lo, region.phase_hi][:min(2, count)]
+    step = EngineConfig().step
+    length = int(math.ceil(region.horizon / step)) + 4096 + 64 if trace else 0
+    cfg = EngineConfig(horizon=float(region.horizon), L_policy=policy, trace_length=length)
+    return simulate(problem, reference, x0, ph, cfg)
+
+
+def check_reach(res, problem, reference, count: int, *, seed: int = 0):
+    """``(check, rollout)``: the counts of simulated quantities outside the certified sets
+    (``violations`` their sum) and the figures observed, for ``count`` trajectories."""
+    ro = simulate_region(problem, reference, res.region, count, seed=seed, policy=res.policy)
+    tube, ub = res.tube, res.ultimate
+    after = np.asarray(ro.xt_max_after_entry, np.float64)
+    entry = np.asarray(ro.t_first_entry, np.float64)
+    entered = np.isfinite(entry)
+    max_after = float(np.nanmax(after)) if np.any(entered) else None
+    latest = float(np.nanmax(entry)) if np.any(entered) else None
+    bound = ub.bound if ub.proven else math.inf
+    above_bound = int(np.sum(entered & (after > bound)))
+    late = int(np.sum(entered & (entry > tube.t_entry)))
+    never = int(np.sum(~entered)) if tube.t_entry <= res.region.horizon else 0
+    outside = 0
+    if ro.trace_t is not None:
+        edges = np.append(tube.t_lo, tube.t_hi[-1])
+        for i in range(len(entry)):
+            c = int(ro.trace_count[i])
+            t = ro.trace_t[i, :c]
+            s = ro.trace_xt[i, :c]
+            w = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(tube.t_lo) - 1)
+            # a point on a window edge belongs to both windows
+            w2 = np.clip(np.searchsorted(edges, t, side="left") - 1, 0, len(tube.t_lo) - 1)
+            cap = np.maximum(tube.xt_norm_hi[w], tube.xt_norm_hi[w2])
+            outside += int(np.sum(s > cap))
+    check = {"trajectories": int(len(entry)), "entered": int(entered.sum()),
+             "max_after_entry": max_after, "latest_entry": latest,
+             "bound_over_observed": (None if max_after is None or not math.isfinite(bound)
+                                     else bound / max_after),
+             "T_entry_over_latest": (None if latest is None or not math.isfinite(tube.t_entry)
+                                     else tube.t_entry / latest),
+             "above_ultimate_bound": above_bound, "entered_after_T_entry": late,
+             "never_entered": never, "trace_points_outside_tube": outside}
+    check["violations"] = above_bound + late + never + outside
+    return check, ro

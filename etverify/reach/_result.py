@@ -1,0 +1,157 @@
+"""``reach``: the tube, the settling time and the ultimate bound of a region, with the premises
+they rest on checked as certify checks them, and the JSON document of ``etverify reach``."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from etverify.certify import _premises
+from etverify.certify._region import Region
+from etverify.errors import InputError
+from etverify.loop import L_POLICIES
+from etverify.reach._tube import Tube, reach_tube, trigger_rule
+from etverify.reach._ultimate import UltimateBound, ultimate_bound
+
+
+class ReachResult(NamedTuple):
+    """What ``etverify reach`` computes (docs/reach.md)."""
+
+    region: Region
+    policy: str
+    tube: Tube
+    ultimate: UltimateBound
+    premise_verdicts: tuple
+    guarantee: str
+    R0_max: float
+    seconds: float
+
+
+def _check_options(problem, trigger, policy: str, budget_s: float) -> None:
+    if trigger_rule(trigger) != "static":
+        raise InputError("trigger", "static (the reach set rests on eqn:trig_con)",
+                         trigger_rule(trigger))
+    if policy not in L_POLICIES:
+        raise InputError("L", f"one of {list(L_POLICIES)}", policy)
+    if not (isinstance(budget_s, (int, float)) and math.isfinite(budget_s) and budget_s > 0):
+        raise InputError("budget", "a finite number of seconds > 0", budget_s)
+
+
+def reach(problem, reference, region: Region, *, trigger="static", policy: str = "adaptive",
+          budget_s: float = 600.0, check_premises: bool = True,
+          ultimate_options: dict | None = None,
+          progress: Callable[[str], None] | None = None) -> ReachResult:
+    """The certified reach set of the event-triggered loop from ``region`` (docs/reach.md):
+    the tube and the settling time (:func:`~etverify.reach._tube.reach_tube`), the ultimate
+    bound after the first entry into the r-ball over reference times ``[phase_lo, phase_hi +
+    horizon]`` (:func:`~etverify.reach._ultimate.ultimate_bound`), and the premises (the
+    claimed ``L(R)`` over ``[r, R0_max]``, the decrease of ``V``) checked in background
+    threads as certify checks them."""
+    from etverify.bounds._refset import ReferenceSet
+    from etverify.certify._search import _event_set_data, default_per_axis, first_cover
+
+    _check_options(problem, trigger, policy, budget_s)
+    if isinstance(reference, str):
+        reference = problem.reference(reference)
+    region = region.validated(problem.n)
+    say = progress or (lambda _msg: None)
+    t0 = time.perf_counter()
+    deadline = t0 + float(budget_s)
+    _, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
+    jobs = None
+    if check_premises:
+        th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
+        (X_lo, X_hi, T_lo, T_hi), _ = first_cover(problem, reference, V_bar, th_lo, th_hi,
+                                                  default_per_axis(problem.n), 0.25)
+        w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
+                             horizon=region.horizon)
+        if len(X_lo):
+            say("premises: L(R) over [r, R0_max] and the decrease of V (background)")
+            jobs = _premises.start(problem, reference, (X_lo, X_hi, T_lo, T_hi), V_bar,
+                                   R0_max, rate, mode_I, reference_set=w_set,
+                                   deadline=deadline)
+    say("tube and settling time")
+    tube = reach_tube(problem, reference, region, trigger=trigger, L_policy=policy,
+                      horizon=region.horizon, budget_s=max(1.0, 0.25 * budget_s),
+                      progress=say)
+    opts = dict(ultimate_options or {})
+    left = max(1.0, deadline - time.perf_counter())
+    opts.setdefault("budget_s", left)
+    ub = ultimate_bound(problem, reference, theta_lo=region.phase_lo,
+                        theta_hi=region.phase_hi + region.horizon, policy=policy,
+                        L0_cap=L0_cap, progress=say, **opts)
+    if jobs is not None:
+        say("premises: waiting for the checks")
+    verdicts, guarantee = _premises.conclude(jobs)
+    return ReachResult(region, policy, tube, ub, verdicts, guarantee, float(R0_max),
+                       time.perf_counter() - t0)
+
+
+def _floats(a) -> list:
+    """A numpy array as nested lists with NaN and inf as None (JSON)."""
+    a = np.asarray(a, np.float64)
+    return np.where(np.isfinite(a), a, np.nan).tolist()
+
+
+def reach_json(res: ReachResult, problem, reference, check: dict | None = None) -> dict:
+    """The document ``DIR/reach.json`` (docs/reach.md, "Output")."""
+    ub, tube, reg = res.ultimate, res.tube, res.region
+    r = float(problem.r)
+    r1 = float(problem.r1)
+    bound = ub.bound if ub.proven else None
+    doc = {
+        "problem": problem.name,
+        "reference": reference.name,
+        "trigger": "static",
+        "L_policy": res.policy,
+        "region": {"x0_lo": reg.x0_lo.tolist(), "x0_hi": reg.x0_hi.tolist(),
+                   "phase_lo": reg.phase_lo, "phase_hi": reg.phase_hi,
+                   "horizon": reg.horizon},
+        "guarantee": res.guarantee,
+        "premises": _premises.premise_summary(res.premise_verdicts),
+        "r": r,
+        "r1": r1,
+        "ultimate_bound": {
+            "bound": bound,
+            "proven": ub.proven,
+            "over_r": None if bound is None else bound / r,
+            "r1_over_bound": None if bound is None else r1 / bound,
+            "covers": ("sup ||xt(t)|| over every t after the first entry into the r-ball of "
+                       "every trajectory whose exits from the ball happen at reference times "
+                       f"in [{ub.theta_lo:g}, {ub.theta_hi:g}] (every trajectory of the "
+                       "region up to the horizon; any initial state), L_i "
+                       f"{res.policy}"),
+            "rests_on": ["the claimed L(R) bounds |gamma(xi_j) - gamma(xi)| by L_j^T |e| "
+                         "(eqn:lip_gamma) and is non-decreasing",
+                         "the reference's boxes (A3) hold its states"],
+            "branch_event_at_exit": ub.sup_branch_a,
+            "branch_no_event_at_exit": ub.sup_branch_b,
+            "after_events": ub.sup_after_event,
+            "event_cells": ub.cells, "exit_cells": ub.exit_cells, "segments": ub.segments,
+            "longest_segment": ub.longest_segment,
+            "largest_event_norm": ub.largest_event_norm,
+            "cell": ub.cell, "dtheta": ub.dtheta, "step": ub.h,
+            "seconds": ub.seconds, "notes": list(ub.notes),
+        },
+        "settling_time": {
+            "T_entry": tube.t_entry if math.isfinite(tube.t_entry) else None,
+            "proven": bool(tube.complete and math.isfinite(tube.t_entry)),
+            "covers": "every trajectory of the region has entered the r-ball by T_entry",
+        },
+        "tube": {
+            "complete": bool(tube.complete), "cells": int(tube.cells),
+            "t_lo": _floats(tube.t_lo), "t_hi": _floats(tube.t_hi),
+            "xt_lo": _floats(tube.xt_lo), "xt_hi": _floats(tube.xt_hi),
+            "xt_norm_hi": _floats(tube.xt_norm_hi),
+            "event_lo": _floats(tube.event_lo), "event_hi": _floats(tube.event_hi),
+        },
+        "R0_max": res.R0_max,
+        "seconds": res.seconds,
+    }
+    if check is not None:
+        doc["check"] = check
+    return doc
