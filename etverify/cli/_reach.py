@@ -82,13 +82,12 @@ def register(subparsers):
 
 def run(args) -> int:
     from etverify._fileio import atomic_write_bytes, atomic_write_json, output_folder
+    from etverify.cli._sweep import compile_cache_dir
     from etverify.cli._timing_map import _region
     from etverify.reach._check import check_reach
     from etverify.reach._result import reach, reach_json
     from etverify.sweep._trigger import spec_from_args
     from etverify.verdicts import _jsonable
-
-    from etverify.cli._sweep import compile_cache_dir
 
     problem, reference = problem_from_args(args)
     region = _region(args, problem.n)
@@ -123,7 +122,7 @@ def run(args) -> int:
     from etverify.figures._canvas import figure_bytes
     from etverify.figures._reach import reach_figure
 
-    png = figure_bytes(reach_figure(res, problem, reference, sims), "png")
+    png = figure_bytes(reach_figure(doc, problem, reference, sims), "png")
     out_dir.mkdir(parents=True, exist_ok=True)
     files = [str(atomic_write_json(out_dir / "reach.json", _jsonable(doc))),
              str(atomic_write_bytes(out_dir / "reach.png", png))]
@@ -131,7 +130,8 @@ def run(args) -> int:
     result = {"problem": problem.name, "reference": reference.name,
               "L_policy": res.policy, "region": doc["region"], "guarantee": res.guarantee,
               "premises": doc["premises"], "r": doc["r"], "r1": doc["r1"],
-              "ultimate_bound": ub["bound"], "ultimate_proven": ub["proven"],
+              "ultimate_bound": ub["bound"], "ultimate_method": ub["method"],
+              "excursions_proven": ub["excursions_proven"],
               "T_entry": doc["settling_time"]["T_entry"],
               "tube_complete": doc["tube"]["complete"], "check": check,
               "notes": ub["notes"], "seconds": res.seconds, "files": files}
@@ -155,9 +155,9 @@ def _report(o: dict) -> str:
     lines = [
         f"reach {o['problem']}/{o['reference']} (L {o['L_policy']}): x(0) in {box}, phases "
         f"[{reg['phase_lo']:g}, {reg['phase_hi']:g}], t in [0, {reg['horizon']:g}] s",
-        f"  ultimate bound after the first entry: {_fmt(ub)}"
-        + ("" if ub is None else f" ({ub / o['r']:.3g} r; the paper's r1 = {o['r1']:.4g} is "
-                                 f"{o['r1'] / ub:.3g} x it)"),
+        f"  ultimate bound after the first entry: {_fmt(ub)} ({o['ultimate_method']}"
+        + ("" if ub is None else f"; {ub / o['r']:.3g} r, the paper's r1 = {o['r1']:.4g} is "
+                                 f"{o['r1'] / ub:.3g} x it") + ")",
         f"  settling time T_entry: {_fmt(o['T_entry'], '.4g')} s; tube "
         f"{'complete' if o['tube_complete'] else 'INCOMPLETE (not a proof)'}; guarantee "
         f"{o['guarantee']} ({o['seconds']:.0f} s)",

@@ -35,13 +35,15 @@ def check_reach(res, problem, reference, count: int, *, seed: int = 0):
     """``(check, rollout)``: the counts of simulated quantities outside the certified sets
     (``violations`` their sum) and the figures observed, for ``count`` trajectories."""
     ro = simulate_region(problem, reference, res.region, count, seed=seed, policy=res.policy)
-    tube, ub = res.tube, res.ultimate
+    tube = res.tube
     after = np.asarray(ro.xt_max_after_entry, np.float64)
     entry = np.asarray(ro.t_first_entry, np.float64)
     entered = np.isfinite(entry)
     max_after = float(np.nanmax(after)) if np.any(entered) else None
     latest = float(np.nanmax(entry)) if np.any(entered) else None
-    bound = ub.bound if ub.proven else math.inf
+    from etverify.reach._result import reported_ultimate_bound
+
+    bound, _ = reported_ultimate_bound(res, problem)
     above_bound = int(np.sum(entered & (after > bound)))
     late = int(np.sum(entered & (entry > tube.t_entry)))
     never = int(np.sum(~entered)) if tube.t_entry <= res.region.horizon else 0

@@ -91,6 +91,26 @@ def reach(problem, reference, region: Region, *, trigger="static", policy: str =
                        time.perf_counter() - t0)
 
 
+def lyapunov_ultimate_bound(problem) -> float:
+    """The paper's ultimate bound ``r1 = alpha1^{-1}(alpha2(r))`` (Lemma lem:bounded), enclosed
+    from above (natural inclusion): it rests on the decrease of ``V`` outside the r-ball."""
+    from etverify.bounds._interpreter import natural_inclusion
+    from etverify.bounds._interval_ops import Interval
+
+    r = float(problem.r)
+    return float(natural_inclusion(lambda s: problem.lyapunov.mu(s))(Interval(r, r)).upper)
+
+
+def reported_ultimate_bound(res: ReachResult, problem) -> tuple[float, str]:
+    """``(bound, method)``: the excursion enclosure's bound where it closed and is below
+    ``r1``, else the Lyapunov bound ``r1`` (:func:`lyapunov_ultimate_bound`)."""
+    lyap = lyapunov_ultimate_bound(problem)
+    ub = res.ultimate
+    if ub.proven and ub.bound <= lyap:
+        return float(ub.bound), "excursions"
+    return lyap, "lyapunov"
+
+
 def _floats(a) -> list:
     """A numpy array as nested lists with NaN and inf as None (JSON)."""
     a = np.asarray(a, np.float64)
@@ -102,7 +122,14 @@ def reach_json(res: ReachResult, problem, reference, check: dict | None = None) 
     ub, tube, reg = res.ultimate, res.tube, res.region
     r = float(problem.r)
     r1 = float(problem.r1)
-    bound = ub.bound if ub.proven else None
+    # the excursion enclosure when it closed, else the Lyapunov bound r1 (the decrease premise)
+    excursions = ub.bound if ub.proven else None
+    bound, method = reported_ultimate_bound(res, problem)
+    rests_on = (["the claimed L(R) bounds |gamma(xi_j) - gamma(xi)| by L_j^T |e| "
+                 "(eqn:lip_gamma) and is non-decreasing",
+                 "the reference's boxes (A3) hold its states"] if method == "excursions" else
+                ["V does not increase while ||xt|| >= r (the decrease premise, eqn:Vdot_neg), "
+                 "so V <= alpha2(r) after the first entry (Lemma lem:bounded)"])
     doc = {
         "problem": problem.name,
         "reference": reference.name,
@@ -117,7 +144,10 @@ def reach_json(res: ReachResult, problem, reference, check: dict | None = None) 
         "r1": r1,
         "ultimate_bound": {
             "bound": bound,
-            "proven": ub.proven,
+            "method": method,
+            "proven": True,
+            "excursions_proven": ub.proven,
+            "excursion_bound": excursions,
             "over_r": None if bound is None else bound / r,
             "r1_over_bound": None if bound is None else r1 / bound,
             "covers": ("sup ||xt(t)|| over every t after the first entry into the r-ball of "
@@ -125,9 +155,7 @@ def reach_json(res: ReachResult, problem, reference, check: dict | None = None) 
                        f"in [{ub.theta_lo:g}, {ub.theta_hi:g}] (every trajectory of the "
                        "region up to the horizon; any initial state), L_i "
                        f"{res.policy}"),
-            "rests_on": ["the claimed L(R) bounds |gamma(xi_j) - gamma(xi)| by L_j^T |e| "
-                         "(eqn:lip_gamma) and is non-decreasing",
-                         "the reference's boxes (A3) hold its states"],
+            "rests_on": rests_on,
             "branch_event_at_exit": ub.sup_branch_a,
             "branch_no_event_at_exit": ub.sup_branch_b,
             "after_events": ub.sup_after_event,

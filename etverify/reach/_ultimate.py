@@ -269,108 +269,10 @@ def _sphere_arcs(r: float, count: int):
     return c, h, err
 
 
-class _EventCells:
-    """Cells of event states ``(xt, reference time)`` with ``||xt|| >= r``: for ``n = 2``
-    polar patches (``angles`` sectors x rings of width ``ring`` from ``r`` out to ``r +
-    ring_max ring``), else boxes of width ``cell``; times: the reference-time cells
-    ``edges``. Key: ``(angle or box index..., ring, time cell)``."""
-
-    def __init__(self, n, r, cell, edges, K, N, ring_max=64, ring=None):
-        self.n, self.r, self.cell, self.edges, self.K, self.N = n, r, cell, edges, K, N
-        self.angles = max(16, int(math.ceil(2 * math.pi * r / cell)))
-        self.dalpha = 2 * math.pi / self.angles
-        self.ring = float(ring if ring is not None else cell / 2.0)
-        self.ring_max = int(ring_max)
-        self.rho_max = r + self.ring_max * self.ring
-
-    def met(self, c, h, err, ph_lo, ph_hi):
-        """The keys of the cells that the children ``(c, h, err)`` (their ``xt`` boxes) and
-        reference times meet, and whether one reaches past the outer radius."""
-        n, r = self.n, self.r
-        if len(c) == 0:
-            return set(), False
-        rad = np.sum(np.abs(h[:, :n, :]), -1) + err[:, :n]
-        lo, hi = c[:, :n] - rad, c[:, :n] + rad
-        near, far = _box_norms(lo, hi)
-        j_lo = np.clip(np.searchsorted(self.edges, ph_lo, side="right") - 1, 0,
-                       len(self.edges) - 2)
-        j_hi = np.clip(np.searchsorted(self.edges, ph_hi, side="left") - 1, 0,
-                       len(self.edges) - 2)
-        keys = set()
-        beyond = bool(np.any(far > self.rho_max))
-        if n == 2:
-            corners = np.stack([np.stack([lo[:, 0], lo[:, 1]], 1),
-                                np.stack([lo[:, 0], hi[:, 1]], 1),
-                                np.stack([hi[:, 0], lo[:, 1]], 1),
-                                np.stack([hi[:, 0], hi[:, 1]], 1)], 1)
-            ang = np.arctan2(corners[..., 1], corners[..., 0])
-            ac = np.arctan2(c[:, 1], c[:, 0])
-            d = (ang - ac[:, None] + math.pi) % (2 * math.pi) - math.pi
-            whole = near <= 0.0  # the box holds the origin: every angle
-            a_lo = np.floor((ac + d.min(1) - 1e-12) / self.dalpha).astype(np.int64)
-            a_hi = np.floor((ac + d.max(1) + 1e-12) / self.dalpha).astype(np.int64)
-            r_lo = np.floor((np.maximum(near, r) - r) / self.ring).astype(np.int64)
-            r_hi = np.floor((np.maximum(far, r) - r) / self.ring).astype(np.int64)
-            for i in range(len(c)):
-                a_range = range(self.angles) if whole[i] else range(a_lo[i], a_hi[i] + 1)
-                for ia in a_range:
-                    for ir in range(max(r_lo[i], 0), min(r_hi[i], self.ring_max - 1) + 1):
-                        for j in range(j_lo[i], j_hi[i] + 1):
-                            keys.add((int(ia % self.angles), int(ir), int(j)))
-        else:
-            i_lo = np.floor(lo / self.cell).astype(np.int64)
-            i_hi = np.floor(hi / self.cell).astype(np.int64)
-            for i in range(len(c)):
-                for off in itertools.product(*[range(a, b + 1)
-                                               for a, b in zip(i_lo[i], i_hi[i])]):
-                    b_lo = np.asarray(off) * self.cell
-                    if _box_norms(b_lo[None], b_lo[None] + self.cell)[1][0] < r:
-                        continue  # an event needs ||xt|| >= r
-                    for j in range(j_lo[i], j_hi[i] + 1):
-                        keys.add(tuple(int(x) for x in off) + (int(j),))
-        return keys, beyond
-
-    def forms(self, keys: np.ndarray, zc, zslope, zerr):
-        """The cells ``keys`` as affine forms of ``z = [xt; xd; w]`` (``xt``: symbols ``0..n-1``,
-        the reference time: symbol ``n``), the upper bound of ``||xt||`` and the reference
-        times of each."""
-        n, K, N = self.n, self.K, self.N
-        B = len(keys)
-        jj = keys[:, -1]
-        hh = np.zeros((B, N, K))
-        if n == 2:
-            delta = 0.5 * self.dalpha
-            ac = (keys[:, 0] + 0.5) * self.dalpha
-            u = np.stack([np.cos(ac), np.sin(ac)], 1)
-            up = np.stack([-np.sin(ac), np.cos(ac)], 1)
-            rho_lo = self.r + keys[:, 1] * self.ring
-            rho_c = rho_lo + 0.5 * self.ring
-            rho_h = 0.5 * self.ring
-            cx = 0.5 * (1 + math.cos(delta)) * rho_c[:, None] * u
-            hh[:, :2, 0] = math.sin(delta) * rho_c[:, None] * up
-            hh[:, :2, 1] = rho_h * u
-            ex = (0.5 * (1 - math.cos(delta)) * rho_c[:, None] * np.abs(u)
-                  + rho_h * ((1 - math.cos(delta)) * np.abs(u) + math.sin(delta) * np.abs(up))
-                  + 1e-15 * rho_c[:, None])
-            far = (rho_lo + self.ring) * (1 + 1e-12)
-        else:
-            lo = keys[:, :n] * self.cell
-            hi = lo + self.cell
-            cx = 0.5 * (lo + hi)
-            hh[:, np.arange(n), np.arange(n)] = 0.5 * self.cell * (1 + 1e-15)
-            ex = np.full((B, n), 1e-300)
-            far = _box_norms(lo, hi)[1]
-        c = np.concatenate([cx, zc[jj]], 1)
-        hh[:, n:, n] = zslope[jj]
-        e = np.concatenate([ex, zerr[jj]], 1)
-        return c, hh, e, far, self.edges[jj], self.edges[jj + 1]
-
-
 def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
                    policy: str = "adaptive", L0_cap=None, cell: float | None = None,
                    dtheta: float = 0.05, h: float = 5e-4, t_max: float = 1.0,
-                   a_pieces: int = 16, window: int = 4, children: int = 8,
-                   ring: float | None = None, ring_max: int = 64,
+                   a_pieces: int = 16, window: int = 8, children: int = 8, events: int = 16,
                    budget_s: float = 300.0, progress=None) -> UltimateBound:
     """Certified ``sup ||xt(t)||`` over every time after the first entry into the r-ball, for
     every trajectory whose exits from the ball are at reference times in
@@ -386,9 +288,8 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     n, m = problem.n, problem.m
     r = float(problem.r)
     cell = float(cell if cell is not None else r / 8.0)
-    # every segment starts from a fresh cell: one symbol for its events' times
     cfg = SegmentConfig(h=float(h), t_max=float(t_max), window=int(window),
-                        children=int(children), events=1)
+                        children=int(children), events=int(events))
     notes: list[str] = []
     if policy == "constant" and L0_cap is None:
         raise ValueError("the constant L policy needs L0_cap")
@@ -514,22 +415,20 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     longest = 0.0
     largest_event = r
     sup_a = sup_b = sup_ev = r
-    rounds = 0
-    cells = _EventCells(n, r, cell, edges, K, N, ring_max=ring_max, ring=ring)
-    visited: set = set()
+    level = 0
     while len(gen["Yc"]):
         if time.monotonic() - start > budget_s:
             proven = False
-            notes.append(f"stopped after {rounds} rounds, {len(visited)} event cells: the "
-                         f"budget ({budget_s:.0f} s) was spent")
+            notes.append(f"stopped at event depth {level} ({len(gen['Yc'])} segments to go): "
+                         f"the budget ({budget_s:.0f} s) was spent")
             break
         out = run(**gen)
         segments += len(gen["Yc"])
         if not np.all(out.done):
             proven = False
-            notes.append(f"{int((~out.done).sum())} segments of round {rounds} did not end "
-                         f"within {t_max} s")
-        if rounds == 0:
+            notes.append(f"{int((~out.done).sum())} segments at event depth {level} did not "
+                         f"end within {t_max} s")
+        if level == 0:
             sup_a = float(np.max(out.sup_norm[:count_a], initial=r))
             sup_b = float(np.max(out.sup_norm[count_a:], initial=r))
             say(f"  exits: event at the exit (A) sup ||xt|| {sup_a:.6g}; held through it (B) "
@@ -539,34 +438,27 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
         longest = max(longest, float(np.max(out.duration)))
         v = out.valid & (out.ph_lo <= theta_hi)  # later events: past the times covered
         idx = np.nonzero(v)
-        if len(idx[0]):
+        kids = len(idx[0])
+        if kids:
             largest_event = max(largest_event, float(np.max(out.s_hi[idx])))
-        keys, beyond = cells.met(out.c[idx], out.h[idx], out.err[idx], out.ph_lo[idx],
-                                 out.ph_hi[idx])
-        rounds += 1
-        if beyond:
+        level += 1
+        say(f"  event depth {level}: {len(gen['Yc'])} segments, sup ||xt|| so far "
+            f"{max(sup_a, sup_b, sup_ev):.6g}, {kids} children "
+            f"({time.monotonic() - start:.0f} s)")
+        if kids and level >= cfg.events:
             proven = False
-            notes.append(f"event states past ||xt|| = {cells.rho_max:.4g} (the cells' outer "
-                         "radius): not followed")
+            notes.append(f"excursions with more than {cfg.events} events: not followed")
             break
-        fresh = sorted(keys - visited)
-        visited |= keys
-        say(f"  round {rounds}: {len(gen['Yc'])} segments, sup ||xt|| so far "
-            f"{max(sup_a, sup_b, sup_ev):.6g}, {len(visited)} event cells "
-            f"({len(fresh)} new, {time.monotonic() - start:.0f} s)")
-        if not fresh:
-            break
-        c_new, h_new, e_new, far, pl, ph = cells.forms(np.asarray(fresh, np.int64), zc,
-                                                       zslope, zerr)
-        k = len(c_new)
-        gen = dict(Yc=c_new, Yh=h_new, Ye=e_new, Ac=np.zeros((k, m)),
-                   Ah=np.zeros((k, m, K)), Ae=np.zeros((k, m)),
-                   depth=np.zeros(k, np.int32), slack=np.zeros(k), L_hi=L_hi_of(far),
-                   ph_lo=pl, ph_hi=ph)
+        dep = np.repeat(gen["depth"][:, None], out.valid.shape[1], 1)[idx] + 1
+        gen = dict(Yc=out.c[idx], Yh=out.h[idx], Ye=out.err[idx], Ac=np.zeros((kids, m)),
+                   Ah=np.zeros((kids, m, K)), Ae=np.zeros((kids, m)),
+                   depth=dep.astype(np.int32), slack=np.zeros(kids),
+                   L_hi=L_hi_of(out.s_hi[idx]) if kids else np.zeros((0, xi_dim)),
+                   ph_lo=out.ph_lo[idx], ph_hi=out.ph_hi[idx])
     bound = max(r, sup_a, sup_b, sup_ev) if proven else math.inf
     return UltimateBound(
         bound=float(bound), proven=bool(proven), sup_branch_a=float(sup_a),
-        sup_branch_b=float(sup_b), sup_after_event=float(sup_ev), cells=len(visited),
+        sup_branch_b=float(sup_b), sup_after_event=float(sup_ev), cells=int(level),
         exit_cells=int(count_a), segments=int(segments), longest_segment=float(longest),
         largest_event_norm=float(largest_event), theta_lo=float(theta_lo),
         theta_hi=float(theta_hi), cell=cell, dtheta=float(dtheta), h=float(h),
