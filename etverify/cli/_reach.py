@@ -57,14 +57,20 @@ def register(subparsers):
                          horizon_help="the enclosure covers t in [0, horizon] (default 10 s)")
     add_trigger_arguments(p)
     p.add_argument("--budget", type=_positive("budget"), default=600.0, metavar="S",
-                   help="wall-time budget in seconds (default 600); when it is spent the "
-                   "ultimate bound is reported as not proven")
+                   help="wall-time budget in seconds (default 600); when it is spent before "
+                   "the excursion enclosure closes, the ultimate bound reported is the "
+                   "paper's r1 (method lyapunov)")
+    p.add_argument("--exit-times", default=None, metavar="LO:HI",
+                   help="reference times of the exits from the r-ball that the excursion "
+                   "enclosure covers (default: phase_lo : phase_hi + horizon, every exit of "
+                   "the region up to the horizon); a narrower range is cheaper and covers "
+                   "only those exits")
     p.add_argument("--cell", type=_positive("cell"), default=None, metavar="W",
                    help="width of the tracking-error cells of the ultimate bound (default "
-                   "r/8): smaller is tighter and slower")
-    p.add_argument("--dtheta", type=_positive("dtheta"), default=0.05, metavar="S",
+                   "r/16): smaller is tighter and slower")
+    p.add_argument("--dtheta", type=_positive("dtheta"), default=0.01, metavar="S",
                    help="reference-time cells of the ultimate bound in seconds (default "
-                   "0.05)")
+                   "0.01)")
     p.add_argument("--step", type=_positive("step"), default=5e-4, metavar="H",
                    help="step of the set-valued integration in seconds (default 5e-4)")
     p.add_argument("--simulate", type=_count, default=256, metavar="K",
@@ -107,6 +113,11 @@ def run(args) -> int:
     compile_cache_dir()
     progress, progress_done = progress_printer(args)
     opts = {"dtheta": args.dtheta, "h": args.step}
+    if args.exit_times is not None:
+        from etverify.cli._certify import _parse_range
+
+        (t_lo,), (t_hi,) = _parse_range(args.exit_times, "exit-times", 1)
+        opts["theta_lo"], opts["theta_hi"] = float(t_lo), float(t_hi)
     if args.cell is not None:
         opts["cell"] = args.cell
     res = reach(problem, reference, region, trigger=spec.rule, policy=args.L_policy,

@@ -41,9 +41,16 @@ def check_reach(res, problem, reference, count: int, *, seed: int = 0):
     entered = np.isfinite(entry)
     max_after = float(np.nanmax(after)) if np.any(entered) else None
     latest = float(np.nanmax(entry)) if np.any(entered) else None
-    from etverify.reach._result import reported_ultimate_bound
+    from etverify.reach._result import (
+        covers_region,
+        lyapunov_ultimate_bound,
+        reported_ultimate_bound,
+    )
 
-    bound, _ = reported_ultimate_bound(res, problem)
+    bound, method = reported_ultimate_bound(res, problem)
+    if method == "excursions" and not covers_region(res):
+        # the simulated runs have exits outside the enclosure's times: only r1 covers them
+        bound = lyapunov_ultimate_bound(problem)
     above_bound = int(np.sum(entered & (after > bound)))
     late = int(np.sum(entered & (entry > tube.t_entry)))
     never = int(np.sum(~entered)) if tube.t_entry <= res.region.horizon else 0

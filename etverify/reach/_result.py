@@ -81,9 +81,10 @@ def reach(problem, reference, region: Region, *, trigger="static", policy: str =
     opts = dict(ultimate_options or {})
     left = max(1.0, deadline - time.perf_counter())
     opts.setdefault("budget_s", left)
-    ub = ultimate_bound(problem, reference, theta_lo=region.phase_lo,
-                        theta_hi=region.phase_hi + region.horizon, policy=policy,
-                        L0_cap=L0_cap, progress=say, **opts)
+    opts.setdefault("theta_lo", region.phase_lo)
+    opts.setdefault("theta_hi", region.phase_hi + region.horizon)
+    ub = ultimate_bound(problem, reference, policy=policy, L0_cap=L0_cap, progress=say,
+                        **opts)
     if jobs is not None:
         say("premises: waiting for the checks")
     verdicts, guarantee = _premises.conclude(jobs)
@@ -109,6 +110,13 @@ def reported_ultimate_bound(res: ReachResult, problem) -> tuple[float, str]:
     if ub.proven and ub.bound <= lyap:
         return float(ub.bound), "excursions"
     return lyap, "lyapunov"
+
+
+def covers_region(res: ReachResult) -> bool:
+    """Whether the excursion enclosure covers every exit of the region's trajectories up to
+    the horizon (reference times ``[phase_lo, phase_hi + horizon]``)."""
+    reg, ub = res.region, res.ultimate
+    return ub.theta_lo <= reg.phase_lo and ub.theta_hi >= reg.phase_hi + reg.horizon
 
 
 def _floats(a) -> list:
@@ -151,10 +159,14 @@ def reach_json(res: ReachResult, problem, reference, check: dict | None = None) 
             "over_r": None if bound is None else bound / r,
             "r1_over_bound": None if bound is None else r1 / bound,
             "covers": ("sup ||xt(t)|| over every t after the first entry into the r-ball of "
-                       "every trajectory whose exits from the ball happen at reference times "
-                       f"in [{ub.theta_lo:g}, {ub.theta_hi:g}] (every trajectory of the "
-                       "region up to the horizon; any initial state), L_i "
-                       f"{res.policy}"),
+                       "every trajectory, any initial state, L_i " + res.policy
+                       + ("" if method == "lyapunov" else
+                          ", on excursions from exits at reference times in "
+                          f"[{ub.theta_lo:g}, {ub.theta_hi:g}]"
+                          + (" (every exit of the region's trajectories up to the horizon)"
+                             if covers_region(res) else
+                             " (not every exit of the region: a narrower --exit-times)"))),
+            "covers_region": method == "lyapunov" or covers_region(res),
             "rests_on": rests_on,
             "branch_event_at_exit": ub.sup_branch_a,
             "branch_no_event_at_exit": ub.sup_branch_b,

@@ -271,13 +271,14 @@ def _sphere_arcs(r: float, count: int):
 
 def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
                    policy: str = "adaptive", L0_cap=None, cell: float | None = None,
-                   dtheta: float = 0.05, h: float = 5e-4, t_max: float = 1.0,
-                   a_pieces: int = 16, window: int = 8, children: int = 8, events: int = 16,
+                   dtheta: float = 0.01, h: float = 5e-4, t_max: float = 1.0,
+                   a_pieces: int = 32, window: int = 8, children: int = 8, events: int = 16,
                    budget_s: float = 300.0, progress=None) -> UltimateBound:
     """Certified ``sup ||xt(t)||`` over every time after the first entry into the r-ball, for
     every trajectory whose exits from the ball are at reference times in
-    ``[theta_lo, theta_hi]`` (module docstring). ``cell``: the width of the ``xt`` boxes that
-    cover the r-sphere (default ``r / 4``); ``dtheta``: the reference-time cells; ``h``: the
+    ``[theta_lo, theta_hi]`` (module docstring). ``cell``: the length of the arcs (``n = 2``)
+    or the width of the boxes that cover the r-sphere (default ``r / 16``); ``dtheta``: the
+    reference-time cells; ``h``: the
     enclosure's step; ``a_pieces``: pieces of the held offset of branch B per control
     component; ``window``: steps per child; ``children``: children per segment; ``events``:
     the longest chain of events followed; ``L0_cap``: the cap of ``L_0`` (the constant
@@ -287,7 +288,7 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     say = progress or (lambda msg: None)
     n, m = problem.n, problem.m
     r = float(problem.r)
-    cell = float(cell if cell is not None else r / 8.0)
+    cell = float(cell if cell is not None else r / 16.0)
     cfg = SegmentConfig(h=float(h), t_max=float(t_max), window=int(window),
                         children=int(children), events=int(events))
     notes: list[str] = []
