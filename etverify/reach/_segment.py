@@ -36,7 +36,7 @@ import numpy as np
 
 from etverify._cache import kernel
 from etverify.bounds import interval as iv
-from etverify.bounds._affine import Affine
+from etverify.bounds._affine import Affine, from_interval
 from etverify.bounds._affine_rules import AFFINE_RULES, eval_jaxpr_affine
 from etverify.bounds._interpreter import eval_closed_jaxpr_interval
 from etverify.bounds._interval_ops import Interval
@@ -243,8 +243,10 @@ def segment_kernel(problem, reference, cfg: SegmentConfig):
             Y0 = Affine(Yc, Yh, Ye)
             m0_lo, m0_hi = _mode_window(table, ph_lo, ph_hi)
             M0 = Interval(m0_lo, m0_hi)
-            U = _aff_add(_aff(fns.control, Y0, M0), Affine(Ac, Ah, Ae))
-            XJ = _aff(fns.xi, Y0, M0)
+            # the mode as an affine form over the same symbols (a shared symbol count K)
+            M0a = from_interval(M0, Yh.shape[-1])
+            U = _aff_add(_aff(fns.control, Y0, M0a), Affine(Ac, Ah, Ae))
+            XJ = _aff(fns.xi, Y0, M0a)
             symbol = N + U.shape[0] + depth
 
             def body(carry):
@@ -263,14 +265,15 @@ def segment_kernel(problem, reference, cfg: SegmentConfig):
                 Z = Yb + _hull0(FZ * jnp.float64(h))
                 step_ok = _subset(Z, Zg)
                 # 2. the state at the step's end: order 2 where the mode is known
-                Fa = _aff(fns.F, Y, U, M)
+                Ma = from_interval(M, Y.K)
+                Fa = _aff(fns.F, Y, U, Ma)
                 GZ = _int(fns.G, Z, Ub, M)
                 Y2 = _aff_plus_interval(_aff_add(Y, _aff_scale(Fa, h)),
                                         GZ * jnp.float64(0.5 * h * h))
                 Y1 = _aff_plus_interval(Y, FZ * jnp.float64(h))
                 Yn = jax.tree_util.tree_map(lambda a, b: jnp.where(certain, a, b), Y2, Y1)
                 # 3. the trigger: over the step (events) and at its start (the end test)
-                Ea = _aff_add(XJ, _aff_scale(_aff(fns.xi, Y, M), -1.0)).to_interval()
+                Ea = _aff_add(XJ, _aff_scale(_aff(fns.xi, Y, Ma), -1.0)).to_interval()
                 E_step = Ea - _hull0(_int(fns.xi_rate, Z, Ub, M) * jnp.float64(h))
                 sZ = _norm_interval(Interval(Z.lower[:n], Z.upper[:n]))
                 _, h1_hi = trigger_lo_hi(E_step, sZ, L_lo, L_hi, slack)

@@ -164,7 +164,9 @@ def _exit_velocity_kernel(problem, reference):
             from etverify.bounds._affine import Affine
             Z = Affine(aff.c[:N], aff.h[:N], aff.err[:N])
             A = Affine(aff.c[N:], aff.h[N:], aff.err[N:])
-            M = Interval(mode, mode)
+            from etverify.bounds._affine import from_interval
+
+            M = from_interval(Interval(mode, mode), Z.K)
 
             def ev(closed, *a):
                 return eval_jaxpr_affine(closed.jaxpr, closed.consts, *a)[0]
