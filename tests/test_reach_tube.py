@@ -18,7 +18,7 @@ SMALL = Region(np.array([4.5, 4.5]), np.array([5.0, 5.0]), 0.0, 0.1, 1.0)
 HORIZON = 1.0
 
 
-@pytest.fixture(scope="module", params=["case1", "case2"])
+@pytest.fixture(scope="module", params=["case1", pytest.param("case2", marks=pytest.mark.slow)])
 def small_tube(request):
     ref = request.param
     return ref, reach_tube(SPRING, ref, SMALL, horizon=HORIZON, budget_s=60.0)
@@ -85,6 +85,36 @@ def test_sound_against_scipy_reference(small_tube):
         assert np.all(~np.isnan(tube.event_lo[w, 0]))  # events only where the tube allows them
         entry = out["t_first_entry"]
         assert math.isnan(entry) or entry <= tube.t_entry
+
+
+def test_lyapunov_bound_decreases_and_entry_follows_from_it(small_tube):
+    _, tube = small_tube
+    assert np.all(np.diff(tube.xt_norm_hi) <= 0)
+    # T_entry: the comparison bound of V falls below alpha1(r) = lambda_min(P) r^2 there;
+    # for V' <= -k V (k = (1 - sigma) a / lambda_max(P)) that is at most ln(V0 / alpha1(r)) / k
+    P = np.asarray(SPRING.lyapunov.P)
+    lam = np.linalg.eigvalsh(P)
+    x0 = np.array([[a, b] for a in (4.5, 5.0) for b in (4.5, 5.0)])
+    k = (1 - SPRING.sigma) * SPRING.lyapunov.a / lam[-1]
+    V0_lo = max(float(xt @ P @ xt) for xt in x0 - np.array([math.pi / 3, 1.0]))
+    t_closed = math.log(V0_lo / (lam[0] * SPRING.r ** 2)) / k
+    assert 0.9 * t_closed <= tube.t_entry <= 1.2 * t_closed + 1.0
+
+
+@pytest.mark.slow
+def test_cell_simulation_sound_on_a_short_run():
+    """The set-valued simulation over cells (opt-in): sound against the own simulator, and
+    never looser than the Lyapunov bound it is intersected with."""
+    region = Region(SMALL.x0_lo, SMALL.x0_hi, 0.0, 0.1, 0.1)
+    lyap = reach_tube(SPRING, "case1", region, horizon=0.1, budget_s=60.0)
+    tube = reach_tube(SPRING, "case1", region, horizon=0.1, budget_s=600.0, cells=(1, 1))
+    assert tube.complete and np.all(tube.xt_norm_hi <= lyap.xt_norm_hi)
+    assert tube.xt_norm_hi[0] < 0.5 * lyap.xt_norm_hi[0]  # the first window is the cells'
+    x0, phases = _samples(region, 64)
+    sims = simulate_windows(SPRING, SPRING.reference("case1"), x0, phases, horizon=0.1,
+                            window=WINDOW, chunk=64)
+    counts = check_against(tube, sims, t_end=0.1)
+    assert counts == dict(norm=0, box=0, event=0, late_entry=0, never_entered=0), counts
 
 
 def test_window_edges_cover_the_horizon():

@@ -76,7 +76,8 @@ def trigger_rule(trigger) -> str:
 def reach_tube(problem, reference, region: Region, *, trigger="static",
                L_policy: str = "adaptive", horizon: float | None = None,
                budget_s: float = 600.0,
-               progress: Callable[[str], None] | None = None) -> Tube:
+               progress: Callable[[str], None] | None = None,
+               cells: tuple[int, int] | None = None) -> Tube:
     """The certified tube, event states and settling time of the event-triggered loop from
     every ``x(0)`` in ``region``'s box and every reference phase in its range.
 
@@ -85,7 +86,11 @@ def reach_tube(problem, reference, region: Region, *, trigger="static",
     ``horizon`` is None), ``trigger`` (``"static"`` or a trigger spec of that rule: the
     argument rests on eqn:trig_con), ``L_policy`` (``"adaptive"`` or ``"constant"``: both
     keep eqn:trig_con, so the enclosure holds for both), ``budget_s`` (wall seconds),
-    ``progress(msg)`` (called with a one-line status).
+    ``progress(msg)`` (called with a one-line status), ``cells``: ``(per_axis, phase_cells)``
+    of the set-valued simulation's grid (etverify/reach/_tube_sim.py), intersected with
+    the Lyapunov bound; default ``(0, 0)``: the Lyapunov bound alone (the set-valued
+    simulation loses its cells within tens of milliseconds of the spring's transient and
+    compiles for minutes: see that module's doc).
 
     **Returns:** a :class:`Tube`. It rests on (A1) and the claimed ``L(R)`` (through
     eqn:Vdot_neg) and on ``beta`` (eqn:beta), the premises certify checks.
@@ -107,10 +112,8 @@ def reach_tube(problem, reference, region: Region, *, trigger="static",
         raise InputError("budget", "a number of seconds > 0", budget_s)
 
     say("reach tube: initial set")
-    from etverify.certify._search import initial_set_bounds  # certify's step 1, shared
-
     rate = _reference_rate_bound(problem, reference)
-    V0, _ = initial_set_bounds(problem, reference, region, rate)
+    V0 = initial_V_sup(problem, reference, region, rate)
     t_lo, t_hi = window_edges(horizon, WINDOW)
     say(f"reach tube: Lyapunov bound over {len(t_lo)} windows")
     V_win, t_entry = _comparison_bound(problem, V0, t_lo)
@@ -121,9 +124,115 @@ def reach_tube(problem, reference, region: Region, *, trigger="static",
     events = norm_hi >= r  # events need ||xt|| >= r
     ev_lo = np.where(events[:, None], np.concatenate([xt_lo, ref_lo], 1), np.nan)
     ev_hi = np.where(events[:, None], np.concatenate([xt_hi, ref_hi], 1), np.nan)
-    say(f"reach tube: done in {time.perf_counter() - t_start:.1f} s, T_entry {t_entry:.4g} s")
-    return Tube(t_lo, t_hi, xt_lo, xt_hi, norm_hi, ev_lo, ev_hi, float(t_entry),
-                cells=1, complete=True)
+    lyap = Tube(t_lo, t_hi, xt_lo, xt_hi, norm_hi, ev_lo, ev_hi, float(t_entry), cells=1,
+                complete=True)
+    per_axis, phase_cells = (0, 0) if cells is None else cells
+    if per_axis <= 0:
+        return lyap
+    left = budget_s - (time.perf_counter() - t_start)
+    tube = _with_cells(problem, reference, region, L_policy, lyap, rate, per_axis,
+                       phase_cells, left, say)
+    say(f"reach tube: done in {time.perf_counter() - t_start:.1f} s, "
+        f"T_entry {tube.t_entry:.4g} s")
+    return tube
+
+
+def _with_cells(problem, reference, region: Region, policy: str, lyap: Tube, rate,
+                per_axis: int, phase_cells: int, budget_s: float, say) -> Tube:
+    """The set-valued simulation over a grid of cells (etverify/reach/_tube_sim.py), each
+    window's enclosure the hull over the cells, intersected with the Lyapunov tube (both
+    hold); a window where some cell was lost keeps the Lyapunov tube's."""
+    from etverify.reach import _tube_sim as sim
+
+    t_start = time.perf_counter()
+    cfg = sim.SimConfig(policy=policy)
+    per_window = int(round(WINDOW / cfg.step))
+    W = len(lyap.t_lo)
+    X_lo, X_hi, p_idx, edges = sim.cell_grid(region.x0_lo, region.x0_hi, per_axis,
+                                             region.phase_lo, region.phase_hi, phase_cells)
+    ref0_lo, ref0_hi = _reference_cells(reference, problem.n, rate, jnp.asarray(edges[:-1]),
+                                        jnp.asarray(edges[1:]))
+    ref0_lo, ref0_hi = np.asarray(ref0_lo)[p_idx], np.asarray(ref0_hi)[p_idx]
+    say(f"reach tube: reference tables ({len(edges) - 1} phase cells, {W * per_window} steps)")
+    tables = sim.reference_tables(problem, reference, rate, edges, W * per_window, cfg.step,
+                                  per_window, W)
+    run = sim.build_runner(problem, reference, cfg)
+    total = len(X_lo)
+    chunk = 256
+    n = problem.n
+    box_lo = np.full((W, n), np.inf)
+    box_hi = np.full((W, n), -np.inf)
+    norm = np.zeros(W)
+    ev_any = np.zeros(W, bool)
+    ev_lo = np.full((W, lyap.event_lo.shape[1]), np.inf)
+    ev_hi = np.full((W, lyap.event_lo.shape[1]), -np.inf)
+    lost = np.zeros(W, bool)
+    entry = 0.0
+    done = 0
+    for a in range(0, total, chunk):
+        if done and time.perf_counter() - t_start > budget_s:
+            break
+        sl = slice(a, min(a + chunk, total))
+        out = jax.device_get(run(jnp.asarray(X_lo[sl]), jnp.asarray(X_hi[sl]),
+                                 jnp.asarray(p_idx[sl]), jnp.asarray(ref0_lo[sl]),
+                                 jnp.asarray(ref0_hi[sl]), tables))
+        # outputs are (cells, windows, ...)
+        lost_c = np.asarray(out.lost)
+        lost |= lost_c.any(0)
+        ok = ~lost_c
+        box_lo = np.minimum(box_lo, np.where(ok[..., None], out.xt_lo, np.inf).min(0))
+        box_hi = np.maximum(box_hi, np.where(ok[..., None], out.xt_hi, -np.inf).max(0))
+        norm = np.maximum(norm, np.where(ok, out.norm_hi, 0.0).max(0))
+        evc = ok & np.asarray(out.event)
+        ev_any |= evc.any(0)
+        ev_lo = np.minimum(ev_lo, np.where(evc[..., None], out.ev_lo, np.inf).min(0))
+        ev_hi = np.maximum(ev_hi, np.where(evc[..., None], out.ev_hi, -np.inf).max(0))
+        inside = (np.asarray(out.norm_hi) < float(problem.r)) & ok
+        first = np.where(inside.any(1), np.argmax(inside, 1), -1)
+        entry = max(entry, math.inf if np.any(first < 0) else float(lyap.t_lo[first].max()))
+        done = sl.stop
+        say(f"reach tube: {done}/{total} cells, {time.perf_counter() - t_start:.0f} s")
+    complete = done == total
+    cells_ok = ~lost & complete
+    xt_lo = np.where(cells_ok[:, None], np.maximum(box_lo, lyap.xt_lo), lyap.xt_lo)
+    xt_hi = np.where(cells_ok[:, None], np.minimum(box_hi, lyap.xt_hi), lyap.xt_hi)
+    norm_hi = np.where(cells_ok, np.minimum(norm, lyap.xt_norm_hi), lyap.xt_norm_hi)
+    e_lo = np.where(cells_ok[:, None], np.maximum(ev_lo, lyap.event_lo), lyap.event_lo)
+    e_hi = np.where(cells_ok[:, None], np.minimum(ev_hi, lyap.event_hi), lyap.event_hi)
+    none = cells_ok & ~ev_any
+    e_lo[none] = np.nan
+    e_hi[none] = np.nan
+    t_entry = min(lyap.t_entry, entry) if complete else lyap.t_entry
+    if not complete:  # the cells done are not the region: no proof from them
+        return lyap._replace(cells=done, complete=False)
+    return Tube(lyap.t_lo, lyap.t_hi, xt_lo, xt_hi, norm_hi, e_lo, e_hi, float(t_entry),
+                cells=total, complete=True)
+
+
+def initial_V_sup(problem, reference, region: Region, rate, per_axis: int | None = None,
+                  phase_cells: int = 64) -> float:
+    """A certified upper bound of ``V(xt(0)) = V(x(0) - xd(phi))`` over the region: natural
+    inclusions of ``V`` over a grid of ``x(0)`` boxes minus the reference's cone boxes of
+    the phase cells (``xd`` part)."""
+    from etverify.certify._event_set import _cell_edges, _grid_boxes
+
+    n = problem.n
+    per_axis = per_axis or max(2, int(round(4096 ** (1.0 / n))))
+    counts = [per_axis if region.x0_hi[j] > region.x0_lo[j] else 1 for j in range(n)]
+    xlo, xhi = _grid_boxes(region.x0_lo, region.x0_hi, counts)
+    edges = _cell_edges(region.phase_lo, region.phase_hi, phase_cells)
+    rlo, rhi = _reference_cells(reference, n, rate, jnp.asarray(edges[:-1]),
+                                jnp.asarray(edges[1:]))
+    V_I = natural_inclusion(problem.lyapunov.V)
+
+    @jax.jit
+    def sup(xlo, xhi, dlo, dhi):
+        def one(a, b):
+            return jnp.max(jax.vmap(lambda c, d: V_I(Interval(a, b) - Interval(c, d)).upper)(
+                dlo, dhi))
+        return jnp.max(jax.vmap(one)(xlo, xhi))
+
+    return float(sup(jnp.asarray(xlo), jnp.asarray(xhi), rlo[:, :n], rhi[:, :n]))
 
 
 def window_edges(horizon: float, width: float) -> tuple[np.ndarray, np.ndarray]:
