@@ -86,8 +86,8 @@ def main() -> None:
     early = tube.t_hi <= 3.0 + 1e-12
     print(f"tube / simulated largest ||xt|| per window, t <= 3 s: max {ratio[early].max():.3f}"
           f" (window at {tube.t_lo[early][np.argmax(ratio[early])]:.2f} s), "
-          f"median {np.median(ratio[early]):.3f}; windows over 1.5: {int((ratio[early] > 1.5).sum())}"
-          f" of {int(early.sum())}")
+          f"median {np.median(ratio[early]):.3f}; windows over 1.5: "
+          f"{int((ratio[early] > 1.5).sum())} of {int(early.sum())}")
     for t in (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 2.99, 5.0, 8.0):
         w = min(int(t / WINDOW), len(ratio) - 1)
         print(f"  t = {tube.t_lo[w]:5.2f} s: tube {tube.xt_norm_hi[w]:.4g}, simulated "

@@ -47,7 +47,7 @@ def simulate_windows(problem, reference, x0s, phases, *, horizon, window, step=1
     return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled(problem, reference, step, per_window, windows, policy):
     n = problem.n
     r = float(problem.r)
@@ -150,7 +150,8 @@ def check_against(tube, sims, t_end, tol=0.0):
     W = len(tube.t_lo)
     s = sims
     out_norm = s["xt_norm_max"][:, :W] > tube.xt_norm_hi[None, :] * (1 + tol)
-    out_box = np.any((s["xt_lo"][:, :W] < tube.xt_lo[None]) | (s["xt_hi"][:, :W] > tube.xt_hi[None]), -1)
+    out_box = np.any((s["xt_lo"][:, :W] < tube.xt_lo[None])
+                     | (s["xt_hi"][:, :W] > tube.xt_hi[None]), -1)
     has = s["events"][:, :W] > 0
     ev_lo = np.where(np.isnan(tube.event_lo), np.inf, tube.event_lo)[None]
     ev_hi = np.where(np.isnan(tube.event_hi), -np.inf, tube.event_hi)[None]

@@ -9,9 +9,18 @@ trajectory has ``V(xt(t)) <= max(Vb(t), alpha2(r))`` where ``Vb`` is the compari
 ``Vb' = -g(Vb)`` from ``Vb(0) = sup V(xt(0))`` over the region, enclosed from above on a time
 grid (:func:`_comparison_bound`). A trajectory that has not entered the r-ball by ``t`` was
 outside it on all of ``[0, t]`` (``t_0 = 0``), so ``alpha1(r) <= V(xt(t)) <= Vb(t)``: every
-trajectory has entered once ``Vb(t) < alpha1(r)``, which gives ``T_entry``.
+trajectory has entered once ``Vb(t) < alpha1(r)``, which gives ``T_entry``. The event
+boxes are the tube's box times the reference's cone boxes over the window's reference times.
 
-See docs/reach.md.
+The bound is sound and region-wide but loose: the decay rate is ``(1 - sigma) a /
+lambda_max(P) = 0.049 / s`` for the spring, so ``T_entry`` is about 330 s on the built-in
+region (observed: 6.76 s). ``cells=`` adds the set-valued simulation of
+etverify/reach/_tube_sim.py (intersected with this bound), which is not yet tight (see its
+doc).
+
+It needs (A1) as stated (``Vdot <= -alpha3`` with the control continuous), which gives
+eqn:Vdot_neg's margin ``(1 - sigma) alpha3`` under the trigger; certify's decrease premise
+(``D_sigma <= 0``) is weaker and does not give a rate. See docs/reach.md.
 """
 
 from __future__ import annotations

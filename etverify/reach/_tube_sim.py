@@ -43,6 +43,20 @@ A cell whose candidate buffer overflows (a possible hold longer than ``M`` steps
 a-priori enclosure fails, is *lost*: from then on it reports nothing and the tube falls back
 on the Lyapunov bound there. Float rounding of the zonotope's centre and generators is
 covered by a relative pad (``PAD``) on every new box.
+
+**What it reaches (measured, spring Case I, one cell ``x(0)`` in ``[4.5, 5]^2``, phases
+``[0, 0.1]``)**: sound against 64 simulated trajectories over 1 s, and the first window's
+bound is within 1.04 of the largest simulated ``||xt||``; but ``D_k`` enters every step as a
+fresh interval (radius ~17 on ``xt2'`` early in the transient: the hold's ``d`` ranges over
+``[0, tau_max gamma']`` for all the admissible candidates at once), so the free part of the
+zonotope grows (``xt2``'s radius 0.28 -> 4.4 in 40 ms), the candidates widen, their lower
+bounds fall to 0, none is dropped any more, ``D`` grows with them and the cell is lost
+within tens of milliseconds (the tube is then the Lyapunov one: ratio 5.4 at 0.1 s). A
+trajectory's ``d`` is a sawtooth consistent over time; keeping that consistency needs one
+zonotope of ``(xt, xi(t_i))`` per lag class (the trajectories whose last event was ``l``
+steps ago), ``M`` flows per cell and step instead of one: not done. The step's compilation
+takes minutes (the affine interpreter unrolled in a scanned, vmapped body), so the route is
+opt-in (``reach_tube(..., cells=(per_axis, phase_cells))``).
 """
 
 from __future__ import annotations
@@ -294,7 +308,7 @@ def _step(P: _Pieces, cfg: SimConfig, st: _State, ref):
     step_x = _box(jnp.minimum(0.0, h * FB.lower), jnp.maximum(0.0, h * FB.upper))
     jz = jnp.concatenate([jnp.zeros(n), jump])
     step_rho = _box(jnp.minimum(0.0, h * drho_lo) - jz, jnp.maximum(0.0, h * drho_hi) + jz)
-    ins = [x_aff, rho_aff] + [from_interval(I, Kt) for I in (drho_I, step_rho, step_x, D_I)]
+    ins = [x_aff, rho_aff] + [from_interval(box_I, Kt) for box_I in (drho_I, step_rho, step_x, D_I)]
     out = eval_jaxpr_affine(P.Phi_jaxpr.jaxpr, P.Phi_jaxpr.consts, *ins)[0]
     pc = out.c
     H_step = out.h[:, :K]
