@@ -12,30 +12,18 @@ leaves the enclosure; 2 for bad input (nothing written). Method and format: docs
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 
-from etverify.cli._main import add_problem_arguments, add_region_arguments, problem_from_args
+from etverify.cli._main import (
+    add_problem_arguments,
+    add_region_arguments,
+    positive_float,
+    problem_from_args,
+)
 from etverify.cli._progress import progress_printer
+from etverify.cli._timing_map import _count
 from etverify.errors import InputError
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 65536:
-        raise argparse.ArgumentTypeError(
-            f"simulate: expected an integer in [0, 65536] (got {text!r})")
-    return value
-
-
-def _positive(name: str):
-    from etverify.cli._main import positive_float
-
-    return positive_float(name)
 
 
 def register(subparsers):
@@ -56,7 +44,7 @@ def register(subparsers):
     add_region_arguments(p, example="4.5,-1.5:5.5,-0.5",
                          horizon_help="the enclosure covers t in [0, horizon] (default 10 s)")
     add_trigger_arguments(p)
-    p.add_argument("--budget", type=_positive("budget"), default=600.0, metavar="S",
+    p.add_argument("--budget", type=positive_float("budget"), default=600.0, metavar="S",
                    help="wall-time budget in seconds (default 600); when it is spent before "
                    "the excursion enclosure closes, the ultimate bound reported is the "
                    "paper's r1 (method lyapunov)")
@@ -65,13 +53,13 @@ def register(subparsers):
                    "enclosure covers (default: phase_lo : phase_hi + horizon, every exit of "
                    "the region up to the horizon); a narrower range is cheaper and covers "
                    "only those exits")
-    p.add_argument("--cell", type=_positive("cell"), default=None, metavar="W",
+    p.add_argument("--cell", type=positive_float("cell"), default=None, metavar="W",
                    help="width of the tracking-error cells of the ultimate bound (default "
                    "r/16): smaller is tighter and slower")
-    p.add_argument("--dtheta", type=_positive("dtheta"), default=0.01, metavar="S",
+    p.add_argument("--dtheta", type=positive_float("dtheta"), default=0.01, metavar="S",
                    help="reference-time cells of the ultimate bound in seconds (default "
                    "0.01)")
-    p.add_argument("--step", type=_positive("step"), default=5e-4, metavar="H",
+    p.add_argument("--step", type=positive_float("step"), default=5e-4, metavar="H",
                    help="step of the set-valued integration in seconds (default 5e-4)")
     p.add_argument("--simulate", type=_count, default=256, metavar="K",
                    help="trajectories simulated for the figure and checked against the "
