@@ -297,7 +297,9 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     if policy == "constant" and L0_cap is None:
         raise ValueError("the constant L policy needs L0_cap")
 
-    bl, bh, modes = _refined_switches(reference, theta_lo, theta_hi + t_max)
+    # the modes over every reference time a chain can reach (events x t_max past theta_hi)
+    bl, bh, modes = _refined_switches(reference, theta_lo,
+                                      theta_hi + (int(events) + 1) * float(t_max))
     table = _padded_table(bl, bh, modes)
     edges = _phase_edges(theta_lo, theta_hi, dtheta, bl, bh)
     J = len(edges) - 1
@@ -390,7 +392,9 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
         vmax.append(np.asarray(vel(jnp.asarray(z_lo), jnp.asarray(z_hi),
                                    jnp.asarray(mode_of_cell[b_jj[sl]]))))
     vmax = np.concatenate(vmax) if vmax else np.zeros(0)
-    leave = vmax >= 0
+    # a cell around a located switch has two modes: the filter (one mode) does not apply
+    narrow = (edges[1:] - edges[:-1]) < 1e-6
+    leave = (vmax >= 0) | narrow[b_jj]
     say(f"  branch B (no event at the exit): {int(leave.sum())} of {len(vmax)} "
         f"(piece, offset) combinations can leave the ball")
     b_ii, b_jj, a_lo, a_hi = b_ii[leave], b_jj[leave], a_lo[leave], a_hi[leave]
@@ -439,8 +443,9 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
         else:
             sup_ev = max(sup_ev, float(np.max(out.sup_norm)))
         longest = max(longest, float(np.max(out.duration)))
-        v = out.valid & (out.ph_lo <= theta_hi)  # later events: past the times covered
-        idx = np.nonzero(v)
+        # every child is followed, also past theta_hi: an excursion that starts at an exit in
+        # [theta_lo, theta_hi] is enclosed to its end
+        idx = np.nonzero(out.valid)
         kids = len(idx[0])
         if kids:
             largest_event = max(largest_event, float(np.max(out.s_hi[idx])))
