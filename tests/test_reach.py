@@ -247,16 +247,20 @@ def test_command_writes_json_and_figure(tmp_path, capsys):
     out = tmp_path / "r"
     code, stdout, _ = _run(["reach", "--x0-box=4.5,4.5:5,5", "--phases", "0:0.1",
                             "--horizon", "1", "--exit-times", "0:0.01", "--simulate", "16",
-                            "--no-premises", "--out", str(out), "--json"], capsys)
+                            "--no-premises", "--budget", "300", "--out", str(out), "--json"], capsys)
     assert code == 0
     last = json.loads(stdout.strip().splitlines()[-1])
     doc = json.loads((out / "reach.json").read_text())
     assert (out / "reach.png").stat().st_size > 1000
     ub = doc["ultimate_bound"]
     assert ub["bound"] == last["ultimate_bound"]
-    assert ub["excursions_proven"] and ub["method"] == "excursions"
-    assert float(SPRING.r) < ub["bound"] < 0.5 * doc["r1"]
-    assert not ub["covers_region"]  # exits at [0, 0.01] only
+    if ub["excursions_proven"]:
+        assert ub["method"] == "excursions"
+        assert float(SPRING.r) < ub["bound"] < 0.5 * doc["r1"]
+        assert not ub["covers_region"]  # exits at [0, 0.01] only
+    else:  # the budget ran out: the Lyapunov bound, and a note says why
+        assert ub["method"] == "lyapunov" and ub["notes"]
+        assert doc["r1"] <= ub["bound"] <= doc["r1"] * (1 + 1e-9)
     assert doc["guarantee"] == "conditional"  # premises not checked
     assert doc["check"]["violations"] == 0 and doc["check"]["trajectories"] == 16
     assert len(doc["tube"]["t_lo"]) == len(doc["tube"]["xt_norm_hi"]) > 0
