@@ -133,8 +133,15 @@ def test_segment_enclosure_against_scipy(ref_name):
     from etverify.certify._event_set import _reference_cells, _reference_rate_bound
     from etverify.reach._segment import SegmentConfig, segment_kernel
     from etverify.reach._ultimate import (
-        CHUNK, _L_lower_at_r, _L_upper, _padded, _padded_table, _reference_affine,
-        _refined_switches, _sphere_arcs)
+        CHUNK,
+        _L_lower_at_r,
+        _L_upper,
+        _padded,
+        _padded_table,
+        _reference_affine,
+        _refined_switches,
+        _sphere_arcs,
+    )
 
     problem, ref = SPRING, SPRING.reference(ref_name)
     r, n, m = float(SPRING.r), 2, 1
