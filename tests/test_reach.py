@@ -254,7 +254,8 @@ def test_command_writes_json_and_figure(tmp_path, capsys):
     out = tmp_path / "r"
     code, stdout, _ = _run(["reach", "--x0-box=4.5,4.5:5,5", "--phases", "0:0.1",
                             "--horizon", "1", "--exit-times", "0:0.01", "--simulate", "16",
-                            "--no-premises", "--budget", "300", "--out", str(out), "--json"], capsys)
+                            "--no-premises", "--budget", "300", "--out", str(out),
+                            "--json"], capsys)
     assert code == 0
     last = json.loads(stdout.strip().splitlines()[-1])
     doc = json.loads((out / "reach.json").read_text())
