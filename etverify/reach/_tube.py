@@ -121,8 +121,10 @@ def reach_tube(problem, reference, region: Region, *, trigger="static",
         raise InputError("budget", "a number of seconds > 0", budget_s)
 
     say("reach tube: initial set")
+    from etverify.certify._search import initial_set_bounds  # certify's step 1, shared
+
     rate = _reference_rate_bound(problem, reference)
-    V0 = initial_V_sup(problem, reference, region, rate)
+    V0, _ = initial_set_bounds(problem, reference, region, rate)
     t_lo, t_hi = window_edges(horizon, WINDOW)
     say(f"reach tube: Lyapunov bound over {len(t_lo)} windows")
     V_win, t_entry = _comparison_bound(problem, V0, t_lo)
@@ -216,32 +218,6 @@ def _with_cells(problem, reference, region: Region, policy: str, lyap: Tube, rat
         return lyap._replace(cells=done, complete=False)
     return Tube(lyap.t_lo, lyap.t_hi, xt_lo, xt_hi, norm_hi, e_lo, e_hi, float(t_entry),
                 cells=total, complete=True)
-
-
-def initial_V_sup(problem, reference, region: Region, rate, per_axis: int | None = None,
-                  phase_cells: int = 64) -> float:
-    """A certified upper bound of ``V(xt(0)) = V(x(0) - xd(phi))`` over the region: natural
-    inclusions of ``V`` over a grid of ``x(0)`` boxes minus the reference's cone boxes of
-    the phase cells (``xd`` part)."""
-    from etverify.certify._event_set import _cell_edges, _grid_boxes
-
-    n = problem.n
-    per_axis = per_axis or max(2, int(round(4096 ** (1.0 / n))))
-    counts = [per_axis if region.x0_hi[j] > region.x0_lo[j] else 1 for j in range(n)]
-    xlo, xhi = _grid_boxes(region.x0_lo, region.x0_hi, counts)
-    edges = _cell_edges(region.phase_lo, region.phase_hi, phase_cells)
-    rlo, rhi = _reference_cells(reference, n, rate, jnp.asarray(edges[:-1]),
-                                jnp.asarray(edges[1:]))
-    V_I = natural_inclusion(problem.lyapunov.V)
-
-    @jax.jit
-    def sup(xlo, xhi, dlo, dhi):
-        def one(a, b):
-            return jnp.max(jax.vmap(lambda c, d: V_I(Interval(a, b) - Interval(c, d)).upper)(
-                dlo, dhi))
-        return jnp.max(jax.vmap(one)(xlo, xhi))
-
-    return float(sup(jnp.asarray(xlo), jnp.asarray(xhi), rlo[:, :n], rhi[:, :n]))
 
 
 def window_edges(horizon: float, width: float) -> tuple[np.ndarray, np.ndarray]:
