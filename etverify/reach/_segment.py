@@ -16,10 +16,12 @@ certify's coordinates ``z = [xt; xd; w]``; each step of length ``h``:
    large, correlated parts of ``xi_j`` and ``xi`` cancel) plus ``[0, h] xi'(Z)``, ``L^T |e|``
    with ``L`` in ``[L_lo, L_hi]``, against ``sigma alpha3(s) / beta(s)`` over the norm range.
 
-A step where the trigger may hold (with ``||xt|| >= r``) may hold an event: its box ``Z`` is
-recorded as event states (grouped by ``group`` steps). The segment ends when, at a step's
-end, the trigger holds for the whole set (then every trajectory outside the ball has fired,
-and one inside the ball is in the ball) or the whole set is inside the ball.
+A step where the trigger may hold (with ``||xt|| >= r``) may hold an event. A stretch of such
+steps, cut into children of ``window`` steps (the last of ``children`` takes the rest), gives
+the event states of a child: ``y(t_a + s) = y(t_a) + s F(y(t_a)) + s^2/2 y''`` for ``s`` in
+the stretch, with a fresh noise symbol for ``s``. The segment ends when, at a step's start,
+the trigger holds for the whole set (then every trajectory outside the ball has fired, and
+one inside the ball is in the ball) or the whole set is inside the ball.
 
 ``slack``: a segment that starts where the last event was earlier (an exit from the r-ball
 without an event, :mod:`etverify.reach._ultimate`) has ``e = e_x + (xi_x - xi)`` with
