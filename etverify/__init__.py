@@ -6,8 +6,8 @@ The pipeline, one subpackage per stage: problem definition (``problem``) -> the 
 
 One entry point per job, each importable from here: :func:`simulate`, :func:`bounds_report`,
 :func:`run_sweep` and :func:`verify`, :func:`certify` (and the dynamic and PETC rules'
-certificates in :mod:`etverify.certify`), :func:`falsify`, :func:`timing_map`
-(docs/api.md).
+certificates in :mod:`etverify.certify`), :func:`falsify`, :func:`timing_map`,
+:func:`reach_set` (docs/api.md).
 
 Importing etverify runs nothing in JAX: call :func:`configure` first (float64, one CPU device
 per core, optionally the persistent compilation cache), as the command line does.
@@ -40,6 +40,8 @@ from .problem import ordered_sum as ordered_sum
 from .problem import quadratic_lyapunov as quadratic_lyapunov
 from .problem import small_matvec as small_matvec
 from .problem import solve_lyapunov as solve_lyapunov
+from .reach import ReachResult as ReachResult
+from .reach import reach_set as reach_set
 from .sweep import SweepConfig as SweepConfig
 from .sweep import SweepResult as SweepResult
 from .sweep import load_config as load_config
@@ -74,9 +76,11 @@ __all__ = [
     "quadratic_lyapunov",
     "Reference",
     "ReferenceSet",
+    "ReachResult",
     "Region",
     "require_x64",
     "Rollout",
+    "reach_set",
     "run_sweep",
     "simulate",
     "small_matvec",

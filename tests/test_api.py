@@ -15,7 +15,7 @@ import etverify
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "etverify"
 JOBS = ("simulate", "bounds_report", "run_sweep", "verify", "certify", "certificate",
-        "falsify", "timing_map")
+        "falsify", "timing_map", "reach_set")
 
 
 def _python_blocks(path: Path) -> list[str]:
@@ -30,7 +30,7 @@ def test_every_job_is_a_public_top_level_callable():
     assert etverify.falsify.falsify.__name__ == "falsify"
     assert set(etverify.__all__) == {n for n in dir(etverify) if not n.startswith("_")} - {
         "bounds", "cli", "engine", "errors", "fileio", "figures", "loop", "problem", "sweep",
-        "timing", "verdicts", "statistics", "testing", "reproduce"}
+        "timing", "verdicts", "statistics", "testing", "reproduce", "reach"}
 
 
 def test_the_cli_imports_public_names_only():

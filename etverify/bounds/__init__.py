@@ -10,7 +10,12 @@ reference at its own times (:func:`reference_rates`, :func:`reference_state_cell
 
 from . import _rules_arith, _rules_logic  # noqa: F401  (register the interval rules)
 from . import interval as interval
+from ._affine import Affine as Affine
+from ._affine import from_box as affine_from_box
+from ._affine import from_interval as affine_from_interval
+from ._affine_rules import AFFINE_RULES as AFFINE_RULES
 from ._affine_rules import affine_inclusion as affine_inclusion
+from ._affine_rules import eval_jaxpr_affine as eval_jaxpr_affine
 from ._bnb import CHUNK as CHUNK
 from ._bnb import REFERENCE_SETS as REFERENCE_SETS
 from ._bnb import BnBResult as BnBResult
@@ -23,6 +28,7 @@ from ._constants import initial_radius as initial_radius
 from ._interpreter import EXPECTED_FAILURES as EXPECTED_FAILURES
 from ._interpreter import INCLUSION_RULES as INCLUSION_RULES
 from ._interpreter import UnsupportedPrimitiveError as UnsupportedPrimitiveError
+from ._interpreter import eval_closed_jaxpr_interval as eval_closed_jaxpr_interval
 from ._interpreter import natural_inclusion as natural_inclusion
 from ._interpreter import register as register
 from ._interval_ops import Interval as Interval
@@ -42,6 +48,7 @@ from ._ltable import certified_lipschitz_table as certified_lipschitz_table
 from ._reference import mode_hull as mode_hull
 from ._reference import reference_rates as reference_rates
 from ._reference import reference_state_cells as reference_state_cells
+from ._reference import sampled_modes as sampled_modes
 from ._reference import switch_brackets as switch_brackets
 from ._reference import switches_in as switches_in
 from ._refset import ReferenceSet as ReferenceSet
@@ -59,6 +66,13 @@ from ._theorems import theorem2_T as theorem2_T
 from ._theorems import theorem3_T as theorem3_T
 
 __all__ = [
+    "Affine",
+    "affine_from_box",
+    "affine_from_interval",
+    "AFFINE_RULES",
+    "eval_jaxpr_affine",
+    "eval_closed_jaxpr_interval",
+    "sampled_modes",
     "affine_inclusion",
     "BnBResult",
     "Bound",

@@ -37,15 +37,21 @@ from ._rules import sweep_fields as sweep_fields
 from ._search import EventStates as EventStates
 from ._search import box_params as box_params
 from ._search import certify as certify
+from ._search import default_per_axis as default_per_axis
+from ._search import event_set_data as event_set_data
 from ._search import event_state_filter as event_state_filter
 from ._search import event_states as event_states
 from ._search import first_cover as first_cover
+from ._search import grid_boxes as grid_boxes
 from ._search import initial_set_bounds as initial_set_bounds
 from ._search import point_bounds as point_bounds
 
 _callable_module(__name__, certify)  # etverify.certify(...) runs certify
 
 __all__ = [
+    "default_per_axis",
+    "event_set_data",
+    "grid_boxes",
     "box_bound_kernel",
     "box_params",
     "BoxParams",

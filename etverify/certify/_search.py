@@ -83,7 +83,7 @@ def _cell_edges(lo: float, hi: float, cells: int) -> np.ndarray:
     return np.array([lo, lo]) if hi == lo else np.linspace(lo, hi, cells + 1)
 
 
-def _grid_boxes(lo: np.ndarray, hi: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray]:
+def grid_boxes(lo: np.ndarray, hi: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray]:
     """The boxes of a regular grid over ``[lo, hi]`` with ``counts[j]`` cells along axis ``j``."""
     edges = [np.linspace(a, b, k + 1) for a, b, k in zip(lo, hi, counts)]
     idx = np.stack(np.meshgrid(*[np.arange(k) for k in counts], indexing="ij"), -1)
@@ -98,7 +98,7 @@ def _event_domain(problem, reference, V_bar: float, per_axis: int):
     ``||xt|| <= alpha1^{-1}(V_bar)``); boxes that provably miss it are dropped."""
     n = problem.n
     rho = _sublevel_radius(problem, V_bar)
-    lo, hi = _grid_boxes(-rho * np.ones(n), rho * np.ones(n), [per_axis] * n)
+    lo, hi = grid_boxes(-rho * np.ones(n), rho * np.ones(n), [per_axis] * n)
     keep = _keep_fn(problem, reference, V_bar)(lo, hi)
     return lo[keep], hi[keep], rho
 
@@ -208,7 +208,7 @@ def _checked(problem, reference, region: Region, policy: str):
     return reference, region.validated(problem.n)
 
 
-def _event_set_data(problem, reference, region: Region):
+def event_set_data(problem, reference, region: Region):
     """``(kernels, mode hull, reference rate bound M, V_bar, R0_max, L0_cap)`` of step 1 for
     a validated region: the modes over ``[phi_lo, phi_hi + horizon]``, the sublevel bound and
     the largest ``||xt(t_0)||`` (:func:`initial_set_bounds`), ``L_0 <= L([r, R0_max])``."""
@@ -237,7 +237,7 @@ def _switches(reference, region: Region):
 
 def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
                 L_floor=None, switches=None) -> BoxParams:
-    """Step 2's runtime data from step 1's (:func:`_event_set_data`): the threshold table up
+    """Step 2's runtime data from step 1's (:func:`event_set_data`): the threshold table up
     to ``4 rho`` (``rho``: :func:`_sublevel_radius`), PETC's ``ceiling`` and ``L_floor``."""
     return BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
                      threshold_table(problem, 4.0 * rho), ceiling, L_floor, switches)
@@ -265,7 +265,7 @@ def event_states(problem, reference, region: Region) -> EventStates:
     """The :class:`EventStates` of ``region`` as :func:`certify` computes them (the region
     validated, (A3) and the Lyapunov data checked first: :class:`InputError`)."""
     reference, region = _checked(problem, reference, region, "adaptive")
-    _, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
+    _, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
     return EventStates(mode_I, rate, V_bar, R0_max, L0_cap, _sublevel_radius(problem, V_bar),
                        region.phase_lo, region.phase_hi + region.horizon,
                        _switches(reference, region))
@@ -302,7 +302,7 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     theta = np.asarray(theta, np.float64).reshape(-1)
     if len(theta) != len(xt):
         raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
-    kernels, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
+    kernels, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
     rho = _sublevel_radius(problem, V_bar)
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
@@ -367,7 +367,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n = problem.n
-    kernels, mode_I, rate, V_bar, R0_max, L0_cap = _event_set_data(problem, reference, region)
+    kernels, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
     # the premises over the same W as the event states: the reference at its own times
@@ -535,7 +535,7 @@ def initial_set_bounds(problem, reference, region: Region, rate: np.ndarray,
     n = problem.n
     per_axis = per_axis or max(2, int(round(4096 ** (1.0 / n))))
     counts = [per_axis if region.x0_hi[j] > region.x0_lo[j] else 1 for j in range(n)]
-    xlo, xhi = _grid_boxes(region.x0_lo, region.x0_hi, counts)
+    xlo, xhi = grid_boxes(region.x0_lo, region.x0_hi, counts)
     edges = _cell_edges(region.phase_lo, region.phase_hi, phase_cells)
     rlo, rhi = reference_state_cells(reference, n, rate, jnp.asarray(edges[:-1]),
                                 jnp.asarray(edges[1:]))

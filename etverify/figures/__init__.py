@@ -32,6 +32,8 @@ from ._sweep_plots import plot_periodic_vs_event as plot_periodic_vs_event
 from ._sweep_plots import plot_T_vs_min_gap as plot_T_vs_min_gap
 from ._sweep_plots import plot_trigger_comparison as plot_trigger_comparison
 from ._sweep_plots import plot_update_rates as plot_update_rates
+from ._reach import reach_figure as reach_figure
+from ._reach import reach_folder_figure as reach_folder_figure
 from ._timing_map import timing_map_figure as timing_map_figure
 
 __all__ = [
@@ -62,6 +64,8 @@ __all__ = [
     "sweep_figures",
     "SWEEP_STEMS",
     "timing_map_figure",
+    "reach_figure",
+    "reach_folder_figure",
     "trace_from_rollout",
     "traced_config",
     "TrackingTrace",
