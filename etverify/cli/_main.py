@@ -7,6 +7,7 @@ import importlib
 import sys
 
 from etverify._config import configure
+from etverify._fileio import EXIT_WRITE_FAILED, WriteFailed
 from etverify.errors import InputError
 
 # Subcommand modules, each with ``register(subparsers)`` that sets ``func`` on its parser.
@@ -53,6 +54,9 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"etverify {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except WriteFailed as exc:  # a full disk, no write permission: what was saved is kept
+        print(f"etverify {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_WRITE_FAILED
     except KeyboardInterrupt:
         print(f"etverify {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -8,13 +8,19 @@ L(R) claim, the proofs' constants) and exits 0 when nothing is FALSIFIED, 1 when
 
 from __future__ import annotations
 
+import os
 import sys
+import threading
+import time
 
 from etverify._config import configure
 from etverify.errors import InputError
+from etverify.sweep._cluster import EXIT_PEER_LOST, PEER_TIMEOUT_S, PeerLost
+from etverify.sweep._pipeline import BACKGROUND_PREFIX
 from etverify.sweep._trigger import OWNER, add_trigger_arguments, parse_rules, trigger_spec
 
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
+EXIT_INTERRUPTED = 130  # Ctrl-C (SIGINT): stopped at once, the saved chunks kept
 
 
 def compile_cache_dir() -> str | None:
@@ -81,6 +87,10 @@ def register(subparsers):
                        help="address of process 0's coordination service")
         g.add_argument("--num-processes", type=int, default=None, help="processes in all")
         g.add_argument("--process-id", type=int, default=None, help="this process, 0..N-1")
+        g.add_argument("--peer-timeout", type=float, default=PEER_TIMEOUT_S, metavar="SECONDS",
+                       help="a process that does not join, or whose heartbeat stops, for this "
+                       f"long is lost: the others stop with exit {EXIT_PEER_LOST}, keeping "
+                       f"their chunks (default {PEER_TIMEOUT_S:g})")
         p.add_argument("--json", action="store_true",
                        help="print the summary as one JSON line (last line of stdout)")
         p.set_defaults(func=run_verify if name == "verify" else run_sweep_cmd)
@@ -121,12 +131,22 @@ def _run(args, with_bounds: bool) -> int:
     cfg = load_config(args.config, _overrides(args))  # (reads TOML: no JAX yet)
     from etverify._fileio import output_folder
 
-    output_folder(cfg.out, "sweep.out")  # a folder that cannot be made: before any work
+    from pathlib import Path
+
+    # a folder (and its chunks/) that cannot be made or written: before any work
+    output_folder(cfg.out, "sweep.out")
+    output_folder(Path(cfg.out) / "chunks", "sweep.out")
     # jax.distributed must be joined before any JAX computation (loading the problem runs some)
     cluster = None
     if (args.distributed or args.coordinator is not None or args.num_processes is not None
             or args.process_id is not None):
-        cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id)
+        try:
+            cluster = connect_cluster(args.coordinator, args.num_processes, args.process_id,
+                                      folder=Path(cfg.out) / "chunks" / "cluster",
+                                      peer_timeout_s=args.peer_timeout)
+        except PeerLost as exc:
+            print(f"etverify {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_PEER_LOST
     problem, reference = resolve_problem(cfg)  # every input error before anything is written
     cfg = with_default_reference(cfg, problem)
     compile_cache_dir()
@@ -150,15 +170,23 @@ def _run(args, with_bounds: bool) -> int:
 
             return compute_bounds(problem, reference, R, reference_set=cfg.reference_set,
                                   rtol=cfg.bounds_rtol, **w)
+    stop = threading.Event()
     try:
         # the problem loaded above (a user's file is not executed, nor checked, a second time)
-        result = run_sweep(cfg, problem=problem, reference=reference, quiet=args.quiet,
-                           max_chunks=args.max_chunks, bounds=bounds,
-                           cluster=cluster)
+        result = _interruptible(stop, lambda: run_sweep(
+            cfg, problem=problem, reference=reference, quiet=args.quiet,
+            max_chunks=args.max_chunks, bounds=bounds, cluster=cluster, stop=stop))
     except ChunkLimitReached:
         print(f"etverify {args.command}: stopped after {args.max_chunks} new chunks; re-run "
               f"the same command to resume", file=sys.stderr)
         return EXIT_INCOMPLETE
+    except PeerLost as exc:
+        _leave(f"etverify {args.command}: error: {exc}", EXIT_PEER_LOST)
+        return EXIT_PEER_LOST
+    except KeyboardInterrupt:
+        _leave(f"etverify {args.command}: interrupted; the saved chunks are kept: re-run the "
+               "same command to resume", EXIT_INTERRUPTED)
+        return EXIT_INTERRUPTED
     s = result.summary
     if not result.complete:  # a worker of a multi-process sweep: process 0 has the verdicts
         print(json.dumps(s) if args.json else
@@ -175,6 +203,52 @@ def _run(args, with_bounds: bool) -> int:
         statuses += [v["status"] for v in (s.get("verdicts_bounds") or {}).values()]
         return 1 if FALSIFIED in statuses else 0
     return 0
+
+
+def _interruptible(stop: threading.Event, work):
+    """``work()`` in a thread while this (the main) thread waits: a Ctrl-C is handled at once
+    (Python runs signal handlers in the main thread only, after the C call it is in returns,
+    and a chunk's engine call can run for seconds); it sets ``stop`` and raises
+    KeyboardInterrupt here."""
+    box = {}
+
+    def run():
+        try:
+            box["value"] = work()
+        except BaseException as exc:  # handed to the main thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=run, name=f"{BACKGROUND_PREFIX}main", daemon=True)
+    thread.start()
+    try:
+        while thread.is_alive():
+            thread.join(0.1)
+    except KeyboardInterrupt:
+        stop.set()
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def _leave(line: str, status: int) -> None:
+    """Print ``line``; if stages of the sweep are still running (the bound module cannot stop
+    in the middle, an engine call ends its chunk first), wait a moment, then end the process
+    with ``status`` without waiting for them: every file is written atomically and the chunks
+    saved so far are what a rerun resumes from."""
+    print(line, file=sys.stderr)
+    deadline = time.monotonic() + 0.5
+    while _busy() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if _busy():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+
+
+def _busy() -> bool:
+    return any(t.is_alive() and t.name.startswith(BACKGROUND_PREFIX)
+               for t in threading.enumerate())
 
 
 def _brief(s: dict, out) -> str:

@@ -44,9 +44,9 @@ from __future__ import annotations
 import os
 import resource
 import sys
+import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,6 +79,8 @@ from etverify.sweep._stages import (
 
 __all__ = ["SweepResult", "run_sweep"]
 
+BACKGROUND_PREFIX = "etverify-sweep-"  # the names of the stage threads beside the batch
+
 
 @dataclass(frozen=True)
 class SweepResult:
@@ -91,7 +93,8 @@ class SweepResult:
 def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = True,
               max_chunks: int | None = None, bounds: Callable | None = None,
               stream=None, problem_tag: str = "", localize_iterations: int = 12,
-              overlap: bool | None = None, cluster: Cluster | None = None) -> SweepResult:
+              overlap: bool | None = None, cluster: Cluster | None = None,
+              stop: threading.Event | None = None) -> SweepResult:
     """Run (or resume) a sweep and write its output folder.
 
     **Arguments:** ``cfg``; ``problem`` / ``reference``: objects to use instead of the names in
@@ -105,7 +108,13 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     ``overlap``: run the bound module and the sample baselines beside the batch (default: yes
     unless ``max_chunks`` is set or ``ETVERIFY_SWEEP_OVERLAP=0``; the results are the same);
     ``cluster``: this process's :class:`Cluster` (:func:`connect_cluster`) in a multi-process
-    sweep.
+    sweep; ``stop``: an event that, once set (e.g. by a Ctrl-C handler), makes every stage
+    raise :class:`SweepStopped` at its next chunk (what is saved stays: a rerun resumes).
+
+    A lost peer of a multi-process sweep raises :class:`PeerLost`; a file that cannot be
+    written, :class:`~etverify._fileio.WriteFailed`. Either way, and on any other error, the
+    stages beside the batch are told to stop and are not waited for (they are daemon threads
+    whose files are atomic), and the saved chunks are kept.
 
     **Returns:** a :class:`SweepResult` (the summary also lies in ``OUT/summary.json``). In a
     multi-process sweep, processes other than 0 return ``complete=False`` and a summary of
@@ -122,8 +131,9 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     if distributed and max_chunks is not None:
         raise InputError("max-chunks", "no chunk limit in a multi-process sweep", max_chunks)
     session = cluster.session(inp.chunk_dir / "cluster") if distributed else None
-    open_chunks(inp, progress, session)
-    runner = Runner(inp.chunk_dir, cfg.chunk, progress, max_chunks, session=session)
+    manifest = open_chunks(inp, progress, session)
+    runner = Runner(inp.chunk_dir, cfg.chunk, progress, max_chunks, session=session,
+                    manifest=manifest, stop=stop if stop is not None else threading.Event())
     if session is not None and session.cluster.process_id != 0:
         return _worker(inp, runner, session)
 
@@ -163,6 +173,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     write_outputs(inp.out, table, summary, main, baselines.constant, Tt, comparison)
     if session is not None:
         session.barrier("done")
+        session.close()
     return SweepResult(summary, table, True, inp.out)
 
 
@@ -175,6 +186,7 @@ def _worker(inp: SweepInputs, runner: Runner, session: Session) -> SweepResult:
                "chunks_computed": runner.new_chunks, "wall_time_s": time.perf_counter() - t0,
                "jax_distributed": session.cluster.jax_distributed}
     session.barrier("done")  # process 0 has written the outputs
+    session.close()
     return SweepResult(summary, {}, False, inp.out)
 
 
@@ -208,7 +220,7 @@ def _overlapped(inp, runner, session, progress, timings: Timings):
             timings.timed("theorem_T", theorem_T_stage, inp, inp.R_start)
         return bounds_out, table
 
-    def baseline_thread(bound_f: Future):
+    def baseline_thread(bound_f: _Background):
         const = None if session is not None else timings.timed("constant_L", constant_L, inp,
                                                                runner)
         pb = timings.timed("periodic", periodic, inp, runner, progress)
@@ -216,21 +228,58 @@ def _overlapped(inp, runner, session, progress, timings: Timings):
                                    lambda: bound_f.result()[1])  # waits for the table
         return Baselines(const, cert, note, pb)
 
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="etverify-sweep") as pool:
-        bound_f = pool.submit(bound_thread)
-        base_f = pool.submit(baseline_thread, bound_f)
+    bound_f = _Background("bounds", bound_thread)
+    base_f = _Background("baselines", baseline_thread, bound_f)
+    try:
         runner.poll = lambda: _raise_failed(bound_f, base_f)
         main = timings.timed("main", main_batch, inp, runner, session, progress)
         runner.poll = None
         bounds_out, _ = bound_f.result()
         baselines = base_f.result()
+    except BaseException:
+        runner.stop.set()  # the baselines stop at their next chunk; nobody waits for them
+        raise
     if session is not None:  # read back the constant-L chunks of every process
         baselines = baselines._replace(
             constant=timings.timed("constant_L", constant_L, inp, runner))
     return main, baselines, bounds_out
 
 
-def _raise_failed(*futures: Future) -> None:
+class _Background:
+    """``fn(*args)`` in a daemon thread named ``etverify-sweep-<name>``; :meth:`result` waits
+    for it and re-raises its error. A daemon, so that a sweep that fails or is interrupted
+    does not wait for a stage that cannot stop at once (the bound module); its files are
+    written atomically, so abandoning it leaves nothing half-written."""
+
+    def __init__(self, name: str, fn, *args):
+        self._finished = threading.Event()
+        self._value = self._error = None
+        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True,
+                                        name=f"{BACKGROUND_PREFIX}{name}")
+        self._thread.start()
+
+    def _run(self, fn, args):
+        try:
+            self._value = fn(*args)
+        except BaseException as exc:  # handed to the waiting thread
+            self._error = exc
+        finally:
+            self._finished.set()
+
+    def done(self) -> bool:
+        return self._finished.is_set()
+
+    def exception(self) -> BaseException | None:
+        return self._error if self.done() else None
+
+    def result(self):
+        self._finished.wait()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
+def _raise_failed(*futures: _Background) -> None:
     """Re-raise, in the caller's thread, the error of any background stage that failed (so
     that e.g. a bad input to verify's bound stage stops the batch at its next chunk)."""
     for f in futures:

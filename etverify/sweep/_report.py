@@ -17,6 +17,7 @@ from etverify._fileio import (
     atomic_write_json,
     atomic_write_lines,
     atomic_write_text,
+    remove_file,
 )
 from etverify.statistics import finite_stats, reduced_rates
 from etverify.sweep._runner import HIST_EDGES, npz_bytes
@@ -233,11 +234,24 @@ def _csv_lines(table: dict):
         yield ",".join(_csv_cell(a, a[i]) for a in arrays) + "\n"
 
 
+# The final files of a sweep folder; summary.json is written last (the commit marker: the
+# others belong to the run whose summary.json is there) and deleted first.
+FINAL_FILES = ("summary.json", "trajectories.npz", "trajectories.csv", "inter_event.npz",
+               "report.md", "figures/trigger_comparison.png")
+
+
+def remove_finals(out: Path) -> None:
+    """Delete the final files of an earlier run in ``out`` (summary.json first), so that a run
+    killed before its end leaves no final file of another run beside its own."""
+    for name in FINAL_FILES:
+        remove_file(Path(out) / name)
+
+
 def write_outputs(out: Path, table: dict, summary: dict, main: dict, const: dict | None,
                   Tt: TheoremT, comparison: dict | None = None) -> None:
     """Every output file of the folder ``out``, each written atomically (with a comparison
     of rules also ``figures/trigger_comparison.png`` and its histograms in
-    ``inter_event.npz``)."""
+    ``inter_event.npz``); ``summary.json`` last, once every other file is complete."""
     atomic_write_bytes(out / "trajectories.npz", npz_bytes(table))
     atomic_write_lines(out / "trajectories.csv", _csv_lines(table))
     hist = {"edges": HIST_EDGES, "counts": main["hist"],
@@ -256,8 +270,8 @@ def write_outputs(out: Path, table: dict, summary: dict, main: dict, const: dict
             HIST_EDGES, {labels[r]: res["hist"] for r, res in comparison.items()},
             {labels[r]: res["n_events"] for r, res in comparison.items()})
         save_figure(fig, out / "figures", "trigger_comparison", formats=("png",))
-    atomic_write_json(out / "summary.json", summary)
     atomic_write_text(out / "report.md", report_markdown(summary))
+    atomic_write_json(out / "summary.json", summary)  # the commit marker
 
 
 def _fmt(x, spec=".4g"):

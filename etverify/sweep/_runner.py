@@ -11,17 +11,19 @@ import hashlib
 import io
 import json
 import sys
+import threading
 import time
 import warnings
 import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from etverify._fileio import atomic_write_bytes
 from etverify.sweep._cluster import Session
+from etverify.sweep._manifest import Manifest
 
 # Histogram of inter-event times: log-spaced edges from 1e-10 s to 100 s (gaps outside land in
 # the first / last bin).
@@ -66,6 +68,13 @@ class Progress:
             self.stream.write(text + "\n")
             self.stream.flush()
 
+    def say(self, text: str):
+        """A line that is always written (the bar, if shown, ends first): what the user must
+        know whatever ``--quiet`` says (a folder started over, chunks computed again)."""
+        self.done()
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
     def done(self):
         if self.enabled and self._shown:
             self.stream.write("\n")
@@ -80,13 +89,21 @@ class ChunkLimitReached(Exception):
     """Raised when ``max_chunks`` new chunks have been computed (a sweep stopped on purpose)."""
 
 
+class SweepStopped(Exception):
+    """Raised in a stage's thread at its next chunk once the sweep was told to stop (another
+    stage failed, the user interrupted it, a peer process was lost)."""
+
+
 @dataclass
 class Runner:
     """Runs stages chunk by chunk, saving each chunk under ``chunk_dir`` (resume state).
 
     ``show``: the stages that draw the progress bar (None: all); ``poll``: called after each
     chunk (raises to stop the batch); ``session``: in a multi-process sweep, the
-    :class:`~etverify.sweep._cluster.Session` from which :meth:`share` claims chunks."""
+    :class:`~etverify.sweep._cluster.Session` from which :meth:`share` claims chunks;
+    ``manifest``: the records a saved chunk is checked against (None: its arrays only);
+    ``stop``: once set, every stage raises :class:`SweepStopped` at its next chunk;
+    ``rejected``: per stage, the saved chunks that failed their check (reported once)."""
 
     chunk_dir: Path
     chunk: int
@@ -96,23 +113,52 @@ class Runner:
     show: set | None = None
     poll: Callable | None = None
     session: Session | None = None
+    manifest: Manifest | None = None
+    stop: threading.Event = field(default_factory=threading.Event)
+    rejected: dict = field(default_factory=dict)
 
     def _bounds(self, N, c):
         return c * self.chunk, min(N, (c + 1) * self.chunk)
 
-    def _compute(self, path, problem, reference, config, x0s, phases, lo, hi) -> dict:
+    def _compute(self, stage, c, path, problem, reference, config, x0s, phases, lo,
+                 hi) -> dict:
         from etverify.engine._driver import simulate
 
         rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
                            chunk=self.chunk)
         piece = reduce_rollout(rollout)
-        atomic_write_bytes(path, npz_bytes(piece))
+        data = npz_bytes(piece)
+        atomic_write_bytes(path, data)  # the chunk first, its record after it
+        if self.manifest is not None:
+            self.manifest.record(path.name, stage, c, (lo, hi), data)
         self.new_chunks += 1
         return piece
 
-    def _saved(self, path, size) -> dict | None:
-        piece = _load_npz(path) if path.exists() else None
-        return piece if piece is not None and len(piece["n_events"]) == size else None
+    def _saved(self, stage, c, path, lo, hi) -> dict | None:
+        """The saved chunk ``c`` of ``stage`` if it passes its checks (its manifest record:
+        index, rows, fingerprint, content hash; then every array, of ``hi - lo`` rows); a chunk
+        that fails is counted in ``rejected`` and computed again."""
+        if self.stop.is_set():
+            raise SweepStopped(stage)
+        try:
+            data = path.read_bytes()
+        except OSError:  # absent, or unreadable: computed (again)
+            return None
+        ok = self.manifest is None or self.manifest.matches(path.name, stage, c, (lo, hi), data)
+        piece = _load_npz(data) if ok else None
+        if piece is None or not _complete(piece, hi - lo):
+            self.rejected[stage] = self.rejected.get(stage, 0) + 1
+            if self.manifest is not None:
+                self.manifest.forget(path.name)
+            return None
+        return piece
+
+    def _say_rejected(self, stage: str) -> None:
+        n = self.rejected.pop(stage, 0)
+        if n:
+            self.progress.say(f"sweep: {n} saved chunk{'s' if n > 1 else ''} of stage {stage} "
+                              "failed the check (content hash, index, configuration or "
+                              "arrays); computed again")
 
     def run(self, stage: str, problem, reference, config, x0s, phases) -> dict:
         """Simulate ``(x0s, phases)`` in chunks; returns the concatenated reduced results."""
@@ -125,12 +171,13 @@ class Runner:
         for c in range(n_chunks):
             path = self.chunk_dir / f"{stage}_{c:05d}.npz"
             lo, hi = self._bounds(N, c)
-            piece = self._saved(path, hi - lo)
+            piece = self._saved(stage, c, path, lo, hi)
             if piece is None:
                 if self.max_chunks is not None and self.new_chunks >= self.max_chunks:
                     self.progress.done()
                     raise ChunkLimitReached(stage)
-                piece = self._compute(path, problem, reference, config, x0s, phases, lo, hi)
+                piece = self._compute(stage, c, path, problem, reference, config, x0s, phases,
+                                      lo, hi)
                 computed += hi - lo
             pieces.append(piece)
             if self.poll is not None:
@@ -141,6 +188,7 @@ class Runner:
                                      computed / elapsed if computed and elapsed > 0 else None)
         if shown:
             self.progress.done()
+        self._say_rejected(stage)
         out = {}
         for key in pieces[0]:
             if key == "hist":
@@ -159,11 +207,12 @@ class Runner:
         while (c := self.session.claim(stage, n_chunks)) is not None:
             path = self.chunk_dir / f"{stage}_{c:05d}.npz"
             lo, hi = self._bounds(N, c)
-            if self._saved(path, hi - lo) is None:
-                self._compute(path, problem, reference, config, x0s, phases, lo, hi)
+            if self._saved(stage, c, path, lo, hi) is None:
+                self._compute(stage, c, path, problem, reference, config, x0s, phases, lo, hi)
                 done += 1
             if self.poll is not None:
                 self.poll()
+        self._say_rejected(stage)
         return done
 
 
@@ -196,12 +245,26 @@ def npz_bytes(arrays: dict) -> bytes:
     return buf.getvalue()
 
 
-def _load_npz(path: Path) -> dict | None:
+def _load_npz(data: bytes) -> dict | None:
     try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
         return None  # a damaged chunk file (e.g. a run killed while the disk was full) is redone
+
+
+# The arrays of a chunk (reduce_rollout's keys) besides the per-trajectory 1-D fields.
+_CHUNK_FIELDS = frozenset(_SCALAR_FIELDS) | {"min_inter_event_time", "median_inter_event",
+                                              "hist", "x_final"}
+
+
+def _complete(piece: dict, rows: int) -> bool:
+    """Every array of a chunk is there, with ``rows`` rows (the histogram: its bins)."""
+    if set(piece) != _CHUNK_FIELDS:
+        return False
+    if piece["hist"].shape != (len(HIST_EDGES) - 1,):
+        return False
+    return all(piece[k].ndim >= 1 and piece[k].shape[0] == rows for k in piece if k != "hist")
 
 
 def read_json(path: Path | None):

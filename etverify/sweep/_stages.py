@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from etverify._fileio import atomic_write_json
+from etverify._fileio import atomic_write_json, remove_file
 from etverify.errors import InputError
 from etverify.sweep._baselines import periodic_baseline
 from etverify.sweep._bounds import (
@@ -40,7 +40,7 @@ from etverify.sweep._checks import (
     check_ultimate_bound,
     locators,
 )
-from etverify.sweep._cluster import BarrierTimeout, Session
+from etverify.sweep._cluster import Session
 from etverify.sweep._config import (
     SweepConfig,
     check_dims,
@@ -49,7 +49,8 @@ from etverify.sweep._config import (
     sample_initial_states,
     with_default_reference,
 )
-from etverify.sweep._report import FORMAT
+from etverify.sweep._manifest import MANIFEST, Manifest
+from etverify.sweep._report import FORMAT, remove_finals
 from etverify.sweep._runner import (
     BOUND_SOURCES,
     ENGINE_SOURCES,
@@ -229,32 +230,43 @@ def _initial_xt_norm(reference, x0s, phases) -> np.ndarray:
     return np.linalg.norm(x0s - xd0, axis=1)
 
 
-def open_chunks(inp: SweepInputs, progress: Progress, session: Session | None) -> None:
-    """Make ``OUT/chunks/`` hold this sweep's chunks only: process 0 (or the only process)
-    deletes chunks of another fingerprint and writes the manifest; in a multi-process sweep
-    every other process then checks, after a barrier, that it runs the same sweep."""
+def open_chunks(inp: SweepInputs, progress: Progress, session: Session | None) -> Manifest:
+    """Make ``OUT/`` hold this sweep's files only, before any work, and return the chunk
+    :class:`Manifest` the runner checks saved chunks against.
+
+    Process 0 (or the only process) deletes the final files of an earlier run (``summary.json``
+    first: it is the commit marker, written last), says so when the folder held chunks of
+    another configuration and deletes them, deletes temp files a killed write left, and merges
+    the other processes' manifest parts into ``manifest.json``; in a multi-process sweep every
+    other process then checks, after a barrier, that it runs the same sweep."""
     chunk_dir = inp.chunk_dir
-    manifest_path = chunk_dir / "manifest.json"
-    worker = session is not None and session.cluster.process_id != 0
-    if not worker:
-        manifest = read_json(manifest_path)
-        if manifest is not None and manifest.get("fingerprint") != inp.fingerprint:
-            progress.note(f"sweep: {inp.out} holds chunks of another configuration; "
-                          "starting over")
-            for p in chunk_dir.glob("*.npz"):
-                p.unlink()
-            for p in chunk_dir.glob("*.json"):
-                p.unlink()
-        atomic_write_json(manifest_path, {"format": FORMAT, "fingerprint": inp.fingerprint,
-                                          "config": inp.cfg.to_dict()})
+    manifest_path = chunk_dir / MANIFEST
+    pid = 0 if session is None else session.cluster.process_id
+    manifest = Manifest(chunk_dir, inp.fingerprint, {"format": FORMAT,
+                                                     "config": inp.cfg.to_dict()}, pid)
+    if pid == 0:
+        remove_finals(inp.out)
+        old = read_json(manifest_path)
+        if old is not None and old.get("fingerprint") != inp.fingerprint:
+            progress.say(f"sweep: {inp.out} holds chunks of another configuration; "
+                         "starting over")
+            for p in [*chunk_dir.glob("*.npz"), *chunk_dir.glob("*.json")]:
+                remove_file(p)
+        for p in [*chunk_dir.glob(".*.tmp"), *inp.out.glob(".*.tmp")]:  # killed writes
+            remove_file(p)
+        manifest.adopt()
     if session is None:
-        return
+        return manifest
     session.barrier("setup")  # process 0 has cleared stale chunks and written the manifest
-    if worker and (read_json(manifest_path) or {}).get("fingerprint") != inp.fingerprint:
-        raise InputError("out", "the same sweep (config, problem and code) in every process "
-                         "and an output folder they share",
-                         f"process {session.cluster.process_id} does not find process 0's "
-                         f"manifest {inp.fingerprint} in {manifest_path}")
+    if pid != 0:
+        if (read_json(manifest_path) or {}).get("fingerprint") != inp.fingerprint:
+            raise InputError("out", "the same sweep (config, problem and code) in every "
+                             "process and an output folder they share",
+                             f"process {pid} does not find process 0's manifest "
+                             f"{inp.fingerprint} in {manifest_path}")
+        manifest.write_header()
+        manifest.refresh()
+    return manifest
 
 
 # ============================================================================= engine runs
@@ -273,12 +285,9 @@ def share_chunks(inp: SweepInputs, runner: Runner, session: Session) -> None:
 def main_batch(inp: SweepInputs, runner: Runner, session: Session | None,
                progress: Progress) -> dict:
     """The checked batch's reduced results (in a multi-process sweep, after this process's
-    share; a chunk another process did not deliver is computed here)."""
+    share and every other's: a lost process raises :class:`PeerLost` at the barrier)."""
     if session is not None:
-        try:
-            share_chunks(inp, runner, session)
-        except BarrierTimeout as exc:  # process 0 computes what is missing
-            progress.note(f"sweep: {exc}; computing the missing chunks here")
+        share_chunks(inp, runner, session)
     return runner.run("main", inp.problem, inp.reference, inp.engine_cfg, inp.x0s, inp.phases)
 
 
