@@ -598,8 +598,7 @@ def _free_port() -> int:
 def test_cluster_session_claims_each_chunk_once_and_ignores_an_earlier_runs_files(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 
-    from etverify.errors import InputError
-    from etverify.sweep import BarrierTimeout, Cluster
+    from etverify.sweep import BarrierTimeout, Cluster, PeerLost
 
     folder = tmp_path / "cluster"
     (folder / "oldtoken" / "claims").mkdir(parents=True)
@@ -624,8 +623,8 @@ def test_cluster_session_claims_each_chunk_once_and_ignores_an_earlier_runs_file
     assert not (folder / "oldtoken").exists()
     with pytest.raises(BarrierTimeout):
         sessions[0].barrier("alone", timeout_s=0.2)
-    with pytest.raises(InputError, match="out"):  # nobody answers: one line, exit 2
-        Cluster(1, 2, join_timeout_s=0.3).session(tmp_path / "nobody")
+    with pytest.raises(PeerLost, match="process 0 of 2 lost"):  # nobody answers: exit 4
+        Cluster(1, 2, peer_timeout_s=0.3).session(tmp_path / "nobody")
 
 
 # jax.distributed.initialize before etverify is imported (as a program embedding etverify

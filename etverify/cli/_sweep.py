@@ -3,7 +3,9 @@
 ``sweep`` runs the batch of a config file (flags override the file) and writes the output
 folder of ``docs/sweep_format.md``; ``verify`` adds the bound stage (``etverify bounds``: the
 L(R) claim, the proofs' constants) and exits 0 when nothing is FALSIFIED, 1 when something is,
-2 for bad input. Both resume from the chunks already in the output folder.
+2 for bad input. Both resume from the chunks already in the output folder; a run stopped
+before its end exits 3 (``--max-chunks``), 4 (a peer process lost), 5 (a file that could not
+be written) or 130 (Ctrl-C), one line saying why.
 """
 
 from __future__ import annotations
@@ -129,9 +131,9 @@ def _run(args, with_bounds: bool) -> int:
     if args.max_chunks is not None and args.max_chunks < 0:
         raise InputError("max-chunks", "an integer >= 0", args.max_chunks)
     cfg = load_config(args.config, _overrides(args))  # (reads TOML: no JAX yet)
-    from etverify._fileio import output_folder
-
     from pathlib import Path
+
+    from etverify._fileio import output_folder
 
     # a folder (and its chunks/) that cannot be made or written: before any work
     output_folder(cfg.out, "sweep.out")

@@ -13,6 +13,7 @@ from etverify.loop import L_POLICIES
 
 STEP, REFINE, PROBE, DONE, RESTART = 0, 1, 2, 3, 4
 TRIGGERS = ("static", "dynamic", "petc")
+_INT32_MAX = 2**31 - 1
 _FAR = 1e30  # stands for +infinity in h1 before t_0 (finite, so the interpolant stays finite)
 
 
@@ -76,6 +77,13 @@ class EngineConfig(NamedTuple):
             raise InputError("L_policy", f"one of {L_POLICIES}", self.L_policy)
         if not (isinstance(self.max_events, int) and self.max_events >= 1):
             raise InputError("max_events", "an integer >= 1", self.max_events)
+        # the loop's iteration cap (iteration_cap) is an int32: it must not wrap around
+        steps = 2.0 * math.ceil(self.horizon / self.step) * (2 if self.sampled else 1)
+        limit = int((_INT32_MAX - 100 - steps) // 80)
+        if self.max_iterations is None and self.max_events > limit:
+            raise InputError("max_events", f"an integer in [1, {max(limit, 0)}] at horizon "
+                             f"{self.horizon:g} s and step {self.step:g} s (the engine's loop "
+                             "counter is an int32)", self.max_events)
         if self.sampling_period is not None:
             positive("sampling_period", self.sampling_period)
         if self.trigger not in TRIGGERS:

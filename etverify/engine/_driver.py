@@ -54,6 +54,7 @@ from jax.sharding import PartitionSpec
 
 from etverify._cache import kernel
 from etverify._config import require_x64
+from etverify._memory import require_memory
 from etverify.engine._config import DONE, EngineConfig, Rollout, _Lane
 from etverify.engine._lane import _lane_body, _lane_init
 from etverify.engine._model import _make_model, make_trigger
@@ -269,6 +270,10 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     if not (np.all(np.isfinite(x0s)) and np.all(np.isfinite(phases))):
         raise InputError("x0/phase", "finite numbers")
 
+    # the event-time buffers of the whole batch (on the device, on the host, merged): refused
+    # before they are allocated when they cannot fit
+    require_memory("max_events", config.max_events, 3 * 8.0 * batch,
+                   what=f"{batch} trajectories x max_events x 8 bytes x 3 copies: ")
     n_dev = len(jax.local_devices())  # this process's (a multi-process run shares no chunk)
     # Small batches run on one device: sharding them would only add padding.
     n_use = n_dev if batch >= 2 * n_dev else 1

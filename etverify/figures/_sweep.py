@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -51,7 +52,7 @@ def load_sweep(sweep_dir: str | Path) -> SweepData:
         if (d / "inter_event.npz").is_file():
             with np.load(d / "inter_event.npz") as z:
                 inter = {k: z[k] for k in z.files}
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # truncated
         raise InputError("sweep", "readable summary.json / .npz files",
                          f"{d}: {type(exc).__name__}: {exc}") from None
     return SweepData(summary, table, inter)

@@ -14,7 +14,13 @@ from etverify.sweep._checks import (
     locators,
     replay_command,
 )
-from etverify.sweep._cluster import BarrierTimeout, Cluster, Session, connect_cluster
+from etverify.sweep._cluster import (
+    BarrierTimeout,
+    Cluster,
+    PeerLost,
+    Session,
+    connect_cluster,
+)
 from etverify.sweep._config import (
     L_POLICIES,
     PHASE_SAMPLINGS,
@@ -64,6 +70,7 @@ __all__ = [
     "HIST_EDGES",
     "L_POLICIES",
     "PHASE_SAMPLINGS",
+    "PeerLost",
     "Progress",
     "REQUIRED",
     "Runner",

@@ -235,16 +235,20 @@ def _csv_lines(table: dict):
 
 
 # The final files of a sweep folder; summary.json is written last (the commit marker: the
-# others belong to the run whose summary.json is there) and deleted first.
+# others belong to the run whose summary.json is there) and deleted first. The plots drawn
+# from them (the sweep's, and those of ``etverify figures --sweep`` in OUT/figures) go too.
 FINAL_FILES = ("summary.json", "trajectories.npz", "trajectories.csv", "inter_event.npz",
-               "report.md", "figures/trigger_comparison.png")
+               "report.md")
+FINAL_PLOTS = ("figures/trigger_comparison.*", "figures/sweep_*.png", "figures/sweep_*.pdf")
 
 
 def remove_finals(out: Path) -> None:
     """Delete the final files of an earlier run in ``out`` (summary.json first), so that a run
     killed before its end leaves no final file of another run beside its own."""
-    for name in FINAL_FILES:
-        remove_file(Path(out) / name)
+    out = Path(out)
+    for path in [out / name for name in FINAL_FILES] + [
+            p for pattern in FINAL_PLOTS for p in sorted(out.glob(pattern))]:
+        remove_file(path)
 
 
 def write_outputs(out: Path, table: dict, summary: dict, main: dict, const: dict | None,

@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from etverify._fileio import atomic_write_json, remove_file
+from etverify._memory import require_memory
 from etverify.errors import InputError
 from etverify.sweep._baselines import periodic_baseline
 from etverify.sweep._bounds import (
@@ -173,6 +174,7 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
     engine_cfg = cfg.trigger_spec().engine(EngineConfig(
         horizon=cfg.horizon, step=cfg.step, L_policy=cfg.L_policy,
         max_events=cfg.max_events)).validated()
+    check_memory(cfg, problem.n)
     x0s, phases = sample_initial_states(cfg, problem.n)
     N = len(x0s)
     files = problem_files(cfg)
@@ -193,6 +195,23 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
                       for rule in (cfg.compare_triggers or ()) if rule != cfg.trigger),
         fingerprint=fingerprint, problem_files=files, bounds=bounds,
         localize_iterations=localize_iterations)
+
+
+# Memory a sweep holds per trajectory (the sample, the reduced results, the table and the
+# output files being written; measured about 0.65 kB with n = 2), with a margin, per state
+# dimension more.
+BYTES_PER_TRAJECTORY = 1024.0
+BYTES_PER_TRAJECTORY_STATE = 16.0
+
+
+def check_memory(cfg: SweepConfig, n_state: int) -> None:
+    """Refuse, before sampling, a sweep whose arrays cannot fit this machine's memory: the
+    per-trajectory results of ``n`` trajectories, and a chunk's event buffers
+    (``chunk x max_events`` float64, three copies)."""
+    require_memory("sweep.n", cfg.n, BYTES_PER_TRAJECTORY + BYTES_PER_TRAJECTORY_STATE * n_state,
+                   what="about 1 kB per trajectory: ")
+    require_memory("sweep.max_events", cfg.max_events, 3 * 8.0 * min(cfg.chunk, cfg.n),
+                   what=f"chunk {min(cfg.chunk, cfg.n)} x max_events x 8 bytes x 3 copies: ")
 
 
 def check_lyapunov_early(cfg, problem, reference) -> None:
