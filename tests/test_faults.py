@@ -512,8 +512,6 @@ def test_a_full_disk_by_rlimit_fsize_one_line_and_resume(tmp_path):
     """A file size limit (RLIMIT_FSIZE, SIGXFSZ ignored: writes past it fail with EFBIG, as
     a full disk fails them with ENOSPC) below a chunk's size: one line naming the chunk,
     exit 5, the chunks saved before intact, and a rerun without the limit completes."""
-    import resource
-
     cfg = toml(tmp_path)
     out = tmp_path / "out"
     first = _start(cfg, out, "--max-chunks", 2, log=tmp_path / "err0")
@@ -521,15 +519,15 @@ def test_a_full_disk_by_rlimit_fsize_one_line_and_resume(tmp_path):
     saved = chunk_state(out)
     size = min(len(data) for data, _ in saved.values())
 
-    def limit():
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (size - 1, size - 1))
-
+    # the limit set in the child itself (a preexec_fn would fork this multithreaded process)
+    limited = (f"import resource, runpy, signal, sys; signal.signal(signal.SIGXFSZ, "
+               f"signal.SIG_IGN); resource.setrlimit(resource.RLIMIT_FSIZE, ({size - 1}, "
+               f"{size - 1})); sys.argv = ['etverify'] + sys.argv[1:]; "
+               f"runpy.run_module('etverify.cli', run_name='__main__')")
     with open(tmp_path / "err", "w") as err:
-        proc = subprocess.run([sys.executable, "-m", "etverify.cli", "sweep", str(cfg), "--out",
+        proc = subprocess.run([sys.executable, "-c", limited, "sweep", str(cfg), "--out",
                                str(out), "--quiet"], stdout=subprocess.DEVNULL, stderr=err,
-                              env=dict(_env(), ETVERIFY_COMPILE_CACHE="0"), preexec_fn=limit,
-                              timeout=300)
+                              env=dict(_env(), ETVERIFY_COMPILE_CACHE="0"), timeout=300)
     line = one_line((tmp_path / "err").read_text())
     assert proc.returncode == EXIT_WRITE_FAILED and "main_00002.npz" in line
     assert chunk_state(out) == saved

@@ -10,6 +10,7 @@ be written) or 130 (Ctrl-C), one line saying why.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import threading
@@ -130,6 +131,8 @@ def _run(args, with_bounds: bool) -> int:
 
     if args.max_chunks is not None and args.max_chunks < 0:
         raise InputError("max-chunks", "an integer >= 0", args.max_chunks)
+    if not (math.isfinite(args.peer_timeout) and args.peer_timeout > 0):
+        raise InputError("peer-timeout", "a number of seconds > 0", args.peer_timeout)
     cfg = load_config(args.config, _overrides(args))  # (reads TOML: no JAX yet)
     from pathlib import Path
 
