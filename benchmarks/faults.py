@@ -36,6 +36,9 @@ sampling = "uniform"
 lo = [-3.0, -3.0]
 hi = [3.0, 3.0]
 
+[phases]
+sampling = "grid"
+
 [sweep]
 n = {n}
 seed = 3
@@ -56,11 +59,12 @@ def start(args, log: Path) -> subprocess.Popen:
                                 stdout=subprocess.DEVNULL, stderr=err, env=env)
 
 
-def wait_for(cond, limit=600.0):
+def wait_for(cond, proc: subprocess.Popen, log: Path, limit=600.0):
     t0 = time.monotonic()
     while not cond():
-        if time.monotonic() - t0 > limit:
-            raise SystemExit("timed out waiting")
+        if proc.poll() is not None or time.monotonic() - t0 > limit:
+            proc.kill()
+            raise SystemExit(f"ended or timed out before it was due: {log.read_text()[-500:]}")
         time.sleep(0.02)
 
 
@@ -69,7 +73,7 @@ def interrupt(tmp: Path, n: int) -> None:
     cfg.write_text(TOML.format(n=n))
     out = tmp / "interrupt"
     proc = start(["verify", cfg, "--out", out, "--quiet"], tmp / "err")
-    wait_for(lambda: len(list((out / "chunks").glob("main_*.npz"))) >= 3)
+    wait_for(lambda: len(list((out / "chunks").glob("main_*.npz"))) >= 3, proc, tmp / "err")
     t0 = time.monotonic()
     proc.send_signal(signal.SIGINT)
     proc.wait()
@@ -89,7 +93,8 @@ def lost_peer(tmp: Path, n: int, timeout: float) -> None:
                     "--num-processes", 2, "--process-id", i, "--peer-timeout", timeout],
                    tmp / f"err{i}") for i in range(2)]
     cluster = out / "chunks" / "cluster"
-    wait_for(lambda: any(p.read_text().strip() == "1" for p in cluster.glob("*/claims/*")))
+    wait_for(lambda: any(p.read_text().strip() == "1" for p in cluster.glob("*/claims/*")),
+             procs[1], tmp / "err1")
     procs[1].kill()
     procs[0].wait()
     ended = time.time()
