@@ -564,7 +564,8 @@ def test_a_killed_distributed_peer_ends_the_survivor_in_one_line_and_a_rerun_res
     ended = time.time()
     err = (tmp_path / f"err{1 - victim}").read_text()
     lines = [ln for ln in err.splitlines() if ln.startswith("etverify")]
-    assert survivor.returncode == EXIT_PEER_LOST and "Traceback" not in err, err
+    assert survivor.returncode == EXIT_PEER_LOST, err
+    assert "Traceback" not in err and "stack trace" not in err, err
     assert len(lines) == 1 and f"process {victim} of 2 lost" in lines[0]
     arrived = min(p.stat().st_mtime for p in (out / "chunks" / "cluster").glob(
         f"*/barrier/*.{1 - victim}") if not p.name.startswith("setup"))
