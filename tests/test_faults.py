@@ -392,7 +392,8 @@ def test_figures_of_a_folder_with_a_truncated_table_one_line(tmp_path, reference
     data = (out / "trajectories.npz").read_bytes()
     (out / "trajectories.npz").write_bytes(data[: len(data) // 3])
     code, _, err = cli(capsys, "figures", "--sweep", out, "--no-resimulate", "--quiet")
-    assert code == 2 and "BadZipFile" in one_line(err)
+    line = one_line(err)
+    assert code == 2 and "BadZipFile" in line and str(out / "trajectories.npz") in line
 
 
 # ======================================================================= peers (in-process)

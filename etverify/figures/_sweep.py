@@ -44,18 +44,22 @@ def load_sweep(sweep_dir: str | Path) -> SweepData:
         if not p.is_file():
             raise InputError("sweep", "a sweep output folder with summary.json and "
                              "trajectories.npz", str(d))
-    try:
-        summary = json.loads(summary_path.read_text())
-        with np.load(table_path) as z:
-            table = {k: z[k] for k in z.files}
-        inter = None
-        if (d / "inter_event.npz").is_file():
-            with np.load(d / "inter_event.npz") as z:
-                inter = {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # truncated
-        raise InputError("sweep", "readable summary.json / .npz files",
-                         f"{d}: {type(exc).__name__}: {exc}") from None
+    def read(path: Path, how):
+        try:
+            return how(path)
+        except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # truncated
+            raise InputError("sweep", "readable summary.json / .npz files",
+                             f"{path}: {type(exc).__name__}: {exc}") from None
+
+    summary = read(summary_path, lambda p: json.loads(p.read_text()))
+    table = read(table_path, _read_npz)
+    inter = read(d / "inter_event.npz", _read_npz) if (d / "inter_event.npz").is_file() else None
     return SweepData(summary, table, inter)
+
+
+def _read_npz(path: Path) -> dict:
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
 
 
 def _column(table: dict, name: str) -> np.ndarray | None:
