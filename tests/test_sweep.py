@@ -663,7 +663,7 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path, launch):
     results = []
     for p, (so, se) in zip(procs, logs):
         try:
-            p.wait(timeout=180)
+            p.wait(timeout=600)  # (a shared, loaded machine: a hang, not slowness)
         except subprocess.TimeoutExpired:
             for q in procs:
                 q.kill()
