@@ -19,7 +19,7 @@ import time
 from etverify._config import configure
 from etverify.errors import InputError
 from etverify.sweep._cluster import EXIT_PEER_LOST, PEER_TIMEOUT_S, PeerLost
-from etverify.sweep._pipeline import BACKGROUND_PREFIX
+from etverify.sweep._pipeline import BACKGROUND_PREFIX, Background
 from etverify.sweep._trigger import OWNER, add_trigger_arguments, parse_rules, trigger_spec
 
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
@@ -215,25 +215,14 @@ def _interruptible(stop: threading.Event, work):
     (Python runs signal handlers in the main thread only, after the C call it is in returns,
     and a chunk's engine call can run for seconds); it sets ``stop`` and raises
     KeyboardInterrupt here."""
-    box = {}
-
-    def run():
-        try:
-            box["value"] = work()
-        except BaseException as exc:  # handed to the main thread
-            box["error"] = exc
-
-    thread = threading.Thread(target=run, name=f"{BACKGROUND_PREFIX}main", daemon=True)
-    thread.start()
+    job = Background("main", work)
     try:
-        while thread.is_alive():
-            thread.join(0.1)
+        while not job.wait(0.1):
+            pass
     except KeyboardInterrupt:
         stop.set()
         raise
-    if "error" in box:
-        raise box["error"]
-    return box["value"]
+    return job.result()
 
 
 def _leave(line: str, status: int) -> None:

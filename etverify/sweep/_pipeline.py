@@ -220,7 +220,7 @@ def _overlapped(inp, runner, session, progress, timings: Timings):
             timings.timed("theorem_T", theorem_T_stage, inp, inp.R_start)
         return bounds_out, table
 
-    def baseline_thread(bound_f: _Background):
+    def baseline_thread(bound_f: Background):
         const = None if session is not None else timings.timed("constant_L", constant_L, inp,
                                                                runner)
         pb = timings.timed("periodic", periodic, inp, runner, progress)
@@ -228,8 +228,8 @@ def _overlapped(inp, runner, session, progress, timings: Timings):
                                    lambda: bound_f.result()[1])  # waits for the table
         return Baselines(const, cert, note, pb)
 
-    bound_f = _Background("bounds", bound_thread)
-    base_f = _Background("baselines", baseline_thread, bound_f)
+    bound_f = Background("bounds", bound_thread)
+    base_f = Background("baselines", baseline_thread, bound_f)
     try:
         runner.poll = lambda: _raise_failed(bound_f, base_f)
         main = timings.timed("main", main_batch, inp, runner, session, progress)
@@ -245,7 +245,7 @@ def _overlapped(inp, runner, session, progress, timings: Timings):
     return main, baselines, bounds_out
 
 
-class _Background:
+class Background:
     """``fn(*args)`` in a daemon thread named ``etverify-sweep-<name>``; :meth:`result` waits
     for it and re-raises its error. A daemon, so that a sweep that fails or is interrupted
     does not wait for a stage that cannot stop at once (the bound module); its files are
@@ -269,6 +269,10 @@ class _Background:
     def done(self) -> bool:
         return self._finished.is_set()
 
+    def wait(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for the end (interruptible by Ctrl-C); whether it ended."""
+        return self._finished.wait(timeout)
+
     def exception(self) -> BaseException | None:
         return self._error if self.done() else None
 
@@ -279,7 +283,7 @@ class _Background:
         return self._value
 
 
-def _raise_failed(*futures: _Background) -> None:
+def _raise_failed(*futures: Background) -> None:
     """Re-raise, in the caller's thread, the error of any background stage that failed (so
     that e.g. a bad input to verify's bound stage stops the batch at its next chunk)."""
     for f in futures:
