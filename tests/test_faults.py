@@ -27,7 +27,8 @@ import pytest
 
 from etverify.cli import main
 from etverify.errors import InputError
-from etverify.sweep import ChunkLimitReached, SweepConfig, load_config, npz_bytes, run_sweep
+from etverify.sweep import ChunkLimitReached, SweepConfig, load_config, run_sweep
+from etverify.sweep._runner import npz_bytes
 
 VOLATILE = ("wall_time_s", "peak_rss_mb", "created", "stage_seconds")
 FINALS = ("summary.json", "trajectories.npz", "trajectories.csv", "inter_event.npz",
@@ -229,7 +230,7 @@ def test_a_failed_write_of_the_csv_leaves_no_summary_and_no_old_files(tmp_path,
     """The disk fills while the CSV is written: the new trajectories.npz may be there, but no
     summary.json (the commit marker) and no file of the earlier run; a rerun completes."""
     import etverify.sweep._report as report
-    from etverify._fileio import WriteFailed
+    from etverify.fileio import WriteFailed
 
     out = tmp_path / "out"
     shutil.copytree(reference_run, out)
@@ -268,7 +269,7 @@ def test_summary_json_is_written_last(tmp_path, reference_run, monkeypatch):
 def _full_disk(monkeypatch, free_bytes: int, only: str | None = None):
     """Make every atomic write fail with ENOSPC once ``free_bytes`` have been written (files
     whose name contains ``only``, if given): a disk that fills up."""
-    import etverify._fileio as fileio
+    import etverify.fileio as fileio
 
     real = os.fdopen
     left = {"bytes": free_bytes}
@@ -321,7 +322,7 @@ def test_disk_full_while_saving_chunks_one_line_and_the_saved_chunks_resume(
 def test_a_chunks_folder_without_write_permission_one_line(tmp_path, monkeypatch, capsys):
     """EACCES when a chunk is saved (the folder's permission changed during the run; as
     root, chmod does not stop writes, so the error is produced by the writer)."""
-    import etverify._fileio as fileio
+    import etverify.fileio as fileio
 
     real = fileio.tempfile.mkstemp
 

@@ -39,8 +39,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from etverify._fileio import atomic_write_text
 from etverify.errors import InputError
+from etverify.fileio import atomic_write_text
 
 PEER_TIMEOUT_S = 60.0  # a peer silent this long (no heartbeat, or not joined) is lost
 EXIT_PEER_LOST = 4  # the exit status of a survivor (a rerun resumes from the saved chunks)

@@ -21,7 +21,7 @@ import hashlib
 import threading
 from pathlib import Path
 
-from etverify._fileio import atomic_write_json
+from etverify.fileio import atomic_write_json
 
 MANIFEST = "manifest.json"
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from etverify._fileio import atomic_write_bytes
+from etverify.fileio import atomic_write_bytes
 from etverify.sweep._cluster import Session
 from etverify.sweep._manifest import Manifest
 
@@ -122,7 +122,7 @@ class Runner:
 
     def _compute(self, stage, c, path, problem, reference, config, x0s, phases, lo,
                  hi) -> dict:
-        from etverify.engine._driver import simulate
+        from etverify.engine import simulate
 
         rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
                            chunk=self.chunk)
@@ -278,12 +278,12 @@ def read_json(path: Path | None):
 
 # ============================================================================== code hashes
 
-# Sources whose change invalidates saved chunks (the engine, the problem definitions and the
-# sweep itself) and the saved T grid (the bound modules): resuming never mixes results of two
-# versions. Entries are subpackages (every .py file under them) or single files, relative to
-# the package's folder.
-ENGINE_SOURCES = ("engine", "problem", "sweep", "statistics.py", "verdicts.py")
-BOUND_SOURCES = ("bounds", "problem", "cli/_bounds.py")
+# Sources whose change invalidates saved chunks (the engine, the closed loop and its triggering
+# rules, the problem definitions and the sweep itself) and the saved T grid (the bound modules
+# and the sweep's bound stage): resuming never mixes results of two versions. Entries are
+# subpackages (every .py file under them) or single files, relative to the package's folder.
+ENGINE_SOURCES = ("engine", "loop", "problem", "sweep", "statistics.py", "verdicts.py")
+BOUND_SOURCES = ("bounds", "loop", "problem", "sweep/_verify.py")
 
 
 def _source_files(root: Path, name: str) -> list[Path]:
