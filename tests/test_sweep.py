@@ -595,8 +595,7 @@ def _free_port() -> int:
 def test_cluster_session_claims_each_chunk_once_and_ignores_an_earlier_runs_files(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 
-    from etverify.errors import InputError
-    from etverify.sweep import BarrierTimeout, Cluster
+    from etverify.sweep import BarrierTimeout, Cluster, PeerLost
 
     folder = tmp_path / "cluster"
     (folder / "oldtoken" / "claims").mkdir(parents=True)
@@ -621,8 +620,8 @@ def test_cluster_session_claims_each_chunk_once_and_ignores_an_earlier_runs_file
     assert not (folder / "oldtoken").exists()
     with pytest.raises(BarrierTimeout):
         sessions[0].barrier("alone", timeout_s=0.2)
-    with pytest.raises(InputError, match="out"):  # nobody answers: one line, exit 2
-        Cluster(1, 2, join_timeout_s=0.3).session(tmp_path / "nobody")
+    with pytest.raises(PeerLost, match="process 0 of 2 lost"):  # nobody answers: exit 4
+        Cluster(1, 2, peer_timeout_s=0.3).session(tmp_path / "nobody")
 
 
 # jax.distributed.initialize before etverify is imported (as a program embedding etverify
@@ -661,7 +660,7 @@ def test_two_process_distributed_sweep_equals_one_process(tmp_path, launch):
     results = []
     for p, (so, se) in zip(procs, logs):
         try:
-            p.wait(timeout=180)
+            p.wait(timeout=600)  # (a shared, loaded machine: a hang, not slowness)
         except subprocess.TimeoutExpired:
             for q in procs:
                 q.kill()

@@ -8,6 +8,7 @@ import sys
 
 from etverify import configure
 from etverify.errors import InputError
+from etverify.fileio import EXIT_WRITE_FAILED, WriteFailed
 
 # Subcommand modules, each with ``register(subparsers)`` that sets ``func`` on its parser.
 COMMANDS = (
@@ -54,6 +55,9 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"etverify {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except WriteFailed as exc:  # a full disk, no write permission: what was saved is kept
+        print(f"etverify {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_WRITE_FAILED
     except KeyboardInterrupt:
         print(f"etverify {args.command}: interrupted", file=sys.stderr)
         return 130

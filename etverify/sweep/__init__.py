@@ -20,6 +20,7 @@ from ._ci import junit_xml as junit_xml
 from ._ci import summary_markdown as summary_markdown
 from ._cluster import BarrierTimeout as BarrierTimeout
 from ._cluster import Cluster as Cluster
+from ._cluster import PeerLost as PeerLost
 from ._cluster import connect_cluster as connect_cluster
 from ._config import L_POLICIES as L_POLICIES
 from ._config import PHASE_SAMPLINGS as PHASE_SAMPLINGS
@@ -59,6 +60,7 @@ __all__ = [
     "load_config",
     "load_sweep",
     "locators",
+    "PeerLost",
     "periodic_baseline",
     "PHASE_SAMPLINGS",
     "replay_command",
