@@ -44,9 +44,11 @@ from etverify.bounds._sets import (
     CoveredSet,
     _membership,
     call_batched,
+    _batched_V,
     covered_set,
     inside_fn,
     sample_set,
+    sample_trajectory,
     set_params,
 )
 from etverify.bounds._tight_jvp import tight_jvp
@@ -170,6 +172,13 @@ class LipschitzBracket:
     boxes: int
     converged: bool
     samples: np.ndarray | None = None  # the points of S(R) drawn (for the pair search)
+    # the trajectory set: the samples' and maximisers' reference times (their [xd; v] are the
+    # reference's true states there), and the sampled values over the enclosure's bounding
+    # box (the branch and bound's points, mostly off the orbit: evidence about the
+    # enclosure, never a counterexample)
+    sample_times: np.ndarray | None = None
+    argmax_times: np.ndarray | None = None
+    enclosure_sampled: np.ndarray | None = None
 
 
 def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
@@ -204,7 +213,11 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
     def point_val(p):
         return point_k(p, params)
 
-    drawn = sample_set(problem, cover, n_samples, seed)
+    traj = cover.kind == "trajectory"
+    if traj:
+        drawn, times = sample_trajectory(problem, cover, n_samples, seed)
+    else:
+        drawn, times = sample_set(problem, cover, n_samples, seed), None
     project = _projector(problem, cover)
     lo_all = np.concatenate([cover.lo, xlo])
     hi_all = np.concatenate([cover.hi, xhi])
@@ -218,19 +231,99 @@ def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",
                                 stop_stalled=targets is None)
 
     if lipschitz_jumps(problem):  # no Jacobian bound: the samples alone (no box kernel)
-        pts = np.concatenate([drawn, np.zeros((len(drawn), problem.n))], axis=1)
-        vals, ok = (np.asarray(a) for a in point_val(jnp.asarray(pts)))
-        vals = np.where(ok[:, None] & np.isfinite(vals), vals, -np.inf)
-        best = np.argmax(vals, axis=0)
-        sampled = vals[best, np.arange(dxi)]
+        sampled, best, best_t = _best_points(problem, cover, drawn, times)
         return LipschitzBracket(float(R), cover, sampled, np.full(dxi, np.inf),
-                                drawn[best], 0, False, drawn)
+                                best, 0, False, drawn, times, best_t)
     res = run(drawn, 1)  # the whole bounding box against the samples
     if not res.converged and (weights is None or np.any(np.asarray(weights) > 0)):
-        drawn = np.concatenate([drawn, _ascend(problem, cover, drawn, project)])
+        if traj:
+            climbed, c_times = _climb_trajectory(problem, cover, drawn, times)
+            drawn, times = np.concatenate([drawn, climbed]), np.concatenate([times, c_times])
+        else:
+            drawn = np.concatenate([drawn, _ascend(problem, cover, drawn, project)])
         res = run(drawn, max_boxes)
+    if traj:  # the sampled bound from true states only
+        sampled, best, best_t = _best_points(problem, cover, drawn, times)
+        return LipschitzBracket(float(R), cover, sampled, res.certified, best, res.boxes,
+                                res.converged, drawn, times, best_t, res.sampled)
     return LipschitzBracket(float(R), cover, res.sampled, res.certified,
                             res.argmax[:, :dxi], res.boxes, res.converged, drawn)
+
+
+def _column_norms(problem, cover: CoveredSet, pts: np.ndarray) -> np.ndarray:
+    """``||d_j F_x(xi)||`` at points ``(B, 2n+q)`` (``x = xt + xd``), ``-inf`` at points the
+    membership test refuses or where a value is not finite; ``(B, 2n+q)``."""
+    _, point_k = _lip_kernels(problem, cover.kind)
+    params = set_params(cover)
+    pts = np.asarray(pts, np.float64)
+    if len(pts) == 0:
+        return np.zeros((0, problem.xi_dim))
+    padded = np.concatenate([pts, np.zeros((len(pts), problem.n))], axis=1)
+    vals, ok = _run_chunked(lambda a: point_k(a, params), [padded], CHUNK)
+    return np.where(ok[:, None] & np.isfinite(vals), vals, -np.inf)
+
+
+def _best_points(problem, cover: CoveredSet, pts, times):
+    """``(sampled, argmax, argmax_times)``: the largest value of each column norm over
+    ``pts`` and where it was attained (``argmax_times`` None when ``times`` is)."""
+    vals = _column_norms(problem, cover, pts)
+    m = problem.xi_dim
+    if len(vals) == 0:
+        return np.full(m, -np.inf), np.full((m, m), np.nan), None
+    best = np.argmax(vals, axis=0)
+    sampled = vals[best, np.arange(m)]
+    return sampled, pts[best], None if times is None else np.asarray(times)[best]
+
+
+def _climb_trajectory(problem, cover: CoveredSet, pts: np.ndarray, times: np.ndarray,
+                      n_start: int = 4, rounds: int = 80) -> tuple[np.ndarray, np.ndarray]:
+    """A pattern search of each column norm over true states of the trajectory set: from
+    the ``n_start`` best points per component, moves of ``xt`` along each axis (pulled
+    radially back into ``{V <= alpha2(R)}``) and of the reference time (``[xd; v]`` then the
+    reference's state at the new time), each step halved where no move improves. Returns
+    ``(points, times)``, true states all: the sampled bound gets close to a supremum attained
+    between the table's times or inside the ellipsoid."""
+    n = problem.n
+    vals = _column_norms(problem, cover, pts)
+    m = vals.shape[1]
+    if len(pts) == 0:
+        return np.zeros((0, problem.xi_dim)), np.zeros(0)
+    idx = np.concatenate([np.argsort(-vals[:, j])[:n_start] for j in range(m)])
+    comp = np.repeat(np.arange(m), [min(n_start, len(pts))] * m)
+    xt, T = pts[idx, :n].copy(), np.asarray(times, np.float64)[idx].copy()
+    cur = vals[idx, comp]
+    t_lo, t_hi = cover.time_range
+    st = np.full(len(T), (t_hi - t_lo) / max(len(cover.orbit_t) - 1, 1))
+    sx = 0.05 * np.maximum(cover.hi[:n] - cover.lo[:n], 1e-300)[None, :].repeat(len(T), 0)
+    a2 = cover.alpha2_R * (1 - 1e-12)
+    V_b = _batched_V(problem.lyapunov.V)
+    k = 2 * n + 2
+    rows = np.arange(len(T))
+    for _ in range(rounds):
+        c_xt = np.repeat(xt[:, None, :], k, axis=1)
+        c_t = np.repeat(T[:, None], k, axis=1)
+        for i in range(n):
+            c_xt[:, 2 * i, i] += sx[:, i]
+            c_xt[:, 2 * i + 1, i] -= sx[:, i]
+        c_t[:, 2 * n] += st
+        c_t[:, 2 * n + 1] -= st
+        c_t = np.clip(c_t, t_lo, t_hi)
+        flat = c_xt.reshape(-1, n)
+        V = np.asarray(V_b(jnp.asarray(flat)))
+        scale = np.where(V > a2, np.sqrt(a2 / np.maximum(V, 1e-300)) * (1 - 1e-12), 1.0)
+        flat = flat * scale[:, None]
+        cand = np.concatenate([flat, cover.orbit_fn(c_t.reshape(-1))], axis=1)
+        v = _column_norms(problem, cover, cand).reshape(len(T), k, m)[rows, :, comp]
+        best = np.argmax(v, axis=1)
+        better = v[rows, best] > cur
+        xt = np.where(better[:, None], flat.reshape(len(T), k, n)[rows, best], xt)
+        T = np.where(better, c_t[rows, best], T)
+        cur = np.where(better, v[rows, best], cur)
+        st = np.where(better, st, 0.5 * st)
+        sx = np.where(better[:, None], sx, 0.5 * sx)
+        if np.all(st < 1e-13 * (1.0 + abs(t_hi))):
+            break
+    return np.concatenate([xt, cover.orbit_fn(T)], axis=1), T
 
 
 def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: int = 6,
@@ -297,14 +390,13 @@ def _ascend(problem, cover: CoveredSet, points: np.ndarray, project, n_start: in
 def _projector(problem, cover: CoveredSet):
     """Points ``(B, D)`` -> the same with ``xi`` pulled into ``S(R)``: ``xt`` scaled by
     ``sqrt(alpha2(R) / V(xt))`` where ``V > alpha2(R)`` (onto the boundary for a quadratic
-    ``V``), ``[xd; v]`` scaled into the ball, clipped into the box or onto the nearest time
-    cell of the trajectory set, just inside. The
-    membership test still decides whether a projected point counts."""
+    ``V``), ``[xd; v]`` scaled into the ball, clipped into the box (the trajectory set: the
+    enclosure's bounding box), just inside. The membership test still decides whether a
+    projected point counts."""
     n = problem.n
     dxi = problem.xi_dim
     def build():
         ball = cover.kind == "ball"
-        traj = cover.kind == "trajectory"
         nw = problem.n + problem.q
 
         def proj(p, params):
@@ -318,10 +410,6 @@ def _projector(problem, cover: CoveredSet):
                 t = jnp.where(nw2 > d2, jnp.sqrt(d2 / jnp.maximum(nw2, 1e-300)) * (1 - 1e-9),
                               1.0)
                 w = w * t
-            elif traj:  # onto the nearest time cell
-                cells = params[2 + 2 * nw:].reshape(2, -1, nw)
-                c = jnp.clip(w[None, :], cells[0], cells[1])
-                w = c[jnp.argmin(jnp.sum((c - w[None, :]) ** 2, axis=1))]
             else:
                 w = jnp.clip(w, w_lo, w_hi)
             return jnp.concatenate([xt * s, w, p[dxi:]])
@@ -367,19 +455,25 @@ def pair_search(problem, bracket: LipschitzBracket, claimed, n_pairs: int = 20_0
     rng = np.random.default_rng(seed)
     i = rng.integers(0, len(pts), n_pairs)
     j = rng.integers(0, len(pts), n_pairs)
-    # half of the pairs differ in one coordinate only (the component-wise structure of L)
+    # half of the pairs differ in one coordinate only (the component-wise structure of L);
+    # on the trajectory set only in an xt coordinate ([xd; v] stays a state of the orbit)
+    traj = bracket.sample_times is not None
     b = pts[j].copy()
+    b_times = None if not traj else np.asarray(bracket.sample_times)[j].copy()
     single = rng.random(n_pairs) < 0.5
-    coord = rng.integers(0, pts.shape[1], n_pairs)
+    coord = rng.integers(0, problem.n if traj else pts.shape[1], n_pairs)
     b[single] = pts[i][single]
     b[single, coord[single]] = pts[j][single, coord[single]]
+    if traj:
+        b_times[single] = np.asarray(bracket.sample_times)[i][single]
     r = np.asarray(fn(jnp.asarray(pts[i]), jnp.asarray(b), jnp.asarray(claimed)))
     ok = np.asarray(inside_fn(problem, bracket.cover)(b))  # mixed coordinates may leave S(R)
     r = np.where(np.isfinite(r) & np.any(pts[i] != b, axis=1) & ok, r, 0.0)
     k = int(np.argmax(r))
     if not r[k] > 1.0 + 1e-9:
         return None
-    return violating_pair(problem, bracket.cover, None, pts[i][k], b[k])
+    times = None if not traj else (float(bracket.sample_times[i[k]]), float(b_times[k]))
+    return violating_pair(problem, bracket.cover, None, pts[i][k], b[k], times=times)
 
 
 def _gap_fn(problem):
@@ -416,14 +510,21 @@ def _gap_eval(problem, pair):
     return tuple(float(v) for v in res)
 
 
-def violating_pair(problem, cover: CoveredSet, component, xi, xi_e) -> dict | None:
+def violating_pair(problem, cover: CoveredSet, component, xi, xi_e,
+                   times=None) -> dict | None:
     """The counterexample dict of ``(xi, xi_e)`` (``component``: the coordinate they differ
     in, or None) if it breaks eqn:lip_gamma in float64 (beyond 1e-9 relative) and beyond the
     rounding of its evaluation (:func:`certified_violation`), else None; one evaluation of
-    the gap kernel for both tests. Membership of ``S(R)`` is the caller's."""
+    the gap kernel for both tests. Membership of ``S(R)`` is the caller's. ``times``: on the
+    trajectory set, the reference times ``(t, t_e)`` whose true states the points' ``[xd; v]``
+    are (in the dict as ``t``, ``t_e``: the replay recomputes those states)."""
+    if cover.kind == "trajectory" and times is None:
+        raise ValueError("a pair of the trajectory set needs its reference times")
     pair = {"R": cover.R, "reference_set_spec": cover.spec.to_dict(),
             "reference_set": cover.kind, "component": component,
             "xi": np.asarray(xi).tolist(), "xi_e": np.asarray(xi_e).tolist()}
+    if times is not None:
+        pair.update({"t": float(times[0]), "t_e": float(times[1])})
     lhs, rhs, lhs_lo, rhs_hi = _gap_eval(problem, pair)
     if not (lhs > rhs * (1 + 1e-9) and lhs_lo > rhs_hi):
         return None
@@ -463,9 +564,10 @@ def jump_search(problem, bracket: LipschitzBracket, claimed, n_segments: int = 1
 
     values = problem_kernel("jump_values", problem, build=build)
     rng = np.random.default_rng(seed)
+    traj = bracket.sample_times is not None  # segments along xt only: [xd; v] a true state
     i = rng.integers(0, len(pts), n_segments)
     k = rng.integers(0, len(pts), n_segments)
-    coord = rng.integers(0, pts.shape[1], n_segments)
+    coord = rng.integers(0, n if traj else pts.shape[1], n_segments)
     rows = np.arange(n_segments)
     lo = pts[i].copy()
     hi = lo.copy()
@@ -473,6 +575,7 @@ def jump_search(problem, bracket: LipschitzBracket, claimed, n_segments: int = 1
     inside = inside_fn(problem, bracket.cover)
     keep = (hi[rows, coord] != lo[rows, coord]) & np.asarray(inside(hi))
     lo, hi, coord = lo[keep], hi[keep], coord[keep]
+    seg_t = None if not traj else np.asarray(bracket.sample_times)[i][keep]
     if not len(lo):
         return None
     start = lo.copy()
@@ -499,7 +602,9 @@ def jump_search(problem, bracket: LipschitzBracket, claimed, n_segments: int = 1
             break
         if not bool(np.all(inside(np.stack([lo[idx], hi[idx]])))):
             continue
-        pair = violating_pair(problem, bracket.cover, int(coord[idx]), lo[idx], hi[idx])
+        times = None if seg_t is None else (float(seg_t[idx]), float(seg_t[idx]))
+        pair = violating_pair(problem, bracket.cover, int(coord[idx]), lo[idx], hi[idx],
+                              times=times)
         if pair is not None:
             return pair
     return None

@@ -15,6 +15,8 @@ from etverify.bounds._bnb import branch_and_bound
 from etverify.bounds._lipschitz import (
     LipschitzBracket,
     _ascend,
+    _best_points,
+    _climb_trajectory,
     _gap_eval,
     _lip_kernels,
     _projector,
@@ -169,35 +171,112 @@ def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
     params = set_params(cover)
     project = _projector(problem, cover)
     pts = bracket.samples
-    best = np.asarray(bracket.argmax)[components]
-    best = best[np.all(np.isfinite(best), axis=1)]
-    start = np.concatenate([pts, best]) if len(best) else pts
-    climbed = _ascend(problem, cover, start, project, n_start=12, iterations=200)
-    pts = np.concatenate([pts, climbed, best]) if len(best) else np.concatenate([pts, climbed])
+    traj = bracket.sample_times is not None
+    times = bracket.sample_times
+    if traj:  # true states only: climb over xt and the reference time
+        climbed, c_times = _climb_trajectory(problem, cover, pts, times, n_start=12,
+                                             rounds=200)
+        pts, times = np.concatenate([pts, climbed]), np.concatenate([times, c_times])
+    else:
+        best = np.asarray(bracket.argmax)[components]
+        best = best[np.all(np.isfinite(best), axis=1)]
+        start = np.concatenate([pts, best]) if len(best) else pts
+        climbed = _ascend(problem, cover, start, project, n_start=12, iterations=200)
+        pts = np.concatenate([pts, climbed, best]) if len(best) else \
+            np.concatenate([pts, climbed])
     pad = np.concatenate([pts, np.zeros((len(pts), problem.n))], axis=1)
     res = branch_and_bound(lambda a, b: box_k(a, b, params), lambda p: point_k(p, params),
                            np.concatenate([cover.lo, xlo]), np.concatenate([cover.hi, xhi]),
                            rtol=0.0, atol=0.0, max_boxes=max_boxes, extra_points=pad,
                            project=project, weights=components.astype(float),
                            targets=np.where(components, targets, np.inf), deadline=deadline)
+    certified = np.minimum(bracket.certified, res.certified)
+    if traj:  # the branch and bound's points are the enclosure's: the sampled bound is not
+        sampled, argmax, argmax_t = _best_points(problem, cover, pts, times)
+        better = sampled > bracket.sampled
+        return LipschitzBracket(
+            bracket.R, cover, np.where(better, sampled, bracket.sampled), certified,
+            np.where(better[:, None], argmax, bracket.argmax), bracket.boxes + res.boxes,
+            res.converged, pts, times, np.where(better, argmax_t, bracket.argmax_times),
+            np.maximum(bracket.enclosure_sampled, res.sampled))
     better = res.sampled > bracket.sampled
     argmax = np.where(better[:, None], res.argmax[:, :problem.xi_dim], bracket.argmax)
     return LipschitzBracket(bracket.R, cover, np.maximum(bracket.sampled, res.sampled),
-                            np.minimum(bracket.certified, res.certified), argmax,
-                            bracket.boxes + res.boxes, res.converged, pts)
+                            certified, argmax, bracket.boxes + res.boxes, res.converged, pts)
 
 
 def replay_counterexample(problem, reference, pair, reference_set=None) -> dict:
     """Re-check a FALSIFIED pair: both points in ``S(R)`` and ``lhs > rhs`` (eqn:lip_gamma).
-    ``reference_set``: default the pair's own (``reference_set_spec``, else its kind)."""
+    ``reference_set``: default the pair's own (``reference_set_spec``, else its kind). On the
+    trajectory set a point is in ``S(R)`` when its ``[xd; v]`` is the reference's state at its
+    time ``t`` (``t_e``), recomputed here from ``reference.initial``, that time is in the
+    set's range and ``V(xt) <= alpha2(R)``."""
     spec = reference_set or pair.get("reference_set_spec") or pair.get("reference_set", "ball")
     cover = covered_set(problem, reference, pair["R"], spec)
     inside = inside_fn(problem, cover)
     in1 = bool(inside(pair["xi"])[0])
     in2 = bool(inside(pair["xi_e"])[0])
+    if cover.kind == "trajectory":
+        in1 = in1 and _true_state(reference, cover, pair["xi"], pair.get("t"))
+        in2 = in2 and _true_state(reference, cover, pair["xi_e"], pair.get("t_e"))
     lhs, rhs, lhs_lo, rhs_hi = _gap_eval(problem, pair)
     return {"inside": in1 and in2, "lhs": lhs, "rhs": rhs, "lhs_lower": lhs_lo,
             "rhs_upper": rhs_hi, "violated": bool(in1 and in2 and lhs_lo > rhs_hi)}
+
+
+def _true_state(reference, cover, xi, t) -> bool:
+    """Whether ``xi``'s ``[xd; v]`` is the reference's state at time ``t`` (within
+    ``1e-12 (1 + |value|)``, evaluated apart from the kernels) and ``t`` in the set's range."""
+    if t is None:
+        return False
+    lo, hi = cover.time_range
+    if not lo <= float(t) <= hi:
+        return False
+    xd, w, mode = reference.initial(jnp.asarray(float(t), jnp.float64))
+    state = np.concatenate([np.asarray(xd, np.float64),
+                            np.asarray(reference.exo_output(w, mode), np.float64)])
+    got = np.asarray(xi, np.float64)[cover.n:]
+    return bool(np.all(np.abs(got - state) <= 1e-12 * (1.0 + np.abs(state))))
+
+
+def _trajectory_counterexample(problem, bracket: LipschitzBracket, claimed) -> dict | None:
+    """:func:`find_counterexample` on the trajectory set: both points true states. From the
+    maximiser of a component above the claim (at its reference time ``t``), a short step of
+    ``xt_j`` (an ``xt`` component) or of the reference time (an ``[xd; v]`` component: the
+    second point is the reference's state at ``t + h``, so ``e`` is the orbit's chord)."""
+    cover = bracket.cover
+    n = cover.n
+    inside = inside_fn(problem, cover)
+    t_lo, t_hi = cover.time_range
+    order = np.argsort(-(bracket.sampled - claimed) / np.maximum(claimed, 1e-300))
+    for j in order:
+        if not bracket.sampled[j] > claimed[j]:
+            continue
+        xi = np.asarray(bracket.argmax[j], np.float64)
+        t = float(bracket.argmax_times[j])
+        if not (np.all(np.isfinite(xi)) and np.isfinite(t)):
+            continue
+        for sign in (1.0, -1.0):
+            h = 1e-2 * max((cover.hi[j] - cover.lo[j]) if j < n else (t_hi - t_lo), 1e-12)
+            for _ in range(48):
+                if j < n:
+                    t2 = t
+                    xi1 = xi
+                    xi2 = xi.copy()
+                    xi2[j] += sign * h
+                else:
+                    t2 = min(max(t + sign * h, t_lo), t_hi)
+                    w = cover.orbit_fn(np.array([t, t2]))
+                    xi1 = np.concatenate([xi[:n], w[0]])
+                    xi2 = np.concatenate([xi[:n], w[1]])
+                h *= 0.5
+                if t2 == t and j >= n:
+                    continue
+                if bool(np.all(inside(np.stack([xi1, xi2])))):
+                    pair = violating_pair(problem, cover, int(j), xi1, xi2, times=(t, t2))
+                    if pair is not None:
+                        return pair
+    return None
 
 
 def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) -> dict | None:
@@ -208,6 +287,8 @@ def find_counterexample(problem, reference, bracket: LipschitzBracket, claimed) 
     the set) is tried; the first pair whose difference quotient beats the claim is returned.
     """
     claimed = np.asarray(claimed, np.float64)
+    if bracket.sample_times is not None:
+        return _trajectory_counterexample(problem, bracket, claimed)
     cover = bracket.cover
     inside = inside_fn(problem, cover)
     order = np.argsort(-(bracket.sampled - claimed) / np.maximum(claimed, 1e-300))
@@ -268,15 +349,27 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
     ok = thr >= bracket.certified
     if pair is None and not np.all(ok):  # last resort: random pairs of the points drawn
         pair = pair_search(problem, bracket, claimed)
+    enclosure = bracket.enclosure_sampled
+
+    def reason(j):
+        if jumps:
+            return _jump_reason(jumps)
+        if not np.isfinite(bracket.sampled[j]):
+            return ("no finite value at any sampled point of S(R): the problem's functions "
+                    "are NaN or infinite there")
+        if np.isinf(bracket.certified[j]):
+            return _UNBOUNDED
+        if enclosure is not None and enclosure[j] > claimed[j]:
+            return (f"exceeded only in the enclosure: {enclosure[j]:.15g} at a point of the "
+                    "time-cell boxes' bounding box, off the reference's orbit; at its true "
+                    "states no value above the claim, so no counterexample (not FALSIFIED); "
+                    "the certified bound covers that box")
+        return "undecided within the budget"
+
     undecided = [] if pair is not None else [
         {"R": bracket.R, "component": j + 1, "coordinate": names[j],
          "sampled": float(bracket.sampled[j]), "certified": float(bracket.certified[j]),
-         "claimed": float(claimed[j]),
-         "reason": _jump_reason(jumps) if jumps else
-         _UNBOUNDED if np.isfinite(bracket.sampled[j]) and np.isinf(bracket.certified[j]) else
-         "undecided within the budget" if np.isfinite(bracket.sampled[j]) else
-         "no finite value at any sampled point of S(R): the problem's functions are NaN or "
-         "infinite there"} for j in np.nonzero(~ok)[0]]
+         "claimed": float(claimed[j]), "reason": reason(j)} for j in np.nonzero(~ok)[0]]
     evidence = {"R": bracket.R, "set": bracket.cover.to_dict(),
                 "reference_set": bracket.cover.describe_w(),
                 "L_sampled": bracket.sampled, "L_certified": bracket.certified,
@@ -287,6 +380,8 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
                 "undecided": undecided, "seconds_refining": time.perf_counter() - t0}
     if jumps:
         evidence["jumps"] = list(jumps)
+    if enclosure is not None:
+        evidence["L_sampled_enclosure"] = enclosure
     br = (bracket.sampled, bracket.certified)
     if pair is not None:
         j = pair.get("component")

@@ -72,25 +72,26 @@ def _sqrt_up(q: Fraction) -> float:
 def xt_half_widths(lyapunov, R: float) -> np.ndarray:
     """Half-widths of a box containing the sublevel set ``{V(xt) <= alpha2(R)}``.
 
-    Quadratic ``V = xt^T P xt``: ``sqrt(alpha2(R) (P^-1)_jj)``, from the float inverse padded
-    by 1e-9 relative; each half-width is checked against the exact rational value of
-    ``alpha2(R) (P^-1)_jj`` and raised to its rounded-up square root where the pad falls short
-    (an ill-conditioned ``P``), so the box holds the set whatever the inversion's error.
-    Otherwise the ball ``||xt|| <= mu(R)`` of eqn:S0_bound.
+    Quadratic ``V = xt^T P xt``: ``sqrt(alpha2(R) (P^-1)_jj)`` with ``alpha2(R)`` the upper
+    end of its interval and ``(P^-1)_jj`` exact (rational arithmetic on the floats of ``P``),
+    rounded up to the next float whose square is at least it: the box holds the set whatever
+    the inversion's error, and lies within an ulp or two of its exact extent (a claim equal
+    to a supremum attained at the edge of ``S(R)`` is certified within ``ROUNDING_RTOL``, not
+    a pad above it). Otherwise the ball ``||xt|| <= mu(R)`` of eqn:S0_bound, ``mu(R)`` the
+    upper end of its interval.
     """
     a2 = float(_interval_scalar_fn(lyapunov.alpha2, R).upper)
     if lyapunov.P is not None:
         P = np.asarray(lyapunov.P, np.float64)
-        Pinv = np.linalg.inv(P)
-        hw = np.sqrt(np.maximum(a2 * np.diag(Pinv), 0.0)) * (1 + 1e-9) + 1e-300
+        hw = np.zeros(P.shape[0])
         for j, inv_jj in enumerate(_inverse_diagonal_exact(P)):
             if inv_jj is None or inv_jj < 0 or not math.isfinite(a2):
                 hw[j] = math.inf  # not positive definite: no bounded sublevel box
-            elif Fraction(float(hw[j])) ** 2 < Fraction(a2) * inv_jj:
-                hw[j] = _sqrt_up(Fraction(a2) * inv_jj)
+            else:
+                hw[j] = max(_sqrt_up(Fraction(a2) * inv_jj), 1e-300)
         return hw
     mu = float(_interval_scalar_fn(lyapunov.mu, R).upper)
-    return None if not np.isfinite(mu) else np.full(1, mu * (1 + 1e-9))
+    return None if not np.isfinite(mu) else np.full(1, mu)
 
 
 @dataclass(frozen=True)
@@ -98,8 +99,11 @@ class CoveredSet:
     """``S(R) = {V(xt) <= alpha2(R)} x W``, with the box that holds it (eqn:Sdef).
 
     ``W`` is the ball ``||[xd; v]|| <= d`` (``kind="ball"``), the reference box (``"box"``) or
-    the union of the reference's time-cell boxes ``cells_lo, cells_hi`` (``"trajectory"``;
-    ``lo, hi`` then hold their bounding box, over which certified bounds are taken).
+    the states the reference visits (``"trajectory"``): their enclosure by the time-cell
+    boxes ``cells_lo, cells_hi``, whose bounding box ``lo, hi`` holds (inside the reference
+    box) is where certified bounds are taken, and the true states ``orbit_w`` at the reference
+    times ``orbit_t`` (with ``orbit_fn(times) -> [xd; v]`` for any others), the only points
+    drawn as states of the problem (samples, counterexamples).
     """
 
     R: float
@@ -113,6 +117,15 @@ class CoveredSet:
     spec: ReferenceSet | None = None
     cells_lo: np.ndarray | None = None  # (cells, n + q), "trajectory" only
     cells_hi: np.ndarray | None = None
+    orbit_t: np.ndarray | None = None  # (K,) reference times, "trajectory" only
+    orbit_w: np.ndarray | None = None  # (K, n + q) the true [xd; v] there
+    orbit_fn: Callable | None = None  # times (B,) -> [xd; v] (B, n + q)
+
+    @property
+    def time_range(self) -> tuple[float, float]:
+        """The reference times ``[phase_lo, phase_hi + horizon]`` of the trajectory set."""
+        return (float(self.spec.phases[0]),
+                float(self.spec.phases[1]) + float(self.spec.horizon))
 
     def describe_w(self) -> str:
         """The W-part in words (named in every output)."""
@@ -124,8 +137,9 @@ class CoveredSet:
             return "box: [xd; v] in the reference's bounds box"
         sp = self.spec
         return (f"trajectory: [xd; v] along the reference at times in [{sp.phases[0]:.6g}, "
-                f"{sp.phases[1]:.6g} + {sp.horizon:.6g}] ({len(self.cells_lo)} time-cell "
-                f"boxes; certified bounds over their bounding box)")
+                f"{sp.phases[1]:.6g} + {sp.horizon:.6g}] (samples and counterexamples at its "
+                f"true states; certified bounds over the bounding box of "
+                f"{len(self.cells_lo)} time-cell boxes enclosing them)")
 
     def describe(self) -> str:
         return (f"S(R) = {{V(xt) <= alpha2(R) = {self.alpha2_R:.6g}}} x W at R = {self.R:.6g}, "
@@ -179,6 +193,37 @@ def reference_cells(problem, reference, spec: ReferenceSet) -> tuple[np.ndarray,
     return kernel("reference_cells", reference, n, th_lo, th_hi, spec.cells, build=build)
 
 
+ORBIT_PER_CELL = 8  # true reference states per time cell in the trajectory set's table
+
+
+def reference_states(reference) -> Callable:
+    """Jitted ``times (B,) -> [xd; v] (B, n + q)``: the reference's true states at those
+    reference times (``initial(t)``, ``v = exo_output(w, mode)``)."""
+    def build():
+        def state(t):
+            xd, w, mode = reference.initial(t)
+            return jnp.concatenate([jnp.asarray(xd, jnp.float64),
+                                    jnp.asarray(reference.exo_output(w, mode), jnp.float64)])
+
+        fn = jax.jit(jax.vmap(state))
+        return lambda times: np.asarray(fn(jnp.asarray(times, jnp.float64).reshape(-1)))
+
+    return kernel("reference_states", reference, build=build)
+
+
+def orbit_table(reference, spec: ReferenceSet) -> tuple[np.ndarray, np.ndarray]:
+    """The trajectory set's table of true states: ``ORBIT_PER_CELL`` reference times per time
+    cell (the cells' edges among them) and ``[xd; v]`` there."""
+    th_lo, th_hi = float(spec.phases[0]), float(spec.phases[1]) + float(spec.horizon)
+
+    def build():
+        times = np.array([th_lo]) if th_hi == th_lo else \
+            np.linspace(th_lo, th_hi, ORBIT_PER_CELL * spec.cells + 1)
+        return times, reference_states(reference)(times)
+
+    return kernel("orbit_table", reference, th_lo, th_hi, spec.cells, build=build)
+
+
 def covered_set(problem, reference, R: float, reference_set="ball") -> CoveredSet:
     """The set ``S(R)`` of eqn:Sdef for a problem and reference, with its bounding box.
 
@@ -204,33 +249,30 @@ def covered_set(problem, reference, R: float, reference_set="ball") -> CoveredSe
     d = certified_d(reference) if spec.d is None else float(spec.d)
     r_lo, r_hi = (np.asarray(b, np.float64) for b in reference.bounds)
     cells = (None, None)
+    orbit = (None, None, None)
     if spec.kind == "ball":
         w_lo, w_hi = np.full(n + q, -d), np.full(n + q, d)
     elif spec.kind == "box":
         w_lo, w_hi = r_lo, r_hi
     else:
         cells = reference_cells(problem, reference, spec)
-        w_lo, w_hi = cells[0].min(axis=0), cells[1].max(axis=0)
+        # the enclosure's bounding box, inside the reference box (each cell is, A3) and
+        # holding every true state drawn (rounding of the cells' ends aside)
+        orbit = (*orbit_table(reference, spec), reference_states(reference))
+        w_lo = np.maximum(np.minimum(cells[0].min(axis=0), orbit[1].min(axis=0)), r_lo)
+        w_hi = np.minimum(np.maximum(cells[1].max(axis=0), orbit[1].max(axis=0)), r_hi)
     lo_ = np.concatenate([-hw, w_lo])
     hi_ = np.concatenate([hw, w_hi])
-    return CoveredSet(R, spec.kind, n, q, a2, d, lo_, hi_, spec, *cells)
+    return CoveredSet(R, spec.kind, n, q, a2, d, lo_, hi_, spec, *cells, *orbit)
 
 
 def set_params(cover: CoveredSet) -> jnp.ndarray:
     """The numbers that pin ``S(R)`` down for the jitted kernels: ``[alpha2(R), d^2, W box]``
-    and, for ``"trajectory"``, the cells' lower then upper corners (flattened)."""
+    (for ``"trajectory"`` the W box is the enclosure's bounding box: the same shapes, hence
+    the same compiled kernels, as ``"box"``)."""
     d2 = iv.mul_up_f(cover.d, cover.d)
     n = cover.n
-    parts = [[cover.alpha2_R, d2], cover.lo[n:], cover.hi[n:]]
-    if cover.cells_lo is not None:
-        parts += [cover.cells_lo.ravel(), cover.cells_hi.ravel()]
-    return jnp.asarray(np.concatenate(parts))
-
-
-def _in_cells(w, params, nw: int):
-    """Whether ``w`` lies in one of the cells packed at the end of ``params``."""
-    cells = params[2 + 2 * nw:].reshape(2, -1, nw)
-    return jnp.any(jnp.all((w >= cells[0]) & (w <= cells[1]), axis=-1))
+    return jnp.asarray(np.concatenate([[cover.alpha2_R, d2], cover.lo[n:], cover.hi[n:]]))
 
 
 def _membership(problem, kind: str):
@@ -272,8 +314,6 @@ def _membership(problem, kind: str):
             ok = ok & (jnp.sum(xi[n:] ** 2) <= d2 * (1 - 1e-12))
         else:
             ok = ok & jnp.all(xi[n:] >= w_lo) & jnp.all(xi[n:] <= w_hi)
-        if kind == "trajectory":
-            ok = ok & _in_cells(xi[n:], params, nw)
         return ok
 
     return excluded, inside
@@ -293,7 +333,8 @@ def call_batched(fn, pts: np.ndarray, params) -> np.ndarray:
 
 
 def inside_fn(problem, cover: CoveredSet) -> Callable:
-    """A jitted batched membership test of ``S(R)``: ``points (B, 2n+q) -> bool (B,)``."""
+    """A jitted batched membership test of ``S(R)``: ``points (B, 2n+q) -> bool (B,)`` (for
+    ``"trajectory"``: of the enclosure's bounding box, see :func:`_membership`)."""
     fn = problem_kernel("inside", problem, cover.kind, build=lambda: jax.jit(jax.vmap(
         _membership(problem, cover.kind)[1], in_axes=(0, None))))
     params = set_params(cover)
@@ -313,31 +354,45 @@ def _batched_V(V) -> Callable:
 def sample_set(problem, cover: CoveredSet, n_points: int, seed: int = 0) -> np.ndarray:
     """Points of ``S(R)``: uniform (rejection from the bounding box), on the boundary
     ``V = alpha2(R)`` (radial bisection, just inside), at the extreme points of the
-    ellipsoid along each axis, and at the corners of the reference box (inside ``W``)."""
+    ellipsoid along each axis, and at the corners of the reference box (inside ``W``). For the
+    trajectory set, ``[xd; v]`` are true reference states (:func:`sample_trajectory`)."""
+    return _sample(problem, cover, n_points, seed)[0]
+
+
+def sample_trajectory(problem, cover: CoveredSet, n_points: int,
+                      seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Points of ``S(R)`` for the trajectory set, each ``[xt; xd(t); v(t)]`` with ``xt`` in
+    ``{V <= alpha2(R)}`` and a true reference state from the table ``orbit_t, orbit_w``
+    (every table state with each extreme ``xt``, random ones with the others); returns
+    ``(points, times)``, the reference time of each point."""
+    return _sample(problem, cover, n_points, seed)
+
+
+def _sample(problem, cover: CoveredSet, n_points: int, seed: int):
     rng = np.random.default_rng(seed)
     n = problem.n
+    traj = cover.kind == "trajectory"
     inside_b = inside_fn(problem, cover)
     V_b = _batched_V(problem.lyapunov.V)
     dim = len(cover.lo)
-    pts = []
+    n_orbit = len(cover.orbit_t) if traj else 0
+    pts, rows = [], []
     got = 0
     tries = 0
-    while cover.kind != "trajectory" and got < n_points and tries < 50:
+    while got < n_points and tries < 50:
         cand = rng.uniform(cover.lo, cover.hi, size=(max(2 * n_points, 64), dim))
+        if traj:  # the hull box is mostly empty: [xd; v] from the reference's true states
+            row = rng.integers(0, n_orbit, len(cand))
+            cand[:, n:] = cover.orbit_w[row]
         ok = np.asarray(inside_b(jnp.asarray(cand)))
         pts.append(cand[ok])
+        if traj:
+            rows.append(row[ok])
         got += int(ok.sum())
         tries += 1
-    if cover.kind == "trajectory":  # the hull box is mostly empty: w from the cells
-        k = max(2 * n_points, 64)
-        cell = rng.integers(0, len(cover.cells_lo), k)
-        w = rng.uniform(cover.cells_lo[cell], cover.cells_hi[cell])
-        xt = rng.uniform(cover.lo[:n], cover.hi[:n], size=(k, n))
-        cand = np.concatenate([xt, w], axis=1)
-        ok = np.asarray(inside_b(jnp.asarray(cand)))
-        pts = [cand[ok]]
     uniform = np.concatenate(pts)[:n_points] if pts else np.zeros((0, dim))
-    out = [uniform]
+    u_rows = np.concatenate(rows)[:n_points] if traj else None
+    out, out_rows = [uniform], [u_rows]
     if len(uniform) and cover.R > 0:
         # boundary: scale xt radially onto V = alpha2(R) (V increases along rays for a
         # Lyapunov function with alpha1 <= V <= alpha2), by bisection on the factor
@@ -360,6 +415,7 @@ def sample_set(problem, cover: CoveredSet, n_points: int, seed: int = 0) -> np.n
         boundary = uniform.copy()
         boundary[:, :n] = xt * lo_s[:, None]
         out.append(boundary)
+        out_rows.append(u_rows)
     # extreme points of a quadratic ellipsoid along each axis, and reference-box corners
     lyap = problem.lyapunov
     extremes = []
@@ -372,31 +428,33 @@ def sample_set(problem, cover: CoveredSet, n_points: int, seed: int = 0) -> np.n
         extremes = [np.zeros(n)]
     extremes.append(np.zeros(n))
     w_lo, w_hi = cover.lo[n:], cover.hi[n:]
+    w_rows = None
     if cover.kind == "ball":
-        ref_lo, ref_hi = w_lo, w_hi  # corners of the ball's box are outside; use the axes
         w_pts = [np.zeros(len(w_lo))]
         for j in range(len(w_lo)):
             for s in (-1, 1):
                 e = np.zeros(len(w_lo))
                 e[j] = s * cover.d * (1 - 1e-9)
                 w_pts.append(e)
-        del ref_lo, ref_hi
-    elif cover.kind == "trajectory":
-        w_pts = list(0.5 * (cover.cells_lo + cover.cells_hi)) + list(cover.cells_lo) + \
-            list(cover.cells_hi)
+    elif traj:
+        w_rows = np.arange(n_orbit)
+        w_pts = list(cover.orbit_w)
     else:
-        w_pts = []
-    corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(w_lo, w_hi)],
-                                   indexing="ij")).reshape(len(w_lo), -1).T
-    if cover.kind != "trajectory":
-        w_pts += list(corners)
+        w_pts = list(np.array(np.meshgrid(*[[a, b] for a, b in zip(w_lo, w_hi)],
+                                          indexing="ij")).reshape(len(w_lo), -1).T)
     combo = np.array([np.concatenate([x, w]) for x in extremes for w in w_pts])
     ok = np.asarray(inside_b(jnp.asarray(combo)))
     out.append(combo[ok])
+    if traj:
+        out_rows.append(np.tile(w_rows, len(extremes))[ok])
     # the same extreme xt with random admissible w
     if len(uniform):
         k = min(len(uniform), 256)
         rnd = np.array([np.concatenate([x, uniform[i, n:]]) for x in extremes for i in range(k)])
         ok = np.asarray(inside_b(jnp.asarray(rnd)))
         out.append(rnd[ok])
-    return np.concatenate(out)
+        if traj:
+            out_rows.append(np.tile(u_rows[:k], len(extremes))[ok])
+    points = np.concatenate(out)
+    times = cover.orbit_t[np.concatenate(out_rows)] if traj else None
+    return points, times

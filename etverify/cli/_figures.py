@@ -6,6 +6,7 @@ traces with that rule instead of the paper's (file stems ``..._<rule>``)."""
 from __future__ import annotations
 
 import sys
+import math
 import time
 from pathlib import Path
 
@@ -51,6 +52,8 @@ def run(args) -> int:
 
     start = time.perf_counter()
     trigger = spec_from_args(args)  # the rule of the simulated traces (docs/theory.md sec. 10)
+    if not math.isfinite(args.phase):
+        raise InputError("phase", "a finite number (radians)", args.phase)
     if args.sweep is not None and args.trigger is not None:
         raise InputError("trigger", "no --trigger with --sweep (the sweep's own rule is used)",
                          args.trigger)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 from etverify._config import configure
@@ -41,9 +42,43 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d)")  # "-10,-7", "-1:1", "-.5", "-3e-2"
+
+
+def _options_with_values(parser: argparse.ArgumentParser) -> set[str]:
+    """The option strings, over the parser and its subcommands, that take one value."""
+    out: set[str] = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                out |= _options_with_values(sub)
+        elif action.option_strings and action.nargs is None:
+            out.update(action.option_strings)
+    return out
+
+
+def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``--gain -10,-7`` as ``--gain=-10,-7``: argparse reads a value that starts with a minus
+    and is not a plain number (a list ``-10,-7``, a range ``-1:1``) as an option, so a
+    value-taking option followed by such a token is joined to it."""
+    takes_value = _options_with_values(parser)
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok in takes_value and i + 1 < len(argv) and _NEGATIVE_VALUE.match(argv[i + 1]):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(join_negative_values(parser, argv))
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

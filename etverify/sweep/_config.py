@@ -253,6 +253,7 @@ def validate(cfg: SweepConfig) -> SweepConfig:
     need(cfg.max_events >= 1, "max_events", "an integer >= 1", cfg.max_events)
     need(cfg.horizon > 0, "horizon", "a number > 0", cfg.horizon)
     need(cfg.step > 0, "step", "a number > 0", cfg.step)
+    need(cfg.seed >= 0, "seed", "an integer >= 0 (the sampling seed)", cfg.seed)
     need(cfg.L_policy in L_POLICIES, "L_policy", f"one of {L_POLICIES}", cfg.L_policy)
     need(cfg.x0_sampling in X0_SAMPLINGS, "x0_sampling", f"one of {X0_SAMPLINGS}",
          cfg.x0_sampling)
