@@ -15,6 +15,8 @@ import pytest
 
 from etverify.cli import main
 
+NAN_PROBLEM = f"{pathlib.Path(__file__).parent / 'user_problems' / 'nan_controller.py'}:NAN"
+
 BASE_TOML = """
 [problem]
 name = "spring"
@@ -208,7 +210,7 @@ def workdir(tmp_path, monkeypatch):
 
 
 def test_the_table_is_large_and_covers_every_command():
-    assert len(CASES) >= 100
+    assert len(CASES) + len(SLOW_CASES) >= 100
     assert {c for c, _, _ in CASES} >= {"simulate", "bounds", "sweep", "verify", "certify",
                                         "falsify", "timing-map", "figures", "reproduce"}
 
@@ -220,8 +222,16 @@ def _out_args(cmd: str) -> list[str]:
             "verify": ["--out", "made"]}.get(cmd, [])
 
 
-@pytest.mark.parametrize("cmd, args, field", CASES,
-                         ids=[f"{c}-{' '.join(a)}" for c, a, _ in CASES])
+SLOW_CASES = [  # a controller NaN everywhere: refused at once, not after the whole budget
+    ("bounds", ["--problem", NAN_PROBLEM, "--budget", "10"], "controller"),
+    ("certify", ["--problem", NAN_PROBLEM, "--budget", "10", "--x0-box=-0.1,-0.1:0.1,0.1"],
+     "controller"),
+]
+
+
+@pytest.mark.parametrize("cmd, args, field", CASES + [
+    pytest.param(*case, marks=pytest.mark.slow, id=f"{case[0]}-nan-controller")
+    for case in SLOW_CASES], ids=[f"{c}-{' '.join(a)}" for c, a, _ in CASES])
 def test_bad_input_is_one_line_naming_the_field_exit_2(workdir, capsys, cmd, args, field):
     before = _listing(workdir)
     argv = [cmd, *args, *_out_args(cmd)]

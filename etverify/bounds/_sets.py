@@ -20,7 +20,12 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._refset import ReferenceSet, as_reference_set
 from etverify.errors import InputError
-from etverify.problem._check import check_beta, check_lyapunov_sandwich, check_reference_box
+from etverify.problem._check import (
+    check_beta,
+    check_finite_at_reference,
+    check_lyapunov_sandwich,
+    check_reference_box,
+)
 
 # ==================================================================================== the set
 
@@ -236,6 +241,8 @@ def covered_set(problem, reference, R: float, reference_set="ball") -> CoveredSe
     # (A3) at the reference times W stands for: the box (or its corner norm) is built on
     check_reference_box(problem, reference, float(spec.phases[0]),
                         float(spec.phases[1]) + float(spec.horizon))
+    check_finite_at_reference(problem, reference, float(spec.phases[0]),
+                              float(spec.phases[1]) + float(spec.horizon))
     n, q = problem.n, problem.q
     lyap = problem.lyapunov
     a2 = float(_interval_scalar_fn(lyap.alpha2, R).upper)

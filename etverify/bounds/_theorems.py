@@ -198,7 +198,13 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
         point = jax.jit(lambda z: natural_inclusion(D)(Interval(z)).lower)
         D_lower = float(point(jnp.asarray(xi)))
         evidence["counterexample"] = {"xi": xi.tolist(), "D": samp, "D_lower": D_lower}
-        if D_lower > 0:
+        # on the trajectory set only the samples are true reference states; the branch
+        # and bound's points lie in the enclosure's box
+        true_state = cover.kind != "trajectory" or bool(np.any(np.all(pts == xi, axis=1)))
+        if D_lower > 0 and true_state:
             return Verdict(FALSIFIED, "(A1) decrease", evidence, (samp, cert))
         evidence["counterexample"]["proven"] = False
+        if not true_state:
+            evidence["counterexample"]["note"] = ("a point of the enclosure's box, off the "
+                                                  "reference's orbit: not a counterexample")
     return Verdict(UNKNOWN, "(A1) decrease", evidence, (samp, cert))

@@ -74,7 +74,12 @@ from etverify.certify._event_set import (
 from etverify.certify._region import _CHUNK, CertifyResult, Region
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
-from etverify.problem._check import check_beta, check_lyapunov_sandwich, check_reference_box
+from etverify.problem._check import (
+    check_beta,
+    check_finite_at_reference,
+    check_lyapunov_sandwich,
+    check_reference_box,
+)
 
 # ================================================================ step 3: branch and bound
 
@@ -200,6 +205,8 @@ def _event_set_data(problem, reference, region: Region):
     the largest ``||xt(t_0)||`` (:func:`initial_set_bounds`), ``L_0 <= L([r, R0_max])``."""
     # (A3) before anything is built on it: a reference leaving its box is bad input
     check_reference_box(problem, reference, region.phase_lo, region.phase_hi + region.horizon)
+    check_finite_at_reference(problem, reference, region.phase_lo,
+                              region.phase_hi + region.horizon)
     kernels = _kernels(problem, reference)
     mode_I = mode_hull(reference, region.phase_lo, region.phase_hi + region.horizon)
     rate = _reference_rate_bound(problem, reference)

@@ -40,6 +40,7 @@ from etverify.bounds._theorems import (
 )
 from etverify.cli._main import add_problem_arguments, problem_from_args
 from etverify.errors import InputError
+from etverify.problem._check import check_finite_at_reference
 from etverify.verdicts import FALSIFIED, VERIFIED, from_jsonable, jsonable
 
 
@@ -119,6 +120,9 @@ def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", ra
         raise InputError("R", "a finite number > 0", R)
     if not (math.isfinite(budget_s) and budget_s > 0):
         raise InputError("--budget", "a finite number of seconds > 0", budget_s)
+    # before the constants start beside the verdict: a NaN controller is one line at once
+    check_finite_at_reference(problem, reference, float(spec.phases[0]),
+                              float(spec.phases[1]) + float(spec.horizon))
     radii_list = list(np.geomspace(1e-3 * R, R, max(int(radii), 1))) if radii > 1 else [R]
     radii_list[-1] = R
     jumps = reference.has_jumps

@@ -198,6 +198,42 @@ def check_reference_box(problem, reference, t_lo: float, t_hi: float,
     kernel("reference_box_checked", reference, problem.n, t_lo, t_hi, build=build)
 
 
+def check_finite_at_reference(problem, reference, t_lo: float, t_hi: float,
+                              samples: int = 64) -> None:
+    """Raise :class:`InputError` if the controller or the plant is NaN or infinite at the
+    reference's own states (``xt = 0``, ``[xd; v]`` at ``samples`` times in
+    ``[t_lo, t_hi]``): the closed loop runs there, and every bound and certificate would
+    only spend its budget on non-finite values before saying so. Checked once per reference
+    and time range."""
+    require_x64()
+    t_lo, t_hi = float(t_lo), float(t_hi)
+    n = problem.n
+
+    def build():
+        t = np.linspace(t_lo, t_hi, samples)
+
+        def values(theta):
+            xd, w, mode = reference.initial(theta)
+            v = reference.exo_output(w, mode)
+            xi = jnp.concatenate([jnp.zeros(n), xd, v])
+            u = problem.controller(xi)
+            return u, problem.plant(xd, u)
+
+        u, f = (np.asarray(a) for a in jax.jit(jax.vmap(values))(jnp.asarray(t)))
+        for name, vals in (("controller", u), ("plant", f)):
+            bad = ~np.isfinite(vals.reshape(len(t), -1))
+            if np.any(bad):
+                i = int(np.nonzero(np.any(bad, axis=1))[0][0])
+                raise InputError(
+                    name, "finite values at the reference's own states (xt = 0)",
+                    f"{vals.reshape(len(t), -1)[i].tolist()} at t = {t[i]:.6g}: the "
+                    "problem's functions are NaN or infinite there")
+        return True
+
+    kernel("finite_at_reference", reference, problem.controller, problem.plant, t_lo, t_hi,
+           build=build)
+
+
 def _check_flow(reference, n: int, field: str, t_lo: float, t_hi: float,
                 samples: int = 64, steps: int = 256) -> None:
     """``initial(t)`` is the reference's state at reference time ``t``: the engine starts
