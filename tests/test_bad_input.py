@@ -229,9 +229,10 @@ SLOW_CASES = [  # a controller NaN everywhere: refused at once, not after the wh
 ]
 
 
-@pytest.mark.parametrize("cmd, args, field", CASES + [
+@pytest.mark.parametrize("cmd, args, field", [
+    pytest.param(c, a, f, id=f"{c}-{' '.join(a)}") for c, a, f in CASES] + [
     pytest.param(*case, marks=pytest.mark.slow, id=f"{case[0]}-nan-controller")
-    for case in SLOW_CASES], ids=[f"{c}-{' '.join(a)}" for c, a, _ in CASES])
+    for case in SLOW_CASES])
 def test_bad_input_is_one_line_naming_the_field_exit_2(workdir, capsys, cmd, args, field):
     before = _listing(workdir)
     argv = [cmd, *args, *_out_args(cmd)]
