@@ -195,3 +195,27 @@ def test_claim_just_below_the_edge_supremum_is_falsified_at_true_states():
     rhs = sum(L[j] * abs(e[j]) for j in range(5))
     assert lhs > rhs
     assert replay_counterexample(po.EXACT_LOW, po.CIRCLE, ce)["violated"]
+
+
+@pytest.mark.slow
+def test_a_box_cap_is_named_as_the_stop_reason_not_the_budget(monkeypatch):
+    """The refinement stopped by its cap on box evaluations long before the budget: the
+    reason names the cap and what raises it (it said "undecided within the budget")."""
+    import jax.numpy as jnp
+
+    from etverify.bounds import _lipschitz_verdict as lv
+
+    def lipschitz(Rv):  # L1 between the sampled and the first certified bound on the box
+        return po.box_claim(Rv) * jnp.asarray([4.12 / 4.15044, 1, 1, 1, 1])
+
+    p = po.BOX.replace(lipschitz=lipschitz)
+    monkeypatch.setattr(lv, "MIN_BOXES", 64)
+    monkeypatch.setattr(lv, "MAX_BOXES", 64)
+    t0 = __import__("time").perf_counter()
+    v = lv.lipschitz_claim_verdict(p, po.CIRCLE, R, R, budget_s=240, reference_set="box")
+    assert __import__("time").perf_counter() - t0 < 200
+    assert v.status == "UNKNOWN"
+    (u,) = v.evidence["undecided"]
+    assert u["component"] == 1
+    assert "cap of 64 box evaluations" in u["reason"] and "raise --budget" in u["reason"]
+    assert "within the budget" not in u["reason"]

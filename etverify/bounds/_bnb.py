@@ -32,6 +32,7 @@ class BnBResult:
     argmax: np.ndarray
     boxes: int
     converged: bool
+    stopped_by: str = "converged"  # or "max_boxes", "deadline", "stalled", "no split"
 
 
 def _run_chunked(fn, arrays, chunk):
@@ -188,6 +189,7 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
     if targets is not None:
         targets = np.broadcast_to(np.asarray(targets, np.float64), (m,))
     converged = True
+    stopped_by = "converged"
     # coordinates worth trying: all at first and every 4th round; in between only those
     # that were chosen for at least 1% of the splits of the last full round
     useful = np.ones(len(split_dims), bool)
@@ -216,10 +218,13 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
             cert = np.maximum(retired, ub.max(axis=0))
             gap = np.where(active & (cert > target), (cert - low) / scale, 0.0)
             history.append((evaluated, gap))
-        if evaluated >= max_boxes or len(split_dims) == 0 or (
-                deadline is not None and time.perf_counter() > deadline) or (
-                stop_stalled and _stalled(history, (target - low) / scale, max_boxes)):
+        stop = ("max_boxes" if evaluated >= max_boxes else "no split" if len(split_dims) == 0
+                else "deadline" if deadline is not None and time.perf_counter() > deadline
+                else "stalled" if stop_stalled and _stalled(history, (target - low) / scale,
+                                                            max_boxes) else None)
+        if stop is not None:
             converged = False
+            stopped_by = stop
             break
         excess = np.max(np.where(active, (ub - np.where(np.isfinite(low), low, 0.0)) / scale,
                                  -np.inf), axis=1)
@@ -262,4 +267,4 @@ def branch_and_bound(upper_fn, point_fn, lo, hi, *, rtol: float = 1e-2, atol: fl
         sampled = np.full(m, -np.inf)
         argmax = np.full((m, dim), np.nan)
     certified = np.maximum(retired, sampled)  # an empty cover: the set has no box left
-    return BnBResult(certified, sampled, argmax, evaluated, converged)
+    return BnBResult(certified, sampled, argmax, evaluated, converged, stopped_by)

@@ -179,6 +179,8 @@ class LipschitzBracket:
     sample_times: np.ndarray | None = None
     argmax_times: np.ndarray | None = None
     enclosure_sampled: np.ndarray | None = None
+    stopped_by: str = ""  # why the last refinement stopped (BnBResult.stopped_by), and its cap
+    max_boxes: int = 0
 
 
 def lipschitz_bracket(problem, reference, R: float, *, reference_set="ball",

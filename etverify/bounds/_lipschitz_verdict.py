@@ -5,6 +5,7 @@ and the claim's verdict.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import jax.numpy as jnp
@@ -88,7 +89,8 @@ def lipschitz_claim_verdict(problem, reference, R_lo: float, R_hi: float, *,
 
 def decide_radii(problem, reference, radii, *, reference_set="trajectory",
                  budget_s: float = DEFAULT_BUDGET_S, seed: int = 0, n_samples: int = 500,
-                 rtol: float = 1e-2, top_samples: int = 2000, bracket_all: bool = True):
+                 rtol: float = 1e-2, top_samples: int = 2000, bracket_all: bool = True,
+                 stop=None):
     """The claim decided at each radius (largest first, ``top_samples`` points there);
     returns ``(combined verdict, [per-radius verdicts in radii's order])``.
     ``rtol``: the first branch and bound's tolerance (the bracket reported where the claim
@@ -104,13 +106,16 @@ def decide_radii(problem, reference, radii, *, reference_set="trajectory",
     component-wise least certified bound of the larger radii done before it (a claim that is
     constant in ``R``, e.g. exact in a component that does not depend on ``R``, is then
     refined once, at the largest radius). The budget is shared fairly: each radius may use
-    the time left divided by the radii left."""
+    the time left divided by the radii left. ``stop``: a callable; once it returns true no
+    further radius is started and none is refined (the radii left are UNKNOWN, "skipped")."""
     require_x64()
     deadline = time.perf_counter() + float(budget_s)
     order = sorted(range(len(radii)), key=lambda i: -float(radii[i]))
     parts: list = [None] * len(radii)
     larger = None  # least certified bound over the larger S(R) so far
     for rank, i in enumerate(order):
+        if stop is not None and stop():
+            deadline = time.perf_counter()  # refine nothing more; the radii left: skipped
         decide = {}
         if rank > 0 and not bracket_all:
             thr = within_rounding(problem.lipschitz(jnp.asarray(float(radii[i]), jnp.float64)))
@@ -150,8 +155,20 @@ def combine(problem, parts) -> Verdict:
     return Verdict(status, CHECK + " over radii", evidence, decider.bracket)
 
 
+BOXES_PER_SECOND = 2_000_000 / DEFAULT_BUDGET_S  # the refinement's box cap per second ...
+MIN_BOXES, MAX_BOXES = 2_000_000, 8_000_000  # ... within these (a memory cap: boxes are kept)
+
+
+def box_cap(seconds: float) -> int:
+    """The refinement's cap on box evaluations for ``seconds`` of budget: ``BOXES_PER_SECOND``
+    per second, at least ``MIN_BOXES`` (what a default run spends), at most ``MAX_BOXES``."""
+    if not np.isfinite(seconds):
+        return MAX_BOXES
+    return int(min(MAX_BOXES, max(MIN_BOXES, BOXES_PER_SECOND * seconds)))
+
+
 def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
-                   deadline: float | None = None, max_boxes: int = 2_000_000,
+                   deadline: float | None = None, max_boxes: int | None = None,
                    seed: int = 1) -> LipschitzBracket:
     """``bracket`` tightened for the given components until each is separated from its
     target (a claim): the certified bound at or below it, or a sampled value above it.
@@ -166,6 +183,8 @@ def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
     components = np.asarray(components, bool)
     if not np.any(components):
         return bracket
+    if max_boxes is None:
+        max_boxes = box_cap(math.inf if deadline is None else deadline - time.perf_counter())
     xlo, xhi = x_box(problem, cover)
     box_k, point_k = _lip_kernels(problem, cover.kind)
     params = set_params(cover)
@@ -198,11 +217,12 @@ def refine_bracket(problem, bracket: LipschitzBracket, targets, components, *,
             bracket.R, cover, np.where(better, sampled, bracket.sampled), certified,
             np.where(better[:, None], argmax, bracket.argmax), bracket.boxes + res.boxes,
             res.converged, pts, times, np.where(better, argmax_t, bracket.argmax_times),
-            np.maximum(bracket.enclosure_sampled, res.sampled))
+            np.maximum(bracket.enclosure_sampled, res.sampled), res.stopped_by, max_boxes)
     better = res.sampled > bracket.sampled
     argmax = np.where(better[:, None], res.argmax[:, :problem.xi_dim], bracket.argmax)
     return LipschitzBracket(bracket.R, cover, np.maximum(bracket.sampled, res.sampled),
-                            certified, argmax, bracket.boxes + res.boxes, res.converged, pts)
+                            certified, argmax, bracket.boxes + res.boxes, res.converged, pts,
+                            stopped_by=res.stopped_by, max_boxes=max_boxes)
 
 
 def replay_counterexample(problem, reference, pair, reference_set=None) -> dict:
@@ -364,6 +384,12 @@ def lipschitz_verdict(problem, reference, bracket: LipschitzBracket, *,
                     "time-cell boxes' bounding box, off the reference's orbit; at its true "
                     "states no value above the claim, so no counterexample (not FALSIFIED); "
                     "the certified bound covers that box")
+        if bracket.stopped_by == "max_boxes":
+            return (f"undecided: the refinement reached its cap of {bracket.max_boxes:,} box "
+                    f"evaluations (a memory cap) after {time.perf_counter() - t0:.0f} s, "
+                    f"before the budget; the cap is {BOXES_PER_SECOND:,.0f} per second of "
+                    f"this radius' share of the budget ({MIN_BOXES:,} to {MAX_BOXES:,}): "
+                    "raise --budget or take fewer --radii")
         return "undecided within the budget"
 
     undecided = [] if pair is not None else [
@@ -410,9 +436,9 @@ def _jump_reason(jumps) -> str:
 
 def check_lipschitz_claim(problem, reference, R_values, *, reference_set="ball",
                           rtol: float = 1e-2, n_samples: int = 1000, seed: int = 0,
-                          budget_s: float = DEFAULT_BUDGET_S):
+                          budget_s: float = DEFAULT_BUDGET_S, stop=None):
     """The claim ``L(R)`` checked at several radii; returns ``(verdict, [per-R verdicts])``
     (:func:`decide_radii` with the same sample count at every radius)."""
     return decide_radii(problem, reference, list(R_values), reference_set=reference_set,
                         budget_s=budget_s, seed=seed, n_samples=n_samples, rtol=rtol,
-                        top_samples=n_samples)
+                        top_samples=n_samples, stop=stop)

@@ -46,7 +46,11 @@ import numpy as np
 
 from etverify.bounds._interpreter import EXPECTED_FAILURES, natural_inclusion
 from etverify.bounds._interval_ops import Interval
-from etverify.bounds._lipschitz_verdict import ROUNDING_RTOL, within_rounding
+from etverify.bounds._lipschitz_verdict import (
+    DEFAULT_BUDGET_S,
+    ROUNDING_RTOL,
+    within_rounding,
+)
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED, Verdict, worst
 
 LIPSCHITZ = "L(R) eqn:lip_gamma on S(R), R in [r, R0_max]"
@@ -80,8 +84,11 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     done: dict[float, tuple] = {}  # R -> (L_certified, rtol used, verdict)
 
     def bracket(Rs, rtol):
+        # within the budget left, and stopping between radii once cancelled
+        budget = DEFAULT_BUDGET_S if deadline is None else \
+            min(DEFAULT_BUDGET_S, max(deadline - time.perf_counter(), 1e-3))
         _, parts = check_lipschitz_claim(problem, reference, Rs, reference_set=reference_set,
-                                         rtol=rtol)
+                                         rtol=rtol, budget_s=budget, stop=cancelled)
         for R, part in zip(Rs, parts):
             done[float(R)] = (np.asarray(part.evidence["L_certified"], np.float64), rtol, part)
 
@@ -99,6 +106,8 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     bracket(Rs, rtol_coarse)
     out_of_time = False
     while True:
+        if cancelled():
+            return _SKIPPED
         bad = [p for _, _, p in done.values() if p.status == FALSIFIED]
         if bad:
             evidence = {"radii": sorted(done), "reference_set": _set_name(reference_set),
@@ -220,7 +229,8 @@ def decrease_kernel(problem, reference, n_mode: int = 1):
 
 def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
                       max_boxes: int = DECREASE_MAX_BOXES, max_rounds: int = 64,
-                      deadline: float | None = None) -> Verdict:
+                      deadline: float | None = None,
+                      cancel: threading.Event | None = None) -> Verdict:
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
     reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
@@ -283,6 +293,8 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
         if deadline is not None and time.perf_counter() > deadline:
             stopped = "the budget was spent (raise --budget)"
             break
+        if cancel is not None and cancel.is_set():
+            return _SKIPPED_DECREASE
         rounds += 1
         # Each box is halved along every axis (tracking error, reference time) and the split
         # whose worse half bounds lowest is kept: on the spring's quick region 3.8x fewer box
@@ -344,6 +356,8 @@ class _Background(NamedTuple):
 
 _SKIPPED = Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not checked: the decrease premise is "
                                                    "FALSIFIED"})
+_SKIPPED_DECREASE = Verdict(UNKNOWN, DECREASE, {"skipped": "not finished: the L(R) premise is "
+                                                           "FALSIFIED"})
 
 
 def _set_name(reference_set):
@@ -381,7 +395,7 @@ def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
     def work_decrease():
         try:
             dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I,
-                                    max_boxes=max_boxes, deadline=deadline)
+                                    max_boxes=max_boxes, deadline=deadline, cancel=cancel)
             if dec.status == FALSIFIED:
                 cancel.set()
             decrease.set_result(dec)
@@ -390,9 +404,12 @@ def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
 
     def work_lip():
         try:
-            lip.set_result(lipschitz_premise(problem, reference, r, R_max,
-                                             reference_set=reference_set, cancel=cancel,
-                                             deadline=deadline))
+            verdict = lipschitz_premise(problem, reference, r, R_max,
+                                        reference_set=reference_set, cancel=cancel,
+                                        deadline=deadline)
+            if verdict.status == FALSIFIED:  # no guarantee either way: the decrease stops
+                cancel.set()
+            lip.set_result(verdict)
         except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
             lip.set_exception(exc)
 
@@ -423,6 +440,15 @@ def finish(bg: _Background) -> list:
     except BaseException as exc:
         lip = _failed(LIPSCHITZ, exc)
     return [lip, dec]
+
+
+def falsified(bg: _Background) -> bool:
+    """Whether a premise of :func:`start` has already ended FALSIFIED (certify then stops at
+    once: there is no guarantee either way)."""
+    for fut in (bg.decrease, bg.lip):
+        if fut.done() and fut.exception() is None and fut.result().status == FALSIFIED:
+            return True
+    return False
 
 
 def conclude(bg: _Background | None) -> tuple[tuple, str]:

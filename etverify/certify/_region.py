@@ -62,3 +62,6 @@ class CertifyResult:
     notes: tuple[str, ...] = ()
     premise_verdicts: tuple = ()  # Verdicts of certify._premises (empty: not checked)
     guarantee: str = "conditional"  # "certified" | "conditional" | "none" (_premises.guarantee)
+    # what ended the branch and bound: "converged", "budget", "round cap", "premise FALSIFIED"
+    # or "no boxes"
+    stopped_by: str = "converged"

@@ -353,14 +353,21 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     Ts = evaluate(X_lo, X_hi, T_lo, T_hi)
     scale = np.concatenate([np.full(n, 2 * rho / per_axis), [theta_cell]])
     upper = float(np.min(centre_T(X_lo, X_hi, T_lo, T_hi)[np.argsort(Ts)[:split_batch]]))
-    rounds, converged = 0, False
+    rounds, converged, stopped_by = 0, False, "converged"
     dims = n + 1
     while True:
         best = float(Ts.min())
         if best >= upper * (1.0 - rtol):
             converged = True
             break
-        if rounds >= max_rounds or time.perf_counter() - t_start > budget_s:
+        if premise_jobs is not None and _premises.falsified(premise_jobs):
+            stopped_by = "premise FALSIFIED"  # no guarantee either way: stop at once
+            break
+        if rounds >= max_rounds:
+            stopped_by = "round cap"
+            break
+        if time.perf_counter() - t_start > budget_s:
+            stopped_by = "budget"
             break
         rounds += 1
         k = min(max(1, split_batch // dims), len(Ts))
@@ -399,6 +406,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         T_hi = np.concatenate([T_hi[rest], new_hi[:, n]])
         Ts = np.concatenate([Ts[rest], Tn])
         if len(Ts) == 0:
+            stopped_by = "no boxes"
             break
         say(f"round {rounds}: {len(Ts)} boxes, certified {float(Ts.min()):.6g} s, "
             f"centre bound {upper:.6g} s")
@@ -439,7 +447,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         rounds=rounds, converged=converged, seconds=time.perf_counter() - t_start,
         V_bar=V_bar, R0_max=R0_max, L0_cap=L0_cap, policy=policy, covers=covers,
         premises=premises, notes=tuple(notes), premise_verdicts=premise_verdicts,
-        guarantee=guarantee)
+        guarantee=guarantee, stopped_by=stopped_by)
 
 
 def _jump_fires_note(problem, reference, L0_cap, xt_lo, xt_hi,

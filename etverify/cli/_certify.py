@@ -76,6 +76,9 @@ def register(subparsers):
                    "premise checks beside it (default 300); every box of the first cover is "
                    "evaluated once and a round in progress finishes, so a large cover (a "
                    "region of many states, n >= 5) can take longer")
+    p.add_argument("--max-rounds", type=int, default=200,
+                   help="at most this many rounds of splitting, an integer >= 1 (default "
+                   "200); the run stops at the first of --max-rounds and --budget")
     p.add_argument("--rtol", type=positive_float("rtol"), default=0.04,
                    help="stop when the bound is within this fraction of the bound at box "
                    "centres (default 0.04)")
@@ -161,6 +164,8 @@ def run(args) -> int:
             raise InputError("L", f"the sweep's L policy {used_policy!r}", args.L_policy)
         args.L_policy = used_policy
         _sweep_trigger(args, sweep_cfg)
+    if not args.max_rounds >= 1:
+        raise InputError("max-rounds", "an integer >= 1", args.max_rounds)
     spec = spec_from_args(args)
     if spec.rule != "static" and args.witness is not None:
         raise InputError("witness", "only with --trigger static (a witness of the static "
@@ -197,7 +202,7 @@ def run(args) -> int:
     progress, progress_done = progress_printer(args)
 
     res = certify(problem, reference, region, policy=policy, budget_s=args.budget,
-                  rtol=args.rtol, progress=progress)
+                  rtol=args.rtol, progress=progress, max_rounds=args.max_rounds)
     progress_done()
     from etverify.certify._premises import premise_summary
 
@@ -211,6 +216,7 @@ def run(args) -> int:
         "premises": premise_summary(res.premise_verdicts), "premises_assumed": res.premises,
         "T_search": res.T_certified, "T_centres": res.T_centres, "box": res.box,
         "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
+        "stopped_by": res.stopped_by, "max_rounds": int(args.max_rounds),
         "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
         "L0_cap": res.L0_cap.tolist(), "covers": res.covers, "notes": list(res.notes),
         "budget": float(args.budget),
@@ -351,7 +357,8 @@ def _petc_period(args, spec, problem, reference, region, policy: str) -> dict:
 
     progress, progress_done = progress_printer(args)
     res = certify(problem, reference, region, policy=policy, budget_s=args.budget,
-                  rtol=args.rtol, progress=progress, sigma_check=spec.sigma_check)
+                  rtol=args.rtol, progress=progress, sigma_check=spec.sigma_check,
+                  max_rounds=args.max_rounds)
     progress_done()
     period = res.T_certified if res.guarantee != "none" else None
     out = {"period_certified": period, "period_guarantee": res.guarantee,
@@ -359,6 +366,7 @@ def _petc_period(args, spec, problem, reference, region, policy: str) -> dict:
            "premises": premise_summary(res.premise_verdicts),
            "period_search": res.T_certified, "period_centres": res.T_centres, "box": res.box,
            "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
+        "stopped_by": res.stopped_by, "max_rounds": int(args.max_rounds),
            "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
            "period_within_certified": bool(period is not None and spec.period <= period)}
     if period == 0.0 and res.T_centres > 0:
@@ -465,9 +473,8 @@ def _report(o: dict) -> str:
         f"  event states: V(xt) <= {o['V_bar']:.6g}, ||xt(t_0)|| <= {o['R0_max']:.6g}",
         _bound_line(o, xt, b),
         *_dynamic_lines(o),
-        f"  bound at box centres {o['T_centres']:.6g} s; "
-        f"{'converged' if o['converged'] else 'stopped by the budget'} after {o['rounds']} "
-        f"rounds, {o['boxes']} boxes, {o['seconds']:.1f} s",
+        f"  bound at box centres {o['T_centres']:.6g} s; {_stop_reason(o)} after "
+        f"{o['rounds']} rounds, {o['boxes']} boxes, {o['seconds']:.1f} s",
         f"  covers: {o['covers']}",
     ]
     if (o.get("budget") and o["seconds"] > 1.1 * o["budget"] and o["rounds"] == 0
@@ -517,8 +524,21 @@ def _bound_line(o: dict, xt: str, b: dict) -> str:
     return f"  {label} = {o['T_certified']:.6g} s   {where}"
 
 
+def _stop_reason(o: dict) -> str:
+    """What ended the branch and bound, and what would let it go on."""
+    why = o.get("stopped_by", "converged" if o["converged"] else "budget")
+    return {"converged": "converged",
+            "budget": f"stopped by the budget of {o.get('budget', 0):g} s (--budget raises it)",
+            "round cap": f"stopped by the round cap of {o.get('max_rounds', 0)} rounds "
+                         "(--max-rounds raises it)",
+            "premise FALSIFIED": "stopped at once: a premise is FALSIFIED",
+            "no boxes": "stopped: no box left"}.get(why, why)
+
+
 def _premise_detail(p: dict) -> str:
     ev = from_jsonable(p["evidence"])  # "-inf": no sampled point in the set
+    if ev.get("skipped"):
+        return f"; SKIPPED, {ev['skipped']}"
     stopped = f"; stopped: {ev['stopped']}" if ev.get("stopped") else ""
     if "sup_certified" in ev:
         return (f"; sup in [{ev['sup_sampled']:.4g}, {ev['sup_certified']:.4g}] "

@@ -197,7 +197,9 @@ def _brief(s: dict, out) -> str:
             # why it could not decide, once per text (report.md has the whole of it)
             seen.add(why)
             lines.append(f"            {why if len(why) <= 160 else why[:157] + '...'}")
-    lines.append(f"  overall: {s['overall']}")
+    from etverify.sweep._report import _early_suffix
+
+    lines.append(f"  overall: {s['overall']}{_early_suffix(s)}")
     return "\n".join(lines)
 
 

@@ -53,11 +53,37 @@ def _trajectory_evidence(cfg, x0s, phases, i, **extra) -> dict:
     return ev
 
 
-def _scope(cfg, N) -> str:
+def stopped_early(cfg, res) -> dict | None:
+    """The trajectories that stopped before the horizon (the event cap, the engine's
+    iteration cap, divergence): ``{"count", "of", "earliest_t_end", "trajectory", "why"}``, or
+    None when every one reached it. A verdict covers only the time simulated."""
+    t_end = np.asarray(res["t_end"], np.float64)
+    early = ~(t_end >= cfg.horizon * (1 - 1e-9))
+    if not np.any(early):
+        return None
+    i = int(np.argmin(np.where(early, t_end, np.inf)))
+    why = ("the event cap max_events" if bool(res["overflow"][i]) else
+           "the engine's iteration cap" if bool(res["truncated"][i]) else
+           "divergence" if bool(res["diverged"][i]) else "a stop of the engine")
+    return {"count": int(np.sum(early)), "of": int(len(t_end)),
+            "earliest_t_end": float(t_end[i]), "trajectory": i, "why": why}
+
+
+def stopped_early_note(info: dict, horizon: float) -> str:
+    """One sentence: how many trajectories stopped before the horizon, and the earliest."""
+    return (f"{info['count']} of {info['of']} trajectories stopped before the horizon "
+            f"{horizon:g} s (the earliest at t = {info['earliest_t_end']:.4g} s, trajectory "
+            f"{info['trajectory']}, on {info['why']}): the verdicts cover only the time "
+            "simulated")
+
+
+def _scope(cfg, N, res=None) -> str:
+    early = None if res is None else stopped_early(cfg, res)
+    span = f"over [0, {cfg.horizon:g}] s" if early is None else (
+        f"over the time simulated, [0, t_end] of each: {stopped_early_note(early, cfg.horizon)}")
     return (f"the {N} sampled trajectories (x0 {cfg.x0_sampling}, phases "
             f"{cfg.phase_sampling}, seed {cfg.seed}) at every RK4 step point (h = {cfg.step:g} s) "
-            f"and located event over [0, {cfg.horizon:g}] s; a numerical simulation, not an "
-            "enclosure")
+            f"and located event {span}; a numerical simulation, not an enclosure")
 
 
 # What the theory says of each check for the rules other than the static one (docs/theory.md
@@ -117,7 +143,7 @@ def check_inter_event(cfg, res: dict, Tt: TheoremT, x0s, phases, event_tol: floa
     ratio = np.where(has_gap & (T > 0), gap / T, np.inf)
     fail = has_gap & (gap < T - tol)
     close = has_gap & ~fail & (gap < T)
-    ev = {"scope": _scope(cfg, len(gap)), "theorem": Tt.theorem,
+    ev = {"scope": _scope(cfg, len(gap), res), "theorem": Tt.theorem,
           "trajectories_with_gaps": int(np.sum(has_gap)),
           "T_min": float(np.nanmin(T)) if np.any(np.isfinite(T)) else None,
           "T_max": float(np.nanmax(T)) if np.any(np.isfinite(T)) else None,
@@ -157,7 +183,7 @@ def check_inter_event_period(cfg, res: dict, x0s, phases, event_tol: float) -> V
     has_gap = np.isfinite(gap)
     tol = 4 * event_tol
     fail = has_gap & (gap < h - tol)
-    ev = {"scope": _scope(cfg, len(gap)), "period": h,
+    ev = {"scope": _scope(cfg, len(gap), res), "period": h,
           "trajectories_with_gaps": int(np.sum(has_gap)),
           "observed_min_gap": float(np.min(gap[has_gap])) if np.any(has_gap) else None,
           "theorem_T": "not a bound for PETC: eqn:Vdot_neg is not guaranteed between samples, "
@@ -188,7 +214,7 @@ def check_ultimate_bound(cfg, res, r1: float, x0s, phases, locate=None) -> Verdi
     mx = float(np.nanmax(xt_max)) if np.any(entered) else None
     if _rule(cfg) != "static":
         name += f", {_rule(cfg)} rule: an observation"
-    ev = _noted({"scope": _scope(cfg, N), "r1": r1, "entered": int(np.sum(entered)),
+    ev = _noted({"scope": _scope(cfg, N, res), "r1": r1, "entered": int(np.sum(entered)),
                  "never_entered": int(N - np.sum(entered)), "xt_max_after_entry": mx}, "b", cfg)
     bracket = (mx, r1)
     if np.any(fail):
@@ -249,7 +275,7 @@ def check_decrease(cfg, res, problem, x0s, phases, locate=None) -> Verdict:
     seen = np.isfinite(margin)
     fail = seen & (margin > tol)
     close = seen & ~fail & (margin > 0)
-    ev = {"scope": _scope(cfg, len(margin)), "max_margin": float(np.max(margin[seen]))
+    ev = {"scope": _scope(cfg, len(margin), res), "max_margin": float(np.max(margin[seen]))
           if np.any(seen) else None, "tolerance": tol,
           "trajectories_checked": int(np.sum(seen))}
     _noted(ev, "c", cfg)
@@ -290,7 +316,7 @@ def check_accumulation(cfg, res, x0s, phases) -> Verdict:
     name = "(d) no accumulation (event cap max_events never reached)"
     over = res["overflow"].astype(bool)
     trunc = res["truncated"].astype(bool)
-    ev = {"scope": _scope(cfg, len(over)), "max_events": cfg.max_events,
+    ev = {"scope": _scope(cfg, len(over), res), "max_events": cfg.max_events,
           "overflow": int(np.sum(over)), "truncated": int(np.sum(trunc)),
           "max_n_events": int(np.max(res["n_events"]))}
     if np.any(over):
@@ -313,7 +339,7 @@ def check_divergence(cfg, res, x0s, phases) -> Verdict:
     name = "(e) no divergence"
     div = res["diverged"].astype(bool) | ~np.all(np.isfinite(res["x_final"]), axis=1)
     trunc = res["truncated"].astype(bool) & ~div
-    ev = {"scope": _scope(cfg, len(div)), "diverged": int(np.sum(div)),
+    ev = {"scope": _scope(cfg, len(div), res), "diverged": int(np.sum(div)),
           "truncated": int(np.sum(trunc)), "max_xt_final": float(np.nanmax(res["xt_final"]))}
     if np.any(div):
         i = int(np.argmax(div))

@@ -19,6 +19,7 @@ from etverify._fileio import (
     atomic_write_text,
 )
 from etverify.statistics import finite_stats, reduced_rates
+from etverify.sweep._checks import stopped_early, stopped_early_note
 from etverify.sweep._runner import HIST_EDGES, npz_bytes
 from etverify.verdicts import FALSIFIED, jsonable, worst
 
@@ -175,6 +176,7 @@ def build_summary(inp: SweepInputs, main: dict, table: dict, Tt: TheoremT, check
         "flags": flags(main),
         "checks": {k: v.to_dict() for k, v in checks.items()},
         "overall": worst(v.status for v in all_verdicts.values()),
+        "stopped_early": stopped_early(cfg, main),
         "conservatism": {
             "min_inter_event_s": finite_stats(main["min_inter_event"]),
             "T_theorem_s": finite_stats(Tt.T),
@@ -324,6 +326,14 @@ def _lclaim_evidence(b: dict) -> str:
     return where.rstrip("; ")
 
 
+def _early_suffix(s: dict) -> str:
+    """`` (N of M trajectories stopped before the horizon ...)`` after the overall verdict."""
+    info = s.get("stopped_early")
+    if not info:
+        return ""
+    return f" ({stopped_early_note(info, float(s['config']['horizon']))})"
+
+
 def report_markdown(s: dict) -> str:
     """The human-readable ``report.md`` of a summary."""
     p = s["problem"]
@@ -335,7 +345,8 @@ def report_markdown(s: dict) -> str:
              f"{c['horizon']:g} s, step {c['step']:g} s, L {c['L_policy']}, trigger "
              f"{(s.get('trigger') or {}).get('label', 'static')}.",
              f"r = {p['r']:g}, r1 = {p['r1']:.6g}, sigma = {p['sigma']:g}.", "",
-             f"**Overall: {s['overall']}**", "", "| check | verdict | evidence |",
+             f"**Overall: {s['overall']}**{_early_suffix(s)}", "",
+             "| check | verdict | evidence |",
              "| --- | --- | --- |"]
     for key, v in s["checks"].items():
         ev = v["evidence"]
