@@ -133,6 +133,36 @@ def decide_radii(problem, reference, radii, *, reference_set="trajectory",
     return combine(problem, parts), parts
 
 
+SELF_PRODUCT_HINT = ("the controller multiplies a value by itself (as in x1*x1): intervals "
+                     "enclose that product as one of two independent factors, looser than the "
+                     "power x1**2; written with powers the certified bound can be tighter")
+
+
+def self_products(problem) -> int:
+    """How many products ``a * a`` of one value with itself the controller's jaxpr has
+    (``x1*x1``; ``x1**2`` is an ``integer_pow``, enclosed exactly)."""
+    import jax
+    from jax.extend import core as jcore
+
+    def count(jaxpr) -> int:
+        k = 0
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "mul" and len(eqn.invars) == 2 and \
+                    eqn.invars[0] is eqn.invars[1]:
+                k += 1
+            for sub in jcore.jaxprs_in_params(eqn.params):
+                k += count(sub)
+        return k
+
+    def build():
+        closed = jax.make_jaxpr(problem.controller)(jnp.zeros(problem.xi_dim))
+        return count(closed.jaxpr)
+
+    from etverify._cache import problem_kernel
+
+    return problem_kernel("self_products", problem, build=build)
+
+
 def combine(problem, parts) -> Verdict:
     """FALSIFIED if a radius is, VERIFIED if all are, else UNKNOWN; with the deciding
     radius' bracket and every undecided component."""
@@ -152,6 +182,8 @@ def combine(problem, parts) -> Verdict:
                                for p in parts]}
     if "counterexample" in ev0:
         evidence["counterexample"] = ev0["counterexample"]
+    if status == UNKNOWN and self_products(problem):
+        evidence["hint"] = SELF_PRODUCT_HINT
     return Verdict(status, CHECK + " over radii", evidence, decider.bracket)
 
 

@@ -171,6 +171,7 @@ def compute_bounds(problem, reference, R=None, *, reference_set="trajectory", ra
         "rounding_rtol": ROUNDING_RTOL,
         "within_rounding": sorted({j for p in parts for j in p.evidence["within_rounding"]}),
         "undecided": over_radii.evidence["undecided"],
+        "hint": over_radii.evidence.get("hint"),
         "budget_s": float(budget_s),
         "counterexample": counterexample,
         "constants": k.to_dict(),
@@ -226,6 +227,8 @@ def _report(out: dict) -> str:
         lines.append(f"  UNKNOWN at R = {u['R']:.6g}, component L{u['component']} "
                      f"({u['coordinate']}): bracket [sampled {u['sampled']:.15g}, certified "
                      f"{u['certified']:.15g}] against claim {u['claimed']:.15g} ({reason})")
+    if out.get("hint"):
+        lines.append(f"  hint: {out['hint']}")
     if out.get("counterexample"):
         ce = out["counterexample"]
         comp = "pair" if ce.get("component") is None else \

@@ -167,6 +167,13 @@ def _report(o: dict) -> str:
         f"T_upper / T_lower {'n/a' if ratio is None else f'{ratio:.3g}'}; guarantee "
         f"{o['guarantee']}",
     ]
+    frac = o["T_upper_bounded_fraction"]
+    if frac is not None and frac < 0.5:
+        lines.append(f"  hint: T_upper is bounded only on {frac:.1%} of the cells: cells that "
+                     "meet the r-ball, or cells too wide for the trigger to certainly hold, get "
+                     "none; more cells (--cells, now "
+                     f"{o['cells']}) or a smaller region (--x0-box, --phases, --horizon) make "
+                     "them narrower (docs/timing_map.md, \"Cells that meet the r-ball\")")
     for p in o["premises"]:
         lines.append(f"  premise {p['verdict']}: {p['name']}")
     c = o.get("check")
