@@ -230,7 +230,8 @@ def decrease_kernel(problem, reference, n_mode: int = 1):
 def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
                       max_boxes: int = DECREASE_MAX_BOXES, max_rounds: int = 64,
                       deadline: float | None = None,
-                      cancel: threading.Event | None = None) -> Verdict:
+                      cancel: threading.Event | None = None,
+                      share: tuple | None = None) -> Verdict:
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
     reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
@@ -242,7 +243,10 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
     and its enclosure there (:func:`_decrease_point_lower`) is ``> 0`` too (that point breaks
     (A1) too); else UNKNOWN with the bracket (a point whose float value alone is positive is
-    reported with ``proven: False``)."""
+    reported with ``proven: False``). ``cancel``: when set (the L(R) premise FALSIFIED),
+    stop at the next round, UNKNOWN and skipped. ``share``: ``(time, busy)``: no round starts
+    after ``time`` while ``busy()`` (the L(R) premise still running) is true, so that the
+    decrease, whose cap grows with the budget, leaves that premise its share of it."""
     from etverify.bounds._bnb import _run_chunked
     from etverify.certify._region import _CHUNK
     from etverify.certify._search import _chunked, _halves, _keep_fn
@@ -295,6 +299,10 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
             break
         if cancel is not None and cancel.is_set():
             return _SKIPPED_DECREASE
+        if share is not None and time.perf_counter() > share[0] and share[1]():
+            stopped = ("its half of the budget was spent while the L(R) premise ran (raise "
+                       "--budget)")
+            break
         rounds += 1
         # Each box is halved along every axis (tracking error, reference time) and the split
         # whose worse half bounds lowest is kept: on the spring's quick region 3.8x fewer box
@@ -381,7 +389,8 @@ def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
     ``reference_set``, the W part of ``S(R)``. When the decrease is FALSIFIED (no guarantee
     either way) the L(R) check stops at its next bracket and is reported as not checked.
     ``deadline`` (``time.perf_counter()``, certify's budget): neither starts a new round or
-    radius after it (UNKNOWN, "the budget was spent")."""
+    radius after it (UNKNOWN, "the budget was spent"); while the L(R) premise runs, the
+    decrease starts no round after half of it (the L(R) premise's share of the cores)."""
     r = float(problem.r)
     R_max = max(float(R0_max), r)
     decrease, lip = Future(), Future()
@@ -391,11 +400,15 @@ def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
     # too (40k per second of it, at least 2M: a quick run spends no more than it used to)
     left = math.inf if deadline is None else deadline - time.perf_counter()
     max_boxes = int(min(DECREASE_MAX_BOXES, max(2_000_000, 40_000 * left)))
+    # while the L(R) premise runs, the decrease takes at most half of the budget left
+    share = None if deadline is None else (time.perf_counter() + 0.5 * left,
+                                           lambda: not lip.done())
 
     def work_decrease():
         try:
             dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I,
-                                    max_boxes=max_boxes, deadline=deadline, cancel=cancel)
+                                    max_boxes=max_boxes, deadline=deadline, cancel=cancel,
+                                    share=share)
             if dec.status == FALSIFIED:
                 cancel.set()
             decrease.set_result(dec)
