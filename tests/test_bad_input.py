@@ -249,3 +249,26 @@ def test_bad_input_is_one_line_naming_the_field_exit_2(workdir, capsys, cmd, arg
     assert field.lower().lstrip("-") in lines[0].lower(), lines[0]
     assert _listing(workdir) == before, sorted(_listing(workdir) - before)
     assert not os.path.exists(workdir / "made")
+
+
+@pytest.mark.parametrize("cmd", COMMANDS_WITH_PROBLEM)
+def test_a_negative_gain_list_parses_in_every_command(cmd):
+    """``--gain -10,-7`` (a value that starts with a minus) parses as ``--gain=-10,-7``,
+    in every command that takes it; ``--x0 -3,2`` likewise."""
+    from etverify.cli._main import build_parser, join_negative_values
+
+    parser = build_parser()
+    extra = ["--out", "o"] if cmd == "timing-map" else []  # its one required option
+    args = parser.parse_args(join_negative_values(parser, [cmd, "--gain", "-10,-7", *extra]))
+    assert args.gain == "-10,-7"
+    if cmd in ("simulate", "figures"):
+        args = parser.parse_args(join_negative_values(parser, [cmd, "--x0", "-3,2"]))
+        assert args.x0 == "-3,2"
+
+
+def test_a_negative_gain_runs(capsys):
+    import json
+
+    assert main(["simulate", "--gain", "-10,-7", "--horizon", "0.2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["n_events"] >= 1
