@@ -266,6 +266,7 @@ def test_a_negative_gain_list_parses_in_every_command(cmd):
         assert args.x0 == "-3,2"
 
 
+@pytest.mark.slow
 def test_a_negative_gain_runs(capsys):
     import json
 
