@@ -106,8 +106,8 @@ def decide_radii(problem, reference, radii, *, reference_set="trajectory",
     component-wise least certified bound of the larger radii done before it (a claim that is
     constant in ``R``, e.g. exact in a component that does not depend on ``R``, is then
     refined once, at the largest radius). The budget is shared fairly: each radius may use
-    the time left divided by the radii left. ``stop``: a callable; once it returns true no
-    further radius is started and none is refined (the radii left are UNKNOWN, "skipped")."""
+    the time left divided by the radii left. ``stop``: a callable; once it returns true the
+    radii left get their first bracket only, no refinement (the caller discards them)."""
     require_x64()
     deadline = time.perf_counter() + float(budget_s)
     order = sorted(range(len(radii)), key=lambda i: -float(radii[i]))
@@ -115,7 +115,7 @@ def decide_radii(problem, reference, radii, *, reference_set="trajectory",
     larger = None  # least certified bound over the larger S(R) so far
     for rank, i in enumerate(order):
         if stop is not None and stop():
-            deadline = time.perf_counter()  # refine nothing more; the radii left: skipped
+            deadline = time.perf_counter()  # refine nothing more
         decide = {}
         if rank > 0 and not bracket_all:
             thr = within_rounding(problem.lipschitz(jnp.asarray(float(radii[i]), jnp.float64)))
