@@ -30,6 +30,7 @@ from etverify.bounds._theorems import (
     theorem3_T,
 )
 from etverify.errors import InputError
+from etverify.problem import check_finite_at_reference
 from etverify.verdicts import jsonable
 
 
@@ -77,6 +78,9 @@ def bounds_report(problem, reference, R=None, *, reference_set="trajectory", rad
         raise InputError("R", "a finite number > 0", R)
     if not (math.isfinite(budget_s) and budget_s > 0):
         raise InputError("--budget", "a finite number of seconds > 0", budget_s)
+    # before the constants start beside the verdict: a NaN controller is one line at once
+    check_finite_at_reference(problem, reference, float(spec.phases[0]),
+                              float(spec.phases[1]) + float(spec.horizon))
     radii_list = list(np.geomspace(1e-3 * R, R, max(int(radii), 1))) if radii > 1 else [R]
     radii_list[-1] = R
     jumps = reference.has_jumps
@@ -125,6 +129,7 @@ def bounds_report(problem, reference, R=None, *, reference_set="trajectory", rad
         "rounding_rtol": ROUNDING_RTOL,
         "within_rounding": sorted({j for p in parts for j in p.evidence["within_rounding"]}),
         "undecided": over_radii.evidence["undecided"],
+        "hint": over_radii.evidence.get("hint"),
         "budget_s": float(budget_s),
         "counterexample": counterexample,
         "constants": k.to_dict(),

@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.bounds import (
+    DEFAULT_BUDGET_S,
     EXPECTED_FAILURES,
     ROUNDING_RTOL,
     Interval,
@@ -84,8 +85,11 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     done: dict[float, tuple] = {}  # R -> (L_certified, rtol used, verdict)
 
     def bracket(Rs, rtol):
+        # within the budget left, and stopping between radii once cancelled
+        budget = DEFAULT_BUDGET_S if deadline is None else \
+            min(DEFAULT_BUDGET_S, max(deadline - time.perf_counter(), 1e-3))
         _, parts = check_lipschitz_claim(problem, reference, Rs, reference_set=reference_set,
-                                         rtol=rtol)
+                                         rtol=rtol, budget_s=budget, stop=cancelled)
         for R, part in zip(Rs, parts):
             done[float(R)] = (np.asarray(part.evidence["L_certified"], np.float64), rtol, part)
 
@@ -103,6 +107,8 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     bracket(Rs, rtol_coarse)
     out_of_time = False
     while True:
+        if cancelled():
+            return _SKIPPED
         bad = [p for _, _, p in done.values() if p.status == FALSIFIED]
         if bad:
             evidence = {"radii": sorted(done), "reference_set": _set_name(reference_set),
@@ -222,7 +228,9 @@ def decrease_kernel(problem, reference, n_mode: int = 1):
 
 def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
                       max_boxes: int = DECREASE_MAX_BOXES, max_rounds: int = 64,
-                      deadline: float | None = None) -> Verdict:
+                      deadline: float | None = None,
+                      cancel: threading.Event | None = None,
+                      share: tuple | None = None) -> Verdict:
     """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
     reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
@@ -234,7 +242,10 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
     and its enclosure there (:func:`_decrease_point_lower`) is ``> 0`` too (that point breaks
     (A1) too); else UNKNOWN with the bracket (a point whose float value alone is positive is
-    reported with ``proven: False``)."""
+    reported with ``proven: False``). ``cancel``: when set (the L(R) premise FALSIFIED),
+    stop at the next round, UNKNOWN and skipped. ``share``: ``(time, busy)``: no round starts
+    after ``time`` while ``busy()`` (the L(R) premise still running) is true, so that the
+    decrease, whose cap grows with the budget, leaves that premise its share of it."""
     from etverify._chunked import run_chunked
     from etverify.certify._region import _CHUNK
     from etverify.certify._search import _chunked, _halves, _keep_fn
@@ -284,6 +295,12 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
             break
         if deadline is not None and time.perf_counter() > deadline:
             stopped = "the budget was spent (raise --budget)"
+            break
+        if cancel is not None and cancel.is_set():
+            return _SKIPPED_DECREASE
+        if share is not None and time.perf_counter() > share[0] and share[1]():
+            stopped = ("its half of the budget was spent while the L(R) premise ran (raise "
+                       "--budget)")
             break
         rounds += 1
         # Each box is halved along every axis (tracking error, reference time) and the split
@@ -346,6 +363,8 @@ class _Background(NamedTuple):
 
 _SKIPPED = Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not checked: the decrease premise is "
                                                    "FALSIFIED"})
+_SKIPPED_DECREASE = Verdict(UNKNOWN, DECREASE, {"skipped": "not finished: the L(R) premise is "
+                                                           "FALSIFIED"})
 
 
 def _set_name(reference_set):
@@ -369,7 +388,8 @@ def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
     ``reference_set``, the W part of ``S(R)``. When the decrease is FALSIFIED (no guarantee
     either way) the L(R) check stops at its next bracket and is reported as not checked.
     ``deadline`` (``time.perf_counter()``, certify's budget): neither starts a new round or
-    radius after it (UNKNOWN, "the budget was spent")."""
+    radius after it (UNKNOWN, "the budget was spent"); while the L(R) premise runs, the
+    decrease starts no round after half of it (the L(R) premise's share of the cores)."""
     r = float(problem.r)
     R_max = max(float(R0_max), r)
     decrease, lip = Future(), Future()
@@ -379,11 +399,15 @@ def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
     # too (40k per second of it, at least 2M: a quick run spends no more than it used to)
     left = math.inf if deadline is None else deadline - time.perf_counter()
     max_boxes = int(min(DECREASE_MAX_BOXES, max(2_000_000, 40_000 * left)))
+    # while the L(R) premise runs, the decrease takes at most half of the budget left
+    share = None if deadline is None else (time.perf_counter() + 0.5 * left,
+                                           lambda: not lip.done())
 
     def work_decrease():
         try:
             dec = decrease_on_boxes(problem, reference, boxes, V_bar, rate, mode_I,
-                                    max_boxes=max_boxes, deadline=deadline)
+                                    max_boxes=max_boxes, deadline=deadline, cancel=cancel,
+                                    share=share)
             if dec.status == FALSIFIED:
                 cancel.set()
             decrease.set_result(dec)
@@ -392,9 +416,12 @@ def start(problem, reference, boxes, V_bar: float, R0_max: float, rate, mode_I,
 
     def work_lip():
         try:
-            lip.set_result(lipschitz_premise(problem, reference, r, R_max,
-                                             reference_set=reference_set, cancel=cancel,
-                                             deadline=deadline))
+            verdict = lipschitz_premise(problem, reference, r, R_max,
+                                        reference_set=reference_set, cancel=cancel,
+                                        deadline=deadline)
+            if verdict.status == FALSIFIED:  # no guarantee either way: the decrease stops
+                cancel.set()
+            lip.set_result(verdict)
         except BaseException as exc:  # raised again (or UNKNOWN if expected) by finish
             lip.set_exception(exc)
 
@@ -425,6 +452,15 @@ def finish(bg: _Background) -> list:
     except BaseException as exc:
         lip = _failed(LIPSCHITZ, exc)
     return [lip, dec]
+
+
+def falsified(bg: _Background) -> bool:
+    """Whether a premise of :func:`start` has already ended FALSIFIED (certify then stops at
+    once: there is no guarantee either way)."""
+    for fut in (bg.decrease, bg.lip):
+        if fut.done() and fut.exception() is None and fut.result().status == FALSIFIED:
+            return True
+    return False
 
 
 def conclude(bg: _Background | None) -> tuple[tuple, str]:

@@ -40,7 +40,7 @@ def region_dict(region: Region) -> dict:
 
 
 def static_certificate(problem, reference, region: Region, res, *, policy: str,
-                       budget_s: float) -> dict:
+                       budget_s: float, max_rounds: int = 200) -> dict:
     """The fields of the static rule's certificate from :func:`certify`'s result ``res``
     (``T_certified`` null when a premise is FALSIFIED: ``guarantee`` ``"none"``)."""
     bound = res.T_certified if res.guarantee != "none" else None
@@ -51,6 +51,7 @@ def static_certificate(problem, reference, region: Region, res, *, policy: str,
         "premises": premise_summary(res.premise_verdicts), "premises_assumed": res.premises,
         "T_search": res.T_certified, "T_centres": res.T_centres, "box": res.box,
         "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
+        "stopped_by": res.stopped_by, "max_rounds": int(max_rounds),
         "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
         "L0_cap": res.L0_cap.tolist(), "covers": res.covers, "notes": list(res.notes),
         "budget": float(budget_s),
@@ -89,18 +90,21 @@ def petc_certificate(problem, reference, region: Region, spec, *, policy: str) -
 
 
 def petc_period(problem, reference, region: Region, spec, *, policy: str, budget_s: float,
-                rtol: float, progress: Callable[[str], None] | None = None) -> dict:
+                rtol: float, progress: Callable[[str], None] | None = None,
+                max_rounds: int = 200) -> dict:
     """The certified PETC period for ``spec.sigma_check`` (:func:`certify` with
     ``sigma_check``): the largest ``h`` found for which checking eqn:trig_con with
     ``sigma_check`` at the samples keeps eqn:Vdot_neg with ``sigma`` between them."""
     res = _search.certify(problem, reference, region, policy=policy, budget_s=budget_s,
-                          rtol=rtol, progress=progress, sigma_check=spec.sigma_check)
+                          rtol=rtol, progress=progress, sigma_check=spec.sigma_check,
+                          max_rounds=max_rounds)
     period = res.T_certified if res.guarantee != "none" else None
     out = {"period_certified": period, "period_guarantee": res.guarantee,
            "period_covers": res.covers, "period_condition": list(res.notes),
            "premises": premise_summary(res.premise_verdicts),
            "period_search": res.T_certified, "period_centres": res.T_centres, "box": res.box,
            "boxes": res.boxes, "rounds": res.rounds, "converged": res.converged,
+           "stopped_by": res.stopped_by, "max_rounds": int(max_rounds),
            "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
            "period_within_certified": bool(period is not None and spec.period <= period)}
     if period == 0.0 and res.T_centres > 0:
@@ -157,7 +161,7 @@ def sweep_fields(sweep: str, table: dict, T: float, bound, tol: float = 0.0) -> 
 
 def certificate(problem, reference, region: Region, *, trigger=None, policy: str = "adaptive",
                 budget_s: float = 300.0, rtol: float = 0.04,
-                progress: Callable[[str], None] | None = None):
+                progress: Callable[[str], None] | None = None, max_rounds: int = 200):
     """The certificate of the triggering rule ``trigger`` (a
     :class:`~etverify.loop.TriggerSpec`; None: the static rule) over ``region``, as
     ``etverify certify --json`` prints it: the static rule's bound (:func:`certify`), the
@@ -176,12 +180,13 @@ def certificate(problem, reference, region: Region, *, trigger=None, policy: str
         out = petc_certificate(problem, reference, region, spec, policy=policy)
         if spec.sigma_check is not None:
             out.update(petc_period(problem, reference, region, spec, policy=policy,
-                                   budget_s=budget_s, rtol=rtol, progress=progress))
+                                   budget_s=budget_s, rtol=rtol, progress=progress,
+                                   max_rounds=max_rounds))
         return Certificate(out)
     res = _search.certify(problem, reference, region, policy=policy, budget_s=budget_s,
-                          rtol=rtol, progress=progress)
+                          rtol=rtol, progress=progress, max_rounds=max_rounds)
     out = static_certificate(problem, reference, region, res, policy=policy,
-                             budget_s=budget_s)
+                             budget_s=budget_s, max_rounds=max_rounds)
     out["trigger"] = {"rule": spec.rule, **spec.params(), "label": spec.label()}
     if spec.rule == "dynamic":
         out.update(dynamic_fields(out))

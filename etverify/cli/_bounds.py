@@ -92,6 +92,8 @@ def _report(out: dict) -> str:
         lines.append(f"  UNKNOWN at R = {u['R']:.6g}, component L{u['component']} "
                      f"({u['coordinate']}): bracket [sampled {u['sampled']:.15g}, certified "
                      f"{u['certified']:.15g}] against claim {u['claimed']:.15g} ({reason})")
+    if out.get("hint"):
+        lines.append(f"  hint: {out['hint']}")
     if out.get("counterexample"):
         ce = out["counterexample"]
         comp = "pair" if ce.get("component") is None else \

@@ -86,6 +86,9 @@ def register(subparsers):
                    "premise checks beside it (default 300); every box of the first cover is "
                    "evaluated once and a round in progress finishes, so a large cover (a "
                    "region of many states, n >= 5) can take longer")
+    p.add_argument("--max-rounds", type=int, default=200,
+                   help="at most this many rounds of splitting, an integer >= 1 (default "
+                   "200); the run stops at the first of --max-rounds and --budget")
     p.add_argument("--rtol", type=positive_float("rtol"), default=0.04,
                    help="stop when the bound is within this fraction of the bound at box "
                    "centres (default 0.04)")
@@ -137,6 +140,8 @@ def run(args) -> int:
             raise InputError("L", f"the sweep's L policy {used_policy!r}", args.L_policy)
         args.L_policy = used_policy
         _sweep_trigger(args, sweep_cfg)
+    if not args.max_rounds >= 1:
+        raise InputError("max-rounds", "an integer >= 1", args.max_rounds)
     spec = spec_from_args(args)
     if spec.rule != "static" and args.witness is not None:
         raise InputError("witness", "only with --trigger static (a witness of the static "
@@ -173,7 +178,8 @@ def run(args) -> int:
     progress, progress_done = progress_printer(args)
 
     out = certificate(problem, reference, region, trigger=spec, policy=policy,
-                      budget_s=args.budget, rtol=args.rtol, progress=progress)
+                      budget_s=args.budget, rtol=args.rtol, progress=progress,
+                      max_rounds=args.max_rounds)
     progress_done()
     T_search = out["T_search"]  # the search's bound, given or not (guarantee "none")
     status = 1 if out["guarantee"] == "none" else 0
@@ -222,7 +228,8 @@ def _petc(args, spec, problem, reference, region, policy: str, table) -> int:
     h = spec.period
     progress, progress_done = progress_printer(args)
     out = certificate(problem, reference, region, trigger=spec, policy=policy,
-                      budget_s=args.budget, rtol=args.rtol, progress=progress)
+                      budget_s=args.budget, rtol=args.rtol, progress=progress,
+                      max_rounds=args.max_rounds)
     progress_done()
     status = 0
     if spec.sigma_check is not None:
@@ -326,9 +333,8 @@ def _report(o: dict) -> str:
         f"  event states: V(xt) <= {o['V_bar']:.6g}, ||xt(t_0)|| <= {o['R0_max']:.6g}",
         _bound_line(o, xt, b),
         *_dynamic_lines(o),
-        f"  bound at box centres {o['T_centres']:.6g} s; "
-        f"{'converged' if o['converged'] else 'stopped by the budget'} after {o['rounds']} "
-        f"rounds, {o['boxes']} boxes, {o['seconds']:.1f} s",
+        f"  bound at box centres {o['T_centres']:.6g} s; {_stop_reason(o)} after "
+        f"{o['rounds']} rounds, {o['boxes']} boxes, {o['seconds']:.1f} s",
         f"  covers: {o['covers']}",
     ]
     if (o.get("budget") and o["seconds"] > 1.1 * o["budget"] and o["rounds"] == 0
@@ -378,8 +384,21 @@ def _bound_line(o: dict, xt: str, b: dict) -> str:
     return f"  {label} = {o['T_certified']:.6g} s   {where}"
 
 
+def _stop_reason(o: dict) -> str:
+    """What ended the branch and bound, and what would let it go on."""
+    why = o.get("stopped_by", "converged" if o["converged"] else "budget")
+    return {"converged": "converged",
+            "budget": f"stopped by the budget of {o.get('budget', 0):g} s (--budget raises it)",
+            "round cap": f"stopped by the round cap of {o.get('max_rounds', 0)} rounds "
+                         "(--max-rounds raises it)",
+            "premise FALSIFIED": "stopped at once: a premise is FALSIFIED",
+            "no boxes": "stopped: no box left"}.get(why, why)
+
+
 def _premise_detail(p: dict) -> str:
     ev = from_jsonable(p["evidence"])  # "-inf": no sampled point in the set
+    if ev.get("skipped"):
+        return f"; SKIPPED, {ev['skipped']}"
     stopped = f"; stopped: {ev['stopped']}" if ev.get("stopped") else ""
     if "sup_certified" in ev:
         return (f"; sup in [{ev['sup_sampled']:.4g}, {ev['sup_certified']:.4g}] "

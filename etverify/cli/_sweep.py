@@ -20,8 +20,14 @@ from pathlib import Path
 from etverify import configure
 from etverify.errors import InputError
 from etverify.loop import OWNER, parse_rules, trigger_spec
-from etverify.sweep._cluster import EXIT_PEER_LOST, PEER_TIMEOUT_S, PeerLost
-from etverify.sweep._pipeline import BACKGROUND_PREFIX, Background
+from etverify.sweep import (
+    BACKGROUND_PREFIX,
+    EXIT_PEER_LOST,
+    PEER_TIMEOUT_S,
+    Background,
+    PeerLost,
+    early_suffix,
+)
 
 from ._common import add_trigger_arguments
 
@@ -285,7 +291,7 @@ def _brief(s: dict, out) -> str:
             # why it could not decide, once per text (report.md has the whole of it)
             seen.add(why)
             lines.append(f"            {why if len(why) <= 160 else why[:157] + '...'}")
-    lines.append(f"  overall: {s['overall']}")
+    lines.append(f"  overall: {s['overall']}{early_suffix(s)}")
     return "\n".join(lines)
 
 

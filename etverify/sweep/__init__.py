@@ -18,6 +18,8 @@ from ._checks import locators as locators
 from ._checks import replay_command as replay_command
 from ._ci import junit_xml as junit_xml
 from ._ci import summary_markdown as summary_markdown
+from ._cluster import EXIT_PEER_LOST as EXIT_PEER_LOST
+from ._cluster import PEER_TIMEOUT_S as PEER_TIMEOUT_S
 from ._cluster import BarrierTimeout as BarrierTimeout
 from ._cluster import Cluster as Cluster
 from ._cluster import PeerLost as PeerLost
@@ -35,13 +37,21 @@ from ._folder import SweepData as SweepData
 from ._folder import initial_states as initial_states
 from ._folder import load_sweep as load_sweep
 from ._folder import sweep_region as sweep_region
+from ._pipeline import BACKGROUND_PREFIX as BACKGROUND_PREFIX
+from ._pipeline import Background as Background
 from ._pipeline import SweepResult as SweepResult
 from ._pipeline import run_sweep as run_sweep
+from ._report import early_suffix as early_suffix
 from ._report import report_markdown as report_markdown
 from ._runner import ChunkLimitReached as ChunkLimitReached
 from ._verify import verify as verify
 
 __all__ = [
+    "BACKGROUND_PREFIX",
+    "Background",
+    "EXIT_PEER_LOST",
+    "PEER_TIMEOUT_S",
+    "early_suffix",
     "BarrierTimeout",
     "certified_table",
     "check_accumulation",
