@@ -191,19 +191,30 @@ def replay_command(args, reference_name: str, x0, phase: float, horizon: float,
     return " ".join(shlex.quote(p) for p in parts)
 
 
-def progress_printer(args) -> tuple[Callable[[str], None], Callable[[], None]]:
-    """``(progress(msg), done())`` for a command's parsed ``args``."""
-    show = not (getattr(args, "quiet", False) or getattr(args, "json", False)) \
-        and sys.stderr.isatty()
+def progress_printer(args, *, quiet_with_json: bool = True, lines_every_s: float | None = None
+                     ) -> tuple[Callable[[str], None], Callable[[], None]]:
+    """``(progress(msg), done())`` for a command's parsed ``args``: elapsed seconds and the
+    message rewritten in place on a terminal's stderr; silent under ``--quiet`` (and
+    ``--json`` with ``quiet_with_json``); without a terminal, silent too, or with
+    ``lines_every_s`` one line at most that often."""
+    quiet = getattr(args, "quiet", False) or (quiet_with_json and getattr(args, "json", False))
+    tty = sys.stderr.isatty()
+    show = not quiet and (tty or lines_every_s is not None)
     t0 = time.perf_counter()
+    last = [-math.inf]
 
     def progress(msg: str) -> None:
-        if show:
-            print(f"\r[{time.perf_counter() - t0:6.1f} s] {msg}\033[K", end="", file=sys.stderr,
-                  flush=True)
+        if not show:
+            return
+        now = time.perf_counter() - t0
+        if tty:
+            print(f"\r[{now:6.1f} s] {msg}\033[K", end="", file=sys.stderr, flush=True)
+        elif now - last[0] >= lines_every_s:
+            last[0] = now
+            print(f"[{now:6.1f} s] {msg}", file=sys.stderr, flush=True)
 
     def done() -> None:
-        if show:
+        if show and tty:
             print(file=sys.stderr)
 
     return progress, done

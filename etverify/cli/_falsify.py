@@ -12,8 +12,6 @@ stderr unless ``--quiet``. Exit status 0; 2 for bad input. Method: docs/falsify.
 from __future__ import annotations
 
 import json
-import sys
-import time
 
 import numpy as np
 
@@ -26,6 +24,7 @@ from ._common import (
     engine_config,
     positive_float,
     problem_from_args,
+    progress_printer,
     region_from_args,
     replay_command,
     spec_from_args,
@@ -69,24 +68,6 @@ def register(subparsers):
     p.set_defaults(func=run, step=None, max_events=None, constant_L=False)
 
 
-def _progress_printer(quiet: bool):
-    if quiet:
-        return None
-    tty = sys.stderr.isatty()
-    t0 = time.perf_counter()
-    last = [-_PROGRESS_EVERY_S]
-
-    def show(message):
-        now = time.perf_counter() - t0
-        if tty:
-            print(f"\r[{now:6.1f} s] {message}\033[K", end="", file=sys.stderr, flush=True)
-        elif now - last[0] >= _PROGRESS_EVERY_S:
-            last[0] = now
-            print(f"[{now:6.1f} s] {message}", file=sys.stderr, flush=True)
-
-    return show
-
-
 def run(args) -> int:
     from etverify.falsify import falsify
 
@@ -101,12 +82,12 @@ def run(args) -> int:
     problem, reference = problem_from_args(args)
     region = region_from_args(args, problem.n, args.horizon)
     config = engine_config(args, region.horizon)
-    show = _progress_printer(args.quiet)
+    progress, done = progress_printer(args, quiet_with_json=False,
+                                      lines_every_s=_PROGRESS_EVERY_S)
     res = falsify(problem, reference, region, config, objective=args.objective,
                   budget_s=args.budget, seed=args.seed, batch=args.batch, elites=_ELITES,
-                  progress=show)
-    if show is not None and sys.stderr.isatty():
-        print(file=sys.stderr)
+                  progress=None if args.quiet else progress)
+    done()
     out = result_json(args, problem, reference, region, config.L_policy, res)
     if out["exceeds_threshold"] and args.objective == "max-xt-after-entry":
         out.update(_excess_resolution(problem, reference, config, region, res))
