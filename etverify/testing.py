@@ -88,7 +88,7 @@ def assert_lipschitz_claim(problem, reference=None, *, R: float | None = None,
     return verdict
 
 
-def _region(region, n: int):
+def _region(region, n: int, phases, horizon: float):
     from etverify.certify import Region
 
     if isinstance(region, Region):
@@ -97,23 +97,25 @@ def _region(region, n: int):
         from etverify.problem import parse_vector
 
         lo, hi = (parse_vector(s, n, "region") for s in region.split(":"))
-        return Region(lo, hi, 0.0, 2 * math.pi, 10.0).validated(n)
-    raise TypeError("region: a Region or 'LO:HI' (the x(0) box; phases 0..2pi, 10 s)")
+        region = Region(lo, hi, float(phases[0]), float(phases[1]), float(horizon))
+        return region.validated(n)
+    raise TypeError("region: a Region or 'LO:HI' (the box of x(0))")
 
 
 def assert_certified_min_gap(problem, region, *, at_least: float, reference=None,
+                             phases=(0.0, 2 * math.pi), horizon: float = 10.0,
                              policy: str = "adaptive", budget_s: float = 120.0,
                              rtol: float = 0.04, allow_conditional: bool = False):
     """Assert that every inter-event time of every trajectory from ``region`` (a
-    :class:`~etverify.certify.Region`, or ``"LO:HI"`` for the box of ``x(0)`` with phases
-    ``[0, 2 pi]`` and 10 s) is certified to be at least ``at_least`` seconds
+    :class:`~etverify.certify.Region`, or ``"LO:HI"`` for the box of ``x(0)`` with the
+    reference ``phases`` and events in ``[0, horizon]``) is certified to be at least ``at_least`` seconds
     (:func:`etverify.certify`). Fails when the certified bound is below it, when a premise is
     FALSIFIED (no bound), and unless ``allow_conditional`` when a premise is UNKNOWN (the bound
     then holds only if it does). Returns the :class:`~etverify.certify.CertifyResult`."""
     from etverify.certify import certify, premise_summary
 
     problem, reference, spec = _resolve(problem, reference)
-    region = _region(region, problem.n)
+    region = _region(region, problem.n, phases, horizon)
     res = certify(problem, reference, region, policy=policy, budget_s=budget_s, rtol=rtol)
     premises = premise_summary(res.premise_verdicts)
     replay = _command(
