@@ -109,9 +109,9 @@ def assert_certified_min_gap(problem, region, *, at_least: float, reference=None
     """Assert that every inter-event time of every trajectory from ``region`` (a
     :class:`~etverify.certify.Region`, or ``"LO:HI"`` for the box of ``x(0)`` with the
     reference ``phases`` and events in ``[0, horizon]``) is certified to be at least
-    ``at_least`` seconds (:func:`etverify.certify`). Fails when the certified bound is below it, when a premise is
-    FALSIFIED (no bound), and unless ``allow_conditional`` when a premise is UNKNOWN (the bound
-    then holds only if it does). Returns the :class:`~etverify.certify.CertifyResult`."""
+    ``at_least`` seconds (:func:`etverify.certify`). Fails when the certified bound is below
+    it, when a premise is FALSIFIED (no bound), and unless ``allow_conditional`` when a premise
+    is UNKNOWN (the bound then holds only if it does). Returns the :class:`~etverify.certify.CertifyResult`."""
     from etverify.certify import certify, premise_summary
 
     problem, reference, spec = _resolve(problem, reference)
