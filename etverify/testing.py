@@ -111,7 +111,8 @@ def assert_certified_min_gap(problem, region, *, at_least: float, reference=None
     reference ``phases`` and events in ``[0, horizon]``) is certified to be at least
     ``at_least`` seconds (:func:`etverify.certify`). Fails when the certified bound is below
     it, when a premise is FALSIFIED (no bound), and unless ``allow_conditional`` when a premise
-    is UNKNOWN (the bound then holds only if it does). Returns the :class:`~etverify.certify.CertifyResult`."""
+    is UNKNOWN (the bound then holds only if it does). Returns the
+    :class:`~etverify.certify.CertifyResult`."""
     from etverify.certify import certify, premise_summary
 
     problem, reference, spec = _resolve(problem, reference)
