@@ -53,6 +53,8 @@ def verdict_cases(summary: dict, bounds: dict | None = None) -> list[Case]:
         name = f"{key}: {v.get('check', key)}"
         if v["status"] == FALSIFIED:
             replay = ce.get("replay") if isinstance(ce, dict) else None
+            if replay is None and isinstance(ce, dict) and "R" in ce:  # the bound stage's
+                replay = _bounds_replay(summary, ce["R"])
             details = f"counterexample: {_text(ce)}" + (f"\nreplay: {replay}" if replay else "")
             cases.append(Case(name, FALSIFIED, "FALSIFIED", details))
         elif v["status"] == UNKNOWN:
