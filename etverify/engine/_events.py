@@ -53,17 +53,86 @@ def _hermite_root(c0, d0, c1, d1, tau):
     return jnp.clip(jnp.minimum(jnp.maximum(crossing[0], crossing[1]), crossing[2]), 0.0, 1.0)
 
 
+def _quadratic_roots(A, B, C):
+    """The two roots of ``A t^2 + B t + C`` (the stable pair of formulas), each replaced by 0.5
+    where it is not a real number in (0, 1); a linear or constant polynomial included."""
+    disc = B * B - 4.0 * A * C
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    big = -0.5 * (B + jnp.where(B >= 0, sq, -sq))  # no cancellation
+    quadratic = jnp.abs(A) > 1e-300
+    r1 = jnp.where(quadratic, big / jnp.where(quadratic, A, 1.0),
+                   -C / jnp.where(B == 0, 1.0, B))
+    r2 = jnp.where(quadratic & (big != 0), C / jnp.where(big == 0, 1.0, big), 0.5)
+    real = (disc >= 0) | ~quadratic
+
+    def inside(r):
+        return jnp.where(real & jnp.isfinite(r) & (r > 0) & (r < 1), r, 0.5)
+
+    return inside(r1), inside(r2)
+
+
+# Iterations of the root search on a monotone piece of a cubic: bisections first (the bracket
+# shrinks to 1/16 of the piece whatever the cubic), then Newton steps kept in the bracket
+# (quadratic convergence to a simple root: ~1e-16 of the step from there).
+_ROOT_BISECTIONS = 4
+_ROOT_NEWTON = 6
+
+
+def _cubic_roots(a, b, m0, c0):
+    """The real roots in (0, 1) of ``((a t + b) t + m0) t + c0``, one per monotone piece
+    (between 0, its critical points and 1), 0.5 on a piece without a sign change."""
+    k1, k2 = _quadratic_roots(3.0 * a, 2.0 * b, m0)
+    k1 = jnp.where(k1 == 0.5, 1.0, k1)  # a missing critical point: the piece is empty
+    k2 = jnp.where(k2 == 0.5, 1.0, k2)
+    ends = [jnp.zeros_like(a), jnp.minimum(k1, k2), jnp.maximum(k1, k2), jnp.ones_like(a)]
+
+    def p(t):
+        return ((a * t + b) * t + m0) * t + c0
+
+    roots = []
+    for lo, hi in zip(ends[:-1], ends[1:]):
+        f_lo, f_hi = p(lo), p(hi)
+        change = (f_lo < 0) != (f_hi < 0)
+        rising = f_lo < 0  # on a monotone piece: the sign of f below the root
+        for _ in range(_ROOT_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            below = (p(mid) < 0) == rising
+            lo, hi = jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+        t = 0.5 * (lo + hi)
+        for _ in range(_ROOT_NEWTON):
+            f = p(t)
+            below = (f < 0) == rising
+            lo, hi = jnp.where(below, t, lo), jnp.where(below, hi, t)
+            df = (3.0 * a * t + 2.0 * b) * t + m0
+            step = t - f / jnp.where(df == 0, 1.0, df)
+            t = jnp.where(f == 0, t, jnp.where((step >= lo) & (step <= hi), step,
+                                               0.5 * (lo + hi)))
+        roots.append(jnp.where(change & (t > 0) & (t < 1), t, 0.5))
+    return jnp.stack(roots)
+
+
 def _hermite_suspect(c0, d0, c1, d1, tau, side=None):
     """Where the cubic Hermite interpolants of (h1, h2, s) over a step suggest ``c >= 0``.
 
     ``c0, c1``: component values at the step's ends; ``d0, d1``: their time derivatives.
-    Returns ``(suspect, theta)`` with ``theta`` in (0, 1) the candidate point of largest
-    interpolated ``c``. Candidates: the interior critical points of each cubic (where a graze
-    peaks), the middle of the window between the roots of the ``h1`` and ``h2`` cubics (where
-    one rises through 0 as the other falls) and the midpoint. ``side`` (rules with state: the
-    sign of ``||xt|| - r`` at the step's start, 0 if not watched): also where ``h2 = ||xt|| -
-    r`` changes sign and back within the step (a grazing exit from or entry into the r-ball,
-    a kink of the rule's rate that the end values of the kink component cannot show).
+    Returns ``(suspect, theta)`` with ``theta`` in (0, 1) a candidate point of interpolated
+    ``c = max(min(h1, h2), s) >= 0`` if there is one.
+
+    The candidates hold a maximiser of the interpolated ``c`` over the open step: a local
+    maximum of ``max(min(p1, p2), p3)`` (``p`` the components' cubics) is a local maximum of
+    ``p3``, of ``p1`` or of ``p2`` (their critical points) or a point where ``p1 = p2`` (the
+    roots of the cubic ``p1 - p2``: a window where the trigger rises through 0 just as
+    ``||xt|| - r`` falls through it peaks there, however short it is). So ``suspect`` is
+    whether the interpolated ``c`` reaches 0 inside the step, up to the roots' accuracy
+    (:func:`_cubic_roots`, ~1e-16 of the step). The first candidates, tried first (the probe
+    point where they suffice), are the critical points (the textbook formula), the middle of
+    the window between the roots of the ``h1`` and ``h2`` cubics (a linear guess and 2 Newton
+    steps each) and the midpoint; the roots of ``p1 - p2`` and the critical points from the
+    stable formulas (:func:`_quadratic_roots`) follow. ``side`` (rules with state: the sign of
+    ``||xt|| - r`` at the step's start, 0 if not watched): also where ``h2 = ||xt|| - r``
+    changes sign and back within the step (a grazing exit from or entry into the r-ball, a
+    kink of the rule's rate that the end values of the kink component cannot show; the
+    critical points of its cubic are candidates).
     """
     a, b, m0 = _hermite_cubic(c0, d0, c1, d1, tau)
 
@@ -80,10 +149,6 @@ def _hermite_suspect(c0, d0, c1, d1, tau, side=None):
         r2 = jnp.where(ok & (r2 > 0) & (r2 < 1), r2, 0.5)
         return jnp.stack([r1, r2])
 
-    # The window where both h1 >= 0 and h2 >= 0 when one rises through 0 as the other falls
-    # (the trigger reaching ||xt|| just as ||xt|| falls to r): neither cubic need have a
-    # critical point there, and the two may differ in scale by orders of magnitude, so the
-    # candidate is the middle of the window between their roots (linear guess + 2 Newton steps).
     def nonneg_interval(j):
         p_end = a[j] + b[j] + m0[j] + c0[j]
         change = (c0[j] < 0) != (p_end < 0)
@@ -96,14 +161,23 @@ def _hermite_suspect(c0, d0, c1, d1, tau, side=None):
     (lo1, hi1), (lo2, hi2) = nonneg_interval(0), nonneg_interval(1)
     cross = 0.5 * (jnp.maximum(lo1, lo2) + jnp.minimum(hi1, hi2))
     cross = jnp.clip(cross, 1e-6, 1.0 - 1e-6)
-    thetas = jnp.concatenate([crit(a, b, m0).reshape(-1), jnp.stack([cross, 0.5])])
+    first = jnp.concatenate([crit(a, b, m0).reshape(-1), jnp.stack([cross, 0.5])])
+    # then: the roots of p1 - p2, and the critical points again from the stable formulas
+    # (the ones above lose digits where a cubic is nearly a parabola, as over a graze)
+    equal = jnp.concatenate([
+        _cubic_roots(a[0] - a[1], b[0] - b[1], m0[0] - m0[1], c0[0] - c0[1]),
+        jnp.stack(_quadratic_roots(3.0 * a, 2.0 * b, m0)).reshape(-1)])
 
     def interp(th):
         return ((a * th + b) * th + m0) * th + c0
 
-    vals = jax.vmap(interp)(thetas)  # (n_candidates, 3)
-    cval = jnp.maximum(jnp.minimum(vals[:, 0], vals[:, 1]), vals[:, 2])
-    if side is not None:
-        cval = jnp.maximum(cval, jnp.where(side != 0, -side * vals[:, 1], -1.0))
-    best = jnp.argmax(cval)
-    return cval[best] >= 0.0, thetas[best]
+    def best_of(thetas):
+        vals = jax.vmap(interp)(thetas)  # (n_candidates, 3)
+        cval = jnp.maximum(jnp.minimum(vals[:, 0], vals[:, 1]), vals[:, 2])
+        if side is not None:
+            cval = jnp.maximum(cval, jnp.where(side != 0, -side * vals[:, 1], -1.0))
+        best = jnp.argmax(cval)
+        return cval[best] >= 0.0, thetas[best]
+
+    (hit_first, theta_first), (hit_equal, theta_equal) = best_of(first), best_of(equal)
+    return hit_first | hit_equal, jnp.where(hit_first, theta_first, theta_equal)

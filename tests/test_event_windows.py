@@ -1,0 +1,134 @@
+"""The in-step probe's test (engine/_events.py ``_hermite_suspect``) against a dense sampling
+of the same cubic Hermite interpolants: a window where the interpolated ``min(h1, h2) >= 0``,
+however short, is suspected, with the probe point inside it; none is suspected where the
+sampled cubics stay below 0. And the fast path's bound (``_surely_quiet``) never calls such a
+step quiet."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import etverify
+
+etverify.configure()
+
+TAU = 1e-3
+
+
+def _hermite_values(c0, d0, c1, d1, theta):
+    """The cubic Hermite interpolants at ``theta`` (numpy, the textbook basis)."""
+    t = theta[:, None]
+    h00, h10 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t
+    h01, h11 = -2 * t**3 + 3 * t**2, t**3 - t**2
+    return h00 * c0 + h10 * TAU * d0 + h01 * c1 + h11 * TAU * d1
+
+
+def _window(t_rise, width, slope1, depth2, curv):
+    """Components (h1, h2, sw): h1 rises through 0 at ``t_rise`` (slope ``slope1`` per unit
+    of the step's fraction, bent by ``curv``), h2 = ||xt|| - r falls through 0 at ``t_rise +
+    width`` and is ``depth2`` there... at ``t_rise``; a negative ``width`` puts its fall
+    before the rise (no window). sw stays below 0."""
+    t_fall = t_rise + width
+    s2 = depth2 / abs(width)  # h2's fall rate
+    h1 = lambda t: slope1 * (t - t_rise) + curv * t * (1 - t) * (t - t_rise)  # noqa: E731
+    dh1 = lambda t: slope1 + curv * ((1 - 2 * t) * (t - t_rise) + t * (1 - t))  # noqa: E731
+    h2 = lambda t: s2 * (t_fall - t) - curv * s2 * (t - t_fall) ** 2  # noqa: E731
+    dh2 = lambda t: -s2 - 2 * curv * s2 * (t - t_fall)  # noqa: E731
+    c0 = np.array([h1(0.0), h2(0.0), -1.0])
+    c1 = np.array([h1(1.0), h2(1.0), -1.0])
+    d0 = np.array([dh1(0.0), dh2(0.0), 0.0]) / TAU
+    d1 = np.array([dh1(1.0), dh2(1.0), 0.0]) / TAU
+    return c0, d0, c1, d1
+
+
+@functools.cache
+def _kernels():
+    import jax
+
+    from etverify.engine._events import _hermite_suspect
+    from etverify.engine._schedule import _surely_quiet
+
+    return (jax.jit(lambda *c: _hermite_suspect(*c, TAU)),
+            jax.jit(lambda *c: _surely_quiet(*c, TAU)))
+
+
+def _suspect(c0, d0, c1, d1):
+    s, th = _kernels()[0](c0, d0, c1, d1)
+    return bool(s), float(th)
+
+
+def _quiet(c0, d0, c1, d1):
+    return bool(_kernels()[1](c0, d0, c1, d1))
+
+
+def _dense_max(c0, d0, c1, d1, n=200_001):
+    vals = _hermite_values(c0, d0, c1, d1, np.linspace(0.0, 1.0, n))
+    return np.max(np.maximum(np.minimum(vals[:, 0], vals[:, 1]), vals[:, 2]))
+
+
+def test_a_window_of_a_thousandth_of_the_step_before_an_entry_is_seen():
+    """The shape the probe missed: the trigger h1 rises through 0 about a microsecond before
+    ||xt|| - r falls through 0, with ||xt|| - r ~ 1e-8 there; both ends of the step have
+    c < 0."""
+    c0, d0, c1, d1 = _window(0.37, 1e-3, 0.5, 2e-8, 0.3)
+    assert np.minimum(c1[0], c1[1]) < 0 and np.minimum(c0[0], c0[1]) < 0
+    assert _dense_max(c0, d0, c1, d1) > 0
+    suspect, theta = _suspect(c0, d0, c1, d1)
+    assert suspect
+    v = _hermite_values(c0, d0, c1, d1, np.array([theta]))[0]
+    assert min(v[0], v[1]) >= 0  # the probe point lies in the window
+    assert not _quiet(c0, d0, c1, d1)
+
+
+def test_a_bent_trigger_window_is_seen():
+    """h1's cubic bent enough that a linear guess and two Newton steps put its root outside a
+    window of a hundredth of the step (the candidate the probe had before the roots of
+    p1 - p2)."""
+    c0, d0, c1, d1 = _window(0.25, 1e-2, 1.0, 1e-5, -1.0)
+    assert _dense_max(c0, d0, c1, d1) > 0
+    suspect, theta = _suspect(c0, d0, c1, d1)
+    v = _hermite_values(c0, d0, c1, d1, np.array([theta]))[0]
+    assert suspect and min(v[0], v[1]) >= 0
+
+
+@pytest.mark.slow
+@settings(max_examples=60, deadline=None)
+@given(t_rise=st.floats(0.02, 0.9), log_width=st.floats(-6.0, -1.0),
+       log_slope=st.floats(-3.0, 1.0), log_depth=st.floats(-10.0, -5.0),
+       curv=st.floats(-2.0, 2.0), open_window=st.booleans())
+def test_suspect_matches_a_dense_sampling(t_rise, log_width, log_slope, log_depth, curv,
+                                          open_window):
+    width = 10.0 ** log_width * (1.0 if open_window else -1.0)
+    c0, d0, c1, d1 = _window(t_rise, width, 10.0 ** log_slope, 10.0 ** log_depth, curv)
+    if np.minimum(c0[0], c0[1]) >= 0 or np.minimum(c1[0], c1[1]) >= 0:
+        return  # a hit at an end of the step: not the probe's case
+    dense = _dense_max(c0, d0, c1, d1)
+    suspect, theta = _suspect(c0, d0, c1, d1)
+    if dense >= 0:  # the sampling saw the window: so must the probe, with a point in it
+        assert suspect
+        assert not _quiet(c0, d0, c1, d1)
+    if suspect:
+        v = _hermite_values(c0, d0, c1, d1, np.array([theta]))[0]
+        assert min(v[0], v[1]) >= -1e-12 * (np.abs(c0).max() + np.abs(c1).max())
+    if not open_window:
+        assert not suspect or dense >= -1e-15
+
+
+def test_a_graze_of_the_sphere_from_inside_while_the_trigger_holds_is_seen():
+    """h1 >= 0 over the whole step, h2 = ||xt|| - r touching 1e-9 above 0 at a third of the
+    step (a nearly parabolic cubic): the exit and re-entry is seen."""
+    c0 = np.array([0.1, -1e-6, -1.0])
+    c1 = np.array([0.2, -4e-6, -1.0])
+    # h2(t) = 1e-9 - k (t - 1/3)^2 with k from h2(0) = -1e-6
+    k = (1e-9 + 1e-6) * 9.0
+    d0 = np.array([0.1, 2 * k / 3, 0.0]) / TAU
+    d1 = np.array([0.1, -2 * k * (2 / 3), 0.0]) / TAU
+    c1[1] = 1e-9 - k * (2 / 3) ** 2
+    assert _dense_max(c0, d0, c1, d1) > 0
+    suspect, theta = _suspect(c0, d0, c1, d1)
+    assert suspect and abs(theta - 1 / 3) < 1e-3
