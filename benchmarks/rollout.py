@@ -5,13 +5,17 @@ plain C loop, OpenMP over the cores) on the largest batch.
 
     python benchmarks/rollout.py [--batches 1 1024 16384] [--reference case1] [--scipy 3]
                                  [--no-compiled] [--threads N] [--diffrax 2]
+                                 [--heyoka N] [--heyoka-batch B]
 
 The comparisons are ratios measured in one run (the machine is shared and noisy): scipy's
 time per trajectory over the engine's time per trajectory at the largest batch, and the
 engine's time over the compiled reference's on that same batch, timed right after it (with
 the machine's load average), and diffrax's time per trajectory (benchmarks/sweep.py's loop:
 Tsit5 + Event, one trajectory at a time; needs the ``bench`` extra, else skipped) over the
-engine's. The compiled reference's time leaves out its build (cc), the
+engine's; and heyoka (benchmarks/heyoka_reference.py, a Taylor integrator with polynomial
+event detection, one process per core) on the largest batch, its time and its event counts
+beside the engine's (``--heyoka N``: the first N; needs the ``bench`` extra). The compiled
+reference's time leaves out its build (cc), the
 initial states (the reference's ``initial(phase)``, computed in JAX for both) and the NaN
 padding of its event buffer; the engine's leaves out its compilation.
 """
@@ -52,6 +56,11 @@ def main():
                     help="OpenMP threads of the compiled reference (0: all cores)")
     ap.add_argument("--diffrax", type=int, default=2,
                     help="diffrax trajectories to time (0: skip; needs the bench extra)")
+    ap.add_argument("--heyoka", type=int, default=-1,
+                    help="heyoka trajectories (the first of the largest batch) to time and "
+                    "compare (-1: the whole batch; 0: skip; needs the bench extra)")
+    ap.add_argument("--heyoka-batch", type=int, default=1,
+                    help="heyoka's SIMD batch size (1: the scalar integrator)")
     args = ap.parse_args()
     problem = load_problem("spring")
     config = EngineConfig(horizon=args.horizon)
@@ -79,6 +88,8 @@ def main():
               f"{1e3 * per_traj:8.3f} {_common.peak_rss_mib():13.0f}", flush=True)
     if not args.no_compiled:
         compiled_ratio(problem, args, config, x0s, phases, res, wall, cpu)
+    if args.heyoka != 0:
+        heyoka_ratio(args, x0s, phases, res, wall)
     if args.scipy > 0:
         from tests.scipy_reference import simulate_reference
 
@@ -121,6 +132,36 @@ def diffrax_ratio(problem, args, config, x_all, ph_all, res, engine_per):
     print(f"ratio diffrax per-trajectory / engine per-trajectory (batch {args.batches[-1]}): "
           f"{float(np.mean(times)) / engine_per:.0f}x; event counts agree on {agree} of "
           f"{len(times)}")
+
+
+def heyoka_ratio(args, x0s, phases, res, engine_wall):
+    """heyoka (benchmarks/heyoka_reference.py: one process per core, integrators built inside
+    the timed region) on the first ``args.heyoka`` trajectories of the largest batch, timed
+    right after the engine: its time per trajectory over the engine's, and the trajectories
+    whose event counts differ."""
+    try:
+        import heyoka  # noqa: F401
+    except ImportError:
+        print("heyoka: skipped (pip install -e .[bench] brings it)")
+        return
+    import heyoka_reference as hr
+
+    n = len(x0s) if args.heyoka < 0 else min(args.heyoka, len(x0s))
+    workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    load_before = os.getloadavg()
+    results, wall, _ = hr.run_parallel(x0s[:n], phases[:n], args.horizon, workers=workers,
+                                       batch=args.heyoka_batch)
+    counts = np.array([len(t) for t, _ in results])
+    same = int(np.sum(counts == res.n_events[:n]))
+    print(f"heyoka (tol 1e-12, {workers} processes, batch {args.heyoka_batch}), {n} "
+          f"trajectories: {wall:.2f} s; engine {engine_wall * n / len(x0s):.2f} s for as many "
+          f"(its batch's time, pro rata); event counts equal on {same} of {n}; load average "
+          f"before {tuple(round(v, 2) for v in load_before)}, after "
+          f"{tuple(round(v, 2) for v in os.getloadavg())}")
+    print(f"ratio engine / heyoka ({n} trajectories): "
+          f"{engine_wall * n / len(x0s) / wall:.2f}x", flush=True)
+    for i in np.flatnonzero(counts != res.n_events[:n]):
+        print(f"  trajectory {i}: engine {res.n_events[i]}, heyoka {counts[i]} events")
 
 
 def compiled_ratio(problem, args, config, x0s, phases, res, engine_wall, engine_cpu):

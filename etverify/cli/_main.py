@@ -47,7 +47,10 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    configure()  # float64 and one CPU device per core, before any JAX computation
+    # float64, one CPU device per core and JAX's persistent compilation cache (every command:
+    # a second run reads its kernels instead of compiling them; ETVERIFY_COMPILE_CACHE=0 turns
+    # it off), before any JAX computation
+    configure(compile_cache=True)
     try:
         return int(args.func(args) or 0)
     except InputError as exc:
