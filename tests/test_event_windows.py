@@ -31,8 +31,8 @@ def _hermite_values(c0, d0, c1, d1, theta):
 def _window(t_rise, width, slope1, depth2, curv):
     """Components (h1, h2, sw): h1 rises through 0 at ``t_rise`` (slope ``slope1`` per unit
     of the step's fraction, bent by ``curv``), h2 = ||xt|| - r falls through 0 at ``t_rise +
-    width`` and is ``depth2`` there... at ``t_rise``; a negative ``width`` puts its fall
-    before the rise (no window). sw stays below 0."""
+    width`` from ``depth2`` at ``t_rise`` (bent by ``curv`` too); a negative ``width`` puts its
+    fall before the rise (no window). sw stays below 0."""
     t_fall = t_rise + width
     s2 = depth2 / abs(width)  # h2's fall rate
     h1 = lambda t: slope1 * (t - t_rise) + curv * t * (1 - t) * (t - t_rise)  # noqa: E731
