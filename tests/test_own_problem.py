@@ -320,22 +320,16 @@ def test_lyapunov_data_that_contradict_themselves_are_refused(tmp_path, capsys, 
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")  # nor numpy warnings on the way
-def test_bounds_report_of_a_controller_that_is_nan_everywhere(tmp_path, capsys):
-    """Right shapes, no finite value: the brackets are [-inf, inf] (UNKNOWN, exit 0) and the
-    text report prints them (it raised on the JSON's "inf" strings)."""
+def test_bounds_refuses_a_controller_that_is_nan_everywhere_at_once(tmp_path, capsys):
+    """Right shapes, no finite value: refused before any bound is computed (one line naming
+    the controller, exit 2), not after the whole budget."""
     path = tmp_path / "nan_u.py"
     path.write_text("import dataclasses\nimport jax.numpy as jnp\n"
                     "from tests.toy_problems import integrator_problem\n"
                     "P = dataclasses.replace(integrator_problem(), "
                     "controller=lambda xi: jnp.nan * xi[:1])\n")
-    assert main(["bounds", "--problem", f"{path}:P", "--radii", "1", "--budget", "5"]) == 0
-    out = capsys.readouterr().out.splitlines()
-    row = next(line.split() for line in out if line.strip().startswith("L1 "))
-    assert row[1:3] == ["-inf", "inf"], out
-    assert any("no finite value at any sampled point" in line for line in out), out
-    o = json.loads(out[-1])
-    assert o["verdict"] == UNKNOWN and o["L_certified"][0] == "inf"
-    assert o["undecided"][0]["reason"].startswith("no finite value")
+    _one_line_error(capsys, ["bounds", "--problem", f"{path}:P", "--radii", "1", "--budget",
+                             "5"], "controller:", "NaN or infinite")
 
 
 def test_toml_lo_of_the_wrong_length_names_lo(tmp_path, capsys):

@@ -8,7 +8,7 @@ import numpy as np
 
 from etverify.sweep._checks import check_divergence, stopped_early
 from etverify.sweep._config import SweepConfig
-from etverify.sweep._report import _early_suffix
+from etverify.sweep import early_suffix as _early_suffix
 
 
 def _res(t_end, overflow):

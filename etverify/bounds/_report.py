@@ -30,7 +30,7 @@ from etverify.bounds._theorems import (
     theorem3_T,
 )
 from etverify.errors import InputError
-from etverify.problem import check_finite_at_reference
+from etverify.problem import check_finite_at_reference, check_reference_box
 from etverify.verdicts import jsonable
 
 
@@ -78,7 +78,10 @@ def bounds_report(problem, reference, R=None, *, reference_set="trajectory", rad
         raise InputError("R", "a finite number > 0", R)
     if not (math.isfinite(budget_s) and budget_s > 0):
         raise InputError("--budget", "a finite number of seconds > 0", budget_s)
-    # before the constants start beside the verdict: a NaN controller is one line at once
+    # before the constants start beside the verdict: a reference outside its box (A3), then
+    # a NaN controller at its states, is one line at once
+    check_reference_box(problem, reference, float(spec.phases[0]),
+                        float(spec.phases[1]) + float(spec.horizon))
     check_finite_at_reference(problem, reference, float(spec.phases[0]),
                               float(spec.phases[1]) + float(spec.horizon))
     radii_list = list(np.geomspace(1e-3 * R, R, max(int(radii), 1))) if radii > 1 else [R]
