@@ -479,7 +479,7 @@ def test_T_unavailable_for_an_unsupported_primitive_in_the_problem(tmp_path):
 
 
 def test_a_bug_in_the_bound_module_propagates_not_unknown(monkeypatch):
-    from etverify.bounds import _ltable
+    import etverify.bounds
     from etverify.sweep import _bounds as sweep_bounds
     from etverify.sweep import certified_table, theorem_T
 
@@ -490,7 +490,7 @@ def test_a_bug_in_the_bound_module_propagates_not_unknown(monkeypatch):
     monkeypatch.setattr(sweep_bounds, "_theorem_T_grid", broken)
     with pytest.raises(ZeroDivisionError, match="a bug"):
         theorem_T(spring, spring.reference("case1"), np.array([1.0, 2.0]))
-    monkeypatch.setattr(_ltable, "certified_lipschitz_table", broken)
+    monkeypatch.setattr(etverify.bounds, "certified_lipschitz_table", broken)
     with pytest.raises(ZeroDivisionError, match="a bug"):
         certified_table(spring, spring.reference("case1"), np.array([1.0, 2.0]))
 

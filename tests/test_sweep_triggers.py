@@ -267,6 +267,7 @@ class _StubResult:
 
     T_certified, guarantee, premise_verdicts, premises = 1.25e-3, "certified", (), ["p"]
     T_centres, boxes, rounds, converged, seconds = 2e-3, 10, 1, True, 0.5
+    stopped_by = "converged"
     box = {"xt_lo": [0.0, 0.0], "xt_hi": [1.0, 1.0], "reference_time_lo": 0.0,
            "reference_time_hi": 0.1}
     V_bar, R0_max, L0_cap, covers, notes = 17.0, 5.6, np.ones(5), "all", ()
@@ -368,14 +369,18 @@ def test_decrease_margins_at_rounding_are_verified_and_counted():
     tol = 1e-9 * float(problem.lyapunov.alpha3(problem.r))
     x0s, phases = np.zeros((3, 2)), np.zeros(3)
     cfg = config_from_dict(_doc({"rule": "dynamic"}))
-    ok = check_decrease(cfg, {"decrease_margin_max": np.array([-1.0, 0.1 * tol, -2.0])},
+    # every trajectory reached the horizon: the scope says [0, horizon]
+    reached = {"t_end": np.full(3, cfg.horizon)}
+    ok = check_decrease(cfg, {**reached,
+                              "decrease_margin_max": np.array([-1.0, 0.1 * tol, -2.0])},
                         problem, x0s, phases)
     assert ok.status == VERIFIED and ok.evidence["within_rounding"] == 1
-    bad = check_decrease(cfg, {"decrease_margin_max": np.array([-1.0, 2 * tol, -2.0])},
+    bad = check_decrease(cfg, {**reached,
+                               "decrease_margin_max": np.array([-1.0, 2 * tol, -2.0])},
                          problem, x0s, phases)
     assert bad.status == FALSIFIED and bad.evidence["violations"] == 1
     petc = config_from_dict(_doc({"rule": "petc", "period": 4e-3}))
-    res = {"decrease_margin_max": np.array([-1.0, -1.0, -2.0]),
+    res = {**reached, "decrease_margin_max": np.array([-1.0, -1.0, -2.0]),
            "decrease_margin_max_exit": np.array([5.0, -np.inf, -1.0])}
     v = check_decrease(petc, res, problem, x0s, phases)
     exits = v.evidence["exit_intervals"]
