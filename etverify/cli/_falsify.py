@@ -25,6 +25,7 @@ from etverify.cli._main import (
     problem_from_args,
 )
 from etverify.errors import InputError
+from etverify.sweep._perturbation import add_perturbation_arguments, perturbation_from_args
 from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
 
 _PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal
@@ -55,6 +56,7 @@ def register(subparsers):
                    "largest ||xt|| after the first entry into the r-ball; max-decrease: "
                    "largest Vdot + (1 - sigma) alpha3 at step points with ||xt|| >= r")
     add_trigger_arguments(p)
+    add_perturbation_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="random seed, an integer >= 0 "
                    "(default 0)")
     p.add_argument("--batch", type=int, default=512,
@@ -88,6 +90,8 @@ def replay_command(args, reference_name: str, x0, phase: float, horizon: float,
         if value is not None:
             parts += [flag, str(value)]
     for flag in spec_from_args(args).flags():  # the triggering rule, if not the static one
+        parts += flag.split(" ", 1)
+    for flag in (getattr(args, "perturbation_flags", None) or []):  # the same signals
         parts += flag.split(" ", 1)
     parts += ["--x0=" + ",".join(repr(float(v)) for v in x0), "--phase", repr(float(phase)),
               "--horizon", repr(float(horizon)), "--L", policy, "--json"]
@@ -127,10 +131,18 @@ def run(args) -> int:
     problem, reference = problem_from_args(args)
     region = region_from_args(args, problem.n, args.horizon)
     config = engine_config(args, region.horizon)
+    perturbation = perturbation_from_args(args, problem, region.horizon)
+    if perturbation is not None:
+        config = config._replace(perturbation=perturbation).validated()
     show = _progress_printer(args.quiet)
     res = falsify(problem, reference, region, config, objective=args.objective,
                   budget_s=args.budget, seed=args.seed, batch=args.batch, elites=_ELITES,
                   progress=show)
+    if perturbation is not None:  # the witness's signals: its random ones seeded seed + index
+        j = int(res.details.get("signal_index", 0))
+        args.perturbation_flags = perturbation._replace(**{
+            k: s.with_seed(s.seed + j) for k in ("disturbance", "noise")
+            if (s := getattr(perturbation, k)) is not None and s.kind == "random"}).flags()
     if show is not None and sys.stderr.isatty():
         print(file=sys.stderr)
     out = result_json(args, problem, reference, region, config.L_policy, res)

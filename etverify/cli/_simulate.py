@@ -8,6 +8,7 @@ import numpy as np
 
 from etverify.cli._main import add_problem_arguments, positive_float, problem_from_args
 from etverify.engine._config import EngineConfig
+from etverify.sweep._perturbation import add_perturbation_arguments, perturbation_from_args
 from etverify.sweep._trigger import add_trigger_arguments, spec_from_args
 
 # What each early stop means and what to change (the engine's flags, EngineConfig).
@@ -45,6 +46,7 @@ def register(subparsers):
                    help="event buffer size; the run stops (flagged overflow) beyond it "
                    "(default: 4096, or 6000 per simulated second for constant L)")
     add_trigger_arguments(p)
+    add_perturbation_arguments(p)
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (the last line of stdout)")
     p.add_argument("--events", action="store_true", help="include the event times")
@@ -86,6 +88,9 @@ def run(args) -> int:
     problem, reference = problem_from_args(args)
     x0 = problem.x0 if args.x0 is None else parse_vector(args.x0, problem.n, "x0")
     config = engine_config(args, args.horizon)
+    perturbation = perturbation_from_args(args, problem, config.horizon)
+    if perturbation is not None:
+        config = config._replace(perturbation=perturbation).validated()
     if args.L_policy == "certified":
         from etverify.bounds._constants import initial_radius
         from etverify.bounds._ltable import certified_lipschitz_table
@@ -100,6 +105,8 @@ def run(args) -> int:
                    trigger=config.trigger,
                    horizon=config.horizon,
                    step=config.step, r=problem.r, r1=problem.r1, sigma=problem.sigma)
+    if perturbation is not None:
+        summary["perturbation"] = " ".join(perturbation.flags())
     if args.json:
         print(json.dumps(summary))
         return 0
@@ -126,6 +133,8 @@ def format_summary(s: dict) -> str:
         f"  ||xt|| final             {f(s['xt_final'], '.6g')}; max after entry "
         f"{f(s['xt_max_after_entry'], '.6g')}",
     ]
+    if s.get("perturbation"):
+        lines.insert(1, f"  perturbed: {s['perturbation']}")
     if s.get("jumps"):
         lines.append(f"  input jumps              {s['jumps']}")
     flags = [k for k in ("overflow", "diverged", "truncated") if s.get(k)]

@@ -8,10 +8,12 @@ L(R) claim, the proofs' constants) and exits 0 when nothing is FALSIFIED, 1 when
 
 from __future__ import annotations
 
+import math
 import sys
 
 from etverify._config import configure
 from etverify.errors import InputError
+from etverify.sweep._perturbation import add_perturbation_arguments, parse_delay
 from etverify.sweep._trigger import OWNER, add_trigger_arguments, parse_rules, trigger_spec
 
 EXIT_INCOMPLETE = 3  # --max-chunks stopped the run before the end
@@ -62,6 +64,7 @@ def register(subparsers):
         p.add_argument("--periodic-sample", type=int, default=None,
                        help="trajectories for the periodic-sampling baseline (0: off)")
         add_trigger_arguments(p, compare=True)
+        add_perturbation_arguments(p)
         p.add_argument("--no-T", dest="no_T", action="store_true",
                        help="skip the theorem's T (check (a) is then UNKNOWN)")
         p.add_argument("--max-chunks", type=int, default=None,
@@ -104,6 +107,9 @@ def _overrides(args) -> dict:
              trigger_period=args.period, trigger_sigma_check=args.sigma_check,
              compare_triggers=None if args.compare_triggers is None
              else parse_rules(args.compare_triggers, "compare-triggers"))
+    # the [perturbation] table's flags (checked against the problem and horizon in prepare)
+    o.update(disturbance=args.disturbance, noise=args.noise,
+             delay=None if args.delay is None else parse_delay(args.delay, "delay", math.inf))
     return o
 
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
+from etverify.loop._perturbation import Perturbation
 
 STEP, REFINE, PROBE, DONE, RESTART = 0, 1, 2, 3, 4
 TRIGGERS = ("static", "dynamic", "petc")
@@ -43,6 +44,9 @@ class EngineConfig(NamedTuple):
       ``trigger_period`` (``h > 0``): PETC's sampling period; ``trigger_sigma_check``: the
       ``sigma`` PETC checks eqn:trig_con with at the samples (in ``(0, 1)``; None: the
       problem's ``sigma``).
+    - ``perturbation``: a :class:`~etverify.loop.Perturbation` (disturbance, measurement
+      noise, transmission delay; docs/perturbation.md), static rule only; None or one with
+      no active channel: the paper's loop, simulated by the nominal code.
     """
 
     horizon: float = 10.0
@@ -60,6 +64,7 @@ class EngineConfig(NamedTuple):
     theta: float = 1.0
     trigger_period: float = 1e-3
     trigger_sigma_check: float | None = None
+    perturbation: Perturbation | None = None
 
     def validated(self) -> EngineConfig:
         def positive(name, value):
@@ -93,7 +98,19 @@ class EngineConfig(NamedTuple):
             raise InputError("sampling_period", f"unset with trigger {self.trigger!r} (the "
                              "periodic-sampling baseline replaces the trigger)",
                              self.sampling_period)
+        if self.perturbed:
+            if self.trigger != "static" or self.sampling_period is not None:
+                raise InputError("perturbation", "the static trigger without the periodic "
+                                 "sampling baseline", self.trigger)
+            delay = self.perturbation.delay
+            if not (math.isfinite(delay) and 0.0 <= delay < self.horizon):
+                raise InputError("delay", f"a number in [0, horizon = {self.horizon:g})", delay)
         return self
+
+    @property
+    def perturbed(self) -> bool:
+        """A perturbation with an active channel is set."""
+        return self.perturbation is not None and self.perturbation.active
 
     @property
     def sampled(self) -> bool:
@@ -228,6 +245,7 @@ class _Lane(NamedTuple):
     n_samples: jnp.ndarray  # PETC: sampling instants reached (the next is at n_samples * h)
     covered: jnp.ndarray  # PETC: the current sample interval started with ||xt|| >= r
     decrease_max_exit: jnp.ndarray  # PETC: decrease_max over the other intervals
+    pert: object = ()  # a perturbed loop's lane state (_perturbed.PerturbedLane), else empty
 
 
 class _Write(NamedTuple):

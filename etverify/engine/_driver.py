@@ -75,7 +75,8 @@ from etverify.problem._check import check_claim_values, check_problem_functions
 from etverify.problem._types import Problem, Reference
 
 
-def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, period):
+def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, period,
+                   seeds=None):
     """Run a batch to ``horizon`` (see module doc).
 
     ``horizon`` and the sampling ``period`` are traced scalars, so one compilation serves every
@@ -86,7 +87,8 @@ def _rollout_batch(model, problem, reference, config, x0s, phases, horizon, peri
     """
     init = jax.vmap(functools.partial(_lane_init, model, problem, reference, config))
     body_lane = jax.vmap(functools.partial(_lane_body, model, problem, config, horizon, period))
-    lanes, write0 = init(x0s, phases)
+    # a perturbed loop's lanes also take their signals' seeds
+    lanes, write0 = init(x0s, phases) if seeds is None else init(x0s, phases, seeds)
     batch = x0s.shape[0]
     rows = jnp.arange(batch)
     cap = config.iteration_cap(horizon, period)
@@ -197,13 +199,16 @@ def _build_compiled(problem: Problem, reference: Reference, config: EngineConfig
     ``config.horizon`` and the value of ``config.sampling_period`` are not used: pass a config
     with canonical values as the cache key (see :func:`_cache_key`)."""
     model = _make_model(problem, reference, periodic=config.sampling_period is not None,
-                        trigger=make_trigger(problem, config))
+                        trigger=make_trigger(problem, config),
+                        perturbation=config.perturbation if config.perturbed else None)
     batched = functools.partial(_rollout_batch, model, problem, reference, config)
     if n_devices > 1:
         mesh = jax.make_mesh((n_devices,), ("batch",), devices=jax.local_devices()[:n_devices])
         spec = PartitionSpec("batch")
+        seeds_spec = (spec,) if config.perturbed else ()
         batched = jax.shard_map(batched, mesh=mesh,
-                                in_specs=(spec, spec, PartitionSpec(), PartitionSpec()),
+                                in_specs=(spec, spec, PartitionSpec(), PartitionSpec())
+                                + seeds_spec,
                                 out_specs=spec, check_vma=False)
         sharding = jax.sharding.NamedSharding(mesh, spec)
         replicated = jax.sharding.NamedSharding(mesh, PartitionSpec())
@@ -233,7 +238,8 @@ def default_chunk(n_devices: int) -> int:
 
 def simulate(problem: Problem, reference: Reference | str, x0s, phases,
              config: EngineConfig | None = None, chunk: int | None = None,
-             progress: Callable[[int, int], None] | None = None) -> Rollout:
+             progress: Callable[[int, int], None] | None = None,
+             signal_index=None) -> Rollout:
     """Simulate the event-triggered closed loop for a batch of initial states and phases.
 
     **Arguments:**
@@ -244,6 +250,9 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     - ``config``: :class:`EngineConfig` (default settings if None); ``chunk``: trajectories
       per compiled call (a multiple of this process's device count; default
       :func:`default_chunk`); ``progress(done, total)`` is called after each chunk.
+    - ``signal_index``: with a perturbation, each trajectory's index for its random signals'
+      seeds (``seed + index``, :meth:`~etverify.loop.Perturbation.seeds`; default
+      ``0, 1, ...``).
 
     **Returns:** a :class:`Rollout` of numpy arrays with a leading batch axis.
     """
@@ -282,10 +291,18 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     pad = padded - batch
     x0p = np.concatenate([x0s, np.repeat(x0s[-1:], pad, axis=0)])
     php = np.concatenate([phases, np.repeat(phases[-1:], pad)])
+    seeds = None
+    if config.perturbed:
+        index = np.arange(batch) if signal_index is None else np.asarray(signal_index)
+        if index.shape != (batch,):
+            raise InputError("signal_index", f"one index per trajectory ({batch})", index.shape)
+        seeds = config.perturbation.seeds(index)
+        seeds = np.concatenate([seeds, np.repeat(seeds[-1:], pad, axis=0)])
     pieces = []
     for start in range(0, padded, chunk):
         args = (x0p[start:start + chunk], php[start:start + chunk])
-        out = fn(*(jax.device_put(a, sharding) for a in args), horizon, period)
+        tail = () if seeds is None else (jax.device_put(seeds[start:start + chunk], sharding),)
+        out = fn(*(jax.device_put(a, sharding) for a in args), horizon, period, *tail)
         pieces.append(out)
         if progress is not None:
             jax.block_until_ready(out)
@@ -312,6 +329,9 @@ def _cache_key(config: EngineConfig) -> EngineConfig:
         key = key._replace(eta_rate=1.0, theta=1.0)
     if config.trigger != "petc":
         key = key._replace(trigger_sigma_check=None)
+    # seeds are run-time inputs; a perturbation with no active channel is the nominal loop
+    key = key._replace(perturbation=config.perturbation.canonical() if config.perturbed
+                       else None)
     return key
 
 

@@ -16,7 +16,7 @@ from etverify.problem._types import Problem, Reference
 
 
 def _lane_init(model: _Model, problem: Problem, reference: Reference, config: EngineConfig,
-               x0, phase):
+               x0, phase, seeds=None):
     xd0, w0, mode0 = reference.initial(phase)
     y0 = model.loop.initial_y(x0, xd0, w0)
     dim_xi = problem.xi_dim
@@ -39,6 +39,10 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         blocked=jnp.bool_(False), n_samples=jnp.int32(0), covered=jnp.bool_(False),
         decrease_max_exit=jnp.asarray(-jnp.inf),
     )
+    if model.signals is not None:  # a perturbed loop: its signals' seeds, no update in flight
+        from etverify.engine._perturbed import initial_lane_state
+
+        lane = lane._replace(pert=initial_lane_state(problem, seeds))
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
     lane = _record_entry(lane, problem, zero, s0, zero, s0)
@@ -85,6 +89,10 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
     that rule is checked (``model.sample_check``). At an event the rule's state becomes
     ``trigger.at_event(eta)``. Returns the lane at ``(t_new, y_new)`` and its :class:`_Write`.
     """
+    if model.signals is not None:  # a perturbed loop (not sampled)
+        from etverify.engine._perturbed import land_perturbed
+
+        return land_perturbed(model, problem, config, lane, t_new, y_new, check_switch, force)
     mode = lane.mode
     if check_switch and model.has_jumps:
         switch = model.components(y_new, mode, lane.started, lane.xi_hold, lane.L)[2] >= 0.0
@@ -163,12 +171,14 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     signs = None if model.kink_signs is None else model.kink_signs(
         lane.y, mode, lane.started, lane.xi_hold, lane.L)
     side = None if signs is None else signs[1]
+    # a perturbed loop: the signals held over the step (none for the paper's loop)
+    held = {} if model.signals is None else {"held": model.signals(lane)}
 
     def rhs(y):
-        return model.rhs(y, u, mode, lane.started, lane.xi_hold, lane.L, side)
+        return model.rhs(y, u, mode, lane.started, lane.xi_hold, lane.L, side, **held)
 
     def comps(y):
-        return model.components(y, mode, lane.started, lane.xi_hold, lane.L, signs)
+        return model.components(y, mode, lane.started, lane.xi_hold, lane.L, signs, **held)
 
     status = lane.status
     # Newton on the partial step size, with the event function's time derivative at the last

@@ -31,6 +31,10 @@ class _Model(NamedTuple):
     loop: ClosedLoop
     sampled: bool  # the rule is checked only at t = k h (PETC)
     kink_signs: Callable | None  # (y, mode, started, xi_hold, L) -> signs (rules with state)
+    # a perturbed loop (engine/_perturbed.py): lane -> the step's held signals, and the
+    # measured xi (y, mode, held) -> xi + noise; None for the paper's loop
+    signals: Callable | None = None
+    measured: Callable | None = None
 
 
 def make_trigger(problem: Problem, config: EngineConfig):
@@ -44,7 +48,7 @@ def make_trigger(problem: Problem, config: EngineConfig):
 
 
 def _make_model(problem: Problem, reference: Reference, periodic: bool = False,
-                trigger=None) -> _Model:
+                trigger=None, perturbation=None) -> _Model:
     """The engine's view of :class:`etverify.loop.ClosedLoop` with ``trigger`` (default: the
     static rule, eqn:trig_con).
 
@@ -58,7 +62,13 @@ def _make_model(problem: Problem, reference: Reference, periodic: bool = False,
     jvp along the flow) includes ``eta'``. Its rate has kinks (``|e_j|`` through 0, ``s`` through
     ``r``): given the ``signs`` at a step's start (``kink_signs``), ``components`` folds them
     into ``s`` (:func:`_kinks`), so that the locator lands on them (no event fires there).
+    An active ``perturbation`` gives the perturbed model (:mod:`etverify.engine._perturbed`).
     """
+    if perturbation is not None and perturbation.active:
+        from etverify.engine._perturbed import perturbed_model
+
+        return perturbed_model(problem, reference, ClosedLoop(problem, reference, trigger,
+                                                              perturbation))
     loop = ClosedLoop(problem, reference, trigger)
     sampled = loop.trigger.period is not None
     n = problem.n

@@ -69,12 +69,14 @@ def _fast_step(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     signs = None if model.kink_signs is None else model.kink_signs(
         lane.y, lane.mode, lane.started, lane.xi_hold, lane.L)
     side = None if signs is None else signs[1]
+    held = {} if model.signals is None else {"held": model.signals(lane)}
 
     def rhs(y):
-        return model.rhs(y, lane.u_hold, lane.mode, lane.started, lane.xi_hold, lane.L, side)
+        return model.rhs(y, lane.u_hold, lane.mode, lane.started, lane.xi_hold, lane.L, side,
+                         **held)
 
     def comps(y):
-        return model.components(y, lane.mode, lane.started, lane.xi_hold, lane.L, signs)
+        return model.components(y, lane.mode, lane.started, lane.xi_hold, lane.L, signs, **held)
 
     tau = jnp.minimum(h, horizon - lane.t)
     eligible = (lane.status == STEP) & ~lane.blocked & (lane.n_iter < cap)

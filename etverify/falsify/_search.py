@@ -56,12 +56,14 @@ class _Best:
     def __init__(self):
         self.loss, self.x0, self.phase, self.details = math.inf, None, math.nan, {}
 
-    def offer(self, loss, points, rollout):
+    def offer(self, loss, points, rollout, index=None):
         i = int(np.argmin(loss))
         if self.x0 is None or loss[i] < self.loss:
             self.loss, self.x0, self.phase = float(loss[i]), points[i, :-1].copy(), \
                 float(points[i, -1])
             self.details = _objectives.details(rollout, i)
+            if index is not None:  # a perturbed loop: the witness's signals are seed + index
+                self.details["signal_index"] = int(index[i])
 
 
 def falsify(problem, reference, region: Region, config: EngineConfig | None = None,
@@ -111,10 +113,13 @@ def falsify(problem, reference, region: Region, config: EngineConfig | None = No
     def evaluate(u):
         start = time.perf_counter()
         points = _design.to_region(u, lo, hi)
+        # a perturbed loop: every candidate its own random signals (seed + its number), so
+        # the search also runs over the signals' realizations
+        index = counts["evaluations"] + np.arange(len(points)) if config.perturbed else None
         rollout = simulate(problem, reference, points[:, :-1], points[:, -1], config,
-                           chunk=batch)
+                           chunk=batch, signal_index=index)
         loss = _objectives.losses(objective, rollout)
-        best.offer(loss, points, rollout)
+        best.offer(loss, points, rollout, index)
         counts["evaluations"] += len(u)
         counts["last"] = time.perf_counter() - start
         elapsed = time.perf_counter() - t0

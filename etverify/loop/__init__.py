@@ -23,13 +23,17 @@ from etverify.loop._flow import (
     xi_of_z,
 )
 from etverify.loop._layout import Layout
+from etverify.loop._perturbation import SIGNAL_KINDS, Perturbation, Signal
 from etverify.loop._policies import L_POLICIES, event_L, next_L
 from etverify.loop._trigger import StaticTrigger, Trigger
 
 __all__ = [
     "L_POLICIES",
+    "SIGNAL_KINDS",
     "ClosedLoop",
     "Layout",
+    "Perturbation",
+    "Signal",
     "StaticTrigger",
     "Trigger",
     "error_dynamics",

@@ -7,7 +7,9 @@ import inspect
 
 import jax.numpy as jnp
 
+from etverify.errors import InputError
 from etverify.loop._flow import (
+    disturbed_flow_y,
     error_dynamics,
     held_flow_y,
     held_flow_z,
@@ -16,6 +18,7 @@ from etverify.loop._flow import (
     xi_of_z,
 )
 from etverify.loop._layout import Layout
+from etverify.loop._perturbation import Perturbation, signal_at, step_signals
 from etverify.loop._trigger import StaticTrigger, Trigger
 
 
@@ -32,14 +35,25 @@ class ClosedLoop:
       xi_hold, L)``, ``initial_y(x0, xd0, w0)``, ``event_parts(xi, started, xi_hold, L, eta,
       before)``;
     - certify coordinates ``z = [xt; xd; w]``: ``xi_z(z, mode)``, ``flow_z(z, u, mode)``,
-      ``xi_rate_z(z, u, mode)``, ``control_z(z, mode) = gamma(xi)``.
+      ``xi_rate_z(z, u, mode)``, ``control_z(z, mode) = gamma(xi)``;
+    - with an active ``perturbation`` (docs/perturbation.md; the static rule only): the state
+      ``y = [x; xd; w; t]`` carries the clock, ``step_signals``, ``perturbed_flow_y(y, u, mode,
+      held)`` (the disturbance in the plant) and ``measured_xi_y(y, mode, held)`` (the noise on
+      the measured plant state: what the trigger and the controller see).
     """
 
-    def __init__(self, problem, reference, trigger: Trigger | None = None):
+    def __init__(self, problem, reference, trigger: Trigger | None = None,
+                 perturbation: Perturbation | None = None):
         self.problem = problem
         self.reference = reference
         self.trigger = StaticTrigger(problem) if trigger is None else trigger
-        self.layout = Layout(problem.n, problem.q, int(self.trigger.state_dim))
+        self.perturbation = perturbation if perturbation is not None and \
+            perturbation.active else None
+        if self.perturbation is not None and int(self.trigger.state_dim) != 0:
+            raise InputError("perturbation", "the static trigger (eqn:trig_con): a rule with "
+                             "state is not simulated under perturbation")
+        clock = 0 if self.perturbation is None else 1
+        self.layout = Layout(problem.n, problem.q, int(self.trigger.state_dim), clock)
         # a rule of one's own may keep the 4-argument state_rate (no frozen side)
         self._rate_takes_side = "outside" in inspect.signature(
             self.trigger.state_rate).parameters
@@ -52,6 +66,30 @@ class ClosedLoop:
             self.flow_z = held_flow_z(problem, reference, self.layout)
             self.xi_rate_z = held_xi_rate_z(reference, self.layout, self.flow_z)
         # certify encloses the static rule only; with trigger state it has no z functions.
+        if self.perturbation is not None:
+            self._disturbed_flow_y = disturbed_flow_y(problem, reference, self.layout)
+
+    def step_signals(self, y, seeds, pending, t_arrival):
+        """The perturbation's values held over a step from ``y`` (its clock): see
+        :func:`etverify.loop._perturbation.step_signals`."""
+        return step_signals(self.perturbation, self.problem.w_dim, self.problem.n,
+                            self.layout.time(y), seeds, pending, t_arrival)
+
+    def perturbed_flow_y(self, y, u, mode, held):
+        """``y' = [f(x, u) + E w(t); f_r(xd, v); w'; 1]`` with ``u`` held (``held``: the
+        step's :class:`~etverify.loop._perturbation.StepSignals`)."""
+        w = signal_at(self.perturbation.disturbance, self.problem.w_dim, self.layout.time(y),
+                      held.w)
+        return self._disturbed_flow_y(y, u, mode, w)
+
+    def measured_xi_y(self, y, mode, held):
+        """``xi + [n(t); 0; 0]``: what the trigger and the controller see."""
+        xi = self.xi_y(y, mode)
+        noise = self.perturbation.noise
+        if noise is None or not noise.active:
+            return xi
+        n = signal_at(noise, self.problem.n, self.layout.time(y), held.n)
+        return jnp.concatenate([xi[:self.layout.n] + n, xi[self.layout.n:]])
 
     def control_z(self, z, mode):
         """``gamma(xi)`` at a state in ``z`` coordinates (eqn:u)."""

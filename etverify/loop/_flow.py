@@ -11,8 +11,11 @@ import jax.numpy as jnp
 from etverify.loop._layout import Layout
 
 
-def held_rates(problem, reference, x, xd, v, u):
-    """``(f(x, u), f_r(xd, v))``: the plant's (eqn:x_sys) and the reference's rates."""
+def held_rates(problem, reference, x, xd, v, u, w=None):
+    """``(f(x, u), f_r(xd, v))``: the plant's (eqn:x_sys) and the reference's rates; with a
+    disturbance ``w``, the plant's rate is ``problem.plant_disturbed(x, u, w)``."""
+    if w is not None:
+        return problem.plant_disturbed(x, u, w), reference.dynamics(xd, v)
     return problem.plant(x, u), reference.dynamics(xd, v)
 
 
@@ -55,6 +58,19 @@ def held_flow_y(problem, reference, layout: Layout):
         v = reference.exo_output(w, mode)
         x_dot, xd_dot = held_rates(problem, reference, x, xd, v, u)
         return jnp.concatenate([x_dot, xd_dot, reference.exo_dynamics(w)])
+
+    return flow
+
+
+def disturbed_flow_y(problem, reference, layout: Layout):
+    """``(y, u, mode, w) -> y'`` of a perturbed loop: ``[f(x, u, w); f_r(xd, v); w'; 1]``
+    (the clock last; no trigger state)."""
+    def flow(y, u, mode, w):
+        x, xd, ex = layout.split_state(y)
+        v = reference.exo_output(ex, mode)
+        x_dot, xd_dot = held_rates(problem, reference, x, xd, v, u, w)
+        return jnp.concatenate([x_dot, xd_dot, reference.exo_dynamics(ex),
+                                jnp.ones((1,), jnp.float64)])
 
     return flow
 

@@ -19,12 +19,15 @@ class Layout(NamedTuple):
     - the engine's ``y = [x; xd; w]`` (``a`` the plant state);
     - certify's ``z = [xt; xd; w]`` (``a`` the tracking error ``xt = x - xd``).
 
-    ``w`` is the exosystem's state, ``v = exo_output(w, mode)``.
+    ``w`` is the exosystem's state, ``v = exo_output(w, mode)``. A perturbed loop
+    (docs/perturbation.md) has ``clock = 1``: one more entry, the time ``t`` (``t' = 1``),
+    after everything else, since its signals are functions of time.
     """
 
     n: int
     q: int
     extra: int = 0
+    clock: int = 0
 
     @property
     def dim(self) -> int:
@@ -44,16 +47,30 @@ class Layout(NamedTuple):
         """An integrated state ``[a; xd; w; eta] -> (a, xd, w)`` (``eta``: see
         :meth:`trigger_state`)."""
         n = self.n
+        if self.clock:
+            return y[:n], y[n:2 * n], y[2 * n:y.shape[-1] - self.extra - self.clock]
         if self.extra == 0:
             return y[:n], y[n:2 * n], y[2 * n:]
         return y[:n], y[n:2 * n], y[2 * n:-self.extra]
 
     def trigger_state(self, y):
-        """The trigger's state ``eta``: the last ``extra`` entries (empty for ``extra = 0``)."""
+        """The trigger's state ``eta``: the last ``extra`` entries before the clock (empty for
+        ``extra = 0``)."""
+        if self.clock:
+            end = y.shape[-1] - self.clock
+            return y[end - self.extra:end]
         return y[y.shape[-1] - self.extra:]
 
+    def time(self, y):
+        """The clock entry ``t`` of a perturbed loop's state."""
+        return y[y.shape[-1] - 1]
+
     def join_state(self, a, xd, w, eta=None):
-        """``(a, xd, w[, eta]) -> [a; xd; w; eta]`` (``eta`` only with ``extra > 0``)."""
-        if self.extra == 0:
+        """``(a, xd, w[, eta]) -> [a; xd; w; eta]`` (``eta`` only with ``extra > 0``; a clock
+        starting at 0 with ``clock = 1``)."""
+        parts = [a, xd, w] + ([eta] if self.extra else [])
+        if self.clock:
+            parts.append(jnp.zeros((1,), jnp.float64))
+        if len(parts) == 3:
             return jnp.concatenate([a, xd, w])
-        return jnp.concatenate([a, xd, w, eta])
+        return jnp.concatenate(parts)

@@ -133,6 +133,12 @@ class Problem:
     # Optional: a positive scale ``w`` with ``W(R) = w * L(R)`` shown in figures as ``W_i^T |e|``
     # (the paper's ``W_i = 2||PB|| L_i / (sigma a)``); None when the problem has no such form.
     trigger_weight_scale: float | None = None
+    # Optional disturbance channel (docs/perturbation.md): x' = f(x, u) + E w with
+    # ``disturbance_matrix`` E (n x p), or x' = ``disturbed_plant(x, u, w)`` with w of length
+    # ``disturbance_dim``; neither given: E = I (w on every state).
+    disturbance_matrix: np.ndarray | None = None
+    disturbed_plant: Callable[[Array, Array, Array], Array] | None = None
+    disturbance_dim: int | None = None
 
     def __post_init__(self):
         validate_problem(self)
@@ -146,6 +152,24 @@ class Problem:
     @property
     def xi_dim(self) -> int:
         return 2 * self.n + self.q
+
+    @property
+    def w_dim(self) -> int:
+        """Length of the disturbance ``w``."""
+        if self.disturbed_plant is not None:
+            return int(self.disturbance_dim)
+        if self.disturbance_matrix is not None:
+            return int(np.shape(self.disturbance_matrix)[1])
+        return self.n
+
+    def plant_disturbed(self, x, u, w):
+        """The plant's rate under the disturbance ``w``: ``f(x, u) + E w`` or
+        ``disturbed_plant(x, u, w)``."""
+        if self.disturbed_plant is not None:
+            return self.disturbed_plant(x, u, w)
+        if self.disturbance_matrix is None:
+            return self.plant(x, u) + w
+        return self.plant(x, u) + jnp.asarray(self.disturbance_matrix, jnp.float64) @ w
 
     def trigger_threshold(self, s):
         """``sigma * alpha3(s) / beta(s)``, the right side of eqn:trig_con."""
@@ -186,6 +210,24 @@ def validate_problem(problem: Problem) -> None:
             raise InputError(f"references[{name!r}].bounds",
                              f"a box (lo, hi) of length n + q = {problem.n + problem.q}")
         _validate_jumps(f"references[{name!r}]", ref)
+    _validate_disturbance_channel(problem)
+
+
+def _validate_disturbance_channel(problem: Problem) -> None:
+    """``disturbance_matrix`` of shape (n, p) with finite entries; ``disturbed_plant`` with a
+    ``disturbance_dim >= 1``; not both."""
+    E, fw, p = problem.disturbance_matrix, problem.disturbed_plant, problem.disturbance_dim
+    if E is not None and fw is not None:
+        raise InputError("disturbance_matrix", "unset when disturbed_plant is given", "both")
+    if E is not None:
+        E = np.asarray(E, dtype=np.float64)
+        if E.ndim != 2 or E.shape[0] != problem.n or E.shape[1] < 1 or not np.all(
+                np.isfinite(E)):
+            raise InputError("disturbance_matrix", f"a finite {problem.n} x p matrix (p >= 1)",
+                             E.shape)
+    if fw is not None and not (isinstance(p, int) and p >= 1):
+        raise InputError("disturbance_dim", "an integer >= 1 (the length of w of "
+                         "disturbed_plant(x, u, w))", p)
 
 
 def _validate_jumps(field: str, ref: Reference) -> None:

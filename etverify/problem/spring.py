@@ -248,6 +248,8 @@ def make_spring(
         references={"case1": CASE1, "case2": CASE2},
         description="nonlinear spring x'' = -x' - x^3 + u tracking xd'' = v (section sec:sim)",
         trigger_weight_scale=trigger_weight_scale(lyap, float(sigma)),
+        # a force on the mass (docs/perturbation.md): x2' = ... + u + w
+        disturbance_matrix=np.array([[0.0], [1.0]]),
     )
 
 

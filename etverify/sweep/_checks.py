@@ -87,10 +87,23 @@ def _rule(cfg) -> str:
     return getattr(cfg, "trigger", "static")
 
 
+# ... and under a perturbation (docs/theory.md section 11)
+_PERTURBATION_NOTES = {
+    "a": "not checked: the theorems' T bounds the unperturbed loop",
+    "b": "against r1_w = mu(max(r, rho_w)) under an additive disturbance; with noise or a "
+         "delay the theory gives no bound and r1 is an observation",
+    "c": "the input-to-state decrease Vdot + (1 - sigma) alpha3 - gamma(xt) <= 0 under an "
+         "additive disturbance; with noise or a delay an observation",
+}
+
+
 def _noted(ev: dict, check: str, cfg) -> dict:
     note = _RULE_NOTES.get((check, _rule(cfg)))
     if note:
         ev["rule_note"] = note
+    if any(getattr(cfg, k, None) is not None for k in ("disturbance", "noise", "delay")) \
+            and check in _PERTURBATION_NOTES:
+        ev["perturbation_note"] = _PERTURBATION_NOTES[check]
     ev["trigger"] = cfg.trigger_spec().label()
     return ev
 
@@ -341,7 +354,8 @@ def locators(problem, reference, engine_cfg, x0s, phases):
         c = engine_cfg._replace(trace_length=trace)
         if horizon is not None:
             c = c._replace(horizon=float(horizon))
-        return simulate(problem, reference, x0s[i:i + 1], phases[i:i + 1], c)
+        return simulate(problem, reference, x0s[i:i + 1], phases[i:i + 1], c,
+                        signal_index=[i])  # (a perturbed loop's signals: trajectory i's)
 
     def locate_bound(i, r1):
         first = replay(i)

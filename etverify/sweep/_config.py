@@ -63,6 +63,9 @@ class SweepConfig:
       docs/theory.md section 10); a parameter the rules do not read is None.
       ``compare_triggers``: rules run on the same sample besides it, for the comparison in
       the report (None: none).
+    - ``disturbance``, ``noise`` (SPEC strings), ``delay`` (seconds): the ``[perturbation]``
+      table (docs/perturbation.md; None: absent). The report then also compares the loop
+      without them on the same sample.
     """
 
     problem: str = "spring"
@@ -99,6 +102,9 @@ class SweepConfig:
     trigger_period: float | None = None
     trigger_sigma_check: float | None = None
     compare_triggers: tuple | None = None
+    disturbance: str | None = None
+    noise: str | None = None
+    delay: float | None = None
 
     def trigger_spec(self, rule: str | None = None):
         """The :class:`~etverify.sweep._trigger.TriggerSpec` of the checked rule, or of
@@ -111,7 +117,20 @@ class SweepConfig:
                             rules_using=(self.trigger,) + (self.compare_triggers or ()))
 
     def to_dict(self) -> dict:
-        return jsonable(dataclasses.asdict(self))
+        d = jsonable(dataclasses.asdict(self))
+        for key in PERTURBATION_FIELDS:  # absent: the summary of an unperturbed sweep as before
+            if d[key] is None:
+                d.pop(key)
+        return d
+
+    def perturbation(self, problem):
+        """The validated :class:`~etverify.loop.Perturbation` of the ``[perturbation]`` table
+        (None: unperturbed)."""
+        from etverify.sweep._perturbation import perturbation_of
+
+        return perturbation_of(problem, self.disturbance, self.noise, self.delay,
+                               horizon=self.horizon, problem_spec=self.problem,
+                               names={k: f"perturbation.{k}" for k in PERTURBATION_FIELDS})
 
     def fingerprint(self) -> str:
         """A hash of everything that determines the results (not ``out`` or ``chunk``... the
@@ -146,7 +165,10 @@ _TOML = {
                 "theta": ("theta", "float"), "period": ("trigger_period", "float"),
                 "sigma_check": ("trigger_sigma_check", "float"),
                 "compare": ("compare_triggers", "rules")},
+    "perturbation": {"disturbance": ("disturbance", "str"), "noise": ("noise", "str"),
+                     "delay": ("delay", "float")},
 }
+PERTURBATION_FIELDS = ("disturbance", "noise", "delay")
 # The [trigger] parameters (SweepConfig field -> TriggerSpec name).
 _TRIGGER_PARAMS = {"eta_rate": "eta_rate", "theta": "theta", "trigger_period": "period",
                    "trigger_sigma_check": "sigma_check"}

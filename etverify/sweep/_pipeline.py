@@ -65,6 +65,7 @@ from etverify.sweep._stages import (
     certified_L,
     certified_L_table,
     compare_triggers,
+    nominal_loop,
     constant_L,
     main_batch,
     open_chunks,
@@ -138,6 +139,7 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     # the compared rules on the same sample (after the batch: in a multi-process sweep,
     # process 0 runs them alone)
     comparison = timings.timed("compare_triggers", compare_triggers, inp, runner, main)
+    nominal = timings.timed("nominal", nominal_loop, inp, runner)  # (perturbed sweeps only)
     pb = baselines.periodic
     if pb is not None and pb.get("T_s_max") is not None:
         baselines = baselines._replace(periodic={
@@ -150,7 +152,8 @@ def run_sweep(cfg: SweepConfig, *, problem=None, reference=None, quiet: bool = T
     mark = time.perf_counter()
     checks = run_checks(inp, main, Tt, bounds_out)
     table = trajectory_table(inp, main, Tt, baselines, comparison)
-    summary = build_summary(inp, main, table, Tt, checks, baselines, bounds_out, comparison)
+    summary = build_summary(inp, main, table, Tt, checks, baselines, bounds_out, comparison,
+                            nominal)
     timings.add("checks", time.perf_counter() - mark)
     if problem_tag:
         summary["problem"]["tag"] = problem_tag

@@ -143,9 +143,37 @@ def trigger_comparison(cfg, comparison: dict | None) -> dict | None:
     return out
 
 
+def perturbation_comparison(inp: SweepInputs, main: dict, nominal: dict) -> dict:
+    """The perturbed loop against the nominal one on the same initial states and phases:
+    updates, the smallest gap, the largest ``||xt||`` after the first entry into the r-ball
+    (against ``r1`` and the disturbed bound ``r1_w`` of docs/theory.md section 11)
+    (``summary.json``'s ``perturbation``)."""
+    from etverify.loop._perturbation import disturbed_ultimate_bound
+
+    pert = inp.engine_cfg.perturbation
+    bound = disturbed_ultimate_bound(inp.problem, pert)
+
+    def side(res):
+        gaps, xt = res["min_inter_event"], res["xt_max_after_entry"]
+        entered = np.isfinite(res["t_first_entry"])
+        return {"updates_per_trajectory": float(np.mean(res["n_events"])),
+                "min_inter_event_s": float(np.min(gaps[np.isfinite(gaps)]))
+                if np.any(np.isfinite(gaps)) else None,
+                "entered": int(np.sum(entered)),
+                "xt_max_after_entry": float(np.nanmax(xt)) if np.any(entered) else None,
+                "decrease_margin_max": float(np.max(res["decrease_margin_max"])),
+                "overflow": int(np.sum(res["overflow"])),
+                "diverged": int(np.sum(res["diverged"]))}
+
+    ratio = np.asarray(main["n_events"], np.float64) / np.maximum(nominal["n_events"], 1)
+    return {"flags": " ".join(pert.flags()), "perturbed": side(main), "nominal": side(nominal),
+            "updates_ratio_median": float(np.median(ratio)), "r1": float(inp.problem.r1),
+            "ultimate_bound": jsonable(bound)}
+
+
 def build_summary(inp: SweepInputs, main: dict, table: dict, Tt: TheoremT, checks: Checks,
                   baselines: Baselines, bounds_out: dict | None,
-                  comparison: dict | None = None) -> dict:
+                  comparison: dict | None = None, nominal: dict | None = None) -> dict:
     """``summary.json`` less its run-time fields (see docs/sweep_format.md)."""
     cfg, problem, reference = inp.cfg, inp.problem, inp.reference
     r1 = float(problem.r1)
@@ -193,6 +221,8 @@ def build_summary(inp: SweepInputs, main: dict, table: dict, Tt: TheoremT, check
     }
     if comparison:
         s["trigger_comparison"] = trigger_comparison(cfg, comparison)
+    if nominal is not None:
+        s["perturbation"] = perturbation_comparison(inp, main, nominal)
     if baselines.certified_note:
         s["rates_hz"]["certified_note"] = baselines.certified_note
     if const is not None:
@@ -399,6 +429,31 @@ def report_markdown(s: dict) -> str:
                          f"{_fmt(v['median_inter_event_s'])} | {flag} |")
         lines += ["", "Median inter-event time: the median over trajectories of each "
                   "trajectory's median gap. Distributions: `figures/trigger_comparison.png`."]
+    pc = s.get("perturbation")
+    if pc:
+        ub = pc["ultimate_bound"]
+        lines += ["", f"## Perturbed against nominal loop (same initial states and phases): "
+                  f"`{pc['flags']}`", "",
+                  "| loop | updates per trajectory | min inter-event time (s) | entered r-ball "
+                  "| max ||xt|| after entry | max decrease margin | overflow | diverged |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for name in ("nominal", "perturbed"):
+            v = pc[name]
+            lines.append(f"| {name} | {_fmt(v['updates_per_trajectory'])} | "
+                         f"{_fmt(v['min_inter_event_s'])} | {v['entered']} | "
+                         f"{_fmt(v['xt_max_after_entry'])} | {_fmt(v['decrease_margin_max'])} "
+                         f"| {v['overflow']} | {v['diverged']} |")
+        lines += ["", f"Median ratio of updates (perturbed / nominal): "
+                  f"{_fmt(pc['updates_ratio_median'])}. Ultimate bound: r1 = "
+                  f"{_fmt(pc['r1'])} nominal; "
+                  + (f"r1_w = {_fmt(ub['r1_w'])} under the disturbance bound (rho_w = "
+                     f"{_fmt(ub['rho_w'])}, docs/theory.md section 11), which check (b) uses."
+                     if ub.get("r1_w") is not None else
+                     f"none derived ({ub.get('why')}): check (b) against r1 is an "
+                     "observation.")
+                  + " The perturbed decrease margin is Vdot + (1 - sigma) alpha3 - gamma(xt) "
+                  "(an observation with noise or a delay); the theorem's T is not computed "
+                  "under a perturbation."]
     f = s["flags"]
     lines += ["", f"Flags: overflow {f['overflow']}, diverged {f['diverged']}, truncated "
               f"{f['truncated']}.", "",

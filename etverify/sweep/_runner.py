@@ -104,7 +104,7 @@ class Runner:
         from etverify.engine._driver import simulate
 
         rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
-                           chunk=self.chunk)
+                           chunk=self.chunk, signal_index=np.arange(lo, hi))
         piece = reduce_rollout(rollout)
         atomic_write_bytes(path, npz_bytes(piece))
         self.new_chunks += 1

@@ -172,6 +172,9 @@ def prepare(cfg: SweepConfig, problem=None, reference=None, problem_tag: str = "
     engine_cfg = cfg.trigger_spec().engine(EngineConfig(
         horizon=cfg.horizon, step=cfg.step, L_policy=cfg.L_policy,
         max_events=cfg.max_events)).validated()
+    perturbation = cfg.perturbation(problem)  # the [perturbation] table (docs/perturbation.md)
+    if perturbation is not None:
+        engine_cfg = engine_cfg._replace(perturbation=perturbation).validated()
     x0s, phases = sample_initial_states(cfg, problem.n)
     N = len(x0s)
     files = problem_files(cfg)
@@ -316,9 +319,18 @@ def periodic(inp: SweepInputs, runner: Runner, progress: Progress) -> dict | Non
     if not inp.idx_p.size:
         return None
     # (the baseline replaces the trigger: an update at every sample, whatever the rule)
-    static = inp.engine_cfg._replace(trigger="static")
+    static = inp.engine_cfg._replace(trigger="static", perturbation=None)  # (nominal)
     return periodic_baseline(runner, inp.cfg, inp.problem, inp.reference, static,
                              inp.x0s, inp.phases, inp.idx_p, None, progress)
+
+
+def nominal_loop(inp: SweepInputs, runner: Runner) -> dict | None:
+    """A perturbed sweep's loop without its perturbation, on the batch's own initial states
+    and phases (chunks ``nominal_*``), for the report's comparison; None when unperturbed."""
+    if not inp.engine_cfg.perturbed:
+        return None
+    return runner.run("nominal", inp.problem, inp.reference,
+                      inp.engine_cfg._replace(perturbation=None), inp.x0s, inp.phases)
 
 
 def compare_triggers(inp: SweepInputs, runner: Runner, main: dict) -> dict | None:
@@ -366,6 +378,10 @@ def theorem_T_stage(inp: SweepInputs, R0: np.ndarray) -> TheoremT:
     if not cfg.theorem_T:
         return TheoremT(np.full(inp.n, np.nan), "disabled",
                         "T not computed (bounds.theorem_T = false)")
+    if inp.engine_cfg.perturbed:
+        return TheoremT(np.full(inp.n, np.nan), "disabled",
+                        "T not computed: the theorems bound the unperturbed loop "
+                        "(docs/theory.md section 11)")
     return theorem_T(inp.problem, inp.reference, R0, rtol=cfg.bounds_rtol, n_grid=cfg.T_grid,
                      cache=inp.chunk_dir / "theorem_T.json", extra_files=inp.problem_files)
 
@@ -380,6 +396,17 @@ def trajectory_R0(inp: SweepInputs, main: dict) -> np.ndarray:
 # ================================================================================== checks
 
 
+def ultimate_bound(inp: SweepInputs) -> float:
+    """Check (b)'s bound: ``r1``, or under an additive disturbance ``r1_w`` (docs/theory.md
+    section 11; with noise or a delay, ``r1`` is an observation)."""
+    from etverify.loop._perturbation import disturbed_ultimate_bound
+
+    if not inp.engine_cfg.perturbed:
+        return float(inp.problem.r1)
+    r1_w = disturbed_ultimate_bound(inp.problem, inp.engine_cfg.perturbation)["r1_w"]
+    return float(inp.problem.r1) if r1_w is None else max(float(inp.problem.r1), r1_w)
+
+
 def run_checks(inp: SweepInputs, main: dict, Tt: TheoremT, bounds_out: dict | None) -> Checks:
     """Checks (a)-(e) on the batch, and verify's L(R) claim from ``bounds_out``."""
     cfg, problem = inp.cfg, inp.problem
@@ -389,7 +416,7 @@ def run_checks(inp: SweepInputs, main: dict, Tt: TheoremT, bounds_out: dict | No
     sweep = {
         "a_inter_event_T": check_inter_event(cfg, main, Tt, x0s, phases,
                                              inp.engine_cfg.event_tol),
-        "b_ultimate_bound": check_ultimate_bound(cfg, main, float(problem.r1), x0s, phases,
+        "b_ultimate_bound": check_ultimate_bound(cfg, main, ultimate_bound(inp), x0s, phases,
                                                  locate_bound),
         "c_decrease": check_decrease(
             cfg, main, problem, x0s, phases,
