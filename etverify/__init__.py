@@ -15,6 +15,7 @@ from etverify.bounds._interval_ops import Interval
 from etverify.engine._config import EngineConfig, Rollout
 from etverify.engine._driver import simulate
 from etverify.errors import InputError
+from etverify.loop._perturbation import Perturbation, Signal
 from etverify.problem._loader import load_problem
 from etverify.problem._lyapunov import quadratic_lyapunov, solve_lyapunov
 from etverify.problem._sums import ordered_sum, small_matvec
@@ -32,9 +33,11 @@ __all__ = [
                               "InputError",
                               "Interval",
                               "Lyapunov",
+                              "Perturbation",
                               "Problem",
                               "Reference",
                               "Rollout",
+                              "Signal",
                               "Verdict",
                               "load_problem",
                               "natural_inclusion",

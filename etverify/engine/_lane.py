@@ -107,13 +107,8 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
 
     xi = model.xi(y_new, mode)
     s = jnp.sqrt(jnp.sum(xi[:problem.n] ** 2))
-    L_next = event_L(config.L_policy, lane.started, lane.L, model.lipschitz(s))  # Remark rem:Li
-    full = lane.n_events >= config.max_events
-    record = fire & ~full
-    gap = t_new - lane.last_event
-    better = record & (lane.n_events >= 1) & (gap < lane.min_gap)
-    write = _point_write(model, problem, config, lane, t_new, y_new, mode, fire)._replace(
-        event=record, event_index=lane.n_events, event_t=t_new)
+    record, L_next, write, counts = _event(model, problem, config, lane, t_new, y_new, mode,
+                                           fire, s)
     extra = model.loop.layout.extra
     if extra:  # the rule's state just after an event
         eta = model.loop.layout.trigger_state(y_new)
@@ -132,14 +127,31 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
         xi_hold=jnp.where(record, xi, lane.xi_hold),
         u_hold=jnp.where(record, problem.controller(xi), lane.u_hold),
         L=jnp.where(record, L_next, lane.L),
+        **counts,
+    )
+    return lane, write
+
+
+def _event(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_new, y_new,
+           mode, fire, s):
+    """What an event asked for at ``(t_new, y_new)`` (``fire``) records, with ``s`` the
+    ``||xt||`` the trigger sees there: ``(record, L_next, write, counts)``, ``L_next`` the
+    ``L_i`` of Remark rem:Li, ``counts`` the lane's event statistics after it."""
+    L_next = event_L(config.L_policy, lane.started, lane.L, model.lipschitz(s))  # Remark rem:Li
+    full = lane.n_events >= config.max_events
+    record = fire & ~full
+    gap = t_new - lane.last_event
+    better = record & (lane.n_events >= 1) & (gap < lane.min_gap)
+    write = _point_write(model, problem, config, lane, t_new, y_new, mode, fire)._replace(
+        event=record, event_index=lane.n_events, event_t=t_new)
+    counts = dict(
         n_events=lane.n_events + record.astype(jnp.int32),
         last_event=jnp.where(record, t_new, lane.last_event),
         min_gap=jnp.where(better, gap, lane.min_gap),
         min_gap_index=jnp.where(better, lane.n_events, lane.min_gap_index),
         xt_at_t0=jnp.where(record & ~lane.started, s, lane.xt_at_t0),
-        overflow=lane.overflow | (fire & full),
-    )
-    return lane, write
+        overflow=lane.overflow | (fire & full))
+    return record, L_next, write, counts
 
 
 def _point_write(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t, y, mode,

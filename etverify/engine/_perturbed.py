@@ -22,7 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.engine._config import _FAR
-from etverify.loop import event_L
 
 
 class PerturbedLane(NamedTuple):
@@ -125,7 +124,7 @@ def land_perturbed(model, problem, config, lane, t_new, y_new, check_switch=True
     the input if due, let an update in flight arrive if due, then fire an event if the
     trigger (on the measured ``xi``) holds. At an event ``xi(t_i) + n(t_i)`` is held and
     ``gamma`` of it is sent: applied at once without delay, else ``delay`` later."""
-    from etverify.engine._lane import _point_write
+    from etverify.engine._lane import _event
 
     loop = model.loop
     delay = float(loop.perturbation.delay)
@@ -149,13 +148,8 @@ def land_perturbed(model, problem, config, lane, t_new, y_new, check_switch=True
 
     xi = model.measured(y_new, mode, held)
     s = jnp.sqrt(jnp.sum(xi[:problem.n] ** 2))
-    L_next = event_L(config.L_policy, lane.started, lane.L, model.lipschitz(s))  # Remark rem:Li
-    full = lane.n_events >= config.max_events
-    record = fire & ~full
-    gap = t_new - lane.last_event
-    better = record & (lane.n_events >= 1) & (gap < lane.min_gap)
-    write = _point_write(model, problem, config, lane, t_new, y_new, mode, fire)._replace(
-        event=record, event_index=lane.n_events, event_t=t_new)
+    record, L_next, write, counts = _event(model, problem, config, lane, t_new, y_new, mode,
+                                           fire, s)
     u_new = problem.controller(xi)
     if delay > 0.0:
         pert = p._replace(pending=held.pending | record,
@@ -171,12 +165,7 @@ def land_perturbed(model, problem, config, lane, t_new, y_new, check_switch=True
         xi_hold=jnp.where(record, xi, lane.xi_hold),
         u_hold=u_hold,
         L=jnp.where(record, L_next, lane.L),
-        n_events=lane.n_events + record.astype(jnp.int32),
-        last_event=jnp.where(record, t_new, lane.last_event),
-        min_gap=jnp.where(better, gap, lane.min_gap),
-        min_gap_index=jnp.where(better, lane.n_events, lane.min_gap_index),
-        xt_at_t0=jnp.where(record & ~lane.started, s, lane.xt_at_t0),
-        overflow=lane.overflow | (fire & full),
         pert=pert,
+        **counts,
     )
     return lane, write
