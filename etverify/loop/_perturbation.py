@@ -271,19 +271,21 @@ def disturbed_ultimate_bound(problem, perturbation: Perturbation | None) -> dict
     lyap = problem.lyapunov
     one_minus = 1.0 - float(problem.sigma)
     with jax.ensure_compile_time_eval():
-        def excess(s):
-            return one_minus * float(lyap.alpha3(jnp.float64(s))) - c_E * s
-        if c_E == 0.0:
-            rho = 0.0
-        else:  # alpha3 grows faster than linearly: bisect the last crossing on a log grid
-            grid = np.geomspace(1e-9, 1e9, 721)
-            bad = [s for s in grid if excess(s) < 0]
-            lo = bad[-1] if bad else 0.0
-            hi = grid[np.searchsorted(grid, lo, side="right")] if bad else 1e-9
-            for _ in range(200):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if excess(mid) < 0 else (lo, mid)
-            rho = hi
+        def excess(s):  # vectorised over the radii s
+            s = np.asarray(s, np.float64)
+            return one_minus * np.asarray(lyap.alpha3(jnp.asarray(s)), np.float64) - c_E * s
+
+        rho = 0.0
+        if c_E > 0.0:  # alpha3 grows faster than linearly: the last crossing, refined on grids
+            grid = np.geomspace(1e-12, 1e12, 1201)
+            bad = np.nonzero(excess(grid) < 0)[0]
+            if bad.size:
+                lo, hi = grid[bad[-1]], grid[min(bad[-1] + 1, grid.size - 1)]
+                for _ in range(4):
+                    fine = np.linspace(lo, hi, 4097)
+                    k = np.nonzero(excess(fine) < 0)[0][-1]
+                    lo, hi = fine[k], fine[min(k + 1, fine.size - 1)]
+                rho = float(hi)
         R_w = max(r, rho)
         return {"c_E": c_E, "rho_w": rho, "R_w": R_w,
                 "r1_w": float(lyap.mu(jnp.float64(R_w)))}
