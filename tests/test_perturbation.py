@@ -207,6 +207,7 @@ def test_disturbed_ultimate_bound_closed_form(spring):
     assert disturbed_ultimate_bound(spring, Perturbation(delay=1e-3))["r1_w"] is None
 
 
+@pytest.mark.slow
 def test_sweep_compares_perturbed_and_nominal(tmp_path, spring):
     """The report's comparison: both loops on the same sample, each against simulate."""
     from etverify.sweep import config_from_dict, run_sweep
