@@ -30,6 +30,8 @@ from .engine import Rollout as Rollout
 from .engine import simulate as simulate
 from .errors import InputError as InputError
 from .falsify import FalsifyResult as FalsifyResult
+from .loop import Perturbation as Perturbation
+from .loop import Signal as Signal
 from .loop import TriggerSpec as TriggerSpec
 from .loop import trigger_spec as trigger_spec
 from .problem import Lyapunov as Lyapunov
@@ -79,9 +81,11 @@ __all__ = [
     "ReachResult",
     "Region",
     "require_x64",
+    "Perturbation",
     "Rollout",
     "reach_set",
     "run_sweep",
+    "Signal",
     "simulate",
     "small_matvec",
     "solve_lyapunov",

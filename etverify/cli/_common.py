@@ -186,6 +186,8 @@ def replay_command(args, reference_name: str, x0, phase: float, horizon: float,
             parts += [flag, str(value)]
     for flag in (trigger or spec_from_args(args)).flags():  # the rule, if not the static one
         parts += flag.split(" ", 1)
+    for flag in (getattr(args, "perturbation_flags", None) or []):  # the same signals
+        parts += flag.split(" ", 1)
     parts += ["--x0=" + ",".join(repr(float(v)) for v in x0), "--phase", repr(float(phase)),
               "--horizon", repr(float(horizon)), "--L", policy, "--json"]
     return " ".join(shlex.quote(p) for p in parts)

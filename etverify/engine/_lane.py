@@ -16,7 +16,7 @@ from etverify.problem import Problem, Reference
 
 
 def _lane_init(model: _Model, problem: Problem, reference: Reference, config: EngineConfig,
-               x0, phase):
+               x0, phase, seeds=None):
     xd0, w0, mode0 = reference.initial(phase)
     y0 = model.loop.initial_y(x0, xd0, w0)
     dim_xi = problem.xi_dim
@@ -39,6 +39,10 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         blocked=jnp.bool_(False), n_samples=jnp.int32(0), covered=jnp.bool_(False),
         decrease_max_exit=jnp.asarray(-jnp.inf),
     )
+    if model.signals is not None:  # a perturbed loop: its signals' seeds, no update in flight
+        from etverify.engine._perturbed import initial_lane_state
+
+        lane = lane._replace(pert=initial_lane_state(problem, seeds))
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
     lane = _record_entry(lane, problem, zero, s0, zero, s0)
@@ -85,6 +89,10 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
     that rule is checked (``model.sample_check``). At an event the rule's state becomes
     ``trigger.at_event(eta)``. Returns the lane at ``(t_new, y_new)`` and its :class:`_Write`.
     """
+    if model.signals is not None:  # a perturbed loop (not sampled)
+        from etverify.engine._perturbed import land_perturbed
+
+        return land_perturbed(model, problem, config, lane, t_new, y_new, check_switch, force)
     mode = lane.mode
     if check_switch and model.has_jumps:
         switch = model.components(y_new, mode, lane.started, lane.xi_hold, lane.L)[2] >= 0.0
@@ -99,13 +107,8 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
 
     xi = model.xi(y_new, mode)
     s = jnp.sqrt(jnp.sum(xi[:problem.n] ** 2))
-    L_next = event_L(config.L_policy, lane.started, lane.L, model.lipschitz(s))  # Remark rem:Li
-    full = lane.n_events >= config.max_events
-    record = fire & ~full
-    gap = t_new - lane.last_event
-    better = record & (lane.n_events >= 1) & (gap < lane.min_gap)
-    write = _point_write(model, problem, config, lane, t_new, y_new, mode, fire)._replace(
-        event=record, event_index=lane.n_events, event_t=t_new)
+    record, L_next, write, counts = _event(model, problem, config, lane, t_new, y_new, mode,
+                                           fire, s)
     extra = model.loop.layout.extra
     if extra:  # the rule's state just after an event
         eta = model.loop.layout.trigger_state(y_new)
@@ -124,14 +127,31 @@ def _land(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_
         xi_hold=jnp.where(record, xi, lane.xi_hold),
         u_hold=jnp.where(record, problem.controller(xi), lane.u_hold),
         L=jnp.where(record, L_next, lane.L),
+        **counts,
+    )
+    return lane, write
+
+
+def _event(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t_new, y_new,
+           mode, fire, s):
+    """What an event asked for at ``(t_new, y_new)`` (``fire``) records, with ``s`` the
+    ``||xt||`` the trigger sees there: ``(record, L_next, write, counts)``, ``L_next`` the
+    ``L_i`` of Remark rem:Li, ``counts`` the lane's event statistics after it."""
+    L_next = event_L(config.L_policy, lane.started, lane.L, model.lipschitz(s))  # Remark rem:Li
+    full = lane.n_events >= config.max_events
+    record = fire & ~full
+    gap = t_new - lane.last_event
+    better = record & (lane.n_events >= 1) & (gap < lane.min_gap)
+    write = _point_write(model, problem, config, lane, t_new, y_new, mode, fire)._replace(
+        event=record, event_index=lane.n_events, event_t=t_new)
+    counts = dict(
         n_events=lane.n_events + record.astype(jnp.int32),
         last_event=jnp.where(record, t_new, lane.last_event),
         min_gap=jnp.where(better, gap, lane.min_gap),
         min_gap_index=jnp.where(better, lane.n_events, lane.min_gap_index),
         xt_at_t0=jnp.where(record & ~lane.started, s, lane.xt_at_t0),
-        overflow=lane.overflow | (fire & full),
-    )
-    return lane, write
+        overflow=lane.overflow | (fire & full))
+    return record, L_next, write, counts
 
 
 def _point_write(model: _Model, problem: Problem, config: EngineConfig, lane: _Lane, t, y, mode,
@@ -163,12 +183,14 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     signs = None if model.kink_signs is None else model.kink_signs(
         lane.y, mode, lane.started, lane.xi_hold, lane.L)
     side = None if signs is None else signs[1]
+    # a perturbed loop: the signals held over the step (none for the paper's loop)
+    held = {} if model.signals is None else {"held": model.signals(lane)}
 
     def rhs(y):
-        return model.rhs(y, u, mode, lane.started, lane.xi_hold, lane.L, side)
+        return model.rhs(y, u, mode, lane.started, lane.xi_hold, lane.L, side, **held)
 
     def comps(y):
-        return model.components(y, mode, lane.started, lane.xi_hold, lane.L, signs)
+        return model.components(y, mode, lane.started, lane.xi_hold, lane.L, signs, **held)
 
     status = lane.status
     # Newton on the partial step size, with the event function's time derivative at the last
