@@ -29,6 +29,7 @@ from ._common import (
     replay_command,
     spec_from_args,
 )
+from etverify.sweep import add_perturbation_arguments, perturbation_from_args
 
 _PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal
 _ELITES = 8
@@ -58,6 +59,7 @@ def register(subparsers):
                    "largest ||xt|| after the first entry into the r-ball; max-decrease: "
                    "largest Vdot + (1 - sigma) alpha3 at step points with ||xt|| >= r")
     add_trigger_arguments(p)
+    add_perturbation_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="random seed, an integer >= 0 "
                    "(default 0)")
     p.add_argument("--batch", type=int, default=512,
@@ -82,12 +84,20 @@ def run(args) -> int:
     problem, reference = problem_from_args(args)
     region = region_from_args(args, problem.n, args.horizon)
     config = engine_config(args, region.horizon)
+    perturbation = perturbation_from_args(args, problem, region.horizon)
+    if perturbation is not None:
+        config = config._replace(perturbation=perturbation).validated()
     progress, done = progress_printer(args, quiet_with_json=False,
                                       lines_every_s=_PROGRESS_EVERY_S)
     res = falsify(problem, reference, region, config, objective=args.objective,
                   budget_s=args.budget, seed=args.seed, batch=args.batch, elites=_ELITES,
                   progress=None if args.quiet else progress)
     done()
+    if perturbation is not None:  # the witness's signals: its random ones seeded seed + index
+        j = int(res.details.get("signal_index", 0))
+        args.perturbation_flags = perturbation._replace(**{
+            k: s.with_seed(s.seed + j) for k in ("disturbance", "noise")
+            if (s := getattr(perturbation, k)) is not None and s.kind == "random"}).flags()
     out = result_json(args, problem, reference, region, config.L_policy, res)
     if out["exceeds_threshold"] and args.objective == "max-xt-after-entry":
         out.update(_excess_resolution(problem, reference, config, region, res))

@@ -26,7 +26,9 @@ from etverify.sweep import (
     PEER_TIMEOUT_S,
     Background,
     PeerLost,
+    add_perturbation_arguments,
     early_suffix,
+    parse_delay,
 )
 
 from ._common import add_trigger_arguments
@@ -80,6 +82,7 @@ def register(subparsers):
         p.add_argument("--periodic-sample", type=int, default=None,
                        help="trajectories for the periodic-sampling baseline (0: off)")
         add_trigger_arguments(p, compare=True)
+        add_perturbation_arguments(p)
         p.add_argument("--no-T", dest="no_T", action="store_true",
                        help="skip the theorem's T (check (a) is then UNKNOWN)")
         p.add_argument("--max-chunks", type=int, default=None,
@@ -134,6 +137,9 @@ def _overrides(args) -> dict:
              trigger_period=args.period, trigger_sigma_check=args.sigma_check,
              compare_triggers=None if args.compare_triggers is None
              else parse_rules(args.compare_triggers, "compare-triggers"))
+    # the [perturbation] table's flags (checked against the problem and horizon in prepare)
+    o.update(disturbance=args.disturbance, noise=args.noise,
+             delay=None if args.delay is None else parse_delay(args.delay, "delay", math.inf))
     return o
 
 

@@ -23,6 +23,10 @@ from ._flow import held_xi_rate_z as held_xi_rate_z
 from ._flow import xi_of_y as xi_of_y
 from ._flow import xi_of_z as xi_of_z
 from ._layout import Layout as Layout
+from ._perturbation import SIGNAL_KINDS as SIGNAL_KINDS
+from ._perturbation import Perturbation as Perturbation
+from ._perturbation import Signal as Signal
+from ._perturbation import disturbed_ultimate_bound as disturbed_ultimate_bound
 from ._policies import L_POLICIES as L_POLICIES
 from ._policies import event_L as event_L
 from ._policies import next_L as next_L
@@ -40,6 +44,10 @@ from ._trigger import Trigger as Trigger
 __all__ = [
     "ClosedLoop",
     "DynamicTrigger",
+    "Perturbation",
+    "SIGNAL_KINDS",
+    "Signal",
+    "disturbed_ultimate_bound",
     "error_dynamics",
     "event_L",
     "held_flow_y",

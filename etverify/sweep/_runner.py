@@ -125,7 +125,7 @@ class Runner:
         from etverify.engine import simulate
 
         rollout = simulate(problem, reference, x0s[lo:hi], phases[lo:hi], config,
-                           chunk=self.chunk)
+                           chunk=self.chunk, signal_index=np.arange(lo, hi))
         piece = reduce_rollout(rollout)
         data = npz_bytes(piece)
         atomic_write_bytes(path, data)  # the chunk first, its record after it
