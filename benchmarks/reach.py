@@ -39,9 +39,7 @@ def main() -> None:
     from etverify.certify import Region
     from etverify.engine import EngineConfig, simulate
     from etverify.problem import load_problem
-    from etverify.reach import check_reach
-    from etverify.reach import reach_tube
-    from etverify.reach import ultimate_bound
+    from etverify.reach import check_reach, reach_tube, ultimate_bound
 
     results = []
     for item in args.problems.split(","):

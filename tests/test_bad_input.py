@@ -14,33 +14,12 @@ import pathlib
 import pytest
 
 from etverify.cli import main
+from tests.helpers import sweep_toml
 
 NAN_PROBLEM = f"{pathlib.Path(__file__).parent / 'user_problems' / 'nan_controller.py'}:NAN"
 
-BASE_TOML = """
-[problem]
-name = "spring"
-reference = "case1"
-
-[initial_states]
-sampling = "uniform"
-lo = [-1.0, -1.0]
-hi = [1.0, 1.0]
-
-[phases]
-sampling = "grid"
-lo = 0.0
-hi = 1.0
-
-[sweep]
-n = 8
-seed = 1
-horizon = 1.0
-step = 1e-3
-max_events = 256
-chunk = 8
-out = "out"
-"""
+BASE_TOML = sweep_toml(1.0, {"lo": 0.0, "hi": 1.0}, n=8, seed=1, horizon=1.0, step=1e-3,
+                       max_events=256, chunk=8, out="out")
 
 
 def _toml_with(section: str, line: str) -> str:

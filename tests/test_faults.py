@@ -29,31 +29,15 @@ from etverify.cli import main
 from etverify.errors import InputError
 from etverify.sweep import ChunkLimitReached, SweepConfig, load_config, run_sweep
 from etverify.sweep._runner import npz_bytes
+from tests.helpers import sweep_toml
 
 VOLATILE = ("wall_time_s", "peak_rss_mb", "created", "stage_seconds")
 FINALS = ("summary.json", "trajectories.npz", "trajectories.csv", "inter_event.npz",
           "report.md")
 EXIT_PEER_LOST, EXIT_WRITE_FAILED, EXIT_INTERRUPTED = 4, 5, 130
 
-TOML = """
-[problem]
-name = "spring"
-reference = "case1"
-
-[initial_states]
-sampling = "uniform"
-lo = [-3.0, -3.0]
-hi = [3.0, 3.0]
-
-[phases]
-sampling = "grid"
-
-[sweep]
-n = {n}
-seed = {seed}
-horizon = 0.5
-chunk = 2
-
+# the sweep's checks only: no baselines, no theorem bound (each would compile more)
+CHECKS_ONLY = """
 [baselines]
 constant_L_sample = 0
 periodic_sample = 0
@@ -64,15 +48,19 @@ theorem_T = false
 """
 
 
+def _toml(n: int, seed: int) -> str:
+    return sweep_toml(3.0, n=n, seed=seed, horizon=0.5, chunk=2, tables=CHECKS_ONLY)
+
+
 def config(tmp_path: Path, name: str = "out", n: int = 8, seed: int = 3) -> SweepConfig:
     path = tmp_path / f"{name}.toml"
-    path.write_text(TOML.format(n=n, seed=seed))
+    path.write_text(_toml(n, seed))
     return load_config(path, {"out": str(tmp_path / name)})
 
 
 def toml(tmp_path: Path, n: int = 8, seed: int = 3) -> Path:
     path = tmp_path / f"sweep_{n}_{seed}.toml"
-    path.write_text(TOML.format(n=n, seed=seed))
+    path.write_text(_toml(n, seed))
     return path
 
 

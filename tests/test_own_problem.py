@@ -4,7 +4,6 @@ TOML errors name their key, figures for any problem. Problems in tests/user_prob
 from __future__ import annotations
 
 import io
-import json
 import math
 import re
 from contextlib import redirect_stdout

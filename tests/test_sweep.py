@@ -28,29 +28,11 @@ from etverify.sweep import (
     sample_initial_states,
 )
 from etverify.verdicts import FALSIFIED, UNKNOWN, VERIFIED
-from tests.helpers import run_cli
+from tests.helpers import run_cli, sweep_toml
 
 VOLATILE = ("wall_time_s", "peak_rss_mb", "created", "stage_seconds")
 
-BASE_TOML = """
-[problem]
-name = "spring"
-reference = "case1"
-
-[initial_states]
-sampling = "uniform"
-lo = [-5.0, -5.0]
-hi = [5.0, 5.0]
-
-[phases]
-sampling = "grid"
-
-[sweep]
-n = 8
-seed = 3
-horizon = 2.0
-chunk = 4
-"""
+BASE_TOML = sweep_toml(5.0, n=8, seed=3, horizon=2.0, chunk=4)
 
 
 def small(tmp_path, name="out", **changes) -> SweepConfig:

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from etverify.sweep import early_suffix as _early_suffix
 from etverify.sweep._checks import check_divergence, stopped_early
 from etverify.sweep._config import SweepConfig
-from etverify.sweep import early_suffix as _early_suffix
 
 
 def _res(t_end, overflow):

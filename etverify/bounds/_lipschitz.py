@@ -42,9 +42,9 @@ from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
 from etverify.bounds._sets import (
     CoveredSet,
+    _batched_V,
     _membership,
     call_batched,
-    _batched_V,
     covered_set,
     inside_fn,
     sample_set,

@@ -1,5 +1,6 @@
 """The pieces every command shares: the problem and region options, the triggering rule's
-flags, the engine options of a replay, the replay command and the progress display."""
+flags, the engine options of a replay, the replay command, the simulated check and output
+options of the region commands, and the progress display."""
 
 from __future__ import annotations
 
@@ -111,6 +112,33 @@ def region_from_args(args, n: int, horizon: float):
         (p_lo,), (p_hi,) = parse_range(args.phases, "phases", 1)
     return Region(np.asarray(lo, np.float64), np.asarray(hi, np.float64), float(p_lo),
                   float(p_hi), float(horizon)).validated(n)
+
+
+def simulate_count(text: str) -> int:
+    """``--simulate K``: a number of trajectories in [0, 65536]."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65536:
+        raise argparse.ArgumentTypeError(
+            f"simulate: expected an integer in [0, 65536] (got {text!r})")
+    return value
+
+
+def add_check_and_output_arguments(parser: argparse.ArgumentParser, *, simulated: int,
+                                   checked: str, files: str) -> None:
+    """``--simulate K --seed S --out DIR --json --quiet`` of a command that computes a set over a
+    region, checks it against ``K`` simulated trajectories and writes ``files`` into ``DIR``."""
+    parser.add_argument("--simulate", type=simulate_count, default=simulated, metavar="K",
+                        help=f"trajectories simulated for the figure and checked against "
+                        f"{checked} (default {simulated}; 0: none)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the simulated initial states")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help=f"output folder ({files})")
+    parser.add_argument("--json", action="store_true", help="print only the JSON object")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
 def add_trigger_arguments(parser, compare: bool = False) -> None:

@@ -16,6 +16,7 @@ import json
 import numpy as np
 
 from etverify.errors import InputError
+from etverify.sweep import add_perturbation_arguments, perturbation_from_args
 
 from ._common import (
     add_problem_arguments,
@@ -29,7 +30,6 @@ from ._common import (
     replay_command,
     spec_from_args,
 )
-from etverify.sweep import add_perturbation_arguments, perturbation_from_args
 
 _PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal
 _ELITES = 8

@@ -5,8 +5,8 @@ traces with that rule instead of the paper's (file stems ``..._<rule>``)."""
 
 from __future__ import annotations
 
-import sys
 import math
+import sys
 import time
 from pathlib import Path
 

@@ -16,8 +16,10 @@ import json
 import math
 
 from etverify.errors import InputError
+from etverify.verdicts import jsonable
 
 from ._common import (
+    add_check_and_output_arguments,
     add_problem_arguments,
     add_region_arguments,
     add_trigger_arguments,
@@ -28,7 +30,6 @@ from ._common import (
     region_from_args,
     spec_from_args,
 )
-from ._timing_map import _count
 
 
 def register(subparsers):
@@ -64,23 +65,16 @@ def register(subparsers):
                    "0.01)")
     p.add_argument("--step", type=positive_float("step"), default=5e-4, metavar="H",
                    help="step of the set-valued integration in seconds (default 5e-4)")
-    p.add_argument("--simulate", type=_count, default=256, metavar="K",
-                   help="trajectories simulated for the figure and checked against the "
-                   "enclosure (default 256; 0: none)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated initial states")
     p.add_argument("--no-premises", action="store_true",
                    help="do not check the premises (the guarantee is then conditional)")
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help="output folder (reach.json, reach.png)")
-    p.add_argument("--json", action="store_true", help="print only the JSON object")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    add_check_and_output_arguments(p, simulated=256, checked="the enclosure",
+                                   files="reach.json, reach.png")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from etverify.fileio import atomic_write_bytes, atomic_write_json, output_folder
     from etverify.reach import check_reach, reach_json, reach_set
-    from etverify.verdicts import jsonable
 
     from ._sweep import compile_cache_dir
 
@@ -136,7 +130,7 @@ def run(args) -> int:
     status = 1 if res.guarantee == "none" or violated else 0
     if not args.json:
         print(_report(result))
-    print(json.dumps(_jsonable(result)))
+    print(json.dumps(jsonable(result)))
     return status
 
 

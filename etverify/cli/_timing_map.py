@@ -24,6 +24,7 @@ from etverify.fileio import atomic_write_bytes, atomic_write_json, output_folder
 from etverify.verdicts import jsonable
 
 from ._common import (
+    add_check_and_output_arguments,
     add_problem_arguments,
     add_region_arguments,
     problem_from_args,
@@ -48,19 +49,6 @@ def _cells(text: str) -> int:
     return value
 
 
-def _count(text: str) -> int:
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 65536:
-        raise argparse.ArgumentTypeError(
-            f"simulate: expected an integer in [0, 65536] (got {text!r})")
-    return value
-
-
 def register(subparsers):
     p = subparsers.add_parser(
         "timing-map", help="certified timing map: per cell of event states, bounds on the "
@@ -78,14 +66,8 @@ def register(subparsers):
     p.add_argument("--cells", type=_cells, default=1024,
                    help=f"at least this many cells, an integer in [1, {MAX_CELLS}] "
                    "(default 1024)")
-    p.add_argument("--simulate", type=_count, default=64, metavar="K",
-                   help="trajectories simulated for the figure and checked against the map "
-                   "(default 64; 0: none)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated initial states")
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help="output folder (timing_map.json, timing_map.png)")
-    p.add_argument("--json", action="store_true", help="print only the JSON object")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    add_check_and_output_arguments(p, simulated=64, checked="the map",
+                                   files="timing_map.json, timing_map.png")
     p.set_defaults(func=run)
 
 

@@ -9,8 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify.errors import InputError
-from etverify.loop import L_POLICIES
-from etverify.loop import Perturbation
+from etverify.loop import L_POLICIES, Perturbation
 
 STEP, REFINE, PROBE, DONE, RESTART = 0, 1, 2, 3, 4
 TRIGGERS = ("static", "dynamic", "petc")

@@ -24,6 +24,8 @@ from ._paper import trace_from_rollout as trace_from_rollout
 from ._paper import traced_config as traced_config
 from ._paper import write_figure1 as write_figure1
 from ._problem import problem_figures as problem_figures
+from ._reach import reach_figure as reach_figure
+from ._reach import reach_folder_figure as reach_folder_figure
 from ._sweep import sweep_figures as sweep_figures
 from ._sweep_plots import plot_entry_time as plot_entry_time
 from ._sweep_plots import plot_gap_vs_xt as plot_gap_vs_xt
@@ -32,8 +34,6 @@ from ._sweep_plots import plot_periodic_vs_event as plot_periodic_vs_event
 from ._sweep_plots import plot_T_vs_min_gap as plot_T_vs_min_gap
 from ._sweep_plots import plot_trigger_comparison as plot_trigger_comparison
 from ._sweep_plots import plot_update_rates as plot_update_rates
-from ._reach import reach_figure as reach_figure
-from ._reach import reach_folder_figure as reach_folder_figure
 from ._timing_map import timing_map_figure as timing_map_figure
 
 __all__ = [

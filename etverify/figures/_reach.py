@@ -74,10 +74,10 @@ def reach_folder_figure(folder, out_dir=None, problem=None, reference=None,
     import json
     from pathlib import Path
 
-    from etverify.fileio import atomic_write_bytes
     from etverify.certify import Region
     from etverify.errors import InputError
     from etverify.figures._canvas import figure_bytes
+    from etverify.fileio import atomic_write_bytes
     from etverify.reach import simulate_region
 
     path = Path(folder) / "reach.json"

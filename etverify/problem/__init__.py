@@ -6,8 +6,8 @@ the built-in problems and the loader of user files.
 from . import pendulum as pendulum
 from . import spring as spring
 from ._check import check_beta as check_beta
-from ._check import check_finite_at_reference as check_finite_at_reference
 from ._check import check_claim_values as check_claim_values
+from ._check import check_finite_at_reference as check_finite_at_reference
 from ._check import check_lyapunov_sandwich as check_lyapunov_sandwich
 from ._check import check_problem_functions as check_problem_functions
 from ._check import check_reference_box as check_reference_box

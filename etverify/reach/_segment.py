@@ -37,9 +37,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
-from etverify.bounds import interval as iv
-from etverify.bounds import AFFINE_RULES, Affine, Interval, eval_closed_jaxpr_interval, eval_jaxpr_affine
+from etverify.bounds import (
+    AFFINE_RULES,
+    Affine,
+    Interval,
+    eval_closed_jaxpr_interval,
+    eval_jaxpr_affine,
+)
 from etverify.bounds import affine_from_interval as from_interval
+from etverify.bounds import interval as iv
 from etverify.loop import ClosedLoop
 
 

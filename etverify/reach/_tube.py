@@ -35,8 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._config import require_x64
-from etverify.bounds import interval as iv
 from etverify.bounds import Interval, natural_inclusion
+from etverify.bounds import interval as iv
 from etverify.bounds import reference_rates as _reference_rate_bound
 from etverify.bounds import reference_state_cells as _reference_cells
 from etverify.certify import Region
