@@ -32,6 +32,7 @@ from ._interpreter import eval_closed_jaxpr_interval as eval_closed_jaxpr_interv
 from ._interpreter import natural_inclusion as natural_inclusion
 from ._interpreter import register as register
 from ._interval_ops import Interval as Interval
+from ._jaxpr import sub_jaxprs as sub_jaxprs
 from ._lipschitz import LipschitzBracket as LipschitzBracket
 from ._lipschitz import lipschitz_bracket as lipschitz_bracket
 from ._lipschitz import pair_search as pair_search
@@ -73,6 +74,7 @@ __all__ = [
     "eval_jaxpr_affine",
     "eval_closed_jaxpr_interval",
     "sampled_modes",
+    "sub_jaxprs",
     "affine_inclusion",
     "BnBResult",
     "Bound",

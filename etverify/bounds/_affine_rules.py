@@ -24,11 +24,12 @@ from etverify.bounds._affine import (
 from etverify.bounds._interpreter import (
     INCLUSION_RULES,
     UnsupportedPrimitiveError,
-    _bind,
     eval_closed_jaxpr_interval,
     is_interval,
 )
 from etverify.bounds._interval_ops import Interval
+from etverify.bounds._jaxpr import bind as _bind
+from etverify.bounds._jaxpr import bind_eqn, eval_jaxpr
 from etverify.bounds._rounding import EPS, PAD_ULPS, TINY, TRIG_MAX_ARG
 from etverify.bounds._rules_arith import primitives
 
@@ -351,40 +352,20 @@ def _fallback(name, *args, **params):
 # ----------------------------------------------------------------------------- interpreter
 
 
+def _is_abstract(x) -> bool:
+    return isinstance(x, Affine) or is_interval(x)
+
+
+def _no_affine_rule(eqn, invals):
+    return _fallback(eqn.primitive.name, *invals, **eqn.params)
+
+
 def eval_jaxpr_affine(jaxpr, consts, *args):
-    from jax.extend import core as jcore
-
-    env: dict = {}
-
-    def read(v):
-        return v.val if isinstance(v, jcore.Literal) else env[v]
-
-    for v, c in zip(jaxpr.constvars, consts):
-        env[v] = c
-    for v, a in zip(jaxpr.invars, args):
-        env[v] = a
-    for eqn in jaxpr.eqns:
-        invals = [read(v) for v in eqn.invars]
-        name = eqn.primitive.name
-        abstract = any(isinstance(x, Affine) or is_interval(x) for x in invals)
-        if not abstract:
-            outvals = _bind(eqn.primitive, invals, eqn.params)
-        elif name in ("jit", "pjit"):
-            cj = eqn.params["jaxpr"]
-            outvals = eval_jaxpr_affine(cj.jaxpr, cj.consts, *invals)
-        elif name in ("custom_jvp_call", "custom_vjp_call"):
-            cj = eqn.params.get("call_jaxpr", eqn.params.get("fun_jaxpr"))
-            outvals = eval_jaxpr_affine(cj.jaxpr, cj.consts, *invals)
-        elif name in AFFINE_RULES:
-            outvals = AFFINE_RULES[name](*invals, **eqn.params)
-        else:
-            outvals = _fallback(name, *invals, **eqn.params)
-        if eqn.primitive.multiple_results:
-            for v, val in zip(eqn.outvars, outvals):
-                env[v] = val
-        else:
-            env[eqn.outvars[0]] = outvals
-    return [read(v) for v in jaxpr.outvars]
+    """Evaluate an (open) jaxpr with :class:`Affine`, interval or concrete arguments by the
+    rules of :data:`AFFINE_RULES` (the interval rule on the enclosures where there is none);
+    equations with no affine or interval operand are bound as traced."""
+    return eval_jaxpr(jaxpr, consts, args, AFFINE_RULES, otherwise=_no_affine_rule,
+                      is_abstract=_is_abstract, concrete=bind_eqn)
 
 
 def affine_inclusion(fun: Callable, intersect: bool = True) -> Callable:

@@ -10,9 +10,10 @@ ingredient of the certified ``L(R)`` of eqn:lip_gamma and of ``P1``, ``P2`` in t
 Theorem thm:vdot_bound.
 
 Equations whose inputs are all concrete (constants, iota, the basis of ``jacfwd``) are
-evaluated normally, at trace time (folded, not staged into an enclosing ``jit``). Nested
-``jit``, ``custom_jvp_call``/``custom_vjp_call`` (their primal function), ``closed_call``,
-``remat`` and ``cond`` are interpreted recursively. A primitive with no rule raises
+evaluated normally, at trace time (folded, not staged into an enclosing ``jit``). The walk is
+:func:`etverify.bounds._jaxpr.eval_jaxpr`'s, which interprets nested ``jit``,
+``custom_jvp_call``/``custom_vjp_call`` (their primal function), ``closed_call`` and ``remat``
+recursively; ``cond`` has its rule here. A primitive with no rule raises
 :class:`UnsupportedPrimitiveError` naming it.
 
 The interpreter is itself jax-traceable: wrap the returned function in ``jax.jit`` /
@@ -25,9 +26,9 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from jax.extend import core as jcore
 
 from etverify.bounds._interval_ops import Interval, as_interval
+from etverify.bounds._jaxpr import CALL_PRIMITIVES, bind_eqn, eval_jaxpr
 from etverify.errors import InputError
 
 INCLUSION_RULES: dict[str, Callable] = {}
@@ -38,9 +39,10 @@ class UnsupportedPrimitiveError(NotImplementedError):
 
     def __init__(self, primitive: str):
         self.primitive = primitive
+        supported = sorted({*INCLUSION_RULES, *CALL_PRIMITIVES})  # calls: interpreted
         super().__init__(
             f"no interval inclusion rule for jax primitive {primitive!r}; supported: "
-            f"{', '.join(sorted(INCLUSION_RULES))}. Rewrite the function with supported "
+            f"{', '.join(supported)}. Rewrite the function with supported "
             f"operations or register a rule in etverify.bounds.INCLUSION_RULES."
         )
 
@@ -69,63 +71,30 @@ def is_interval(x) -> bool:
 # --------------------------------------------------------------------------- interpreter
 
 
-def _bind(prim, invals, params):
-    """``prim.bind`` with the parameters of a jaxpr equation (both jax calling conventions)."""
-    got = prim.get_bind_params(params)
-    if isinstance(got, tuple) and len(got) == 2 and isinstance(got[1], dict):
-        subfuns, bind_params = got
-        return prim.bind(*subfuns, *invals, **bind_params)
-    return prim.bind(*invals, **got)
+def _fold(eqn, invals):
+    """An equation with no interval operand: bound as traced, or evaluated now when its operands
+    are concrete."""
+    if eqn.effects or any(isinstance(x, jax.core.Tracer) for x in invals):
+        return bind_eqn(eqn, invals)
+    # constants (iota, the basis of jacfwd, ops on literals) are folded now, not staged into an
+    # outer trace: the traced kernel is smaller, and the interval rules see concrete point
+    # operands (no run-time subnormal test for them)
+    with jax.ensure_compile_time_eval():
+        return bind_eqn(eqn, invals)
+
+
+def _unsupported(eqn, invals):
+    raise UnsupportedPrimitiveError(eqn.primitive.name)
 
 
 def eval_jaxpr_interval(jaxpr, consts, *args):
     """Evaluate an (open) jaxpr with interval or concrete arguments; returns the outputs."""
-    env: dict = {}
-
-    def read(v):
-        if isinstance(v, jcore.Literal):
-            return v.val
-        return env[v]
-
-    def write(v, val):
-        env[v] = val
-
-    for v, c in zip(jaxpr.constvars, consts):
-        write(v, c)
-    for v, a in zip(jaxpr.invars, args):
-        write(v, a)
-    for eqn in jaxpr.eqns:
-        invals = [read(v) for v in eqn.invars]
-        name = eqn.primitive.name
-        if not any(is_interval(x) for x in invals) and name not in _ALWAYS_INTERPRET:
-            if eqn.effects or any(isinstance(x, jax.core.Tracer) for x in invals):
-                outvals = _bind(eqn.primitive, invals, eqn.params)
-            else:
-                # constants (iota, the basis of jacfwd, ops on literals) are folded now, not
-                # staged into an outer trace: the traced kernel is smaller, and the interval
-                # rules see concrete point operands (no run-time subnormal test for them)
-                with jax.ensure_compile_time_eval():
-                    outvals = _bind(eqn.primitive, invals, eqn.params)
-        else:
-            rule = INCLUSION_RULES.get(name)
-            if rule is None:
-                raise UnsupportedPrimitiveError(name)
-            outvals = rule(*invals, **eqn.params)
-        if eqn.primitive.multiple_results:
-            for v, val in zip(eqn.outvars, outvals):
-                write(v, val)
-        else:
-            write(eqn.outvars[0], outvals)
-    return [read(v) for v in jaxpr.outvars]
+    return eval_jaxpr(jaxpr, consts, args, INCLUSION_RULES, otherwise=_unsupported,
+                      is_abstract=is_interval, concrete=_fold)
 
 
 def eval_closed_jaxpr_interval(closed, *args):
     return eval_jaxpr_interval(closed.jaxpr, closed.consts, *args)
-
-
-# Higher-order primitives are always interpreted (their bodies may hold random draws etc.
-# only in principle; interpreting keeps the path uniform and cheap to reason about).
-_ALWAYS_INTERPRET: frozenset = frozenset()
 
 
 def _shape_struct(x):

@@ -23,9 +23,10 @@ import jax
 import jax.numpy as jnp
 from jax.extend import core as jcore
 
+from etverify.bounds._jaxpr import call_body, sub_jaxprs
+
 _STEP_FUNCTIONS = frozenset({"sign", "floor", "ceil", "round", "rem", "nextafter"})
 _COMPARISONS = frozenset({"lt", "gt", "le", "ge", "eq", "ne"})
-_CALLS = ("jaxpr", "call_jaxpr", "fun_jaxpr")
 MAX_SITES = 8
 
 
@@ -59,14 +60,6 @@ def _constant_on_finite(eqn) -> bool:
     return False
 
 
-def _sub_jaxpr(p):
-    if isinstance(p, jcore.ClosedJaxpr):
-        return p.jaxpr
-    if isinstance(p, jcore.Jaxpr):
-        return p
-    return None
-
-
 def _walk(jaxpr, dep: list[bool], step: list[bool], sites: list[str], where: str = ""):
     """Forward data flow over ``jaxpr``: per variable, ``dep`` (depends on the argument) and
     ``step`` (a boolean or integer value that may switch as it moves); appends sites to
@@ -94,20 +87,20 @@ def _walk(jaxpr, dep: list[bool], step: list[bool], sites: list[str], where: str
         if name == "cond":
             if d_in[0] or s_in[0]:
                 sites.append(f"cond on a switching index at {at}")
-            res = [_walk(br.jaxpr, d_in[1:], s_in[1:], sites, at)
-                   for br in eqn.params["branches"]]
+            res = [_walk(br, d_in[1:], s_in[1:], sites, at) for br, _ in sub_jaxprs(eqn)]
             outs = [(any(r[0][k] for r in res), any(r[1][k] for r in res))
                     for k in range(len(eqn.outvars))]
         elif name in ("while", "scan"):
             outs = _loop(eqn, d_in, s_in, sites, at)
         else:
-            sub = next((_sub_jaxpr(eqn.params[k]) for k in _CALLS if k in eqn.params), None)
-            if sub is not None and len(sub.invars) == len(eqn.invars):
-                od, os_ = _walk(sub, d_in, s_in, sites, at)
+            body = call_body(eqn)
+            if body is not None:
+                od, os_ = _walk(body[0], d_in, s_in, sites, at)
                 outs = list(zip(od, os_))
-            elif sub is not None:  # another calling convention: every input may matter
-                k = len(sub.invars)
-                _walk(sub, [any(d_in)] * k, [any(s_in)] * k, sites, at)
+            else:  # other sub-jaxprs (not a call's body): every input may matter
+                for sub, _ in sub_jaxprs(eqn):
+                    k = len(sub.invars)
+                    _walk(sub, [any(d_in)] * k, [any(s_in)] * k, sites, at)
         if outs is None:
             d, s = any(d_in), any(s_in)
             float_out = any(_is_float(v) for v in eqn.outvars)

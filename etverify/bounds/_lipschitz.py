@@ -40,6 +40,7 @@ from etverify.bounds import interval as iv
 from etverify.bounds._bnb import CHUNK, REFERENCE_SETS, _run_chunked, branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
 from etverify.bounds._interval_ops import Interval
+from etverify.bounds._jaxpr import call_body
 from etverify.bounds._sets import (
     CoveredSet,
     _membership,
@@ -113,18 +114,36 @@ def _lip_kernels(problem, kind: str):
             lambda p, params: point_k(p, params, which))
 
 
+def _dependent_outputs(jaxpr, dep_in: list[bool]) -> list[bool]:
+    """Per output of ``jaxpr``, whether it may depend on the inputs flagged in ``dep_in``: an
+    equation's outputs depend on its inputs whenever one input does, except a call's
+    (:func:`etverify.bounds._jaxpr.call_body`), whose body is followed."""
+    dep = {v for v, d in zip(jaxpr.invars, dep_in) if d}
+
+    def dependent(v) -> bool:
+        return not isinstance(v, jcore.Literal) and v in dep
+
+    for eqn in jaxpr.eqns:
+        ins = [dependent(v) for v in eqn.invars]
+        if not any(ins):
+            continue
+        body = call_body(eqn)
+        outs = _dependent_outputs(body[0], ins) if body is not None else [True] * len(
+            eqn.outvars)
+        dep.update(v for v, d in zip(eqn.outvars, outs) if d)
+    return [dependent(v) for v in jaxpr.outvars]
+
+
 def _depends_on(fn, args, argnum: int) -> bool:
     """Whether an output of ``fn(*args)`` may depend on ``args[argnum]``: forward data flow
-    over its jaxpr, an equation's outputs depending on its inputs whenever one input does
-    (sub-jaxprs included, so conservative: False only where no path exists)."""
+    over its jaxpr and its calls' bodies (:func:`_dependent_outputs`; conservative: False only
+    where no path exists)."""
     closed = jax.make_jaxpr(fn)(*args)
     flat = [len(jax.tree.leaves(a)) for a in args]
     start = sum(flat[:argnum])
-    dep = set(closed.jaxpr.invars[start:start + flat[argnum]])
-    for eqn in closed.jaxpr.eqns:
-        if any(not isinstance(v, jcore.Literal) and v in dep for v in eqn.invars):
-            dep.update(eqn.outvars)
-    return any(not isinstance(v, jcore.Literal) and v in dep for v in closed.jaxpr.outvars)
+    n_in = len(closed.jaxpr.invars)
+    return any(_dependent_outputs(closed.jaxpr,
+                                  [start <= k < start + flat[argnum] for k in range(n_in)]))
 
 
 def lipschitz_jumps(problem) -> tuple[str, ...]:

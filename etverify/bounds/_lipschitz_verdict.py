@@ -13,6 +13,7 @@ import numpy as np
 
 from etverify._config import require_x64
 from etverify.bounds._bnb import branch_and_bound
+from etverify.bounds._jaxpr import sub_jaxprs
 from etverify.bounds._lipschitz import (
     LipschitzBracket,
     _ascend,
@@ -142,7 +143,6 @@ def self_products(problem) -> int:
     """How many products ``a * a`` of one value with itself the controller's jaxpr has
     (``x1*x1``; ``x1**2`` is an ``integer_pow``, enclosed exactly)."""
     import jax
-    from jax.extend import core as jcore
 
     def count(jaxpr) -> int:
         k = 0
@@ -150,7 +150,7 @@ def self_products(problem) -> int:
             if eqn.primitive.name == "mul" and len(eqn.invars) == 2 and \
                     eqn.invars[0] is eqn.invars[1]:
                 k += 1
-            for sub in jcore.jaxprs_in_params(eqn.params):
+            for sub, _ in sub_jaxprs(eqn):
                 k += count(sub)
         return k
 

@@ -17,11 +17,12 @@ from etverify.bounds._elementary import _monotone_increasing
 from etverify.bounds._interpreter import (
     INCLUSION_RULES,
     UnsupportedPrimitiveError,
-    _bind,
     is_interval,
     register,
 )
 from etverify.bounds._interval_ops import Interval, as_interval, hi, lo
+from etverify.bounds._jaxpr import bind as _bind
+from etverify.bounds._jaxpr import sub_jaxprs
 
 # ------------------------------------------------------------------------------- helpers
 
@@ -63,6 +64,8 @@ def primitives() -> dict:
     def collect(jaxpr):
         for eqn in jaxpr.eqns:
             found.setdefault(eqn.primitive.name, eqn.primitive)
+            for sub, _ in sub_jaxprs(eqn):
+                collect(sub)
 
     x = jnp.zeros((2, 3))
     probes = [

@@ -1,5 +1,5 @@
-"""Interval rules of comparisons, logic, select and the higher-order primitives (jit, custom_jvp,
-cond, ...).
+"""Interval rules of comparisons, logic, select and ``cond`` (the call-like primitives, jit,
+custom_jvp, ..., are interpreted by :func:`etverify.bounds._jaxpr.eval_jaxpr` itself).
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from etverify.bounds import interval as iv
 from etverify.bounds._interpreter import (
     UnsupportedPrimitiveError,
     eval_closed_jaxpr_interval,
-    eval_jaxpr_interval,
     is_interval,
     register,
 )
@@ -92,35 +91,6 @@ def _select_n(pred, *cases, **_params):
 
 
 # ------------------------------------------------------------------- higher-order primitives
-
-
-@register("jit", "pjit")
-def _jit(*args, jaxpr, **params):
-    return eval_closed_jaxpr_interval(jaxpr, *args)
-
-
-@register("closed_call", "core_call")
-def _closed_call(*args, call_jaxpr, **params):
-    if hasattr(call_jaxpr, "consts"):
-        return eval_closed_jaxpr_interval(call_jaxpr, *args)
-    return eval_jaxpr_interval(call_jaxpr, (), *args)
-
-
-@register("custom_jvp_call")
-def _custom_jvp_call(*args, call_jaxpr, num_consts=0, **params):
-    """The primal function of a ``jax.custom_jvp`` (e.g. ``jax.nn.relu``, ``softplus``)."""
-    return eval_closed_jaxpr_interval(call_jaxpr, *args)
-
-
-@register("custom_vjp_call", "custom_vjp_call_jaxpr")
-def _custom_vjp_call(*args, **params):
-    closed = params.get("call_jaxpr", params.get("fun_jaxpr"))
-    return eval_closed_jaxpr_interval(closed, *args)
-
-
-@register("remat", "checkpoint")
-def _remat(*args, jaxpr, **params):
-    return eval_jaxpr_interval(jaxpr, (), *args)
 
 
 @register("cond")

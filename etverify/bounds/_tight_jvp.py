@@ -10,14 +10,22 @@ functions, and the square's enclosure is exact: ``[0, w^2]``, so ``tanh' <= 1`` 
 
 :func:`tight_jvp` re-evaluates a function's jaxpr with those two primitives replaced by
 ``custom_jvp`` versions carrying the rewritten derivative (recursively through nested ``jit``
-calls); every other equation is bound as traced. Values agree with the original to rounding.
+and other calls, not into a custom derivative's); every other equation is bound as traced.
+Values agree with the original to rounding.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax.extend import core as jcore
+from jax import lax
+
+from etverify.bounds._jaxpr import (
+    CALL_PRIMITIVES,
+    CUSTOM_DERIVATIVE_CALLS,
+    bind_eqn,
+    eval_jaxpr,
+)
 
 
 @jax.custom_jvp
@@ -44,35 +52,24 @@ def _logistic_jvp(primals, tangents):
     return t, g * (0.25 - jnp.square(t - 0.5))
 
 
-_SUBSTITUTES = {"tanh": _tanh, "logistic": _logistic}
-_CALLS = ("pjit", "jit", "closed_call", "core_call")
+def _substitute(fn, prim):
+    """The rule replacing ``prim`` by ``fn``, except where it carries an ``accuracy``."""
+
+    def rule(x, **params):
+        return prim.bind(x, **params) if params.get("accuracy") else fn(x)
+
+    return rule
+
+
+_RULES = {"tanh": _substitute(_tanh, lax.tanh_p),
+          "logistic": _substitute(_logistic, lax.logistic_p)}
+# Nested calls are re-evaluated with the rules; a custom derivative's call is bound as it is
+# (its own derivative rule applies to its body).
+_CALLS = CALL_PRIMITIVES - CUSTOM_DERIVATIVE_CALLS
 
 
 def _eval(jaxpr, consts, *args):
-    env = {}
-
-    def read(v):
-        return v.val if isinstance(v, jcore.Literal) else env[v]
-
-    for v, c in zip(jaxpr.constvars, consts):
-        env[v] = c
-    for v, a in zip(jaxpr.invars, args):
-        env[v] = a
-    for eqn in jaxpr.eqns:
-        invals = [read(v) for v in eqn.invars]
-        name = eqn.primitive.name
-        if name in _SUBSTITUTES and not eqn.params.get("accuracy"):
-            outs = [_SUBSTITUTES[name](*invals)]
-        elif name in _CALLS and "jaxpr" in eqn.params:
-            sub = eqn.params["jaxpr"]
-            inner = getattr(sub, "jaxpr", sub)
-            outs = _eval(inner, getattr(sub, "consts", ()), *invals)
-        else:
-            outs = eqn.primitive.bind(*invals, **eqn.params)
-            outs = outs if eqn.primitive.multiple_results else [outs]
-        for v, o in zip(eqn.outvars, outs):
-            env[v] = o
-    return [read(v) for v in jaxpr.outvars]
+    return eval_jaxpr(jaxpr, consts, args, _RULES, otherwise=bind_eqn, calls=_CALLS)
 
 
 def tight_jvp(fn):

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax.extend import core as jcore
 
-from etverify.bounds import Interval, affine_inclusion, natural_inclusion
+from etverify.bounds import Interval, affine_inclusion, natural_inclusion, sub_jaxprs
 from etverify.loop import ClosedLoop
 
 # ================================================================ the model in z = (xt, xd, w)
@@ -85,12 +84,8 @@ def _primitives(jaxpr) -> set:
     names = set()
     for eqn in jaxpr.eqns:
         names.add(eqn.primitive.name)
-        for p in eqn.params.values():
-            for sub in (p if isinstance(p, (list, tuple)) else (p,)):
-                if isinstance(sub, jcore.ClosedJaxpr):
-                    names |= _primitives(sub.jaxpr)
-                elif isinstance(sub, jcore.Jaxpr):
-                    names |= _primitives(sub)
+        for sub, _ in sub_jaxprs(eqn):
+            names |= _primitives(sub)
     return names
 
 
