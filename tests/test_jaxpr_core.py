@@ -54,10 +54,11 @@ def _g(x):
 
 
 def _nested(fn):
-    return jax.jit(lambda x: jax.jit(fn)(x) + 0.0)
+    """``fn`` inside a jit inside a rematerialised block inside a jit."""
+    return jax.jit(lambda x: jax.checkpoint(jax.jit(fn))(x) + 0.0)
 
 
-def test_each_interpreter_gives_the_same_value_through_a_nested_jit():
+def test_each_interpreter_gives_the_same_value_through_nested_calls():
     box = Interval(jnp.array([-0.3, 0.2]), jnp.array([0.4, 0.9]))
     for inclusion in (natural_inclusion, affine_inclusion):
         flat, nested = inclusion(_g)(box), inclusion(_nested(_g))(box)
@@ -69,7 +70,7 @@ def test_each_interpreter_gives_the_same_value_through_a_nested_jit():
     np.testing.assert_array_equal(flat, nested)
     # the nested calls are inlined, tanh replaced by its custom_jvp (and relu's kept)
     names = [eqn.primitive.name for eqn in jax.make_jaxpr(tight_jvp(_nested(_g)))(x).jaxpr.eqns]
-    assert not {"jit", "pjit", "tanh"} & set(names) and names.count("custom_jvp_call") == 2
+    assert not {"jit", "pjit", "remat2", "tanh"} & set(names) and names.count("custom_jvp_call") == 2
 
 
 def test_dependence_follows_a_call_body():
