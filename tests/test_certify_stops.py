@@ -64,6 +64,7 @@ def test_a_skipped_premise_says_so():
 @pytest.mark.slow
 def test_a_cancelled_decrease_premise_is_skipped_not_unknown_silently():
     from etverify.certify._event_set import _reference_rate_bound, mode_hull
+
     from etverify.certify._search import first_cover, initial_set_bounds
 
     ref = SPRING.reference("case1")

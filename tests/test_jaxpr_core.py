@@ -70,7 +70,8 @@ def test_each_interpreter_gives_the_same_value_through_nested_calls():
     np.testing.assert_array_equal(flat, nested)
     # the nested calls are inlined, tanh replaced by its custom_jvp (and relu's kept)
     names = [eqn.primitive.name for eqn in jax.make_jaxpr(tight_jvp(_nested(_g)))(x).jaxpr.eqns]
-    assert not {"jit", "pjit", "remat2", "tanh"} & set(names) and names.count("custom_jvp_call") == 2
+    assert not {"jit", "pjit", "remat2", "tanh"} & set(names)
+    assert names.count("custom_jvp_call") == 2
 
 
 def test_dependence_follows_a_call_body():
