@@ -239,7 +239,7 @@ def default_chunk(n_devices: int) -> int:
 def simulate(problem: Problem, reference: Reference | str, x0s, phases,
              config: EngineConfig | None = None, chunk: int | None = None,
              progress: Callable[[int, int], None] | None = None,
-             signal_index=None) -> Rollout:
+             signal_index=None, signal_values=None) -> Rollout:
     """Simulate the event-triggered closed loop for a batch of initial states and phases.
 
     **Arguments:**
@@ -253,6 +253,10 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     - ``signal_index``: with a perturbation, each trajectory's index for its random signals'
       seeds (``seed + index``, :meth:`~etverify.loop.Perturbation.seeds`; default
       ``0, 1, ...``).
+    - ``signal_values``: with a searched perturbation
+      (:attr:`~etverify.loop.Perturbation.searched`), each trajectory's own values: a dict
+      with ``"disturbance"`` ``(batch, K, p)`` and ``"noise"`` ``(batch, K, n)`` for the
+      ``table`` signals, ``"delay"`` ``(batch,)`` (in ``[0, delay]``) for ``lane_delay``.
 
     **Returns:** a :class:`Rollout` of numpy arrays with a leading batch axis.
     """
@@ -302,10 +306,17 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
             raise InputError("signal_index", f"one index per trajectory ({batch})", index.shape)
         seeds = config.perturbation.seeds(index)
         seeds = np.concatenate([seeds, np.repeat(seeds[-1:], pad, axis=0)])
+        if config.perturbation.searched:
+            seeds = (seeds, *_lane_values(problem, config.perturbation, signal_values, batch,
+                                          pad))
+    elif signal_values is not None:
+        raise InputError("signal_values", "only with a searched perturbation (table signals "
+                         "or lane_delay)")
     pieces = []
     for start in range(0, padded, chunk):
         args = (x0p[start:start + chunk], php[start:start + chunk])
-        tail = () if seeds is None else (jax.device_put(seeds[start:start + chunk], sharding),)
+        tail = () if seeds is None else (jax.tree_util.tree_map(
+            lambda a: jax.device_put(a[start:start + chunk], sharding), seeds),)
         out = fn(*(jax.device_put(a, sharding) for a in args), horizon, period, *tail)
         pieces.append(out)
         if progress is not None:
@@ -314,6 +325,41 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     host = [jax.device_get(p) for p in pieces]
     merged = {k: np.concatenate([np.asarray(p[k]) for p in host])[:batch] for k in host[0]}
     return Rollout(**merged)
+
+
+def _lane_values(problem, perturbation, values, batch: int, pad: int) -> tuple:
+    """``(w_table, n_table, delay)``, each padded by ``pad`` rows: the searched perturbation's
+    run-time values per trajectory (:func:`simulate`'s ``signal_values``), checked against
+    the bounds (an empty ``(batch, 0)`` table for a channel that is not a ``table``)."""
+    values = values or {}
+    out = []
+    for name, sig, dim in (("disturbance", perturbation.disturbance, problem.w_dim),
+                           ("noise", perturbation.noise, problem.n)):
+        if sig is not None and sig.kind == "table":
+            shape = (batch, sig.n_pieces, dim)
+            if name not in values:
+                raise InputError("signal_values", f"a {name!r} table of shape {shape}")
+            table = np.asarray(values[name], np.float64)
+            if table.shape != shape:
+                raise InputError(f"signal_values.{name}", f"shape {shape}", table.shape)
+            bound = np.asarray(sig.amplitude, np.float64)
+            if not (np.all(np.isfinite(table)) and np.all(np.abs(table) <= bound)):
+                raise InputError(f"signal_values.{name}", f"values within [-B, B], B = "
+                                 f"{bound.tolist()}")
+        else:
+            table = np.zeros((batch, 0))
+        out.append(np.concatenate([table, np.repeat(table[-1:], pad, axis=0)]))
+    if perturbation.lane_delay:
+        if "delay" not in values:
+            raise InputError("signal_values", f"a 'delay' per trajectory ({batch})")
+        delay = np.asarray(values["delay"], np.float64).reshape(-1)
+        if delay.shape != (batch,) or not np.all((delay >= 0) & (delay <= perturbation.delay)):
+            raise InputError("signal_values.delay", f"{batch} delays in [0, "
+                             f"{perturbation.delay!r}]", delay.shape)
+    else:
+        delay = np.full(batch, float(perturbation.delay))
+    out.append(np.concatenate([delay, np.repeat(delay[-1:], pad)]))
+    return tuple(out)
 
 
 def _runtime_period(config: EngineConfig) -> float:

@@ -42,7 +42,8 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
     if model.signals is not None:  # a perturbed loop: its signals' seeds, no update in flight
         from etverify.engine._perturbed import initial_lane_state
 
-        lane = lane._replace(pert=initial_lane_state(problem, seeds))
+        lane = lane._replace(pert=initial_lane_state(problem, seeds,
+                                                     float(model.loop.perturbation.delay)))
     # The initial point may already satisfy ||xt|| >= r: then t_0 = 0.
     s0 = _norm_xt(model, y0)
     lane = _record_entry(lane, problem, zero, s0, zero, s0)

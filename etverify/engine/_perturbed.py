@@ -25,18 +25,32 @@ from etverify.engine._config import _FAR
 
 
 class PerturbedLane(NamedTuple):
-    """A perturbed lane's own state: its signals' ``seeds`` (disturbance, noise), and the
-    update in flight (``pending``, arriving at ``t_arrival`` with ``u_pending``)."""
+    """A perturbed lane's own state: its signals' ``seeds`` (disturbance, noise), the update
+    in flight (``pending``, arriving at ``t_arrival`` with ``u_pending``) and, for a searched
+    perturbation (:attr:`~etverify.loop.Perturbation.searched`), the lane's own ``table``
+    values (``w_table``, ``n_table``; empty otherwise) and ``delay``."""
 
     seeds: jnp.ndarray
     pending: jnp.ndarray
     t_arrival: jnp.ndarray
     u_pending: jnp.ndarray
+    w_table: jnp.ndarray
+    n_table: jnp.ndarray
+    delay: jnp.ndarray
 
 
-def initial_lane_state(problem, seeds) -> PerturbedLane:
+def initial_lane_state(problem, seeds, delay: float = 0.0) -> PerturbedLane:
+    """``seeds``: the ``(2,)`` seeds, or for a searched perturbation the tuple ``(seeds,
+    w_table, n_table, delay)`` of the lane's run-time values."""
+    if isinstance(seeds, tuple):
+        seeds, w_table, n_table, lane_delay = seeds
+    else:
+        w_table = n_table = jnp.zeros((0,), jnp.float64)
+        lane_delay = delay
     return PerturbedLane(jnp.asarray(seeds, jnp.uint32), jnp.bool_(False),
-                         jnp.asarray(_FAR, jnp.float64), jnp.zeros((problem.m,), jnp.float64))
+                         jnp.asarray(_FAR, jnp.float64), jnp.zeros((problem.m,), jnp.float64),
+                         jnp.asarray(w_table, jnp.float64), jnp.asarray(n_table, jnp.float64),
+                         jnp.asarray(lane_delay, jnp.float64))
 
 
 def perturbed_model(problem, reference, loop):
@@ -52,7 +66,8 @@ def perturbed_model(problem, reference, loop):
 
     def signals(lane):
         p = lane.pert
-        return loop.step_signals(lane.y, p.seeds, p.pending, p.t_arrival)
+        return loop.step_signals(lane.y, p.seeds, p.pending, p.t_arrival,
+                                 (p.w_table, p.n_table))
 
     def rhs(y, u, mode, started=None, xi_hold=None, L=None, side=None, held=None):
         return loop.perturbed_flow_y(y, u, mode, held)
@@ -128,6 +143,7 @@ def land_perturbed(model, problem, config, lane, t_new, y_new, check_switch=True
 
     loop = model.loop
     delay = float(loop.perturbation.delay)
+    lane_delay = bool(loop.perturbation.lane_delay)
     p = lane.pert
     mode = lane.mode
     held = model.signals(lane._replace(y=y_new))  # the signals from this point on
@@ -151,7 +167,13 @@ def land_perturbed(model, problem, config, lane, t_new, y_new, check_switch=True
     record, L_next, write, counts = _event(model, problem, config, lane, t_new, y_new, mode,
                                            fire, s)
     u_new = problem.controller(xi)
-    if delay > 0.0:
+    if delay > 0.0 and lane_delay:  # the lane's own delay in [0, delay]: 0 applies at once
+        now, later = record & (p.delay <= 0.0), record & (p.delay > 0.0)
+        pert = p._replace(pending=held.pending | later,
+                          t_arrival=jnp.where(later, clock + p.delay, p.t_arrival),
+                          u_pending=jnp.where(later, u_new, p.u_pending))
+        u_hold = jnp.where(now, u_new, u_hold)
+    elif delay > 0.0:
         pert = p._replace(pending=held.pending | record,
                           t_arrival=jnp.where(record, clock + delay, p.t_arrival),
                           u_pending=jnp.where(record, u_new, p.u_pending))

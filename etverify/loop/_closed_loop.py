@@ -69,11 +69,11 @@ class ClosedLoop:
         if self.perturbation is not None:
             self._disturbed_flow_y = disturbed_flow_y(problem, reference, self.layout)
 
-    def step_signals(self, y, seeds, pending, t_arrival):
+    def step_signals(self, y, seeds, pending, t_arrival, tables=(None, None)):
         """The perturbation's values held over a step from ``y`` (its clock): see
         :func:`etverify.loop._perturbation.step_signals`."""
         return step_signals(self.perturbation, self.problem.w_dim, self.problem.n,
-                            self.layout.time(y), seeds, pending, t_arrival)
+                            self.layout.time(y), seeds, pending, t_arrival, tables)
 
     def perturbed_flow_y(self, y, u, mode, held):
         """``y' = [f(x, u) + E w(t); f_r(xd, v); w'; 1]`` with ``u`` held (``held``: the

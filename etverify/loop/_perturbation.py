@@ -10,7 +10,10 @@ A :class:`Signal` is a function of time (and, for the random kind, of a per-traj
   uniform in ``[-amplitude, amplitude]`` (componentwise), drawn from the trajectory's seed and
   ``k`` (:meth:`Signal.piece_value`: the same values for the same seed on every run);
 - ``pieces``: piecewise constant on the same grid with given values (``values[k]``, the last
-  one held past the end): what ``falsify`` searches over and what its witness replays;
+  one held past the end): what a ``falsify`` witness replays;
+- ``table``: like ``pieces``, but each trajectory of a batch brings its own ``K`` values
+  (``|values_j| <= amplitude_j``), given to the engine at run time: what ``falsify`` searches
+  over (:meth:`Signal.filled` gives the ``pieces`` signal of one trajectory's values);
 - ``function``: a JAX-traceable ``t -> (dim,)`` given in a problem file (taken as smooth: its
   jumps are not located).
 
@@ -28,8 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-SIGNAL_KINDS = ("zero", "constant", "sine", "random", "pieces", "function")
-PIECEWISE = ("random", "pieces")
+SIGNAL_KINDS = ("zero", "constant", "sine", "random", "pieces", "function", "table")
+PIECEWISE = ("random", "pieces", "table")
 _FAR = 1e30  # "no boundary": finite, so that differences stay finite
 
 
@@ -37,8 +40,9 @@ class Signal(NamedTuple):
     """A perturbation signal of ``dim = len(amplitude)`` components (see the module doc).
 
     ``amplitude``: per component, the constant value (``constant``), the amplitude (``sine``),
-    the bound (``random``, ``function``: ``|s_j(t)| <= amplitude_j``). ``values`` (``pieces``):
-    the pieces' values, one tuple of ``dim`` numbers per piece.
+    the bound (``random``, ``function``, ``table``: ``|s_j(t)| <= amplitude_j``). ``values``
+    (``pieces``): the pieces' values, one tuple of ``dim`` numbers per piece; (``table``) ``K``
+    rows of zeros that give the number of pieces, the values coming per trajectory at run time.
     """
 
     kind: str = "zero"
@@ -112,11 +116,17 @@ class Signal(NamedTuple):
         """The end ``(k + 1) dwell`` of piece ``k``."""
         return (k + 1).astype(jnp.float64) * self.dwell
 
-    def piece_value(self, seed, k):
+    @property
+    def n_pieces(self) -> int:
+        """``K``, the number of pieces of a ``pieces`` or ``table`` signal."""
+        return len(self.values)
+
+    def piece_value(self, seed, k, table=None):
         """Piece ``k``'s value: ``random``: uniform in ``[-amplitude, amplitude]`` from
-        ``fold_in(PRNGKey(seed), k)`` (threefry); ``pieces``: ``values[min(k, K - 1)]``."""
-        if self.kind == "pieces":
-            table = jnp.asarray(self.values, jnp.float64)
+        ``fold_in(PRNGKey(seed), k)`` (threefry); ``pieces``: ``values[min(k, K - 1)]``;
+        ``table``: ``table[min(k, K - 1)]``, the trajectory's own ``(K, dim)`` values."""
+        if self.kind in ("pieces", "table"):
+            table = jnp.asarray(self.values if self.kind == "pieces" else table, jnp.float64)
             return table[jnp.minimum(k, table.shape[0] - 1)]
         key = jax.random.fold_in(jax.random.PRNGKey(jnp.asarray(seed, jnp.uint32)), k)
         unit = jax.random.uniform(key, (self.dim,), jnp.float64, minval=-1.0, maxval=1.0)
@@ -128,6 +138,13 @@ class Signal(NamedTuple):
         if self.piecewise:
             return self.piece_value(seed, self.piece(jnp.asarray(t, jnp.float64)))
         return self.smooth_value(jnp.asarray(t, jnp.float64))
+
+    def filled(self, values) -> Signal:
+        """A ``table`` signal with one trajectory's ``(K, dim)`` values: the ``pieces`` signal
+        that replays it."""
+        rows = tuple(tuple(float(v) for v in row) for row in np.asarray(values, np.float64))
+        return Signal("pieces", tuple(float(v) for v in np.max(np.abs(rows), axis=0)),
+                      dwell=self.dwell, values=rows)
 
     def with_seed(self, seed: int) -> Signal:
         return self._replace(seed=int(seed) % 2 ** 32)
@@ -146,6 +163,8 @@ class Signal(NamedTuple):
             return f"random:{nums(self.amplitude)}:{self.dwell!r}:{self.seed}"
         if self.kind == "pieces":
             return f"pieces:{self.dwell!r}:" + ";".join(nums(row) for row in self.values)
+        if self.kind == "table":  # its values are per trajectory: the bound's spelling
+            return f"random:{nums(self.amplitude)}:{self.dwell!r}"
         name = getattr(self.function, "__name__", "f")
         return f"function:{name}:{nums(self.amplitude)}"
 
@@ -159,12 +178,31 @@ class Perturbation(NamedTuple):
       see ``xi + [n; 0; 0]`` (``xd`` and ``v`` are the controller's own signals);
     - ``delay``: ``Delta >= 0``; the control computed at an event reaches the plant ``Delta``
       later; while an update is in flight the trigger is not evaluated, and it is evaluated
-      again at the instant the update lands (an event may fire there).
+      again at the instant the update lands (an event may fire there);
+    - ``lane_delay``: each trajectory brings its own delay in ``[0, delay]`` at run time
+      (what ``falsify`` searches over; :meth:`filled` gives one trajectory's perturbation).
     """
 
     disturbance: Signal | None = None
     noise: Signal | None = None
     delay: float = 0.0
+    lane_delay: bool = False
+
+    @property
+    def searched(self) -> bool:
+        """Some of its values come per trajectory at run time (a ``table`` signal or
+        ``lane_delay``)."""
+        return self.lane_delay or any(s is not None and s.kind == "table"
+                                      for s in (self.disturbance, self.noise))
+
+    def filled(self, disturbance=None, noise=None, delay=None) -> Perturbation:
+        """One trajectory's perturbation: the ``table`` signals filled with its values
+        (``(K, dim)`` each) and its delay: what replays it alone."""
+        def fill(sig, values):
+            return sig.filled(values) if sig is not None and sig.kind == "table" else sig
+        return Perturbation(fill(self.disturbance, disturbance), fill(self.noise, noise),
+                            float(self.delay if delay is None or not self.lane_delay
+                                  else delay))
 
     @property
     def active(self) -> bool:
@@ -210,15 +248,16 @@ class StepSignals(NamedTuple):
 
 
 def step_signals(perturbation: Perturbation, w_dim: int, n_dim: int, clock, seeds, pending,
-                 t_arrival) -> StepSignals:
-    """The :class:`StepSignals` at time ``clock`` for a trajectory with ``seeds``."""
+                 t_arrival, tables=(None, None)) -> StepSignals:
+    """The :class:`StepSignals` at time ``clock`` for a trajectory with ``seeds`` (and, for
+    ``table`` signals, its own disturbance and noise ``tables``)."""
     boundary = jnp.asarray(_FAR, jnp.float64)
     vals = []
     for j, (sig, dim) in enumerate(((perturbation.disturbance, w_dim),
                                     (perturbation.noise, n_dim))):
         if sig is not None and sig.piecewise:
             k = sig.piece(clock)
-            vals.append(sig.piece_value(seeds[j], k))
+            vals.append(sig.piece_value(seeds[j], k, tables[j]))
             boundary = jnp.minimum(boundary, sig.boundary(k))
         else:
             vals.append(jnp.zeros((dim,), jnp.float64))
