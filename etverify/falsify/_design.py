@@ -48,10 +48,13 @@ def design_block(n_points: int, d: int, rng: np.random.Generator, first: bool) -
         return np.zeros((0, d))
     fixed = np.zeros((0, d))
     if first:
-        fixed = corners(d)
         cap = max(1, int(_MAX_CORNER_SHARE * n_points))
-        if len(fixed) > cap:
-            fixed = fixed[np.sort(rng.choice(len(fixed), cap, replace=False))]
+        if 2 ** d <= 4 * cap:
+            fixed = corners(d)
+            if len(fixed) > cap:
+                fixed = fixed[np.sort(rng.choice(len(fixed), cap, replace=False))]
+        else:  # too many to list (a search over signals too): random corners
+            fixed = rng.integers(0, 2, (cap, d)).astype(np.float64)
         fixed = np.concatenate([fixed, face_centres(d)])[:n_points]
     rest = latin_hypercube(n_points - len(fixed), d, rng)
     on_face = rng.random(len(rest)) < _FACE_FRACTION

@@ -78,8 +78,9 @@ class _Best:
 
     def __init__(self):
         self.loss, self.x0, self.phase, self.details = math.inf, None, math.nan, {}
+        self.values = None
 
-    def offer(self, loss, points, rollout, index=None):
+    def offer(self, loss, points, rollout, index=None, values=None):
         i = int(np.argmin(loss))
         if self.x0 is None or loss[i] < self.loss:
             self.loss, self.x0, self.phase = float(loss[i]), points[i, :-1].copy(), \
@@ -87,6 +88,73 @@ class _Best:
             self.details = _objectives.details(rollout, i)
             if index is not None:  # a perturbed loop: the witness's signals are seed + index
                 self.details["signal_index"] = int(index[i])
+            # a searched perturbation: the witness's own pieces and delay
+            self.values = None if values is None else {k: v[i] for k, v in values.items()}
+
+
+class _SignalSpace:
+    """The coordinates of a searched perturbation (docs/falsify.md, "Under a perturbation"):
+    after ``(x0, phase)``, the ``K`` pieces' values of each ``table`` signal (component-wise
+    in ``[-B_j, B_j]``: ``B (2 u - 1)``) and, with ``lane_delay``, the delay in
+    ``[0, Delta_max]`` (``Delta_max u``)."""
+
+    def __init__(self, problem, perturbation):
+        self.perturbation = perturbation
+        self.parts = []  # (name, K, dim, bound)
+        if perturbation is not None and perturbation.searched:
+            for name, sig, dim in (("disturbance", perturbation.disturbance, problem.w_dim),
+                                   ("noise", perturbation.noise, problem.n)):
+                if sig is not None and sig.kind == "table":
+                    self.parts.append((name, sig.n_pieces, dim,
+                                       np.asarray(sig.amplitude, np.float64)))
+        self.delay = perturbation is not None and perturbation.lane_delay
+        self.dim = sum(K * dim for _, K, dim, _ in self.parts) + int(self.delay)
+
+    def values(self, u: np.ndarray) -> dict | None:
+        """The engine's ``signal_values`` of unit-cube coordinates ``u`` ``(batch, dim)``."""
+        if self.dim == 0:
+            return None
+        u = np.clip(u, 0.0, 1.0)
+        out, at = {}, 0
+        for name, K, dim, bound in self.parts:
+            block = u[:, at:at + K * dim].reshape(-1, K, dim)
+            out[name] = bound * (2.0 * block - 1.0)
+            at += K * dim
+        if self.delay:
+            out["delay"] = float(self.perturbation.delay) * u[:, at]
+        return out
+
+    def witness(self, values: dict):
+        """The witness's perturbation (``pieces`` signals, its delay), replayable alone."""
+        return self.perturbation.filled(values.get("disturbance"), values.get("noise"),
+                                        values.get("delay"))
+
+
+def _replay_witness(problem, reference, config, objective, best, space) -> float:
+    """A searched perturbation's witness replayed alone with its ``pieces`` signals and delay,
+    as ``etverify simulate`` replays it: its details and value are the replay's (the search's
+    own value is kept as ``search_value``); ``details["signals"]`` holds the signals."""
+    pert = space.witness(best.values)
+    j = int(best.details.get("signal_index", 0))  # random signals: the witness's realization
+    pert = pert._replace(**{k: sig.with_seed(sig.seed + j) for k in ("disturbance", "noise")
+                            if (sig := getattr(pert, k)) is not None and sig.kind == "random"})
+    replay = simulate(problem, reference, best.x0[None, :], np.asarray([best.phase]),
+                      config._replace(perturbation=pert if pert.active else None).validated())
+    searched = _objectives.value_of(objective, best.loss)
+    best.details = _objectives.details(replay, 0)
+    value = _objectives.value_of(objective, float(_objectives.losses(objective, replay)[0]))
+    best.details["search_value"] = searched
+    best.details["signals"] = {
+        "disturbance": _pieces_json(pert.disturbance), "noise": _pieces_json(pert.noise),
+        "delay": float(pert.delay), "flags": pert.flags()}
+    return value
+
+
+def _pieces_json(sig) -> dict | None:
+    if sig is None or sig.kind != "pieces":
+        return None if sig is None else {"spec": sig.spec()}
+    return {"kind": "pieces", "dwell": sig.dwell, "values": [list(r) for r in sig.values],
+            "spec": sig.spec()}
 
 
 def falsify(problem, reference, region: Region, config: EngineConfig | None = None,
@@ -127,7 +195,9 @@ def falsify(problem, reference, region: Region, config: EngineConfig | None = No
         reference = problem.reference(reference)
     lo = np.append(region.x0_lo, region.phase_lo).astype(np.float64)
     hi = np.append(region.x0_hi, region.phase_hi).astype(np.float64)
-    d = len(lo)
+    space = _SignalSpace(problem, config.perturbation if config.perturbed else None)
+    d0 = len(lo)
+    d = d0 + space.dim
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     best, history = _Best(), []
@@ -135,14 +205,16 @@ def falsify(problem, reference, region: Region, config: EngineConfig | None = No
 
     def evaluate(u):
         start = time.perf_counter()
-        points = _design.to_region(u, lo, hi)
-        # a perturbed loop: every candidate its own random signals (seed + its number), so
-        # the search also runs over the signals' realizations
+        points = _design.to_region(u[:, :d0], lo, hi)
+        # a searched perturbation: every candidate its own pieces and delay (one batch, one
+        # compiled call); a perturbed loop with random signals: every candidate its own
+        # realization (seed + its number), so the search also runs over the realizations
+        values = space.values(u[:, d0:])
         index = counts["evaluations"] + np.arange(len(points)) if config.perturbed else None
         rollout = simulate(problem, reference, points[:, :-1], points[:, -1], config,
-                           chunk=batch, signal_index=index)
+                           chunk=batch, signal_index=index, signal_values=values)
         loss = _objectives.losses(objective, rollout)
-        best.offer(loss, points, rollout, index)
+        best.offer(loss, points, rollout, index, values)
         counts["evaluations"] += len(u)
         counts["last"] = time.perf_counter() - start
         elapsed = time.perf_counter() - t0
@@ -181,8 +253,11 @@ def falsify(problem, reference, region: Region, config: EngineConfig | None = No
         state = _refine.update(state, children, evaluate(children), lam)
         done += 1
         report(f"refine {done}")
+    value = _objectives.value_of(objective, best.loss)
+    if space.dim:
+        value = _replay_witness(problem, reference, config, objective, best, space)
     return FalsifyResult(
-        objective=objective, value=_objectives.value_of(objective, best.loss),
+        objective=objective, value=value,
         threshold=_objectives.threshold(objective, problem), x0=best.x0, phase=best.phase,
         details=best.details, initial_value=initial, evaluations=counts["evaluations"],
         initial_evaluations=n_sample, generations=done, restarts=state.restarts,
