@@ -3,7 +3,9 @@
 
 ``etverify falsify [--problem P] [--reference R] [--x0-box=LO:HI] [--phases LO:HI]
 [--horizon T] [--L adaptive|constant] [--trigger RULE ...] [--budget SECONDS] [--objective OBJ]
-[--seed S] [--json]``.
+[--disturbance SPEC] [--noise SPEC] [--delay D] [--pieces K] [--realizations] [--seed S]
+[--json]``. With ``random:B[:DWELL]`` bounds the search also runs over ``K`` pieces' values of
+each such signal and the delay in ``[0, D]`` (docs/falsify.md, "Under a perturbation").
 The last line of stdout is one JSON object (``min_inter_event``, ``x0``, ``phase``,
 ``event_index``, ``t_event``, ``replay``, ``evaluations``, ``seconds``, ...). Progress goes to
 stderr unless ``--quiet``. Exit status 0; 2 for bad input. Method: docs/falsify.md.
@@ -29,7 +31,12 @@ from ._common import (
     replay_command,
     spec_from_args,
 )
-from etverify.sweep import add_perturbation_arguments, perturbation_from_args
+from etverify.sweep import (
+    add_perturbation_arguments,
+    add_search_arguments,
+    perturbation_from_args,
+    search_space_of,
+)
 
 _PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal
 _ELITES = 8
@@ -60,6 +67,7 @@ def register(subparsers):
                    "largest Vdot + (1 - sigma) alpha3 at step points with ||xt|| >= r")
     add_trigger_arguments(p)
     add_perturbation_arguments(p)
+    add_search_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="random seed, an integer >= 0 "
                    "(default 0)")
     p.add_argument("--batch", type=int, default=512,
@@ -84,7 +92,12 @@ def run(args) -> int:
     problem, reference = problem_from_args(args)
     region = region_from_args(args, problem.n, args.horizon)
     config = engine_config(args, region.horizon)
-    perturbation = perturbation_from_args(args, problem, region.horizon)
+    if args.realizations:
+        perturbation = perturbation_from_args(args, problem, region.horizon)
+    else:  # bounds: the pieces' values and the delay are searched
+        perturbation = search_space_of(problem, args.disturbance, args.noise, args.delay,
+                                       horizon=region.horizon, pieces=args.pieces,
+                                       problem_spec=args.problem)
     if perturbation is not None:
         config = config._replace(perturbation=perturbation).validated()
     progress, done = progress_printer(args, quiet_with_json=False,
@@ -93,7 +106,9 @@ def run(args) -> int:
                   budget_s=args.budget, seed=args.seed, batch=args.batch, elites=_ELITES,
                   progress=None if args.quiet else progress)
     done()
-    if perturbation is not None:  # the witness's signals: its random ones seeded seed + index
+    if "signals" in res.details:  # a searched perturbation: the witness's pieces and delay
+        args.perturbation_flags = res.details["signals"]["flags"]
+    elif perturbation is not None:  # the witness's signals: its random ones seeded seed + index
         j = int(res.details.get("signal_index", 0))
         args.perturbation_flags = perturbation._replace(**{
             k: s.with_seed(s.seed + j) for k in ("disturbance", "noise")
@@ -150,6 +165,9 @@ def result_json(args, problem, reference, region, policy: str, res) -> dict:
     out.update({k: det.get(k) for k in ("n_events", "xt_max_after_entry", "t_xt_max_after_entry",
                                         "decrease_margin_max", "t_decrease_margin_max",
                                         "flags")})
+    if "signals" in det:  # the witness's signals (pieces: values, dwell) and delay
+        out["signals"] = det["signals"]
+        out["search_value"] = det.get("search_value")
     return out
 
 
@@ -185,5 +203,13 @@ def format_result(o: dict) -> str:
         lines.append(f"  best of the initial sample {o['initial_value']:.9g} s")
     if o["flags"]:
         lines.append(f"  WARNING: the run stopped early ({', '.join(o['flags'])})")
+    if o.get("signals"):
+        sig = o["signals"]
+        for name in ("disturbance", "noise"):
+            if sig.get(name) and sig[name].get("kind") == "pieces":
+                lines.append(f"  {name}: {len(sig[name]['values'])} pieces of "
+                             f"{sig[name]['dwell']:.6g} s, max |value| "
+                             f"{max(abs(v) for row in sig[name]['values'] for v in row):.6g}")
+        lines.append(f"  delay: {sig['delay']:.6g} s")
     lines.append(f"  replay: {o['replay']}")
     return "\n".join(lines)

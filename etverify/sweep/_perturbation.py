@@ -221,6 +221,51 @@ def perturbation_of(problem, disturbance=None, noise=None, delay=None, *, horizo
     return pert if pert.active else None
 
 
+DEFAULT_PIECES = 8
+
+
+def search_space_of(problem, disturbance=None, noise=None, delay=None, *, horizon: float,
+                    pieces: int = DEFAULT_PIECES, problem_spec: str = "spring"
+                    ) -> Perturbation | None:
+    """The perturbation ``falsify`` searches over (docs/falsify.md, "Under a perturbation"):
+    a ``random:B[:DWELL[:SEED]]`` SPEC is a bound, ``|w_j| <= B_j``, and becomes a ``table``
+    signal of ``pieces`` values on the grid ``k DWELL`` (default ``DWELL = horizon /
+    pieces``; the last piece held; the seed is not used); a delay ``D`` is searched in
+    ``[0, D]``; other SPECs are fixed signals, the same for every candidate. None when
+    nothing is perturbed."""
+    if isinstance(pieces, bool) or not isinstance(pieces, int) or pieces < 1:
+        raise InputError("pieces", "an integer K >= 1", pieces)
+
+    def bound(text, dim, field):
+        if isinstance(text, str) and text.strip().partition(":")[0] == "random":
+            parts = text.strip().split(":")[1:]
+            if len(parts) == 1:  # random:B, the dwell from the number of pieces
+                text = f"random:{parts[0]}:{float(horizon) / pieces!r}"
+            sig = parse_signal(text, dim, field, horizon, problem_spec)
+            return Signal("table", sig.amplitude, dwell=sig.dwell,
+                          values=((0.0,) * dim,) * pieces)
+        return parse_signal(text, dim, field, horizon, problem_spec)
+
+    pert = Perturbation(bound(disturbance, problem.w_dim, "disturbance"),
+                        bound(noise, problem.n, "noise"), parse_delay(delay, "delay", horizon))
+    pert = pert._replace(lane_delay=pert.delay > 0.0)
+    return pert if pert.active else None
+
+
+def add_search_arguments(parser) -> None:
+    """``--pieces K`` and ``--realizations``: ``falsify``'s search over the signals."""
+    parser.add_argument(
+        "--pieces", type=int, default=DEFAULT_PIECES, metavar="K",
+        help="with --disturbance/--noise random:B[:DWELL] (a bound |w_j| <= B_j): search the "
+        f"values of K pieces of length DWELL (default K = {DEFAULT_PIECES}, DWELL = horizon / "
+        "K; the last piece held), an integer >= 1; with --delay D the delay is searched in "
+        "[0, D]; the witness's replay names them as pieces:DWELL:V0;V1;... and --delay")
+    parser.add_argument(
+        "--realizations", action="store_true",
+        help="instead of searching the pieces, give every candidate its own realization of "
+        "the random signals (candidate j seeded SEED + j) and the fixed --delay")
+
+
 def add_perturbation_arguments(parser) -> None:
     """``--disturbance``, ``--noise``, ``--delay`` (docs/perturbation.md)."""
     parser.add_argument(
