@@ -38,8 +38,15 @@ import numpy as np
 
 from etverify.certify import Region, certificate, period_bracket, sweep_fields
 from etverify.errors import InputError
-from etverify.loop import USES, trigger_spec
-from etverify.sweep import initial_states, load_sweep, sweep_region
+from etverify.loop import USES, inter_event_bound_model, trigger_spec
+from etverify.sweep import (
+    DEFAULT_PIECES,
+    add_perturbation_arguments,
+    initial_states,
+    load_sweep,
+    perturbation_from_args,
+    sweep_region,
+)
 from etverify.verdicts import from_jsonable, jsonable
 
 from . import _bracket
@@ -67,7 +74,11 @@ def register(subparsers):
         "states, refined by branch and bound (docs/certify.md). Default region: the built-in "
         "sweeps' x(0) in [-5, 5]^n, phases in [0, 2 pi], horizon 10 s; with --sweep, the "
         "sweep's own region. With --trigger petc --sigma-check S: a certified PETC period "
-        "(eqn:Vdot_neg kept between samples; --falsify-budget adds its bracket).")
+        "(eqn:Vdot_neg kept between samples; --falsify-budget adds its bracket). The "
+        "certificate is of the unperturbed loop: with --disturbance/--noise/--delay it says "
+        "so, and for a model with no positive inter-event bound (noise that jumps by enough to "
+        "fire the trigger, no delay) it says that no bound exists, names the falsify command "
+        "that shows it and exits 1 (docs/perturbation.md).")
     add_problem_arguments(p)
     # None = not given: with --sweep the sweep's problem and reference are the defaults.
     p.set_defaults(problem=None, reference=None)
@@ -97,6 +108,7 @@ def register(subparsers):
                    "minimum inter-event time and the ratio to the bound")
     add_trigger_arguments(p)
     _bracket.add_bracket_arguments(p)
+    add_perturbation_arguments(p)
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
@@ -172,6 +184,18 @@ def run(args) -> int:
                          "certified region", f"sweep x0 in {s_lo.tolist()}..{s_hi.tolist()}, "
                          f"phases [{s_p_lo}, {s_p_hi}], horizon {hz}")
     policy = args.L_policy or "adaptive"
+    perturbation = perturbation_from_args(args, problem, region.horizon)
+    if perturbation is not None and spec.rule != "static":
+        raise InputError("perturbation", "only with --trigger static (the perturbed loop is "
+                         "simulated for the static rule only)", spec.rule)
+    if perturbation is not None:
+        model = _perturbation_model(args, problem, reference, region, perturbation)
+        if not model["positive_bound"]:
+            return _no_bound(args, problem, reference, region, policy, model)
+        args.perturbation_note = (
+            "certifies only the unperturbed loop: the perturbation "
+            f"({' '.join(perturbation.flags())}) is not enclosed, the bound below is the "
+            f"nominal loop's (for this model a positive bound exists: {model['why']})")
     if spec.rule == "petc":
         return _petc(args, spec, problem, reference, region, policy, table)
     witness = _bracket.witness_from_args(args, problem, reference, region, policy)
@@ -192,10 +216,55 @@ def run(args) -> int:
                                        T_search, witness, progress))
     if out.get("sound_on_witness") is False:
         status = 1
+    if getattr(args, "perturbation_note", None):
+        out["certified_loop"] = "unperturbed"
+        out["notes"] = [args.perturbation_note, *out.get("notes", [])]
     if not args.json:
         print(_report(out))
     print(json.dumps(jsonable(out)))
     return status
+
+
+def _perturbation_model(args, problem, reference, region, perturbation) -> dict:
+    """:func:`etverify.loop.inter_event_bound_model` over the region's event states
+    (``||xt(t_0)||`` up to the largest over the box and the reference's phases, sampled)."""
+    corners = np.array(np.meshgrid(*zip(region.x0_lo, region.x0_hi))).reshape(problem.n, -1).T
+    phases = np.linspace(region.phase_lo, region.phase_hi, 65)
+    xd = np.asarray([np.asarray(reference.initial(p)[0], np.float64) for p in phases])
+    R_max = float(np.max(np.linalg.norm(corners[:, None, :] - xd[None, :, :], axis=2)))
+    return inter_event_bound_model(problem, perturbation, max(R_max, float(problem.r)))
+
+
+def _no_bound(args, problem, reference, region, policy: str, model: dict) -> int:
+    """A perturbation model with no positive inter-event bound: one plain message, the
+    ``falsify`` command that finds the short gaps, exit status 1 (no certificate)."""
+    noise = perturbation_from_args(args, problem, region.horizon).noise
+    parts = ["etverify", "falsify", "--problem", args.problem, "--reference", reference.name]
+    for flag, value in (("--sigma", args.sigma), ("--r", args.r), ("--gain", args.gain)):
+        if value is not None:
+            parts += [flag, str(value)]
+    parts += ["--x0-box=" + ",".join(repr(float(v)) for v in region.x0_lo) + ":"
+              + ",".join(repr(float(v)) for v in region.x0_hi),
+              f"--phases={region.phase_lo!r}:{region.phase_hi!r}",
+              "--horizon", repr(float(region.horizon)), "--L", policy,
+              "--noise", "random:" + ",".join(repr(float(b)) for b in noise.bound())
+              + f":{noise.dwell!r}",
+              "--pieces", str(DEFAULT_PIECES)]
+    if args.disturbance is not None:
+        parts += ["--disturbance", args.disturbance]
+    import shlex
+
+    command = " ".join(shlex.quote(p) for p in parts)
+    message = (f"certify: NO POSITIVE INTER-EVENT BOUND EXISTS for this perturbation model "
+               f"({model['why']}; docs/perturbation.md); no certificate is given. The "
+               f"falsifying search that finds the short gaps: {command}")
+    out = {"problem": problem.name, "reference": reference.name, "L_policy": policy,
+           "T_certified": None, "guarantee": "none", "positive_bound": False,
+           "perturbation_model": model, "falsify_command": command, "message": message}
+    if not args.json:
+        print(message)
+    print(json.dumps(jsonable(out)))
+    return 1
 
 
 def _sweep_trigger(args, sweep_cfg: dict) -> None:

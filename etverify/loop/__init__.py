@@ -27,6 +27,7 @@ from ._perturbation import SIGNAL_KINDS as SIGNAL_KINDS
 from ._perturbation import Perturbation as Perturbation
 from ._perturbation import Signal as Signal
 from ._perturbation import disturbed_ultimate_bound as disturbed_ultimate_bound
+from ._perturbation import inter_event_bound_model as inter_event_bound_model
 from ._policies import L_POLICIES as L_POLICIES
 from ._policies import event_L as event_L
 from ._policies import next_L as next_L
@@ -48,6 +49,7 @@ __all__ = [
     "SIGNAL_KINDS",
     "Signal",
     "disturbed_ultimate_bound",
+    "inter_event_bound_model",
     "error_dynamics",
     "event_L",
     "held_flow_y",

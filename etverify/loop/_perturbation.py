@@ -328,3 +328,47 @@ def disturbed_ultimate_bound(problem, perturbation: Perturbation | None) -> dict
         R_w = max(r, rho)
         return {"c_E": c_E, "rho_w": rho, "R_w": R_w,
                 "r1_w": float(lyap.mu(jnp.float64(R_w)))}
+
+
+def inter_event_bound_model(problem, perturbation: Perturbation | None, R_max: float) -> dict:
+    """Whether the perturbation model admits a positive lower bound on the inter-event times
+    over event states ``||xt|| in [r, R_max]`` (docs/perturbation.md, "Which noise models have
+    a positive inter-event bound"): ``{"positive_bound": bool, "why": str, ...}``.
+
+    No positive bound exists for measurement noise that jumps (``random``, ``pieces``,
+    ``table``: piecewise constant, any dwell) with no delay when the noise alone can fire the
+    trigger: ``N = L(r)^T 2 n_max >= Delta_r = min_{s in [r, R_max]} sigma alpha3(s) /
+    beta(s)`` (``L(r)`` is the smallest ``L_i`` an event can have; the minimum is taken on
+    a grid of 4097 radii). Then a jump right after an event fires the trigger again, and the
+    gaps are as short as a jump can follow an event. A delay ``Delta > 0`` bounds every gap
+    by ``Delta``; rate-bounded noise, a bounded disturbance, or jumps too small to fire the
+    trigger leave a positive bound (one that ``certify``, whose enclosures are of the
+    unperturbed loop, does not compute)."""
+    if perturbation is None or not perturbation.active:
+        return {"positive_bound": True, "why": "the unperturbed loop (Theorems 1-3)"}
+    if perturbation.delay > 0.0 and not perturbation.lane_delay:
+        return {"positive_bound": True, "why": f"every gap is at least the delay "
+                f"{perturbation.delay:g} s"}
+    noise = perturbation.noise
+    if noise is None or not noise.active or not noise.piecewise:
+        return {"positive_bound": True, "why": "no noise that jumps: the noise's rate (or its "
+                "absence) bounds the flow's share of each gap below as in Theorem 1"}
+    r = float(problem.r)
+    with jax.ensure_compile_time_eval():
+        L_r = np.asarray(problem.lipschitz(jnp.float64(r)), np.float64)[:problem.n]
+        radii = np.linspace(r, max(float(R_max), r), 4097)
+        thr = np.asarray(jax.vmap(problem.trigger_threshold)(jnp.asarray(radii)), np.float64)
+    N = float(2.0 * np.sum(L_r * noise.bound()))
+    k = int(np.argmin(thr))
+    Delta_r = float(thr[k])
+    out = {"N": N, "Delta_r": Delta_r, "s_at_Delta_r": float(radii[k])}
+    if N >= Delta_r:
+        return {"positive_bound": False, **out,
+                "why": f"piecewise-constant noise that jumps: a jump alone adds up to N = "
+                       f"L(r)^T 2 n_max = {N:.4g} to L_i^T |e_m|, at least the threshold "
+                       f"Delta_r = {Delta_r:.4g} at ||xt|| = {radii[k]:.4g}, so a jump right "
+                       "after an event fires the trigger again and the gaps are as short as a "
+                       "jump can follow an event"}
+    return {"positive_bound": True, **out,
+            "why": f"the noise's jumps add at most N = {N:.4g} to L_i^T |e_m|, below the "
+                   f"threshold Delta_r = {Delta_r:.4g}: the flow must supply Delta_r - N > 0"}
