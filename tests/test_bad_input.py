@@ -137,6 +137,21 @@ CASES += [
     ("falsify", ["--seed", "-1"], "seed"),
     ("falsify", ["--batch", "7"], "batch"),
     ("falsify", ["--batch", "0"], "batch"),
+    ("falsify", ["--noise", "random:-0.05"], "noise"),  # a negative bound
+    ("falsify", ["--disturbance", "random:-1:0.01"], "disturbance"),
+    ("falsify", ["--noise", "random:0.05", "--pieces", "0"], "pieces"),  # K < 1
+    ("falsify", ["--pieces", "-3"], "pieces"),
+    ("falsify", ["--delay", "20"], "delay"),  # larger than the horizon (10 s)
+    ("falsify", ["--horizon", "0.5", "--delay", "0.5"], "delay"),
+    ("falsify", ["--disturbance", "pieces:0.01:1,2;3,4"], "disturbance"),  # 2 numbers, w_dim 1
+    ("falsify", ["--noise", "pieces:0.01:1,2,3"], "noise"),  # 3 numbers for 2 states
+    ("falsify", ["--noise", "random:0.05:0"], "noise"),  # dwell 0
+    ("simulate", ["--noise", "pieces:0.01:1,2,3"], "noise"),
+    ("simulate", ["--disturbance", "pieces:0:1"], "disturbance"),  # dwell 0
+    ("certify", ["--noise", "random:-0.05:1e-7"], "noise"),
+    ("certify", ["--delay", "20"], "delay"),
+    ("certify", ["--noise", "pieces:1e-3:1,2,3"], "noise"),
+    ("certify", ["--trigger", "dynamic", "--noise", "random:0.05:1e-7"], "perturbation"),
     ("timing-map", ["--x0-box", "2,2:1,1"], "x0-box"),
     ("timing-map", ["--phases", "1:0"], "phases"),
     ("timing-map", ["--horizon", "0"], "horizon"),
