@@ -258,7 +258,10 @@ def step_signals(perturbation: Perturbation, w_dim: int, n_dim: int, clock, seed
         if sig is not None and sig.piecewise:
             k = sig.piece(clock)
             vals.append(sig.piece_value(seeds[j], k, tables[j]))
-            boundary = jnp.minimum(boundary, sig.boundary(k))
+            end = sig.boundary(k)
+            if sig.kind in ("pieces", "table"):  # the last piece is held: no jump after it
+                end = jnp.where(k >= sig.n_pieces - 1, _FAR, end)
+            boundary = jnp.minimum(boundary, end)
         else:
             vals.append(jnp.zeros((dim,), jnp.float64))
     return StepSignals(vals[0], vals[1], boundary, pending, t_arrival)
