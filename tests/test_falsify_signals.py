@@ -145,3 +145,5 @@ def test_witness_replays_with_its_pieces_and_delay():
     rc, again = cli_json(argv[1:])
     assert rc == 0
     assert again["min_inter_event"] == pytest.approx(res["min_inter_event"], rel=1e-12)
+    # and the search's own batched run (run-time pieces and delay) saw the same gap
+    assert res["search_value"] == pytest.approx(res["min_inter_event"], rel=1e-12)
