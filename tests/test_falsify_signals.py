@@ -147,3 +147,29 @@ def test_witness_replays_with_its_pieces_and_delay():
     assert again["min_inter_event"] == pytest.approx(res["min_inter_event"], rel=1e-12)
     # and the search's own batched run (run-time pieces and delay) saw the same gap
     assert res["search_value"] == pytest.approx(res["min_inter_event"], rel=1e-12)
+
+
+@pytest.mark.slow
+def test_searched_batch_against_scipy():
+    """Run-time pieces and delays in one batch (one of them delay 0): each trajectory's
+    event times against the independent scipy simulation of its filled perturbation."""
+    from etverify.engine import simulate
+    from tests.scipy_perturbed import simulate_perturbed
+
+    horizon, K = 0.3, 3
+    pert = search_space_of(SPRING, "random:0.5:0.05", "random:0.002:0.02", "1e-3",
+                           horizon=horizon, pieces=K)
+    rng = np.random.default_rng(5)
+    n = 4
+    x0s, phases = rng.uniform(-5, 5, (n, 2)), rng.uniform(0, 2 * np.pi, n)
+    values = {"disturbance": rng.uniform(-0.5, 0.5, (n, K, 1)),
+              "noise": rng.uniform(-0.002, 0.002, (n, K, 2)),
+              "delay": np.array([0.0, 1e-3, 4e-4, 7e-4])}
+    ro = simulate(SPRING, "case1", x0s, phases, EngineConfig(horizon=horizon, perturbation=pert),
+                  signal_values=values)
+    for j in range(n):
+        one = pert.filled(values["disturbance"][j], values["noise"][j], values["delay"][j])
+        ref = simulate_perturbed(SPRING, "case1", x0s[j], phases[j], one, horizon, (0, 0))
+        got = ro.event_times[j][:ro.n_events[j]]
+        assert ro.n_events[j] == len(ref), (j, ro.n_events[j], len(ref))
+        assert np.max(np.abs(got - np.asarray(ref))) <= 1e-7, j
