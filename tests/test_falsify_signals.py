@@ -76,7 +76,7 @@ def test_every_candidate_respects_the_bounds(monkeypatch):
                   seed=1, batch=64, elites=8, n_initial=128, generations=3)
     *batches, replay = seen
     assert len(batches) == 2 + 3
-    for x0s, phases, _, values in batches:
+    for x0s, _, _, values in batches:
         assert values["disturbance"].shape == (64, 3, 1)
         assert values["noise"].shape == (64, 3, 2)
         assert np.all(np.abs(values["disturbance"]) <= 0.5)

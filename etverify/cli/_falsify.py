@@ -18,6 +18,12 @@ import json
 import numpy as np
 
 from etverify.errors import InputError
+from etverify.sweep import (
+    add_perturbation_arguments,
+    add_search_arguments,
+    perturbation_from_args,
+    search_space_of,
+)
 
 from ._common import (
     add_problem_arguments,
@@ -30,12 +36,6 @@ from ._common import (
     region_from_args,
     replay_command,
     spec_from_args,
-)
-from etverify.sweep import (
-    add_perturbation_arguments,
-    add_search_arguments,
-    perturbation_from_args,
-    search_space_of,
 )
 
 _PROGRESS_EVERY_S = 5.0  # progress lines when stderr is not a terminal

@@ -315,8 +315,9 @@ def simulate(problem: Problem, reference: Reference | str, x0s, phases,
     pieces = []
     for start in range(0, padded, chunk):
         args = (x0p[start:start + chunk], php[start:start + chunk])
+        rows = slice(start, start + chunk)
         tail = () if seeds is None else (jax.tree_util.tree_map(
-            lambda a: jax.device_put(a[start:start + chunk], sharding), seeds),)
+            lambda a, rows=rows: jax.device_put(a[rows], sharding), seeds),)
         out = fn(*(jax.device_put(a, sharding) for a in args), horizon, period, *tail)
         pieces.append(out)
         if progress is not None:

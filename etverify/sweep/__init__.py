@@ -37,8 +37,6 @@ from ._folder import SweepData as SweepData
 from ._folder import initial_states as initial_states
 from ._folder import load_sweep as load_sweep
 from ._folder import sweep_region as sweep_region
-from ._pipeline import BACKGROUND_PREFIX as BACKGROUND_PREFIX
-from ._pipeline import Background as Background
 from ._perturbation import DEFAULT_PIECES as DEFAULT_PIECES
 from ._perturbation import add_perturbation_arguments as add_perturbation_arguments
 from ._perturbation import add_search_arguments as add_search_arguments
@@ -47,6 +45,8 @@ from ._perturbation import parse_signal as parse_signal
 from ._perturbation import perturbation_from_args as perturbation_from_args
 from ._perturbation import perturbation_of as perturbation_of
 from ._perturbation import search_space_of as search_space_of
+from ._pipeline import BACKGROUND_PREFIX as BACKGROUND_PREFIX
+from ._pipeline import Background as Background
 from ._pipeline import SweepResult as SweepResult
 from ._pipeline import run_sweep as run_sweep
 from ._report import early_suffix as early_suffix
