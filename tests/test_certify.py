@@ -111,6 +111,7 @@ def test_picard_enclosure_contains_the_held_flow():
             assert np.all(pts >= zl - 1e-12) and np.all(pts <= zu + 1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["adaptive", pytest.param("constant", marks=pytest.mark.slow)])
 def test_integrator_closed_form(policy):
     """x' = u, u = -k xt held: every trigger gap is tau* = c / (k (L1 + c)), c = sigma / 2
@@ -239,8 +240,9 @@ def test_cli_certify_bad_input(argv, field, capsys):
     assert field in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
-# slow for the 4-state arm (its kernel compiles in ~45 s); the spring's variant and the
-# integrator's closed form (test_integrator_closed_form) run the same code in the default run
+# with the slow tests: the per-box bound compiles for each problem (the default run keeps the
+# Picard enclosure and the point bounds' closed form, the two tests above)
+@pytest.mark.slow
 @pytest.mark.parametrize("problem_name,ref_name", [
     ("spring", "case1"), pytest.param("flexible_joint", "sine", marks=pytest.mark.slow)])
 def test_box_bound_sound_on_the_held_flow(problem_name, ref_name):
@@ -322,6 +324,7 @@ def test_first_cover_caps_the_reference_time_cells():
         assert lo[0] == 0.0 and hi[-1] == 4.0 and np.all(lo[1:] == hi[:-1])
 
 
+@pytest.mark.slow
 def test_premises_stop_at_the_deadline_and_when_cancelled():
     """A spent budget leaves a premise UNKNOWN saying so (never VERIFIED by default); a set
     cancel flag (the decrease FALSIFIED) skips the L(R) check."""
@@ -345,6 +348,7 @@ def test_premises_stop_at_the_deadline_and_when_cancelled():
     assert lip.status == "UNKNOWN" and "skipped" in lip.evidence
 
 
+@pytest.mark.slow
 def test_decrease_premise_falsified_only_with_its_enclosure(monkeypatch):
     """The decrease premise of a controller that does not match its Lyapunov data: FALSIFIED
     with the point's enclosure above 0; with that enclosure made to reach 0 (as for a float
@@ -397,6 +401,7 @@ def test_second_order_bound_only_for_a_smooth_closed_loop():
     assert not _Model(SPRING.replace(plant=peak), ref).smooth
 
 
+@pytest.mark.slow
 def test_lipschitz_premise_decides_within_rounding_as_bounds_does():
     """An exact claim (``|d/dxt (-2 xt - sin x)| <= 3``, attained at ``cos x = 1``) is certified a
     few ulps above itself. ``bounds`` calls that VERIFIED within ROUNDING_RTOL at every radius;
@@ -462,6 +467,7 @@ def _gaps_from(problem, region, N=128, seed=5):
     return gaps[np.isfinite(gaps) & (t[:, :-1] <= region.horizon)]
 
 
+@pytest.mark.slow
 def test_jumps_counted_only_in_windows_that_reach_a_switch():
     """A jump adds ``J_v`` to ``|e_v|`` only in an inter-event window whose reference times can
     hold a switch (the sampled switch brackets): the triangle wave's region of reference times
@@ -477,6 +483,7 @@ def test_jumps_counted_only_in_windows_that_reach_a_switch():
     assert C.certify(p, "triangle", across, budget_s=60, check_premises=False).T_certified == 0
 
 
+@pytest.mark.slow
 def test_petc_counts_a_jump_only_in_sample_intervals_that_reach_a_switch():
     """PETC's period at single sample states of the triangle wave (sigma_check = 0.25: the room
     (sigma - sigma_check) alpha3 / beta = s at ||xt|| = s is below L_v J_v = 1 for s < 1, so a

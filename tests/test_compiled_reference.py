@@ -48,6 +48,7 @@ def spring():
     return load_problem("spring")
 
 
+@pytest.mark.slow
 def test_same_event_counts_and_times_as_the_engine(spring):
     x0s, phases = _starts()
     config = EngineConfig(horizon=HORIZON)

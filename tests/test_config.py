@@ -8,6 +8,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 PROBE = ("import json, jax, etverify; {before}"
          "print(json.dumps({{'x64': jax.config.jax_enable_x64, 'devices': len(jax.devices())}}))")
 
@@ -54,6 +56,7 @@ def test_configure_gives_float64_and_one_device_per_core():
     assert got == {"x64": True, "devices": _cores()}
 
 
+@pytest.mark.slow
 def test_the_users_device_count_is_kept():
     before = "etverify.configure(); "
     assert _run(PROBE.format(before=before),
@@ -68,6 +71,7 @@ def test_configure_after_jax_ran_keeps_the_devices_and_turns_on_float64():
     assert got == {"x64": True, "devices": 1}
 
 
+@pytest.mark.slow
 def test_a_library_entry_point_turns_on_float64():
     code = ("import json, jax, etverify; p = etverify.load_problem('spring'); "
             "ro = etverify.simulate(p, 'case1', [[5.0, -1.0]], [0.0], "

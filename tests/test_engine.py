@@ -66,6 +66,7 @@ def test_integrator_event_times_match_closed_form():
     assert not (res.overflow[0] or res.diverged[0] or res.truncated[0])
 
 
+@pytest.mark.slow
 def test_constant_and_adaptive_agree_when_L_is_constant():
     problem = integrator_problem()
     a = simulate(problem, "still", problem.x0, 0.0, EngineConfig(horizon=2.0))
@@ -75,6 +76,7 @@ def test_constant_and_adaptive_agree_when_L_is_constant():
 
 
 @pytest.mark.parametrize("offset", [0.0, 0.3e-3, 0.61e-3])
+@pytest.mark.slow
 def test_graze_of_r_sphere_inside_one_step_is_not_missed(offset):
     """A window of ~2.8e-4 s (shorter than the 1e-3 s step) where ||xt|| > r gives t_0."""
     r, depth = 0.1, 1e-9
@@ -140,6 +142,7 @@ def test_constant_L_rates_case1():
     assert abs(before - 1586.0) <= 0.03 * 1586.0
 
 
+@pytest.mark.slow
 def test_overflow_is_flagged_and_stops_the_lane():
     problem = load_problem("spring")
     res = simulate(problem, "case1", problem.x0, 0.0, EngineConfig(max_events=10))
@@ -168,6 +171,7 @@ def test_batch_matches_single_runs_and_sharding():
         np.testing.assert_array_equal(one.event_times[0], batch.event_times[i])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reference, extra", [
     ("case1", {}),
     pytest.param("case2", {}, marks=pytest.mark.slow),

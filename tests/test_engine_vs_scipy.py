@@ -56,6 +56,9 @@ GROUPS = {
 }
 
 CASES = [(g, i) for g, trajs in GROUPS.items() for i in range(len(trajs))]
+# the default run: a start far out in Case I, and one whose event falls near a jump of Case II's
+# reference; the others run with the slow tests
+DEFAULT_RUN = {"case1-adaptive-T3-default", "case2-adaptive-T3-near_phi=0.7_jump_event"}
 
 
 def _id(param):
@@ -65,16 +68,22 @@ def _id(param):
 
 @pytest.fixture(scope="module")
 def engine_runs():
-    """One batched engine call per group (compiled once per group)."""
+    """The engine's runs by group: one batched call per group, made (and compiled) when a test
+    of the group first asks for it."""
     problem = problems.load_problem("spring")
     out = {}
-    for (case, policy, horizon), trajs in GROUPS.items():
-        x0s = np.array([t[1] for t in trajs], dtype=float)
-        phases = np.array([t[2] for t in trajs], dtype=float)
-        cfg = engine.EngineConfig(horizon=horizon, L_policy=policy, max_events=MAX_EVENTS)
-        res = engine.simulate(problem, case, x0s, phases, cfg)
-        out[(case, policy, horizon)] = res
-    return out
+
+    def run(group):
+        if group not in out:
+            case, policy, horizon = group
+            trajs = GROUPS[group]
+            x0s = np.array([t[1] for t in trajs], dtype=float)
+            phases = np.array([t[2] for t in trajs], dtype=float)
+            cfg = engine.EngineConfig(horizon=horizon, L_policy=policy, max_events=MAX_EVENTS)
+            out[group] = engine.simulate(problem, case, x0s, phases, cfg)
+        return out[group]
+
+    return run
 
 
 _REF_CACHE: dict = {}
@@ -90,10 +99,12 @@ def _reference(group, i):
     return _REF_CACHE[key]
 
 
-@pytest.mark.parametrize("param", CASES, ids=[_id(p) for p in CASES])
+@pytest.mark.parametrize("param", [
+    pytest.param(p, id=_id(p), marks=() if _id(p) in DEFAULT_RUN else pytest.mark.slow)
+    for p in CASES])
 def test_engine_matches_scipy_reference(engine_runs, param):
     group, i = param
-    res = engine_runs[group]
+    res = engine_runs(group)
     sim = _reference(group, i)
     label = _id(param)
 

@@ -134,6 +134,7 @@ def test_cli_falsify_json_and_certify_bracket(tmp_path, capsys):
     assert err.startswith("etverify certify: error: witness:") and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_cli_falsify_other_trigger_replays_and_is_no_static_witness(tmp_path, capsys):
     """``--trigger dynamic``: the rule is in the JSON and in the replay command, which
     reproduces the witness; certify (the static rule's bound) refuses it as a witness."""
@@ -191,6 +192,7 @@ def test_cli_falsify_bad_input(argv, field, capsys):
     assert field in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_cli_falsify_excess_of_r1_within_the_locator_resolution(tmp_path):
     """The one-state triangle wave has ``r1 = r``: its exits from the r-ball read ~5e-11 past r1
     at located events, below the locator's resolution, so ``max-xt-after-entry`` does not call

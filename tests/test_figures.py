@@ -247,6 +247,7 @@ def test_periodic_vs_event_marks_the_periodic_count(sweep_dir):
         assert values[k] >= 1
 
 
+@pytest.mark.slow
 def test_figures_sweep_command(sweep_dir, tmp_path):
     d, *_ = sweep_dir
     assert main(["figures", "--sweep", str(d), "--out", str(tmp_path), "--quiet"]) == 0

@@ -332,6 +332,7 @@ _JACREV_I = jax.jit(lambda lo_, hi_: _ends(
 @settings(max_examples=80, deadline=None)
 @given(st.floats(-3, 3), st.floats(0, 2), st.floats(-3, 3), st.floats(0, 2),
        st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=4, max_size=4))
+@pytest.mark.slow
 def test_composite_and_jacobian_containment(x0, wx, y0, wy, ts):
     lo_ = jnp.array([x0, y0])
     hi_ = jnp.array([x0 + wx, y0 + wy])
@@ -418,6 +419,7 @@ _AFF_SMALL_JAC = jax.jit(lambda lo_, hi_: _ends(
 @settings(max_examples=60, deadline=None)
 @given(st.floats(-3, 3), st.floats(0, 1), st.floats(-1, 3), st.floats(0, 1),
        st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=4, max_size=4))
+@pytest.mark.slow
 def test_affine_enclosure_contains_exact_values(x0, wx, y0, wy, ts):
     lo_ = jnp.array([x0, y0])
     hi_ = jnp.array([x0 + wx, y0 + wy])

@@ -85,6 +85,7 @@ def test_p_matches_the_problems_lyapunov():
     assert np.allclose(np.asarray(THREE_STATE.lyapunov.P), P_REF, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_exact_claim_verified_on_the_trajectory_set(ref):
     """(i) The claim equal to the supremum in five components: VERIFIED, and the certified
     bound of those components is the supremum within the rounding tolerance."""
@@ -113,6 +114,7 @@ def test_claim_one_ulp_below_is_verified_within_rounding(ref):
     assert 1 in per["within_rounding"]
 
 
+@pytest.mark.slow
 def test_claim_just_below_the_supremum_is_falsified_and_replayed(ref):
     """(ii) L3 times (1 - 1e-6): FALSIFIED naming L3, the pair replayed in mpmath."""
     scale = {2: 1 - 1e-6}
@@ -188,6 +190,7 @@ def test_report_cell_names_the_set_and_the_undecided_bracket():
     assert "within rounding 1e-12" in _lclaim_evidence(b)
 
 
+@pytest.mark.slow
 def test_cli_bounds_takes_the_design_overrides(capsys):
     """``bounds`` takes ``--sigma``, ``--r`` and ``--gain`` as every command does (the theorems'
     constants depend on them): the report's constants are those of the overridden design, and

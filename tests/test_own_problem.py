@@ -44,6 +44,7 @@ def test_mismatched_lyapunov_data_breaks_A1_independently():
     assert np.max(np.linalg.eigvalsh(Q)) > 0
 
 
+@pytest.mark.slow
 def test_certify_refuses_a_guarantee_when_a_premise_is_false(capsys):
     """A controller that does not match its Lyapunov data: certify exits 1, no T_certified."""
     buf = io.StringIO()
@@ -352,6 +353,7 @@ def test_default_reference_is_the_problems_first(capsys):
     assert reference.name == next(iter(problem.references)) == "sine"
 
 
+@pytest.mark.slow
 def test_figures_for_a_user_problem(tmp_path, capsys):
     """`figures --problem FILE:NAME`: the trace and the gap plot, PNG and PDF each."""
     spec = f"{HERE / 'mismatched.py'}:make"
@@ -368,6 +370,7 @@ def test_figures_for_a_user_problem(tmp_path, capsys):
         assert data[:4] in (b"\x89PNG", b"%PDF") and len(data) > 1000
 
 
+@pytest.mark.slow
 def test_flexible_joint_matches_an_independent_physical_simulation():
     """The built-in arm against scipy in physical coordinates (tests/flexible_joint_scipy.py):
     the same event times, so the coordinate change, controller, L(R) and engine agree."""

@@ -25,6 +25,7 @@ SIGMA_CHECK = 0.5  # the spring's sigma is 0.95
     ("case1", (-3.0, 2.5), 1.3),
     ("case2", (4.0, 4.0), 0.4),
 ])
+@pytest.mark.slow
 def test_petc_with_sigma_check_matches_scipy(case, x0, phase):
     h, horizon = 2e-3, 2.0
     cfg = EngineConfig(horizon=horizon, trigger="petc", trigger_period=h,
@@ -52,6 +53,7 @@ def test_sigma_check_changes_the_fingerprint_and_the_label():
     assert "--sigma-check 0.5" in strict.trigger_spec().flags()
 
 
+@pytest.mark.slow
 def test_one_sample_box_keeps_the_decrease_as_scipy_sees_it():
     """The per-box test of the PETC period (``_decrease_kept``) on one small box of sample
     states: it passes a short period and refuses a long one; for the longest it passes, scipy
@@ -133,6 +135,7 @@ def test_a_period_well_above_the_certified_one_breaks_the_decrease(certified_per
     assert out["margin_max_covered"] > 0.0
 
 
+@pytest.mark.slow
 def test_exit_intervals_are_counted_apart_as_in_scipy():
     """The engine's decrease margin for PETC counts the sample intervals that start outside the
     r-ball; those that start inside it (e stale when the trajectory leaves it) go to

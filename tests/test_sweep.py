@@ -295,6 +295,7 @@ def test_r_below_case2_admissible_r_T_check_not_verified(tmp_path):
     assert "feasibility" in json.dumps(a["evidence"])
 
 
+@pytest.mark.slow
 def test_L_scaled_by_0p2_falsifies_decrease(tmp_path):
     spring = load_problem("spring")
     orig = spring.lipschitz
@@ -315,6 +316,7 @@ def test_L_scaled_by_0p2_falsifies_decrease(tmp_path):
 # ---------------------------------------------------------------------- sharding + replay
 
 
+@pytest.mark.slow
 def test_sharded_over_two_host_devices_and_replay_matches(tmp_path, capsys):
     assert jax.device_count() == 2  # tests/conftest.py: etverify.configure(), a device per core
     res = run_sweep(small(tmp_path, n=8))  # chunks of 4: each sharded over both devices
@@ -350,6 +352,7 @@ class _Stream:
         pass
 
 
+@pytest.mark.slow
 def test_progress_bar_only_on_a_tty_and_not_quiet(tmp_path):
     tty = _Stream(True)
     run_sweep(small(tmp_path, "p1", n=4, horizon=0.05, chunk=2), quiet=False, stream=tty)
@@ -362,6 +365,7 @@ def test_progress_bar_only_on_a_tty_and_not_quiet(tmp_path):
     assert quiet.text == ""
 
 
+@pytest.mark.slow
 def test_constant_and_certified_rates_and_periodic_baseline(tmp_path):
     cfg = small(tmp_path, n=4, horizon=1.0, constant_L_sample=2, certified_L_sample=2,
                 periodic_sample=2, periodic_rel_tol=0.5)
@@ -614,6 +618,7 @@ _JAX_FIRST = ("import sys, jax; a = sys.argv[1:]; "
               "from etverify.cli import main; sys.exit(main(a))")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("launch", ["cli", pytest.param("jax_first", marks=pytest.mark.slow)])
 def test_two_process_distributed_sweep_equals_one_process(tmp_path, launch):
     """Two processes on localhost (jax.distributed, claims and barriers as files in the
@@ -684,6 +689,7 @@ def test_reference_set_default_is_the_trajectory_set(tmp_path):
         assert load_config(path).reference_set == kind
 
 
+@pytest.mark.slow
 def test_ultimate_bound_exit_at_r1_is_within_the_locator_resolution(tmp_path):
     """For a one-state problem ``r1 = r``: an exit from the r-ball (here after a jump of ``v``)
     fires on the r1-sphere, and the located event, the state at its bracket's right end, reads
@@ -708,6 +714,7 @@ def test_ultimate_bound_exit_at_r1_is_within_the_locator_resolution(tmp_path):
     assert b["status"] == FALSIFIED and b["evidence"]["xt_max_after_entry"] > 0.1
 
 
+@pytest.mark.slow
 def test_config_without_a_reference_takes_the_problems_first(tmp_path, capsys):
     """As every command does: a config with no ``[problem] reference`` sweeps the problem's first
     reference (the one-state file's ``triangle``, which ``case1``, the field's old default,

@@ -142,6 +142,7 @@ RULES = {"static": {"rule": "static"}, "dynamic": {"rule": "dynamic", "eta_rate"
 
 
 @pytest.mark.parametrize("rule", sorted(RULES))
+@pytest.mark.slow
 def test_sweep_event_counts_equal_the_engine(tmp_path, rule):
     cfg = config_from_dict(_doc(RULES[rule], out=str(tmp_path / rule)))
     res = run_sweep(cfg)
@@ -208,6 +209,7 @@ def test_petc_decrease_long_and_short_period(tmp_path, period, falsified, exits_
 # ========================================================================= comparison
 
 
+@pytest.mark.slow
 def test_comparison_same_sample_each_rule_as_the_engine(tmp_path):
     out = tmp_path / "cmp"
     cfg = config_from_dict(_doc({"rule": "dynamic", "compare": ["static", "petc"],

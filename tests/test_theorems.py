@@ -121,6 +121,7 @@ def test_theorem3_infeasible_below_r_min(spring, consts):
     assert not res["feasible"] and res["T"] is None
 
 
+@pytest.mark.slow
 def test_certified_table_is_monotone_sound_and_traceable(spring):
     ref = spring.references["case1"]
     table = certified_lipschitz_table(spring, ref, R_max=4.5, n_grid=6, R_min=0.01)
@@ -143,6 +144,7 @@ def test_certified_table_is_monotone_sound_and_traceable(spring):
     assert np.all(np.asarray(table(10.0)) >= np.asarray(spring.lipschitz(10.0)))
 
 
+@pytest.mark.slow
 def test_decrease_check_falsifies_a_controller_without_cancellation(spring):
     """gamma without the cubic term breaks (A1); the point found is replayed by hand."""
     K = jnp.asarray([-20.0, -20.0])
@@ -165,6 +167,7 @@ def test_decrease_check_falsifies_a_controller_without_cancellation(spring):
     assert xt @ P @ xt <= LAM[-1] * 1.0**2
 
 
+@pytest.mark.slow
 def test_decrease_check_spring_is_bracketed(spring):
     """(A1) holds with equality for H = I: the sampled sup is 0 up to rounding."""
     v = decrease_check(spring, spring.references["case1"], 0.5, max_boxes=20_000, affine=False)
@@ -173,6 +176,7 @@ def test_decrease_check_spring_is_bracketed(spring):
     assert v.evidence["sup_certified"] >= v.evidence["sup_sampled"]
 
 
+@pytest.mark.slow
 def test_decrease_check_does_not_falsify_on_rounding_alone(spring):
     """H = diag(1e-10, 1): D = -(1 - 1e-10) xt2^2 <= 0, zero along xt2 = 0, where its float
     value is rounding noise (~1e-18) above the old margin 1e-9 alpha3(R) (1e-19): the
@@ -243,6 +247,7 @@ def test_bounds_cli_json_case2_and_planted_fault(tmp_path, capsys):
     assert abs(g(xi2) - g(xi)) > Lb @ np.abs(xi2 - xi)
 
 
+@pytest.mark.slow
 def test_constants_drop_their_big_kernels_only_when_asked(spring, consts):
     from etverify import clear_caches
 

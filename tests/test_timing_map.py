@@ -60,6 +60,7 @@ def test_partition_lookup_matches_brute_force():
         assert c in _brute_meeting(C, p, p, t, t)
 
 
+@pytest.mark.slow
 def test_integrator_closed_form():
     """x' = u, u = -k xt held: every gap is tau* = c / (k (L1 + c)), c = sigma / 2, and the next
     event state is xt (1 - k tau*). Each cell: T_lower <= tau* <= T_event (within the grid's
@@ -145,6 +146,7 @@ def test_upper_kernel_against_scipy():
     assert T_event <= 1.3 * max(fire_times)  # the grid's 10 % steps and the cell's spread
 
 
+@pytest.mark.slow
 def test_spring_map_sound_on_simulated_trajectories():
     """A small Case I region: every simulated event (engine) against the cell containing its
     state (an independent replay): T_lower <= gap <= T_event, gap or entry <= T_upper, the

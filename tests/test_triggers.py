@@ -92,6 +92,7 @@ def _petc_case(case, horizon, period):
         np.testing.assert_allclose(et / period, np.round(et / period), rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["case1", pytest.param("case2", marks=pytest.mark.slow)])
 def test_dynamic_matches_scipy(case):
     _dynamic_case(case, HORIZON, eta_rate=1.0, theta=1.0)
@@ -102,6 +103,7 @@ def test_dynamic_matches_scipy_other_parameters():
     _dynamic_case("case1", 1.0, eta_rate=5.0, theta=10.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["case1", pytest.param("case2", marks=pytest.mark.slow)])
 def test_petc_matches_scipy(case):
     _petc_case(case, HORIZON, 1e-3)
@@ -125,6 +127,7 @@ def test_petc_matches_scipy_10s(case):
     _petc_case(case, 10.0, 1e-3)
 
 
+@pytest.mark.slow
 def test_dynamic_fewer_events_than_static_default_start():
     """docs/theory.md section 10: the dynamic rule fires only where the static condition
     holds, so from the same start it fires no more often, with gaps no shorter."""
@@ -181,6 +184,7 @@ def _cli(capsys, *argv):
     return rc, capsys.readouterr()
 
 
+@pytest.mark.slow
 def test_cli_simulate_triggers(capsys):
     rc, out = _cli(capsys, "simulate", "--horizon", "0.3", "--trigger", "petc", "--period",
                    "4e-3", "--json", "--events")
@@ -241,6 +245,7 @@ def test_grazing_pass_through_the_r_sphere_is_suspected():
     assert bool(_surely_quiet(c0, d_flat, c1, d_flat, tau, inside))
 
 
+@pytest.mark.slow
 def test_dynamic_decrease_holds_at_a_graze_exit():
     """Theory: with eta >= 0 and L_0 valid, (V + eta)' + (1 - sigma) alpha3 <= -lambda eta <= 0
     wherever ||xt|| >= r. At a graze exit after a stay in the r-ball (L^T|e| ~ 520 there,
