@@ -45,32 +45,47 @@ def picard_fixed_point(step: Callable, start: Interval, iterations: int = 8):
     return Interval(zl, zu), ok
 
 
-def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iterations: int = 8):
+def _picard(model: _Model, B: Interval, U: Interval, mode: Interval, T, iterations: int = 8,
+            dist=None):
     """A box ``Z`` containing the flow from ``B`` over ``[0, T]`` (control ``U`` held), and
-    whether the a priori test ``B + [0, T] F(Z) subset Z`` passed (else ``Z`` is not valid)."""
+    whether the a priori test ``B + [0, T] F(Z) subset Z`` passed (else ``Z`` is not valid).
+    ``dist`` (an additive disturbance): half-widths ``|E| w_max`` added to ``xt'``."""
     span = Interval(jnp.zeros_like(T), T)
 
     def step(Z):
         F = model.zdot(Z, U, mode)
+        if dist is not None:
+            F = _widened(F, dist)
         return iv.add(B, iv.mul(span, F))
 
     return picard_fixed_point(step, B, iterations)
 
 
-def _held_box(model: _Model, B: Interval, mode: Interval, T, carried=None):
+def _widened(F: Interval, dist) -> Interval:
+    """``F + [-dist, dist]`` on the first ``len(dist)`` components (``xt'``), outward
+    rounded: the rate of ``z`` or ``xi`` under an additive disturbance ``E w``."""
+    pad = jnp.zeros(F.lower.shape[-1] - dist.shape[-1], jnp.float64)
+    half = jnp.concatenate([dist, pad])
+    return iv.add(F, Interval(-half, half))
+
+
+def _held_box(model: _Model, B: Interval, mode: Interval, T, carried=None, dist=None):
     """``(U, Z, ok)``: the held control's box (``gamma`` over ``B``, widened by ``carried``
     in each component when given) and the Picard box of the flow from ``B`` over ``[0, T]``
     with it, ``ok`` its a priori test (:func:`_picard`)."""
     U = model.control(B, mode)
     if carried is not None:
         U = iv.add(U, Interval(-carried, carried))
-    Z, ok = _picard(model, B, U, mode, T)
+    if dist is None:
+        Z, ok = _picard(model, B, U, mode, T)
+    else:
+        Z, ok = _picard(model, B, U, mode, T, dist=dist)
     return U, Z, ok
 
 
 def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
                 jump_size: float, dwell_time: float, threshold_low: Callable,
-                rate_event=None, carried=None, held=None, switches=None):
+                rate_event=None, carried=None, held=None, switches=None, dist=None):
     """True where the trigger provably cannot hold at any ``tau`` in ``(0, T]`` after an event
     with state in ``B`` (coordinates ``z``) and ``L_i <= Lcap``.
 
@@ -86,17 +101,36 @@ def _no_trigger(model: _Model, problem, B: Interval, mode: Interval, Lcap, T,
     :func:`_held_box` of the same arguments, when the caller has it already. ``switches``:
     an upper bound of the switches of the input in the window's reference times
     (:func:`etverify.bounds._reference.switches_in`); at most ``floor(T / T_v) + 1`` jumps
-    are counted either way."""
+    are counted either way. ``dist``: an additive disturbance's half-widths ``|E| w_max`` on
+    ``xt'``, in the Picard iteration and in ``xi'``; with ``rate_event`` (the nominal rate
+    ``F`` at the event state) the second-order bound becomes ``tau |F(0)| + tau^2 / 2
+    sup_Z |(dF/dz) (z' + [E w; 0])| + tau |E| w_max``: ``xi' = F(z, u) + [E w; 0]``, and
+    ``F(z(s), u)``, not ``w``, is differentiated along the (absolutely continuous) flow, so a
+    ``w`` with jumps is covered."""
     n, r = problem.n, float(problem.r)
-    U, Z, ok = _held_box(model, B, mode, T, carried) if held is None else held
-    rate = model.xi_dot(Z, U, mode).magnitude()
+    if dist is None:
+        U, Z, ok = _held_box(model, B, mode, T, carried) if held is None else held
+        rate = model.xi_dot(Z, U, mode).magnitude()
+    else:
+        U, Z, ok = _held_box(model, B, mode, T, carried, dist) if held is None else held
+        rate = _widened(model.xi_dot(Z, U, mode), dist).magnitude()
     # Upper bounds in round-to-nearest (u = 2^-53, all terms >= 0): fl(fl(T rate) (1 + 8u)) >=
     # T rate (1 - u)^2 (1 + 8u) >= T rate, likewise for the jump term; the one unrounded
     # addition below (u), the products Lcap e_mag (u), their sum (gamma_{m-1}) and the final
     # product (u) lose at most a relative (m + 2) u + O(u^2) < 2 (m + 4) u, the factor applied.
     # The 1e-12 in _picard is epsilon inflation only: Z counts once the contraction test holds.
     e_mag = iv.round_up(T * rate * (1.0 + 4 * iv.EPS))
-    if rate_event is not None:
+    if rate_event is not None and dist is not None:
+        accel = model.xi_accel_disturbed(Z, U, mode, Interval(-dist, dist)).magnitude()
+        # as below, with the disturbance's own term tau |E| w_max on xt (one more addition)
+        first = iv.round_up(T * rate_event * (1.0 + 4 * iv.EPS))
+        second = iv.round_up((0.5 * T * T) * accel * (1.0 + 6 * iv.EPS))
+        third = iv.round_up(T * jnp.concatenate(
+            [dist, jnp.zeros(first.shape[-1] - dist.shape[-1], jnp.float64)])
+            * (1.0 + 4 * iv.EPS))
+        taylor = iv.round_up((first + second + third) * (1.0 + 6 * iv.EPS))
+        e_mag = jnp.where(jnp.isfinite(taylor), jnp.minimum(e_mag, taylor), e_mag)
+    elif rate_event is not None:
         accel = model.xi_accel(Z, U, mode).magnitude()
         # Each product and the sum rounded to nearest (<= 3 roundings of u on each term),
         # covered by the factors (1 + 8u) as above; 0.5 T^2 exact up to one rounding.
@@ -226,6 +260,7 @@ class BoxParams(NamedTuple):
     ceiling: ThresholdCeiling | None = None  # PETC's checked threshold (the period bound)
     L_floor: jnp.ndarray | None = None  # PETC: a lower bound of every L_i (inf L over [r, rho])
     switches: tuple | None = None  # the input's switch brackets (_event_set.switch_brackets)
+    dist: jnp.ndarray | None = None  # an additive disturbance: |E| w_max on xt' (rounded up)
 
 
 T_MAX = 10.0  # the longest T the per-box bisection tries (seconds)
@@ -263,6 +298,8 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
 
         # |xi'(0)| over B, once per box (the second-order bound; inputs without jumps and a
         # smooth closed loop only: a jump of v or of xi' in the window breaks the expansion)
+        # (under an additive disturbance, ``p.dist``, the nominal rate F at the event state:
+        # _no_trigger adds the disturbance's term)
         rate_event = (model.xi_rate_event(B, mode).magnitude()
                       if jump == 0 and model.smooth else None)
         if sigma_check is not None:
@@ -289,6 +326,9 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
             def ok_at(T):
                 # an event at reference time theta in [tlo, thi]: its window [theta, theta + T]
                 k = None if p.switches is None else switches_in(p.switches, tlo, thi + T)
+                if p.dist is not None:
+                    return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell,
+                                       threshold_low, rate_event, switches=k, dist=p.dist)
                 return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell,
                                    threshold_low, rate_event, switches=k)
 

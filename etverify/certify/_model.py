@@ -28,6 +28,13 @@ class _Model:
         # xi'' = d/dt xi'(z(t), u) = (d xi'/dz) z' with u held.
         self.xi_accel = natural_inclusion(lambda z, u, mode: jax.jvp(
             lambda zz: loop.xi_rate_z(zz, u, mode), (z,), (loop.flow_z(z, u, mode),))[1])
+        # The same under an additive disturbance: the nominal xi' = F(z, u) differentiated
+        # along z' = F(z, u) + [E w; 0], with ``ew`` (n entries) the box of E w.
+        n = problem.n
+        self.xi_accel_disturbed = natural_inclusion(lambda z, u, mode, ew: jax.jvp(
+            lambda zz: loop.xi_rate_z(zz, u, mode), (z,),
+            (loop.flow_z(z, u, mode) + jnp.concatenate([ew, jnp.zeros(z.shape[0] - n,
+                                                                      jnp.float64)]),))[1])
         # Taylor's formula needs xi' continuous along the flow (xi'' bounded): not where the
         # closed loop's rates hold a step (sign, a comparison, a select, rounding).
         self.smooth = _smooth(problem, reference, loop)

@@ -65,6 +65,9 @@ class CertifyResult:
     # what ended the branch and bound: "converged", "budget", "round cap", "premise FALSIFIED"
     # or "no boxes"
     stopped_by: str = "converged"
+    # under an additive disturbance (certify's ``disturbance``): w_max, c_E, R_w, V_bar_w, ...
+    # (None: the nominal loop, and absent from to_dict)
+    disturbance: dict | None = None
 
     @property
     def verdicts(self) -> dict:
@@ -77,6 +80,8 @@ class CertifyResult:
 
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         d["premise_verdicts"] = [v.to_dict() for v in self.premise_verdicts]
+        if d["disturbance"] is None:
+            del d["disturbance"]
         return jsonable(d)
 
     def to_json(self, **kwargs) -> str:

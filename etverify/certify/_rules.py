@@ -55,6 +55,9 @@ def static_certificate(problem, reference, region: Region, res, *, policy: str,
         "seconds": round(res.seconds, 3), "V_bar": res.V_bar, "R0_max": res.R0_max,
         "L0_cap": res.L0_cap.tolist(), "covers": res.covers, "notes": list(res.notes),
         "budget": float(budget_s),
+        **({} if res.disturbance is None else {
+            "certified_loop": "disturbed", "disturbance": res.disturbance,
+            "R_w": res.disturbance["R_w"], "V_bar_w": res.disturbance["V_bar_w"]}),
     }
 
 
@@ -161,12 +164,16 @@ def sweep_fields(sweep: str, table: dict, T: float, bound, tol: float = 0.0) -> 
 
 def certificate(problem, reference, region: Region, *, trigger=None, policy: str = "adaptive",
                 budget_s: float = 300.0, rtol: float = 0.04,
-                progress: Callable[[str], None] | None = None, max_rounds: int = 200):
+                progress: Callable[[str], None] | None = None, max_rounds: int = 200,
+                disturbance=None):
     """The certificate of the triggering rule ``trigger`` (a
     :class:`~etverify.loop.TriggerSpec`; None: the static rule) over ``region``, as
     ``etverify certify --json`` prints it: the static rule's bound (:func:`certify`), the
     dynamic rule's (the static bound, ``guarantee`` at best ``"conditional"``) or PETC's
     (``T_certified = h`` by construction; with ``sigma_check`` also ``period_certified``).
+    ``disturbance`` (``w_max``): the static rule's bound under an additive disturbance
+    ``E w``, ``|w_j| <= w_max,j`` (:func:`certify`'s ``disturbance``; ``certified_loop``
+    ``"disturbed"``, ``disturbance``, ``R_w``, ``V_bar_w``).
     Returns a :class:`~etverify._result.Certificate` (a dict with ``verdicts``,
     ``to_json()``)."""
     from etverify._result import Certificate
@@ -176,6 +183,11 @@ def certificate(problem, reference, region: Region, *, trigger=None, policy: str
     if isinstance(reference, str):
         reference = problem.reference(reference)
     region = region.validated(problem.n)
+    if disturbance is not None and spec.rule != "static":
+        from etverify.errors import InputError
+
+        raise InputError("disturbance", "the static rule (certify under a disturbance)",
+                         spec.rule)
     if spec.rule == "petc":
         out = petc_certificate(problem, reference, region, spec, policy=policy)
         if spec.sigma_check is not None:
@@ -183,8 +195,9 @@ def certificate(problem, reference, region: Region, *, trigger=None, policy: str
                                    budget_s=budget_s, rtol=rtol, progress=progress,
                                    max_rounds=max_rounds))
         return Certificate(out)
+    kw = {} if disturbance is None else {"disturbance": disturbance}
     res = _search.certify(problem, reference, region, policy=policy, budget_s=budget_s,
-                          rtol=rtol, progress=progress, max_rounds=max_rounds)
+                          rtol=rtol, progress=progress, max_rounds=max_rounds, **kw)
     out = static_certificate(problem, reference, region, res, policy=policy,
                              budget_s=budget_s, max_rounds=max_rounds)
     out["trigger"] = {"rule": spec.rule, **spec.params(), "label": spec.label()}

@@ -61,7 +61,7 @@ from etverify.bounds import (
     switch_brackets,
 )
 from etverify.bounds import interval as iv
-from etverify.certify import _premises
+from etverify.certify import _disturbance, _premises
 from etverify.certify._box import (
     T_MAX,
     BoxParams,
@@ -243,11 +243,15 @@ def _switches(reference, region: Region):
 
 
 def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
-                L_floor=None, switches=None) -> BoxParams:
+                L_floor=None, switches=None, dist=None) -> BoxParams:
     """Step 2's runtime data from step 1's (:func:`event_set_data`): the threshold table up
-    to ``4 rho`` (``rho``: :func:`_sublevel_radius`), PETC's ``ceiling`` and ``L_floor``."""
-    return BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
-                     threshold_table(problem, 4.0 * rho), ceiling, L_floor, switches)
+    to ``4 rho`` (``rho``: :func:`_sublevel_radius`), PETC's ``ceiling`` and ``L_floor``;
+    ``dist``: an additive disturbance's ``|E| w_max`` on ``xt'`` (None: the nominal loop)."""
+    params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
+                       threshold_table(problem, 4.0 * rho), ceiling, L_floor, switches)
+    if dist is not None:
+        params = params._replace(dist=jnp.asarray(dist, jnp.float64))
+    return params
 
 
 class EventStates(NamedTuple):
@@ -291,7 +295,8 @@ def event_state_filter(problem, reference, V_bar: float) -> Callable:
 
 
 def point_bounds(problem, reference, region: Region, xt, theta, *,
-                 policy: str = "adaptive", sigma_check: float | None = None) -> np.ndarray:
+                 policy: str = "adaptive", sigma_check: float | None = None,
+                 disturbance=None) -> np.ndarray:
     """Step 2's bound at single event states: for each tracking error ``xt[k]`` and reference
     time ``theta[k]``, the ``T`` that certify's check proves for the point box, with the
     ``L_i`` bound of the region (as :func:`certify` bounds it: ``L_0 <= L(R0_max)``, and
@@ -302,18 +307,26 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     trajectories reach, it tells how much of a certificate's slack lies in the set of event
     states rather than in the per-box check (benchmarks/certify_slack.py). A point outside the
     event-state set gets a number too (the check does not test membership). With
-    ``sigma_check``: PETC's period bound at single sample states, as certify's."""
+    ``sigma_check``: PETC's period bound at single sample states, as certify's. With
+    ``disturbance`` (``w_max``): the bound under that additive disturbance, as certify's."""
     reference, region = _checked(problem, reference, region, policy)
     _check_sigma_check(problem, sigma_check)
+    if disturbance is not None and sigma_check is not None:
+        raise InputError("disturbance", "the static rule (a PETC period is not certified "
+                         "under a disturbance)", "sigma_check")
     xt = np.asarray(xt, np.float64).reshape(-1, problem.n)
     theta = np.asarray(theta, np.float64).reshape(-1)
     if len(theta) != len(xt):
         raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
     kernels, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
+    dist = None
+    if disturbance is not None:
+        dd = _disturbance.disturbance_data(problem, disturbance, V_bar)
+        V_bar, dist = max(V_bar, dd.alpha2_R_w), dd.d
     rho = _sublevel_radius(problem, V_bar)
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
-                         switches=_switches(reference, region))
+                         switches=_switches(reference, region), dist=dist)
     box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
     return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
@@ -345,7 +358,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             budget_s: float = 300.0, max_rounds: int = 200, rtol: float = 0.02,
             split_batch: int = 2048, per_axis: int | None = None, theta_cell: float = 0.25,
             progress: Callable[[str], None] | None = None,
-            check_premises: bool = True, sigma_check: float | None = None) -> CertifyResult:
+            check_premises: bool = True, sigma_check: float | None = None,
+            disturbance=None) -> CertifyResult:
     """Certified lower bound on the inter-event times of all trajectories from ``region``.
 
     **Arguments:** ``policy``: the ``L`` update, ``"adaptive"`` (Remark rem:Li) or
@@ -367,14 +381,36 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     ``"conditional"`` (``notes``: an interval in which the trajectory leaves the r-ball is
     not covered).
 
+    ``disturbance`` (``w_max``, one bound per component of ``w``): certify the loop under an
+    additive disturbance ``x' = f(x, u) + E w``, ``|w_j| <= w_max,j``, any signal within the
+    bound (:mod:`etverify.certify._disturbance`; docs/certify.md, "Under an additive
+    disturbance"): the event states lie in ``V <= V_bar_w = max(sup V(xt(0)), alpha2(R_w))``,
+    the held-control flow is enclosed with ``E [-w_max, w_max]`` added, first-order bound of
+    ``e`` only. Quadratic Lyapunov data, the static rule only. The ISS decrease premise is
+    assumed (``guarantee`` at best ``"conditional"``); the result's ``disturbance`` holds
+    ``w_max``, ``c_E``, ``R_w``, ``V_bar_w``.
+
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
     reference, region = _checked(problem, reference, region, policy)
     _check_sigma_check(problem, sigma_check)
+    if disturbance is not None and sigma_check is not None:
+        raise InputError("disturbance", "the static rule (a PETC period is not certified "
+                         "under a disturbance)", "sigma_check")
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n = problem.n
     kernels, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
+    dd = None
+    if disturbance is not None:
+        dd = _disturbance.disturbance_data(problem, disturbance, V_bar)
+        V_bar_nominal, V_bar = V_bar, max(V_bar, dd.alpha2_R_w)
+        if V_bar > V_bar_nominal:  # a larger sublevel set: the alphas and beta over it
+            radius = max(R0_max, _sublevel_radius(problem, V_bar))
+            check_lyapunov_sandwich(problem, radius)
+            check_beta(problem, reference, radius)
+        say(f"additive disturbance |w| <= {dd.w_max.tolist()}: c_E = {dd.c_E:.6g}, "
+            f"R_w = {dd.R_w:.6g}, V_bar_w = {V_bar:.6g}")
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
     # the premises over the same W as the event states: the reference at its own times
@@ -385,12 +421,13 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
                                                 per_axis, theta_cell)
     # the premises share the budget: neither starts a new round after it
     premise_jobs = _premises.start(problem, reference, (X_lo, X_hi, T_lo, T_hi), V_bar,
-                                   R0_max, rate, mode_I, reference_set=w_set,
+                                   R0_max if dd is None else max(R0_max, dd.R_w), rate,
+                                   mode_I, reference_set=w_set,
                                    deadline=t_start + budget_s) \
         if check_premises and len(X_lo) else None
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
-                         _switches(reference, region))
+                         _switches(reference, region), None if dd is None else dd.d)
     keep = _keep_fn(problem, reference, V_bar)
     box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
@@ -496,12 +533,17 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
                 "V(xt) <= V_bar")
     box = {"xt_lo": X_lo[i].tolist(), "xt_hi": X_hi[i].tolist(),
            "reference_time_lo": float(T_lo[i]), "reference_time_hi": float(T_hi[i])}
+    extra = {}
+    if dd is not None:
+        covers, premises, notes, premise_verdicts, guarantee = _disturbance.disturbed_terms(
+            dd, V_bar, covers, premises, notes, premise_verdicts, guarantee)
+        extra["disturbance"] = dd.to_dict(V_bar)
     return CertifyResult(
         T_certified=float(Ts[i]), T_centres=float(upper), box=box, boxes=int(len(Ts)),
         rounds=rounds, converged=converged, seconds=time.perf_counter() - t_start,
         V_bar=V_bar, R0_max=R0_max, L0_cap=L0_cap, policy=policy, covers=covers,
         premises=premises, notes=tuple(notes), premise_verdicts=premise_verdicts,
-        guarantee=guarantee, stopped_by=stopped_by)
+        guarantee=guarantee, stopped_by=stopped_by, **extra)
 
 
 def _jump_fires_note(problem, reference, L0_cap, xt_lo, xt_hi,
