@@ -13,8 +13,10 @@ What changes against the nominal certificate:
   ``||xt|| >= R_w`` (there ``s >= r``: the trigger is active), and every event state has
   ``V(xt) <= V_bar_w = max(sup V(xt(0)), alpha2(R_w))``.
 - **Per box.** The held-control flow's enclosure gets ``+ E [-w_max, w_max]`` on ``xt'`` in
-  the Picard iteration and in the rate of ``xi`` of the mean-value bound; the second-order
-  (Taylor) bound is not used (the disturbance need not be differentiable, nor continuous).
+  the Picard iteration and in the rate of ``xi`` of the mean-value bound. The second-order
+  bound expands only the nominal part ``F(z, u)`` of ``xi' = F(z, u) + [E w; 0]``:
+  ``|e(tau)| <= tau |F(z(0))| + tau^2 / 2 sup_Z |(dF/dz)(F + [E w; 0])| + tau |E| w_max``
+  (``z`` is absolutely continuous whatever ``w`` does, so a ``w`` with jumps is covered).
 
 Only the bound of ``w`` is used, so any disturbance signal within it is covered (continuous
 or piecewise constant with jumps). Quadratic Lyapunov data only (``lyapunov.P`` given, and
@@ -177,6 +179,6 @@ def disturbed_terms(dd: DisturbanceData, V_bar_w: float, covers: str, premises: 
              f"CONDITIONAL on the ISS decrease premise (V' <= -(1 - sigma) alpha3 + gamma(xt) "
              f"<= 0 where ||xt|| >= R_w = {dd.R_w:.6g}), which is assumed, not checked; "
              f"(1 - sigma) alpha3(s) >= c_E s on [R_w, {dd.s_top:.4g}] is proved; the "
-             f"held-control flow is enclosed with E [-w_max, w_max] added, first-order bound "
-             f"of e only", *notes]
+             f"held-control flow is enclosed with E [-w_max, w_max] added (Picard box, the "
+             f"rate of xi, the second-order bound's derivative along the flow)", *notes]
     return covers, premises, notes, premise_verdicts, guarantee

@@ -75,7 +75,10 @@ def register(subparsers):
         "sweeps' x(0) in [-5, 5]^n, phases in [0, 2 pi], horizon 10 s; with --sweep, the "
         "sweep's own region. With --trigger petc --sigma-check S: a certified PETC period "
         "(eqn:Vdot_neg kept between samples; --falsify-budget adds its bracket). The "
-        "certificate is of the unperturbed loop: with --disturbance/--noise/--delay it says "
+        "certificate under an additive --disturbance alone (problem's disturbance_matrix E, "
+        "quadratic V) is of the disturbed loop (certified_loop \"disturbed\", R_w, V_bar_w; "
+        "conditional on the ISS decrease premise); with --noise/--delay it is of the "
+        "unperturbed loop and says "
         "so, and for a model with no positive inter-event bound (noise that jumps by enough to "
         "fire the trigger, no delay) it says that no bound exists, names the falsify command "
         "that shows it and exits 1 (docs/perturbation.md).")
@@ -188,14 +191,19 @@ def run(args) -> int:
     if perturbation is not None and spec.rule != "static":
         raise InputError("perturbation", "only with --trigger static (the perturbed loop is "
                          "simulated for the static rule only)", spec.rule)
+    disturbance = None
     if perturbation is not None:
         model = _perturbation_model(args, problem, reference, region, perturbation)
         if not model["positive_bound"]:
             return _no_bound(args, problem, reference, region, policy, model)
+        disturbance = _additive_disturbance(problem, perturbation)
+    if disturbance is None and perturbation is not None:
+        why = _why_not_disturbed(problem, perturbation)
         args.perturbation_note = (
             "certifies only the unperturbed loop: the perturbation "
             f"({' '.join(perturbation.flags())}) is not enclosed, the bound below is the "
-            f"nominal loop's (for this model a positive bound exists: {model['why']})")
+            f"nominal loop's (for this model a positive bound exists: {model['why']}; "
+            f"{why})")
     if spec.rule == "petc":
         return _petc(args, spec, problem, reference, region, policy, table)
     witness = _bracket.witness_from_args(args, problem, reference, region, policy)
@@ -203,8 +211,11 @@ def run(args) -> int:
 
     out = certificate(problem, reference, region, trigger=spec, policy=policy,
                       budget_s=args.budget, rtol=args.rtol, progress=progress,
-                      max_rounds=args.max_rounds)
+                      max_rounds=args.max_rounds,
+                      **({} if disturbance is None else {"disturbance": disturbance}))
     progress_done()
+    if disturbance is not None:
+        out["perturbation"] = perturbation.flags()
     T_search = out["T_search"]  # the search's bound, given or not (guarantee "none")
     status = 1 if out["guarantee"] == "none" else 0
     if table is not None:
@@ -223,6 +234,31 @@ def run(args) -> int:
         print(_report(out))
     print(json.dumps(jsonable(out)))
     return status
+
+
+def _additive_disturbance(problem, perturbation):
+    """``w_max`` (the disturbance signal's bound) where certify encloses the perturbed loop:
+    an additive disturbance ``E w`` alone (no noise, no delay), quadratic Lyapunov data;
+    None otherwise (the nominal certificate, with the note of :func:`_why_not_disturbed`)."""
+    dist = perturbation.disturbance
+    noise = perturbation.noise
+    if (dist is None or not dist.active or perturbation.delay > 0
+            or (noise is not None and noise.active)
+            or problem.disturbed_plant is not None or problem.lyapunov.P is None):
+        return None
+    return np.asarray(dist.bound(), np.float64)
+
+
+def _why_not_disturbed(problem, perturbation) -> str:
+    """Why :func:`_additive_disturbance` gave no enclosed disturbance."""
+    noise = perturbation.noise
+    if perturbation.delay > 0 or (noise is not None and noise.active):
+        return ("certify encloses an additive disturbance alone, not measurement noise or a "
+                "transmission delay")
+    if problem.disturbed_plant is not None:
+        return "certify encloses an additive disturbance E w only, not a disturbed_plant(x, u, w)"
+    return ("certify encloses an additive disturbance for quadratic Lyapunov data "
+            "V = xt^T P xt only (lyapunov.P)")
 
 
 def _perturbation_model(args, problem, reference, region, perturbation) -> dict:
@@ -400,6 +436,7 @@ def _report(o: dict) -> str:
         f"certify {o['problem']}/{o['reference']} (L {o['L_policy']}): x(0) in {box}, "
         f"phases [{reg['phase_lo']:g}, {reg['phase_hi']:g}], events in [0, {reg['horizon']:g}] s",
         f"  event states: V(xt) <= {o['V_bar']:.6g}, ||xt(t_0)|| <= {o['R0_max']:.6g}",
+        *_disturbance_lines(o),
         _bound_line(o, xt, b),
         *_dynamic_lines(o),
         f"  bound at box centres {o['T_centres']:.6g} s; {_stop_reason(o)} after "
@@ -424,6 +461,15 @@ def _report(o: dict) -> str:
     for note in o["notes"]:
         lines.append(f"  note: {note}")
     return "\n".join(lines)
+
+
+def _disturbance_lines(o: dict) -> list[str]:
+    if o.get("certified_loop") != "disturbed":
+        return []
+    d = o["disturbance"]
+    return [f"  certified loop: disturbed ({' '.join(o.get('perturbation', []))}), "
+            f"x' = f(x, u) + E w with |w| <= {d['w_max']}: c_E = {d['c_E']:.6g}, "
+            f"R_w = {d['R_w']:.6g}, V_bar_w = {d['V_bar_w']:.6g}"]
 
 
 def _dynamic_lines(o: dict) -> list[str]:
@@ -468,6 +514,8 @@ def _premise_detail(p: dict) -> str:
     ev = from_jsonable(p["evidence"])  # "-inf": no sampled point in the set
     if ev.get("skipped"):
         return f"; SKIPPED, {ev['skipped']}"
+    if ev.get("assumed"):
+        return f"; ASSUMED, {ev['assumed']}"
     stopped = f"; stopped: {ev['stopped']}" if ev.get("stopped") else ""
     if "sup_certified" in ev:
         return (f"; sup in [{ev['sup_sampled']:.4g}, {ev['sup_certified']:.4g}] "
