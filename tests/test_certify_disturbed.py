@@ -191,7 +191,7 @@ def test_spring_disturbed_bound_below_the_falsifying_search(spring_quick, tmp_pa
            "--json"]
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=900)
     found = json.loads(done.stdout.strip().splitlines()[-1])
-    gap = found.get("value", found.get("min_gap"))
+    gap = found.get("min_inter_event") or found.get("value")
     assert gap is not None, found
     assert T <= gap, (T, gap)
 

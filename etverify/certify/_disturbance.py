@@ -108,13 +108,13 @@ def disturbance_data(problem, w_max, V_bar: float, cells: int = 4096) -> Disturb
         raise InputError("disturbance", f"{E.shape[1]} finite bounds (the columns of E)",
                          w.tolist())
     P = quadratic_P(problem)
-    p = E.shape[1]
     # |E| w_max per state, and c_E = 2 sum_j ||P E_j|| w_j: float sums of nonnegative terms,
     # a relative (p + 2) u at most; a relative 1e-12 and an ulp on top cover them.
     d = np.array([_up((np.abs(E[i]) @ w) * (1.0 + 1e-12)) if np.any(E[i] * w) else 0.0
                   for i in range(problem.n)])
     cols = np.linalg.norm(P @ E, axis=0)  # 2-norms: a few ulps of error, inside 1e-10
-    c_E = _up(2.0 * float(np.sum(cols * (1.0 + 1e-10) * w)) * (1.0 + 1e-12))
+    c_E = (_up(2.0 * float(np.sum(cols * (1.0 + 1e-10) * w)) * (1.0 + 1e-12))
+           if np.any(cols * w) else 0.0)
     r = float(problem.r)
     lyap = problem.lyapunov
     a1_inv = natural_inclusion(lyap.alpha1_inv)
