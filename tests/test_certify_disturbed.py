@@ -9,8 +9,6 @@ import dataclasses
 import io
 import json
 import math
-import subprocess
-import sys
 from contextlib import redirect_stdout
 
 import numpy as np
@@ -116,12 +114,6 @@ def test_integrator_certificate_under_a_disturbance_is_conditional_and_below_nom
     assert "disturbance" not in nominal.to_dict()
 
 
-def _cli_json(argv, capsys) -> tuple[int, dict, str]:
-    rc = main(argv)
-    out = capsys.readouterr().out
-    return rc, json.loads(out.strip().splitlines()[-1]), out
-
-
 def test_cli_keeps_the_unperturbed_note_for_noise_and_delay(capsys, monkeypatch):
     """A delay (with the disturbance) keeps today's note: the nominal certificate, no
     ``disturbance`` field (the certificate itself is replaced by a stub: only the CLI's
@@ -162,6 +154,7 @@ def test_spring_disturbed_bound_below_simulated_gaps(spring_quick):
     the nominal bound; w -> 0 gives the nominal bound up to rounding."""
     res = spring_quick[0.5]
     T = res.T_certified
+    print({k: v.T_certified for k, v in spring_quick.items()})
     assert T > 0
     assert T <= spring_quick["nominal"].T_certified
     assert spring_quick[1e-9].T_certified == pytest.approx(spring_quick["nominal"].T_certified,
@@ -177,22 +170,25 @@ def test_spring_disturbed_bound_below_simulated_gaps(spring_quick):
         ro = simulate(SPRING, "case1", x0, ph,
                       EngineConfig(horizon=QUICK.horizon, perturbation=Perturbation(sig)))
         observed = min(observed, float(np.nanmin(np.diff(ro.event_times, axis=1))))
+    print(f"bracket [T_certified, simulated] = [{T!r}, {observed!r}]")
     assert T <= observed, (T, observed)
     assert observed / T <= 3.0
 
 
 @pytest.mark.slow
-def test_spring_disturbed_bound_below_the_falsifying_search(spring_quick, tmp_path):
+def test_spring_disturbed_bound_below_the_falsifying_search(spring_quick):
     """|w| <= 0.5: T_certified at or below the shortest gap that ``etverify falsify
     --objective min-gap --disturbance random:0.5 --pieces 8`` finds over the region."""
     T = spring_quick[0.5].T_certified
-    cmd = [sys.executable, "-m", "etverify.cli", "falsify", *QUICK_ARGS, "--objective",
-           "min-gap", "--disturbance", "random:0.5", "--pieces", "8", "--budget", "60",
-           "--json"]
-    done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=900)
-    found = json.loads(done.stdout.strip().splitlines()[-1])
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        rc = main(["falsify", *QUICK_ARGS, "--objective", "min-gap", "--disturbance",
+                   "random:0.5", "--pieces", "8", "--budget", "60", "--json"])
+    assert rc == 0
+    found = json.loads(buf.getvalue().strip().splitlines()[-1])
     gap = found.get("min_inter_event") or found.get("value")
     assert gap is not None, found
+    print(f"bracket [T_certified, falsify witness] = [{T!r}, {gap!r}]")
     assert T <= gap, (T, gap)
 
 
