@@ -91,6 +91,8 @@ def test_point_bound_under_a_disturbance_matches_the_worst_case_gap():
     np.testing.assert_allclose(tiny, nominal, rtol=1e-6)
 
 
+# slow: two whole certificates (compiled twice); the point test above checks the kernel
+@pytest.mark.slow
 def test_integrator_certificate_under_a_disturbance_is_conditional_and_below_nominal():
     """The whole certificate on the integrator: below the nominal one and the worst-case gap
     over the event set's norms, conditional on the ISS decrease premise (named UNKNOWN,
