@@ -165,6 +165,48 @@ def test_decrease_check_falsifies_a_controller_without_cancellation(spring):
     assert xt @ P @ xt <= LAM[-1] * 1.0**2
 
 
+_COMPILES: list = []  # one entry per XLA compilation while a test counts them
+
+
+def _count_compiles(event, duration, **kw):
+    if _COMPILES and event.endswith("backend_compile_duration"):
+        _COMPILES.append(kw.get("fun_name", "?"))
+
+
+jax.monitoring.register_event_duration_secs_listener(_count_compiles)
+
+
+def _compiled_during(fn):
+    """The functions XLA compiled while ``fn()`` ran."""
+    _COMPILES[:] = ["counting"]
+    try:
+        fn()
+        return _COMPILES[1:]
+    finally:
+        _COMPILES.clear()
+
+
+def test_decrease_check_again_compiles_nothing(spring):
+    """A second (A1) check of the same problem reuses every kernel of the first, the point
+    enclosure of a counterexample included; so do the reference's rate bound and R0."""
+    from etverify.bounds._constants import input_rate_bound
+
+    def gamma(xi):
+        return jnp.reshape(jnp.asarray([-20.0, -20.0]) @ xi[:2] + xi[4] + xi[3], (1,))
+
+    bad = spring.replace(controller=gamma)
+    ref = spring.references["case1"]
+
+    def run():
+        v = decrease_check(bad, ref, 1.0, max_boxes=5_000, affine=False)
+        assert v.status == "FALSIFIED"
+        input_rate_bound(ref)
+        initial_radius(bad, ref)
+
+    run()
+    assert _compiled_during(run) == []
+
+
 def test_decrease_check_spring_is_bracketed(spring):
     """(A1) holds with equality for H = I: the sampled sup is 0 up to rounding."""
     v = decrease_check(spring, spring.references["case1"], 0.5, max_boxes=20_000, affine=False)

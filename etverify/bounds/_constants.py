@@ -143,7 +143,7 @@ def initial_radius(problem, reference, x0=None, phase: float = 0.0) -> float:
     """``R0 >= ||xt(t_0)||``: ``max(||x(0) - xd(0)||, r)`` (upper end of its enclosure)."""
     x0 = np.asarray(problem.x0 if x0 is None else x0, np.float64)
     xd0, _, _ = reference.initial(jnp.asarray(phase, jnp.float64))
-    return max(float(_diff_norm_upper(jnp.asarray(x0), jnp.asarray(xd0, jnp.float64))),
+    return max(float(_diff_norm_upper(x0, jnp.asarray(xd0, jnp.float64))),
                float(problem.r))
 
 
@@ -170,7 +170,11 @@ def delta_min(problem, s1: float, s2: float, rtol: float = 1e-6) -> Bound:
 
 def _mode_hull(reference, n_phase: int = 721) -> Interval:
     phases = jnp.linspace(0.0, 2 * math.pi, n_phase)
-    modes = np.asarray(jax.vmap(lambda ph: reference.initial(ph)[2])(phases), np.float64)
+    # jitted once per reference (shared with bounds/_reference.py's mode_hull): evaluated
+    # eagerly, each op of ``initial`` compiles on its own
+    modes_of = kernel("reference_modes", reference,
+                      build=lambda: jax.jit(jax.vmap(lambda p: reference.initial(p)[2])))
+    modes = np.asarray(modes_of(phases), np.float64)
     return Interval(float(np.min(modes)), float(np.max(modes)))
 
 

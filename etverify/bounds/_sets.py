@@ -391,7 +391,7 @@ def _sample(problem, cover: CoveredSet, n_points: int, seed: int):
         if traj:  # the hull box is mostly empty: [xd; v] from the reference's true states
             row = rng.integers(0, n_orbit, len(cand))
             cand[:, n:] = cover.orbit_w[row]
-        ok = np.asarray(inside_b(jnp.asarray(cand)))
+        ok = np.asarray(inside_b(cand))
         pts.append(cand[ok])
         if traj:
             rows.append(row[ok])
@@ -408,14 +408,14 @@ def _sample(problem, cover: CoveredSet, n_points: int, seed: int):
         hi_s = np.full(len(xt), 1.0)
         # grow hi until outside
         for _ in range(60):
-            v = np.asarray(V_b(jnp.asarray(xt * hi_s[:, None])))
+            v = np.asarray(V_b(xt * hi_s[:, None]))
             grow = v <= cover.alpha2_R
             if not np.any(grow):
                 break
             hi_s = np.where(grow, hi_s * 2, hi_s)
         for _ in range(60):
             mid = 0.5 * (lo_s + hi_s)
-            v = np.asarray(V_b(jnp.asarray(xt * mid[:, None])))
+            v = np.asarray(V_b(xt * mid[:, None]))
             inside_m = v <= cover.alpha2_R * (1 - 1e-12)
             lo_s = np.where(inside_m, mid, lo_s)
             hi_s = np.where(inside_m, hi_s, mid)
@@ -450,7 +450,7 @@ def _sample(problem, cover: CoveredSet, n_points: int, seed: int):
         w_pts = list(np.array(np.meshgrid(*[[a, b] for a, b in zip(w_lo, w_hi)],
                                           indexing="ij")).reshape(len(w_lo), -1).T)
     combo = np.array([np.concatenate([x, w]) for x in extremes for w in w_pts])
-    ok = np.asarray(inside_b(jnp.asarray(combo)))
+    ok = np.asarray(inside_b(combo))
     out.append(combo[ok])
     if traj:
         out_rows.append(np.tile(w_rows, len(extremes))[ok])
@@ -458,7 +458,7 @@ def _sample(problem, cover: CoveredSet, n_points: int, seed: int):
     if len(uniform):
         k = min(len(uniform), 256)
         rnd = np.array([np.concatenate([x, uniform[i, n:]]) for x in extremes for i in range(k)])
-        ok = np.asarray(inside_b(jnp.asarray(rnd)))
+        ok = np.asarray(inside_b(rnd))
         out.append(rnd[ok])
         if traj:
             out_rows.append(np.tile(u_rows[:k], len(extremes))[ok])

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import kernel
 from etverify._config import require_x64
 from etverify.bounds import interval as iv
 from etverify.bounds._constants import (
@@ -195,7 +196,9 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
         # enclosure of D at that point lies above 0 (a rounding-error-sized excess of a D
         # that is 0 in exact arithmetic, or of a tiny alpha3, stays UNKNOWN)
         xi = np.asarray(res.argmax[0], np.float64)
-        point = jax.jit(lambda z: natural_inclusion(D)(Interval(z)).lower)
+        point = kernel("A1_point", problem.controller, problem.plant, problem.lyapunov,
+                       reference.dynamics, build=lambda: jax.jit(
+                           lambda z: natural_inclusion(D)(Interval(z)).lower))
         D_lower = float(point(jnp.asarray(xi)))
         evidence["counterexample"] = {"xi": xi.tolist(), "D": samp, "D_lower": D_lower}
         # on the trajectory set only the samples are true reference states; the branch
