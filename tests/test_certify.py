@@ -583,3 +583,24 @@ def test_matched_abs_design_gets_an_unconditional_certificate():
     gaps = np.diff(t, axis=1)
     gaps = gaps[np.isfinite(gaps) & (t[:, :-1] <= region.horizon)]
     assert len(gaps) > 1000 and gaps.min() >= res.T_certified > 0
+
+
+def test_threshold_cells_second_call_compiles_nothing():
+    """The table of the problem's own threshold is jitted once per problem, not per call."""
+    import jax
+
+    from etverify.certify._box import threshold_cells
+
+    compiled = []
+
+    def listen(event, duration, **kw):
+        if event.endswith("backend_compile_duration"):
+            compiled.append(kw.get("fun_name", "?"))
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    first = threshold_cells(SPRING, 10.0, 512)
+    compiled.clear()
+    again = threshold_cells(SPRING, 10.0, 512)
+    assert compiled == []
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a, b)

@@ -195,9 +195,16 @@ def threshold_cells(problem, s_max: float, cells: int, threshold: Callable | Non
     s_max = max(float(s_max), 2.0 * r)
     edges = np.geomspace(r, s_max, cells + 1)
     edges[0], edges[-1] = r, s_max
-    g_I = natural_inclusion(threshold or StaticTrigger(problem).threshold)
-    out = jax.jit(lambda a, b: g_I(Interval(a, b)))(jnp.asarray(edges[:-1]),
-                                                     jnp.asarray(edges[1:]))
+
+
+    def build():
+        g_I = natural_inclusion(threshold or StaticTrigger(problem).threshold)
+        return jax.jit(lambda a, b: g_I(Interval(a, b)))
+
+    # the problem's own threshold: one jitted inclusion per problem, not one per call (another
+    # threshold is a fresh callable each time: not kept)
+    fn = build() if threshold is not None else kernel("threshold_cells", problem, build=build)
+    out = fn(jnp.asarray(edges[:-1]), jnp.asarray(edges[1:]))
     low, up = np.asarray(out.lower), np.asarray(out.upper)
     return (edges, s_max, np.where(np.isnan(low), -np.inf, low),
             np.where(np.isnan(up), np.inf, up))

@@ -44,6 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from etverify._cache import kernel
 from etverify.bounds import (
     DEFAULT_BUDGET_S,
     EXPECTED_FAILURES,
@@ -220,8 +221,6 @@ DECREASE_MAX_BOXES = 8_000_000  # the built-in Case I / II regions need 4.4M / 4
 
 def decrease_kernel(problem, reference, n_mode: int = 1):
     """The jitted kernel of :func:`decrease_on_boxes`, built once per problem and reference."""
-    from etverify._cache import kernel
-
     return kernel("decrease_boxes", problem, reference, int(n_mode),
                   build=lambda: _decrease_box_kernel(problem, reference)(int(n_mode)))
 
@@ -262,7 +261,8 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
                            [xl, xh, tl, th], _CHUNK)
         return out if out is not None else (np.zeros(0), np.zeros(0))
 
-    V_batch = _chunked(jax.jit(jax.vmap(problem.lyapunov.V)), _CHUNK)
+    V = problem.lyapunov.V
+    V_batch = _chunked(kernel("batched_V", V, build=lambda: jax.jit(jax.vmap(V))), _CHUNK)
 
     def in_set(xc):
         V = V_batch(xc)
