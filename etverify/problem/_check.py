@@ -173,7 +173,7 @@ def check_reference_box(problem, reference, t_lo: float, t_hi: float,
             xd, w, mode = reference.initial(theta)
             return jnp.concatenate([xd, reference.exo_output(w, mode)]), w, mode
 
-        xv, w, mode = (np.asarray(a) for a in jax.jit(jax.vmap(states))(jnp.asarray(t)))
+        xv, w, mode = (np.asarray(a) for a in jax.jit(jax.vmap(states))(t))
         name = next((k for k, v in problem.references.items() if v is reference),
                     reference.name)
         if reference.has_jumps:
@@ -285,7 +285,7 @@ def _check_flow(reference, n: int, field: str, t_lo: float, t_hi: float,
 
     run = kernel("reference_flow", reference, n, steps, build=build)
     t = np.linspace(t_lo, t_hi - delta, samples)
-    coarse, fine, target, changed = jax.tree.map(np.asarray, run(jnp.asarray(t), delta))
+    coarse, fine, target, changed = jax.tree.map(np.asarray, run(t, delta))
     changed = np.asarray(changed, bool)
     for part, label in ((0, "xd"), (1, "w")):
         got, want = fine[part], target[part]
@@ -382,7 +382,7 @@ def check_lyapunov_sandwich(problem, R_max: float, samples: int = 4096) -> None:
         dirs, norms = _tracking_error_sample(rng, n, lo, hi, samples)
         xt = dirs * norms[:, None]
         s_, V, a1, a2, a3, i1, i2 = (np.asarray(v, np.float64)
-                                     for v in _lyapunov_values(problem)(jnp.asarray(xt)))
+                                     for v in _lyapunov_values(problem)(xt))
         slack = 1e-9 * (np.abs(V) + 1e-300)
         for field, bad, text in (
                 ("alpha1", ~(a1 <= V + slack), "alpha1(||xt||) = {a1:.9g} > V(xt) = {V:.9g}"),
@@ -484,7 +484,7 @@ def check_beta(problem, reference, R_max: float, samples: int = 4096) -> None:
 
         def evaluate(xi, moved):
             return np.stack([np.asarray(v, np.float64)
-                             for v in ratios(jnp.asarray(xi), jnp.asarray(moved))])
+                             for v in ratios(xi, moved)])
 
         xi, moved = draw(*_tracking_error_sample(rng, n, lo, hi, samples))
         ratio, need = evaluate(xi, moved)
