@@ -158,6 +158,7 @@ def test_sweep_event_counts_equal_the_engine(tmp_path, rule):
     assert f"trigger {cfg.trigger_spec().label()}" in (tmp_path / rule / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_resume_refuses_chunks_of_another_rule(tmp_path):
     out = str(tmp_path / "out")
     first = run_sweep(config_from_dict(_doc(out=out, n=12)))
