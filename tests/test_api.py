@@ -107,3 +107,13 @@ def test_results_have_repr_dict_json_and_verdicts():
                                  guarantee="certified")
     assert res.verdicts == {"L(R)": VERIFIED} and "T_certified=0.1" in repr(res)
     assert json.loads(res.to_json())["L0_cap"] == [1.0, 1.0, 1.0]
+
+
+def test_bounds_report_takes_a_reference_by_name():
+    """Like every entry point, ``bounds_report`` takes the name of one of the problem's
+    references; an unknown name is the input error naming the field, before any work."""
+    from etverify.errors import InputError
+
+    spring = etverify.load_problem("spring")
+    with pytest.raises(InputError, match="reference"):
+        etverify.bounds_report(spring, "case9")

@@ -67,11 +67,14 @@ def bounds_report(problem, reference, R=None, *, reference_set="trajectory", rad
                    budget_s=DEFAULT_BUDGET_S, keep_kernels=True) -> BoundsReport:
     """Everything ``etverify bounds`` reports, as a JSON-ready dict (module docstring): a
     :class:`BoundsReport` (``verdicts``, ``to_json()``; ``report["verdict"]`` as in the JSON).
+    ``reference``: a :class:`Reference` or the name of one of the problem's.
     ``reference_set``: a :class:`ReferenceSet` or a kind name, with ``d``, ``phases``,
     ``horizon`` for it.
     ``keep_kernels``: False for a one-off call (the command): the constants' big kernels are
     dropped once used (``compute_constants``); a sweep keeps them for its theorem stage."""
     t0 = time.perf_counter()
+    if isinstance(reference, str):
+        reference = problem.reference(reference)
     spec = reference_set_from(reference_set, d, phases, horizon)
     R = initial_radius(problem, reference) if R is None else float(R)
     if not (np.isfinite(R) and R > 0):
