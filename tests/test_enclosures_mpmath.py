@@ -328,6 +328,27 @@ def test_point_enclosures_are_narrow():
         assert np.all(eh - el <= 64 * iv.EPS * (1.0 + xs)), (name, el, eh)
 
 
+# Where XLA's CPU functions are off by more than the pad: log1p by up to 129 ulp on about
+# (-0.5, -0.3) (most at 1 + x = 1/sqrt(2)); exp's results below about 1e-292, where a relative
+# pad is subnormal and flushed to 0 (x in about [-708, -672]).
+HARD_POINTS = {
+    "log1p": [-0.375, -0.41421356237309503, -0.4142135623, -0.41421189999999997, -0.3, -0.5],
+    "exp": [-675.3582149743312, -698.3454006781265, -674.7353035446881, -707.0, -672.5],
+}
+
+
+@pytest.mark.parametrize("name", sorted(HARD_POINTS))
+def test_points_where_the_cpu_function_is_least_accurate(name):
+    x = np.asarray(HARD_POINTS[name], np.float64)
+    _check(name, x, x)
+    # op by op too (outside a jit nothing is fused, and the flush of a subnormal pad shows)
+    fn, exact_fn = MONOTONE[name][0], MONOTONE[name][1]
+    enc = fn(Interval(x, x))
+    for v, lo_e, hi_e in zip(x, np.asarray(enc.lower), np.asarray(enc.upper)):
+        exact = exact_fn(mpmath.mpf(float(v)))
+        assert _mp(lo_e) <= exact <= _mp(hi_e), (name, float(v), float(lo_e), float(hi_e))
+
+
 def test_log_of_subnormal_and_log1p_just_above_minus_one():
     """A subnormal lower end (built raw, so not moved to 0) and the float next to -1."""
     sub = jax.jit(lambda a: iv.log(Interval._raw(a, jnp.float64(1.0))).lower)(5e-324)

@@ -82,13 +82,33 @@ def log(a) -> Interval:
 _ABOVE_MINUS_ONE = -1.0 + EPS / 2
 
 
+# XLA's log1p on the CPU is off by up to 129 ulps for arguments in about (-0.5, -0.3) (at
+# -0.41421356, where 1 + a = 1/sqrt(2); measured against numpy's and mpmath's), more than the
+# pad. Away from 0 the ends go through log(1 + a) with 1 + a rounded outward, log's own
+# enclosure; on |a| <= 1/4, where 1 + a would drop a's digits, log1p itself is used (measured
+# within 1 ulp there on 2e7 points, inside the pad).
+_LOG1P_DIRECT = 0.25
+
+
+def _log1p_lower(x):
+    x = jnp.maximum(x, _ABOVE_MINUS_ONE)
+    direct = pad_down(jnp.log1p(x))
+    via_log = pad_down(jnp.log(jnp.maximum(round_down(1.0 + x), TINY)))
+    return jnp.where(jnp.abs(x) <= _LOG1P_DIRECT, direct, via_log)
+
+
+def _log1p_upper(x):
+    x = jnp.maximum(x, _ABOVE_MINUS_ONE)
+    direct = pad_up(jnp.log1p(x))
+    via_log = pad_up(jnp.log(round_up(1.0 + x)))
+    return jnp.where(jnp.abs(x) <= _LOG1P_DIRECT, direct, via_log)
+
+
 def log1p(a) -> Interval:
     """``log(1 + a)`` on ``a > -1``; ``-inf`` lower end when ``a`` reaches -1."""
     a = as_interval(a)
-    low = jnp.where(a.lower > -1, pad_down(jnp.log1p(jnp.maximum(a.lower, _ABOVE_MINUS_ONE))),
-                    -jnp.inf)
-    high = jnp.where(a.upper > -1, pad_up(jnp.log1p(jnp.maximum(a.upper, _ABOVE_MINUS_ONE))),
-                     -jnp.inf)
+    low = jnp.where(a.lower > -1, _log1p_lower(a.lower), -jnp.inf)
+    high = jnp.where(a.upper > -1, _log1p_upper(a.upper), -jnp.inf)
     return Interval._raw(low, high)
 
 

@@ -78,13 +78,20 @@ def round_up_nonneg(x: Array) -> Array:
     return jnp.maximum(jnp.nextafter(x, jnp.asarray(jnp.inf, x.dtype)), TINY)
 
 
+def _relative_pad(y: Array, ulps: float) -> Array:
+    # ulps EPS |y| is subnormal for |y| < TINY / (ulps EPS) (about 1e-292), and XLA on the CPU
+    # flushes subnormals to 0: there the pad is ulps TINY, still at least ulps ulp of y
+    return jnp.maximum(ulps * EPS * jnp.abs(y), ulps * TINY)
+
+
 def pad_down(y: Array, ulps: float = PAD_ULPS, absolute: Array | float = 0.0) -> Array:
-    """``y`` lowered by ``ulps`` relative ulp plus ``absolute``, then rounded down."""
-    return round_down(y - ulps * EPS * jnp.abs(y) - absolute)
+    """``y`` lowered by ``ulps`` relative ulp (at least ``ulps`` ulp of ``y``, also where that is
+    subnormal) plus ``absolute``, then rounded down."""
+    return round_down(y - _relative_pad(y, ulps) - absolute)
 
 
 def pad_up(y: Array, ulps: float = PAD_ULPS, absolute: Array | float = 0.0) -> Array:
-    return round_up(y + ulps * EPS * jnp.abs(y) + absolute)
+    return round_up(y + _relative_pad(y, ulps) + absolute)
 
 
 def _clean_lower(x):
