@@ -282,10 +282,15 @@ def test_enclosed_constants_bracket_the_real_ones():
 
 def test_exp2_of_integers_contains_the_exact_power_and_is_tight():
     """2**k is exact in floats; the enclosure holds it. ``exp(k [ln 2])`` is as wide as the
-    enclosure of ``k ln 2`` allows: about ``|k| ln 2`` ulp relative, plus the padding."""
+    enclosure of ``k ln 2`` allows: about ``|k| ln 2`` ulp relative, plus the padding, which is
+    relative down to about 1e-292 and ``PAD_ULPS TINY`` a side below (a smaller pad would be
+    subnormal, which the CPU flushes to 0)."""
     ks = np.arange(-1000, 1001, 7, dtype=np.float64)
     el, eh = _check("exp2", ks, ks)
-    assert np.all(eh - el <= (64 + 2 * np.abs(ks)) * iv.EPS * 2.0**ks)
+    relative = (64 + 2 * np.abs(ks)) * iv.EPS * 2.0**ks
+    assert np.all(eh - el <= relative + 2 * (iv.PAD_ULPS + 1) * iv.TINY)
+    normal_pad = 2.0**ks > 1e-290
+    assert np.all((eh - el <= relative)[normal_pad])
 
 
 def test_trig_extrema_of_huge_arguments_are_found():
