@@ -126,6 +126,27 @@ def simulate_count(text: str) -> int:
     return value
 
 
+def seed_count(text: str) -> int:
+    """``--seed S``: an integer >= 0 (numpy's generators take no negative seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"seed: expected an integer >= 0 (got {text!r})")
+    return value
+
+
+def write_json_and_figure(out_dir, stem: str, doc: dict, png: bytes) -> list[str]:
+    """``DIR/STEM.json`` (``doc``) and ``DIR/STEM.png``, each written atomically: their paths."""
+    from etverify.fileio import atomic_write_bytes, atomic_write_json
+    from etverify.verdicts import jsonable
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return [str(atomic_write_json(out_dir / f"{stem}.json", jsonable(doc))),
+            str(atomic_write_bytes(out_dir / f"{stem}.png", png))]
+
+
 def add_check_and_output_arguments(parser: argparse.ArgumentParser, *, simulated: int,
                                    checked: str, files: str) -> None:
     """``--simulate K --seed S --out DIR --json --quiet`` of a command that computes a set over a
@@ -133,7 +154,7 @@ def add_check_and_output_arguments(parser: argparse.ArgumentParser, *, simulated
     parser.add_argument("--simulate", type=simulate_count, default=simulated, metavar="K",
                         help=f"trajectories simulated for the figure and checked against "
                         f"{checked} (default {simulated}; 0: none)")
-    parser.add_argument("--seed", type=int, default=0,
+    parser.add_argument("--seed", type=seed_count, default=0,
                         help="seed of the simulated initial states")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help=f"output folder ({files})")

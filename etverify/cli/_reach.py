@@ -29,6 +29,7 @@ from ._common import (
     progress_printer,
     region_from_args,
     spec_from_args,
+    write_json_and_figure,
 )
 
 
@@ -73,7 +74,7 @@ def register(subparsers):
 
 
 def run(args) -> int:
-    from etverify.fileio import atomic_write_bytes, atomic_write_json, output_folder
+    from etverify.fileio import output_folder
     from etverify.reach import check_reach, reach_json, reach_set
 
     from ._sweep import compile_cache_dir
@@ -83,8 +84,6 @@ def run(args) -> int:
     spec = spec_from_args(args)
     if spec.rule != "static":
         raise InputError("trigger", "static (the reach set rests on eqn:trig_con)", spec.rule)
-    if args.seed < 0:
-        raise InputError("seed", "an integer >= 0", args.seed)
     if args.cell is not None and args.cell > problem.r:
         raise InputError("cell", f"a width in (0, r = {problem.r:g}]", args.cell)
     if args.dtheta > 1.0:
@@ -114,9 +113,7 @@ def run(args) -> int:
     from etverify.figures import figure_bytes, reach_figure
 
     png = figure_bytes(reach_figure(doc, problem, reference, sims), "png")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    files = [str(atomic_write_json(out_dir / "reach.json", jsonable(doc))),
-             str(atomic_write_bytes(out_dir / "reach.png", png))]
+    files = write_json_and_figure(out_dir, "reach", doc, png)
     ub = doc["ultimate_bound"]
     result = {"problem": problem.name, "reference": reference.name,
               "L_policy": res.policy, "region": doc["region"], "guarantee": res.guarantee,

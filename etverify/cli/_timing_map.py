@@ -19,8 +19,7 @@ import json
 
 import numpy as np
 
-from etverify.errors import InputError
-from etverify.fileio import atomic_write_bytes, atomic_write_json, output_folder
+from etverify.fileio import output_folder
 from etverify.verdicts import jsonable
 
 from ._common import (
@@ -30,6 +29,7 @@ from ._common import (
     problem_from_args,
     progress_printer,
     region_from_args,
+    write_json_and_figure,
 )
 
 MAX_CELLS = 1_000_000
@@ -76,8 +76,6 @@ def run(args) -> int:
 
     problem, reference = problem_from_args(args)
     region = region_from_args(args, problem.n, args.horizon)
-    if args.seed < 0:
-        raise InputError("seed", "an integer >= 0", args.seed)
     out_dir = output_folder(args.out)
     progress, progress_done = progress_printer(args)
 
@@ -100,9 +98,7 @@ def run(args) -> int:
     from etverify.figures import figure_bytes, timing_map_figure
 
     png = figure_bytes(timing_map_figure(m, problem, reference, check), "png")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    files = [str(atomic_write_json(out_dir / "timing_map.json", jsonable(doc))),
-             str(atomic_write_bytes(out_dir / "timing_map.png", png))]
+    files = write_json_and_figure(out_dir, "timing_map", doc, png)
     result = {"problem": problem.name, "reference": reference.name, "L_policy": m.policy,
               "region": doc["region"], "guarantee": m.guarantee, "premises": doc["premises"],
               **stats, "check": doc.get("check"), "notes": list(m.notes), "files": files}
