@@ -55,6 +55,7 @@ from ._common import (
     DEFAULT_PHASES,
     add_problem_arguments,
     add_trigger_arguments,
+    design_flags,
     engine_config_for,
     parse_range,
     positive_float,
@@ -191,15 +192,15 @@ def run(args) -> int:
     if perturbation is not None and spec.rule != "static":
         raise InputError("perturbation", "only with --trigger static (the perturbed loop is "
                          "simulated for the static rule only)", spec.rule)
-    disturbance = None
+    disturbance = perturbation_note = None
     if perturbation is not None:
         model = _perturbation_model(args, problem, reference, region, perturbation)
         if not model["positive_bound"]:
-            return _no_bound(args, problem, reference, region, policy, model)
+            return _no_bound(args, problem, reference, region, policy, model, perturbation)
         disturbance = _additive_disturbance(problem, perturbation)
     if disturbance is None and perturbation is not None:
         why = _why_not_disturbed(problem, perturbation)
-        args.perturbation_note = (
+        perturbation_note = (
             "certifies only the unperturbed loop: the perturbation "
             f"({' '.join(perturbation.flags())}) is not enclosed, the bound below is the "
             f"nominal loop's (for this model a positive bound exists: {model['why']}; "
@@ -227,9 +228,9 @@ def run(args) -> int:
                                        T_search, witness, progress))
     if out.get("sound_on_witness") is False:
         status = 1
-    if getattr(args, "perturbation_note", None):
+    if perturbation_note is not None:
         out["certified_loop"] = "unperturbed"
-        out["notes"] = [args.perturbation_note, *out.get("notes", [])]
+        out["notes"] = [perturbation_note, *out.get("notes", [])]
     if not args.json:
         print(_report(out))
     print(json.dumps(jsonable(out)))
@@ -271,14 +272,13 @@ def _perturbation_model(args, problem, reference, region, perturbation) -> dict:
     return inter_event_bound_model(problem, perturbation, max(R_max, float(problem.r)))
 
 
-def _no_bound(args, problem, reference, region, policy: str, model: dict) -> int:
+def _no_bound(args, problem, reference, region, policy: str, model: dict,
+              perturbation) -> int:
     """A perturbation model with no positive inter-event bound: one plain message, the
     ``falsify`` command that finds the short gaps, exit status 1 (no certificate)."""
-    noise = perturbation_from_args(args, problem, region.horizon).noise
-    parts = ["etverify", "falsify", "--problem", args.problem, "--reference", reference.name]
-    for flag, value in (("--sigma", args.sigma), ("--r", args.r), ("--gain", args.gain)):
-        if value is not None:
-            parts += [flag, str(value)]
+    noise = perturbation.noise
+    parts = ["etverify", "falsify", "--problem", args.problem, "--reference", reference.name,
+             *design_flags(args)]
     parts += ["--x0-box=" + ",".join(repr(float(v)) for v in region.x0_lo) + ":"
               + ",".join(repr(float(v)) for v in region.x0_hi),
               f"--phases={region.phase_lo!r}:{region.phase_hi!r}",

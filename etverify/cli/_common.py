@@ -224,15 +224,22 @@ def engine_config(args, horizon: float):
                              trigger=spec_from_args(args))
 
 
+def design_flags(args) -> list[str]:
+    """The design options given (``--sigma``, ``--r``, ``--gain``), as command-line words."""
+    parts = []
+    for flag, value in (("--sigma", args.sigma), ("--r", args.r), ("--gain", args.gain)):
+        if value is not None:
+            parts += [flag, str(value)]
+    return parts
+
+
 def replay_command(args, reference_name: str, x0, phase: float, horizon: float,
                    policy: str, trigger: TriggerSpec | None = None) -> str:
     """The ``etverify simulate`` command that replays one trajectory (floats written with
     ``repr``, so the replay starts from the same bits); ``trigger``: the rule (default: the
     flags')."""
-    parts = ["etverify", "simulate", "--problem", args.problem, "--reference", reference_name]
-    for flag, value in (("--sigma", args.sigma), ("--r", args.r), ("--gain", args.gain)):
-        if value is not None:
-            parts += [flag, str(value)]
+    parts = ["etverify", "simulate", "--problem", args.problem, "--reference", reference_name,
+             *design_flags(args)]
     for flag in (trigger or spec_from_args(args)).flags():  # the rule, if not the static one
         parts += flag.split(" ", 1)
     for flag in (getattr(args, "perturbation_flags", None) or []):  # the same signals
