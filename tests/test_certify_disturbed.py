@@ -116,25 +116,34 @@ def test_integrator_certificate_under_a_disturbance_is_conditional_and_below_nom
     assert "disturbance" not in nominal.to_dict()
 
 
-def test_cli_keeps_the_unperturbed_note_for_noise_and_delay(capsys, monkeypatch):
-    """A delay (with the disturbance) keeps today's note: the nominal certificate, no
-    ``disturbance`` field (the certificate itself is replaced by a stub: only the CLI's
-    choice is tested here)."""
+def test_cli_passes_every_enclosed_perturbation(capsys, monkeypatch):
+    """The CLI hands certify each enclosed channel: the disturbance's bound, the noise's
+    bound and rate (inf for a noise that jumps), the delay (the certificate itself is
+    replaced by a stub: only the CLI's choice is tested here)."""
     import etverify.cli._certify as cc
 
     seen = {}
 
     def fake(problem, reference, region, **kw):
+        seen.clear()
         seen.update(kw)
         raise SystemExit(0)
 
     monkeypatch.setattr(cc, "certificate", fake)
     with pytest.raises(SystemExit):
         main(["certify", *QUICK_ARGS, "--disturbance", "random:0.5:0.01", "--delay", "0.001"])
-    assert "disturbance" not in seen
+    assert seen["disturbance"].tolist() == [0.5] and seen["delay"] == 0.001
+    assert "noise" not in seen
+    with pytest.raises(SystemExit):
+        main(["certify", *QUICK_ARGS, "--noise", "random:0.001:0.01"])
+    assert seen["noise"].bound.tolist() == [0.001, 0.001] and math.isinf(seen["noise"].rate)
+    with pytest.raises(SystemExit):
+        main(["certify", *QUICK_ARGS, "--noise", "sine:0.001:40"])
+    assert seen["noise"].rate == pytest.approx(0.001 * math.sqrt(2) * 40)
     with pytest.raises(SystemExit):
         main(["certify", *QUICK_ARGS, "--disturbance", "random:0.5:0.01"])
     assert seen["disturbance"].tolist() == [0.5]
+    assert "noise" not in seen and "delay" not in seen
 
 
 # ---------------------------------------------------------------- slow: the spring's quick region

@@ -19,6 +19,7 @@ from ._box import picard_fixed_point as picard_fixed_point
 from ._box import threshold_cells as threshold_cells
 from ._box import threshold_lower as threshold_lower
 from ._box import threshold_table as threshold_table
+from ._measured import NoiseBound as NoiseBound
 from ._premises import conclude as conclude_premises
 from ._premises import premise_summary as premise_summary
 from ._premises import start as start_premises
@@ -60,6 +61,7 @@ __all__ = [
     "CertifyResult",
     "conclude_premises",
     "L_POLICIES",
+    "NoiseBound",
     "DYNAMIC_BASIS",
     "dynamic_fields",
     "DYNAMIC_GAP",

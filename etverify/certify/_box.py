@@ -173,6 +173,88 @@ def threshold_table(problem, s_max: float, cells: int = 4096) -> ThresholdTable:
     return ThresholdTable(jnp.asarray(edges), jnp.asarray(suffix), jnp.float64(s_max))
 
 
+def _padded(B: Interval, pad) -> Interval:
+    """``B`` widened by ``[-pad, pad]`` on its first ``len(pad)`` components (outward)."""
+    full = jnp.concatenate([pad, jnp.zeros(B.lower.shape[-1] - pad.shape[-1], jnp.float64)])
+    return iv.add(B, Interval(-full, full))
+
+
+def _no_trigger_measured(model: _Model, problem, B: Interval, mode: Interval, T,
+                         jump_size: float, dwell_time: float, threshold_low: Callable,
+                         p: BoxParams, policy: str, switches=None):
+    """:func:`_no_trigger` for the loop with measurement noise and/or a transmission delay
+    (docs/certify.md, "Under noise and delay"): ``B`` holds the true event states
+    ``xi(t_i)``, the trigger and the controller see ``xi_m = xi + [n; 0]``.
+
+    - The sample sent is ``xi_m(t_i)`` in ``B_m = B + [-n_max, n_max]`` (on ``xt``): the
+      control is ``gamma(B_m)`` and, adaptive, ``L_i <= L(||xt_m(t_i)||)``.
+    - The trigger sees ``e_m = e + (n(t_i) - n(t))`` on ``xt``: at most ``|e| + min(2 n_max,
+      rate tau)``, and compares it with the threshold at ``||xt_m|| = ||xt + n||``.
+    - A delay: until the update lands the previous control ``u_{i-1}`` acts. The previous
+      event ended when ``L_{i-1}^T |xi_m(t_{i-1}) - xi_m(t_i)|`` reached the threshold (plus a
+      jump of the noise or of ``v``): ``|u_{i-1} - gamma(xi_m(t_i))| <= C`` per component
+      (eqn:lip_gamma), or ``u_{i-1} = 0`` before the first update. The flow is enclosed with
+      the control anywhere in ``hull(gamma(B_m) + [-C, C], 0)`` over the whole window (a
+      differential inclusion: any switching time), first-order bound of ``e`` only (``xi'``
+      jumps where the update lands). That every event is such a crossing (no event at an
+      arrival) holds when the bound exceeds ``Delta_max``: certify checks it.
+    """
+    n, r = problem.n, float(problem.r)
+    m = p.meas
+    B_m = B if m.noise is None else _padded(B, m.noise)
+    s_event = iv.norm2(B_m[:n])
+    U = model.control(B_m, mode)
+    Lcap = next_L(policy, p.L0_cap, model.lipschitz(Interval(s_event.lower, s_event.upper)).upper)
+    delayed = m.ceiling is not None
+    if delayed:
+        thr_up = threshold_upper(model.threshold, m.ceiling, jnp.maximum(s_event.lower, r),
+                                 jnp.maximum(s_event.upper, r))
+        C = iv.round_up((thr_up + m.carried_jumps) * (1.0 + 4 * iv.EPS))
+        U_w = iv.add(U, Interval(-C, C))
+        U = Interval(jnp.minimum(U_w.lower, 0.0), jnp.maximum(U_w.upper, 0.0))
+    dist = p.dist
+    span = Interval(jnp.zeros_like(T), T)
+
+    def step(Z):
+        F = model.zdot(Z, U, mode)
+        if dist is not None:
+            F = _widened(F, dist)
+        return iv.add(B, iv.mul(span, F))
+
+    Z, ok = picard_fixed_point(step, B)
+    F = model.xi_dot(Z, U, mode)
+    rate = (F if dist is None else _widened(F, dist)).magnitude()
+    e_mag = iv.round_up(T * rate * (1.0 + 4 * iv.EPS))
+    if not delayed and jump_size == 0 and model.smooth:
+        # Taylor with the integral remainder, the control held at gamma(B_m): xi'(0) over B
+        # with that control, xi'' along the flow (the disturbance's own term as in _no_trigger)
+        first = iv.round_up(T * model.xi_dot(B, U, mode).magnitude() * (1.0 + 4 * iv.EPS))
+        if dist is None:
+            accel = model.xi_accel(Z, U, mode).magnitude()
+            third = jnp.zeros_like(first)
+        else:
+            accel = model.xi_accel_disturbed(Z, U, mode, Interval(-dist, dist)).magnitude()
+            third = iv.round_up(T * jnp.concatenate(
+                [dist, jnp.zeros(first.shape[-1] - dist.shape[-1], jnp.float64)])
+                * (1.0 + 4 * iv.EPS))
+        second = iv.round_up((0.5 * T * T) * accel * (1.0 + 6 * iv.EPS))
+        taylor = iv.round_up((first + second + third) * (1.0 + 6 * iv.EPS))
+        e_mag = jnp.where(jnp.isfinite(taylor), jnp.minimum(e_mag, taylor), e_mag)
+    if m.noise is not None:
+        # n(t_i) - n(t): at most 2 n_max, and rate tau where the noise is continuous
+        drift = jnp.minimum(2.0 * m.noise, m.noise_rate * T)
+        e_mag = e_mag.at[:n].add(iv.round_up(drift * (1.0 + 4 * iv.EPS)))
+    if jump_size > 0:
+        k = jnp.floor(T / dwell_time) + 1.0
+        if switches is not None:
+            k = jnp.minimum(k, switches)
+        e_mag = e_mag.at[2 * n:].add(iv.round_up(k * jump_size * (1.0 + 4 * iv.EPS)))
+    lhs = iv.round_up(jnp.sum(Lcap * e_mag) * (1.0 + (len(Lcap) + 4) * iv.EPS))
+    s = iv.norm2(Z[:n] if m.noise is None else _padded(Z[:n], m.noise))
+    thr = threshold_low(jnp.maximum(s.lower, r), jnp.maximum(s.upper, r))
+    return ok & ((lhs < thr) | (s.upper < r))
+
+
 def _decrease_kept(model: _Model, problem, B: Interval, mode: Interval, T, carried,
                    held=None):
     """True where eqn:Vdot_neg provably holds at every ``tau`` in ``[0, T]`` with ``||xt|| >= r``
@@ -268,6 +350,23 @@ class BoxParams(NamedTuple):
     L_floor: jnp.ndarray | None = None  # PETC: a lower bound of every L_i (inf L over [r, rho])
     switches: tuple | None = None  # the input's switch brackets (_event_set.switch_brackets)
     dist: jnp.ndarray | None = None  # an additive disturbance: |E| w_max on xt' (rounded up)
+    meas: MeasuredParams | None = None  # measurement noise and a transmission delay
+
+
+class MeasuredParams(NamedTuple):
+    """What the per-box bound needs of measurement noise and a transmission delay
+    (:func:`_no_trigger_measured`); a field that is None is absent (its code is not built).
+
+    ``noise``: ``(n,)`` bounds ``|n_j| <= noise_j`` on the measured plant state; ``noise_rate``:
+    a bound of ``|n_j'|`` where the noise is continuous (inf: it may jump); ``ceiling``: the
+    upper bounds of ``sigma alpha3 / beta`` (a delay: the error of the control in flight at
+    the event); ``carried_jumps``: what a jump adds to ``L^T |e|`` at an event (a jump of the
+    noise, of ``v``, weighted by ``L_0``'s cap, which bounds ``L_{i-1}``), rounded up."""
+
+    noise: jnp.ndarray | None = None
+    noise_rate: jnp.ndarray | None = None
+    ceiling: ThresholdCeiling | None = None
+    carried_jumps: jnp.ndarray | None = None
 
 
 T_MAX = 10.0  # the longest T the per-box bisection tries (seconds)
@@ -329,6 +428,11 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
                 return (_decrease_kept(model, problem, B, mode, T, carried, held)
                         | _no_trigger(model, problem, B, mode, L_carried, T, jump, dwell,
                                       threshold_low, None, carried, held, switches=k))
+        elif p.meas is not None:
+            def ok_at(T):
+                k = None if p.switches is None else switches_in(p.switches, tlo, thi + T)
+                return _no_trigger_measured(model, problem, B, mode, T, jump, dwell,
+                                            threshold_low, p, policy, switches=k)
         else:
             def ok_at(T):
                 # an event at reference time theta in [tlo, thi]: its window [theta, theta + T]

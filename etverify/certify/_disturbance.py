@@ -115,19 +115,34 @@ def disturbance_data(problem, w_max, V_bar: float, cells: int = 4096) -> Disturb
     cols = np.linalg.norm(P @ E, axis=0)  # 2-norms: a few ulps of error, inside 1e-10
     c_E = (_up(2.0 * float(np.sum(cols * (1.0 + 1e-10) * w)) * (1.0 + 1e-12))
            if np.any(cols * w) else 0.0)
-    r = float(problem.r)
     lyap = problem.lyapunov
-    a1_inv = natural_inclusion(lyap.alpha1_inv)
-    a2 = natural_inclusion(lyap.alpha2)
     one_minus = math.nextafter(math.nextafter(1.0 - float(problem.sigma), 0.0), 0.0)
     excess_I = natural_inclusion(lambda s: one_minus * lyap.alpha3(s) - c_E * s)
     excess = jax.jit(lambda a, b: excess_I(Interval(a, b)).lower)
+    R_w, s_top, a2R = decrease_radius(problem, None if c_E == 0.0 else excess,
+                                      float(problem.r), V_bar, cells, "disturbance",
+                                      "a disturbance bound for which (1 - sigma) alpha3(s) "
+                                      ">= c_E s from some radius on", w.tolist())
+    return DisturbanceData(w, E, d, c_E, float(R_w), float(s_top), a2R)
+
+
+def decrease_radius(problem, excess, R_min: float, V_bar: float, cells: int, field: str,
+                    expected: str, got) -> tuple[float, float, float]:
+    """``(R, s_top, alpha2(R))``: a radius ``R >= R_min`` with ``excess >= 0`` on all of
+    ``[R, s_top]`` (``excess(a, b)``: lower bounds over the cells ``[a_k, b_k]``, geometric
+    cells of ``[R_min, s_top]``; None: ``R = R_min``), ``s_top`` at least twice the radius of
+    ``{V <= max(V_bar, alpha2(R))}``; ``alpha2(R)`` rounded up. :class:`InputError` (``field``,
+    ``expected``, ``got``) where no passing tail is found."""
+    lyap = problem.lyapunov
+    a1_inv = natural_inclusion(lyap.alpha1_inv)
+    a2 = natural_inclusion(lyap.alpha2)
+    r = float(R_min)
 
     def radius(V):
         return _up(float(a1_inv(Interval(V, V)).upper) * (1.0 + 1e-12))
 
-    if c_E == 0.0:
-        R_w, s_top = r, 2.0 * max(radius(V_bar), r)
+    if excess is None:
+        R, s_top = r, 2.0 * max(radius(V_bar), r)
     else:
         s_top = 2.0 * max(radius(V_bar), 2.0 * r)
         for _ in range(60):
@@ -136,19 +151,18 @@ def disturbance_data(problem, w_max, V_bar: float, cells: int = 4096) -> Disturb
             low = np.asarray(excess(edges[:-1], edges[1:]))
             bad = np.nonzero(~(low >= 0.0))[0]  # NaN counts as failed
             if bad.size == cells or (bad.size and bad[-1] == cells - 1):
-                s_top *= 4.0  # no passing tail yet: alpha3 outgrows c_E s further out
+                s_top *= 4.0  # no passing tail yet: the decrease may set in further out
                 continue
-            R_w = r if bad.size == 0 else float(edges[bad[-1] + 1])
-            a2R = _up(float(a2(Interval(R_w, R_w)).upper))
+            R = r if bad.size == 0 else float(edges[bad[-1] + 1])
+            a2R = _up(float(a2(Interval(R, R)).upper))
             need = 2.0 * radius(max(V_bar, a2R))
             if need <= s_top:
                 break
             s_top = need
         else:
-            raise InputError("disturbance", "a disturbance bound for which (1 - sigma) "
-                             "alpha3(s) >= c_E s from some radius on", w.tolist())
-    a2R = _up(float(a2(Interval(R_w, R_w)).upper))
-    return DisturbanceData(w, E, d, c_E, float(R_w), float(s_top), a2R)
+            raise InputError(field, expected, got)
+    a2R = _up(float(a2(Interval(R, R)).upper))
+    return float(R), float(s_top), a2R
 
 
 def disturbed_terms(dd: DisturbanceData, V_bar_w: float, covers: str, premises: tuple,

@@ -68,6 +68,8 @@ class CertifyResult:
     # under an additive disturbance (certify's ``disturbance``): w_max, c_E, R_w, V_bar_w, ...
     # (None: the nominal loop, and absent from to_dict)
     disturbance: dict | None = None
+    # under measurement noise and/or a delay (certify's ``noise``, ``delay``): their data
+    perturbation: dict | None = None
 
     @property
     def verdicts(self) -> dict:
@@ -80,8 +82,9 @@ class CertifyResult:
 
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         d["premise_verdicts"] = [v.to_dict() for v in self.premise_verdicts]
-        if d["disturbance"] is None:
-            del d["disturbance"]
+        for key in ("disturbance", "perturbation"):
+            if d[key] is None:
+                del d[key]
         return jsonable(d)
 
     def to_json(self, **kwargs) -> str:

@@ -58,6 +58,8 @@ def static_certificate(problem, reference, region: Region, res, *, policy: str,
         **({} if res.disturbance is None else {
             "certified_loop": "disturbed", "disturbance": res.disturbance,
             "R_w": res.disturbance["R_w"], "V_bar_w": res.disturbance["V_bar_w"]}),
+        **({} if res.perturbation is None else {
+            "certified_loop": "perturbed", "perturbation_bounds": res.perturbation}),
     }
 
 
@@ -165,7 +167,7 @@ def sweep_fields(sweep: str, table: dict, T: float, bound, tol: float = 0.0) -> 
 def certificate(problem, reference, region: Region, *, trigger=None, policy: str = "adaptive",
                 budget_s: float = 300.0, rtol: float = 0.04,
                 progress: Callable[[str], None] | None = None, max_rounds: int = 200,
-                disturbance=None):
+                disturbance=None, noise=None, delay=None):
     """The certificate of the triggering rule ``trigger`` (a
     :class:`~etverify.loop.TriggerSpec`; None: the static rule) over ``region``, as
     ``etverify certify --json`` prints it: the static rule's bound (:func:`certify`), the
@@ -173,7 +175,10 @@ def certificate(problem, reference, region: Region, *, trigger=None, policy: str
     (``T_certified = h`` by construction; with ``sigma_check`` also ``period_certified``).
     ``disturbance`` (``w_max``): the static rule's bound under an additive disturbance
     ``E w``, ``|w_j| <= w_max,j`` (:func:`certify`'s ``disturbance``; ``certified_loop``
-    ``"disturbed"``, ``disturbance``, ``R_w``, ``V_bar_w``).
+    ``"disturbed"``, ``disturbance``, ``R_w``, ``V_bar_w``). ``noise`` (a
+    :class:`~etverify.certify.NoiseBound` or the bounds alone), ``delay`` (``Delta_max``): the
+    bound under measurement noise and a transmission delay (:func:`certify`'s;
+    ``certified_loop`` ``"perturbed"``, ``perturbation_bounds``).
     Returns a :class:`~etverify._result.Certificate` (a dict with ``verdicts``,
     ``to_json()``)."""
     from etverify._result import Certificate
@@ -183,11 +188,11 @@ def certificate(problem, reference, region: Region, *, trigger=None, policy: str
     if isinstance(reference, str):
         reference = problem.reference(reference)
     region = region.validated(problem.n)
-    if disturbance is not None and spec.rule != "static":
-        from etverify.errors import InputError
+    for field, value in (("disturbance", disturbance), ("noise", noise), ("delay", delay)):
+        if value is not None and spec.rule != "static":
+            from etverify.errors import InputError
 
-        raise InputError("disturbance", "the static rule (certify under a disturbance)",
-                         spec.rule)
+            raise InputError(field, f"the static rule (certify under a {field})", spec.rule)
     if spec.rule == "petc":
         out = petc_certificate(problem, reference, region, spec, policy=policy)
         if spec.sigma_check is not None:
@@ -195,7 +200,8 @@ def certificate(problem, reference, region: Region, *, trigger=None, policy: str
                                    budget_s=budget_s, rtol=rtol, progress=progress,
                                    max_rounds=max_rounds))
         return Certificate(out)
-    kw = {} if disturbance is None else {"disturbance": disturbance}
+    kw = {k: v for k, v in (("disturbance", disturbance), ("noise", noise), ("delay", delay))
+          if v is not None}
     res = _search.certify(problem, reference, region, policy=policy, budget_s=budget_s,
                           rtol=rtol, progress=progress, max_rounds=max_rounds, **kw)
     out = static_certificate(problem, reference, region, res, policy=policy,

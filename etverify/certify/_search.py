@@ -61,10 +61,11 @@ from etverify.bounds import (
     switch_brackets,
 )
 from etverify.bounds import interval as iv
-from etverify.certify import _disturbance, _premises
+from etverify.certify import _disturbance, _measured, _premises
 from etverify.certify._box import (
     T_MAX,
     BoxParams,
+    MeasuredParams,
     _kernels,
     box_bound_kernel,
     threshold_ceiling,
@@ -98,13 +99,14 @@ def grid_boxes(lo: np.ndarray, hi: np.ndarray, counts) -> tuple[np.ndarray, np.n
     return blo, bhi
 
 
-def _event_domain(problem, reference, V_bar: float, per_axis: int):
+def _event_domain(problem, reference, V_bar: float, per_axis: int, pad=None):
     """Boxes covering ``{V(xt) <= V_bar, ||xt|| >= r}`` (inside the ball
-    ``||xt|| <= alpha1^{-1}(V_bar)``); boxes that provably miss it are dropped."""
+    ``||xt|| <= alpha1^{-1}(V_bar)``); boxes that provably miss it are dropped (``pad``:
+    :func:`_keep_fn`'s)."""
     n = problem.n
     rho = _sublevel_radius(problem, V_bar)
     lo, hi = grid_boxes(-rho * np.ones(n), rho * np.ones(n), [per_axis] * n)
-    keep = _keep_fn(problem, reference, V_bar)(lo, hi)
+    keep = _keep_fn(problem, reference, V_bar, pad)(lo, hi)
     return lo[keep], hi[keep], rho
 
 
@@ -136,17 +138,17 @@ def default_per_axis(n: int) -> int:
 
 def first_cover(problem, reference, V_bar: float, th_lo: float, th_hi: float,
                 per_axis: int | None = None, theta_cell: float = 0.25,
-                max_boxes: int = FIRST_COVER_MAX):
+                max_boxes: int = FIRST_COVER_MAX, pad=None):
     """Certify's first boxes of the event-state set ``E``: the tracking-error grid
     (:func:`_event_domain`, ``per_axis`` default: 32 for ``n <= 2``, else
     ``max(4, round(1024^(1/n)))``, about a thousand boxes), refined near the r-ball, times
     reference-time cells of about ``theta_cell`` over ``[th_lo, th_hi]``, fewer (wider) cells
     where that would make more than ``max_boxes`` boxes (the branch and bound splits the
     reference time where it matters). Returns ``((xt_lo, xt_hi, th_lo, th_hi), rho)``,
-    ``rho`` the radius of the grid."""
+    ``rho`` the radius of the grid. ``pad`` (measurement noise): :func:`_keep_fn`'s."""
     per_axis = default_per_axis(problem.n) if per_axis is None else per_axis
-    xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis)
-    xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar)
+    xlo, xhi, rho = _event_domain(problem, reference, V_bar, per_axis, pad)
+    xlo, xhi = _refine_near_ball(problem, reference, xlo, xhi, V_bar, pad=pad)
     cells = max(1, int(math.ceil((th_hi - th_lo) / theta_cell)))
     # Near the r-ball a 4-state set needs tens of thousands of tracking-error boxes
     # (flexible_joint: 33680); times 66 cells that would be 2.2M boxes.
@@ -158,10 +160,16 @@ def first_cover(problem, reference, V_bar: float, th_lo: float, th_hi: float,
     return boxes, rho
 
 
-def _keep_fn(problem, reference, V_bar: float) -> Callable:
-    """``(lo, hi) -> mask`` of the boxes that may meet ``{V <= V_bar, ||xt|| >= r}``."""
+def _keep_fn(problem, reference, V_bar: float, pad=None) -> Callable:
+    """``(lo, hi) -> mask`` of the boxes that may meet ``{V <= V_bar, ||xt|| >= r}``; with
+    ``pad`` (measurement noise ``|n_j| <= pad_j``: an event needs ``||xt + n|| >= r``) of the
+    boxes widened by it (a superset of what is kept unwidened)."""
     keep = _kernels(problem, reference).keep
     vb = jnp.float64(V_bar)
+    if pad is not None:
+        pad = np.asarray(pad, np.float64)
+        return lambda lo, hi: _chunked(lambda a, b: keep(a, b, vb))(
+            np.asarray(lo) - pad, np.asarray(hi) + pad).astype(bool)
     return lambda lo, hi: _chunked(lambda a, b: keep(a, b, vb))(lo, hi).astype(bool)
 
 
@@ -175,12 +183,12 @@ def _halves(lo: np.ndarray, hi: np.ndarray, axis: int):
 
 
 def _refine_near_ball(problem, reference, lo: np.ndarray, hi: np.ndarray, V_bar: float,
-                      max_levels: int = 40):
+                      max_levels: int = 40, pad=None):
     """Split boxes whose norm range is wide relative to their distance from the origin
     (``s_hi > 2 max(s_lo, r)``) into ``2^n`` until none is: near the r-ball the threshold is
     small, and a box reaching from ``r`` to far out would certify almost nothing."""
     n, r = problem.n, float(problem.r)
-    keep = _keep_fn(problem, reference, V_bar)
+    keep = _keep_fn(problem, reference, V_bar, pad)
     done_lo, done_hi = [], []
     for _ in range(max_levels):
         s_lo = np.sqrt(np.sum(np.where((lo <= 0) & (hi >= 0), 0.0,
@@ -243,7 +251,7 @@ def _switches(reference, region: Region):
 
 
 def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
-                L_floor=None, switches=None, dist=None) -> BoxParams:
+                L_floor=None, switches=None, dist=None, meas=None) -> BoxParams:
     """Step 2's runtime data from step 1's (:func:`event_set_data`): the threshold table up
     to ``4 rho`` (``rho``: :func:`_sublevel_radius`), PETC's ``ceiling`` and ``L_floor``;
     ``dist``: an additive disturbance's ``|E| w_max`` on ``xt'`` (None: the nominal loop)."""
@@ -251,6 +259,8 @@ def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
                        threshold_table(problem, 4.0 * rho), ceiling, L_floor, switches)
     if dist is not None:
         params = params._replace(dist=jnp.asarray(dist, jnp.float64))
+    if meas is not None:
+        params = params._replace(meas=meas)
     return params
 
 
@@ -296,7 +306,7 @@ def event_state_filter(problem, reference, V_bar: float) -> Callable:
 
 def point_bounds(problem, reference, region: Region, xt, theta, *,
                  policy: str = "adaptive", sigma_check: float | None = None,
-                 disturbance=None) -> np.ndarray:
+                 disturbance=None, noise=None, delay=None) -> np.ndarray:
     """Step 2's bound at single event states: for each tracking error ``xt[k]`` and reference
     time ``theta[k]``, the ``T`` that certify's check proves for the point box, with the
     ``L_i`` bound of the region (as :func:`certify` bounds it: ``L_0 <= L(R0_max)``, and
@@ -308,25 +318,39 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     states rather than in the per-box check (benchmarks/certify_slack.py). A point outside the
     event-state set gets a number too (the check does not test membership). With
     ``sigma_check``: PETC's period bound at single sample states, as certify's. With
-    ``disturbance`` (``w_max``): the bound under that additive disturbance, as certify's."""
+    ``disturbance`` (``w_max``): the bound under that additive disturbance, as certify's;
+    ``noise``, ``delay``: under measurement noise and a transmission delay, as certify's (the
+    points are true event states)."""
     reference, region = _checked(problem, reference, region, policy)
     _check_sigma_check(problem, sigma_check)
     if disturbance is not None and sigma_check is not None:
         raise InputError("disturbance", "the static rule (a PETC period is not certified "
                          "under a disturbance)", "sigma_check")
+    noise = _measured.checked_noise(problem, noise)
+    delay = _measured.checked_delay(delay)
+    if (noise is not None or delay > 0) and sigma_check is not None:
+        raise InputError("noise" if noise is not None else "delay", "the static rule (a PETC "
+                         "period is not certified under noise or a delay)", "sigma_check")
     xt = np.asarray(xt, np.float64).reshape(-1, problem.n)
     theta = np.asarray(theta, np.float64).reshape(-1)
     if len(theta) != len(xt):
         raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
     kernels, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
-    dist = None
+    dist = md = None
+    V_bar_nominal, c_E = V_bar, 0.0
     if disturbance is not None:
         dd = _disturbance.disturbance_data(problem, disturbance, V_bar)
-        V_bar, dist = max(V_bar, dd.alpha2_R_w), dd.d
+        V_bar, dist, c_E = max(V_bar, dd.alpha2_R_w), dd.d, dd.c_E
+    if noise is not None or delay > 0:
+        md = _measured.measured_data(problem, kernels.model, noise, delay, V_bar_nominal,
+                                     R0_max, c_E=c_E)
+        V_bar, L0_cap = max(V_bar, md.alpha2_R_n), md.L0_cap
     rho = _sublevel_radius(problem, V_bar)
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
-                         switches=_switches(reference, region), dist=dist)
+                         switches=_switches(reference, region), dist=dist,
+                         meas=None if md is None else _measured_params(problem, reference,
+                                                                        md, rho))
     box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
     return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
@@ -359,7 +383,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             split_batch: int = 2048, per_axis: int | None = None, theta_cell: float = 0.25,
             progress: Callable[[str], None] | None = None,
             check_premises: bool = True, sigma_check: float | None = None,
-            disturbance=None) -> CertifyResult:
+            disturbance=None, noise=None, delay=None) -> CertifyResult:
     """Certified lower bound on the inter-event times of all trajectories from ``region``.
 
     **Arguments:** ``policy``: the ``L`` update, ``"adaptive"`` (Remark rem:Li) or
@@ -390,6 +414,14 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     assumed (``guarantee`` at best ``"conditional"``); the result's ``disturbance`` holds
     ``w_max``, ``c_E``, ``R_w``, ``V_bar_w``.
 
+    ``noise`` (a :class:`~etverify.certify.NoiseBound`, or the bounds ``n_max`` alone: any
+    signal within them) and ``delay`` (``Delta_max``, seconds): certify the loop whose
+    trigger and controller see ``xt + n`` and whose update lands ``Delta`` in ``[0,
+    Delta_max]`` after the event (:mod:`etverify.certify._measured`; docs/certify.md, "Under
+    measurement noise and a delay"). The static rule only; the perturbed premises are
+    assumed (``guarantee`` at best ``"conditional"``; ``"none"`` with a delay where the bound
+    is not above ``Delta_max``); the result's ``perturbation`` holds their data.
+
     **Returns:** a :class:`CertifyResult`. Raises :class:`InputError` for a bad region.
     """
     reference, region = _checked(problem, reference, region, policy)
@@ -397,38 +429,54 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     if disturbance is not None and sigma_check is not None:
         raise InputError("disturbance", "the static rule (a PETC period is not certified "
                          "under a disturbance)", "sigma_check")
+    noise = _measured.checked_noise(problem, noise)
+    delay = _measured.checked_delay(delay)
+    if (noise is not None or delay > 0) and sigma_check is not None:
+        raise InputError("noise" if noise is not None else "delay", "the static rule (a PETC "
+                         "period is not certified under noise or a delay)", "sigma_check")
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n = problem.n
     kernels, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
-    dd = None
+    dd = md = None
+    V_bar_nominal = V_bar
     if disturbance is not None:
         dd = _disturbance.disturbance_data(problem, disturbance, V_bar)
-        V_bar_nominal, V_bar = V_bar, max(V_bar, dd.alpha2_R_w)
-        if V_bar > V_bar_nominal:  # a larger sublevel set: the alphas and beta over it
-            radius = max(R0_max, _sublevel_radius(problem, V_bar))
-            check_lyapunov_sandwich(problem, radius)
-            check_beta(problem, reference, radius)
+        V_bar = max(V_bar, dd.alpha2_R_w)
         say(f"additive disturbance |w| <= {dd.w_max.tolist()}: c_E = {dd.c_E:.6g}, "
             f"R_w = {dd.R_w:.6g}, V_bar_w = {V_bar:.6g}")
+    if noise is not None or delay > 0:
+        md = _measured.measured_data(problem, kernels.model, noise, delay, V_bar_nominal,
+                                     R0_max, c_E=0.0 if dd is None else dd.c_E)
+        V_bar, L0_cap = max(V_bar, md.alpha2_R_n), md.L0_cap
+        if noise is not None:
+            say(f"measurement noise |n| <= {noise.bound.tolist()}: K = {md.K:.6g}, "
+                f"R_n = {md.R_n:.6g}, V_bar = {V_bar:.6g}")
+    if V_bar > V_bar_nominal:  # a larger sublevel set: the alphas and beta over it
+        radius = max(R0_max, _sublevel_radius(problem, V_bar))
+        check_lyapunov_sandwich(problem, radius)
+        check_beta(problem, reference, radius)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
     say(f"event states: V(xt) <= {V_bar:.6g}, ||xt(t_0)|| <= {R0_max:.6g}")
     # the premises over the same W as the event states: the reference at its own times
     w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
                          horizon=region.horizon)
     per_axis = default_per_axis(n) if per_axis is None else per_axis
+    pad = None if noise is None else noise.bound
     (X_lo, X_hi, T_lo, T_hi), rho = first_cover(problem, reference, V_bar, th_lo, th_hi,
-                                                per_axis, theta_cell)
+                                                per_axis, theta_cell, pad=pad)
     # the premises share the budget: neither starts a new round after it
     premise_jobs = _premises.start(problem, reference, (X_lo, X_hi, T_lo, T_hi), V_bar,
-                                   R0_max if dd is None else max(R0_max, dd.R_w), rate,
+                                   max(R0_max + (0.0 if md is None else md.nu),
+                                       0.0 if dd is None else dd.R_w), rate,
                                    mode_I, reference_set=w_set,
                                    deadline=t_start + budget_s) \
         if check_premises and len(X_lo) else None
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
-                         _switches(reference, region), None if dd is None else dd.d)
-    keep = _keep_fn(problem, reference, V_bar)
+                         _switches(reference, region), None if dd is None else dd.d,
+                         None if md is None else _measured_params(problem, reference, md, rho))
+    keep = _keep_fn(problem, reference, V_bar, pad)
     box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
     evaluate = _chunked(lambda *a: box_T(*a, params), _CHUNK)
@@ -538,12 +586,32 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         covers, premises, notes, premise_verdicts, guarantee = _disturbance.disturbed_terms(
             dd, V_bar, covers, premises, notes, premise_verdicts, guarantee)
         extra["disturbance"] = dd.to_dict(V_bar)
+    if md is not None:
+        covers, premises, notes, premise_verdicts, guarantee = _measured.measured_terms(
+            md, V_bar, float(Ts[i]), covers, premises, notes, premise_verdicts, guarantee)
+        extra["perturbation"] = md.to_dict(V_bar)
     return CertifyResult(
         T_certified=float(Ts[i]), T_centres=float(upper), box=box, boxes=int(len(Ts)),
         rounds=rounds, converged=converged, seconds=time.perf_counter() - t_start,
         V_bar=V_bar, R0_max=R0_max, L0_cap=L0_cap, policy=policy, covers=covers,
         premises=premises, notes=tuple(notes), premise_verdicts=premise_verdicts,
         guarantee=guarantee, stopped_by=stopped_by, **extra)
+
+
+def _measured_params(problem, reference, md, rho: float) -> MeasuredParams:
+    """The per-box data of noise and delay (:class:`~etverify.certify._box.MeasuredParams`):
+    the threshold's upper bounds up to ``4 rho`` and the jumps' share of the previous error
+    where there is a delay."""
+    noise = md.noise
+    out = MeasuredParams()
+    if noise is not None:
+        out = out._replace(noise=jnp.asarray(noise.bound, jnp.float64),
+                           noise_rate=jnp.float64(noise.rate))
+    if md.delay > 0:
+        out = out._replace(ceiling=threshold_ceiling(problem, float(problem.sigma), 4.0 * rho),
+                           carried_jumps=jnp.float64(_measured.carried_jumps(problem,
+                                                                             reference, md)))
+    return out
 
 
 def _jump_fires_note(problem, reference, L0_cap, xt_lo, xt_hi,

@@ -75,14 +75,14 @@ def register(subparsers):
         "states, refined by branch and bound (docs/certify.md). Default region: the built-in "
         "sweeps' x(0) in [-5, 5]^n, phases in [0, 2 pi], horizon 10 s; with --sweep, the "
         "sweep's own region. With --trigger petc --sigma-check S: a certified PETC period "
-        "(eqn:Vdot_neg kept between samples; --falsify-budget adds its bracket). The "
-        "certificate under an additive --disturbance alone (problem's disturbance_matrix E, "
-        "quadratic V) is of the disturbed loop (certified_loop \"disturbed\", R_w, V_bar_w; "
-        "conditional on the ISS decrease premise); with --noise/--delay it is of the "
-        "unperturbed loop and says "
-        "so, and for a model with no positive inter-event bound (noise that jumps by enough to "
-        "fire the trigger, no delay) it says that no bound exists, names the falsify command "
-        "that shows it and exits 1 (docs/perturbation.md).")
+        "(eqn:Vdot_neg kept between samples; --falsify-budget adds its bracket). Under "
+        "--disturbance (additive, the problem's disturbance_matrix E, quadratic V), --noise "
+        "(any signal within its bound, or its rate where it is continuous) and --delay (every "
+        "delay up to it) the certificate is of the perturbed loop (certified_loop "
+        "\"disturbed\" or \"perturbed\"; conditional on the perturbed premises, which are "
+        "assumed; docs/certify.md); for a model with no positive inter-event bound (noise that "
+        "jumps by enough to fire the trigger, no delay) it says that no bound exists, names "
+        "the falsify command that shows it and exits 1 (docs/perturbation.md).")
     add_problem_arguments(p)
     # None = not given: with --sweep the sweep's problem and reference are the defaults.
     p.set_defaults(problem=None, reference=None)
@@ -192,19 +192,18 @@ def run(args) -> int:
     if perturbation is not None and spec.rule != "static":
         raise InputError("perturbation", "only with --trigger static (the perturbed loop is "
                          "simulated for the static rule only)", spec.rule)
-    disturbance = perturbation_note = None
+    enclosed = perturbation_note = None
     if perturbation is not None:
         model = _perturbation_model(args, problem, reference, region, perturbation)
         if not model["positive_bound"]:
             return _no_bound(args, problem, reference, region, policy, model, perturbation)
-        disturbance = _additive_disturbance(problem, perturbation)
-    if disturbance is None and perturbation is not None:
-        why = _why_not_disturbed(problem, perturbation)
-        perturbation_note = (
-            "certifies only the unperturbed loop: the perturbation "
-            f"({' '.join(perturbation.flags())}) is not enclosed, the bound below is the "
-            f"nominal loop's (for this model a positive bound exists: {model['why']}; "
-            f"{why})")
+        enclosed, why = _enclosed_perturbation(problem, perturbation)
+        if enclosed is None:
+            perturbation_note = (
+                "certifies only the unperturbed loop: the perturbation "
+                f"({' '.join(perturbation.flags())}) is not enclosed, the bound below is the "
+                f"nominal loop's (for this model a positive bound exists: {model['why']}; "
+                f"{why})")
     if spec.rule == "petc":
         return _petc(args, spec, problem, reference, region, policy, table)
     witness = _bracket.witness_from_args(args, problem, reference, region, policy)
@@ -212,10 +211,9 @@ def run(args) -> int:
 
     out = certificate(problem, reference, region, trigger=spec, policy=policy,
                       budget_s=args.budget, rtol=args.rtol, progress=progress,
-                      max_rounds=args.max_rounds,
-                      **({} if disturbance is None else {"disturbance": disturbance}))
+                      max_rounds=args.max_rounds, **(enclosed or {}))
     progress_done()
-    if disturbance is not None:
+    if enclosed is not None:
         out["perturbation"] = perturbation.flags()
     T_search = out["T_search"]  # the search's bound, given or not (guarantee "none")
     status = 1 if out["guarantee"] == "none" else 0
@@ -237,29 +235,31 @@ def run(args) -> int:
     return status
 
 
-def _additive_disturbance(problem, perturbation):
-    """``w_max`` (the disturbance signal's bound) where certify encloses the perturbed loop:
-    an additive disturbance ``E w`` alone (no noise, no delay), quadratic Lyapunov data;
-    None otherwise (the nominal certificate, with the note of :func:`_why_not_disturbed`)."""
-    dist = perturbation.disturbance
-    noise = perturbation.noise
-    if (dist is None or not dist.active or perturbation.delay > 0
-            or (noise is not None and noise.active)
-            or problem.disturbed_plant is not None or problem.lyapunov.P is None):
-        return None
-    return np.asarray(dist.bound(), np.float64)
+def _enclosed_perturbation(problem, perturbation) -> tuple[dict | None, str]:
+    """``(certify's keyword arguments, "")`` for the perturbation certify encloses: an
+    additive disturbance ``E w`` (quadratic Lyapunov data), measurement noise (its bound;
+    its rate where it is continuous and known, else any signal within the bound), a delay
+    (every delay in ``[0, Delta]``), alone or together; ``(None, why not)`` otherwise (the
+    nominal certificate)."""
+    from etverify.certify import NoiseBound
 
-
-def _why_not_disturbed(problem, perturbation) -> str:
-    """Why :func:`_additive_disturbance` gave no enclosed disturbance."""
-    noise = perturbation.noise
-    if perturbation.delay > 0 or (noise is not None and noise.active):
-        return ("certify encloses an additive disturbance alone, not measurement noise or a "
-                "transmission delay")
-    if problem.disturbed_plant is not None:
-        return "certify encloses an additive disturbance E w only, not a disturbed_plant(x, u, w)"
-    return ("certify encloses an additive disturbance for quadratic Lyapunov data "
-            "V = xt^T P xt only (lyapunov.P)")
+    kw = {}
+    dist, noise = perturbation.disturbance, perturbation.noise
+    if dist is not None and dist.active:
+        if problem.disturbed_plant is not None:
+            return None, ("certify encloses an additive disturbance E w only, not a "
+                          "disturbed_plant(x, u, w)")
+        if problem.lyapunov.P is None:
+            return None, ("certify encloses an additive disturbance for quadratic Lyapunov "
+                          "data V = xt^T P xt only (lyapunov.P)")
+        kw["disturbance"] = np.asarray(dist.bound(), np.float64)
+    if noise is not None and noise.active:
+        rate = noise.rate_bound()
+        kw["noise"] = NoiseBound(np.asarray(noise.bound(), np.float64),
+                                 math.inf if not math.isfinite(rate) else rate)
+    if perturbation.delay > 0:
+        kw["delay"] = float(perturbation.delay)
+    return (kw or None), ""
 
 
 def _perturbation_model(args, problem, reference, region, perturbation) -> dict:
@@ -464,12 +464,21 @@ def _report(o: dict) -> str:
 
 
 def _disturbance_lines(o: dict) -> list[str]:
-    if o.get("certified_loop") != "disturbed":
+    if o.get("certified_loop") not in ("disturbed", "perturbed"):
         return []
-    d = o["disturbance"]
-    return [f"  certified loop: disturbed ({' '.join(o.get('perturbation', []))}), "
-            f"x' = f(x, u) + E w with |w| <= {d['w_max']}: c_E = {d['c_E']:.6g}, "
-            f"R_w = {d['R_w']:.6g}, V_bar_w = {d['V_bar_w']:.6g}"]
+    lines = [f"  certified loop: {o['certified_loop']} ({' '.join(o.get('perturbation', []))})"]
+    if "disturbance" in o:
+        d = o["disturbance"]
+        lines.append(f"    x' = f(x, u) + E w with |w| <= {d['w_max']}: c_E = {d['c_E']:.6g}, "
+                     f"R_w = {d['R_w']:.6g}, V_bar_w = {d['V_bar_w']:.6g}")
+    pb = o.get("perturbation_bounds")
+    if pb is not None and "noise_max" in pb:
+        rate = "any signal" if pb["noise_rate"] is None else f"rate <= {pb['noise_rate']:g}"
+        lines.append(f"    measured xt + n with |n| <= {pb['noise_max']} ({rate}): K = "
+                     f"{pb['K']:.6g}, R_n = {pb['R_n']:.6g}, V_bar = {pb['V_bar']:.6g}")
+    if pb is not None and pb["delay_max"] > 0:
+        lines.append(f"    update delayed by up to {pb['delay_max']:g} s")
+    return lines
 
 
 def _dynamic_lines(o: dict) -> list[str]:
