@@ -82,15 +82,19 @@ def test_zero_noise_and_delay_are_the_nominal_bound(integrator):
 
 
 def test_R_n_is_the_closed_form_rounded_outward():
-    """Quadratic data (the spring: ``alpha3 = a s^2``, ``beta = b s``): the perturbed decrease
-    ``a s^2 - b s (sigma a (s + nu) / b + K) >= 0`` from ``s* = (sigma a nu + b K) / ((1 -
-    sigma) a)`` on; ``R_n >= max(s*, r + nu)``, within a cell (ratio ~1.001) of it."""
+    """Quadratic data (the spring: ``alpha3 = a s^2``, ``beta = b s``), constant ``L_i``: the
+    perturbed decrease ``a s^2 - b s (sigma a (s + nu) / b + K) >= 0`` from ``s* = (sigma a nu
+    + b K) / ((1 - sigma) a)`` on; ``R_n >= max(s*, r + nu)``, within 1 % of it (cells of
+    ratio ~1.0001, times the margin's 1 / (1 - sigma) = 20)."""
     model = C.interval_model(SPRING, SPRING.reference("case1"))
     a, sigma = SPRING.lyapunov.a, float(SPRING.sigma)
     b = float(SPRING.lyapunov.beta(1.0))
     for n_max in (1e-4, 1e-3, 3e-3):
-        md = measured_data(SPRING, model, NoiseBound(np.array([n_max, n_max])), 0.0, 20.0,
-                           5.0)
+        noise = NoiseBound(np.array([n_max, n_max]))
+        md = measured_data(SPRING, model, noise, 0.0, 20.0, 5.0, policy="constant")
+        # the adaptive policy's smaller L_i near the origin: a radius no larger
+        adaptive = measured_data(SPRING, model, noise, 0.0, 20.0, 5.0)
+        assert float(SPRING.r) < adaptive.R_n <= md.R_n
         nu = math.hypot(n_max, n_max)
         L0 = np.asarray(SPRING.lipschitz(5.0 + nu), np.float64)
         K_exact = float(np.sum(L0[:2] * n_max))
@@ -193,3 +197,21 @@ def test_spring_measured_bound_below_the_falsifying_search(spring_measured, flag
     gap = found.get("min_inter_event") or found.get("value")
     print(f"bracket [T_certified, falsify witness] = [{T!r}, {gap!r}]")
     assert T <= gap, (T, gap)
+
+
+@pytest.mark.slow
+def test_cli_certify_delayed_bracket_searches_the_delayed_loop(capsys):
+    """``certify --delay 0.001 --falsify-budget``: the perturbed certificate (certified_loop
+    "perturbed", the delay in its bounds and text), and the bracket's witness searched and
+    replayed under the delay (its replay command names it), at or above the bound."""
+    rc = main(["certify", *QUICK_ARGS, "--delay", str(DELAY), "--rtol", "0.1",
+               "--budget", "300", "--falsify-budget", "20"])
+    out = capsys.readouterr().out.strip().splitlines()
+    data = json.loads(out[-1])
+    text = "\n".join(out[:-1])
+    assert rc == 0, text
+    assert data["certified_loop"] == "perturbed"
+    assert data["perturbation_bounds"]["delay_max"] == DELAY
+    assert "update delayed by up to 0.001 s" in text
+    assert data["bracket"][0] == data["T_certified"] > DELAY
+    assert data["sound_on_witness"] and "--delay" in data["witness"]["replay"]

@@ -107,9 +107,17 @@ def checked_delay(delay) -> float:
 
 
 def measured_data(problem, model, noise: NoiseBound | None, delay: float, V_bar: float,
-                  R0_max: float, c_E: float = 0.0, cells: int = 65536) -> MeasuredData:
+                  R0_max: float, c_E: float = 0.0, cells: int = 65536,
+                  policy: str = "adaptive") -> MeasuredData:
     """The :class:`MeasuredData` for ``noise`` and ``delay`` given the event set's ``V_bar``
-    (``c_E``: an additive disturbance's gain, ``gamma_w(s) <= c_E s``)."""
+    (``c_E``: an additive disturbance's gain, ``gamma_w(s) <= c_E s``).
+
+    ``K`` bounds ``L_i^T n_max`` for every ``L_i`` (``L_0``'s cap). With the adaptive policy
+    the decrease at a radius ``s`` uses a smaller one: wherever the trigger is active,
+    ``L_i^T |e_m| < threshold(s_m)``, so the last event's measured state lies within
+    ``threshold(s_m) / min_j L_floor,j`` of the measured state now, and ``L_i <=
+    L(||xt_m(t_i)||)`` is bounded by ``L`` over ``[r, s_m + threshold(s_m) / L_floor]``
+    (``L_floor`` the lower end of ``L`` over the event radii, on the plant's components)."""
     r = float(problem.r)
     if noise is None:
         L0 = np.asarray(model.lipschitz(Interval(r, max(r, R0_max))).upper, np.float64)
@@ -122,11 +130,19 @@ def measured_data(problem, model, noise: NoiseBound | None, delay: float, V_bar:
                          L0.tolist())
     K = _up(float(np.sum(L0[:n] * noise.bound)) * (1.0 + 1e-12))
     lyap = problem.lyapunov
-    rate_I = natural_inclusion(lambda s, thr: lyap.alpha3(s) - lyap.beta(s) * (thr + K)
+    rate_I = natural_inclusion(lambda s, thr, k: lyap.alpha3(s) - lyap.beta(s) * (thr + k)
                                - c_E * s)
     thr_I = natural_inclusion(problem.trigger_threshold)
-    margin = jax.jit(lambda a, b, thr: rate_I(Interval(a, b), Interval(thr, thr)).lower)
+    margin = jax.jit(lambda a, b, thr, k: rate_I(Interval(a, b), Interval(thr, thr),
+                                                 Interval(k, k)).lower)
     thr_up = jax.jit(lambda a, b: thr_I(Interval(a, b)).upper)
+    bound = jnp.asarray(noise.bound, jnp.float64)
+    # L_i^T n_max with L over [r, reach] (rounded up: the products and the sum, 1e-12)
+    K_at = jax.jit(jax.vmap(lambda reach: jnp.sum(
+        model.lipschitz(Interval(jnp.float64(r), reach)).upper[:n] * bound) * (1.0 + 1e-12)))
+    floor = float(np.min(np.asarray(model.lipschitz(Interval(r, 1e6)).lower,
+                                    np.float64)[:n])) * (1.0 - 1e-12)
+    adaptive = policy == "adaptive" and math.isfinite(floor) and floor > 0
 
     def excess(a, b):
         # the threshold's sup over [a - nu, b + nu]: the largest upper bound over the fine
@@ -140,8 +156,14 @@ def measured_data(problem, model, noise: NoiseBound | None, delay: float, V_bar:
         first = np.clip(np.searchsorted(fine, np.maximum(a - nu, lo_end), "right") - 1,
                         0, len(ups) - 1)
         last = np.clip(np.searchsorted(fine, b + nu, "left") - 1, 0, len(ups) - 1)
-        return np.asarray(margin(jnp.asarray(a), jnp.asarray(b),
-                                 jnp.asarray(_window_max(ups, first, last))))
+        thr = _window_max(ups, first, last)
+        k = np.full(len(a), K)
+        if adaptive:
+            reach = (b + nu + thr / floor) * (1.0 + 1e-12)
+            k_here = np.asarray(K_at(jnp.asarray(reach)))
+            k = np.where(np.isfinite(k_here), np.minimum(k_here, K), K)
+        return np.asarray(margin(jnp.asarray(a), jnp.asarray(b), jnp.asarray(thr),
+                                 jnp.asarray(k)))
 
     R_n, s_top, a2R = decrease_radius(
         problem, excess, r + nu, V_bar, cells, "noise",

@@ -343,7 +343,7 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
         V_bar, dist, c_E = max(V_bar, dd.alpha2_R_w), dd.d, dd.c_E
     if noise is not None or delay > 0:
         md = _measured.measured_data(problem, kernels.model, noise, delay, V_bar_nominal,
-                                     R0_max, c_E=c_E)
+                                     R0_max, c_E=c_E, policy=policy)
         V_bar, L0_cap = max(V_bar, md.alpha2_R_n), md.L0_cap
     rho = _sublevel_radius(problem, V_bar)
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
@@ -447,7 +447,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             f"R_w = {dd.R_w:.6g}, V_bar_w = {V_bar:.6g}")
     if noise is not None or delay > 0:
         md = _measured.measured_data(problem, kernels.model, noise, delay, V_bar_nominal,
-                                     R0_max, c_E=0.0 if dd is None else dd.c_E)
+                                     R0_max, c_E=0.0 if dd is None else dd.c_E,
+                                     policy=policy)
         V_bar, L0_cap = max(V_bar, md.alpha2_R_n), md.L0_cap
         if noise is not None:
             say(f"measurement noise |n| <= {noise.bound.tolist()}: K = {md.K:.6g}, "
@@ -585,11 +586,15 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     if dd is not None:
         covers, premises, notes, premise_verdicts, guarantee = _disturbance.disturbed_terms(
             dd, V_bar, covers, premises, notes, premise_verdicts, guarantee)
-        extra["disturbance"] = dd.to_dict(V_bar)
+        # Lemma lem:bounded with R_w in place of r: once ||xt|| <= R_w, V <= alpha2(R_w)
+        extra["disturbance"] = {**dd.to_dict(V_bar),
+                                "ultimate_bound": _sublevel_radius(problem, dd.alpha2_R_w)}
     if md is not None:
         covers, premises, notes, premise_verdicts, guarantee = _measured.measured_terms(
             md, V_bar, float(Ts[i]), covers, premises, notes, premise_verdicts, guarantee)
         extra["perturbation"] = md.to_dict(V_bar)
+        if md.noise is not None:  # as above, with R_n (the disturbance's gain included)
+            extra["perturbation"]["ultimate_bound"] = _sublevel_radius(problem, md.alpha2_R_n)
     return CertifyResult(
         T_certified=float(Ts[i]), T_centres=float(upper), box=box, boxes=int(len(Ts)),
         rounds=rounds, converged=converged, seconds=time.perf_counter() - t_start,

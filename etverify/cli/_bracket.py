@@ -5,7 +5,10 @@ of that region (a witness, from ``etverify falsify``). The true minimum lies in 
 ``--witness FILE`` reads the JSON of ``falsify --json`` (the last JSON line of the file);
 ``--falsify-budget SECONDS`` runs the search on the certified region itself. Either way the
 witness is replayed through the engine over the certified region's horizon, and its shortest
-gap there is what the bracket uses (the file's figure is only compared with it).
+gap there is what the bracket uses (the file's figure is only compared with it). For a
+certificate of the perturbed loop the search runs over the perturbation's signals too
+(``random:B`` bounds: 8 pieces of each signal, the delay in ``[0, D]``), and a witness file's
+signals (``signals.flags``) are replayed with it.
 """
 
 from __future__ import annotations
@@ -85,29 +88,55 @@ def witness_from_args(args, problem, reference, region, policy: str) -> dict | N
         return None
     w = read_witness(args.witness)
     x0, phase = _check_witness(w, problem, reference, region, policy, args.witness)
+    flags = (w.get("signals") or {}).get("flags") if isinstance(w.get("signals"), dict) else None
     return {"x0": x0, "phase": phase, "claimed": w.get("min_inter_event"),
-            "source": args.witness}
+            "source": args.witness, "flags": list(flags or [])}
+
+
+def _flag_perturbation(args, problem, horizon: float, flags: list[str]):
+    """The perturbation that a witness's ``--disturbance/--noise/--delay`` flags name."""
+    from etverify.sweep import perturbation_of
+
+    given = dict(f.split(" ", 1) for f in flags)
+    return perturbation_of(problem, given.get("--disturbance"), given.get("--noise"),
+                           given.get("--delay"), horizon=horizon, problem_spec=args.problem)
 
 
 def bracket_fields(args, problem, reference, region, policy: str, T_certified: float,
-                   witness: dict | None, progress=None) -> dict:
+                   witness: dict | None, progress=None, perturbed: bool = False) -> dict:
     """The JSON fields of the bracket (none when neither option is given); ``witness`` from
-    :func:`witness_from_args`."""
+    :func:`witness_from_args`; ``perturbed``: the certificate is of the perturbed loop
+    (``args``' perturbation flags), so the witness is searched and replayed under it."""
     from etverify.engine import simulate
 
     if witness is None and args.falsify_budget is None:
         return {}
     config = engine_config_for(region.horizon, policy)
-    claimed = None
+    claimed, flags = None, []
     if witness is not None:
         x0, phase = witness["x0"], witness["phase"]
         claimed, source = witness["claimed"], witness["source"]
+        flags = witness.get("flags", []) if perturbed else []
     else:
         from etverify.falsify import falsify
 
-        res = falsify(problem, reference, region, config, budget_s=args.falsify_budget,
+        search = config
+        if perturbed:
+            from etverify.sweep import DEFAULT_PIECES, search_space_of
+
+            space = search_space_of(problem, args.disturbance, args.noise, args.delay,
+                                    horizon=region.horizon, pieces=DEFAULT_PIECES,
+                                    problem_spec=args.problem)
+            search = config._replace(perturbation=space).validated()
+        res = falsify(problem, reference, region, search, budget_s=args.falsify_budget,
                       seed=0, progress=progress)
         x0, phase, source = res.x0, res.phase, f"falsify --budget {args.falsify_budget:g}"
+        if perturbed:
+            flags = list(res.details.get("signals", {}).get("flags", []))
+    if flags:
+        pert = _flag_perturbation(args, problem, region.horizon, flags)
+        config = config._replace(perturbation=pert).validated()
+        args.perturbation_flags = flags  # the replay command carries the witness's signals
     one = simulate(problem, reference, x0[None, :], np.array([phase]), config)
     gap = float(one.min_inter_event[0])
     k = int(one.min_inter_event_index[0])

@@ -223,7 +223,8 @@ def run(args) -> int:
         if observed < T_search:
             status = 1
     out.update(_bracket.bracket_fields(args, problem, reference, region, policy,
-                                       T_search, witness, progress))
+                                       T_search, witness, progress,
+                                       perturbed=enclosed is not None))
     if out.get("sound_on_witness") is False:
         status = 1
     if perturbation_note is not None:
@@ -470,12 +471,14 @@ def _disturbance_lines(o: dict) -> list[str]:
     if "disturbance" in o:
         d = o["disturbance"]
         lines.append(f"    x' = f(x, u) + E w with |w| <= {d['w_max']}: c_E = {d['c_E']:.6g}, "
-                     f"R_w = {d['R_w']:.6g}, V_bar_w = {d['V_bar_w']:.6g}")
+                     f"R_w = {d['R_w']:.6g}, V_bar_w = {d['V_bar_w']:.6g}; ultimate bound "
+                     f"||xt|| <= {d['ultimate_bound']:.6g} once ||xt|| <= R_w")
     pb = o.get("perturbation_bounds")
     if pb is not None and "noise_max" in pb:
         rate = "any signal" if pb["noise_rate"] is None else f"rate <= {pb['noise_rate']:g}"
         lines.append(f"    measured xt + n with |n| <= {pb['noise_max']} ({rate}): K = "
-                     f"{pb['K']:.6g}, R_n = {pb['R_n']:.6g}, V_bar = {pb['V_bar']:.6g}")
+                     f"{pb['K']:.6g}, R_n = {pb['R_n']:.6g}, V_bar = {pb['V_bar']:.6g}; "
+                     f"ultimate bound ||xt|| <= {pb['ultimate_bound']:.6g} once ||xt|| <= R_n")
     if pb is not None and pb["delay_max"] > 0:
         lines.append(f"    update delayed by up to {pb['delay_max']:g} s")
     return lines

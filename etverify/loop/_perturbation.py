@@ -345,8 +345,7 @@ def inter_event_bound_model(problem, perturbation: Perturbation | None, R_max: f
     a grid of 4097 radii). Then a jump right after an event fires the trigger again, and the
     gaps are as short as a jump can follow an event. A delay ``Delta > 0`` bounds every gap
     by ``Delta``; rate-bounded noise, a bounded disturbance, or jumps too small to fire the
-    trigger leave a positive bound (one that ``certify``, whose enclosures are of the
-    unperturbed loop, does not compute)."""
+    trigger leave a positive bound (``certify`` computes one: docs/certify.md)."""
     if perturbation is None or not perturbation.active:
         return {"positive_bound": True, "why": "the unperturbed loop (Theorems 1-3)"}
     if perturbation.delay > 0.0 and not perturbation.lane_delay:
