@@ -71,8 +71,9 @@ def _signal(signal, dim, t, seed):
 
 
 def simulate_perturbed(problem, reference: str, x0, phase, perturbation, horizon=1.0,
-                       seeds=(0, 0), max_events=4000):
-    """Event times of one trajectory (list of floats)."""
+                       seeds=(0, 0), max_events=4000, event_states: list | None = None):
+    """Event times of one trajectory (list of floats); ``event_states``, when given, gets the
+    true tracking error ``xt(t_i)`` at each event appended."""
     ref = problem.reference(reference)
     xd0, _, _ = ref.initial(jnp.float64(phase))
     r = float(problem.r)
@@ -142,6 +143,8 @@ def simulate_perturbed(problem, reference: str, x0, phase, perturbation, horizon
         else:
             state["u"] = u
         events.append(t)
+        if event_states is not None:
+            event_states.append(np.asarray(y[:2] - y[2:4], np.float64))
 
     t = 0.0
     y = np.array([x0[0], x0[1], float(xd0[0]), float(xd0[1])])

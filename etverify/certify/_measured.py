@@ -239,8 +239,8 @@ def measured_terms(md: MeasuredData, V_bar: float, T_certified: float, covers: s
             "while an update is in flight the control's error is not watched, and no decrease "
             "of V is derived for it)")
         verdicts.append(Verdict(UNKNOWN, "event set under the delay", {
-            "assumed": f"every event state has V(xt) <= {V_bar:.6g}; a sweep of the delayed "
-                       "loop observes it (max V at the events), nothing proves it"}))
+            "assumed": f"every event state has V(xt) <= {V_bar:.6g}: observed on simulations "
+                       "of the delayed loop (V at the events), not proved"}))
         if not T_certified > md.delay:
             guarantee = "none"
             extra_notes.append(
