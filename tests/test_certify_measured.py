@@ -203,7 +203,8 @@ def test_spring_measured_bound_below_the_falsifying_search(spring_measured, flag
 def test_cli_certify_delayed_bracket_searches_the_delayed_loop(capsys):
     """``certify --delay 0.001 --falsify-budget``: the perturbed certificate (certified_loop
     "perturbed", the delay in its bounds and text), and the bracket's witness searched and
-    replayed under the delay (its replay command names it), at or above the bound."""
+    replayed under the delay (its replay command names the witness's delay), at or above the
+    bound."""
     rc = main(["certify", *QUICK_ARGS, "--delay", str(DELAY), "--rtol", "0.1",
                "--budget", "300", "--falsify-budget", "20"])
     out = capsys.readouterr().out.strip().splitlines()
@@ -214,4 +215,7 @@ def test_cli_certify_delayed_bracket_searches_the_delayed_loop(capsys):
     assert data["perturbation_bounds"]["delay_max"] == DELAY
     assert "update delayed by up to 0.001 s" in text
     assert data["bracket"][0] == data["T_certified"] > DELAY
-    assert data["sound_on_witness"] and "--delay" in data["witness"]["replay"]
+    witness = data["witness"]
+    assert data["sound_on_witness"] and witness["perturbed"]
+    # the search's best delay may be 0 (no flag); any other is replayed with its delay
+    assert all(flag.split(" ", 1)[0] in witness["replay"] for flag in witness["signals"])

@@ -183,7 +183,7 @@ def _no_trigger_measured(model: _Model, problem, B: Interval, mode: Interval, T,
                          jump_size: float, dwell_time: float, threshold_low: Callable,
                          p: BoxParams, policy: str, switches=None):
     """:func:`_no_trigger` for the loop with measurement noise and/or a transmission delay
-    (docs/certify.md, "Under noise and delay"): ``B`` holds the true event states
+    (docs/certify.md, "Under measurement noise and a delay"): ``B`` holds the true event states
     ``xi(t_i)``, the trigger and the controller see ``xi_m = xi + [n; 0]``.
 
     - The sample sent is ``xi_m(t_i)`` in ``B_m = B + [-n_max, n_max]`` (on ``xt``): the

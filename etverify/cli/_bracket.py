@@ -148,7 +148,10 @@ def bracket_fields(args, problem, reference, region, policy: str, T_certified: f
         "witness": {"x0": x0.tolist(), "phase": float(phase), "event_index": k,
                     "t_event": float(one.event_times[0, k]), "source": source,
                     "replay": replay_command(args, reference.name, x0, phase,
-                                             region.horizon, policy)},
+                                             region.horizon, policy),
+                    # the perturbed loop's witness: searched (or read) and replayed under
+                    # the perturbation, its signals (none: the zero signals and delay 0)
+                    **({"perturbed": True, "signals": flags} if perturbed else {})},
         "bracket": [T_certified, gap],
         "bracket_ratio": gap / T_certified if T_certified > 0 else None,
         "sound_on_witness": bool(gap >= T_certified),
