@@ -270,7 +270,7 @@ class _StubResult:
 
     T_certified, guarantee, premise_verdicts, premises = 1.25e-3, "certified", (), ["p"]
     T_centres, boxes, rounds, converged, seconds = 2e-3, 10, 1, True, 0.5
-    stopped_by, disturbance = "converged", None
+    stopped_by, disturbance, perturbation = "converged", None, None
     box = {"xt_lo": [0.0, 0.0], "xt_hi": [1.0, 1.0], "reference_time_lo": 0.0,
            "reference_time_hi": 0.1}
     V_bar, R0_max, L0_cap, covers, notes = 17.0, 5.6, np.ones(5), "all", ()
