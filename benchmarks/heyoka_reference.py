@@ -38,6 +38,7 @@ import itertools
 import math
 import os
 import time
+from typing import NamedTuple
 
 import _common
 import numpy as np
@@ -308,11 +309,18 @@ def save_results(path, results):
 
 
 def load_results(path):
-    data = np.load(path)
-    ends = np.cumsum(data["counts"])
-    starts = ends - data["counts"]
-    return [(data["times"][a:b], [KINDS[k] for k in data["kinds"][a:b]])
-            for a, b in zip(starts, ends)]
+    with np.load(path) as data:  # each data[key] reads the array again: read each once
+        counts, times, kinds = data["counts"], data["times"], data["kinds"]
+    ends = np.cumsum(counts)
+    starts = ends - counts
+    return [(times[a:b].copy(), [KINDS[k] for k in kinds[a:b]]) for a, b in zip(starts, ends)]
+
+
+class _Events(NamedTuple):
+    """The engine's event counts and times, chunk results joined."""
+
+    n_events: np.ndarray
+    event_times: np.ndarray
 
 
 def compare_with_engine(args, x0s, phases, results):
@@ -322,8 +330,16 @@ def compare_with_engine(args, x0s, phases, results):
 
     etverify.configure()
     start = time.perf_counter()
-    engine = simulate(load_problem("spring"), "case1", x0s, phases,
-                      EngineConfig(horizon=args.horizon))
+    problem, config = load_problem("spring"), EngineConfig(horizon=args.horizon)
+    # in chunks of 1024, as a sweep runs it: one call over 16384 lanes of 10 s took more than
+    # this machine's 24 GB
+    parts = [simulate(problem, "case1", x0s[i:i + 1024], phases[i:i + 1024], config)
+             for i in range(0, len(x0s), 1024)]
+    width = max(p.event_times.shape[1] for p in parts)
+    engine = _Events(np.concatenate([p.n_events for p in parts]),
+                     np.concatenate([np.pad(p.event_times,
+                                            ((0, 0), (0, width - p.event_times.shape[1])),
+                                            constant_values=np.nan) for p in parts]))
     print(f"engine: {time.perf_counter() - start:.2f} s (compilation included)")
     compare(x0s, phases, results, engine, args.horizon)
 

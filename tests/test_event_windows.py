@@ -132,3 +132,46 @@ def test_a_graze_of_the_sphere_from_inside_while_the_trigger_holds_is_seen():
     assert _dense_max(c0, d0, c1, d1) > 0
     suspect, theta = _suspect(c0, d0, c1, d1)
     assert suspect and abs(theta - 1 / 3) < 1e-3
+
+
+# The step of the built-in Case I sweep's trajectory 3535 (experiments/case1.toml) in which
+# the trigger rises through 0 at ~0.499 of the step while ||xt|| - r falls through 0 at
+# ~0.838: a window of a third of the step, which both independent references (the scipy one
+# of tests/scipy_reference.py and heyoka, benchmarks/heyoka_reference.py) fire in, at
+# t = 5.597739036 s. The engine's components at the step's ends:
+STEP_3535 = (np.array([-9.47363615e-03, 2.81158272e-05, -1.0]),
+             np.array([18.90451216, -0.03218796, 0.0]),
+             np.array([9.42008862e-03, -5.71660905e-06, -1.0]),
+             np.array([18.5598578, -0.03547283, 0.0]))
+
+
+def test_the_second_probe_point_lies_where_both_components_clear_zero():
+    """The largest interpolated ``min(h1, h2)`` is at the step's middle, 1e-4 of h1's size past
+    h1's interpolated root (where the true h1 is still below 0: the probe there is a false
+    alarm); the second point is where both clear 0 by the largest share of their size, inside
+    the window and far from both roots."""
+    import jax
+
+    from etverify.engine._events import _hermite_suspect
+
+    suspect, theta, theta2 = jax.jit(
+        lambda *c: _hermite_suspect(*c, TAU, second=True))(*STEP_3535)
+    assert bool(suspect)
+    assert float(theta) == 0.5
+    assert 0.6 < float(theta2) < 0.75
+    values = _hermite_values(*STEP_3535, np.array([float(theta2)]))[0]
+    assert values[0] > 1e-3 and values[1] > 5e-6
+
+
+def test_a_window_the_first_probe_misses_is_found_by_the_second():
+    """Trajectory 3535 of the built-in Case I sweep: the event at t = 5.597739036 s that the
+    scipy reference and heyoka both fire (a false alarm at the first probe point, found at
+    the second), to 1e-7 s."""
+    from etverify.engine import EngineConfig, simulate
+    from etverify.problem import load_problem
+
+    ro = simulate(load_problem("spring"), "case1",
+                  np.array([[-0.8804942353145675, 3.637874907421514]]),
+                  np.array([1.3556555212939354]), EngineConfig(horizon=5.7))
+    times = ro.event_times[0, :ro.n_events[0]]
+    assert np.min(np.abs(times - 5.597739036)) < 1e-7, times[220:]

@@ -227,6 +227,7 @@ class _Lane(NamedTuple):
     y_full: jnp.ndarray  # PROBE: the full step to accept on a false alarm
     tau_full: jnp.ndarray
     tau_probe: jnp.ndarray
+    tau_probe2: jnp.ndarray  # PROBE: a second point to try after a false alarm (0: none)
     # statistics
     n_events: jnp.ndarray
     last_event: jnp.ndarray

@@ -111,7 +111,7 @@ def _cubic_roots(a, b, m0, c0):
     return jnp.stack(roots)
 
 
-def _hermite_suspect(c0, d0, c1, d1, tau, side=None):
+def _hermite_suspect(c0, d0, c1, d1, tau, side=None, second: bool = False):
     """Where the cubic Hermite interpolants of (h1, h2, s) over a step suggest ``c >= 0``.
 
     ``c0, c1``: component values at the step's ends; ``d0, d1``: their time derivatives.
@@ -133,6 +133,13 @@ def _hermite_suspect(c0, d0, c1, d1, tau, side=None):
     changes sign and back within the step (a grazing exit from or entry into the r-ball, a
     kink of the rule's rate that the end values of the kink component cannot show; the
     critical points of its cubic are candidates).
+
+    ``second``: also return ``theta2``, the candidate whose interpolated components clear 0 by
+    the largest margin relative to each component's size over the step (``|c0| + |c1| +
+    tau (|d0| + |d1|)``), where that one has ``c >= 0`` too, else ``theta``. ``theta`` is the
+    point of largest interpolated ``c``, which can lie where one component only just crosses
+    0 and the interpolant's error (~1e-3 of the component over a step) decides the sign; the
+    engine probes ``theta2`` after a false alarm at ``theta``.
     """
     a, b, m0 = _hermite_cubic(c0, d0, c1, d1, tau)
 
@@ -171,13 +178,26 @@ def _hermite_suspect(c0, d0, c1, d1, tau, side=None):
     def interp(th):
         return ((a * th + b) * th + m0) * th + c0
 
-    def best_of(thetas):
-        vals = jax.vmap(interp)(thetas)  # (n_candidates, 3)
+    def value(vals):
         cval = jnp.maximum(jnp.minimum(vals[:, 0], vals[:, 1]), vals[:, 2])
         if side is not None:
             cval = jnp.maximum(cval, jnp.where(side != 0, -side * vals[:, 1], -1.0))
+        return cval
+
+    def best_of(thetas):
+        cval = value(jax.vmap(interp)(thetas))  # (n_candidates,)
         best = jnp.argmax(cval)
         return cval[best] >= 0.0, thetas[best]
 
     (hit_first, theta_first), (hit_equal, theta_equal) = best_of(first), best_of(equal)
-    return hit_first | hit_equal, jnp.where(hit_first, theta_first, theta_equal)
+    suspect = hit_first | hit_equal
+    theta = jnp.where(hit_first, theta_first, theta_equal)
+    if not second:
+        return suspect, theta
+    thetas = jnp.concatenate([first, equal])
+    vals = jax.vmap(interp)(thetas)
+    size = jnp.abs(c0) + jnp.abs(c1) + tau * (jnp.abs(d0) + jnp.abs(d1))
+    rel = value(vals / jnp.where(size > 0, size, 1.0))
+    rel = jnp.where(value(vals) >= 0.0, rel, -jnp.inf)
+    theta2 = thetas[jnp.argmax(rel)]
+    return suspect, theta, jnp.where(suspect & (jnp.max(rel) >= 0.0), theta2, theta)

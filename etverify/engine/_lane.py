@@ -27,7 +27,7 @@ def _lane_init(model: _Model, problem: Problem, reference: Reference, config: En
         L=jnp.zeros((dim_xi,)), lo=zero, hi=zero, c_lo=zero, c_hi=zero, side=jnp.int32(0),
         width_ref=zero, stall=jnp.int32(0), k1=jnp.zeros_like(y0), comp0=jnp.zeros((3,)),
         dcomp0=jnp.zeros((3,)), tau_last=zero, c_last=zero, d_last=zero,
-        y_hi=y0, y_full=y0, tau_full=zero, tau_probe=zero,
+        y_hi=y0, y_full=y0, tau_full=zero, tau_probe=zero, tau_probe2=zero,
         n_events=jnp.int32(0), last_event=jnp.asarray(-jnp.inf), min_gap=jnp.asarray(jnp.inf),
         min_gap_index=jnp.int32(-1), entered=jnp.bool_(False), t_entry=jnp.asarray(jnp.nan),
         entered_r1=jnp.bool_(False), t_entry_r1=jnp.asarray(jnp.nan),
@@ -232,11 +232,12 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     hit = _computed_once(c_try >= 0.0)
 
     if config.interpolant_check:
-        suspect, theta = _hermite_suspect(comp0, dcomp0, comp1, dcomp1, tau,
-                                          None if signs is None else signs[1])
+        suspect, theta, theta2 = _hermite_suspect(comp0, dcomp0, comp1, dcomp1, tau,
+                                                  None if signs is None else signs[1],
+                                                  second=True)
         suspect = _computed_once(suspect)
     else:
-        suspect, theta = jnp.bool_(False), jnp.asarray(0.5)
+        suspect, theta, theta2 = jnp.bool_(False), jnp.asarray(0.5), jnp.asarray(0.5)
 
     in_step = status == STEP
     in_refine = status == REFINE
@@ -262,10 +263,12 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
     new_stall = jnp.where(halved, 0, lane.stall + 1)
     converged = _computed_once((start_refine | in_refine) & (new_hi - new_lo <= tol))
 
-    # Accepting a plain step: a STEP with no hit and no suspicion, or a PROBE false alarm.
+    # Accepting a plain step: a STEP with no hit and no suspicion, or a PROBE false alarm
+    # with no second point to try (a false alarm at the first retries at the second).
     probe_now = in_step & ~hit & suspect
     step_plain = in_step & ~hit & ~suspect
-    accept_plain = step_plain | (in_probe & ~hit)
+    retry = _computed_once(in_probe & ~hit & (lane.tau_probe2 > 0.0))
+    accept_plain = step_plain | (in_probe & ~hit & ~retry)
     y_plain = jnp.where(in_probe, lane.y_full, y_try)
     tau_plain = jnp.where(in_probe, lane.tau_full, tau)
 
@@ -281,7 +284,10 @@ def _lane_body(model: _Model, problem: Problem, config: EngineConfig, horizon, p
         c_last=jnp.where(in_step & hit, 0.0, c_try), d_last=jnp.where(in_step & hit, 1.0, d_try),
         y_full=jnp.where(probe_now, y_try, lane.y_full),
         tau_full=jnp.where(probe_now, tau, lane.tau_full),
-        tau_probe=jnp.where(probe_now, theta * tau, lane.tau_probe),
+        tau_probe=jnp.where(probe_now, theta * tau,
+                            jnp.where(retry, lane.tau_probe2, lane.tau_probe)),
+        tau_probe2=jnp.where(probe_now & (jnp.abs(theta2 - theta) > 1e-6), theta2 * tau,
+                             jnp.where(probe_now | retry, 0.0, lane.tau_probe2)),
         n_iter=lane.n_iter + 1,
         n_probes=lane.n_probes + probe_now.astype(jnp.int32),
     )
