@@ -94,9 +94,15 @@ def test_point_bound_under_a_disturbance_matches_the_worst_case_gap():
 # slow: two whole certificates (compiled twice); the point test above checks the kernel
 @pytest.mark.slow
 def test_integrator_certificate_under_a_disturbance_is_conditional_and_below_nominal():
-    """The whole certificate on the integrator: below the nominal one and the worst-case gap
-    over the event set's norms, conditional on the ISS decrease premise (named UNKNOWN,
-    ASSUMED), with R_w and V_bar_w reported."""
+    """The whole certificate on the integrator: below the nominal one and below the gap of a
+    realisable worst case, conditional on the ISS decrease premise (named UNKNOWN, ASSUMED),
+    with R_w and V_bar_w reported.
+
+    The worst case: ``w = -w_max sign(x)`` from an event at ``|x| = s`` fires at ``tau*(s) = c s
+    / ((L1 + c)(k s + w))``, where ``|xt| = s L1 / (L1 + c)``, which must be ``>= r`` for the
+    trigger to be active: the smallest such gap is ``tau*(r (L1 + c) / L1)`` (``tau*``
+    increases with ``s``). From ``s = r`` itself the state is inside the r-ball before the
+    condition holds."""
     problem = _quadratic_integrator()
     region = C.Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 2.0)
     w = 0.05
@@ -106,7 +112,7 @@ def test_integrator_certificate_under_a_disturbance_is_conditional_and_below_nom
                         check_premises=False)
     assert 0 < res.T_certified <= nominal.T_certified
     k, L1, c = 2.0, 3.0, 0.25
-    s_min = float(problem.r)  # the worst event state: the r-sphere
+    s_min = float(problem.r) * (L1 + c) / L1  # fires on the r-sphere
     assert res.T_certified <= c * s_min / ((L1 + c) * (k * s_min + w))
     d = res.disturbance
     assert d["R_w"] >= 2 * w / (1 - 0.5) and d["V_bar_w"] >= max(res.V_bar, d["R_w"] ** 2) - 1e-12

@@ -213,15 +213,7 @@ def _no_trigger_measured(model: _Model, problem, B: Interval, mode: Interval, T,
         U_w = iv.add(U, Interval(-C, C))
         U = Interval(jnp.minimum(U_w.lower, 0.0), jnp.maximum(U_w.upper, 0.0))
     dist = p.dist
-    span = Interval(jnp.zeros_like(T), T)
-
-    def step(Z):
-        F = model.zdot(Z, U, mode)
-        if dist is not None:
-            F = _widened(F, dist)
-        return iv.add(B, iv.mul(span, F))
-
-    Z, ok = picard_fixed_point(step, B)
+    Z, ok = _picard(model, B, U, mode, T, dist=dist)
     F = model.xi_dot(Z, U, mode)
     rate = (F if dist is None else _widened(F, dist)).magnitude()
     e_mag = iv.round_up(T * rate * (1.0 + 4 * iv.EPS))
