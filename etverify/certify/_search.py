@@ -323,28 +323,15 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     points are true event states)."""
     reference, region = _checked(problem, reference, region, policy)
     _check_sigma_check(problem, sigma_check)
-    if disturbance is not None and sigma_check is not None:
-        raise InputError("disturbance", "the static rule (a PETC period is not certified "
-                         "under a disturbance)", "sigma_check")
-    noise = _measured.checked_noise(problem, noise)
-    delay = _measured.checked_delay(delay)
-    if (noise is not None or delay > 0) and sigma_check is not None:
-        raise InputError("noise" if noise is not None else "delay", "the static rule (a PETC "
-                         "period is not certified under noise or a delay)", "sigma_check")
+    noise, delay = _checked_perturbation(problem, sigma_check, disturbance, noise, delay)
     xt = np.asarray(xt, np.float64).reshape(-1, problem.n)
     theta = np.asarray(theta, np.float64).reshape(-1)
     if len(theta) != len(xt):
         raise InputError("theta", f"one reference time per state ({len(xt)})", len(theta))
     kernels, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
-    dist = md = None
-    V_bar_nominal, c_E = V_bar, 0.0
-    if disturbance is not None:
-        dd = _disturbance.disturbance_data(problem, disturbance, V_bar)
-        V_bar, dist, c_E = max(V_bar, dd.alpha2_R_w), dd.d, dd.c_E
-    if noise is not None or delay > 0:
-        md = _measured.measured_data(problem, kernels.model, noise, delay, V_bar_nominal,
-                                     R0_max, c_E=c_E, policy=policy)
-        V_bar, L0_cap = max(V_bar, md.alpha2_R_n), md.L0_cap
+    dd, md, V_bar, L0_cap = _perturbed_event_set(problem, kernels, V_bar, R0_max, L0_cap,
+                                                 policy, disturbance, noise, delay)
+    dist = None if dd is None else dd.d
     rho = _sublevel_radius(problem, V_bar)
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
@@ -354,6 +341,37 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
     return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
+
+
+def _checked_perturbation(problem, sigma_check, disturbance, noise, delay):
+    """``(noise, delay)`` validated (:func:`etverify.certify._measured.checked_noise`,
+    ``checked_delay``); :class:`InputError` for a perturbation with a PETC check."""
+    if disturbance is not None and sigma_check is not None:
+        raise InputError("disturbance", "the static rule (a PETC period is not certified "
+                         "under a disturbance)", "sigma_check")
+    noise = _measured.checked_noise(problem, noise)
+    delay = _measured.checked_delay(delay)
+    if (noise is not None or delay > 0) and sigma_check is not None:
+        raise InputError("noise" if noise is not None else "delay", "the static rule (a PETC "
+                         "period is not certified under noise or a delay)", "sigma_check")
+    return noise, delay
+
+
+def _perturbed_event_set(problem, kernels, V_bar: float, R0_max: float, L0_cap, policy: str,
+                         disturbance, noise, delay):
+    """``(dd, md, V_bar, L0_cap)``: the disturbance's and the noise/delay's data (None where
+    absent) and the event set's ``V_bar`` and ``L_0``'s cap under them, from the nominal
+    ``V_bar`` (:func:`event_set_data`)."""
+    dd = md = None
+    V_bar_nominal = V_bar
+    if disturbance is not None:
+        dd = _disturbance.disturbance_data(problem, disturbance, V_bar)
+        V_bar = max(V_bar, dd.alpha2_R_w)
+    if noise is not None or delay > 0:
+        md = _measured.measured_data(problem, kernels.model, noise, delay, V_bar_nominal,
+                                     R0_max, c_E=0.0 if dd is None else dd.c_E, policy=policy)
+        V_bar, L0_cap = max(V_bar, md.alpha2_R_n), md.L0_cap
+    return dd, md, V_bar, L0_cap
 
 
 def _check_sigma_check(problem, sigma_check: float | None) -> None:
@@ -426,33 +444,20 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     """
     reference, region = _checked(problem, reference, region, policy)
     _check_sigma_check(problem, sigma_check)
-    if disturbance is not None and sigma_check is not None:
-        raise InputError("disturbance", "the static rule (a PETC period is not certified "
-                         "under a disturbance)", "sigma_check")
-    noise = _measured.checked_noise(problem, noise)
-    delay = _measured.checked_delay(delay)
-    if (noise is not None or delay > 0) and sigma_check is not None:
-        raise InputError("noise" if noise is not None else "delay", "the static rule (a PETC "
-                         "period is not certified under noise or a delay)", "sigma_check")
+    noise, delay = _checked_perturbation(problem, sigma_check, disturbance, noise, delay)
     t_start = time.perf_counter()
     say = progress or (lambda _msg: None)
     n = problem.n
     kernels, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
-    dd = md = None
     V_bar_nominal = V_bar
-    if disturbance is not None:
-        dd = _disturbance.disturbance_data(problem, disturbance, V_bar)
-        V_bar = max(V_bar, dd.alpha2_R_w)
+    dd, md, V_bar, L0_cap = _perturbed_event_set(problem, kernels, V_bar, R0_max, L0_cap,
+                                                 policy, disturbance, noise, delay)
+    if dd is not None:
         say(f"additive disturbance |w| <= {dd.w_max.tolist()}: c_E = {dd.c_E:.6g}, "
-            f"R_w = {dd.R_w:.6g}, V_bar_w = {V_bar:.6g}")
-    if noise is not None or delay > 0:
-        md = _measured.measured_data(problem, kernels.model, noise, delay, V_bar_nominal,
-                                     R0_max, c_E=0.0 if dd is None else dd.c_E,
-                                     policy=policy)
-        V_bar, L0_cap = max(V_bar, md.alpha2_R_n), md.L0_cap
-        if noise is not None:
-            say(f"measurement noise |n| <= {noise.bound.tolist()}: K = {md.K:.6g}, "
-                f"R_n = {md.R_n:.6g}, V_bar = {V_bar:.6g}")
+            f"R_w = {dd.R_w:.6g}, V_bar_w = {max(V_bar_nominal, dd.alpha2_R_w):.6g}")
+    if noise is not None:
+        say(f"measurement noise |n| <= {noise.bound.tolist()}: K = {md.K:.6g}, "
+            f"R_n = {md.R_n:.6g}, V_bar = {V_bar:.6g}")
     if V_bar > V_bar_nominal:  # a larger sublevel set: the alphas and beta over it
         radius = max(R0_max, _sublevel_radius(problem, V_bar))
         check_lyapunov_sandwich(problem, radius)

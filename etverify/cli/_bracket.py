@@ -88,7 +88,8 @@ def witness_from_args(args, problem, reference, region, policy: str) -> dict | N
         return None
     w = read_witness(args.witness)
     x0, phase = _check_witness(w, problem, reference, region, policy, args.witness)
-    flags = (w.get("signals") or {}).get("flags") if isinstance(w.get("signals"), dict) else None
+    signals = w.get("signals")
+    flags = signals.get("flags") if isinstance(signals, dict) else None
     return {"x0": x0, "phase": phase, "claimed": w.get("min_inter_event"),
             "source": args.witness, "flags": list(flags or [])}
 

@@ -184,20 +184,23 @@ def _hermite_suspect(c0, d0, c1, d1, tau, side=None, second: bool = False):
             cval = jnp.maximum(cval, jnp.where(side != 0, -side * vals[:, 1], -1.0))
         return cval
 
-    def best_of(thetas):
-        cval = value(jax.vmap(interp)(thetas))  # (n_candidates,)
+    def best_of(thetas, cval):
         best = jnp.argmax(cval)
         return cval[best] >= 0.0, thetas[best]
 
-    (hit_first, theta_first), (hit_equal, theta_equal) = best_of(first), best_of(equal)
+    # the interpolants at every candidate, once: the second point reads the same values
+    vals_first, vals_equal = jax.vmap(interp)(first), jax.vmap(interp)(equal)  # (k, 3)
+    cval_first, cval_equal = value(vals_first), value(vals_equal)
+    (hit_first, theta_first) = best_of(first, cval_first)
+    (hit_equal, theta_equal) = best_of(equal, cval_equal)
     suspect = hit_first | hit_equal
     theta = jnp.where(hit_first, theta_first, theta_equal)
     if not second:
         return suspect, theta
     thetas = jnp.concatenate([first, equal])
-    vals = jax.vmap(interp)(thetas)
+    vals = jnp.concatenate([vals_first, vals_equal])
     size = jnp.abs(c0) + jnp.abs(c1) + tau * (jnp.abs(d0) + jnp.abs(d1))
     rel = value(vals / jnp.where(size > 0, size, 1.0))
-    rel = jnp.where(value(vals) >= 0.0, rel, -jnp.inf)
+    rel = jnp.where(jnp.concatenate([cval_first, cval_equal]) >= 0.0, rel, -jnp.inf)
     theta2 = thetas[jnp.argmax(rel)]
     return suspect, theta, jnp.where(suspect & (jnp.max(rel) >= 0.0), theta2, theta)
