@@ -15,8 +15,11 @@
  *   PROBE   integrate to the suspected point: c >= 0 there starts REFINE on [0, probe], else
  *           the stored full step is accepted.
  *   RESTART a zero step after a located point: the step-start values with the new control.
+ * With step_end_only the loop is the plain one instead: full steps, no probe, and a step
+ * whose end has c >= 0 is an event at that end (no REFINE): a speed floor that misses
+ * windows inside a step and places events up to h late.
  * The event function is c = max(min(h1, h2), s) with h1 = L_i^T |xi(t_i) - xi| - sigma
- * alpha3(||xt||) / beta(||xt||) (eqn:trig_con; +FAR before t_0), h2 = ||xt|| - r (the r-ball)
+ * alpha3(m) / beta(m), m = max(||xt||, r/2) (eqn:trig_con; +FAR before t_0), h2 = ||xt|| - r (the r-ball)
  * and s Case II's switching function (-1 in Case I). At a located point the input switches
  * (s >= 0), then an event fires if min(h1, h2) >= 0, with L_i = min(L_{i-1}, L(||xt(t_i)||))
  * (Remark rem:Li; L_0 = L(||xt(t_0)||)) or L_i = L_0, and u = gamma(xi(t_i)) (eqn:u); u = 0
@@ -43,6 +46,7 @@ typedef struct {
     double step, event_tol, horizon, divergence_bound;
     double case2, adaptive, interpolant_check, max_events;
     double r1, p00, p01, p10, p11;  /* the ultimate bound r1 and V's matrix P */
+    double step_end_only;  /* 1: the plain loop (no probe, an event at the end of its step) */
 } Params;
 
 /* Per-trajectory statistics, as the engine's Rollout has them (etverify/engine/_config.py). */
@@ -97,8 +101,8 @@ static void components(const Params *p, const double *y, double mode, int starte
     double xi[5], dxi[5];
     xi_of(p, y, mode, xi);
     double s = norm_xt(xi);
-    double r = p->r;
-    double m = s > r ? s : r;
+    double r = p->r, floor = 0.5 * p->r;  /* the threshold's floor (StaticTrigger.value) */
+    double m = s > floor ? s : floor;
     double num = p->sigma * (p->a * (m * m));
     double beta = (2.0 * p->pb_norm) * m;
     double thr = num / beta;
@@ -120,7 +124,7 @@ static void components(const Params *p, const double *y, double mode, int starte
     dxi[4] = p->case2 != 0.0 ? 0.0 : f[4];
     double dq = (dxi[0] * xi[0] + xi[0] * dxi[0]) + (dxi[1] * xi[1] + xi[1] * dxi[1]);
     double ds = dq * (0.5 / s);
-    double dm = ds * (s > r ? 1.0 : (s == r ? 0.5 : 0.0));  /* max's balanced rule */
+    double dm = ds * (s > floor ? 1.0 : (s == floor ? 0.5 : 0.0));  /* max's balanced rule */
     double dnum = p->sigma * (p->a * (dm * (2.0 * m)));
     double dbeta = (2.0 * p->pb_norm) * dm;
     double dthr = dnum / beta + (-dbeta * num) * (1.0 / (beta * beta));
@@ -405,6 +409,8 @@ static void run_lane(const Params *p, const double *y0, double mode0, double *ev
         width_ref = halved ? width : width_ref;
         stall = halved ? 0 : stall + 1;
         int converged = (start_refine || in_refine) && (new_hi - new_lo <= tol);
+        /* the plain step-end loop: a hit is an event at the step's end, not located */
+        if (p->step_end_only != 0.0 && start_refine) converged = 1;
         lo = new_lo, hi = new_hi, c_lo = new_c_lo, c_hi = new_c_hi, side = new_side;
 
         int probe_now = in_step && !hit && suspect;

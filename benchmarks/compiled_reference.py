@@ -32,7 +32,8 @@ SOURCE = Path(__file__).with_name("compiled_reference.c")
 # The C struct Params, field by field (all doubles).
 PARAM_NAMES = ("sigma", "r", "k1", "k2", "d1", "lam_min", "lam_max", "a", "pb_norm", "step",
                "event_tol", "horizon", "divergence_bound", "case2", "adaptive",
-               "interpolant_check", "max_events", "r1", "p00", "p01", "p10", "p11")
+               "interpolant_check", "max_events", "r1", "p00", "p01", "p10", "p11",
+               "step_end_only")
 # The per-trajectory statistics the C loop returns, in its order (named as in Rollout).
 STAT_NAMES = ("t_first_entry", "t_first_entry_r1", "events_before_entry",
               "decrease_margin_max", "t_decrease_margin_max")
@@ -73,10 +74,11 @@ def build():
     return lib
 
 
-def spring_params(problem, reference: str, config) -> np.ndarray:
+def spring_params(problem, reference: str, config, step_end_only: bool = False) -> np.ndarray:
     """The C loop's parameters for a spring problem (etverify/problem/spring.py) and an
     :class:`EngineConfig`. The Lyapunov constants are taken as quadratic_lyapunov computes
-    them (eigenvalues of P and H, ``||P B||``)."""
+    them (eigenvalues of P and H, ``||P B||``). ``step_end_only``: the plain step-end loop
+    (no probe, no location: an event at the end of the step whose end has the trigger)."""
     from etverify.problem.spring import B
 
     if reference not in ("case1", "case2"):
@@ -92,9 +94,10 @@ def spring_params(problem, reference: str, config) -> np.ndarray:
                   divergence_bound=config.divergence_bound,
                   case2=float(reference == "case2"),
                   adaptive=float(config.L_policy == "adaptive"),
-                  interpolant_check=float(config.interpolant_check),
+                  interpolant_check=float(config.interpolant_check and not step_end_only),
                   max_events=float(config.max_events), r1=problem.r1,
-                  p00=lyap.P[0, 0], p01=lyap.P[0, 1], p10=lyap.P[1, 0], p11=lyap.P[1, 1])
+                  p00=lyap.P[0, 0], p01=lyap.P[0, 1], p10=lyap.P[1, 0], p11=lyap.P[1, 1],
+                  step_end_only=float(step_end_only))
     return np.array([float(values[k]) for k in PARAM_NAMES], dtype=np.float64)
 
 

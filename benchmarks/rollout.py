@@ -1,7 +1,8 @@
 """Rollout speed: compile time, wall time, trajectory-steps/s and peak RSS per batch size,
 with the scipy per-trajectory loop on a few of the same trajectories at the same check spacing,
 and with the compiled reference (benchmarks/compiled_reference.c: the engine's algorithm as a
-plain C loop, OpenMP over the cores) on the largest batch.
+plain C loop, OpenMP over the cores) and the plain step-end loop (the same C file: RK4 steps,
+the trigger read at step ends only) on the largest batch.
 
     python benchmarks/rollout.py [--batches 1 1024 16384] [--reference case1] [--scipy 3]
                                  [--no-compiled] [--threads N] [--diffrax 2]
@@ -192,6 +193,19 @@ def compiled_ratio(problem, args, config, x0s, phases, res, engine_wall, engine_
           f"{tuple(round(v, 2) for v in load_before)}, after "
           f"{tuple(round(v, 2) for v in load_after)}")
     print(f"ratio engine / compiled reference (batch {len(x0s)}): {engine_wall / wall:.2f}x "
+          f"(CPU seconds: {engine_cpu / cpu:.2f}x)", flush=True)
+    # The plain step-end loop: RK4 steps of h, the trigger read at step ends only, an event
+    # at the end of the step that has it (no probe, no location): the floor of the method.
+    plain = cref.spring_params(problem, args.reference, config, step_end_only=True)
+    start, cpu_start = time.perf_counter(), time.process_time()
+    out = cref.run(plain, y0s, modes, threads=args.threads, fill_nan=False)
+    wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
+    same = int(np.sum(out["n_events"] == res.n_events))
+    print(f"plain step-end loop (C, RK4 h = {config.step}, step-end checks only), batch "
+          f"{len(x0s)}: {wall:.2f} s (CPU {cpu:.2f} s); event counts equal to the engine's on "
+          f"{same} of {len(x0s)} (it misses windows inside a step)")
+    print(f"ratio engine / plain step-end loop (batch {len(x0s)}): {engine_wall / wall:.2f}x "
           f"(CPU seconds: {engine_cpu / cpu:.2f}x)", flush=True)
 
 

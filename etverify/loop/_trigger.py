@@ -49,9 +49,12 @@ class StaticTrigger:
     """eqn:trig_con: an event when ``L_i^T |e| >= sigma alpha3(||xt||) / beta(||xt||)`` (and
     ``||xt|| >= r``).
 
-    ``h1 = L^T |e| - sigma alpha3(max(s, r)) / beta(max(s, r))``: the threshold is only used
-    where ``s >= r``, and evaluating it at ``max(s, r)`` keeps ``alpha3 / beta`` finite at
-    ``xt = 0``. No internal state; watched continuously.
+    ``h1 = L^T |e| - sigma alpha3(max(s, r/2)) / beta(max(s, r/2))``: the threshold is only
+    used where ``s >= r``; the floor keeps ``alpha3 / beta`` finite at ``xt = 0``, and it lies
+    below ``r`` so that ``h1`` is smooth across the r-sphere. A kink at ``s = r`` itself (a
+    floor of ``r``) would be inside every step that enters the ball, where the step's cubic
+    interpolant of ``h1`` then errs by ``~tau^2 |d threshold/dt|``: enough to hide a trigger
+    window that opens a microsecond before an entry. No internal state; watched continuously.
     """
 
     state_dim = 0
@@ -60,6 +63,7 @@ class StaticTrigger:
     def __init__(self, problem):
         self.problem = problem
         self.r = float(problem.r)
+        self.threshold_floor = 0.5 * self.r
 
     @property
     def sampled(self) -> bool:
@@ -81,7 +85,7 @@ class StaticTrigger:
 
     def value(self, s, e, L, eta):
         # The threshold first, then the sum: the engine's order of operations.
-        threshold = self.threshold(jnp.maximum(s, self.r))
+        threshold = self.threshold(jnp.maximum(s, self.threshold_floor))
         return self.lhs(e, L) - threshold
 
     def at_event(self, eta):
