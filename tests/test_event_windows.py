@@ -175,3 +175,62 @@ def test_a_window_the_first_probe_misses_is_found_by_the_second():
                   np.array([1.3556555212939354]), EngineConfig(horizon=5.7))
     times = ro.event_times[0, :ro.n_events[0]]
     assert np.min(np.abs(times - 5.597739036)) < 1e-7, times[220:]
+
+
+def test_the_trigger_has_no_kink_at_the_sphere():
+    """``h1`` is smooth across ``||xt|| = r`` (the threshold's floor lies below ``r``): its
+    rate along ``s`` just inside the sphere equals the rate just outside."""
+    import jax
+    import jax.numpy as jnp
+
+    from etverify.loop import ClosedLoop
+    from etverify.problem import load_problem
+
+    problem = load_problem("spring")
+    trigger = ClosedLoop(problem, problem.references["case1"]).trigger
+    e, L = jnp.zeros(5), jnp.ones(5)
+    rate = jax.grad(lambda s: trigger.value(s, e, L, jnp.zeros((0,))))
+    inside, outside = float(rate(problem.r * (1 - 1e-9))), float(rate(problem.r * (1 + 1e-9)))
+    assert outside < 0 and inside == pytest.approx(outside, rel=1e-6)
+
+
+def test_a_window_that_opens_a_microsecond_before_an_entry_is_fired():
+    """Trajectory 4176 of the built-in Case I sweep: a trigger window of ~0.6 us that opens
+    just before an entry into the r-ball, at t = 5.0009654 s (heyoka fires there). Its
+    existence is checked here from scipy's dense solution after the event before it (min of
+    the trigger and ``||xt|| - r`` above 1e-9 there), and the engine must fire in it."""
+    import math
+
+    from scipy.integrate import solve_ivp
+
+    from etverify.engine import EngineConfig, simulate
+    from etverify.problem import load_problem
+    from tests import scipy_reference as sr
+
+    x0, phase = np.array([0.668849302950667, -3.5054630213608453]), 1.6014759425526093
+    before = sr.simulate_reference("case1", x0, phase, 5.1)
+    k = int(np.searchsorted(before["event_times"], 5.0))
+    at = sr.simulate_reference("case1", x0, phase, 5.1, max_events=k)
+    t_i, xt = at["event_times"][-1], np.asarray(at["xt_final"])
+    xd = np.array([math.pi / 3 + math.sin(t_i + phase), math.cos(t_i + phase)])
+    xi = np.concatenate([xt, xd, [-math.sin(t_i + phase)]])
+    u, W = sr.gamma(xi), sr.W_FACTOR * np.asarray(at["L_final"])
+
+    def rhs(t, y):
+        v = -math.sin(t + phase)
+        return [y[1], -(y[1] + y[3]) - (y[0] + y[2]) ** 3 + u - v, y[3], v]
+
+    sol = solve_ivp(rhs, (t_i, 5.002), np.concatenate([xt, xd]), method="DOP853", rtol=1e-13,
+                    atol=1e-15, dense_output=True, max_step=1e-4)
+    ts = np.linspace(5.0009, 5.001, 2001)
+    Y = sol.sol(ts)
+    e = np.abs(xi[:, None] - np.vstack([Y, -np.sin(ts + phase)]))
+    norm = np.hypot(Y[0], Y[1])
+    window = np.minimum(W @ e - norm, norm - sr.R_TRIG)
+    assert window.max() > 1e-9  # the window is there
+    t_window = ts[np.argmax(window)]
+
+    ro = simulate(load_problem("spring"), "case1", x0[None], np.array([phase]),
+                  EngineConfig(horizon=5.7))
+    times = ro.event_times[0, :ro.n_events[0]]
+    assert np.min(np.abs(times - t_window)) < 2e-6, times[150:170]
