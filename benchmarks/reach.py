@@ -1,15 +1,20 @@
 """The reach set's acceptance figures on the built-in regions (Case I, Case II, the flexible
-joint): the certified ultimate bound and settling time against simulated trajectories.
+joint): the certified ultimate bound, settling time and tube against simulated trajectories.
 
     PYTHONPATH=. python benchmarks/reach.py [--problems spring/case1,spring/case2,...]
-        [--n 16384] [--budget 3000] [--theta-hi T] [--dtheta S] [--cell W]
+        [--n 16384] [--budget 3000] [--theta-hi T] [--dtheta S] [--cell W] [--chunk 1024]
 
-For each: the ultimate bound over exits at reference times ``[0, 2 pi + horizon]`` (or
-``--theta-hi``), the tube and ``T_entry`` of the region ``[-5, 5]^n x [0, 2 pi]`` (10 s), and
-``--n`` engine trajectories from the region: every ``||xt||`` after the first entry at or
-below the bound, every entry at or before ``T_entry``, the ratios bound / observed and
-``T_entry`` / latest entry, every step point inside its window's tube (the engine's traces of
-the first 256 trajectories). Prints one line per figure and a JSON line at the end.
+For each: the region of its experiment file (experiments/case1.toml, case2.toml,
+flexible_joint.toml: the box of x(0) and the phases, 10 s), the ultimate bound over exits at
+reference times ``[0, 2 pi + horizon]`` (or ``--theta-hi``; the paper's ``r1`` is the bound
+reported where the excursion enclosure does not close, as ``etverify reach`` reports it),
+the tube and ``T_entry``, and ``--n`` engine trajectories from the region (uniform, the box's
+corners first), simulated with dense traces in chunks: every step point's ``||xt||`` inside
+its window's tube, every event in a window whose event box is not empty and its ``||xt||``
+within that box, every ``||xt||`` after the first entry at or below the bound, every entry at
+or before ``T_entry``; the ratios bound / observed and ``T_entry`` / latest entry, and the
+tube over the simulated largest ``||xt||`` per window for ``t <= 3 s``. Prints one line per
+figure and a JSON line at the end.
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ import numpy as np
 
 from etverify._config import configure
 
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
 
 def main() -> None:
     ap = argparse.ArgumentParser()
@@ -34,59 +41,105 @@ def main() -> None:
     ap.add_argument("--dtheta", type=float, default=0.05)
     ap.add_argument("--cell", type=float, default=None)
     ap.add_argument("--step", type=float, default=5e-4)
+    ap.add_argument("--chunk", type=int, default=1024, help="trajectories per traced batch")
     args = ap.parse_args()
     configure(compile_cache=True)
     from etverify.certify import Region
-    from etverify.engine import EngineConfig, simulate
     from etverify.problem import load_problem
-    from etverify.reach import check_reach, reach_tube, ultimate_bound
+    from etverify.reach import reach_tube, ultimate_bound
+    from etverify.reach._check import simulate_region
+    from etverify.reach._result import lyapunov_ultimate_bound
+    from etverify.sweep import load_config
 
+    files = {"spring/case1": "case1.toml", "spring/case2": "case2.toml",
+             "flexible_joint": "flexible_joint.toml", "flexible_joint/sine": "flexible_joint.toml"}
     results = []
     for item in args.problems.split(","):
         name, _, ref_name = item.partition("/")
         problem = load_problem(name)
         reference = problem.reference(ref_name or next(iter(problem.references)))
         n = problem.n
-        region = Region(np.full(n, -5.0), np.full(n, 5.0), 0.0, 2 * math.pi, 10.0)
+        if item in files:
+            cfg = load_config(ROOT / "experiments" / files[item])
+            region = Region(np.array(cfg.x0_lo, float), np.array(cfg.x0_hi, float),
+                            float(cfg.phase_lo), float(cfg.phase_hi), 10.0)
+        else:
+            region = Region(np.full(n, -5.0), np.full(n, 5.0), 0.0, 2 * math.pi, 10.0)
         t0 = time.perf_counter()
-        theta_hi = args.theta_hi if args.theta_hi is not None else 2 * math.pi + 10.0
+        theta_hi = (args.theta_hi if args.theta_hi is not None
+                    else region.phase_hi + region.horizon)
         opts = {"dtheta": args.dtheta, "h": args.step}
         if args.cell is not None:
             opts["cell"] = args.cell
-        ub = ultimate_bound(problem, reference, theta_lo=0.0, theta_hi=theta_hi,
+        ub = ultimate_bound(problem, reference, theta_lo=region.phase_lo, theta_hi=theta_hi,
                             budget_s=args.budget, progress=print, **opts)
         t_ub = time.perf_counter() - t0
+        r1 = lyapunov_ultimate_bound(problem)
+        covers_all = theta_hi >= region.phase_hi + region.horizon
+        bound = ub.bound if (ub.proven and ub.bound <= r1 and covers_all) else r1
         t0 = time.perf_counter()
         tube = reach_tube(problem, reference, region, horizon=10.0, budget_s=args.budget)
         t_tube = time.perf_counter() - t0
-        rng = np.random.default_rng(0)
-        x0 = rng.uniform(region.x0_lo, region.x0_hi, (args.n, n))
-        ph = rng.uniform(region.phase_lo, region.phase_hi, args.n)
-        ro = simulate(problem, reference, x0, ph, EngineConfig(horizon=10.0))
-        entry = np.asarray(ro.t_first_entry)
-        after = np.asarray(ro.xt_max_after_entry)
-        ok = np.isfinite(entry)
-        # only exits up to theta_hi are covered: with the default every one is
-        covered = ok & (ph + 10.0 <= theta_hi + 1e-12)
-        observed = float(np.nanmax(after[covered])) if covered.any() else math.nan
-        latest = float(np.nanmax(entry[ok])) if ok.any() else math.nan
-        from etverify.reach import ReachResult
-
-        res = ReachResult(region, "adaptive", tube, ub, (), "conditional", math.nan, 0.0)
-        check, _ = check_reach(res, problem, reference, min(256, args.n))
+        counts = dict(trace_points=0, outside_tube=0, events=0, events_in_empty_window=0,
+                      event_norm_outside=0, above_bound=0, late_entries=0, never_entered=0)
+        observed, latest = 0.0, 0.0
+        sim_max = np.zeros(len(tube.t_lo))
+        edges = np.append(tube.t_lo, tube.t_hi[-1])
+        ev_hi = np.sqrt(np.sum(np.maximum(np.abs(tube.event_lo[:, :n]),
+                                          np.abs(tube.event_hi[:, :n])) ** 2, 1))
+        t_sim = time.perf_counter()
+        for s0 in range(0, args.n, args.chunk):
+            k = min(args.chunk, args.n - s0)
+            ro = simulate_region(problem, reference, region, k, seed=s0, trace=True)
+            entry = np.asarray(ro.t_first_entry)
+            after = np.asarray(ro.xt_max_after_entry)
+            ok = np.isfinite(entry)
+            if ok.any():
+                observed = max(observed, float(np.nanmax(after[ok])))
+                latest = max(latest, float(np.nanmax(entry[ok])))
+            counts["above_bound"] += int(np.sum(ok & (after > bound)))
+            counts["late_entries"] += int(np.sum(ok & (entry > tube.t_entry)))
+            counts["never_entered"] += int(np.sum(~ok))
+            for i in range(k):
+                c = int(ro.trace_count[i])
+                t, x, ev = ro.trace_t[i, :c], ro.trace_xt[i, :c], ro.trace_event[i, :c] > 0
+                w = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(tube.t_lo) - 1)
+                w2 = np.clip(np.searchsorted(edges, t, side="left") - 1, 0, len(tube.t_lo) - 1)
+                cap = np.maximum(tube.xt_norm_hi[w], tube.xt_norm_hi[w2])  # edges: both
+                counts["trace_points"] += c
+                counts["outside_tube"] += int(np.sum(x > cap))
+                np.maximum.at(sim_max, w, x)
+                counts["events"] += int(ev.sum())
+                empty = np.isnan(ev_hi[w]) & np.isnan(ev_hi[w2])
+                counts["events_in_empty_window"] += int(np.sum(ev & empty))
+                ev_cap = np.fmax(ev_hi[w], ev_hi[w2])
+                counts["event_norm_outside"] += int(np.sum(ev & ~empty & (x > ev_cap)))
+            print(f"{item}: simulated {s0 + k} of {args.n} ({time.perf_counter() - t_sim:.0f} s)",
+                  flush=True)
+        early = tube.t_hi <= 3.0 + 1e-12
+        ratio = tube.xt_norm_hi[early] / np.where(sim_max[early] > 0, sim_max[early], np.nan)
         row = {
             "problem": f"{problem.name}/{reference.name}", "trajectories": int(args.n),
-            "entered": int(ok.sum()),
-            "ultimate_bound": ub.bound, "proven": ub.proven, "notes": list(ub.notes),
+            "region": [list(region.x0_lo), list(region.x0_hi), region.phase_lo,
+                       region.phase_hi],
+            "ultimate_bound_reported": bound,
+            "excursions_proven": ub.proven, "excursion_bound": ub.bound,
+            "notes": list(ub.notes), "r1": r1,
             "observed_max_after_entry": observed,
-            "bound_over_observed": ub.bound / observed if ub.proven else None,
-            "r1_over_observed": float(problem.r1) / observed,
-            "above_bound": int(np.sum(covered & (after > ub.bound))),
+            "bound_over_observed": bound / observed if observed else None,
             "T_entry": tube.t_entry, "latest_entry": latest,
-            "T_entry_over_latest": tube.t_entry / latest,
-            "late_entries": int(np.sum(ok & (entry > tube.t_entry))),
-            "trace_check_256": check,
+            "T_entry_over_latest": tube.t_entry / latest if latest else None,
+            "tube_over_simulated_t_le_3s_max": float(np.nanmax(ratio)),
+            "tube_over_simulated_t_le_3s_min": float(np.nanmin(ratio)),
+            "windows_t_le_3s_within_1_5": int(np.sum(ratio <= 1.5)),
+            "windows_t_le_3s": int(early.sum()),
+            **counts,
+            "violations": (counts["outside_tube"] + counts["events_in_empty_window"]
+                           + counts["event_norm_outside"] + counts["above_bound"]
+                           + counts["late_entries"]
+                           + (counts["never_entered"] if tube.t_entry <= 10.0 else 0)),
             "seconds_ultimate": t_ub, "seconds_tube": t_tube, "segments": ub.segments,
+            "seconds_simulation": time.perf_counter() - t_sim,
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
         }
         results.append(row)

@@ -273,3 +273,26 @@ def test_command_writes_json_and_figure(tmp_path, capsys):
     assert doc["guarantee"] == "conditional"  # premises not checked
     assert doc["check"]["violations"] == 0 and doc["check"]["trajectories"] == 16
     assert len(doc["tube"]["t_lo"]) == len(doc["tube"]["xt_norm_hi"]) > 0
+
+
+def test_a_cover_too_large_for_memory_is_not_attempted():
+    """A fine cover of the r-sphere of a 3-state problem (about 4800 boxes x 210 reference
+    cells x 33 exit kinds) would need tens of GB of affine forms: the exploration is not
+    attempted, the bound is not claimed (inf), a note says why, and the JSON holds no NaN."""
+    import time
+
+    from etverify.reach import ultimate_bound
+    from etverify.reach._result import _finite_or_none
+    from etverify.reach._ultimate import FORMS_MEMORY_CAP, _forms_bytes
+    from tests.three_state_problem import THREE_STATE
+
+    ref = THREE_STATE.reference("chain3")
+    start = time.monotonic()
+    ub = ultimate_bound(THREE_STATE, ref, theta_lo=0.0, theta_hi=2.1, budget_s=600.0)
+    assert not ub.proven and ub.bound == math.inf and ub.segments == 0
+    assert "not attempted" in ub.notes[0] and "GB" in ub.notes[0]
+    assert ub.exit_cells > 0 and time.monotonic() - start < 120
+    # the estimate is what the guard compares: a 4800 x 210 x 33 cover is far above the cap
+    assert _forms_bytes(4800 * 210 * 33, 9, 1, 26) > FORMS_MEMORY_CAP
+    json.dumps([_finite_or_none(ub.sup_branch_a), _finite_or_none(ub.largest_event_norm)],
+               allow_nan=False)

@@ -93,7 +93,8 @@ def run(args) -> int:
     out_dir = output_folder(args.out)
     # the segment kernel compiles for minutes on a loaded 2-core machine: keep it
     compile_cache_dir()
-    progress, progress_done = progress_printer(args)
+    # a line every 10 s at most when stderr is not a terminal (a log, CI): the run takes minutes
+    progress, progress_done = progress_printer(args, quiet_with_json=False, lines_every_s=10.0)
     opts = {"dtheta": args.dtheta, "h": args.step}
     if args.exit_times is not None:
         (t_lo,), (t_hi,) = parse_range(args.exit_times, "exit-times", 1)

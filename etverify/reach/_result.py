@@ -91,6 +91,10 @@ def reach(problem, reference, region: Region, *, trigger="static", policy: str =
                        time.perf_counter() - t0)
 
 
+def _finite_or_none(x: float):
+    return float(x) if math.isfinite(x) else None
+
+
 def lyapunov_ultimate_bound(problem) -> float:
     """The paper's ultimate bound ``r1 = alpha1^{-1}(alpha2(r))`` (Lemma lem:bounded), enclosed
     from above (natural inclusion): it rests on the decrease of ``V`` outside the r-ball."""
@@ -166,12 +170,13 @@ def reach_json(res: ReachResult, problem, reference, check: dict | None = None) 
                              " (not every exit of the region: a narrower --exit-times)"))),
             "covers_region": method == "lyapunov" or covers_region(res),
             "rests_on": rests_on,
-            "branch_event_at_exit": ub.sup_branch_a,
-            "branch_no_event_at_exit": ub.sup_branch_b,
-            "after_events": ub.sup_after_event,
+            # null where the exploration was not attempted (a note says why)
+            "branch_event_at_exit": _finite_or_none(ub.sup_branch_a),
+            "branch_no_event_at_exit": _finite_or_none(ub.sup_branch_b),
+            "after_events": _finite_or_none(ub.sup_after_event),
             "event_cells": ub.cells, "exit_cells": ub.exit_cells, "segments": ub.segments,
             "longest_segment": ub.longest_segment,
-            "largest_event_norm": ub.largest_event_norm,
+            "largest_event_norm": _finite_or_none(ub.largest_event_norm),
             "cell": ub.cell, "dtheta": ub.dtheta, "step": ub.h,
             "seconds": ub.seconds, "notes": list(ub.notes),
         },

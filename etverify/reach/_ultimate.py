@@ -40,6 +40,16 @@ from etverify.bounds import reference_state_cells as _reference_cells
 from etverify.reach._segment import SegmentConfig, functions, segment_kernel
 
 CHUNK = 1024  # cells per compiled batch
+# Bytes the affine forms of one generation of segments may take (their coefficient arrays,
+# about (N + m) x K doubles a segment): past this the exploration is not attempted (or not
+# continued), so that a fine cover of a sphere in n >= 3 ends with a note, not a memory error.
+FORMS_MEMORY_CAP = 2 * 1024**3
+
+
+def _forms_bytes(count: int, N: int, m: int, K: int) -> int:
+    """Bytes of ``count`` segments' affine forms (state, held offset, their errors and the
+    per-segment scalars), as one generation holds them."""
+    return 8 * int(count) * ((N + m) * (K + 1) + 4 * N + 16)
 
 
 class UltimateBound(NamedTuple):
@@ -329,11 +339,14 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
         return c, hh
 
     def run(Yc, Yh, Ye, Ac, Ah, Ae, depth, slack, L_hi, ph_lo, ph_hi):
-        """Segments in chunks of :data:`CHUNK` (the last padded: one compilation)."""
+        """Segments in chunks of :data:`CHUNK` (the last padded: one compilation); None when
+        the budget is spent between two chunks (a generation can take hours)."""
         L_lo_all = np.broadcast_to(L_lo, (len(Yc), xi_dim))
         arrays = (Yc, Yh, Ye, Ac, Ah, Ae, depth, slack, L_lo_all, L_hi, ph_lo, ph_hi)
         outs = []
         for s0 in range(0, len(Yc), CHUNK):
+            if s0 and time.monotonic() - start > budget_s:
+                return None
             k = min(CHUNK, len(Yc) - s0)
             chunk = [_padded(np.asarray(a)[s0:s0 + k], CHUNK) for a in arrays]
             out = seg(*chunk, table)
@@ -359,6 +372,20 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     zc, zslope, zerr = _reference_affine(problem, reference, edges, ref_lo, ref_hi)
     say(f"ultimate bound: {X} pieces of the r-sphere x {J} reference-time cells "
         f"(cell {cell:.3g}, dtheta {dtheta:.3g} s, step {h:.2g} s)")
+    starts = X * J * (1 + a_pieces ** m)  # A pieces, and B's before the leaving filter
+    if _forms_bytes(starts, N, m, K) > FORMS_MEMORY_CAP:
+        note = (f"not attempted: the exits' cover ({X} pieces of the r-sphere x {J} "
+                f"reference-time cells x {1 + a_pieces ** m} exit kinds = {starts} segments) "
+                f"needs about {_forms_bytes(starts, N, m, K) / 1024**3:.1f} GB, more than "
+                f"{FORMS_MEMORY_CAP / 1024**3:.0f} GB (a coarser --cell or --dtheta, or "
+                f"--exit-times, makes it smaller)")
+        say(f"ultimate bound: {note}")
+        return UltimateBound(
+            bound=math.inf, proven=False, sup_branch_a=math.nan, sup_branch_b=math.nan,
+            sup_after_event=math.nan, cells=0, exit_cells=int(X * J), segments=0,
+            longest_segment=0.0, largest_event_norm=math.nan, theta_lo=float(theta_lo),
+            theta_hi=float(theta_hi), cell=cell, dtheta=float(dtheta), h=float(h),
+            seconds=time.monotonic() - start, notes=(note,))
     ii = np.repeat(np.arange(X), J)
     jj = np.tile(np.arange(J), X)
 
@@ -429,6 +456,11 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
                          f"the budget ({budget_s:.0f} s) was spent")
             break
         out = run(**gen)
+        if out is None:
+            proven = False
+            notes.append(f"stopped inside event depth {level} ({len(gen['Yc'])} segments): "
+                         f"the budget ({budget_s:.0f} s) was spent")
+            break
         segments += len(gen["Yc"])
         if not np.all(out.done):
             proven = False
@@ -455,6 +487,11 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
         if kids and level >= cfg.events:
             proven = False
             notes.append(f"excursions with more than {cfg.events} events: not followed")
+            break
+        if _forms_bytes(kids, N, m, K) > FORMS_MEMORY_CAP:
+            proven = False
+            notes.append(f"stopped at event depth {level}: its {kids} children would need "
+                         f"about {_forms_bytes(kids, N, m, K) / 1024**3:.1f} GB")
             break
         dep = np.repeat(gen["depth"][:, None], out.valid.shape[1], 1)[idx] + 1
         gen = dict(Yc=out.c[idx], Yh=out.h[idx], Ye=out.err[idx], Ac=np.zeros((kids, m)),
