@@ -44,6 +44,7 @@ CHUNK = 1024  # cells per compiled batch
 # about (N + m) x K doubles a segment): past this the exploration is not attempted (or not
 # continued), so that a fine cover of a sphere in n >= 3 ends with a note, not a memory error.
 FORMS_MEMORY_CAP = 2 * 1024**3
+MAX_EXIT_COMBINATIONS = 4_000_000  # (sphere piece, reference cell, exit kind) before the filter
 
 
 def _forms_bytes(count: int, N: int, m: int, K: int) -> int:
@@ -372,13 +373,11 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     zc, zslope, zerr = _reference_affine(problem, reference, edges, ref_lo, ref_hi)
     say(f"ultimate bound: {X} pieces of the r-sphere x {J} reference-time cells "
         f"(cell {cell:.3g}, dtheta {dtheta:.3g} s, step {h:.2g} s)")
-    starts = X * J * (1 + a_pieces ** m)  # A pieces, and B's before the leaving filter
-    if _forms_bytes(starts, N, m, K) > FORMS_MEMORY_CAP:
+    def not_attempted(count: int, need: int):
         note = (f"not attempted: the exits' cover ({X} pieces of the r-sphere x {J} "
-                f"reference-time cells x {1 + a_pieces ** m} exit kinds = {starts} segments) "
-                f"needs about {_forms_bytes(starts, N, m, K) / 1024**3:.1f} GB, more than "
-                f"{FORMS_MEMORY_CAP / 1024**3:.0f} GB (a coarser --cell or --dtheta, or "
-                f"--exit-times, makes it smaller)")
+                f"reference-time cells: {count} segments) needs about {need / 1024**3:.1f} GB, "
+                f"more than {FORMS_MEMORY_CAP / 1024**3:.0f} GB (a coarser --cell or --dtheta, "
+                f"or --exit-times, makes it smaller)")
         say(f"ultimate bound: {note}")
         return UltimateBound(
             bound=math.inf, proven=False, sup_branch_a=math.nan, sup_branch_b=math.nan,
@@ -386,6 +385,13 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
             longest_segment=0.0, largest_event_norm=math.nan, theta_lo=float(theta_lo),
             theta_hi=float(theta_hi), cell=cell, dtheta=float(dtheta), h=float(h),
             seconds=time.monotonic() - start, notes=(note,))
+
+    # branch B's leaving filter takes every (piece, cell, offset) combination (index arrays
+    # of ~64 bytes each, one velocity enclosure each): past MAX_EXIT_COMBINATIONS, neither
+    # its memory nor its time (minutes) would be spent on a cover that cannot be explored
+    starts = X * J * (1 + a_pieces ** m)
+    if starts > MAX_EXIT_COMBINATIONS:
+        return not_attempted(starts, max(64 * starts, _forms_bytes(X * J, N, m, K)))
     ii = np.repeat(np.arange(X), J)
     jj = np.tile(np.arange(J), X)
 
@@ -424,6 +430,9 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     say(f"  branch B (no event at the exit): {int(leave.sum())} of {len(vmax)} "
         f"(piece, offset) combinations can leave the ball")
     b_ii, b_jj, a_lo, a_hi = b_ii[leave], b_jj[leave], a_lo[leave], a_hi[leave]
+    first = len(ii) + len(b_ii)  # generation 0: A pieces and the B pieces that can leave
+    if _forms_bytes(first, N, m, K) > FORMS_MEMORY_CAP:
+        return not_attempted(first, _forms_bytes(first, N, m, K))
 
     # generation 0: A (e = 0 at a state on the sphere) and B (held through the exit)
     cA, hA, eA = start_forms(ii, jj)
