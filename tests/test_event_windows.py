@@ -194,6 +194,7 @@ def test_the_trigger_has_no_kink_at_the_sphere():
     assert outside < 0 and inside == pytest.approx(outside, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_a_window_that_opens_a_microsecond_before_an_entry_is_fired():
     """Trajectory 4176 of the built-in Case I sweep: a trigger window of ~0.6 us that opens
     just before an entry into the r-ball, at t = 5.0009654 s (heyoka fires there). Its
