@@ -101,8 +101,8 @@ static void components(const Params *p, const double *y, double mode, int starte
     double xi[5], dxi[5];
     xi_of(p, y, mode, xi);
     double s = norm_xt(xi);
-    double r = p->r, floor = 0.5 * p->r;  /* the threshold's floor (StaticTrigger.value) */
-    double m = s > floor ? s : floor;
+    double r = p->r, s_floor = 0.5 * p->r;  /* the threshold's floor (StaticTrigger.value) */
+    double m = s > s_floor ? s : s_floor;
     double num = p->sigma * (p->a * (m * m));
     double beta = (2.0 * p->pb_norm) * m;
     double thr = num / beta;
@@ -124,7 +124,7 @@ static void components(const Params *p, const double *y, double mode, int starte
     dxi[4] = p->case2 != 0.0 ? 0.0 : f[4];
     double dq = (dxi[0] * xi[0] + xi[0] * dxi[0]) + (dxi[1] * xi[1] + xi[1] * dxi[1]);
     double ds = dq * (0.5 / s);
-    double dm = ds * (s > floor ? 1.0 : (s == floor ? 0.5 : 0.0));  /* max's balanced rule */
+    double dm = ds * (s > s_floor ? 1.0 : (s == s_floor ? 0.5 : 0.0));  /* max's balanced rule */
     double dnum = p->sigma * (p->a * (dm * (2.0 * m)));
     double dbeta = (2.0 * p->pb_norm) * dm;
     double dthr = dnum / beta + (-dbeta * num) * (1.0 / (beta * beta));
