@@ -254,12 +254,14 @@ def progress_printer(args, *, quiet_with_json: bool = True, lines_every_s: float
     """``(progress(msg), done())`` for a command's parsed ``args``: elapsed seconds and the
     message rewritten in place on a terminal's stderr; silent under ``--quiet`` (and
     ``--json`` with ``quiet_with_json``); without a terminal, silent too, or with
-    ``lines_every_s`` one line at most that often."""
+    ``lines_every_s`` one line at most that often (a message held back by the interval is
+    printed by ``done()`` if no later one replaced it, so the last word is always shown)."""
     quiet = getattr(args, "quiet", False) or (quiet_with_json and getattr(args, "json", False))
     tty = sys.stderr.isatty()
     show = not quiet and (tty or lines_every_s is not None)
     t0 = time.perf_counter()
     last = [-math.inf]
+    pending: list = [None]  # (elapsed, message) held back by the interval
 
     def progress(msg: str) -> None:
         if not show:
@@ -268,11 +270,17 @@ def progress_printer(args, *, quiet_with_json: bool = True, lines_every_s: float
         if tty:
             print(f"\r[{now:6.1f} s] {msg}\033[K", end="", file=sys.stderr, flush=True)
         elif now - last[0] >= lines_every_s:
-            last[0] = now
+            last[0], pending[0] = now, None
             print(f"[{now:6.1f} s] {msg}", file=sys.stderr, flush=True)
+        else:
+            pending[0] = (now, msg)
 
     def done() -> None:
         if show and tty:
             print(file=sys.stderr)
+        elif show and pending[0] is not None:
+            now, msg = pending[0]
+            pending[0] = None
+            print(f"[{now:6.1f} s] {msg}", file=sys.stderr, flush=True)
 
     return progress, done
