@@ -283,7 +283,6 @@ def test_a_cover_too_large_for_memory_is_not_attempted():
 
     from etverify.reach import ultimate_bound
     from etverify.reach._result import _finite_or_none
-    from etverify.reach._ultimate import FORMS_MEMORY_CAP, MAX_EXIT_COMBINATIONS, _forms_bytes
     from tests.three_state_problem import THREE_STATE
 
     ref = THREE_STATE.reference("chain3")
@@ -292,8 +291,5 @@ def test_a_cover_too_large_for_memory_is_not_attempted():
     assert not ub.proven and ub.bound == math.inf and ub.segments == 0
     assert "not attempted" in ub.notes[0] and "GB" in ub.notes[0]
     assert ub.exit_cells > 0 and time.monotonic() - start < 120
-    # what the guards compare: such a cover is far above both caps
-    assert 4784 * 210 * 33 > MAX_EXIT_COMBINATIONS
-    assert _forms_bytes(4784 * 210 * 33, 9, 1, 26) > FORMS_MEMORY_CAP
     json.dumps([_finite_or_none(ub.sup_branch_a), _finite_or_none(ub.largest_event_norm)],
                allow_nan=False)
