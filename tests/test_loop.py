@@ -81,7 +81,9 @@ def test_held_flows_by_hand():
     assert loop.initial_y(x, xd, w).tolist() == y.tolist()
 
 
-@pytest.mark.parametrize("s_scale", [3.0, 0.2])  # ||xt|| above r, and below (evaluated at r)
+# ||xt|| above r; inside the ball above the floor r/2 (the threshold at ||xt||, so that h1 has
+# no kink at the sphere); below the floor (evaluated at r/2)
+@pytest.mark.parametrize("s_scale", [3.0, 0.7, 0.2])
 def test_static_trigger_value(s_scale):
     loop = ClosedLoop(SPRING, CASE1)
     xt = np.array([0.6, 0.8]) * R * s_scale
@@ -89,7 +91,7 @@ def test_static_trigger_value(s_scale):
     xi_hold = xi + RNG.uniform(-1e-3, 1e-3, 5)
     L = RNG.uniform(0.5, 30.0, 5)
     s = float(np.linalg.norm(xt))
-    expected = np.dot(L, np.abs(xi_hold - xi)) - SIGMA * max(s, R) / (2.0 * PB)  # a = 1
+    expected = np.dot(L, np.abs(xi_hold - xi)) - SIGMA * max(s, R / 2) / (2.0 * PB)  # a = 1
     h1, h2, s_got = loop.event_parts(jnp.asarray(xi), True, jnp.asarray(xi_hold),
                                      jnp.asarray(L), jnp.zeros(0), 1e30)
     np.testing.assert_allclose(float(h1), expected, rtol=1e-12, atol=1e-15)
