@@ -5,8 +5,18 @@ the same way) with a headline."""
 from __future__ import annotations
 
 import json
+import math
 
 from etverify.verdicts import jsonable
+
+
+def finite_or_none(x):
+    """``x`` as a float, or None where it is None or not finite (a JSON ``null``: a value not
+    reached or not computed)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 class Report(dict):

@@ -281,8 +281,8 @@ def test_a_cover_too_large_for_memory_is_not_attempted():
     attempted, the bound is not claimed (inf), a note says why, and the JSON holds no NaN."""
     import time
 
+    from etverify._result import finite_or_none
     from etverify.reach import ultimate_bound
-    from etverify.reach._result import _finite_or_none
     from tests.three_state_problem import THREE_STATE
 
     ref = THREE_STATE.reference("chain3")
@@ -291,5 +291,5 @@ def test_a_cover_too_large_for_memory_is_not_attempted():
     assert not ub.proven and ub.bound == math.inf and ub.segments == 0
     assert "not attempted" in ub.notes[0] and "GB" in ub.notes[0]
     assert ub.exit_cells > 0 and time.monotonic() - start < 120
-    json.dumps([_finite_or_none(ub.sup_branch_a), _finite_or_none(ub.largest_event_norm)],
+    json.dumps([finite_or_none(ub.sup_branch_a), finite_or_none(ub.largest_event_norm)],
                allow_nan=False)

@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from etverify._result import BoundsReport
+from etverify._result import BoundsReport, finite_or_none
 from etverify.bounds._constants import closed_loop_jumps, compute_constants, initial_radius
 from etverify.bounds._lipschitz import lipschitz_jumps
 from etverify.bounds._lipschitz_verdict import DEFAULT_BUDGET_S, ROUNDING_RTOL, decide_radii
@@ -32,13 +32,6 @@ from etverify.bounds._theorems import (
 from etverify.errors import InputError
 from etverify.problem import check_finite_at_reference, check_reference_box
 from etverify.verdicts import jsonable
-
-
-def _finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if np.isfinite(x) else None
 
 
 def reference_set_from(reference_set="trajectory", d=None, phases=None,
@@ -139,20 +132,20 @@ def bounds_report(problem, reference, R=None, *, reference_set="trajectory", rad
         "budget_s": float(budget_s),
         "counterexample": counterexample,
         "constants": k.to_dict(),
-        "T_theorem1": None if T1 is None else _finite_or_none(T1["T"]),
+        "T_theorem1": None if T1 is None else finite_or_none(T1["T"]),
         "theorem1": T1 if T1 is not None else {"applies": False,
                                                "why": "v jumps: (A4) does not hold"},
-        "T_theorem2": _finite_or_none(T2["T"]),
+        "T_theorem2": finite_or_none(T2["T"]),
         "theorem2": T2,
         "r_min_theorem2": rmin2["r_min"],
-        "T_with_L_certified": _finite_or_none(T_cert),
+        "T_with_L_certified": finite_or_none(T_cert),
     }
     steps = {"f(x, gamma(xi)) in xi": list(lipschitz_jumps(problem)),
              "G(xi) in xi": list(closed_loop_jumps(problem, reference))}
     if any(steps.values()):  # where the Jacobian bounds (L, P1, P2) are void
         out["may_jump"] = {k: v for k, v in steps.items() if v}
     if jumps:
-        out["T_theorem3"] = _finite_or_none(T3["T"])
+        out["T_theorem3"] = finite_or_none(T3["T"])
         out["theorem3"] = T3
         out["r_min"] = rmin["r_min"]
         out["r_min_sampled"] = rmin["r_min_sampled"]

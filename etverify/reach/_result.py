@@ -10,6 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from etverify._result import finite_or_none
 from etverify.certify import Region, conclude_premises, premise_summary, start_premises
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
@@ -91,10 +92,6 @@ def reach(problem, reference, region: Region, *, trigger="static", policy: str =
                        time.perf_counter() - t0)
 
 
-def _finite_or_none(x: float):
-    return float(x) if math.isfinite(x) else None
-
-
 def lyapunov_ultimate_bound(problem) -> float:
     """The paper's ultimate bound ``r1 = alpha1^{-1}(alpha2(r))`` (Lemma lem:bounded), enclosed
     from above (natural inclusion): it rests on the decrease of ``V`` outside the r-ball."""
@@ -171,12 +168,12 @@ def reach_json(res: ReachResult, problem, reference, check: dict | None = None) 
             "covers_region": method == "lyapunov" or covers_region(res),
             "rests_on": rests_on,
             # null where the exploration was not attempted (a note says why)
-            "branch_event_at_exit": _finite_or_none(ub.sup_branch_a),
-            "branch_no_event_at_exit": _finite_or_none(ub.sup_branch_b),
-            "after_events": _finite_or_none(ub.sup_after_event),
+            "branch_event_at_exit": finite_or_none(ub.sup_branch_a),
+            "branch_no_event_at_exit": finite_or_none(ub.sup_branch_b),
+            "after_events": finite_or_none(ub.sup_after_event),
             "event_cells": ub.cells, "exit_cells": ub.exit_cells, "segments": ub.segments,
             "longest_segment": ub.longest_segment,
-            "largest_event_norm": _finite_or_none(ub.largest_event_norm),
+            "largest_event_norm": finite_or_none(ub.largest_event_norm),
             "cell": ub.cell, "dtheta": ub.dtheta, "step": ub.h,
             "seconds": ub.seconds, "notes": list(ub.notes),
         },
