@@ -47,7 +47,7 @@ def main() -> None:
     from etverify.certify import Region
     from etverify.problem import load_problem
     from etverify.reach import reach_tube, ultimate_bound
-    from etverify.reach._check import simulate_region
+    from etverify.reach._check import simulate_region, trace_windows
     from etverify.reach._result import lyapunov_ultimate_bound
     from etverify.sweep import load_config
 
@@ -84,7 +84,6 @@ def main() -> None:
                       event_norm_outside=0, above_bound=0, late_entries=0, never_entered=0)
         observed, latest = 0.0, 0.0
         sim_max = np.zeros(len(tube.t_lo))
-        edges = np.append(tube.t_lo, tube.t_hi[-1])
         ev_hi = np.sqrt(np.sum(np.maximum(np.abs(tube.event_lo[:, :n]),
                                           np.abs(tube.event_hi[:, :n])) ** 2, 1))
         t_sim = time.perf_counter()
@@ -103,8 +102,7 @@ def main() -> None:
             for i in range(k):
                 c = int(ro.trace_count[i])
                 t, x, ev = ro.trace_t[i, :c], ro.trace_xt[i, :c], ro.trace_event[i, :c] > 0
-                w = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(tube.t_lo) - 1)
-                w2 = np.clip(np.searchsorted(edges, t, side="left") - 1, 0, len(tube.t_lo) - 1)
+                w, w2 = trace_windows(tube, t)
                 cap = np.maximum(tube.xt_norm_hi[w], tube.xt_norm_hi[w2])  # edges: both
                 counts["trace_points"] += c
                 counts["outside_tube"] += int(np.sum(x > cap))

@@ -31,6 +31,16 @@ def simulate_region(problem, reference, region, count: int, *, seed: int = 0,
     return simulate(problem, reference, x0, ph, cfg)
 
 
+def trace_windows(tube, t):
+    """``(w, w2)``: the tube's window of each time in ``t``, and the window before it for a
+    time on a window edge (which belongs to both windows; else ``w2 == w``)."""
+    edges = np.append(tube.t_lo, tube.t_hi[-1])
+    last = len(tube.t_lo) - 1
+    w = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, last)
+    w2 = np.clip(np.searchsorted(edges, t, side="left") - 1, 0, last)
+    return w, w2
+
+
 def check_reach(res, problem, reference, count: int, *, seed: int = 0):
     """``(check, rollout)``: the counts of simulated quantities outside the certified sets
     (``violations`` their sum) and the figures observed, for ``count`` trajectories."""
@@ -56,16 +66,11 @@ def check_reach(res, problem, reference, count: int, *, seed: int = 0):
     never = int(np.sum(~entered)) if tube.t_entry <= res.region.horizon else 0
     outside = 0
     if ro.trace_t is not None:
-        edges = np.append(tube.t_lo, tube.t_hi[-1])
         for i in range(len(entry)):
             c = int(ro.trace_count[i])
-            t = ro.trace_t[i, :c]
-            s = ro.trace_xt[i, :c]
-            w = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(tube.t_lo) - 1)
-            # a point on a window edge belongs to both windows
-            w2 = np.clip(np.searchsorted(edges, t, side="left") - 1, 0, len(tube.t_lo) - 1)
+            w, w2 = trace_windows(tube, ro.trace_t[i, :c])
             cap = np.maximum(tube.xt_norm_hi[w], tube.xt_norm_hi[w2])
-            outside += int(np.sum(s > cap))
+            outside += int(np.sum(ro.trace_xt[i, :c] > cap))
     check = {"trajectories": int(len(entry)), "entered": int(entered.sum()),
              "max_after_entry": max_after, "latest_entry": latest,
              "bound_over_observed": (None if max_after is None or not math.isfinite(bound)
