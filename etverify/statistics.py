@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from etverify._result import finite_or_none
 from etverify.engine import Rollout
 
 
@@ -52,30 +53,26 @@ def trajectory_summary(rollout: Rollout, index: int = 0, events: bool = False) -
     rate, before = rates(rollout)
     i = index
 
-    def num(x):
-        x = float(x)
-        return x if np.isfinite(x) else None
-
     out = {
         "n_events": int(rollout.n_events[i]),
-        "min_inter_event": num(rollout.min_inter_event[i]),
+        "min_inter_event": finite_or_none(rollout.min_inter_event[i]),
         "min_inter_event_index": int(rollout.min_inter_event_index[i]),
         "events_before_entry": int(rollout.events_before_entry[i]),
-        "t_first_entry": num(rollout.t_first_entry[i]),
-        "t_first_entry_r1": num(rollout.t_first_entry_r1[i]),
-        "rate_hz": num(rate[i]),
-        "rate_before_entry_hz": num(before[i]),
-        "xt_final": num(rollout.xt_final[i]),
-        "xt_max_after_entry": num(rollout.xt_max_after_entry[i]),
-        "xt_at_t0": num(rollout.xt_at_t0[i]),
-        "decrease_margin_max": num(rollout.decrease_margin_max[i]),
-        "t_decrease_margin_max": num(rollout.t_decrease_margin_max[i]),
+        "t_first_entry": finite_or_none(rollout.t_first_entry[i]),
+        "t_first_entry_r1": finite_or_none(rollout.t_first_entry_r1[i]),
+        "rate_hz": finite_or_none(rate[i]),
+        "rate_before_entry_hz": finite_or_none(before[i]),
+        "xt_final": finite_or_none(rollout.xt_final[i]),
+        "xt_max_after_entry": finite_or_none(rollout.xt_max_after_entry[i]),
+        "xt_at_t0": finite_or_none(rollout.xt_at_t0[i]),
+        "decrease_margin_max": finite_or_none(rollout.decrease_margin_max[i]),
+        "t_decrease_margin_max": finite_or_none(rollout.t_decrease_margin_max[i]),
         # PETC: over the sample intervals that start inside the r-ball (None: none)
-        "decrease_margin_max_exit": (num(rollout.decrease_margin_max_exit[i])
+        "decrease_margin_max_exit": (finite_or_none(rollout.decrease_margin_max_exit[i])
                                      if rollout.decrease_margin_max_exit is not None else None),
-        "t_xt_max_after_entry": num(rollout.t_xt_max_after_entry[i]),
+        "t_xt_max_after_entry": finite_or_none(rollout.t_xt_max_after_entry[i]),
         "jumps": int(rollout.jumps[i]),
-        "t_end": num(rollout.t_end[i]),
+        "t_end": finite_or_none(rollout.t_end[i]),
         "overflow": bool(rollout.overflow[i]),
         "diverged": bool(rollout.diverged[i]),
         "truncated": bool(rollout.truncated[i]),
