@@ -391,7 +391,7 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     # its memory nor its time (minutes) would be spent on a cover that cannot be explored
     starts = X * J * (1 + a_pieces ** m)
     if starts > MAX_EXIT_COMBINATIONS:
-        return not_attempted(starts, max(64 * starts, _forms_bytes(X * J, N, m, K)))
+        return not_attempted(starts, 64 * starts)
     ii = np.repeat(np.arange(X), J)
     jj = np.tile(np.arange(J), X)
 
