@@ -49,17 +49,24 @@ def interval_compiler_options() -> dict:
     return dict(_INTERVAL_KERNEL_OPTIONS)
 
 
-def interval_jit(fn, **kw):
-    """``jax.jit`` with :func:`interval_compiler_options`, for the bound module's big kernels.
+def kept_jit(fn, *, keep: str | None = None, compiler_options: dict | None = None,
+             exclusive: bool = False, **kw):
+    """``jax.jit`` compiled once per argument signature, explicitly, and with ``keep`` (the
+    kernel's content key, :func:`etverify._stored_kernels.content_key`) kept on disk while
+    the compilation cache is on: a later run loads the executable instead of tracing,
+    lowering and compiling (:mod:`etverify._stored_kernels`).
 
-    The first call's compilation, for a kernel of more than ``EXCLUSIVE_COMPILE_EQNS``
-    equations, waits for any other such compilation to finish (tracing is done before the
-    wait): ``bounds`` builds the L(R) and the closed-loop kernels on two threads, and on the
-    flexible joint compiling both at once cost more peak memory (some 400 and 300 MB of
-    compiler working set) than it saved time. After a compilation the memory the compiler
-    freed is handed back (:func:`release_freed_memory`)."""
-    jitted = jax.jit(fn, compiler_options=interval_compiler_options(), **kw)
-    first: list = []  # (argument types, executable) of the first call
+    ``exclusive``: a kernel of more than ``EXCLUSIVE_COMPILE_EQNS`` equations waits for any
+    other such compilation to finish (tracing is done before the wait): ``bounds`` builds the
+    L(R) and the closed-loop kernels on two threads, and on the flexible joint compiling both
+    at once cost more peak memory (some 400 and 300 MB of compiler working set) than it saved
+    time. After a compilation the memory the compiler freed is handed back
+    (:func:`release_freed_memory`)."""
+    from etverify import _stored_kernels
+
+    options = dict(compiler_options or {})
+    jitted = jax.jit(fn, compiler_options=options or None, **kw)
+    compiled_for: dict = {}  # argument signature -> executable
 
     def signature(args, kwargs):  # never traced: compiler_options need a top-level jit
         leaves, tree = jax.tree.flatten((args, kwargs))
@@ -68,22 +75,29 @@ def interval_jit(fn, **kw):
     @functools.wraps(fn)
     def call(*args, **kwargs):
         sig = signature(args, kwargs)
-        if not first:
-            traced = jitted.trace(*args, **kwargs)
-            lowered = traced.lower()
-            alone = len(traced.jaxpr.eqns) > EXCLUSIVE_COMPILE_EQNS
-            with _ONE_COMPILE_AT_A_TIME if alone else contextlib.nullcontext():
-                first.append((sig, lowered.compile()))  # one append: no half-set state
-            release_freed_memory()
-        if sig == first[0][0]:
-            return first[0][1](*args, **kwargs)
-        compiled = jitted._cache_size()
-        out = jitted(*args, **kwargs)
-        if jitted._cache_size() != compiled:
-            release_freed_memory()
-        return out
+        compiled = compiled_for.get(sig)
+        if compiled is None:
+            compiled = None if keep is None else _stored_kernels.load(keep, sig, options)
+            if compiled is None:
+                traced = jitted.trace(*args, **kwargs)
+                lowered = traced.lower()
+                alone = exclusive and len(traced.jaxpr.eqns) > EXCLUSIVE_COMPILE_EQNS
+                with _ONE_COMPILE_AT_A_TIME if alone else contextlib.nullcontext():
+                    compiled = lowered.compile()
+                if keep is not None:
+                    _stored_kernels.save(keep, sig, options, compiled)
+                release_freed_memory()
+            compiled_for[sig] = compiled  # one assignment: no half-set state
+        return compiled(*args, **kwargs)
 
     return call
+
+
+def interval_jit(fn, *, keep: str | None = None, **kw):
+    """:func:`kept_jit` with :func:`interval_compiler_options`, one big compilation at a time
+    (``exclusive``), for the bound module's big kernels."""
+    return kept_jit(fn, keep=keep, compiler_options=interval_compiler_options(),
+                    exclusive=True, **kw)
 
 
 @functools.cache

@@ -33,6 +33,7 @@ import numpy as np
 
 from etverify._cache import forget_problem_kernel, kernel, problem_kernel
 from etverify._config import interval_jit, release_freed_memory, require_x64
+from etverify._stored_kernels import content_key
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
@@ -94,12 +95,15 @@ def closed_loop_error(problem, reference):
 
 
 def _sup_bnb(fn_point, fn_box, lo, hi, *, params=None, rtol=1e-2, atol=1e-12,
-             max_boxes=400_000, extra_points=None, excluded=None, inside=None, cache=None):
+             max_boxes=400_000, extra_points=None, excluded=None, inside=None, cache=None,
+             keep=None):
     """Certified sup of a scalar function over a box (optionally minus an excluded region).
 
     ``cache``: ``(kind, owner, *depends)`` naming the compiled kernels in the kernel cache
     (:func:`etverify._cache.kernel`: the functions they trace and the values they close over),
-    so that repeated calls reuse them; ``params`` are traced.
+    so that repeated calls reuse them; ``params`` are traced. ``keep``: the box kernel's
+    content key (:func:`etverify._stored_kernels.content_key` of the same), to keep it
+    across runs.
     """
     def build():
         def box_k(lo_, hi_, p):
@@ -112,7 +116,7 @@ def _sup_bnb(fn_point, fn_box, lo, hi, *, params=None, rtol=1e-2, atol=1e-12,
             ok = inside(x, p) if inside is not None else jnp.ones((), bool)
             return jnp.reshape(fn_point(x), (1,)), ok
 
-        return (jax.jit(jax.vmap(box_k, in_axes=(0, 0, None))),
+        return (interval_jit(jax.vmap(box_k, in_axes=(0, 0, None)), keep=keep),
                 jax.jit(jax.vmap(point_k, in_axes=(0, None))))
 
     bk, pk = build() if cache is None else kernel(*cache, build=build)
@@ -164,7 +168,8 @@ def delta_min(problem, s1: float, s2: float, rtol: float = 1e-6) -> Bound:
     pts = np.linspace(s1, s2, 257).reshape(-1, 1)
     res = _sup_bnb(lambda x: -g(x[0]), lambda b: -g_I(b[0]).lower, [s1], [s2], rtol=rtol,
                    atol=1e-300, extra_points=pts, max_boxes=200_000,
-                   cache=("delta", problem.lyapunov, sigma))
+                   cache=("delta", problem.lyapunov, sigma),
+                   keep=content_key("Delta box", problem, None, sigma))
     return Bound(-float(res.certified[0]), -float(res.sampled[0]), res.boxes, res.converged)
 
 
@@ -260,7 +265,8 @@ def _build_closed_loop_kernels(problem, reference):
         val = jnp.stack([jnp.linalg.norm(Jx[:, :n], ord=2), jnp.linalg.norm(Jx[:, n:], ord=2)])
         return val, inside(x, params)
 
-    return (interval_jit(jax.vmap(box_k, in_axes=(0, 0, None))),
+    return (interval_jit(jax.vmap(box_k, in_axes=(0, 0, None)),
+                         keep=content_key("closed-loop box", problem, reference)),
             jax.jit(jax.vmap(point_k, in_axes=(0, None))))
 
 
@@ -269,7 +275,8 @@ def _G0_upper(problem, reference) -> float:
     evaluated eagerly the interval interpreter compiles each of its many small ops)."""
     def build():
         G = natural_inclusion(closed_loop_error(problem, reference))
-        return interval_jit(lambda box: iv.norm2(G(box)).upper)
+        return interval_jit(lambda box: iv.norm2(G(box)).upper,
+                            keep=content_key("G(0) norm", problem, reference))
 
     fn = problem_kernel("G0", problem, reference.dynamics, build=build)
     return float(fn(Interval(jnp.zeros(problem.xi_dim, jnp.float64))))

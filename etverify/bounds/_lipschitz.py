@@ -36,6 +36,7 @@ from jax.extend import core as jcore
 
 from etverify._cache import problem_kernel
 from etverify._config import interval_jit, require_x64
+from etverify._stored_kernels import content_key
 from etverify.bounds import interval as iv
 from etverify.bounds._bnb import CHUNK, REFERENCE_SETS, _run_chunked, branch_and_bound
 from etverify.bounds._interpreter import natural_inclusion
@@ -105,7 +106,8 @@ def _lip_kernels(problem, kind: str):
             ok = jnp.stack([t(zeta, params) for t in points])
             return jnp.sqrt(jnp.sum(J**2, axis=0)), ok[which]
 
-        return (interval_jit(jax.vmap(box_ub, in_axes=(0, 0, None, None))),
+        return (interval_jit(jax.vmap(box_ub, in_axes=(0, 0, None, None)),
+                             keep=content_key("lipschitz box", problem)),
                 jax.jit(jax.vmap(point_val, in_axes=(0, None, None))))
 
     box_k, point_k = problem_kernel("lipschitz", problem, build=build)

@@ -12,6 +12,7 @@ import numpy as np
 
 from etverify._cache import kernel
 from etverify._config import require_x64
+from etverify._stored_kernels import content_key
 from etverify.bounds import interval as iv
 from etverify.bounds._constants import (
     _I,
@@ -185,7 +186,9 @@ def decrease_check(problem, reference, R: float, *, reference_set: str = "box",
                    rtol=1e-3, atol=1e-6 * scale, max_boxes=max_boxes, extra_points=pts,
                    excluded=excluded, inside=inside,
                    cache=("A1", problem.controller, problem.plant, problem.lyapunov,
-                          reference.dynamics, reference_set, affine))
+                          reference.dynamics, reference_set, affine),
+                   keep=content_key("(A1) box", problem, reference,
+                                    str(getattr(reference_set, "kind", reference_set)), affine))
     cert, samp = float(res.certified[0]), float(res.sampled[0])
     evidence = {"R": float(R), "set": cover.to_dict(), "sup_sampled": samp,
                 "sup_certified": cert, "boxes": res.boxes, "scale_alpha3_R": scale}

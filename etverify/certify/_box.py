@@ -13,6 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
+from etverify._config import kept_jit
+from etverify._stored_kernels import content_key
 from etverify.bounds import Interval, natural_inclusion, reference_state_cells, switches_in
 from etverify.bounds import interval as iv
 from etverify.certify._model import _Model
@@ -447,13 +449,14 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
         a, _ = jax.lax.fori_loop(0, iterations, body, (lo_l, hi_l))
         return jnp.where(a > lo_l, jnp.exp(a), 0.0)
 
-    @jax.jit
     def batch(xlo, xhi, th_lo, th_hi, params: BoxParams):
         rlo, rhi = reference_state_cells(reference, n, params.rate, th_lo, th_hi)
         return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, None))(xlo, xhi, rlo, rhi, th_lo, th_hi,
                                                               params)
 
-    return batch
+    return kept_jit(batch, keep=content_key("certify box T", problem, reference, policy,
+                                            iterations, T_min, T_max, sigma_check,
+                                            whole_problem=True))
 
 
 def _carried_L(model: _Model, policy: str, p: BoxParams, s: Interval, carried, n: int,
