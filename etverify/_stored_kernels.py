@@ -14,7 +14,8 @@ kernel is traced from:
   problem declares, with the values of their constants; arrays by value; plain numbers;
 - the kernel's name and the types and tree of the call's arguments;
 - the version of etverify's own code (a digest of its source files), of jax and jaxlib, the
-  backend's platform and version, the compiler options, float64.
+  backend's platform and version, the compiler options, JAX's settings that change a trace
+  (float64 among them) and ``XLA_FLAGS``.
 
 Any change to one of them is another key, hence a fresh trace; a function that cannot be
 traced at the declared shapes, or an object the key does not know how to read, gives no key:
@@ -237,14 +238,27 @@ def content_key(kind: str, problem=None, reference=None, *values,
 # ---------------------------------------------------------------------- the stored files
 
 
+def _settings() -> str:
+    """JAX's settings that change a trace (float64, dtype promotion, matmul precision ...: the
+    values jit keys its own cache by, less the objects printed by address) and XLA's flags."""
+    try:
+        from jax._src import config
+
+        values = [repr(v) for v in config.trace_context()]
+    except Exception:  # noqa: BLE001 - another jax: float64 at least
+        values = [f"x64={jax.config.jax_enable_x64}"]
+    return "|".join(v for v in values if " at 0x" not in v) + "|" + os.environ.get(
+        "XLA_FLAGS", "")
+
+
 def _file_key(key: str, signature, compiler_options: dict) -> str:
-    backend = jax.devices()[0].client
+    device = jax.devices()[0]
     h = hashlib.sha256()
     h.update(key.encode())
     h.update(repr(signature).encode())
     h.update(repr(sorted(compiler_options.items())).encode())
-    h.update(f"{backend.platform}|{backend.platform_version}|"
-             f"{jax.devices()[0].device_kind}|x64={jax.config.jax_enable_x64}".encode())
+    h.update(f"{device.client.platform}|{device.client.platform_version}|"
+             f"{device.device_kind}|{_settings()}".encode())
     return h.hexdigest()
 
 

@@ -106,6 +106,19 @@ def test_a_kept_kernel_is_loaded_instead_of_traced(store):
     assert len(list(store.glob("*.kernel"))) == 3
 
 
+def test_float64_and_xla_flags_are_part_of_a_file_key(monkeypatch):
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    base = _stored_kernels._file_key("k", "signature", {})
+    monkeypatch.setenv("XLA_FLAGS", flags + " --xla_cpu_enable_fast_math=true")
+    assert _stored_kernels._file_key("k", "signature", {}) != base
+    monkeypatch.setenv("XLA_FLAGS", flags)
+    assert _stored_kernels._file_key("k", "signature", {}) == base
+    with jax.enable_x64(False):
+        assert _stored_kernels._file_key("k", "signature", {}) != base
+
+
 def test_a_file_that_does_not_load_is_traced_again_and_rewritten(store):
     x = jnp.arange(3.0)
     _config.kept_jit(lambda v: v + 1.0, keep="k")(x)

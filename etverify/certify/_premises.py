@@ -45,6 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
+from etverify._config import kept_jit
+from etverify._stored_kernels import content_key
 from etverify.bounds import (
     DEFAULT_BUDGET_S,
     EXPECTED_FAILURES,
@@ -197,7 +199,6 @@ def _decrease_box_kernel(problem, reference):
     D_I = affine_inclusion(D, intersect=True)
 
     def build(m):
-        @jax.jit
         def batch(xlo, xhi, th_lo, th_hi, rate, mode_lo, mode_hi):
             rlo, rhi = reference_state_cells(reference, n, rate, th_lo, th_hi)
             k = xlo.shape[0]
@@ -211,7 +212,8 @@ def _decrease_box_kernel(problem, reference):
             centre = jax.vmap(D)(jnp.concatenate([0.5 * (xlo + xhi), rc, mc], 1))
             return ub, centre
 
-        return batch
+        return kept_jit(batch, keep=content_key("decrease boxes", problem, reference, m,
+                                                whole_problem=True))
 
     return build
 

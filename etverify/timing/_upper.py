@@ -48,6 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
+from etverify._config import kept_jit
+from etverify._stored_kernels import content_key
 from etverify.bounds import Interval, affine_inclusion, reference_state_cells
 from etverify.bounds import interval as iv
 from etverify.certify import interval_model, picard_fixed_point, threshold_cells
@@ -202,7 +204,6 @@ def _upper_kernel(problem, reference, grid_len: int, group: int, iterations: int
         t1 = jnp.where(cw, t[1:].reshape(W, group), -jnp.inf).max(1)
         return T_ev, T_ball, zl, zu, t0, t1, cw.any(1)
 
-    @jax.jit
     def batch(xlo, xhi, th_lo, th_hi, L_lo, T_low, t, rate, mode_lo, mode_hi,
               table: UpperTable):
         rlo, rhi = reference_state_cells(reference, n, rate, th_lo, th_hi)
@@ -210,7 +211,8 @@ def _upper_kernel(problem, reference, grid_len: int, group: int, iterations: int
         return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, None, None, None))(
             xlo, xhi, rlo, rhi, L_lo, T_low, t, mode, table)
 
-    return batch
+    return kept_jit(batch, keep=content_key("timing upper", problem, reference, grid_len,
+                                            group, iterations, whole_problem=True))
 
 
 def upper_kernel(problem, reference, grid: UpperGrid):
