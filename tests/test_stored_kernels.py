@@ -42,7 +42,8 @@ def test_the_key_follows_the_functions_a_kernel_traces_not_the_claim(spring):
     # the reference and plain values are part of it
     case1, case2 = spring.references["case1"], spring.references["case2"]
     k1 = content_key("kernel", spring, case1)
-    assert k1 not in (None, key) and content_key("kernel", spring, case2) != k1
+    k2 = content_key("kernel", spring, case2)  # a reference with jumps (switch, next mode)
+    assert k1 not in (None, key) and k2 not in (None, k1)
     assert content_key("kernel", spring, case1, "box", True) != \
         content_key("kernel", spring, case1, "ball", True)
 
