@@ -238,17 +238,19 @@ def content_key(kind: str, problem=None, reference=None, *values,
 # ---------------------------------------------------------------------- the stored files
 
 
-def _settings() -> str:
-    """JAX's settings that change a trace (float64, dtype promotion, matmul precision ...: the
-    values jit keys its own cache by, less the objects printed by address) and XLA's flags."""
-    try:
-        from jax._src import config
+# JAX's settings that change what a function traces or lowers to
+_TRACE_SETTINGS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_rank_promotion",
+                   "jax_numpy_dtype_promotion", "jax_default_prng_impl",
+                   "jax_enable_custom_prng", "jax_threefry_partitionable",
+                   "jax_enable_checks", "jax_debug_nans", "jax_debug_infs",
+                   "jax_use_simplified_jaxpr_constants")
 
-        values = [repr(v) for v in config.trace_context()]
-    except Exception:  # noqa: BLE001 - another jax: float64 at least
-        values = [f"x64={jax.config.jax_enable_x64}"]
-    return "|".join(v for v in values if " at 0x" not in v) + "|" + os.environ.get(
-        "XLA_FLAGS", "")
+
+def _settings() -> str:
+    """The values of ``_TRACE_SETTINGS`` (float64, dtype promotion, matmul precision ...)
+    and XLA's flags."""
+    values = [f"{name}={getattr(jax.config, name, None)!r}" for name in _TRACE_SETTINGS]
+    return "|".join(values) + "|" + os.environ.get("XLA_FLAGS", "")
 
 
 def _file_key(key: str, signature, compiler_options: dict) -> str:
