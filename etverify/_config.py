@@ -18,7 +18,7 @@ import threading
 import jax
 
 CACHE_MAX_BYTES = 1 << 30  # the persistent compilation cache's size (LRU with filelock)
-_MIN_COMPILE_SECONDS = 0.2  # cache the engine loops and interval kernels, not the tiny ops
+_MIN_COMPILE_SECONDS = 0.0  # every executable: a read is faster than the smallest compile
 
 
 # XLA:CPU's elemental emitter compiles the bound module's big interval and affine kernels
