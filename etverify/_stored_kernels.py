@@ -149,13 +149,16 @@ def _update_problem(h, problem) -> None:
 def _update_whole_problem(h, problem) -> None:
     """Every field of the problem (the claimed ``L``, ``sigma``, ``r``, ``x0``, the
     disturbance channel ...) but its name, description and references, for kernels built
-    from the problem object itself."""
-    _update_problem(h, problem)
-    n, m, q = int(problem.n), int(problem.m), int(problem.q)
-    shapes = {"plant": [(n,), (m,)], "controller": [(2 * n + q,)], "lipschitz": [()],
-              "disturbed_plant": [(n,), (m,), (int(problem.w_dim),)]}
-    _update_fields(h, problem, shapes,
-                   skip=frozenset({"name", "description", "references", "lyapunov"}))
+    from the problem object itself: :func:`problem_digest` (its plant, controller and
+    Lyapunov data, traced once per problem's functions) and the other fields."""
+    digest = problem_digest(problem)
+    if digest is None:
+        raise _NoKey("the problem's functions")
+    h.update(digest.encode())
+    n, m = int(problem.n), int(problem.m)
+    shapes = {"lipschitz": [()], "disturbed_plant": [(n,), (m,), (int(problem.w_dim),)]}
+    _update_fields(h, problem, shapes, skip=frozenset(
+        {"name", "description", "references", "plant", "controller", "lyapunov"}))
 
 
 def _update_reference(h, reference, n: int, q: int) -> None:
