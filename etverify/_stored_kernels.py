@@ -206,8 +206,12 @@ def content_key(kind: str, problem=None, reference=None, *values,
     """The key of kernel ``kind`` built from ``problem`` (its plant, controller, Lyapunov
     data; with ``whole_problem`` every field), ``reference`` (all of it) and plain
     ``values`` (numbers, strings, arrays), with the code and library versions; None where
-    something in it cannot be read (the kernel is then not kept)."""
+    something in it cannot be read (the kernel is then not kept), and while the store is
+    off (:func:`store_dir`): nothing would be kept, so nothing is traced for the key."""
     import jaxlib
+
+    if store_dir() is None:
+        return None
 
     h = hashlib.sha256()
     h.update(_FORMAT)

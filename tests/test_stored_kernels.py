@@ -24,7 +24,7 @@ def spring():
     return load_problem("spring")
 
 
-def test_the_key_follows_the_functions_a_kernel_traces_not_the_claim(spring):
+def test_the_key_follows_the_functions_a_kernel_traces_not_the_claim(store, spring):
     key = content_key("kernel", spring)
     assert key is not None and key == content_key("kernel", spring)
     assert content_key("another kernel", spring) != key
@@ -48,7 +48,7 @@ def test_the_key_follows_the_functions_a_kernel_traces_not_the_claim(spring):
         content_key("kernel", spring, case1, "ball", True)
 
 
-def test_constants_a_function_closes_over_are_read_by_value(spring):
+def test_constants_a_function_closes_over_are_read_by_value(store, spring):
     def plant_with(gain):
         gain = np.asarray(gain, np.float64)
         return lambda x, u: spring.plant(x, u) + gain * x
@@ -59,7 +59,7 @@ def test_constants_a_function_closes_over_are_read_by_value(spring):
     assert None not in (a, b) and a != b and a == c
 
 
-def test_a_custom_derivative_rule_is_part_of_the_key(spring):
+def test_a_custom_derivative_rule_is_part_of_the_key(store, spring):
     def controller_with(slope):
         @jax.custom_jvp
         def soft(x):
@@ -73,7 +73,7 @@ def test_a_custom_derivative_rule_is_part_of_the_key(spring):
     assert None not in (one, two) and one != two
 
 
-def test_no_key_for_a_function_that_cannot_be_traced(spring):
+def test_no_key_for_a_function_that_cannot_be_traced(store, spring):
     def branching(zeta):  # a Python branch on a value: untraceable
         return spring.controller(zeta) if float(zeta[0]) > 0 else -spring.controller(zeta)
 
@@ -130,9 +130,10 @@ def test_a_file_that_does_not_load_is_traced_again_and_rewritten(store):
     assert not list(store.glob("*.part"))
 
 
-def test_nothing_is_kept_while_the_cache_is_off(monkeypatch):
+def test_nothing_is_kept_while_the_cache_is_off(monkeypatch, spring):
     monkeypatch.setenv("ETVERIFY_COMPILE_CACHE", "0")
     assert _stored_kernels.store_dir() is None
+    assert content_key("kernel", spring) is None  # no key traced for a store that is off
     compiled = jax.jit(lambda v: v + 1.0).trace(jnp.arange(3.0)).lower().compile()
     assert _stored_kernels.save("k", "signature", {}, compiled) is False
     assert _stored_kernels.load("k", "signature", {}) is None
