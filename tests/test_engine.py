@@ -195,11 +195,15 @@ def test_fast_path_gives_the_plain_loop_results_bit_for_bit(monkeypatch, referen
         plain = simulate(problem, reference, x0s, phases, config)
     finally:
         etverify.clear_caches()
+    # ||xt|| = ||x - xd|| is a difference of numbers of the state's size, so its rounding is
+    # absolute at the state's scale (x_final's own tolerance), not relative to ||xt||.
+    state_scale = float(np.max(np.abs(plain.x_final)))
     for name, a in fast._asdict().items():
         if a is None:
             continue
         if np.issubdtype(a.dtype, np.floating):
-            np.testing.assert_allclose(a, getattr(plain, name), rtol=1e-12, atol=1e-13,
+            atol = 1e-12 * state_scale if name.startswith("xt_") else 1e-13
+            np.testing.assert_allclose(a, getattr(plain, name), rtol=1e-12, atol=atol,
                                        err_msg=name)
         else:
             np.testing.assert_array_equal(a, getattr(plain, name), err_msg=name)
