@@ -364,13 +364,18 @@ class MeasuredParams(NamedTuple):
 
 
 T_MAX = 10.0  # the longest T the per-box bisection tries (seconds)
+# A box's T with a known certified lower end (its parent's) is bisected over [known, this x
+# known]: a split box's halves certify a little more than it, rarely twice as much.
+KNOWN_SPAN = 2.0
 
 
 def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: int = 22,
                   T_min: float = 1e-9, T_max: float = T_MAX, sigma_check: float | None = None):
-    """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, params) -> T`` for a batch of boxes: the largest
-    ``T`` (bisection in ``log T`` over ``[T_min, T_max]``) certified by :func:`_no_trigger`;
-    0 where even ``T_min`` is not.
+    """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, known, params) -> T`` for a batch of boxes: the
+    largest ``T`` (bisection in ``log T`` over ``[T_min, T_max]``, or over ``[known,
+    KNOWN_SPAN known]`` where ``known > T_min``: a ``T`` already certified for the box, e.g.
+    its parent's) certified by :func:`_no_trigger`; 0 where even ``T_min`` is not (``known``
+    where nothing above it is).
 
     With ``sigma_check`` (PETC checking eqn:trig_con with ``sigma_check`` at the samples,
     ``params.ceiling`` its table) the boxes hold sample states, and ``T`` is a period for
@@ -386,7 +391,7 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
     jump = float(reference.jump_size) if reference.has_jumps else 0.0
     dwell = float(reference.dwell_time) if reference.has_jumps else math.inf
 
-    def one(xlo, xhi, rlo, rhi, tlo, thi, p: BoxParams):
+    def one(xlo, xhi, rlo, rhi, tlo, thi, known, p: BoxParams):
         B = Interval(jnp.concatenate([xlo, rlo]), jnp.concatenate([xhi, rhi]))
         mode = Interval(p.mode_lo, p.mode_hi)
         s = iv.norm2(Interval(xlo, xhi))
@@ -437,22 +442,32 @@ def _box_T_kernel(model: _Model, problem, reference, policy: str, iterations: in
                 return _no_trigger(model, problem, B, mode, Lcap, T, jump, dwell,
                                    threshold_low, rate_event, switches=k)
 
+        # A known certified T (a parent box's: it holds for every state of the box) starts
+        # the bracket at [known, KNOWN_SPAN known]; the bisection stops at the full range's
+        # final width (``iterations`` halvings of [log T_min, log T_max]), so a known start
+        # costs fewer steps for the same relative precision.
         lo_l, hi_l = jnp.log(T_min), jnp.log(T_max)
+        tol = (hi_l - lo_l) * 0.5 ** iterations * (1.0 + 1e-6)  # rounding of the halvings
+        has_known = known > T_min
+        a0 = jnp.where(has_known, jnp.log(jnp.where(has_known, known, T_min)), lo_l)
+        b0 = jnp.where(has_known, jnp.minimum(a0 + math.log(KNOWN_SPAN), hi_l), hi_l)
 
-        def body(_, bounds):
-            a, b = bounds
+        def body(bounds):
+            a, b, _ = bounds
             m = 0.5 * (a + b)
             good = ok_at(jnp.exp(m))
-            return jnp.where(good, m, a), jnp.where(good, b, m)
+            return jnp.where(good, m, a), jnp.where(good, b, m), good | bounds[2]
 
-        # ``a`` only moves up where ``exp(a)`` passed, so ``a > log T_min`` certifies ``exp(a)``.
-        a, _ = jax.lax.fori_loop(0, iterations, body, (lo_l, hi_l))
-        return jnp.where(a > lo_l, jnp.exp(a), 0.0)
+        # ``a`` only moves up where ``exp(a)`` passed (``moved``); unmoved, ``a`` is the known
+        # bound (returned as given: ``exp(log known)`` may round above it) or ``log T_min``.
+        a, _, moved = jax.lax.while_loop(lambda c: c[1] - c[0] > tol, body,
+                                         (a0, b0, jnp.bool_(False)))
+        return jnp.where(moved, jnp.exp(a), jnp.where(has_known, known, 0.0))
 
-    def batch(xlo, xhi, th_lo, th_hi, params: BoxParams):
+    def batch(xlo, xhi, th_lo, th_hi, known, params: BoxParams):
         rlo, rhi = reference_state_cells(reference, n, params.rate, th_lo, th_hi)
-        return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, None))(xlo, xhi, rlo, rhi, th_lo, th_hi,
-                                                              params)
+        return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, 0, None))(xlo, xhi, rlo, rhi, th_lo,
+                                                                 th_hi, known, params)
 
     return kept_jit(batch, keep=content_key("certify box T", problem, reference, policy,
                                             iterations, T_min, T_max, sigma_check,
@@ -527,9 +542,17 @@ def _build_kernels(problem, reference) -> _Kernels:
 def box_bound_kernel(problem, reference, policy: str, sigma_check: float | None = None) -> Callable:
     """The jitted per-box bound of one L policy (with ``sigma_check``: PETC's period bound,
     bisected over ``[1e-6, 1]`` s to a relative 1e-3: each step costs two enclosures), built on
-    first use."""
+    first use: ``(xt_lo, xt_hi, th_lo, th_hi, params, known=None) -> T``, ``known`` (per box,
+    optional) a ``T`` already certified for the box, where its bisection starts."""
     petc = {} if sigma_check is None else {"iterations": 14, "T_min": 1e-6, "T_max": 1.0}
-    return kernel("certify_box_T", problem, reference, policy, sigma_check,
-                  build=lambda: _box_T_kernel(_kernels(problem, reference).model, problem,
-                                              reference, policy, sigma_check=sigma_check,
-                                              **petc))
+    box_T = kernel("certify_box_T", problem, reference, policy, sigma_check,
+                   build=lambda: _box_T_kernel(_kernels(problem, reference).model, problem,
+                                               reference, policy, sigma_check=sigma_check,
+                                               **petc))
+
+    def call(xt_lo, xt_hi, th_lo, th_hi, params, known=None):
+        if known is None:
+            known = np.zeros(np.shape(th_lo), np.float64)
+        return box_T(xt_lo, xt_hi, th_lo, th_hi, known, params)
+
+    return call

@@ -340,7 +340,7 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
                                                                         md, rho))
     box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
-    return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)
+    return _chunked(lambda *a: box_T(*a, params), _CHUNK)(xt, xt, theta, theta)  # no known T
 
 
 def _checked_perturbation(problem, sigma_check, disturbance, noise, delay):
@@ -485,19 +485,23 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     keep = _keep_fn(problem, reference, V_bar, pad)
     box_T = box_bound_kernel(problem, reference, policy,
                    None if sigma_check is None else float(sigma_check))
-    evaluate = _chunked(lambda *a: box_T(*a, params), _CHUNK)
+    evaluate = _chunked(lambda xl, xh, tl, th, known: box_T(xl, xh, tl, th, params, known),
+                        _CHUNK)
 
-    def centre_T(a, b, c, d):
+    def centre_T(a, b, c, d, known):
         m = 0.5 * (a + b)
         t = 0.5 * (c + d)
-        return evaluate(m, m, t, t)
+        return evaluate(m, m, t, t, known)
 
     if len(X_lo) == 0:  # cannot happen for V_bar >= alpha2(r); kept for odd user data
         raise InputError("region", "a region whose event-state set is not empty",
                          "no box of {V(xt) <= V_bar, ||xt|| >= r}")
-    Ts = evaluate(X_lo, X_hi, T_lo, T_hi)
+    Ts = evaluate(X_lo, X_hi, T_lo, T_hi, np.zeros(len(X_lo)))
     scale = np.concatenate([np.full(n, 2 * rho / per_axis), [theta_cell]])
-    upper = float(np.min(centre_T(X_lo, X_hi, T_lo, T_hi)[np.argsort(Ts)[:split_batch]]))
+    # a box's certified T holds at its centre: the centre's bisection starts there
+    worst = np.argsort(Ts)[:split_batch]
+    upper = float(np.min(centre_T(X_lo[worst], X_hi[worst], T_lo[worst], T_hi[worst],
+                                  Ts[worst])))
     rounds, converged, stopped_by = 0, False, "converged"
     dims = n + 1
     while True:
@@ -532,7 +536,10 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         kh = np.concatenate(kids_hi)
         alive = keep(kl[:, :n], kh[:, :n])
         Tk = np.full(len(kl), np.inf)
-        Tk[alive] = evaluate(kl[alive, :n], kh[alive, :n], kl[alive, n], kh[alive, n])
+        # a half's T starts at its parent's: the parent's certificate covers the half
+        parent_T = np.tile(Ts[pick], 2 * dims)
+        Tk[alive] = evaluate(kl[alive, :n], kh[alive, :n], kl[alive, n], kh[alive, n],
+                             parent_T[alive])
         Tk = Tk.reshape(dims, 2, k)
         score = Tk.min(1)  # (dims, k): the worse half of each split
         widths = ((hi - lo) / scale[None, :]).T  # tie-break: the widest axis
@@ -543,7 +550,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         sel = sel[alive[sel]]
         new_lo, new_hi, Tn = kl[sel], kh[sel], Tk.reshape(-1)[sel]
         if len(sel):
-            cT = centre_T(new_lo[:, :n], new_hi[:, :n], new_lo[:, n], new_hi[:, n])
+            cT = centre_T(new_lo[:, :n], new_hi[:, :n], new_lo[:, n], new_hi[:, n], Tn)
             upper = min(upper, float(cT.min()))
         X_lo = np.concatenate([X_lo[rest], new_lo[:, :n]])
         X_hi = np.concatenate([X_hi[rest], new_hi[:, :n]])
