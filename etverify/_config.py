@@ -65,6 +65,11 @@ def kept_jit(fn, *, keep: str | None = None, compiler_options: dict | None = Non
     from etverify import _stored_kernels
 
     options = dict(compiler_options or {})
+    if keep is not None:
+        # The kept kernel's own name for its module: JAX's cache keys by the module, so a
+        # kernel kept under a new key (etverify updated) compiles afresh, and is kept, rather
+        # than being answered by the cache (whose copy would not be kept, see below).
+        fn = _renamed(fn, f"{getattr(fn, '__name__', 'kernel')}_kept_{keep[:16]}")
     jitted = jax.jit(fn, compiler_options=options or None, **kw)
     compiled_for: dict = {}  # argument signature -> executable
 
@@ -72,25 +77,72 @@ def kept_jit(fn, *, keep: str | None = None, compiler_options: dict | None = Non
         leaves, tree = jax.tree.flatten((args, kwargs))
         return tree, tuple(jax.typeof(v) for v in leaves)
 
+    def compile_fresh(sig, args, kwargs):
+        traced = jitted.trace(*args, **kwargs)
+        lowered = traced.lower()
+        alone = exclusive and len(traced.jaxpr.eqns) > EXCLUSIVE_COMPILE_EQNS
+        hits_before = _persistent_cache_hits()
+        with _ONE_COMPILE_AT_A_TIME if alone else contextlib.nullcontext():
+            compiled = lowered.compile()
+        # An executable that JAX's own cache handed back does not serialize whole (XLA:CPU
+        # writes it without its object code: the copy loads, then fails to run), so only
+        # a fresh compilation is kept.
+        if keep is not None and _persistent_cache_hits() == hits_before:
+            _stored_kernels.save(keep, sig, options, compiled)
+        release_freed_memory()
+        return compiled
+
     @functools.wraps(fn)
     def call(*args, **kwargs):
         sig = signature(args, kwargs)
         compiled = compiled_for.get(sig)
-        if compiled is None:
-            compiled = None if keep is None else _stored_kernels.load(keep, sig, options)
-            if compiled is None:
-                traced = jitted.trace(*args, **kwargs)
-                lowered = traced.lower()
-                alone = exclusive and len(traced.jaxpr.eqns) > EXCLUSIVE_COMPILE_EQNS
-                with _ONE_COMPILE_AT_A_TIME if alone else contextlib.nullcontext():
-                    compiled = lowered.compile()
-                if keep is not None:
-                    _stored_kernels.save(keep, sig, options, compiled)
-                release_freed_memory()
-            compiled_for[sig] = compiled  # one assignment: no half-set state
+        if compiled is not None:
+            return compiled(*args, **kwargs)
+        loaded = None if keep is None else _stored_kernels.load(keep, sig, options)
+        if loaded is not None:
+            try:  # a kept kernel that does not run is dropped and compiled afresh
+                out = jax.block_until_ready(loaded(*args, **kwargs))
+                compiled_for[sig] = loaded
+                return out
+            except jax.errors.JaxRuntimeError:
+                _stored_kernels.discard(keep, sig, options)
+        compiled = compile_fresh(sig, args, kwargs)
+        compiled_for[sig] = compiled  # one assignment: no half-set state
         return compiled(*args, **kwargs)
 
     return call
+
+
+def _renamed(fn, name: str):
+    """``fn`` under another ``__name__`` (the name JAX gives the lowered module)."""
+    @functools.wraps(fn)
+    def named(*args, **kwargs):
+        return fn(*args, **kwargs)
+
+    named.__name__ = named.__qualname__ = "".join(c if c.isalnum() else "_" for c in name)
+    return named
+
+
+_CACHE_HIT_EVENT = "/jax/compilation_cache/cache_hits"
+_HITS = threading.local()  # per thread: compilations JAX's persistent cache answered
+_HIT_LISTENER_LOCK = threading.Lock()
+_hit_listener_on = False
+
+
+def _persistent_cache_hits() -> int:
+    """How many of this thread's compilations JAX's persistent cache has answered so far
+    (one listener for the process, registered on first use: registering and removing one per
+    compilation would change the listener list while another thread's compilation reads it)."""
+    global _hit_listener_on
+    with _HIT_LISTENER_LOCK:
+        if not _hit_listener_on:
+            def on_event(event, **_kw):
+                if event == _CACHE_HIT_EVENT:
+                    _HITS.count = getattr(_HITS, "count", 0) + 1
+
+            jax.monitoring.register_event_listener(on_event)
+            _hit_listener_on = True
+    return getattr(_HITS, "count", 0)
 
 
 def interval_jit(fn, *, keep: str | None = None, **kw):

@@ -21,7 +21,9 @@ Any change to one of them is another key, hence a fresh trace; a function that c
 traced at the declared shapes, or an object the key does not know how to read, gives no key:
 that kernel is not kept. Kept only while the compilation cache is on (the command line; off
 with ``ETVERIFY_COMPILE_CACHE=0``), in a folder inside it, bounded to ``MAX_BYTES`` (least
-recently used out). A file that does not load is ignored and written again.
+recently used out). A file that does not load, or loads and does not run, is dropped and
+written again; an executable that JAX's persistent cache returned is not written (XLA:CPU
+serializes such a copy without its object code).
 """
 
 from __future__ import annotations
@@ -294,6 +296,17 @@ def load(key: str, signature, compiler_options: dict):
     except OSError:
         pass
     return compiled
+
+
+def discard(key: str, signature, compiler_options: dict) -> None:
+    """Remove the kept file for ``key`` at ``signature`` (one that loaded but did not run)."""
+    folder = store_dir()
+    if folder is None:
+        return
+    try:
+        os.unlink(os.path.join(folder, _file_key(key, signature, compiler_options) + ".kernel"))
+    except OSError:
+        pass
 
 
 def save(key: str, signature, compiler_options: dict, compiled) -> bool:

@@ -169,3 +169,77 @@ def test_a_loaded_interval_kernel_computes_what_a_fresh_one_does(store, spring, 
     clear_caches()  # the in-memory kernels gone: the next call finds the file
     assert _G0_upper(spring, case2) == fresh
     assert len(loads) == 1 and loads[0] is not None
+
+
+_ACROSS_RUNS = """
+import glob, os, sys
+import jax, jax.numpy as jnp, numpy as np
+import etverify
+from etverify import _config, _stored_kernels
+etverify.configure(compile_cache=sys.argv[1])
+step = sys.argv[2]
+
+def f(x):
+    return jnp.sin(x) * 2.0 + jnp.cumsum(x ** 2)
+
+x = jnp.linspace(0.0, 1.0, 64)
+folder = _stored_kernels.store_dir()
+forged_runs = None
+if step in ("drop", "prime", "forge"):
+    for path in glob.glob(os.path.join(folder, "*.kernel")):
+        os.unlink(path)
+if step in ("prime", "forge"):  # plain jit: the second process gets it from JAX's cache
+    compiled = jax.jit(f).trace(x).lower().compile()
+    if step == "prime":
+        sys.exit()
+    sig = (jax.tree.flatten(((x,), {}))[1], (jax.typeof(x),))  # kept_jit's signature
+    _stored_kernels.save("k", sig, {}, compiled)
+    try:
+        jax.block_until_ready(_stored_kernels.load("k", sig, {})(x))
+        forged_runs = True
+    except jax.errors.JaxRuntimeError:
+        forged_runs = False
+out = np.asarray(_config.kept_jit(f, keep="k")(x))
+right = bool(np.allclose(out, np.sin(np.asarray(x)) * 2 + np.cumsum(np.asarray(x) ** 2),
+                         rtol=1e-12))
+print(len(glob.glob(os.path.join(folder, "*.kernel"))), right, forged_runs)
+"""
+
+
+def test_what_jax_s_cache_answered_is_not_kept_and_a_kept_file_that_does_not_run_is_dropped(
+        tmp_path):
+    """Across processes (JAX's persistent cache answers a later process, not the same one):
+    XLA:CPU serializes an executable that JAX's cache returned without its object code, a
+    copy that loads and then fails to run. Such an executable is never kept; and a kept file
+    that loads but does not run is dropped and the kernel compiled afresh."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "across_runs.py"
+    script.write_text(_ACROSS_RUNS)
+    cache = tmp_path / "cache"
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("ETVERIFY_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR")}
+
+    def run(step):
+        out = subprocess.run([sys.executable, str(script), str(cache), step], env=env,
+                             capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-2000:]
+        if step == "prime":
+            return None
+        kept, right, forged_runs = out.stdout.split()
+        return int(kept), right == "True", forged_runs
+
+    assert run("fresh") == (1, True, "None")  # compiled, kept
+    assert run("fresh") == (1, True, "None")  # loaded
+    # the file lost: JAX's cache answers the kept kernel's module; its copy is not written
+    assert run("drop") == (0, True, "None")
+    run("prime")
+    kept, right, forged_runs = run("forge")  # what keeping that copy would have written
+    assert right
+    if forged_runs == "False":  # as XLA:CPU does today: the file is dropped
+        assert kept == 0
+    else:
+        assert forged_runs == "True" and kept == 1
