@@ -408,7 +408,8 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     ``"constant"`` (``L_i = L_0``); ``budget_s``: wall-time budget of the branch and bound
     and of the premise checks beside it (none starts a new round after it);
     ``rtol``: stop when the certified bound is within ``rtol`` of the bound at box centres;
-    ``split_batch``: boxes split per round; ``per_axis``, ``theta_cell``: the first grid
+    ``split_batch``: about ``split_batch / (n + 1)`` boxes split per round (rounded up so
+    that a round's halves and centres fill whole compiled chunks); ``per_axis``, ``theta_cell``: the first grid
     (``per_axis`` default: 32 for ``n <= 2``, else ``max(4, round(1024^(1/n)))``, so that the
     first grid has about a thousand tracking-error boxes and not ``32^n``);
     ``check_premises``: check the claimed ``L(R)`` over ``[r, R0_max]`` and the decrease of
@@ -504,9 +505,24 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
                                   Ts[worst])))
     rounds, converged, stopped_by = 0, False, "converged"
     dims = n + 1
+    # Boxes split per round: about split_batch / dims, rounded up so that a round's one call
+    # (2 dims halves per box, and the centres of the previous round's 2 new boxes per box)
+    # fills whole compiled chunks.
+    per_box = 2 * dims + 2
+    k_round = max(1, split_batch // dims)
+    k_round = max(k_round, -(-k_round * per_box // _CHUNK) * _CHUNK // per_box)
+    pending = None  # the previous round's new boxes, their centres not yet bounded
+
+    def flush(upper, pending):
+        if pending is None or not len(pending[2]):
+            return upper
+        p_lo, p_hi, p_T = pending
+        return min(upper, float(centre_T(p_lo[:, :n], p_hi[:, :n], p_lo[:, n], p_hi[:, n],
+                                         p_T).min()))
+
     while True:
         best = float(Ts.min())
-        if best >= upper * (1.0 - rtol):
+        if best >= upper * (1.0 - rtol):  # the pending centres can only lower ``upper``
             converged = True
             break
         if premise_jobs is not None and _premises.falsified(premise_jobs):
@@ -519,7 +535,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             stopped_by = "budget"
             break
         rounds += 1
-        k = min(max(1, split_batch // dims), len(Ts))
+        k = min(k_round, len(Ts))
         pick = np.argpartition(Ts, k - 1)[:k]
         rest = np.ones(len(Ts), bool)
         rest[pick] = False
@@ -538,8 +554,18 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         Tk = np.full(len(kl), np.inf)
         # a half's T starts at its parent's: the parent's certificate covers the half
         parent_T = np.tile(Ts[pick], 2 * dims)
-        Tk[alive] = evaluate(kl[alive, :n], kh[alive, :n], kl[alive, n], kh[alive, n],
-                             parent_T[alive])
+        a_lo, a_hi, a_T = kl[alive], kh[alive], parent_T[alive]
+        if pending is not None:  # the centres of the previous round's boxes, in the same call
+            p_lo, p_hi, p_T = pending
+            mid = 0.5 * (p_lo + p_hi)
+            a_lo, a_hi = np.concatenate([a_lo, mid]), np.concatenate([a_hi, mid])
+            a_T = np.concatenate([a_T, p_T])
+        out = evaluate(a_lo[:, :n], a_hi[:, :n], a_lo[:, n], a_hi[:, n], a_T) \
+            if len(a_T) else np.zeros(0)
+        n_alive = int(alive.sum())
+        Tk[alive] = out[:n_alive]
+        if len(out) > n_alive:
+            upper = min(upper, float(out[n_alive:].min()))
         Tk = Tk.reshape(dims, 2, k)
         score = Tk.min(1)  # (dims, k): the worse half of each split
         widths = ((hi - lo) / scale[None, :]).T  # tie-break: the widest axis
@@ -549,9 +575,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         sel = sel.reshape(-1)
         sel = sel[alive[sel]]
         new_lo, new_hi, Tn = kl[sel], kh[sel], Tk.reshape(-1)[sel]
-        if len(sel):
-            cT = centre_T(new_lo[:, :n], new_hi[:, :n], new_lo[:, n], new_hi[:, n], Tn)
-            upper = min(upper, float(cT.min()))
+        pending = (new_lo, new_hi, Tn)
         X_lo = np.concatenate([X_lo[rest], new_lo[:, :n]])
         X_hi = np.concatenate([X_hi[rest], new_hi[:, :n]])
         T_lo = np.concatenate([T_lo[rest], new_lo[:, n]])
@@ -562,6 +586,9 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             break
         say(f"round {rounds}: {len(Ts)} boxes, certified {float(Ts.min()):.6g} s, "
             f"centre bound {upper:.6g} s")
+    upper = flush(upper, pending)  # every new box's centre is in T_centres
+    if not converged and len(Ts) and float(Ts.min()) >= upper * (1.0 - rtol):
+        converged, stopped_by = True, "converged"
     if check_premises:
         say("checking the premises: L(R) over [r, R0_max], the decrease of V")
     premise_verdicts, guarantee = _premises.conclude(premise_jobs)
