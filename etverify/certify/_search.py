@@ -409,9 +409,10 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     and of the premise checks beside it (none starts a new round after it);
     ``rtol``: stop when the certified bound is within ``rtol`` of the bound at box centres;
     ``split_batch``: about ``split_batch / (n + 1)`` boxes split per round (rounded up so
-    that a round's halves and centres fill whole compiled chunks); ``per_axis``, ``theta_cell``: the first grid
-    (``per_axis`` default: 32 for ``n <= 2``, else ``max(4, round(1024^(1/n)))``, so that the
-    first grid has about a thousand tracking-error boxes and not ``32^n``);
+    that a round's halves and centres fill whole compiled chunks); ``per_axis``,
+    ``theta_cell``: the first grid (``per_axis`` default: 32 for ``n <= 2``, else
+    ``max(4, round(1024^(1/n)))``, so that the first grid has about a thousand
+    tracking-error boxes and not ``32^n``);
     ``check_premises``: check the claimed ``L(R)`` over ``[r, R0_max]`` and the decrease of
     ``V`` over the boxes of event states (:mod:`etverify.certify._premises`); the result's
     ``guarantee`` is ``"certified"`` only when both are VERIFIED, ``"none"`` when one is
