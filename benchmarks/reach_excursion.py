@@ -6,9 +6,10 @@ against a search near the reference's own states.
 
 A sound ultimate bound over a region (``etverify reach``) is at least the true supremum of
 ``||xt(t)||`` after the first entry over every trajectory of the region. Uniform samples of
-``x(0)`` rarely start within a few ``r`` of the reference (the built-in box [-5, 5]^2 against
-r = 0.0154: about one sample in 60000 is that close), yet those starts are in the region and
-they leave the ball farthest after their first entry. So this script, for each region (its
+``x(0)`` rarely start within a few ``r`` of the reference (in the built-in box [-5, 5]^2, with
+r = 0.0154, one sample in about 80000 starts within 1.3 r of ``xd(phi)``), yet those starts
+are in the region, and they are the ones found to leave the ball farthest after their first
+entry. So this script, for each region (its
 experiment file's), prints:
 
 - the largest value over ``--n`` uniform trajectories (``etverify.reach._check.simulate_region``,
