@@ -2,7 +2,7 @@
 against a search near the reference's own states.
 
     PYTHONPATH=. python benchmarks/reach_excursion.py [--problems spring/case1,spring/case2]
-        [--n 16384] [--search 16384] [--rounds 6] [--seed 1]
+        [--n 16384] [--search 32768] [--rounds 6] [--seed 1]
 
 A sound ultimate bound over a region (``etverify reach``) is at least the true supremum of
 ``||xt(t)||`` after the first entry over every trajectory of the region. Uniform samples of
@@ -14,10 +14,10 @@ experiment file's), prints:
 
 - the largest value over ``--n`` uniform trajectories (``etverify.reach._check.simulate_region``,
   as benchmarks/reach.py samples them);
-- the largest found by a search over starts ``x(0) = xd(phi) + xt0`` with ``||xt0||`` in
-  ``[r, 1.3 r]`` (``--search`` in the first round; each later round a quarter as many
-  around the best so far, the spread shrinking threefold), only starts inside the region's
-  box and phases;
+- the largest found by ``etverify.reach._excursion.search_excursion`` (what ``etverify reach
+  --search K`` runs): half of ``--search`` starts uniform, half ``x(0) = xd(phi) + xt0`` with
+  ``||xt0||`` in ``[r, 1.3 r]``, then ``--rounds - 1`` rounds of a quarter as many around the
+  best so far, only starts inside the region's box and phases;
 - the best start replayed by the independent simulator of the test suite
   (tests/reach_simulator.py: its own RK4 steps and event logic) at two step sizes;
 - the ratio of the searched value to the uniform one: what a certified bound must be at least,
@@ -53,45 +53,6 @@ def _region(item, problem):
     return Region(np.full(n, -5.0), np.full(n, 5.0), 0.0, 2 * math.pi, 10.0)
 
 
-def search(problem, reference, region, count: int, rounds: int, seed: int):
-    """The start with the largest ``||xt||`` after entry found near the reference's states."""
-    import jax
-
-    from etverify.engine import EngineConfig, simulate
-
-    n, r = problem.n, float(problem.r)
-    rng = np.random.default_rng(seed)
-    xd_of = jax.jit(jax.vmap(lambda p: reference.initial(p)[0]))
-    config = EngineConfig(horizon=float(region.horizon))
-    d = rng.normal(size=(count, n))
-    xt0 = d / np.linalg.norm(d, axis=1, keepdims=True) * r * rng.uniform(1.0, 1.3, (count, 1))
-    ph = rng.uniform(region.phase_lo, region.phase_hi, count)
-    best = None
-    for k in range(rounds):
-        if k:  # later rounds: around the best so far, a quarter as many
-            count_k = max(1, count // 4)
-            spread = 0.3 / 3 ** (k - 1)
-            xt0 = np.asarray(best["xt0"]) + r * spread * rng.normal(size=(count_k, n))
-            norms = np.linalg.norm(xt0, axis=1, keepdims=True)
-            xt0 = np.where(norms < r, xt0 / norms * r, xt0)  # at or outside the sphere
-            ph = np.clip(best["phase"] + spread * rng.normal(size=count_k), region.phase_lo,
-                         region.phase_hi)
-        x0 = np.asarray(xd_of(ph)) + xt0
-        inside = np.all((x0 >= region.x0_lo) & (x0 <= region.x0_hi), axis=1)
-        res = simulate(problem, reference, x0[inside], ph[inside], config)
-        after = np.where(np.isfinite(res.t_first_entry), res.xt_max_after_entry, -np.inf)
-        j = int(np.argmax(after))
-        if best is None or after[j] > best["max_after_entry"]:
-            best = {"max_after_entry": float(after[j]), "x0": x0[inside][j].tolist(),
-                    "phase": float(ph[inside][j]), "xt0": xt0[inside][j].tolist(),
-                    "t_first_entry": float(res.t_first_entry[j]),
-                    "t_of_max": float(res.t_xt_max_after_entry[j])}
-        print(f"  search round {k + 1}: {int(inside.sum())} starts, largest after entry "
-              f"{after[j]:.6g} ({after[j] / r:.4f} r), best so far "
-              f"{best['max_after_entry']:.6g}", flush=True)
-    return best
-
-
 def replay(problem, reference, best, steps=(1e-4, 2.5e-5)):
     """The best start's largest ``||xt||`` after its entry, by the independent simulator."""
     sys.path.insert(0, str(ROOT / "tests"))
@@ -115,13 +76,15 @@ def main() -> None:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--problems", default="spring/case1,spring/case2")
     ap.add_argument("--n", type=int, default=16384, help="uniform trajectories")
-    ap.add_argument("--search", type=int, default=16384, help="starts in the first round")
+    ap.add_argument("--search", type=int, default=32768,
+                    help="starts in the first round (half uniform, half near the reference)")
     ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
     configure(compile_cache=True)
     from etverify.problem import load_problem
     from etverify.reach._check import simulate_region
+    from etverify.reach._excursion import search_excursion
 
     rows = []
     for item in args.problems.split(","):
@@ -136,11 +99,14 @@ def main() -> None:
         uniform = float(np.max(ro.xt_max_after_entry[ok]))
         print(f"{item}: {args.n} uniform trajectories: largest after entry {uniform:.6g} "
               f"({uniform / r:.4f} r), {time.perf_counter() - t0:.0f} s", flush=True)
-        best = search(problem, reference, region, args.search, args.rounds, args.seed)
+        t0 = time.perf_counter()
+        best = search_excursion(problem, reference, region, args.search, rounds=args.rounds,
+                                seed=args.seed).to_dict()
         check = replay(problem, reference, best)
-        ratio = best["max_after_entry"] / uniform
-        print(f"{item}: searched {best['max_after_entry']:.6g} ({best['max_after_entry'] / r:.4f}"
-              f" r) from x(0) = {best['x0']}, phase {best['phase']:.6f}; independent "
+        ratio = best["value"] / uniform
+        print(f"{item}: searched {best['value']:.6g} ({best['value'] / r:.4f} r) from "
+              f"{best['trajectories']} trajectories ({time.perf_counter() - t0:.0f} s), x(0) = "
+              f"{best['x0']}, phase {best['phase']:.6f}; independent "
               f"simulator {json.dumps(check)}; searched / uniform = {ratio:.4f} (a sound bound "
               f"at 1.25 x the uniform maximum would be {1.25 * uniform:.6g})", flush=True)
         rows.append({"problem": item, "r": r, "uniform_n": args.n, "uniform_max": uniform,

@@ -232,6 +232,7 @@ def _run(argv, capsys):
     (["--cell", "1"], "cell"),
     (["--x0-box=1:2"], "x0-box"),
     (["--reference", "nope"], "reference"),
+    (["--search", "-1"], "search"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, argv, field):
     out = tmp_path / "out"
@@ -255,8 +256,8 @@ def test_command_writes_json_and_figure(tmp_path, capsys):
     out = tmp_path / "r"
     code, stdout, _ = _run(["reach", "--x0-box=4.5,4.5:5,5", "--phases", "0:0.1",
                             "--horizon", "1", "--exit-times", "0:0.01", "--simulate", "16",
-                            "--no-premises", "--budget", "300", "--out", str(out),
-                            "--json"], capsys)
+                            "--search", "8", "--no-premises", "--budget", "300", "--out",
+                            str(out), "--json"], capsys)
     assert code == 0
     last = json.loads(stdout.strip().splitlines()[-1])
     doc = json.loads((out / "reach.json").read_text())
@@ -272,6 +273,9 @@ def test_command_writes_json_and_figure(tmp_path, capsys):
         assert doc["r1"] <= ub["bound"] <= doc["r1"] * (1 + 1e-9)
     assert doc["guarantee"] == "conditional"  # premises not checked
     assert doc["check"]["violations"] == 0 and doc["check"]["trajectories"] == 16
+    found = doc["check"]["searched"]
+    assert found["trajectories"] > 0  # the uniform half: near starts miss this box
+    assert found["value"] is None or found["value"] <= ub["bound"]
     assert len(doc["tube"]["t_lo"]) == len(doc["tube"]["xt_norm_hi"]) > 0
 
 
@@ -293,3 +297,30 @@ def test_a_cover_too_large_for_memory_is_not_attempted():
     assert ub.exit_cells > 0 and time.monotonic() - start < 120
     json.dumps([finite_or_none(ub.sup_branch_a), finite_or_none(ub.largest_event_norm)],
                allow_nan=False)
+
+
+def test_the_excursion_search_s_start_is_in_the_region_and_replays_to_its_value():
+    """The trajectory the search returns (the lower end the ultimate bound is measured
+    against) is one of the region's, and replays, by the engine and by the independent
+    simulator of tests/reach_simulator.py, to the value returned (on the built-in region it
+    goes 1.29x farther than 16384 uniform samples: benchmarks/reach_excursion.py)."""
+    from etverify.certify import Region
+    from etverify.engine import EngineConfig, simulate
+    from etverify.reach._excursion import search_excursion
+    from tests.reach_simulator import simulate_windows
+
+    ref = SPRING.reference("case1")
+    r = float(SPRING.r)
+    region = Region(np.full(2, -5.0), np.full(2, 5.0), 0.0, 2 * math.pi, 1.0).validated(2)
+    found = search_excursion(SPRING, ref, region, 128, rounds=2, seed=2)
+    assert found.trajectories > 128 and found.value is not None and found.value > r
+    assert np.all(np.abs(found.x0) <= 5.0) and 0.0 <= found.phase <= 2 * math.pi
+    assert found.t_first_entry < found.t_of_max <= 1.0
+    # the search's batch shape (32: one compiled program), the start in every lane
+    again = simulate(SPRING, ref, np.repeat([found.x0], 32, 0), np.full(32, found.phase),
+                     EngineConfig(horizon=1.0), chunk=32)
+    np.testing.assert_allclose(again.xt_max_after_entry, found.value, rtol=1e-9)
+    w = simulate_windows(SPRING, ref, np.array([found.x0]), np.array([found.phase]),
+                         horizon=1.0, window=0.05, step=1e-4)
+    k = int(found.t_of_max // 0.05)
+    np.testing.assert_allclose(np.asarray(w["xt_norm_max"])[0, k], found.value, rtol=1e-3)

@@ -114,16 +114,22 @@ def region_from_args(args, n: int, horizon: float):
                   float(p_hi), float(horizon)).validated(n)
 
 
-def simulate_count(text: str) -> int:
-    """``--simulate K``: a number of trajectories in [0, 65536]."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 65536:
-        raise argparse.ArgumentTypeError(
-            f"simulate: expected an integer in [0, 65536] (got {text!r})")
-    return value
+def trajectory_count(name: str):
+    """The argparse type of ``--NAME K``: a number of trajectories in [0, 65536]."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = -1
+        if not 0 <= value <= 65536:
+            raise argparse.ArgumentTypeError(
+                f"{name}: expected an integer in [0, 65536] (got {text!r})")
+        return value
+
+    return parse
+
+
+simulate_count = trajectory_count("simulate")  # ``--simulate K``
 
 
 def seed_count(text: str) -> int:

@@ -2,12 +2,13 @@
 
 ``etverify reach [--problem P] [--reference R] [--x0-box=LO:HI] [--phases LO:HI]
 [--horizon T] [--L adaptive|constant] [--trigger static] [--budget S] [--simulate K]
---out DIR [--json]`` computes the certified tube of ``||xt||``, the event states by window,
-the settling time ``T_entry`` and the ultimate bound after the first entry into the r-ball,
-checks the premises as certify does, checks everything against ``K`` simulated
-trajectories, and writes ``DIR/reach.json`` and ``DIR/reach.png``. The last line of stdout
-is one JSON object. Exit status 0; 1 when a premise is FALSIFIED or a simulated trajectory
-leaves the enclosure; 2 for bad input (nothing written). Method and format: docs/reach.md.
+[--search K] --out DIR [--json]`` computes the certified tube of ``||xt||``, the event states
+by window, the settling time ``T_entry`` and the ultimate bound after the first entry into
+the r-ball, checks the premises as certify does, checks everything against ``K`` simulated
+trajectories and a search for the one that goes farthest after its entry, and writes
+``DIR/reach.json`` and ``DIR/reach.png``. The last line of stdout is one JSON object. Exit
+status 0; 1 when a premise is FALSIFIED or a simulated trajectory leaves the enclosure; 2 for
+bad input (nothing written). Method and format: docs/reach.md.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from ._common import (
     progress_printer,
     region_from_args,
     spec_from_args,
+    trajectory_count,
     write_json_and_figure,
 )
 
@@ -66,6 +68,12 @@ def register(subparsers):
                    "0.01)")
     p.add_argument("--step", type=positive_float("step"), default=5e-4, metavar="H",
                    help="step of the set-valued integration in seconds (default 5e-4)")
+    p.add_argument("--search", type=trajectory_count("search"), default=1024, metavar="K",
+                   help="starts of the search for the trajectory that goes farthest after its "
+                   "first entry into the r-ball (half uniform, half near the reference's own "
+                   "states, then rounds around the best; default 1024; 0: none): the largest "
+                   "value found is the lower end the ultimate bound is measured against, and "
+                   "one above the bound is a violation")
     p.add_argument("--no-premises", action="store_true",
                    help="do not check the premises (the guarantee is then conditional)")
     add_check_and_output_arguments(p, simulated=256, checked="the enclosure",
@@ -106,9 +114,11 @@ def run(args) -> int:
                 ultimate_options=opts, progress=progress)
     sims = None
     check = None
-    if args.simulate:
-        progress(f"simulating {args.simulate} trajectories")
-        check, sims = check_reach(res, problem, reference, args.simulate, seed=args.seed)
+    if args.simulate or args.search:
+        progress(f"simulating {args.simulate} trajectories, searching from {args.search} "
+                 f"starts")
+        check, sims = check_reach(res, problem, reference, args.simulate, seed=args.seed,
+                                  search=args.search)
     progress_done()
     doc = reach_json(res, problem, reference, check)
     from etverify.figures import figure_bytes, reach_figure
@@ -159,6 +169,13 @@ def _report(o: dict) -> str:
             f"  simulated {c['trajectories']}: largest ||xt|| after entry "
             f"{_fmt(c['max_after_entry'])}, latest entry {_fmt(c['latest_entry'], '.4g')} s; "
             f"{c['violations']} violations")
+        found = c.get("searched")
+        if found is not None and found["value"] is not None:
+            lines.append(
+                f"  searched {found['trajectories']}: largest ||xt|| after entry "
+                f"{_fmt(found['value'])} from x(0) = {found['x0']}, phase "
+                f"{found['phase']:.6g} (the bound is "
+                f"{_fmt(c['bound_over_observed'], '.3g')} x the largest found)")
     for note in o["notes"]:
         lines.append(f"  note: {note}")
     lines.append(f"  wrote {', '.join(o['files'])}")
