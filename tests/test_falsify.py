@@ -213,3 +213,26 @@ def test_cli_falsify_excess_of_r1_within_the_locator_resolution(tmp_path):
     rc, o = _cli_json(argv + ["--problem", f"{offset}:SCALAR"])
     assert o["exceeds_threshold"] is True and o["value"] > 0.1
     assert o["within_locator_resolution"] is False
+
+
+def test_the_largest_excursion_search_starts_half_its_first_block_near_the_reference():
+    """``max-xt-after-entry``: a space-filling sample of the built-in box almost never starts
+    within a few r of the reference's own state, where the largest post-entry excursions
+    start; half of the first block does (those inside the box), the rest stays the design's."""
+    from etverify.falsify._search import _with_near_reference_starts
+
+    reference = SPRING.reference("case1")
+    r = float(SPRING.r)
+    lo, hi = np.array([-5.0, -5.0, 0.0]), np.array([5.0, 5.0, 2 * math.pi])
+    rng = np.random.default_rng(4)
+    u = design_block(64, 3, rng, first=True)
+    out = _with_near_reference_starts(u, SPRING, reference, lo, hi, rng)
+    np.testing.assert_array_equal(out[:32], u[:32])
+    points = to_region(out[32:], lo, hi)
+    xd = np.array([np.asarray(reference.initial(p)[0]) for p in points[:, 2]])
+    dist = np.linalg.norm(points[:, :2] - xd, axis=1)
+    assert np.all((dist >= r * (1 - 1e-9)) & (dist <= 1.3 * r * (1 + 1e-9))), dist / r
+    # a box that no start near the reference lies in keeps the design's points
+    far_lo, far_hi = np.array([4.0, 4.0, 0.0]), np.array([5.0, 5.0, 0.1])
+    np.testing.assert_array_equal(
+        _with_near_reference_starts(u, SPRING, reference, far_lo, far_hi, rng), u)

@@ -10,6 +10,7 @@ from etverify._job import callable_module as _callable_module
 
 from ._design import design_block as design_block
 from ._design import latin_hypercube as latin_hypercube
+from ._design import near_reference_starts as near_reference_starts
 from ._design import to_region as to_region
 from ._objectives import OBJECTIVES as OBJECTIVES
 from ._period import PeriodSearch as PeriodSearch
@@ -25,6 +26,7 @@ __all__ = [
     "falsify_period",
     "FalsifyResult",
     "latin_hypercube",
+    "near_reference_starts",
     "OBJECTIVES",
     "PeriodSearch",
     "to_region",

@@ -69,3 +69,22 @@ def to_region(u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     box's corners)."""
     u = np.clip(u, 0.0, 1.0)
     return np.where(u >= 1.0, hi, lo + u * (hi - lo))
+
+
+def near_reference_starts(reference, r: float, n: int, count: int, rng: np.random.Generator,
+                          phase_lo: float, phase_hi: float,
+                          radius: tuple[float, float] = (1.0, 1.3)):
+    """``(x0, phases)``: ``count`` starts ``x(0) = xd(phi) + xt0`` with ``phi`` uniform in
+    ``[phase_lo, phase_hi]``, ``xt0`` of a uniform direction and ``||xt0||`` uniform in
+    ``radius`` times ``r``. A space-filling sample of a wide box almost never starts that
+    close to the reference's own state (in ``[-5, 5]^2`` with ``r = 0.0154``, one point in
+    about 80000 within ``1.3 r``), yet on the spring such starts go farthest after their first
+    entry into the r-ball (benchmarks/README.md, "Post-entry excursions")."""
+    import jax
+
+    d = rng.normal(size=(count, n))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    xt0 = d * r * rng.uniform(radius[0], radius[1], (count, 1))
+    phases = rng.uniform(phase_lo, phase_hi, count)
+    xd = jax.vmap(lambda p: reference.initial(p)[0])(phases) if count else np.zeros((0, n))
+    return np.asarray(xd, np.float64) + xt0, phases

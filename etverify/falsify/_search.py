@@ -157,6 +157,23 @@ def _pieces_json(sig) -> dict | None:
             "spec": sig.spec()}
 
 
+def _with_near_reference_starts(u, problem, reference, lo, hi, rng):
+    """The first block with its second half (the plant state and phase coordinates) replaced
+    by starts near the reference's own state (:func:`_design.near_reference_starts`), those
+    that fall inside the box: where the largest excursions after the first entry start."""
+    n = problem.n
+    half = len(u) // 2
+    x0, ph = _design.near_reference_starts(reference, float(problem.r), n, half, rng,
+                                           float(lo[-1]), float(hi[-1]))
+    points = np.concatenate([x0, ph[:, None]], 1)
+    inside = np.all((points >= lo) & (points <= hi), axis=1)
+    width = np.where(hi > lo, hi - lo, 1.0)
+    out = u.copy()
+    rows = len(u) - half + np.flatnonzero(inside)
+    out[rows, :len(lo)] = (points[inside] - lo) / width
+    return out
+
+
 def falsify(problem, reference, region: Region, config: EngineConfig | None = None,
             objective: str = "min-gap", budget_s: float | None = 300.0, seed: int = 0,
             batch: int = DEFAULT_BATCH, elites: int = DEFAULT_ELITES,
@@ -237,6 +254,8 @@ def falsify(problem, reference, region: Region, config: EngineConfig | None = No
     while not sample_u or (len(sample_u) * batch < n_initial if n_initial is not None
                            else time_left(initial_share)):
         u = _design.design_block(batch, d, rng, first=not sample_u)
+        if objective == "max-xt-after-entry" and not sample_u:
+            u = _with_near_reference_starts(u, problem, reference, lo, hi, rng)
         sample_u.append(u)
         sample_loss.append(evaluate(u))
         report("sample")

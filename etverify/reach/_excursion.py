@@ -45,10 +45,12 @@ def search_excursion(problem, reference, region, count: int, *, rounds: int = 4,
     ``x(0) = xd(phi) + xt0`` with ``||xt0||`` in ``near_radius`` times ``r`` and a uniform
     direction, those outside the box dropped), then ``rounds - 1`` rounds of ``count / 4``
     starts around the best so far (``xt0`` and ``phi`` perturbed by a normal spread of
-    ``0.3 / 3^k`` times ``max(||xt0||, r)`` and radians, clipped into the region)."""
+    ``0.3 / 3^k`` times ``max(||xt0||, r)`` and radians; phases clipped into the range,
+    starts outside the box dropped)."""
     import jax
 
     from etverify.engine import EngineConfig, simulate
+    from etverify.falsify import near_reference_starts
 
     n, r = problem.n, float(problem.r)
     rng = np.random.default_rng(seed)
@@ -60,7 +62,7 @@ def search_excursion(problem, reference, region, count: int, *, rounds: int = 4,
     total = 0
     # one batch size for every call (the engine compiles once per size), at most the
     # engine's own chunk (wider batches run slower per trajectory)
-    from etverify.engine._driver import default_chunk
+    from etverify.engine import default_chunk
 
     devices = len(jax.local_devices())
     chunk = max(devices, -(-min(max(1, count // 4), default_chunk(devices)) // devices)
@@ -69,11 +71,9 @@ def search_excursion(problem, reference, region, count: int, *, rounds: int = 4,
     half = max(1, count // 2)
     uniform_x0 = rng.uniform(lo, hi, (half, n))
     uniform_ph = rng.uniform(p_lo, p_hi, half)
-    d = rng.normal(size=(count - half, n))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    xt0 = d * r * rng.uniform(near_radius[0], near_radius[1], (count - half, 1))
-    near_ph = rng.uniform(p_lo, p_hi, count - half)
-    x0 = np.concatenate([uniform_x0, np.asarray(xd_of(near_ph), np.float64) + xt0])
+    near_x0, near_ph = near_reference_starts(reference, r, n, count - half, rng, p_lo, p_hi,
+                                             near_radius)
+    x0 = np.concatenate([uniform_x0, near_x0])
     ph = np.concatenate([uniform_ph, near_ph])
     for k in range(max(1, rounds)):
         if k:
