@@ -44,3 +44,26 @@ def run_child(cmd, env=None):
         tail = err.read().strip()[-300:]
     return (wall, os.waitstatus_to_exitcode(status), usage.ru_maxrss / 1024.0, lines, tail,
             usage.ru_utime + usage.ru_stime)
+
+
+# the experiment file whose region a reach benchmark takes, by problem/reference
+EXPERIMENT_FILES = {"spring/case1": "case1.toml", "spring/case2": "case2.toml",
+                    "flexible_joint": "flexible_joint.toml",
+                    "flexible_joint/sine": "flexible_joint.toml"}
+
+
+def experiment_region(item: str, n: int, horizon: float = 10.0):
+    """The region (box of ``x(0)``, phases) of ``item``'s experiment file, over ``horizon``;
+    ``[-5, 5]^n`` and ``[0, 2 pi]`` for a problem without one."""
+    import math
+
+    import numpy as np
+
+    from etverify.certify import Region
+    from etverify.sweep import load_config
+
+    if item in EXPERIMENT_FILES:
+        cfg = load_config(ROOT / "experiments" / EXPERIMENT_FILES[item])
+        return Region(np.array(cfg.x0_lo, float), np.array(cfg.x0_hi, float),
+                      float(cfg.phase_lo), float(cfg.phase_hi), horizon)
+    return Region(np.full(n, -5.0), np.full(n, 5.0), 0.0, 2 * math.pi, horizon)

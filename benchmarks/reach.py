@@ -21,15 +21,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import resource
 import time
 
+import _common
 import numpy as np
 
 from etverify._config import configure
-
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
@@ -44,27 +42,18 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=1024, help="trajectories per traced batch")
     args = ap.parse_args()
     configure(compile_cache=True)
-    from etverify.certify import Region
     from etverify.problem import load_problem
     from etverify.reach import reach_tube, ultimate_bound
     from etverify.reach._check import simulate_region, trace_windows
     from etverify.reach._result import lyapunov_ultimate_bound
-    from etverify.sweep import load_config
 
-    files = {"spring/case1": "case1.toml", "spring/case2": "case2.toml",
-             "flexible_joint": "flexible_joint.toml", "flexible_joint/sine": "flexible_joint.toml"}
     results = []
     for item in args.problems.split(","):
         name, _, ref_name = item.partition("/")
         problem = load_problem(name)
         reference = problem.reference(ref_name or next(iter(problem.references)))
         n = problem.n
-        if item in files:
-            cfg = load_config(ROOT / "experiments" / files[item])
-            region = Region(np.array(cfg.x0_lo, float), np.array(cfg.x0_hi, float),
-                            float(cfg.phase_lo), float(cfg.phase_hi), 10.0)
-        else:
-            region = Region(np.full(n, -5.0), np.full(n, 5.0), 0.0, 2 * math.pi, 10.0)
+        region = _common.experiment_region(item, n)
         t0 = time.perf_counter()
         theta_hi = (args.theta_hi if args.theta_hi is not None
                     else region.phase_hi + region.horizon)

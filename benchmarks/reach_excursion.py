@@ -28,34 +28,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 
+import _common
 import numpy as np
 
 from etverify._config import configure
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
-FILES = {"spring/case1": "case1.toml", "spring/case2": "case2.toml",
-         "flexible_joint": "flexible_joint.toml"}
-
-
-def _region(item, problem):
-    from etverify.certify import Region
-    from etverify.sweep import load_config
-
-    n = problem.n
-    if item in FILES:
-        cfg = load_config(ROOT / "experiments" / FILES[item])
-        return Region(np.array(cfg.x0_lo, float), np.array(cfg.x0_hi, float),
-                      float(cfg.phase_lo), float(cfg.phase_hi), 10.0)
-    return Region(np.full(n, -5.0), np.full(n, 5.0), 0.0, 2 * math.pi, 10.0)
-
 
 def replay(problem, reference, best, steps=(1e-4, 2.5e-5)):
     """The best start's largest ``||xt||`` after its entry, by the independent simulator."""
-    sys.path.insert(0, str(ROOT / "tests"))
+    sys.path.insert(0, str(_common.ROOT / "tests"))
     from reach_simulator import simulate_windows
 
     x0, ph = np.array([best["x0"]]), np.array([best["phase"]])
@@ -91,7 +75,7 @@ def main() -> None:
         name, _, ref_name = item.partition("/")
         problem = load_problem(name)
         reference = problem.reference(ref_name or next(iter(problem.references)))
-        region = _region(item, problem)
+        region = _common.experiment_region(item, problem.n)
         r = float(problem.r)
         t0 = time.perf_counter()
         ro = simulate_region(problem, reference, region, args.n, seed=0, trace=False)
