@@ -126,22 +126,24 @@ def _renamed(fn, name: str):
 _CACHE_HIT_EVENT = "/jax/compilation_cache/cache_hits"
 _HITS = threading.local()  # per thread: compilations JAX's persistent cache answered
 _HIT_LISTENER_LOCK = threading.Lock()
-_hit_listener_on = False
+
+
+@functools.cache
+def _count_cache_hits() -> None:
+    """Register, once for the process, the listener that counts ``_HITS`` (registering and
+    removing one per compilation would change the listener list while another thread's
+    compilation reads it)."""
+    def on_event(event, **_kw):
+        if event == _CACHE_HIT_EVENT:
+            _HITS.count = getattr(_HITS, "count", 0) + 1
+
+    jax.monitoring.register_event_listener(on_event)
 
 
 def _persistent_cache_hits() -> int:
-    """How many of this thread's compilations JAX's persistent cache has answered so far
-    (one listener for the process, registered on first use: registering and removing one per
-    compilation would change the listener list while another thread's compilation reads it)."""
-    global _hit_listener_on
-    with _HIT_LISTENER_LOCK:
-        if not _hit_listener_on:
-            def on_event(event, **_kw):
-                if event == _CACHE_HIT_EVENT:
-                    _HITS.count = getattr(_HITS, "count", 0) + 1
-
-            jax.monitoring.register_event_listener(on_event)
-            _hit_listener_on = True
+    """How many of this thread's compilations JAX's persistent cache has answered so far."""
+    with _HIT_LISTENER_LOCK:  # one registration even when two threads start at once
+        _count_cache_hits()
     return getattr(_HITS, "count", 0)
 
 

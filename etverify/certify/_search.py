@@ -513,14 +513,6 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
     k_round = max(1, split_batch // dims)
     k_round = max(k_round, -(-k_round * per_box // _CHUNK) * _CHUNK // per_box)
     pending = None  # the previous round's new boxes, their centres not yet bounded
-
-    def flush(upper, pending):
-        if pending is None or not len(pending[2]):
-            return upper
-        p_lo, p_hi, p_T = pending
-        return min(upper, float(centre_T(p_lo[:, :n], p_hi[:, :n], p_lo[:, n], p_hi[:, n],
-                                         p_T).min()))
-
     while True:
         best = float(Ts.min())
         if best >= upper * (1.0 - rtol):  # the pending centres can only lower ``upper``
@@ -587,7 +579,10 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             break
         say(f"round {rounds}: {len(Ts)} boxes, certified {float(Ts.min()):.6g} s, "
             f"centre bound {upper:.6g} s")
-    upper = flush(upper, pending)  # every new box's centre is in T_centres
+    if pending is not None and len(pending[2]):  # every new box's centre is in T_centres
+        p_lo, p_hi, p_T = pending
+        upper = min(upper, float(centre_T(p_lo[:, :n], p_hi[:, :n], p_lo[:, n], p_hi[:, n],
+                                          p_T).min()))
     if not converged and len(Ts) and float(Ts.min()) >= upper * (1.0 - rtol):
         converged, stopped_by = True, "converged"
     if check_premises:

@@ -49,7 +49,7 @@ def search_excursion(problem, reference, region, count: int, *, rounds: int = 4,
     starts outside the box dropped)."""
     import jax
 
-    from etverify.engine import EngineConfig, simulate
+    from etverify.engine import EngineConfig, default_chunk, simulate
     from etverify.falsify import near_reference_starts
 
     n, r = problem.n, float(problem.r)
@@ -62,8 +62,6 @@ def search_excursion(problem, reference, region, count: int, *, rounds: int = 4,
     total = 0
     # one batch size for every call (the engine compiles once per size), at most the
     # engine's own chunk (wider batches run slower per trajectory)
-    from etverify.engine import default_chunk
-
     devices = len(jax.local_devices())
     chunk = max(devices, -(-min(max(1, count // 4), default_chunk(devices)) // devices)
                 * devices)
