@@ -273,13 +273,17 @@ def _file_key(key: str, signature, compiler_options: dict) -> str:
     return h.hexdigest()
 
 
+def _path(folder: str, key: str, signature, compiler_options: dict) -> str:
+    return os.path.join(folder, _file_key(key, signature, compiler_options) + ".kernel")
+
+
 def load(key: str, signature, compiler_options: dict):
     """The kept executable for ``key`` at ``signature``, or None (none kept, the store off,
     or a file that does not load)."""
     folder = store_dir()
     if folder is None:
         return None
-    path = os.path.join(folder, _file_key(key, signature, compiler_options) + ".kernel")
+    path = _path(folder, key, signature, compiler_options)
     try:
         with open(path, "rb") as f:
             head, payload, in_tree, out_tree = pickle.load(f)
@@ -304,7 +308,7 @@ def discard(key: str, signature, compiler_options: dict) -> None:
     if folder is None:
         return
     try:
-        os.unlink(os.path.join(folder, _file_key(key, signature, compiler_options) + ".kernel"))
+        os.unlink(_path(folder, key, signature, compiler_options))
     except OSError:
         pass
 
@@ -326,8 +330,7 @@ def save(key: str, signature, compiler_options: dict, compiled) -> bool:
         try:
             with os.fdopen(fd, "wb") as f:
                 f.write(data)
-            os.replace(tmp, os.path.join(folder, _file_key(key, signature, compiler_options)
-                                         + ".kernel"))
+            os.replace(tmp, _path(folder, key, signature, compiler_options))
         except BaseException:
             os.unlink(tmp)
             raise
