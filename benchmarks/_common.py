@@ -67,3 +67,14 @@ def experiment_region(item: str, n: int, horizon: float = 10.0):
         return Region(np.array(cfg.x0_lo, float), np.array(cfg.x0_hi, float),
                       float(cfg.phase_lo), float(cfg.phase_hi), horizon)
     return Region(np.full(n, -5.0), np.full(n, 5.0), 0.0, 2 * math.pi, horizon)
+
+
+def experiment(item: str, horizon: float = 10.0):
+    """``(problem, reference, region)`` of ``"problem/reference"`` (the problem's first
+    reference when none is named) with :func:`experiment_region`'s region."""
+    from etverify.problem import load_problem
+
+    name, _, ref_name = item.partition("/")
+    problem = load_problem(name)
+    reference = problem.reference(ref_name or next(iter(problem.references)))
+    return problem, reference, experiment_region(item, problem.n, horizon)

@@ -42,18 +42,14 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=1024, help="trajectories per traced batch")
     args = ap.parse_args()
     configure(compile_cache=True)
-    from etverify.problem import load_problem
     from etverify.reach import reach_tube, ultimate_bound
     from etverify.reach._check import simulate_region, trace_windows
     from etverify.reach._result import lyapunov_ultimate_bound
 
     results = []
     for item in args.problems.split(","):
-        name, _, ref_name = item.partition("/")
-        problem = load_problem(name)
-        reference = problem.reference(ref_name or next(iter(problem.references)))
+        problem, reference, region = _common.experiment(item)
         n = problem.n
-        region = _common.experiment_region(item, n)
         t0 = time.perf_counter()
         theta_hi = (args.theta_hi if args.theta_hi is not None
                     else region.phase_hi + region.horizon)

@@ -66,16 +66,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
     configure(compile_cache=True)
-    from etverify.problem import load_problem
     from etverify.reach._check import simulate_region
     from etverify.reach._excursion import search_excursion
 
     rows = []
     for item in args.problems.split(","):
-        name, _, ref_name = item.partition("/")
-        problem = load_problem(name)
-        reference = problem.reference(ref_name or next(iter(problem.references)))
-        region = _common.experiment_region(item, problem.n)
+        problem, reference, region = _common.experiment(item)
         r = float(problem.r)
         t0 = time.perf_counter()
         ro = simulate_region(problem, reference, region, args.n, seed=0, trace=False)
