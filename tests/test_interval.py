@@ -484,6 +484,39 @@ def test_affine_sin_is_second_order_tight_and_never_wider_than_its_range():
     assert -1.0 - 1e-12 <= float(lo_) <= -1.0 and 1.0 <= float(hi_) <= 1.0 + 1e-12
 
 
+_AFF_ABS = jax.jit(lambda lo_, hi_: _ends(affine_inclusion(
+    lambda v: jnp.stack([jnp.abs(v[0] - 0.5 * v[1]), jnp.abs(v[0]) - v[0],
+                         jnp.abs(v[0] + v[1]) * (v[0] + v[1])]),
+    intersect=False)(Interval(lo_, hi_))))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.floats(-3, 3), st.floats(0, 2), st.floats(-3, 3), st.floats(0, 2),
+       st.floats(0, 1), st.floats(0, 1))
+def test_affine_abs_encloses_exact_values(x0, wx, y0, wy, s_, t):
+    """``|x|`` of an affine form (one sign: the form itself; straddling 0: the chord's slope)
+    contains the exact values at the corners and a sampled point of the box."""
+    lo_, hi_ = jnp.array([x0, y0]), jnp.array([x0 + wx, y0 + wy])
+    el, eh = _AFF_ABS(lo_, hi_)
+    for a, b in ((0, 0), (1, 1), (0, 1), (1, 0), (s_, t)):
+        px, py = min(_mp(x0 + a * wx), _mp(hi_[0])), min(_mp(y0 + b * wy), _mp(hi_[1]))
+        exact = (abs(px - py / 2), abs(px) - px, abs(px + py) * (px + py))
+        for k in range(3):
+            assert _contains(el[k], eh[k], exact[k])
+
+
+def test_affine_abs_keeps_the_symbols_of_a_form_of_one_sign():
+    """``|x| - x`` over a box where ``x > 0`` is 0 up to rounding (the interval rule gives
+    ``+- width``), and ``|x| x`` of a positive form is second-order tight like ``x^2``."""
+    f = jax.jit(lambda lo_, hi_: _ends(affine_inclusion(
+        lambda v: jnp.stack([jnp.abs(v[0] + v[1]) - (v[0] + v[1]),
+                             jnp.abs(v[0] + v[1]) * (v[0] + v[1]) - (v[0] + v[1]) ** 2]),
+        intersect=False)(Interval(lo_, hi_))))
+    lo_, hi_ = f(jnp.array([1.0, 2.0]), jnp.array([1.2, 2.2]))
+    assert float(lo_[0]) <= 0.0 <= float(hi_[0]) and float(hi_[0] - lo_[0]) < 1e-12
+    assert float(lo_[1]) <= 0.0 <= float(hi_[1]) and float(hi_[1] - lo_[1]) <= 4 * 0.2**2
+
+
 def test_affine_cancels_feedback_linearization_to_second_order():
     """-3 (a + b)^2 + 3 (a + b)^2 + k: natural intervals give k +- 6|X| w, affine k +- 3 rad^2."""
     def entry(v):

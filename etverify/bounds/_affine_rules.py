@@ -125,6 +125,30 @@ def _pow_aff(x: Affine, k: int) -> Affine:
     return _mul_aff(sq, x) if k % 2 else sq
 
 
+@_reg("abs")
+def _abs(x, **_):
+    """``|x| = a x + t`` with ``t`` in ``[0, g]``, ``g = max(-lo (1 + a), hi (1 - a))`` over the
+    form's range ``[lo, hi]``: ``|x| - a x`` is convex and piecewise linear (0 at 0), so for any
+    ``|a| <= 1`` its largest value on ``[lo, hi]`` is at an end. ``a = 1`` (the identity) where
+    ``lo >= 0``, ``-1`` where ``hi <= 0``, else the chord's slope ``(hi + lo) / (hi - lo)``:
+    the symbols survive, where the interval rule would drop them."""
+    if not isinstance(x, Affine):
+        return iv.abs_(x)
+    K = x.K
+    X = x.to_interval()
+    lo, hi = X.lower, X.upper
+    chord = jnp.clip((hi + lo) / jnp.where(hi > lo, hi - lo, 1.0), -1.0, 1.0)
+    a = jnp.where(lo >= 0, 1.0, jnp.where(hi <= 0, -1.0, chord))
+    up = iv.round_up_nonneg
+    g = jnp.maximum(up(jnp.maximum(-lo * (1.0 + a), 0.0)), up(jnp.maximum(hi * (1.0 - a), 0.0)))
+    c = a * x.c + 0.5 * g
+    h = a[..., None] * x.h
+    err = up(up(jnp.abs(a) * x.err) + up(0.5 * g) + _rounding(c, h, K) + ROUND * g)
+    bad = ~(jnp.isfinite(lo) & jnp.isfinite(hi))
+    return Affine(jnp.where(bad, 0.0, c), jnp.where(bad[..., None], 0.0, h),
+                  jnp.where(bad, jnp.inf, err))
+
+
 def _unary_mv(x: Affine, g_I, dg_I) -> Affine:
     """Mean value form: ``g(x) = g(c) + m (x - c) + (g'(xi) - m)(x - c)``, ``m = mid g'(X)``."""
     K = x.K
