@@ -369,8 +369,8 @@ def test_decrease_premise_falsified_only_with_its_enclosure(monkeypatch):
     dec = _premises.decrease_on_boxes(bad, ref, boxes, V_bar, rate, modes)
     ce = dec.evidence["counterexample"]
     assert dec.status == "FALSIFIED" and 0 < ce["D_sigma_lower"] <= ce["D_sigma"]
-    monkeypatch.setattr(_premises, "_decrease_point_lower",
-                        lambda problem, reference: lambda *a: jnp.float64(-1e-30))
+    monkeypatch.setattr(_premises, "_condition_point_lower",
+                        lambda problem, reference, condition: lambda *a: jnp.float64(-1e-30))
     dec = _premises.decrease_on_boxes(bad, ref, boxes, V_bar, rate, modes)
     ce = dec.evidence["counterexample"]
     assert dec.status == "UNKNOWN" and ce["proven"] is False and ce["D_sigma"] > 0

@@ -57,7 +57,7 @@ def test_the_stop_line_names_the_cap_and_what_raises_it(why, words):
 def test_a_skipped_premise_says_so():
     detail = _premise_detail({"evidence": dict(_premises._SKIPPED.evidence)})
     assert "SKIPPED" in detail and "FALSIFIED" in detail
-    detail = _premise_detail({"evidence": dict(_premises._SKIPPED_DECREASE.evidence)})
+    detail = _premise_detail({"evidence": dict(_premises._skipped(_premises.DECREASE).evidence)})
     assert "SKIPPED" in detail
 
 

@@ -20,7 +20,9 @@ from ._box import threshold_cells as threshold_cells
 from ._box import threshold_lower as threshold_lower
 from ._box import threshold_table as threshold_table
 from ._measured import NoiseBound as NoiseBound
+from ._premises import BoxCondition as BoxCondition
 from ._premises import conclude as conclude_premises
+from ._premises import condition_on_boxes as condition_on_boxes
 from ._premises import premise_summary as premise_summary
 from ._premises import start as start_premises
 from ._region import CertifyResult as CertifyResult
@@ -57,7 +59,9 @@ __all__ = [
     "box_params",
     "BoxParams",
     "certificate",
+    "BoxCondition",
     "certify",
+    "condition_on_boxes",
     "CertifyResult",
     "conclude_premises",
     "L_POLICIES",

@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
 from typing import NamedTuple
 
@@ -147,6 +148,21 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
     return Verdict(UNKNOWN if uncovered else VERIFIED, LIPSCHITZ, evidence)
 
 
+class BoxCondition(NamedTuple):
+    """A function ``g(y)`` of the event states, ``y = [xt, xd, w, mode]`` (certify's
+    coordinates), that :func:`decrease_on_boxes` proves ``<= 0`` over certify's cover of
+    ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's states. ``name``: the verdict's
+    claim; ``value_name``: the name of ``g``'s value in a counterexample; ``key``: plain
+    values that identify ``g`` beyond the problem and reference (its kernels are cached and
+    kept under them); ``scale``: a point with ``g > 1e-9 scale`` is a counterexample."""
+
+    name: str
+    value_name: str
+    fn: Callable
+    key: tuple
+    scale: float
+
+
 def _decrease_fn(problem, reference):
     """``D_sigma(y)``, ``y = [xt, xd, w, mode]`` (module docstring)."""
     n = problem.n
@@ -166,14 +182,22 @@ def _decrease_fn(problem, reference):
     return D
 
 
-def _decrease_point_lower(problem, reference):
-    """Jitted ``(xt, theta, rate, mode_lo, mode_hi) -> lower end of D_sigma``: the tracking
-    error ``xt`` with the reference enclosed at time ``theta`` (certify's cells, of width 0)
-    and its mode over ``[mode_lo, mode_hi]``; the proof that a sampled point breaks the
-    decrease (``> 0``) rather than its float value alone."""
+def decrease_condition(problem, reference) -> BoxCondition:
+    """The decrease premise ``D_sigma <= 0`` (module docstring) as a :class:`BoxCondition`."""
+    r = float(problem.r)
+    scale = float(natural_inclusion(problem.lyapunov.alpha3)(Interval(r, r)).lower)
+    return BoxCondition(DECREASE, "D_sigma", _decrease_fn(problem, reference), ("D_sigma",),
+                        scale)
+
+
+def _condition_point_lower(problem, reference, condition: BoxCondition):
+    """Jitted ``(xt, theta, rate, mode_lo, mode_hi) -> lower end of g``: the tracking error
+    ``xt`` with the reference enclosed at time ``theta`` (certify's cells, of width 0) and its
+    mode over ``[mode_lo, mode_hi]``; the proof that a sampled point breaks the condition
+    (``> 0``) rather than its float value alone."""
     from etverify.bounds import affine_inclusion, reference_state_cells
 
-    D_I = affine_inclusion(_decrease_fn(problem, reference), intersect=True)
+    D_I = affine_inclusion(condition.fn, intersect=True)
     n = problem.n
 
     @jax.jit
@@ -187,15 +211,15 @@ def _decrease_point_lower(problem, reference):
     return lower
 
 
-def _decrease_box_kernel(problem, reference):
+def _condition_box_kernel(problem, reference, condition: BoxCondition):
     """Jitted ``(xt_lo, xt_hi, th_lo, th_hi, rate, mode_lo, mode_hi) -> (upper, centre)``:
-    an affine-arithmetic upper bound of ``D_sigma`` over each box of event states (tracking
+    an affine-arithmetic upper bound of ``g`` over each box of event states (tracking
     error box x reference-time cell, the reference enclosed on its orbit as in certify) and
-    ``D_sigma`` at the box's centre (the reference at its state at the centre time)."""
+    ``g`` at the box's centre (the reference at its state at the centre time)."""
     from etverify.bounds import affine_inclusion, reference_state_cells
 
     n = problem.n
-    D = _decrease_fn(problem, reference)
+    D = condition.fn
     D_I = affine_inclusion(D, intersect=True)
 
     def build(m):
@@ -212,7 +236,9 @@ def _decrease_box_kernel(problem, reference):
             centre = jax.vmap(D)(jnp.concatenate([0.5 * (xlo + xhi), rc, mc], 1))
             return ub, centre
 
-        return kept_jit(batch, keep=content_key("decrease boxes", problem, reference, m,
+        kind = ("decrease boxes" if condition.key == ("D_sigma",) else
+                "condition boxes " + repr(condition.key))
+        return kept_jit(batch, keep=content_key(kind, problem, reference, m,
                                                 whole_problem=True))
 
     return build
@@ -221,18 +247,31 @@ def _decrease_box_kernel(problem, reference):
 DECREASE_MAX_BOXES = 8_000_000  # the built-in Case I / II regions need 4.4M / 4.3M
 
 
-def decrease_kernel(problem, reference, n_mode: int = 1):
-    """The jitted kernel of :func:`decrease_on_boxes`, built once per problem and reference."""
-    return kernel("decrease_boxes", problem, reference, int(n_mode),
-                  build=lambda: _decrease_box_kernel(problem, reference)(int(n_mode)))
+def condition_kernel(problem, reference, n_mode: int = 1,
+                     condition: BoxCondition | None = None):
+    """The jitted kernel of :func:`condition_on_boxes`, built once per problem, reference and
+    condition (default: the decrease premise)."""
+    condition = condition or decrease_condition(problem, reference)
+    return kernel("decrease_boxes", problem, reference, int(n_mode), condition.key,
+                  build=lambda: _condition_box_kernel(problem, reference, condition)(
+                      int(n_mode)))
 
 
-def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
+def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, **options
+                      ) -> Verdict:
+    """The decrease premise ``D_sigma <= 0`` (module docstring) over ``boxes``:
+    :func:`condition_on_boxes` with :func:`decrease_condition`."""
+    return condition_on_boxes(problem, reference, boxes, V_bar, rate, mode_I, **options)
+
+
+def condition_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
                       max_boxes: int = DECREASE_MAX_BOXES, max_rounds: int = 64,
                       deadline: float | None = None,
                       cancel: threading.Event | None = None,
-                      share: tuple | None = None) -> Verdict:
-    """``D_sigma <= 0`` (module docstring) over the event-state set that certify covered:
+                      share: tuple | None = None,
+                      condition: BoxCondition | None = None) -> Verdict:
+    """``D_sigma <= 0`` (module docstring), or ``condition``'s ``g <= 0`` (a
+    :class:`BoxCondition`), over the event-state set that certify covered:
     ``boxes = (xt_lo, xt_hi, th_lo, th_hi)`` cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the
     reference at its times in the cells. Boxes whose bound is not ``<= 0`` are halved along
     the coordinate whose split bounds lowest (ties: the widest, the reference time scaled by
@@ -240,21 +279,24 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     round that would pass it is not started: time and memory stay bounded) or until
     ``deadline`` (``time.perf_counter()``);
     boxes that provably miss the set are dropped. VERIFIED when every
-    box is ``<= 0``; FALSIFIED when a box centre in the set has ``D_sigma`` clearly ``> 0``
-    and its enclosure there (:func:`_decrease_point_lower`) is ``> 0`` too (that point breaks
-    (A1) too); else UNKNOWN with the bracket (a point whose float value alone is positive is
-    reported with ``proven: False``). ``cancel``: when set (the L(R) premise FALSIFIED),
-    stop at the next round, UNKNOWN and skipped. ``share``: ``(time, busy)``: no round starts
-    after ``time`` while ``busy()`` (the L(R) premise still running) is true, so that the
-    decrease, whose cap grows with the budget, leaves that premise its share of it."""
+    box is ``<= 0``; FALSIFIED when a box centre in the set has ``g`` clearly ``> 0`` and
+    its enclosure there (:func:`_condition_point_lower`) is ``> 0`` too (for the decrease,
+    that point breaks (A1) too); else UNKNOWN with the bracket (a point whose float value
+    alone is positive is reported with ``proven: False``). ``cancel``: when set (the L(R)
+    premise FALSIFIED), stop at the next round, UNKNOWN and skipped. ``share``: ``(time,
+    busy)``: no round starts after ``time`` while ``busy()`` (the L(R) premise still running)
+    is true, so that the decrease, whose cap grows with the budget, leaves that premise its
+    share of it."""
     from etverify._chunked import run_chunked
     from etverify.certify._region import _CHUNK
     from etverify.certify._search import _chunked, _halves, _keep_fn
 
     n, r = problem.n, float(problem.r)
+    condition = condition or decrease_condition(problem, reference)
+    name, value_name = condition.name, condition.value_name
     mode_lo = jnp.atleast_1d(jnp.asarray(mode_I.lower, jnp.float64))
     mode_hi = jnp.atleast_1d(jnp.asarray(mode_I.upper, jnp.float64))
-    kern = decrease_kernel(problem, reference, int(mode_lo.shape[0]))
+    kern = condition_kernel(problem, reference, int(mode_lo.shape[0]), condition)
     rate_j = jnp.asarray(rate, jnp.float64)
     keep = _keep_fn(problem, reference, V_bar)  # chunked: one compilation for every round
 
@@ -279,7 +321,8 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
         j = int(np.argmax(vals))
         if vals[j] > best:
             point.update(xt=(0.5 * (xl[j] + xh[j])).tolist(),
-                         reference_time=float(0.5 * (tl[j] + th[j])), D_sigma=float(vals[j]))
+                         reference_time=float(0.5 * (tl[j] + th[j])))
+            point[value_name] = float(vals[j])
             return float(vals[j])
         return best
 
@@ -287,7 +330,7 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     stopped = None
     retired_ub = -np.inf
     total, rounds = len(xl), 0
-    scale = float(natural_inclusion(problem.lyapunov.alpha3)(Interval(r, r)).lower)
+    scale = condition.scale
     while True:
         bad = ub > 0
         if np.any(~bad):
@@ -299,7 +342,7 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
             stopped = "the budget was spent (raise --budget)"
             break
         if cancel is not None and cancel.is_set():
-            return _SKIPPED_DECREASE
+            return _skipped(name)
         if share is not None and time.perf_counter() > share[0] and share[1]():
             stopped = ("its half of the budget was spent while the L(R) premise ran (raise "
                        "--budget)")
@@ -341,19 +384,19 @@ def decrease_on_boxes(problem, reference, boxes, V_bar: float, rate, mode_I, *,
     if stopped:
         evidence["stopped"] = stopped
     if cert <= 0:
-        return Verdict(VERIFIED, DECREASE, evidence, (sampled, cert))
+        return Verdict(VERIFIED, name, evidence, (sampled, cert))
     if sampled > 1e-9 * scale:
         # xt and the reference at its state at that time; FALSIFIED once the enclosure of
-        # D_sigma there is above 0, not on its float value alone
-        lower = _decrease_point_lower(problem, reference)(
+        # g there is above 0, not on its float value alone
+        lower = _condition_point_lower(problem, reference, condition)(
             jnp.asarray(point["xt"], jnp.float64), jnp.float64(point["reference_time"]),
             rate_j, mode_lo, mode_hi)
-        point["D_sigma_lower"] = float(lower)
+        point[value_name + "_lower"] = float(lower)
         evidence["counterexample"] = point
-        if point["D_sigma_lower"] > 0:
-            return Verdict(FALSIFIED, DECREASE, evidence, (sampled, cert))
+        if point[value_name + "_lower"] > 0:
+            return Verdict(FALSIFIED, name, evidence, (sampled, cert))
         point["proven"] = False
-    return Verdict(UNKNOWN, DECREASE, evidence, (sampled, cert))
+    return Verdict(UNKNOWN, name, evidence, (sampled, cert))
 
 
 class _Background(NamedTuple):
@@ -365,8 +408,8 @@ class _Background(NamedTuple):
 
 _SKIPPED = Verdict(UNKNOWN, LIPSCHITZ, {"skipped": "not checked: the decrease premise is "
                                                    "FALSIFIED"})
-_SKIPPED_DECREASE = Verdict(UNKNOWN, DECREASE, {"skipped": "not finished: the L(R) premise is "
-                                                           "FALSIFIED"})
+def _skipped(name: str) -> Verdict:
+    return Verdict(UNKNOWN, name, {"skipped": "not finished: the L(R) premise is FALSIFIED"})
 
 
 def _set_name(reference_set):
