@@ -36,13 +36,15 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=16384)
     ap.add_argument("--budget", type=float, default=3000.0)
     ap.add_argument("--theta-hi", type=float, default=None)
+    ap.add_argument("--ultimate-budget", type=float, default=None,
+                    help="seconds for the ultimate bound's enclosure (default: --budget)")
     ap.add_argument("--dtheta", type=float, default=0.05)
     ap.add_argument("--cell", type=float, default=None)
     ap.add_argument("--step", type=float, default=5e-4)
     ap.add_argument("--chunk", type=int, default=1024, help="trajectories per traced batch")
     args = ap.parse_args()
     configure(compile_cache=True)
-    from etverify.reach import reach_tube, ultimate_bound
+    from etverify.reach import reach_tube, region_decay_rate, ultimate_bound
     from etverify.reach._check import simulate_region, trace_windows
     from etverify.reach._result import lyapunov_ultimate_bound
 
@@ -57,13 +59,23 @@ def main() -> None:
         if args.cell is not None:
             opts["cell"] = args.cell
         ub = ultimate_bound(problem, reference, theta_lo=region.phase_lo, theta_hi=theta_hi,
-                            budget_s=args.budget, progress=print, **opts)
+                            budget_s=args.ultimate_budget or args.budget, progress=print,
+                            **opts)
         t_ub = time.perf_counter() - t0
         r1 = lyapunov_ultimate_bound(problem)
         covers_all = theta_hi >= region.phase_hi + region.horizon
         bound = ub.bound if (ub.proven and ub.bound <= r1 and covers_all) else r1
         t0 = time.perf_counter()
-        tube = reach_tube(problem, reference, region, horizon=10.0, budget_s=args.budget)
+        decay = region_decay_rate(problem, reference, region,
+                                  deadline=time.perf_counter() + 0.4 * args.budget,
+                                  progress=print)
+        t_decay = time.perf_counter() - t0
+        print(f"{item}: decay rate proved {decay.proved}, lambda {decay.lam:.6g} (sampled "
+              f"{decay.sampled:.6g}), covered to t = {decay.t_covered:.4g} s, "
+              f"{t_decay:.1f} s {decay.why}")
+        t0 = time.perf_counter()
+        tube = reach_tube(problem, reference, region, horizon=10.0, budget_s=args.budget,
+                          decay=decay)
         t_tube = time.perf_counter() - t0
         counts = dict(trace_points=0, outside_tube=0, events=0, events_in_empty_window=0,
                       event_norm_outside=0, above_bound=0, late_entries=0, never_entered=0)
@@ -121,7 +133,8 @@ def main() -> None:
                            + counts["event_norm_outside"] + counts["above_bound"]
                            + counts["late_entries"]
                            + (counts["never_entered"] if tube.t_entry <= 10.0 else 0)),
-            "seconds_ultimate": t_ub, "seconds_tube": t_tube, "segments": ub.segments,
+            "seconds_ultimate": t_ub, "seconds_tube": t_tube, "seconds_decay": t_decay,
+            "decay_lambda": decay.lam, "decay_proved": decay.proved, "segments": ub.segments,
             "seconds_simulation": time.perf_counter() - t_sim,
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
         }

@@ -256,7 +256,8 @@ def test_command_writes_json_and_figure(tmp_path, capsys):
     out = tmp_path / "r"
     code, stdout, _ = _run(["reach", "--x0-box=4.5,4.5:5,5", "--phases", "0:0.1",
                             "--horizon", "1", "--exit-times", "0:0.01", "--simulate", "16",
-                            "--search", "8", "--no-premises", "--budget", "300", "--out",
+                            "--search", "8", "--no-premises", "--no-decay", "--budget", "300",
+                            "--out",
                             str(out), "--json"], capsys)
     assert code == 0
     last = json.loads(stdout.strip().splitlines()[-1])
@@ -277,6 +278,7 @@ def test_command_writes_json_and_figure(tmp_path, capsys):
     assert found["trajectories"] > 0  # the uniform half: near starts miss this box
     assert found["value"] is None or found["value"] <= ub["bound"]
     assert len(doc["tube"]["t_lo"]) == len(doc["tube"]["xt_norm_hi"]) > 0
+    assert doc["decay"] is None and doc["settling_time"]["method"] == "lyapunov"
 
 
 def test_a_cover_too_large_for_memory_is_not_attempted():

@@ -76,6 +76,10 @@ def register(subparsers):
                    "one above the bound is a violation")
     p.add_argument("--no-premises", action="store_true",
                    help="do not check the premises (the guarantee is then conditional)")
+    p.add_argument("--no-decay", action="store_true",
+                   help="do not look for a faster-decaying quadratic W (docs/reach.md): the "
+                   "tube and T_entry then rest on V's own rate alone (minutes quicker, and "
+                   "much looser)")
     add_check_and_output_arguments(p, simulated=256, checked="the enclosure",
                                    files="reach.json, reach.png")
     p.set_defaults(func=run)
@@ -111,7 +115,7 @@ def run(args) -> int:
         opts["cell"] = args.cell
     res = reach_set(problem, reference, region, trigger=spec.rule, policy=args.L_policy,
                 budget_s=args.budget, check_premises=not args.no_premises,
-                ultimate_options=opts, progress=progress)
+                ultimate_options=opts, progress=progress, decay=not args.no_decay)
     sims = None
     check = None
     if args.simulate or args.search:

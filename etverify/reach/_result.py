@@ -14,6 +14,7 @@ from etverify._result import finite_or_none
 from etverify.certify import Region, conclude_premises, premise_summary, start_premises
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
+from etverify.reach._decay import THETA_CELL, DecayRate, decay_rate, plan_decay
 from etverify.reach._tube import Tube, reach_tube, trigger_rule
 from etverify.reach._ultimate import UltimateBound, ultimate_bound
 
@@ -29,6 +30,7 @@ class ReachResult(NamedTuple):
     guarantee: str
     R0_max: float
     seconds: float
+    decay: DecayRate | None = None  # the decay rate the tube and T_entry use (when proved)
 
 
 def _check_options(problem, trigger, policy: str, budget_s: float) -> None:
@@ -44,14 +46,16 @@ def _check_options(problem, trigger, policy: str, budget_s: float) -> None:
 def reach(problem, reference, region: Region, *, trigger="static", policy: str = "adaptive",
           budget_s: float = 600.0, check_premises: bool = True,
           ultimate_options: dict | None = None,
-          progress: Callable[[str], None] | None = None) -> ReachResult:
+          progress: Callable[[str], None] | None = None, decay: bool = True) -> ReachResult:
     """The certified reach set of the event-triggered loop from ``region`` (docs/reach.md):
     the tube and the settling time (:func:`~etverify.reach.reach_tube`), the ultimate
     bound after the first entry into the r-ball over reference times ``[phase_lo, phase_hi +
     horizon]`` (:func:`~etverify.reach.ultimate_bound`), and the premises (the
     claimed ``L(R)`` over ``[r, R0_max]``, the decrease of ``V``) checked in background
-    threads as certify checks them."""
-    from etverify.bounds import ReferenceSet
+    threads as certify checks them. ``decay``: tighten the tube and ``T_entry`` by a proved
+    decay rate of a quadratic ``W`` (etverify/reach/_decay.py); its proof covers reference
+    times past the horizon, and the premises are then checked over that span."""
+    from etverify.bounds import ReferenceSet, mode_hull
     from etverify.certify import default_per_axis, event_set_data, first_cover
 
     _check_options(problem, trigger, policy, budget_s)
@@ -61,23 +65,34 @@ def reach(problem, reference, region: Region, *, trigger="static", policy: str =
     say = progress or (lambda _msg: None)
     t0 = time.perf_counter()
     deadline = t0 + float(budget_s)
-    _, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
+    _, _, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
+    # The decay rate's proof covers reference times past the horizon (every trajectory's
+    # until its T_entry): the premises are checked over the same span.
+    th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
+    plan = None
+    if decay:
+        say("decay rate: choosing W from samples")
+        plan = plan_decay(problem, reference, region, rate, V_bar)
+        th_hi = max(th_hi, plan.theta_hi)
+    cover = None
+    if check_premises or plan is not None:
+        cover, _ = first_cover(problem, reference, V_bar, th_lo, th_hi,
+                               default_per_axis(problem.n), THETA_CELL)
+    span_mode_I = mode_hull(reference, th_lo, th_hi)
     jobs = None
-    if check_premises:
-        th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
-        (X_lo, X_hi, T_lo, T_hi), _ = first_cover(problem, reference, V_bar, th_lo, th_hi,
-                                                  default_per_axis(problem.n), 0.25)
+    if check_premises and len(cover[0]):
         w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
-                             horizon=region.horizon)
-        if len(X_lo):
-            say("premises: L(R) over [r, R0_max] and the decrease of V (background)")
-            jobs = start_premises(problem, reference, (X_lo, X_hi, T_lo, T_hi), V_bar,
-                                   R0_max, rate, mode_I, reference_set=w_set,
-                                   deadline=deadline)
+                             horizon=th_hi - region.phase_hi)
+        say("premises: L(R) over [r, R0_max] and the decrease of V (background)")
+        jobs = start_premises(problem, reference, cover, V_bar, R0_max, rate, span_mode_I,
+                               reference_set=w_set, deadline=deadline)
+    rate_W = None if plan is None else decay_rate(
+        problem, reference, plan, cover, V_bar, rate, phase_hi=region.phase_hi,
+        deadline=t0 + 0.4 * float(budget_s), progress=say)
     say("tube and settling time")
     tube = reach_tube(problem, reference, region, trigger=trigger, L_policy=policy,
                       horizon=region.horizon, budget_s=max(1.0, 0.25 * budget_s),
-                      progress=say)
+                      progress=say, decay=rate_W)
     opts = dict(ultimate_options or {})
     left = max(1.0, deadline - time.perf_counter())
     opts.setdefault("budget_s", left)
@@ -89,7 +104,7 @@ def reach(problem, reference, region: Region, *, trigger="static", policy: str =
         say("premises: waiting for the checks")
     verdicts, guarantee = conclude_premises(jobs)
     return ReachResult(region, policy, tube, ub, verdicts, guarantee, float(R0_max),
-                       time.perf_counter() - t0)
+                       time.perf_counter() - t0, rate_W)
 
 
 def lyapunov_ultimate_bound(problem) -> float:
@@ -181,7 +196,12 @@ def reach_json(res: ReachResult, problem, reference, check: dict | None = None) 
             "T_entry": tube.t_entry if math.isfinite(tube.t_entry) else None,
             "proven": bool(tube.complete and math.isfinite(tube.t_entry)),
             "covers": "every trajectory of the region has entered the r-ball by T_entry",
+            "method": ("decay of W = xt^T S xt" if res.decay is not None and res.decay.proved
+                       and tube.t_entry == res.decay.entry_time(r) else "lyapunov"),
         },
+        # W' <= -lambda W while ||xt|| >= r (etverify/reach/_decay.py): the tube and T_entry
+        # take the tighter of its bound and V's
+        "decay": None if res.decay is None else res.decay.to_dict(),
         "tube": {
             "complete": bool(tube.complete), "cells": int(tube.cells),
             "t_lo": _floats(tube.t_lo), "t_hi": _floats(tube.t_hi),

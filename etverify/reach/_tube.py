@@ -14,9 +14,10 @@ boxes are the tube's box times the reference's cone boxes over the window's refe
 
 The bound is sound and region-wide but loose: the decay rate is ``(1 - sigma) a /
 lambda_max(P) = 0.049 / s`` for the spring, so ``T_entry`` is about 330 s on the built-in
-region (observed: 6.76 s). ``cells=`` adds the set-valued simulation of
-etverify/reach/_tube_sim.py (intersected with this bound), which is not yet tight (see its
-doc).
+region (observed: 6.76 s). ``decay=`` intersects it with a certified decay rate of another
+quadratic ``W`` (etverify/reach/_decay.py; ``etverify reach`` computes one). ``cells=``
+adds the set-valued simulation of etverify/reach/_tube_sim.py (intersected with this
+bound), which is not yet tight (see its doc).
 
 It needs (A1) as stated (``Vdot <= -alpha3`` with the control continuous), which gives
 eqn:Vdot_neg's margin ``(1 - sigma) alpha3`` under the trigger; certify's decrease premise
@@ -86,7 +87,7 @@ def reach_tube(problem, reference, region: Region, *, trigger="static",
                L_policy: str = "adaptive", horizon: float | None = None,
                budget_s: float = 600.0,
                progress: Callable[[str], None] | None = None,
-               cells: tuple[int, int] | None = None) -> Tube:
+               cells: tuple[int, int] | None = None, decay=None) -> Tube:
     """The certified tube, event states and settling time of the event-triggered loop from
     every ``x(0)`` in ``region``'s box and every reference phase in its range.
 
@@ -99,7 +100,9 @@ def reach_tube(problem, reference, region: Region, *, trigger="static",
     of the set-valued simulation's grid (etverify/reach/_tube_sim.py), intersected with
     the Lyapunov bound; default ``(0, 0)``: the Lyapunov bound alone (the set-valued
     simulation loses its cells within tens of milliseconds of the spring's transient and
-    compiles for minutes: see that module's doc).
+    compiles for minutes: see that module's doc); ``decay``: a proved
+    :class:`~etverify.reach.DecayRate` of this region, whose bound is intersected with the
+    Lyapunov one (etverify/reach/_decay.py).
 
     **Returns:** a :class:`Tube`. It rests on (A1) and the claimed ``L(R)`` (through
     eqn:Vdot_neg) and on ``beta`` (eqn:beta), the premises certify checks.
@@ -129,6 +132,8 @@ def reach_tube(problem, reference, region: Region, *, trigger="static",
     say(f"reach tube: Lyapunov bound over {len(t_lo)} windows")
     V_win, t_entry = _comparison_bound(problem, V0, t_lo)
     norm_hi, xt_half = _sublevel_box(problem, V_win)
+    if decay is not None and decay.proved:
+        norm_hi, xt_half, t_entry = _with_decay(problem, decay, t_lo, norm_hi, xt_half, t_entry)
     ref_lo, ref_hi = reference_windows(problem, reference, rate, region, t_lo, t_hi)
     r = float(problem.r)
     xt_lo, xt_hi = -xt_half, xt_half
@@ -218,6 +223,19 @@ def _with_cells(problem, reference, region: Region, policy: str, lyap: Tube, rat
         return lyap._replace(cells=done, complete=False)
     return Tube(lyap.t_lo, lyap.t_hi, xt_lo, xt_hi, norm_hi, e_lo, e_hi, float(t_entry),
                 cells=total, complete=True)
+
+
+def _with_decay(problem, decay, t_lo, norm_hi, xt_half, t_entry):
+    """The tube's norm bound, box and ``T_entry`` intersected with a proved decay rate's:
+    ``W <= decay.bound_at(t)`` (decreasing in ``t``: its value at a window's start holds over
+    the window) gives ``||xt|| <= sqrt(W / lambda_min(S))`` and ``|xt_j| <= sqrt(W
+    (S^{-1})_jj)``."""
+    r = float(problem.r)
+    W = decay.bound_at(t_lo, r)
+    norm_d = np.sqrt(W / decay.eig_lo) * (1 + 1e-12)
+    half_d = np.sqrt(W[:, None] * np.asarray(decay.inv_diag)[None, :]) * (1 + 1e-12)
+    return (np.minimum(norm_hi, norm_d), np.minimum(xt_half, half_d),
+            min(float(t_entry), decay.entry_time(r)))
 
 
 def window_edges(horizon: float, width: float) -> tuple[np.ndarray, np.ndarray]:
