@@ -23,6 +23,7 @@ from ._measured import NoiseBound as NoiseBound
 from ._premises import BoxCondition as BoxCondition
 from ._premises import conclude as conclude_premises
 from ._premises import condition_on_boxes as condition_on_boxes
+from ._premises import event_state_flow as event_state_flow
 from ._premises import premise_summary as premise_summary
 from ._premises import start as start_premises
 from ._region import CertifyResult as CertifyResult
@@ -70,6 +71,7 @@ __all__ = [
     "dynamic_fields",
     "DYNAMIC_GAP",
     "event_state_filter",
+    "event_state_flow",
     "event_states",
     "EventStates",
     "first_cover",

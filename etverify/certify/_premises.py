@@ -163,20 +163,32 @@ class BoxCondition(NamedTuple):
     scale: float
 
 
-def _decrease_fn(problem, reference):
-    """``D_sigma(y)``, ``y = [xt, xd, w, mode]`` (module docstring)."""
+def event_state_flow(problem, reference) -> Callable:
+    """``y -> (xt, G)`` for an event state ``y = [xt, xd, w, mode]`` (certify's coordinates):
+    the tracking error and its rate with the control continuous, ``G(xi) = f(xt + xd,
+    gamma(xi)) - f_r(xd, v)``."""
     n = problem.n
-    # A claimed L VERIFIED within rounding may be below the true Lipschitz vector by the
-    # factor 1 + ROUNDING_RTOL; the trigger's margin then covers sigma that much larger.
-    sigma = float(problem.sigma) * (1 + ROUNDING_RTOL)
-    lyap = problem.lyapunov
 
-    def D(y):
+    def flow(y):
         xt, xd = y[:n], y[n:2 * n]
         w, mode = y[2 * n:-1], y[-1]
         v = reference.exo_output(w, mode)
         xi = jnp.concatenate([xt, xd, v])
-        G = problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
+        return xt, problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
+
+    return flow
+
+
+def _decrease_fn(problem, reference):
+    """``D_sigma(y)``, ``y = [xt, xd, w, mode]`` (module docstring)."""
+    # A claimed L VERIFIED within rounding may be below the true Lipschitz vector by the
+    # factor 1 + ROUNDING_RTOL; the trigger's margin then covers sigma that much larger.
+    sigma = float(problem.sigma) * (1 + ROUNDING_RTOL)
+    lyap = problem.lyapunov
+    flow = event_state_flow(problem, reference)
+
+    def D(y):
+        xt, G = flow(y)
         return jnp.dot(jax.grad(lyap.V)(xt), G) + sigma * lyap.alpha3(jnp.sqrt(jnp.sum(xt**2)))
 
     return D

@@ -51,6 +51,7 @@ from etverify.certify import (
     BoxCondition,
     condition_on_boxes,
     default_per_axis,
+    event_state_flow,
     first_cover,
 )
 
@@ -148,18 +149,14 @@ def _input_basis(problem, reference, xt_half: float):
 
 def _condition_fn(problem, reference, S, lam: float, basis) -> Callable:
     """``g(y)`` of the module doc, ``y = [xt, xd, w, mode]``."""
-    n = problem.n
     sigma = float(problem.sigma) * (1 + ROUNDING_RTOL)
     lyap = problem.lyapunov
     S = np.asarray(S, np.float64)
     U, eps = basis if basis is not None else (None, 0.0)
+    flow = event_state_flow(problem, reference)
 
     def g(y):
-        xt, xd = y[:n], y[n:2 * n]
-        w, mode = y[2 * n:-1], y[-1]
-        v = reference.exo_output(w, mode)
-        xi = jnp.concatenate([xt, xd, v])
-        G = problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
+        xt, G = flow(y)
         grad = 2.0 * (S @ xt)
         s = jnp.sqrt(jnp.sum(xt**2))
         full = jnp.sqrt(jnp.sum(grad**2))
@@ -182,12 +179,11 @@ def _sample_terms(problem, reference, X, TH):
     threshold ``thr(||xt||)`` (module doc); arrays for the rate of any ``S``."""
     lyap = problem.lyapunov
     sigma = float(problem.sigma)
+    flow = event_state_flow(problem, reference)
 
     def one(xt, th):
         xd, w, mode = reference.initial(th)
-        v = reference.exo_output(w, mode)
-        xi = jnp.concatenate([xt, xd, v])
-        G = problem.plant(xt + xd, problem.controller(xi)) - reference.dynamics(xd, v)
+        _, G = flow(jnp.concatenate([xt, xd, w, jnp.reshape(mode, (1,))]))
         s = jnp.sqrt(jnp.sum(xt**2))
         return G, sigma * lyap.alpha3(s) / lyap.beta(s)
 
