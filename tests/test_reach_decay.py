@@ -123,3 +123,19 @@ def test_the_input_direction_is_used_only_where_f_u_is_proved_constant():
         return SPRING.plant(x, u * (1.0 + 0.1 * x[0] ** 2))
 
     assert _input_basis(SPRING.replace(plant=plant), SPRING.reference("case1"), 10.0) is None
+
+
+def test_reach_reports_the_decay_and_takes_its_entry_time():
+    """``reach`` on the integrator: its JSON's ``decay`` is the proved rate and ``T_entry`` is
+    the decay's (the Lyapunov one, ``ln(V0 / r^2) / (1 - sigma)``, is 3.5 times later)."""
+    from etverify.reach import reach_json, reach_set
+
+    problem = integrator_problem(k=2.0, sigma=0.5, r=0.05)
+    region = Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 2.0)
+    res = reach_set(problem, "still", region, check_premises=False, budget_s=300.0)
+    doc = reach_json(res, problem, problem.reference("still"))
+    assert doc["decay"]["proved"] and doc["decay"]["lambda"] == res.decay.lam > 0
+    assert doc["settling_time"]["method"].startswith("decay")
+    assert doc["settling_time"]["T_entry"] == res.decay.entry_time(0.05) < 4.0
+    lyap = math.log(1.0 / 0.05**2) / (1 - 0.5)
+    assert res.tube.t_entry < lyap / 3

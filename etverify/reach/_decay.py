@@ -28,10 +28,11 @@ thr) / W`` over the box centres of certify's first cover over the region's refer
 (Nelder-Mead over a Cholesky factor, from the identity and ``V``'s own ``P``); ``lambda`` is
 ``FRACTION`` of that rate (the room the box refinement needs: the proof's upper bounds exceed
 the true values by the affine remainders). The proof covers the reference times up to the
-``T_entry`` that rate would give (capped at ``SPAN_CAP``), so the premises are checked over
-that span too. The spring's closed loop is linear in ``xt`` (the controller cancels the
-cubic), so the best quadratic's rate is what the sector ``||Df|| <= 13.4 ||xt||`` leaves:
-0.578 (sampled 0.597) against ``V``'s own 0.049; half of it is proved.
+``T_entry`` that rate would give (capped at ``SPAN_CAP``); past the region's horizon it rests
+on the premises holding there too (``etverify reach`` checks them over the horizon), as
+``V``'s own ``T_entry`` does. The spring's closed loop is linear in ``xt`` (the controller
+cancels the cubic), so the best quadratic's rate is what the sector ``||Df|| <= 13.4 ||xt||``
+leaves: 0.578 (sampled 0.597) against ``V``'s own 0.049; half of it is proved.
 """
 
 from __future__ import annotations
@@ -291,8 +292,7 @@ def _initial_sup(problem, reference, region, S, rate, phase_cells: int = 256) ->
 
 class DecayPlan(NamedTuple):
     """What :func:`plan_decay` chose from samples: ``S``, its sampled rate, the input basis,
-    ``W0`` and the reference-time span ``[theta_lo, theta_hi]`` the proof must cover (the
-    premises are checked over it too)."""
+    ``W0`` and the reference-time span ``[theta_lo, theta_hi]`` the proof must cover."""
 
     S: np.ndarray
     sampled: float
@@ -308,14 +308,16 @@ def _sublevel_radius(problem, V_bar: float) -> float:
     return float(natural_inclusion(lyap.alpha1_inv)(Interval(V_bar, V_bar)).upper) * (1 + 1e-12)
 
 
-def plan_decay(problem, reference, region, rate, V_bar: float) -> DecayPlan:
-    """``S`` and the span to prove it over (module doc), from the box centres of certify's
-    first cover over the region's reference times."""
+def plan_decay(problem, reference, region, rate, V_bar: float, cover=None) -> DecayPlan:
+    """``S`` and the span to prove it over (module doc), from the box centres of ``cover``,
+    certify's first cover over the region's reference times (computed when None)."""
     n, r = problem.n, float(problem.r)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
     basis = _input_basis(problem, reference, _sublevel_radius(problem, V_bar))
-    (X_lo, X_hi, T_lo, T_hi), _ = first_cover(problem, reference, V_bar, th_lo, th_hi,
-                                              default_per_axis(n), THETA_CELL)
+    if cover is None:
+        cover, _ = first_cover(problem, reference, V_bar, th_lo, th_hi, default_per_axis(n),
+                               THETA_CELL)
+    X_lo, X_hi, T_lo, T_hi = cover
     X = 0.5 * (X_lo + X_hi)
     keep = np.sum(X**2, 1) >= r * r
     X, TH = X[keep], 0.5 * (T_lo + T_hi)[keep]
@@ -373,13 +375,22 @@ def decay_rate(problem, reference, plan: DecayPlan, cover, V_bar: float, rate, *
     return result(0.0, False, verdict, "the condition was not proved (the verdict's evidence)")
 
 
+def span_cover(problem, reference, plan: DecayPlan, V_bar: float, cover=None):
+    """Certify's first cover of the event states over the plan's reference times (``cover``,
+    one over the region's own, when the plan needs no more)."""
+    if cover is not None and (not len(cover[3]) or plan.theta_hi <= float(np.max(cover[3]))):
+        return cover
+    return first_cover(problem, reference, V_bar, plan.theta_lo, plan.theta_hi,
+                       default_per_axis(problem.n), THETA_CELL)[0]
+
+
 def region_decay_rate(problem, reference, region, *, deadline: float | None = None,
                       progress: Callable[[str], None] | None = None) -> DecayRate:
     """:func:`plan_decay` and :func:`decay_rate` over certify's first cover of the plan's
     reference times, for a region (validated here); the tube of
     :func:`~etverify.reach.reach_tube` takes it as ``decay=``. It rests on the premises that
-    ``etverify reach`` checks over the same span (the claimed ``L(R)``, the decrease of
-    ``V``)."""
+    ``etverify reach`` checks (the claimed ``L(R)``, the decrease of ``V``), over the plan's
+    span of reference times."""
     from etverify.certify import event_set_data
 
     if isinstance(reference, str):
@@ -387,7 +398,6 @@ def region_decay_rate(problem, reference, region, *, deadline: float | None = No
     region = region.validated(problem.n)
     _, _, rate, V_bar, _, _ = event_set_data(problem, reference, region)
     plan = plan_decay(problem, reference, region, rate, V_bar)
-    cover, _ = first_cover(problem, reference, V_bar, plan.theta_lo, plan.theta_hi,
-                           default_per_axis(problem.n), THETA_CELL)
+    cover = span_cover(problem, reference, plan, V_bar)
     return decay_rate(problem, reference, plan, cover, V_bar, rate, phase_hi=region.phase_hi,
                       deadline=deadline, progress=progress)

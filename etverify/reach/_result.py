@@ -14,7 +14,7 @@ from etverify._result import finite_or_none
 from etverify.certify import Region, conclude_premises, premise_summary, start_premises
 from etverify.errors import InputError
 from etverify.loop import L_POLICIES
-from etverify.reach._decay import THETA_CELL, DecayRate, decay_rate, plan_decay
+from etverify.reach._decay import THETA_CELL, DecayRate, decay_rate, plan_decay, span_cover
 from etverify.reach._tube import Tube, reach_tube, trigger_rule
 from etverify.reach._ultimate import UltimateBound, ultimate_bound
 
@@ -53,9 +53,9 @@ def reach(problem, reference, region: Region, *, trigger="static", policy: str =
     horizon]`` (:func:`~etverify.reach.ultimate_bound`), and the premises (the
     claimed ``L(R)`` over ``[r, R0_max]``, the decrease of ``V``) checked in background
     threads as certify checks them. ``decay``: tighten the tube and ``T_entry`` by a proved
-    decay rate of a quadratic ``W`` (etverify/reach/_decay.py); its proof covers reference
-    times past the horizon, and the premises are then checked over that span."""
-    from etverify.bounds import ReferenceSet, mode_hull
+    decay rate of a quadratic ``W`` (etverify/reach/_decay.py), whose proof covers reference
+    times past the horizon."""
+    from etverify.bounds import ReferenceSet
     from etverify.certify import default_per_axis, event_set_data, first_cover
 
     _check_options(problem, trigger, policy, budget_s)
@@ -65,30 +65,29 @@ def reach(problem, reference, region: Region, *, trigger="static", policy: str =
     say = progress or (lambda _msg: None)
     t0 = time.perf_counter()
     deadline = t0 + float(budget_s)
-    _, _, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
-    # The decay rate's proof covers reference times past the horizon (every trajectory's
-    # until its T_entry): the premises are checked over the same span.
-    th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
-    plan = None
-    if decay:
-        say("decay rate: choosing W from samples")
-        plan = plan_decay(problem, reference, region, rate, V_bar)
-        th_hi = max(th_hi, plan.theta_hi)
+    _, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
     cover = None
-    if check_premises or plan is not None:
+    if check_premises or decay:
+        th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
         cover, _ = first_cover(problem, reference, V_bar, th_lo, th_hi,
                                default_per_axis(problem.n), THETA_CELL)
-    span_mode_I = mode_hull(reference, th_lo, th_hi)
     jobs = None
     if check_premises and len(cover[0]):
         w_set = ReferenceSet("trajectory", phases=(region.phase_lo, region.phase_hi),
-                             horizon=th_hi - region.phase_hi)
+                             horizon=region.horizon)
         say("premises: L(R) over [r, R0_max] and the decrease of V (background)")
-        jobs = start_premises(problem, reference, cover, V_bar, R0_max, rate, span_mode_I,
+        jobs = start_premises(problem, reference, cover, V_bar, R0_max, rate, mode_I,
                                reference_set=w_set, deadline=deadline)
-    rate_W = None if plan is None else decay_rate(
-        problem, reference, plan, cover, V_bar, rate, phase_hi=region.phase_hi,
-        deadline=t0 + 0.4 * float(budget_s), progress=say)
+    rate_W = None
+    if decay:
+        say("decay rate: choosing W from samples")
+        plan = plan_decay(problem, reference, region, rate, V_bar, cover)
+        # past the horizon (every trajectory's time to T_entry) the proof rests on the
+        # premises there too, as V's own T_entry does (docs/reach.md)
+        rate_W = decay_rate(problem, reference, plan,
+                            span_cover(problem, reference, plan, V_bar, cover), V_bar, rate,
+                            phase_hi=region.phase_hi, deadline=t0 + 0.4 * float(budget_s),
+                            progress=say)
     say("tube and settling time")
     tube = reach_tube(problem, reference, region, trigger=trigger, L_policy=policy,
                       horizon=region.horizon, budget_s=max(1.0, 0.25 * budget_s),
@@ -196,6 +195,7 @@ def reach_json(res: ReachResult, problem, reference, check: dict | None = None) 
             "T_entry": tube.t_entry if math.isfinite(tube.t_entry) else None,
             "proven": bool(tube.complete and math.isfinite(tube.t_entry)),
             "covers": "every trajectory of the region has entered the r-ball by T_entry",
+            "rests_on": "the premises (checked over the horizon) holding up to T_entry",
             "method": ("decay of W = xt^T S xt" if res.decay is not None and res.decay.proved
                        and tube.t_entry == res.decay.entry_time(r) else "lyapunov"),
         },
