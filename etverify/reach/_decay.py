@@ -47,7 +47,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from etverify._cache import kernel
-from etverify.bounds import ROUNDING_RTOL, Interval, mode_hull, natural_inclusion
+from etverify.bounds import (
+    EXPECTED_FAILURES,
+    ROUNDING_RTOL,
+    Interval,
+    mode_hull,
+    natural_inclusion,
+)
 from etverify.certify import (
     BoxCondition,
     condition_on_boxes,
@@ -120,10 +126,6 @@ def _input_basis(problem, reference, xt_half: float):
     xd_lo, xd_hi = (np.asarray(b, np.float64) for b in reference.bounds)
     xi_lo = np.concatenate([-xt_half * np.ones(n), xd_lo])
     xi_hi = np.concatenate([xt_half * np.ones(n), xd_hi])
-    u_I = natural_inclusion(problem.controller)(Interval(jnp.asarray(xi_lo), jnp.asarray(xi_hi)))
-    u_lo, u_hi = np.asarray(u_I.lower, np.float64), np.asarray(u_I.upper, np.float64)
-    if not (np.all(np.isfinite(u_lo)) and np.all(np.isfinite(u_hi))):
-        return None
 
     def f_u(y):
         x, u = y[:n], y[n:]
@@ -131,9 +133,14 @@ def _input_basis(problem, reference, xt_half: float):
 
     x_lo, x_hi = -xt_half + xd_lo[:n], xt_half + xd_hi[:n]
     try:
+        u_I = natural_inclusion(problem.controller)(Interval(jnp.asarray(xi_lo),
+                                                             jnp.asarray(xi_hi)))
+        u_lo, u_hi = np.asarray(u_I.lower, np.float64), np.asarray(u_I.upper, np.float64)
+        if not (np.all(np.isfinite(u_lo)) and np.all(np.isfinite(u_hi))):
+            return None
         J = natural_inclusion(f_u)(Interval(jnp.asarray(np.concatenate([x_lo, u_lo])),
                                             jnp.asarray(np.concatenate([x_hi, u_hi]))))
-    except Exception:  # a primitive without an interval rule: no structure used
+    except EXPECTED_FAILURES:  # a primitive without an interval rule: no structure used
         return None
     lo, hi = np.asarray(J.lower, np.float64), np.asarray(J.upper, np.float64)
     if not (np.all(np.isfinite(lo)) and np.array_equal(lo, hi)):
