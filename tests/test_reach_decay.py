@@ -14,7 +14,6 @@ import pytest
 from etverify.certify import Region, default_per_axis, event_set_data, first_cover
 from etverify.engine import EngineConfig, simulate
 from etverify.problem.spring import SPRING, A, B
-from etverify.reach import region_decay_rate
 from etverify.reach._decay import FRACTION, THETA_CELL, _input_basis, decay_rate, plan_decay
 from tests.toy_problems import integrator_problem
 
@@ -22,10 +21,15 @@ SMALL = Region(np.array([4.5, 4.5]), np.array([5.0, 5.0]), 0.0, 0.1, 1.0)
 
 
 def test_the_integrator_s_rate_and_entry_time_are_the_closed_forms():
+    """Through ``reach`` (its JSON reports the decay, and ``T_entry`` is the decay's: the
+    Lyapunov one, ``ln(V0 / r^2) / (1 - sigma)``, is 3.5 times later)."""
+    from etverify.reach import reach_json, reach_set
+
     k, sigma, r = 2.0, 0.5, 0.05
     problem = integrator_problem(k=k, sigma=sigma, r=r)
     region = Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 2.0)
-    d = region_decay_rate(problem, "still", region)
+    res = reach_set(problem, "still", region, check_premises=False, budget_s=300.0)
+    d = res.decay
     assert d.proved, d.why
     worst = 2 * k - sigma  # -(2 x (-k x) + 2 |x| sigma |x| / 2) / x^2
     assert d.sampled == pytest.approx(worst, rel=1e-12)
@@ -33,13 +37,20 @@ def test_the_integrator_s_rate_and_entry_time_are_the_closed_forms():
     assert d.W0 == pytest.approx(1.0, rel=1e-9) and d.W0 >= 1.0  # sup of x(0)^2
     t_entry = math.log(1.0 / r**2) / d.lam
     assert t_entry <= d.entry_time(r) <= t_entry * (1 + 1e-9)
+    doc = reach_json(res, problem, problem.reference("still"))
+    assert doc["decay"]["proved"] and doc["decay"]["lambda"] == d.lam
+    assert doc["settling_time"]["method"].startswith("decay")
+    assert doc["settling_time"]["T_entry"] == res.tube.t_entry == d.entry_time(r)
+    assert res.tube.t_entry < math.log(1.0 / r**2) / (1 - sigma) / 3
     # the loop itself: |x| shrinks by 1 - k tau* per event, tau* = c / (k (L1 + c))
     x0 = np.array([[1.0], [0.75], [0.5]])
     ro = simulate(problem, "still", x0, np.zeros(3), EngineConfig(horizon=4.0, trace_length=400))
     for j in range(3):
         m = int(ro.trace_count[j])
-        t, s = ro.trace_t[j, :m], ro.trace_xt[j, :m]
-        assert np.all(s**2 <= d.bound_at(t, r)), j
+        t, s_ = ro.trace_t[j, :m], ro.trace_xt[j, :m]
+        assert np.all(s_**2 <= d.bound_at(t, r)), j
+        w = np.clip(np.searchsorted(res.tube.t_hi, t, side="left"), 0, len(res.tube.t_hi) - 1)
+        assert np.all(s_ <= res.tube.xt_norm_hi[w]), j
     entry = np.asarray(ro.t_first_entry)
     assert np.all(np.isfinite(entry)) and np.all(entry <= d.entry_time(r))
 
@@ -123,19 +134,3 @@ def test_the_input_direction_is_used_only_where_f_u_is_proved_constant():
         return SPRING.plant(x, u * (1.0 + 0.1 * x[0] ** 2))
 
     assert _input_basis(SPRING.replace(plant=plant), SPRING.reference("case1"), 10.0) is None
-
-
-def test_reach_reports_the_decay_and_takes_its_entry_time():
-    """``reach`` on the integrator: its JSON's ``decay`` is the proved rate and ``T_entry`` is
-    the decay's (the Lyapunov one, ``ln(V0 / r^2) / (1 - sigma)``, is 3.5 times later)."""
-    from etverify.reach import reach_json, reach_set
-
-    problem = integrator_problem(k=2.0, sigma=0.5, r=0.05)
-    region = Region(np.array([0.5]), np.array([1.0]), 0.0, 0.0, 2.0)
-    res = reach_set(problem, "still", region, check_premises=False, budget_s=300.0)
-    doc = reach_json(res, problem, problem.reference("still"))
-    assert doc["decay"]["proved"] and doc["decay"]["lambda"] == res.decay.lam > 0
-    assert doc["settling_time"]["method"].startswith("decay")
-    assert doc["settling_time"]["T_entry"] == res.decay.entry_time(0.05) < 4.0
-    lyap = math.log(1.0 / 0.05**2) / (1 - 0.5)
-    assert res.tube.t_entry < lyap / 3
