@@ -4,9 +4,9 @@ import os
 
 import etverify
 
-# The commands keep JAX's persistent compilation cache; the tests (the in-process command
-# lines and the child processes) leave it off, so that a run reads and writes nothing outside
-# the test folders and compiles what it tests.
+# The commands keep JAX's persistent compilation cache in the user's folder; the tests (the
+# in-process command lines and the child processes) leave that off, so that a run reads and
+# writes nothing outside its own folders (the run's own cache: pytest_configure below).
 os.environ.setdefault("ETVERIFY_COMPILE_CACHE", "0")
 etverify.configure()
 

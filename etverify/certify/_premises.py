@@ -150,7 +150,7 @@ def lipschitz_premise(problem, reference, r: float, R_max: float, *, max_radii: 
 
 class BoxCondition(NamedTuple):
     """A function ``g(y)`` of the event states, ``y = [xt, xd, w, mode]`` (certify's
-    coordinates), that :func:`decrease_on_boxes` proves ``<= 0`` over certify's cover of
+    coordinates), that :func:`condition_on_boxes` proves ``<= 0`` over certify's cover of
     ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's states. ``name``: the verdict's
     claim; ``value_name``: the name of ``g``'s value in a counterexample; ``key``: plain
     values that identify ``g`` beyond the problem and reference (its kernels are cached and
