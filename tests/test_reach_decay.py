@@ -14,7 +14,7 @@ import pytest
 from etverify.certify import Region, default_per_axis, event_set_data, first_cover
 from etverify.engine import EngineConfig, simulate
 from etverify.problem.spring import SPRING, A, B
-from etverify.reach._decay import FRACTION, THETA_CELL, _input_basis, decay_rate, plan_decay
+from etverify.reach._decay import FRACTIONS, THETA_CELL, _input_basis, decay_rate, plan_decay
 from tests.toy_problems import integrator_problem
 
 SMALL = Region(np.array([4.5, 4.5]), np.array([5.0, 5.0]), 0.0, 0.1, 1.0)
@@ -33,7 +33,7 @@ def test_the_integrator_s_rate_and_entry_time_are_the_closed_forms():
     assert d.proved, d.why
     worst = 2 * k - sigma  # -(2 x (-k x) + 2 |x| sigma |x| / 2) / x^2
     assert d.sampled == pytest.approx(worst, rel=1e-12)
-    assert d.lam == pytest.approx(FRACTION * worst, rel=1e-12) and d.lam <= worst
+    assert d.lam == pytest.approx(FRACTIONS[0] * worst, rel=1e-12) and d.lam <= worst
     assert d.W0 == pytest.approx(1.0, rel=1e-9) and d.W0 >= 1.0  # sup of x(0)^2
     t_entry = math.log(1.0 / r**2) / d.lam
     assert t_entry <= d.entry_time(r) <= t_entry * (1 + 1e-9)
@@ -91,7 +91,7 @@ def test_the_proved_rate_is_below_the_closed_form_and_near_the_best_quadratic(de
     k = _sector_gain()
     assert d.proved, d.why
     exact = _worst_rate(d.S, k)
-    assert d.lam == pytest.approx(FRACTION * plan.sampled, rel=1e-12)
+    assert any(d.lam == pytest.approx(f * plan.sampled, rel=1e-12) for f in FRACTIONS)
     assert d.lam <= exact  # a proof of more than the closed form would be unsound
     # the cover's box centres sample the directions: at or above the worst, within 5 %
     assert exact <= plan.sampled <= exact * 1.05

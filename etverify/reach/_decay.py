@@ -26,13 +26,14 @@ r^2 <= W(xt(t)) <= W0 e^{-lambda t}``, so all have entered by ``ln(W0 / (lambda_
 **Choosing S and lambda.** ``S`` maximises the smallest sampled rate ``-(dW/dxt . G + kappa
 thr) / W`` over the box centres of certify's first cover over the region's reference times
 (Nelder-Mead over a Cholesky factor, from the identity and ``V``'s own ``P``); ``lambda`` is
-``FRACTION`` of that rate (the room the box refinement needs: the proof's upper bounds exceed
-the true values by the affine remainders). The proof covers the reference times up to the
-``T_entry`` that rate would give (capped at ``SPAN_CAP``); past the region's horizon it rests
-on the premises holding there too (``etverify reach`` checks them over the horizon), as
-``V``'s own ``T_entry`` does. The spring's closed loop is linear in ``xt`` (the controller
-cancels the cubic), so the best quadratic's rate is what the sector ``||Df|| <= 13.4 ||xt||``
-leaves: 0.578 (sampled 0.597) against ``V``'s own 0.049; half of it is proved.
+``FRACTIONS[0]`` of that rate, else ``FRACTIONS[1]`` (the room the box refinement needs: the
+proof's upper bounds exceed the true values by the affine remainders). The proof covers the
+reference times up to the ``T_entry`` the first would give (capped at ``SPAN_CAP``); past the
+region's horizon it rests on the premises holding there too (``etverify reach`` checks them
+over the horizon), as ``V``'s own ``T_entry`` does. The spring's closed loop is linear in
+``xt`` (the controller cancels the cubic), so the best quadratic's rate is what the sector
+``||Df|| <= 13.4 ||xt||`` leaves: 0.578 (sampled 0.597) against ``V``'s own 0.049; 0.7 of the
+sampled rate is proved.
 """
 
 from __future__ import annotations
@@ -62,7 +63,9 @@ from etverify.certify import (
     first_cover,
 )
 
-FRACTION = 0.5  # lambda is this fraction of the sampled rate (the proof needs room)
+# lambda: this fraction of the sampled rate, the larger tried first (the proof needs room:
+# on the spring's built-in region 0.7 takes 6.6M boxes of the 8M cap, 0.9 does not fit)
+FRACTIONS = (0.7, 0.5)
 MAX_CONDITION = 1e6  # cond(S) allowed: lambda_min(S)'s float error stays below 1e-9
 EIG_PAD = 1e-9  # relative pad on S's eigenvalues and its inverse's diagonal
 SPAN_CAP = 200.0  # s, reference times covered past the phases at most
@@ -342,7 +345,7 @@ def plan_decay(problem, reference, region, rate, V_bar: float, cover=None) -> De
                          "no quadratic W decays at every sampled event state")
     W0 = _initial_sup(problem, reference, region, S, rate)
     eig = np.linalg.eigvalsh(S)
-    t_est = math.log(max(W0 / (eig[0] * r * r), 1.0)) / (FRACTION * sampled)
+    t_est = math.log(max(W0 / (eig[0] * r * r), 1.0)) / (FRACTIONS[0] * sampled)
     span = max(region.horizon, min(SPAN_CAP, 1.1 * t_est))
     return DecayPlan(S, sampled, basis, W0, th_lo, region.phase_hi + span, "")
 
@@ -352,7 +355,8 @@ def decay_rate(problem, reference, plan: DecayPlan, cover, V_bar: float, rate, *
                progress: Callable[[str], None] | None = None) -> DecayRate:
     """Prove the plan's ``W' <= -lambda W`` (module doc) over ``cover = (xt_lo, xt_hi, th_lo,
     th_hi)``, certify's first cover of the event states over the plan's reference times,
-    with ``lambda = FRACTION`` x the sampled rate."""
+    with ``lambda`` each of ``FRACTIONS`` x the sampled rate in turn until one is proved (a
+    smaller one may give a ``T_entry`` past the span covered: then the tube alone gains)."""
     say = progress or (lambda _msg: None)
     t0 = time.perf_counter()
     S = np.asarray(plan.S, np.float64)
@@ -369,16 +373,20 @@ def decay_rate(problem, reference, plan: DecayPlan, cover, V_bar: float, rate, *
     if plan.why:
         return result(0.0, False, None, plan.why)
     mode_I = mode_hull(reference, plan.theta_lo, plan.theta_hi)
-    lam = FRACTION * plan.sampled
-    say(f"decay rate: W' <= -{lam:.4g} W over {len(cover[0])} boxes")
-    name = f"W' <= -lambda W with W = xt^T S xt, lambda = {lam:.6g}, where ||xt|| >= r"
-    g = _condition_fn(problem, reference, S, lam, plan.basis)
-    cond = BoxCondition(name, "g", g, ("decay", S.tobytes(), float(lam)),
-                        float(lam * eig_lo * float(problem.r) ** 2))
-    verdict = condition_on_boxes(problem, reference, cover, V_bar, rate, mode_I,
-                                 condition=cond, deadline=deadline)
-    if verdict.status == "VERIFIED":
-        return result(lam, True, verdict, "")
+    verdict = None
+    for fraction in FRACTIONS:
+        lam = fraction * plan.sampled
+        say(f"decay rate: W' <= -{lam:.4g} W over {len(cover[0])} boxes")
+        name = f"W' <= -lambda W with W = xt^T S xt, lambda = {lam:.6g}, where ||xt|| >= r"
+        g = _condition_fn(problem, reference, S, lam, plan.basis)
+        cond = BoxCondition(name, "g", g, ("decay", S.tobytes(), float(lam)),
+                            float(lam * eig_lo * float(problem.r) ** 2))
+        verdict = condition_on_boxes(problem, reference, cover, V_bar, rate, mode_I,
+                                     condition=cond, deadline=deadline)
+        if verdict.status == "VERIFIED":
+            return result(lam, True, verdict, "")
+        if deadline is not None and time.perf_counter() > deadline:
+            break
     return result(0.0, False, verdict, "the condition was not proved (the verdict's evidence)")
 
 
