@@ -49,6 +49,7 @@ from ._search import first_cover as first_cover
 from ._search import grid_boxes as grid_boxes
 from ._search import initial_set_bounds as initial_set_bounds
 from ._search import point_bounds as point_bounds
+from ._search import sublevel_radius as sublevel_radius
 
 _callable_module(__name__, certify)  # etverify.certify(...) runs certify
 
@@ -86,6 +87,7 @@ __all__ = [
     "Region",
     "region_dict",
     "static_certificate",
+    "sublevel_radius",
     "start_premises",
     "sweep_fields",
     "threshold_cells",

@@ -248,10 +248,9 @@ def _condition_box_kernel(problem, reference, condition: BoxCondition):
             centre = jax.vmap(D)(jnp.concatenate([0.5 * (xlo + xhi), rc, mc], 1))
             return ub, centre
 
-        kind = ("decrease boxes" if condition.key == ("D_sigma",) else
-                "condition boxes " + repr(condition.key))
-        return kept_jit(batch, keep=content_key(kind, problem, reference, m,
-                                                whole_problem=True))
+        # the code's own digest is part of every key, so no older name needs keeping
+        return kept_jit(batch, keep=content_key("condition boxes " + repr(condition.key),
+                                                problem, reference, m, whole_problem=True))
 
     return build
 
@@ -264,7 +263,7 @@ def condition_kernel(problem, reference, n_mode: int = 1,
     """The jitted kernel of :func:`condition_on_boxes`, built once per problem, reference and
     condition (default: the decrease premise)."""
     condition = condition or decrease_condition(problem, reference)
-    return kernel("decrease_boxes", problem, reference, int(n_mode), condition.key,
+    return kernel("condition_boxes", problem, reference, int(n_mode), condition.key,
                   build=lambda: _condition_box_kernel(problem, reference, condition)(
                       int(n_mode)))
 

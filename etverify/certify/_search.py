@@ -104,13 +104,13 @@ def _event_domain(problem, reference, V_bar: float, per_axis: int, pad=None):
     ``||xt|| <= alpha1^{-1}(V_bar)``); boxes that provably miss it are dropped (``pad``:
     :func:`_keep_fn`'s)."""
     n = problem.n
-    rho = _sublevel_radius(problem, V_bar)
+    rho = sublevel_radius(problem, V_bar)
     lo, hi = grid_boxes(-rho * np.ones(n), rho * np.ones(n), [per_axis] * n)
     keep = _keep_fn(problem, reference, V_bar, pad)(lo, hi)
     return lo[keep], hi[keep], rho
 
 
-def _sublevel_radius(problem, V_bar: float) -> float:
+def sublevel_radius(problem, V_bar: float) -> float:
     """A radius of a ball holding ``{V(xt) <= V_bar}``: ``alpha1^{-1}(V_bar)``, rounded up."""
     rho = float(natural_inclusion(problem.lyapunov.alpha1_inv)(Interval(V_bar, V_bar)).upper)
     return iv.up(rho * (1 + 1e-12))
@@ -234,7 +234,7 @@ def event_set_data(problem, reference, region: Region):
     rate = reference_rates(problem, reference)
     V_bar, R0_max = initial_set_bounds(problem, reference, region, rate)
     # the ball alpha1^{-1}(V_bar) that the cover fills is only as good as the alphas
-    radius = max(R0_max, _sublevel_radius(problem, V_bar))
+    radius = max(R0_max, sublevel_radius(problem, V_bar))
     check_lyapunov_sandwich(problem, radius)
     # beta: the decrease premise's D_sigma and the threshold rest on it (eqn:beta)
     check_beta(problem, reference, radius)
@@ -253,7 +253,7 @@ def _switches(reference, region: Region):
 def _box_params(problem, mode_I, rate, L0_cap, rho: float, ceiling=None,
                 L_floor=None, switches=None, dist=None, meas=None) -> BoxParams:
     """Step 2's runtime data from step 1's (:func:`event_set_data`): the threshold table up
-    to ``4 rho`` (``rho``: :func:`_sublevel_radius`), PETC's ``ceiling`` and ``L_floor``;
+    to ``4 rho`` (``rho``: :func:`sublevel_radius`), PETC's ``ceiling`` and ``L_floor``;
     ``dist``: an additive disturbance's ``|E| w_max`` on ``xt'`` (None: the nominal loop)."""
     params = BoxParams(jnp.asarray(L0_cap), mode_I.lower, mode_I.upper, jnp.asarray(rate),
                        threshold_table(problem, 4.0 * rho), ceiling, L_floor, switches)
@@ -287,7 +287,7 @@ def event_states(problem, reference, region: Region) -> EventStates:
     validated, (A3) and the Lyapunov data checked first: :class:`InputError`)."""
     reference, region = _checked(problem, reference, region, "adaptive")
     _, mode_I, rate, V_bar, R0_max, L0_cap = event_set_data(problem, reference, region)
-    return EventStates(mode_I, rate, V_bar, R0_max, L0_cap, _sublevel_radius(problem, V_bar),
+    return EventStates(mode_I, rate, V_bar, R0_max, L0_cap, sublevel_radius(problem, V_bar),
                        region.phase_lo, region.phase_hi + region.horizon,
                        _switches(reference, region))
 
@@ -332,7 +332,7 @@ def point_bounds(problem, reference, region: Region, xt, theta, *,
     dd, md, V_bar, L0_cap = _perturbed_event_set(problem, kernels, V_bar, R0_max, L0_cap,
                                                  policy, disturbance, noise, delay)
     dist = None if dd is None else dd.d
-    rho = _sublevel_radius(problem, V_bar)
+    rho = sublevel_radius(problem, V_bar)
     ceiling, L_floor = _petc_data(problem, kernels, sigma_check, rho, R0_max)
     params = _box_params(problem, mode_I, rate, L0_cap, rho, ceiling, L_floor,
                          switches=_switches(reference, region), dist=dist,
@@ -461,7 +461,7 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
         say(f"measurement noise |n| <= {noise.bound.tolist()}: K = {md.K:.6g}, "
             f"R_n = {md.R_n:.6g}, V_bar = {V_bar:.6g}")
     if V_bar > V_bar_nominal:  # a larger sublevel set: the alphas and beta over it
-        radius = max(R0_max, _sublevel_radius(problem, V_bar))
+        radius = max(R0_max, sublevel_radius(problem, V_bar))
         check_lyapunov_sandwich(problem, radius)
         check_beta(problem, reference, radius)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
@@ -623,13 +623,13 @@ def certify(problem, reference, region: Region, *, policy: str = "adaptive",
             dd, V_bar, covers, premises, notes, premise_verdicts, guarantee)
         # Lemma lem:bounded with R_w in place of r: once ||xt|| <= R_w, V <= alpha2(R_w)
         extra["disturbance"] = {**dd.to_dict(V_bar),
-                                "ultimate_bound": _sublevel_radius(problem, dd.alpha2_R_w)}
+                                "ultimate_bound": sublevel_radius(problem, dd.alpha2_R_w)}
     if md is not None:
         covers, premises, notes, premise_verdicts, guarantee = _measured.measured_terms(
             md, V_bar, float(Ts[i]), covers, premises, notes, premise_verdicts, guarantee)
         extra["perturbation"] = md.to_dict(V_bar)
         if md.noise is not None:  # as above, with R_n (the disturbance's gain included)
-            extra["perturbation"]["ultimate_bound"] = _sublevel_radius(problem, md.alpha2_R_n)
+            extra["perturbation"]["ultimate_bound"] = sublevel_radius(problem, md.alpha2_R_n)
     return CertifyResult(
         T_certified=float(Ts[i]), T_centres=float(upper), box=box, boxes=int(len(Ts)),
         rounds=rounds, converged=converged, seconds=time.perf_counter() - t_start,

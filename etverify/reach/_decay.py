@@ -61,6 +61,7 @@ from etverify.certify import (
     default_per_axis,
     event_state_flow,
     first_cover,
+    sublevel_radius,
 )
 
 # lambda: this fraction of the sampled rate, the larger tried first (the proof needs room:
@@ -266,14 +267,11 @@ def best_quadratic(X, G, thr, basis, starts) -> tuple[np.ndarray, float]:
             return 1e300
         return -sampled_rate(S, X, G, thr, basis)
 
+    if n == 1:  # W = xt^2 up to scale: nothing to choose
+        return np.ones((1, 1)), sampled_rate(np.ones((1, 1)), X, G, thr, basis)
     best = (None, -math.inf)
     for S0 in starts:
-        L = np.linalg.cholesky(S0 / S0[0, 0])
-        p0 = L[np.tril_indices(n)][1:]
-        if not len(p0):
-            S = np.ones((1, 1))
-            rate = sampled_rate(S, X, G, thr, basis)
-            return S, rate
+        p0 = np.linalg.cholesky(S0 / S0[0, 0])[np.tril_indices(n)][1:]
         p, val = _nelder_mead(neg, p0)
         p, val = _nelder_mead(neg, p, step=0.05)  # a restart: the simplex may have collapsed
         if -val > best[1]:
@@ -313,17 +311,12 @@ class DecayPlan(NamedTuple):
     why: str
 
 
-def _sublevel_radius(problem, V_bar: float) -> float:
-    lyap = problem.lyapunov
-    return float(natural_inclusion(lyap.alpha1_inv)(Interval(V_bar, V_bar)).upper) * (1 + 1e-12)
-
-
 def plan_decay(problem, reference, region, rate, V_bar: float, cover=None) -> DecayPlan:
     """``S`` and the span to prove it over (module doc), from the box centres of ``cover``,
     certify's first cover over the region's reference times (computed when None)."""
     n, r = problem.n, float(problem.r)
     th_lo, th_hi = region.phase_lo, region.phase_hi + region.horizon
-    basis = _input_basis(problem, reference, _sublevel_radius(problem, V_bar))
+    basis = _input_basis(problem, reference, sublevel_radius(problem, V_bar))
     if cover is None:
         cover, _ = first_cover(problem, reference, V_bar, th_lo, th_hi, default_per_axis(n),
                                THETA_CELL)
