@@ -295,7 +295,15 @@ def test_a_cover_too_large_for_memory_is_not_attempted():
     start = time.monotonic()
     ub = ultimate_bound(THREE_STATE, ref, theta_lo=0.0, theta_hi=2.1, budget_s=600.0)
     assert not ub.proven and ub.bound == math.inf and ub.segments == 0
-    assert "not attempted" in ub.notes[0] and "GB" in ub.notes[0]
+    # the note names the limit that stopped it: the filter's combinations or the forms' memory
+    note = ub.notes[0]
+    assert "not attempted" in note
+    if "exit combinations" in note:
+        assert int(note.split("cells: ")[1].split(" ")[0]) > 4_000_000
+    else:
+        need, cap = (float(s.split(" GB")[0].split()[-1]) for s in note.split("about ")[1:2]
+                     + note.split("more than ")[1:2])
+        assert need > cap
     assert ub.exit_cells > 0 and time.monotonic() - start < 120
     json.dumps([finite_or_none(ub.sup_branch_a), finite_or_none(ub.largest_event_norm)],
                allow_nan=False)

@@ -373,10 +373,9 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     zc, zslope, zerr = _reference_affine(problem, reference, edges, ref_lo, ref_hi)
     say(f"ultimate bound: {X} pieces of the r-sphere x {J} reference-time cells "
         f"(cell {cell:.3g}, dtheta {dtheta:.3g} s, step {h:.2g} s)")
-    def not_attempted(count: int, need: int):
+    def not_attempted(count: int, too_many: str):
         note = (f"not attempted: the exits' cover ({X} pieces of the r-sphere x {J} "
-                f"reference-time cells: {count} segments) needs about {need / 1024**3:.1f} GB, "
-                f"more than {FORMS_MEMORY_CAP / 1024**3:.0f} GB (a coarser --cell or --dtheta, "
+                f"reference-time cells: {count} {too_many} (a coarser --cell or --dtheta, "
                 f"or --exit-times, makes it smaller)")
         say(f"ultimate bound: {note}")
         return UltimateBound(
@@ -391,7 +390,8 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     # its memory nor its time (minutes) would be spent on a cover that cannot be explored
     starts = X * J * (1 + a_pieces ** m)
     if starts > MAX_EXIT_COMBINATIONS:
-        return not_attempted(starts, 64 * starts)
+        return not_attempted(starts, f"exit combinations) is more than the "
+                                     f"{MAX_EXIT_COMBINATIONS} its filter takes")
     ii = np.repeat(np.arange(X), J)
     jj = np.tile(np.arange(J), X)
 
@@ -432,7 +432,9 @@ def ultimate_bound(problem, reference, *, theta_lo: float, theta_hi: float,
     b_ii, b_jj, a_lo, a_hi = b_ii[leave], b_jj[leave], a_lo[leave], a_hi[leave]
     first = len(ii) + len(b_ii)  # generation 0: A pieces and the B pieces that can leave
     if _forms_bytes(first, N, m, K) > FORMS_MEMORY_CAP:
-        return not_attempted(first, _forms_bytes(first, N, m, K))
+        return not_attempted(first, f"segments) needs about "
+                                    f"{_forms_bytes(first, N, m, K) / 1024**3:.1f} GB, more "
+                                    f"than {FORMS_MEMORY_CAP / 1024**3:.0f} GB")
 
     # generation 0: A (e = 0 at a state on the sphere) and B (held through the exit)
     cA, hA, eA = start_forms(ii, jj)
