@@ -392,11 +392,14 @@ def eval_jaxpr_affine(jaxpr, consts, *args):
                       is_abstract=_is_abstract, concrete=bind_eqn)
 
 
-def affine_inclusion(fun: Callable, intersect: bool = True) -> Callable:
+def affine_inclusion(fun: Callable, intersect: bool = True, shared: bool = False) -> Callable:
     """Enclosure of ``fun(box)`` for one :class:`Interval` argument (any shape).
 
     **Returns:** a function ``box -> pytree of Interval``: the affine enclosure (one noise
     symbol per coordinate of ``box``), intersected with the natural one if ``intersect``.
+    ``shared``: a value that ``fun`` computes in several places is one form, a non-linear
+    one's remainder one symbol of its own (:mod:`etverify.bounds._affine_shared`), so that
+    such values cancel (``x^3`` of a plant against a controller's ``x^3``).
     """
     cache: dict = {}
 
@@ -405,10 +408,16 @@ def affine_inclusion(fun: Callable, intersect: bool = True) -> Callable:
         if key not in cache:
             closed, out_shape = jax.make_jaxpr(fun, return_shape=True)(
                 jax.ShapeDtypeStruct(box.shape, jnp.float64))
-            cache[key] = (closed, jax.tree_util.tree_structure(out_shape))
-        closed, out_tree = cache[key]
+            plan = None
+            if shared:
+                from etverify.bounds._affine_shared import SharedPlan
+
+                plan = SharedPlan(closed, box.shape)
+            cache[key] = (closed, jax.tree_util.tree_structure(out_shape), plan)
+        closed, out_tree, plan = cache[key]
         aff_in = from_box(box)
-        outs_a = eval_jaxpr_affine(closed.jaxpr, closed.consts, aff_in)
+        outs_a = eval_jaxpr_affine(closed.jaxpr, closed.consts, aff_in) if plan is None \
+            else plan.evaluate(aff_in)
         res = [a.to_interval() if isinstance(a, Affine) else iv.as_interval(a) for a in outs_a]
         if intersect:
             outs_i = eval_closed_jaxpr_interval(closed, box)
