@@ -517,6 +517,33 @@ def test_affine_abs_keeps_the_symbols_of_a_form_of_one_sign():
     assert float(lo_[1]) <= 0.0 <= float(hi_[1]) and float(hi_[1] - lo_[1]) <= 4 * 0.2**2
 
 
+_AFF_PRODUCTS = jax.jit(lambda lo_, hi_: _ends(affine_inclusion(
+    lambda v: jnp.stack([(v[0] + 2.0 * v[1]) * (v[0] - v[1]), (v[0] - 3.0 * v[1]) * v[1] * v[0],
+                         (v[0] + v[1]) * (v[1] + v[0]) - (v[0] + v[1]) ** 2]),
+    intersect=False)(Interval(lo_, hi_))))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(-3, 3), st.floats(0, 1), st.floats(-3, 3), st.floats(0, 1),
+       st.floats(0, 1), st.floats(0, 1))
+def test_affine_products_enclose_exact_values(x0, wx, y0, wy, s_, t):
+    """Products of forms that share symbols (the diagonal ``p_k eps_k^2`` taken one-sided)
+    contain the exact values (mpmath) at the corners and a sampled point; a product of one
+    value with itself, written as two forms, is as tight as its square (``rad^2``)."""
+    lo_, hi_ = jnp.array([x0, y0]), jnp.array([x0 + wx, y0 + wy])
+    el, eh = _AFF_PRODUCTS(lo_, hi_)
+    for a, b in ((0, 0), (1, 1), (0, 1), (1, 0), (s_, t)):
+        px, py = min(_mp(x0 + a * wx), _mp(hi_[0])), min(_mp(y0 + b * wy), _mp(hi_[1]))
+        exact = ((px + 2 * py) * (px - py), (px - 3 * py) * py * px, mpmath.mpf(0))
+        for k in range(3):
+            assert _contains(el[k], eh[k], exact[k])
+    # x x - x^2 with x of radius R = (wx + wy) / 2: the two remainders, R^2 - sum h_k^2 / 2
+    # (the product) and R^2 / 2 (the square), make a width of 3 R^2 - sum h_k^2 (the rule
+    # that bounds the product's by R^2 gives 3 R^2)
+    rad, diag = 0.5 * (wx + wy), (0.5 * wx) ** 2 + (0.5 * wy) ** 2
+    assert float(eh[2] - el[2]) <= (3 * rad ** 2 - diag) * (1 + 1e-9) + 1e-12
+
+
 def test_affine_cancels_feedback_linearization_to_second_order():
     """-3 (a + b)^2 + 3 (a + b)^2 + k: natural intervals give k +- 6|X| w, affine k +- 3 rad^2."""
     def entry(v):

@@ -82,15 +82,30 @@ def _neg(x, **_):
 
 
 def _mul_aff(x: Affine, y: Affine) -> Affine:
+    """``x y``. The product of the symbol parts, ``(hx . eps)(hy . eps)``, is ``sum_k p_k
+    eps_k^2`` (``p_k = hx_k hy_k``, in ``[sum min(p, 0), sum max(p, 0)]``: its midpoint goes
+    into the centre) plus the cross terms, at most ``Rx Ry - sum |p|`` (``R = sum |h|``);
+    the terms with ``delta`` are bounded by the radii. Compared with ``rx ry`` for the whole
+    product this saves ``sum |p| / 2`` (all of it on a square's own symbols)."""
     K = x.K
-    c = x.c * y.c
+    p = x.h * y.h
+    p_sum = jnp.sum(p, axis=-1)
+    p_abs = jnp.sum(jnp.abs(p), axis=-1)
+    c = x.c * y.c + 0.5 * p_sum
     h = x.c[..., None] * y.h + y.c[..., None] * x.h
-    rx, ry = x.radius(), y.radius()
+    Rx = jnp.sum(jnp.abs(x.h), axis=-1)
+    Ry = jnp.sum(jnp.abs(y.h), axis=-1)
     up = iv.round_up_nonneg  # every error term here is >= 0
-    nonlin = up(up(rx * ry) + up(jnp.abs(x.c) * y.err) + up(jnp.abs(y.c) * x.err))
-    rnd = ROUND * (jnp.abs(c) + jnp.sum(jnp.abs(x.c[..., None] * y.h)
+    # sums of K non-negative terms: relative error below (K + 2) EPS
+    grow, shrink = 1.0 + (K + 2) * EPS, 1.0 - (K + 2) * EPS
+    cross = up(up(Rx * Ry * grow * grow) - p_abs * shrink)
+    nonlin = up(up(0.5 * p_abs * grow) + jnp.maximum(cross, 0.0)
+                + up(x.err * Ry * grow) + up(y.err * Rx * grow) + up(x.err * y.err)
+                + up(jnp.abs(x.c) * y.err) + up(jnp.abs(y.c) * x.err))
+    # the centre's rounding, and the sum of p moved into it (K terms)
+    rnd = ROUND * (jnp.abs(c) + jnp.abs(x.c * y.c) + jnp.sum(jnp.abs(x.c[..., None] * y.h)
                                         + jnp.abs(y.c[..., None] * x.h), axis=-1)) \
-        + (K + 1) * 4.0 * TINY
+        + (K + 2) * EPS * p_abs + (K + 1) * 4.0 * TINY
     return Affine(c, h, up(nonlin + rnd))
 
 
