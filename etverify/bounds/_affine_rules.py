@@ -407,7 +407,7 @@ def eval_jaxpr_affine(jaxpr, consts, *args):
                       is_abstract=_is_abstract, concrete=bind_eqn)
 
 
-def affine_inclusion(fun: Callable, intersect: bool = True, shared: bool = False) -> Callable:
+def affine_inclusion(fun: Callable, intersect: bool = True, shared: bool = True) -> Callable:
     """Enclosure of ``fun(box)`` for one :class:`Interval` argument (any shape).
 
     **Returns:** a function ``box -> pytree of Interval``: the affine enclosure (one noise

@@ -209,7 +209,7 @@ def _condition_point_lower(problem, reference, condition: BoxCondition):
     (``> 0``) rather than its float value alone."""
     from etverify.bounds import affine_inclusion, reference_state_cells
 
-    D_I = affine_inclusion(condition.fn, intersect=True, shared=True)
+    D_I = affine_inclusion(condition.fn, intersect=True)
     n = problem.n
 
     @jax.jit
@@ -232,7 +232,7 @@ def _condition_box_kernel(problem, reference, condition: BoxCondition):
 
     n = problem.n
     D = condition.fn
-    D_I = affine_inclusion(D, intersect=True, shared=True)
+    D_I = affine_inclusion(D, intersect=True)
 
     def build(m):
         def batch(xlo, xhi, th_lo, th_hi, rate, mode_lo, mode_hi):
