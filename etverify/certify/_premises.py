@@ -18,9 +18,9 @@ A certificate is only as good as these two:
   (``D_sigma <= D_1``) with the margin ``(1 - sigma) alpha3 > 0``: it is strict where (A1)
   holds with equality (the spring: ``D_1 = 0``) and can in principle be proved by intervals;
   a point with ``D_sigma > 0`` breaks (A1) too. (For the spring the margin at the r-sphere,
-  ``(1 - sigma) alpha3(r) = 1.2e-5``, is small against the affine enclosure's remainder of
-  the cancelling cubic terms, ``~ ||xt|| w^2`` for boxes of width ``w``: on the quick region
-  it takes 11 rounds of halving, 345k box evaluations, under 2 s warm on 2 cores.)
+  ``(1 - sigma) alpha3(r) = 1.2e-5``, is small against the affine enclosure's second-order
+  remainders, ``~ w^2`` for boxes of width ``w``; the cancelling cubic terms, one value to
+  the affine interpreter, cancel exactly: see docs/certify.md.)
   :func:`decrease_on_boxes` bounds ``D_sigma`` over certify's first cover of the event states
   (which cover ``{V(xt) <= V_bar, ||xt|| >= r}`` x the reference's orbit: where the trajectory
   is while ``||xt|| >= r``). (:func:`etverify.bounds.decrease_check`, (A1) over ``S(R0_max)``,
@@ -255,7 +255,7 @@ def _condition_box_kernel(problem, reference, condition: BoxCondition):
     return build
 
 
-DECREASE_MAX_BOXES = 8_000_000  # the built-in Case I / II regions need 4.4M / 4.3M
+DECREASE_MAX_BOXES = 8_000_000  # the built-in Case I / II regions need 0.87M / 0.87M
 
 
 def condition_kernel(problem, reference, n_mode: int = 1,
