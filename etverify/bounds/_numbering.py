@@ -183,7 +183,7 @@ class Numbering:
                 got = self._equation(eqn, name, in_keys, shapes)
                 if got is not None:
                     return got
-        except (ValueError, TypeError, KeyError, IndexError):
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError):
             pass  # parameters this numbering does not follow: fresh keys
         return [self.fresh(s) for s in shapes]
 

@@ -26,14 +26,15 @@ r^2 <= W(xt(t)) <= W0 e^{-lambda t}``, so all have entered by ``ln(W0 / (lambda_
 **Choosing S and lambda.** ``S`` maximises the smallest sampled rate ``-(dW/dxt . G + kappa
 thr) / W`` over the box centres of certify's first cover over the region's reference times
 (Nelder-Mead over a Cholesky factor, from the identity and ``V``'s own ``P``); ``lambda`` is
-``FRACTIONS[0]`` of that rate, else ``FRACTIONS[1]`` (the room the box refinement needs: the
-proof's upper bounds exceed the true values by the affine remainders). The proof covers the
-reference times up to the ``T_entry`` the first would give (capped at ``SPAN_CAP``); past the
+``FRACTIONS[0]`` of that rate, else the next ones in turn (the room the box refinement needs:
+the proof's upper bounds exceed the true values by the affine remainders). The proof covers
+the reference times up to the ``T_entry`` the second would give (capped at ``SPAN_CAP``), so
+that the first two both give a ``T_entry`` within what they cover; past the
 region's horizon it rests on the premises holding there too (``etverify reach`` checks them
 over the horizon), as ``V``'s own ``T_entry`` does. The spring's closed loop is linear in
 ``xt`` (the controller cancels the cubic), so the best quadratic's rate is what the sector
-``||Df|| <= 13.4 ||xt||`` leaves: 0.578 (sampled 0.597) against ``V``'s own 0.049; 0.7 of the
-sampled rate is proved.
+``||Df|| <= 13.4 ||xt||`` leaves: 0.578 (sampled 0.597) against ``V``'s own 0.049; 0.9 of the
+sampled rate is proved (0.537).
 """
 
 from __future__ import annotations
@@ -65,8 +66,8 @@ from etverify.certify import (
 )
 
 # lambda: this fraction of the sampled rate, the larger tried first (the proof needs room:
-# on the spring's built-in region 0.7 takes 6.6M boxes of the 8M cap, 0.9 does not fit)
-FRACTIONS = (0.7, 0.5)
+# on the spring's built-in region 0.9 takes 4.1M boxes of the 8M cap, 0.7 2.0M)
+FRACTIONS = (0.9, 0.7, 0.5)
 MAX_CONDITION = 1e6  # cond(S) allowed: lambda_min(S)'s float error stays below 1e-9
 EIG_PAD = 1e-9  # relative pad on S's eigenvalues and its inverse's diagonal
 SPAN_CAP = 200.0  # s, reference times covered past the phases at most
@@ -338,7 +339,8 @@ def plan_decay(problem, reference, region, rate, V_bar: float, cover=None) -> De
                          "no quadratic W decays at every sampled event state")
     W0 = _initial_sup(problem, reference, region, S, rate)
     eig = np.linalg.eigvalsh(S)
-    t_est = math.log(max(W0 / (eig[0] * r * r), 1.0)) / (FRACTIONS[0] * sampled)
+    t_est = math.log(max(W0 / (eig[0] * r * r), 1.0)) / (FRACTIONS[min(1, len(FRACTIONS) - 1)]
+                                                          * sampled)
     span = max(region.horizon, min(SPAN_CAP, 1.1 * t_est))
     return DecayPlan(S, sampled, basis, W0, th_lo, region.phase_hi + span, "")
 
