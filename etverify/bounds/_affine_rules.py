@@ -428,6 +428,7 @@ def affine_inclusion(fun: Callable, intersect: bool = True, shared: bool = True)
                 from etverify.bounds._affine_shared import SharedPlan
 
                 plan = SharedPlan(closed, box.shape)
+                plan = plan if plan.symbols else None  # nothing to share: as it is
             cache[key] = (closed, jax.tree_util.tree_structure(out_shape), plan)
         closed, out_tree, plan = cache[key]
         aff_in = from_box(box)

@@ -5,10 +5,12 @@ two places (the spring's plant computes ``x1^3`` and its controller computes it 
 cancel it) carries two independent remainders, and ``-x1^3 + x1^3`` encloses to ``[-2 err,
 2 err]`` instead of 0. Here the jaxpr's elements are value-numbered first
 (:mod:`etverify.bounds._numbering`): an element whose key was computed before takes the
-earlier element's form, and the first element of a key that a :data:`NONLINEAR
-<etverify.bounds._numbering.NONLINEAR>` primitive computes more than once moves its
-remainder ``err`` into a symbol of its own (one of ``MAX_SHARED`` extra columns of ``h``),
-so that every use of the value shares it and the two cubes cancel exactly.
+earlier element's form, where the key is computed more than once and its operation leaves a
+remainder (:meth:`Numbering.nonlinear <etverify.bounds._numbering.Numbering.nonlinear>`: a
+non-linear primitive, or a sum with such a term); the first such element moves its
+remainder ``err`` into a symbol of its own (one of ``MAX_SHARED`` extra columns of ``h``), so
+that every use of the value shares it and the two cubes cancel exactly. A jaxpr with no
+such key is evaluated as it is.
 
 Soundness: the key says that the two elements are one real function of the inputs, so at
 every point of the box they have one value ``x``. The stored form ``c + h . eps + delta``
@@ -28,7 +30,7 @@ from jax.extend import core as jcore
 from etverify.bounds._affine import Affine
 from etverify.bounds._affine_rules import AFFINE_RULES, _is_abstract, _no_affine_rule
 from etverify.bounds._jaxpr import CALL_PRIMITIVES, bind_eqn, call_body
-from etverify.bounds._numbering import NONLINEAR, STRUCTURAL, Numbering, read_keys
+from etverify.bounds._numbering import STRUCTURAL, Numbering, read_keys
 
 MAX_SHARED = 16  # extra symbols at most (each one a column of every form's h)
 
@@ -90,9 +92,10 @@ def _walk(numbering: Numbering, jaxpr, consts, args, arg_keys, visit):
 
 
 class SharedPlan:
-    """What the keys-only walk found for one jaxpr: ``wanted`` (keys computed by more than
-    one element) and ``symbols`` (key -> column of its remainder symbol, counted from the
-    box's own ``K``)."""
+    """What the keys-only walk found for one jaxpr: ``symbols`` (key -> column of its
+    remainder symbol, counted from the box's own ``K``: the keys that a non-linear operation
+    computes more than once, at most ``MAX_SHARED``) and ``wanted`` (the keys whose elements
+    take one form: those)."""
 
     def __init__(self, closed, box_shape):
         self.numbering = Numbering()
@@ -101,17 +104,19 @@ class SharedPlan:
         self.K0 = int(np.prod(self.box_shape)) if self.box_shape else 1
         counts: dict = {}
 
-        def count(name, _outvals, out_keys):
+        def count(_name, _outvals, out_keys):
             for keys in out_keys:
                 for k in np.asarray(keys).reshape(-1).tolist():
-                    n, nonlinear = counts.get(k, (0, name in NONLINEAR and k >= 0
-                                                  and self.numbering.nonlinear(k)))
-                    counts[k] = (n + 1, nonlinear)
+                    counts[k] = counts.get(k, 0) + 1
 
         self._walk_keys(count)
-        self.wanted = frozenset(k for k, (n, _) in counts.items() if n >= 2 and k >= 0)
-        shared = [k for k, (n, nonlinear) in counts.items() if n >= 2 and nonlinear and k >= 0]
+        # by the key's own operation, not the equation's: sqrt(s)^2 is the sum s of squares
+        shared = [k for k, n in counts.items()
+                  if n >= 2 and k >= 0 and self.numbering.nonlinear(k)]
         self.symbols = {k: self.K0 + i for i, k in enumerate(shared[:MAX_SHARED])}
+        # only a shared remainder gains from one form: two forms of a linear value are alike
+        # up to rounding, so replacing them would only make the kernel larger
+        self.wanted = frozenset(self.symbols)
         self.K = self.K0 + len(self.symbols)
 
     def _arg_keys(self):
@@ -132,11 +137,10 @@ class SharedPlan:
         stored: dict = {}
         wanted, symbols = self.wanted, self.symbols
 
-        def share(name, outvals, out_keys):
+        def share(_name, outvals, out_keys):
             if outvals is None:
                 return None
-            nonlinear = name in NONLINEAR
-            return [_shared(v, keys, nonlinear, wanted, symbols, stored)
+            return [_shared(v, keys, wanted, symbols, stored)
                     if isinstance(v, Affine) else v for v, keys in zip(outvals, out_keys)]
 
         self.numbering.restart()
@@ -145,7 +149,7 @@ class SharedPlan:
         return outs
 
 
-def _shared(form: Affine, keys, nonlinear: bool, wanted, symbols, stored) -> Affine:
+def _shared(form: Affine, keys, wanted, symbols, stored) -> Affine:
     """``form`` with each element whose key was stored replaced by the stored form, and each
     first element of a wanted key stored (its remainder moved into its symbol first)."""
     flat = np.asarray(keys).reshape(-1).tolist()
@@ -162,7 +166,7 @@ def _shared(form: Affine, keys, nonlinear: bool, wanted, symbols, stored) -> Aff
             sc, sh, se = stored[k]
             c, h, e = c.at[i].set(sc), h.at[i].set(sh), e.at[i].set(se)
             continue
-        col = symbols.get(k) if nonlinear else None
+        col = symbols.get(k)
         if col is not None:  # no form has used this column yet: it was 0
             h = h.at[i, col].set(e[i])
             e = e.at[i].set(0.0)

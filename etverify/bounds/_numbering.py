@@ -29,7 +29,6 @@ import math
 import numpy as np
 from jax.extend import core as jcore
 
-
 # element-wise primitives whose result is a function of the operands' elements
 ELEMENTWISE = frozenset({
     "add", "add_any", "sub", "mul", "div", "neg", "integer_pow", "square", "sqrt", "rsqrt",
