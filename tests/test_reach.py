@@ -281,10 +281,11 @@ def test_command_writes_json_and_figure(tmp_path, capsys):
     assert doc["decay"] is None and doc["settling_time"]["method"] == "lyapunov"
 
 
-def test_a_cover_too_large_for_memory_is_not_attempted():
+def test_a_cover_too_large_is_not_attempted():
     """A fine cover of the r-sphere of a 3-state problem (about 4800 boxes x 210 reference
-    cells x 33 exit kinds) would need tens of GB of affine forms: the exploration is not
-    attempted, the bound is not claimed (inf), a note says why, and the JSON holds no NaN."""
+    cells x 33 exit kinds: 33M exit combinations, tens of GB of affine forms) is not explored:
+    the bound is not claimed (inf), a note names the limit it is over, and the JSON holds no
+    NaN."""
     import time
 
     from etverify._result import finite_or_none
