@@ -81,6 +81,12 @@ def _neg(x, **_):
     return Affine(-x.c, -x.h, x.err)
 
 
+def _times(a, b):
+    """``a b`` of two bounds ``>= 0``, 0 where either is 0 (an unbounded ``delta`` times a
+    factor that is exactly 0 is 0, not NaN)."""
+    return jnp.where((a == 0) | (b == 0), 0.0, a * b)
+
+
 def _mul_aff(x: Affine, y: Affine) -> Affine:
     """``x y``. The product of the symbol parts, ``(hx . eps)(hy . eps)``, is ``sum_k p_k
     eps_k^2`` (``p_k = hx_k hy_k``, in ``[sum min(p, 0), sum max(p, 0)]``: its midpoint goes
@@ -100,8 +106,9 @@ def _mul_aff(x: Affine, y: Affine) -> Affine:
     grow, shrink = 1.0 + (K + 2) * EPS, 1.0 - (K + 2) * EPS
     cross = up(up(Rx * Ry * grow * grow) - p_abs * shrink)
     nonlin = up(up(0.5 * p_abs * grow) + jnp.maximum(cross, 0.0)
-                + up(x.err * Ry * grow) + up(y.err * Rx * grow) + up(x.err * y.err)
-                + up(jnp.abs(x.c) * y.err) + up(jnp.abs(y.c) * x.err))
+                + up(_times(x.err, Ry * grow)) + up(_times(y.err, Rx * grow))
+                + up(_times(x.err, y.err))
+                + up(_times(jnp.abs(x.c), y.err)) + up(_times(jnp.abs(y.c), x.err)))
     # the centre's rounding, and the sum of p moved into it (K terms)
     rnd = ROUND * (jnp.abs(c) + jnp.abs(x.c * y.c) + jnp.sum(jnp.abs(x.c[..., None] * y.h)
                                         + jnp.abs(y.c[..., None] * x.h), axis=-1)) \
