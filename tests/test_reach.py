@@ -5,6 +5,7 @@ control held through it); the ``etverify reach`` command's input errors and help
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -299,12 +300,11 @@ def test_a_cover_too_large_is_not_attempted():
     # the note names the limit that stopped it: the filter's combinations or the forms' memory
     note = ub.notes[0]
     assert "not attempted" in note
-    if "exit combinations" in note:
-        assert int(note.split("cells: ")[1].split(" ")[0]) > 4_000_000
-    else:
-        need, cap = (float(s.split(" GB")[0].split()[-1]) for s in note.split("about ")[1:2]
-                     + note.split("more than ")[1:2])
-        assert need > cap
+    combinations = re.search(r"cells: (\d+) exit combinations\) is more than the (\d+)", note)
+    memory = re.search(r"about ([\d.]+) GB, more than ([\d.]+) GB", note)
+    assert combinations or memory, note
+    count, limit = (float(v) for v in (combinations or memory).groups())
+    assert count > limit
     assert ub.exit_cells > 0 and time.monotonic() - start < 120
     json.dumps([finite_or_none(ub.sup_branch_a), finite_or_none(ub.largest_event_norm)],
                allow_nan=False)

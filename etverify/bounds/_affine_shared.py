@@ -43,7 +43,7 @@ def _walk(numbering: Numbering, jaxpr, consts, args, arg_keys, visit):
     """Walk ``jaxpr`` computing every element's keys and, with ``args`` given, its values by
     the affine rules (as :func:`etverify.bounds._affine_rules.eval_jaxpr_affine`). After each
     equation that computes new keys (not a structural move, not a call: their bodies are
-    walked), ``visit(name, outvals, out_keys)`` may replace its results (``outvals`` None when
+    walked), ``visit(outvals, out_keys)`` may replace its results (``outvals`` None when
     keys only). Returns ``(outvals, out_keys)`` of the jaxpr."""
     kenv = dict(zip(jaxpr.constvars, [numbering.value(c, np.shape(c)) for c in consts]))
     kenv.update(zip(jaxpr.invars, arg_keys))
@@ -76,7 +76,7 @@ def _walk(numbering: Numbering, jaxpr, consts, args, arg_keys, visit):
                     outvals = _no_affine_rule(eqn, invals)
             if name not in STRUCTURAL:
                 multiple = eqn.primitive.multiple_results
-                got = visit(name, None if outvals is None else
+                got = visit(None if outvals is None else
                             (list(outvals) if multiple else [outvals]), out_keys)
                 if got is not None and env is not None:
                     outvals = got if multiple else got[0]
@@ -92,10 +92,11 @@ def _walk(numbering: Numbering, jaxpr, consts, args, arg_keys, visit):
 
 
 class SharedPlan:
-    """What the keys-only walk found for one jaxpr: ``symbols`` (key -> column of its
-    remainder symbol, counted from the box's own ``K``: the keys that a non-linear operation
-    computes more than once, at most ``MAX_SHARED``) and ``wanted`` (the keys whose elements
-    take one form: those)."""
+    """What the keys-only walk found for one jaxpr: ``symbols``, key -> column of its
+    remainder symbol (counted from the box's own ``K``), for the keys that a non-linear
+    operation computes more than once (at most ``MAX_SHARED``): the elements of those keys
+    take one form. Only a shared remainder gains from one form: two forms of a linear value
+    are alike up to rounding, so replacing them would only make the kernel larger."""
 
     def __init__(self, closed, box_shape):
         self.numbering = Numbering()
@@ -104,7 +105,7 @@ class SharedPlan:
         self.K0 = int(np.prod(self.box_shape)) if self.box_shape else 1
         counts: dict = {}
 
-        def count(_name, _outvals, out_keys):
+        def count(_outvals, out_keys):
             for keys in out_keys:
                 for k in np.asarray(keys).reshape(-1).tolist():
                     counts[k] = counts.get(k, 0) + 1
@@ -114,9 +115,6 @@ class SharedPlan:
         shared = [k for k, n in counts.items()
                   if n >= 2 and k >= 0 and self.numbering.nonlinear(k)]
         self.symbols = {k: self.K0 + i for i, k in enumerate(shared[:MAX_SHARED])}
-        # only a shared remainder gains from one form: two forms of a linear value are alike
-        # up to rounding, so replacing them would only make the kernel larger
-        self.wanted = frozenset(self.symbols)
         self.K = self.K0 + len(self.symbols)
 
     def _arg_keys(self):
@@ -135,12 +133,12 @@ class SharedPlan:
             box_form = Affine(box_form.c, jnp.concatenate([box_form.h, pad], -1),
                               box_form.err)
         stored: dict = {}
-        wanted, symbols = self.wanted, self.symbols
+        symbols = self.symbols
 
-        def share(_name, outvals, out_keys):
+        def share(outvals, out_keys):
             if outvals is None:
                 return None
-            return [_shared(v, keys, wanted, symbols, stored)
+            return [_shared(v, keys, symbols, stored)
                     if isinstance(v, Affine) else v for v, keys in zip(outvals, out_keys)]
 
         self.numbering.restart()
@@ -149,26 +147,26 @@ class SharedPlan:
         return outs
 
 
-def _shared(form: Affine, keys, wanted, symbols, stored) -> Affine:
+def _shared(form: Affine, keys, symbols, stored) -> Affine:
     """``form`` with each element whose key was stored replaced by the stored form, and each
-    first element of a wanted key stored (its remainder moved into its symbol first)."""
+    first element of a key in ``symbols`` stored (its remainder moved into its symbol
+    first)."""
     flat = np.asarray(keys).reshape(-1).tolist()
-    if not any(k in wanted for k in flat):
+    if not any(k in symbols for k in flat):
         return form
     shape, K = form.shape, form.K
     c = jnp.reshape(form.c, (-1,))
     h = jnp.reshape(form.h, (-1, K))
     e = jnp.reshape(form.err, (-1,))
     for i, k in enumerate(flat):
-        if k not in wanted:
+        if k not in symbols:
             continue
         if k in stored:
             sc, sh, se = stored[k]
             c, h, e = c.at[i].set(sc), h.at[i].set(sh), e.at[i].set(se)
             continue
-        col = symbols.get(k)
-        if col is not None:  # no form has used this column yet: it was 0
-            h = h.at[i, col].set(e[i])
-            e = e.at[i].set(0.0)
+        # no form has used this column yet: it was 0
+        h = h.at[i, symbols[k]].set(e[i])
+        e = e.at[i].set(0.0)
         stored[k] = (c[i], h[i], e[i])
     return Affine(jnp.reshape(c, shape), jnp.reshape(h, shape + (K,)), jnp.reshape(e, shape))
